@@ -1,0 +1,74 @@
+"""The `fadiv` command line: a thin click + rich boundary over the library.
+
+This package is the only place that prints, exits, or reads the environment. Each command lives in
+its own module and is registered below; heavy imports (torch, cv2) happen inside command bodies so
+that `fadiv --help` is instant. Library errors (`FadivError`) become one line `Error: ...` on stderr
+and the error's exit code (1, or 2 for bad options); a traceback appears only for real bugs, with
+locals when FADIV_DEBUG=1.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import click
+
+from fadiv_cli import __version__
+
+
+class FadivGroup(click.Group):
+    """Click group that turns library errors into `Error: ...` lines at one boundary."""
+
+    def invoke(self, ctx):
+        from fadiv_cli.errors import FadivError
+
+        try:
+            return super().invoke(ctx)
+        except FadivError as e:
+            click.echo(f"Error: {e}", err=True)
+            ctx.exit(e.exit_code)
+        except KeyboardInterrupt:
+            click.echo("Interrupted.", err=True)
+            ctx.exit(130)
+        except (click.exceptions.Exit, click.exceptions.Abort, click.ClickException):
+            raise
+        except Exception:
+            if os.environ.get("FADIV_DEBUG") == "1":
+                from rich.console import Console
+
+                Console(stderr=True).print_exception(show_locals=True)
+                ctx.exit(3)
+            raise
+
+
+@click.group(cls=FadivGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="fadiv")
+def cli():
+    """fadiv: fly-through videos from two or three posed photos (FaDIV-Syn view synthesis)."""
+
+
+def _register() -> None:
+    """Attach every command module that is present."""
+    import importlib
+
+    for mod in ("render", "models_cmd", "eval_cmd", "bench", "train", "synth", "batch"):
+        try:
+            m = importlib.import_module(f"fadiv_cli.cli.{mod}")
+        except ModuleNotFoundError as e:
+            if e.name == f"fadiv_cli.cli.{mod}":
+                continue
+            raise
+        for cmd in getattr(m, "COMMANDS", []):
+            cli.add_command(cmd)
+
+
+_register()
+
+
+def main() -> None:
+    cli(prog_name="fadiv")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,125 @@
+"""The in-memory posed scene every loader produces (camera convention: `fadiv_cli.geometry`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from fadiv_cli.errors import ImageError
+from fadiv_cli.geometry import Camera
+
+
+@dataclass
+class View:
+    """One posed photo.
+
+    Attributes:
+        name: the name the source format gives the view (image file name, RealEstate10k timestamp).
+        image_path: where the image lives; read lazily by `image()`.
+        camera: its camera in the fadiv convention, K for the size the image is used at.
+    """
+
+    name: str
+    image_path: Path
+    camera: Camera
+    _image: torch.Tensor | None = field(default=None, repr=False)
+
+    def image(self) -> torch.Tensor:
+        """The image as float32 RGB in [0, 1], shape (3, H, W) with (W, H) = camera size."""
+        if self._image is None:
+            self._image = load_image(self.image_path, size=(self.camera.width, self.camera.height))
+        return self._image
+
+
+@dataclass
+class Scene:
+    """A set of posed views.
+
+    Attributes:
+        views: the views, in the order of the source format.
+        depth_range: (near, far) in world units if the source gives one, else None.
+        source: where it was loaded from (file or folder).
+        format: name of the loader that read it ("scene.json", "middlebury", "llff", ...).
+        inputs: view names the source suggests as inputs (scene.json `inputs`), or None.
+    """
+
+    views: list[View]
+    depth_range: tuple[float, float] | None
+    source: Path
+    format: str
+    inputs: list[str] | None = None
+
+    @property
+    def names(self) -> list[str]:
+        return [v.name for v in self.views]
+
+
+def load_image(path: Path, size: tuple[int, int] | None = None) -> torch.Tensor:
+    """Read an image file as float32 RGB in [0, 1], shape (3, H, W).
+
+    Grayscale is replicated to RGB, alpha is dropped, 16-bit and float images are scaled to [0, 1].
+    With `size=(W, H)` the image is resized to that size (area filter when shrinking).
+    """
+    import cv2
+
+    path = Path(path)
+    if not path.is_file():
+        raise ImageError(f"image {path} does not exist: check the path in the pose file")
+    arr = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if arr is None or arr.size == 0:
+        try:
+            import imageio.v3 as iio
+
+            arr = np.asarray(iio.imread(path))
+            if arr.ndim == 3 and arr.shape[2] >= 3:
+                arr = arr[..., [2, 1, 0] + list(range(3, arr.shape[2]))]  # to BGR like cv2
+        except Exception:
+            raise ImageError(f"image {path} cannot be decoded (corrupt or truncated?): replace the file") from None
+    if arr.dtype == np.uint8:
+        scale = 255.0
+    elif arr.dtype == np.uint16:
+        scale = 65535.0
+    elif np.issubdtype(arr.dtype, np.floating):
+        scale = 1.0
+    else:
+        raise ImageError(f"image {path} has unsupported pixel type {arr.dtype}: save it as 8- or 16-bit PNG/JPEG")
+    img = arr.astype(np.float32) / scale
+    if img.ndim == 2:
+        img = np.repeat(img[..., None], 3, axis=2)
+    elif img.shape[2] == 1:
+        img = np.repeat(img, 3, axis=2)
+    elif img.shape[2] == 2:  # gray + alpha
+        img = np.repeat(img[..., :1], 3, axis=2)
+    else:
+        img = img[..., 2::-1] if img.shape[2] >= 3 else img  # BGR(A) -> RGB
+        img = img[..., :3]
+    if not np.isfinite(img).all():
+        raise ImageError(f"image {path} contains NaN or inf pixels: replace the file")
+    img = np.clip(img, 0.0, 1.0)
+    if size is not None and (img.shape[1], img.shape[0]) != tuple(size):
+        interp = cv2.INTER_AREA if size[0] < img.shape[1] else cv2.INTER_LINEAR
+        img = cv2.resize(np.ascontiguousarray(img), tuple(size), interpolation=interp)
+    return torch.from_numpy(np.ascontiguousarray(img)).permute(2, 0, 1).contiguous()
+
+
+def image_size(path: Path) -> tuple[int, int]:
+    """(width, height) of an image file, read from its header when possible."""
+    import cv2
+
+    path = Path(path)
+    if not path.is_file():
+        raise ImageError(f"image {path} does not exist: check the path in the pose file")
+    try:
+        import imageio.v3 as iio
+
+        props = iio.improps(path)
+        h, w = props.shape[:2]
+        return int(w), int(h)
+    except Exception:
+        arr = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if arr is None:
+            raise ImageError(f"image {path} cannot be decoded (corrupt or truncated?): replace the file") from None
+        return int(arr.shape[1]), int(arr.shape[0])
