@@ -1,0 +1,80 @@
+"""Options and helpers shared by the commands that render (render, eval, batch)."""
+
+from __future__ import annotations
+
+import functools
+
+import click
+
+DEFAULT_MODEL = "classic"
+
+
+def model_options(f):
+    """--model, --checkpoint, --allow-untrained, --precision, --mixed-scale, --device."""
+    opts = [
+        click.option("-m", "--model", "model_name", default=None, metavar="NAME",
+                     help=f"Model variant (see `fadiv models`), or 'classic'. Default: {DEFAULT_MODEL}."),
+        click.option("--checkpoint", type=click.Path(dir_okay=False), default=None,
+                     help="Load weights from this fadiv checkpoint (its stored config rebuilds the model)."),
+        click.option("--allow-untrained", is_flag=True,
+                     help="Run a learned variant with random weights when it has none (for testing)."),
+        click.option("--precision", type=click.Choice(["auto", "fp32", "bf16", "fp16"]), default="auto",
+                     show_default=True, help="Network precision (auto: bf16 on CPUs that do it fast, fp16 on CUDA)."),
+        click.option("--mixed-scale", is_flag=True,
+                     help="Soft masks at half resolution, fusion at full (soft-mask variants only)."),
+        click.option("--device", default="cpu", show_default=True, help="torch device, e.g. cpu or cuda."),
+    ]
+    for opt in reversed(opts):
+        f = opt(f)
+    return f
+
+
+def load_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device):
+    """Resolve the model options into a model (library errors pass through to the CLI boundary)."""
+    from pathlib import Path
+
+    from fadiv_cli.models import get_model
+
+    name = model_name or (None if checkpoint else DEFAULT_MODEL)
+    return get_model(
+        name,
+        checkpoint=Path(checkpoint) if checkpoint else None,
+        allow_untrained=allow_untrained,
+        precision=precision,
+        device=device,
+        mixed_scale=mixed_scale,
+    )
+
+
+def variant_facts(model_name, checkpoint):
+    """(num_views, has_masks) known before loading any weights, or (None, None) if unknown."""
+    name = model_name or (None if checkpoint else DEFAULT_MODEL)
+    if name is None:
+        return None, None
+    if name == "classic":
+        return 0, False
+    try:
+        from fadiv_cli.models.registry import get_variant
+
+        cfg = get_variant(name).config
+    except ImportError:
+        return None, None
+    return cfg.num_views, bool(cfg.soft_masks)
+
+
+def parse_views_count(spec: str | None) -> int | None:
+    return None if spec is None else len([s for s in spec.split(",") if s.strip()])
+
+
+def stderr_console():
+    from rich.console import Console
+
+    return Console(stderr=True)
+
+
+@functools.lru_cache(maxsize=1)
+def memory_limit():
+    from fadiv_cli.render import available_memory_bytes
+
+    avail = available_memory_bytes()
+    return None if avail is None else int(avail * 0.8)

@@ -1,0 +1,250 @@
+"""`fadiv render`: posed photos + trajectory -> video or frames (and soft masks)."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import click
+
+from fadiv_cli.cli.common import (
+    load_model,
+    memory_limit,
+    model_options,
+    parse_views_count,
+    stderr_console,
+    variant_facts,
+)
+
+
+@click.command("render")
+@click.argument("scene", metavar="SCENE")
+@click.option("-t", "--trajectory", default="interpolate", show_default=True, metavar="FILE|NAME",
+              help="Trajectory file (YAML/JSON, nerfstudio camera_path.json, RealEstate10k .txt) or a built-in name.")
+@click.option("-o", "--output", required=True, metavar="OUT.mp4|DIR/",
+              help="Video file (.mp4), or a folder (trailing / or existing) for frames 000000.png, ...")
+@click.option("--views", default=None, metavar="A,B[,C]", help="Input views by name or 0-based index.")
+@click.option("--frames", "frames_dir", type=click.Path(file_okay=False), default=None,
+              help="Folder of a RealEstate10k sequence's frames (default: beside the .txt, named like it).")
+@click.option("-n", "--num-frames", type=click.IntRange(min=0), default=None,
+              help="Override the trajectory's number of frames.")
+@click.option("--fps", type=click.FloatRange(min=0, min_open=True), default=None, help="Video frame rate (default: the trajectory's, else 30).")
+@click.option("--crf", type=click.IntRange(0, 51), default=18, show_default=True, help="H.264 quality (lower is better).")
+@click.option("--format", "frame_format", type=click.Choice(["png", "jpg"]), default="png", show_default=True,
+              help="Frame file format when writing a folder.")
+@click.option("--near", type=float, default=None, help="Nearest plane depth in scene units (with --far).")
+@click.option("--far", type=float, default=None, help="Farthest plane depth in scene units (with --near).")
+@click.option("--scale", type=click.FloatRange(min=0, min_open=True, max=4), default=1.0, show_default=True,
+              help="Resize inputs and output by this factor (K scaled).")
+@click.option("--batch-size", type=click.IntRange(min=1), default=None, help="Target poses per forward pass.")
+@click.option("--masks", "masks_dir", type=click.Path(file_okay=False), default=None,
+              help="Write per-plane soft masks per frame (PNG per plane + float16 .npy) into this folder.")
+@click.option("--mask-video", is_flag=True, help="Also write a tiled soft-mask video beside the RGB video.")
+@click.option("--resume", is_flag=True, help="Skip frames that already exist in the output folder.")
+@click.option("--overwrite", is_flag=True, help="Replace an existing output.")
+@click.option("--json", "as_json", is_flag=True, help="Print a JSON summary on stdout (and nothing else there).")
+@model_options
+def render_cmd(scene, trajectory, output, views, frames_dir, num_frames, fps, crf, frame_format, near, far, scale,
+               batch_size, masks_dir, mask_video, resume, overwrite, as_json, model_name, checkpoint,
+               allow_untrained, precision, mixed_scale, device):
+    """Render a fly-through of SCENE (a scene folder or pose file, or skimage:motorcycle)."""
+    from fadiv_cli.errors import BadOptionError
+
+    # 1. options that conflict, before anything is read
+    if (near is None) != (far is None):
+        raise BadOptionError("give both --near and --far, or neither")
+    if resume and overwrite:
+        raise BadOptionError("--resume and --overwrite contradict each other: choose one")
+    n_views_asked = parse_views_count(views)
+    need_views, has_masks = variant_facts(model_name, checkpoint)
+    if (masks_dir or mask_video) and has_masks is False:
+        raise BadOptionError(
+            f"model {model_name or 'classic'} has no soft masks to export: drop --masks/--mask-video, "
+            "or use a soft-mask variant such as fadiv-19"
+        )
+    if need_views and n_views_asked is not None and n_views_asked != need_views:
+        raise BadOptionError(f"model {model_name} takes {need_views} input views, but --views names {n_views_asked}")
+    job = prepare_render_job(
+        scene, trajectory, output, views, frames_dir, num_frames, fps, frame_format, scale,
+        masks_dir, mask_video, resume, overwrite, need_views or n_views_asked or None,
+    )
+    console = stderr_console()
+    model = load_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device)
+    if (masks_dir or mask_video) and not getattr(model, "has_masks", False):
+        raise BadOptionError(f"model {model.name} has no soft masks to export: drop --masks/--mask-video")
+    summary = run_render_job(job, model, crf=crf, near=near, far=far, batch_size=batch_size, device=device,
+                             console=console, quiet=False)
+    if as_json:
+        click.echo(json.dumps(summary, indent=2))
+
+
+def prepare_render_job(scene, trajectory, output, views, frames_dir, num_frames, fps, frame_format, scale,
+                       masks_dir, mask_video, resume, overwrite, view_count):
+    """Everything that can be checked before a model is loaded: output, scene, views, trajectory."""
+    from fadiv_cli.errors import BadOptionError, OutputError
+    from fadiv_cli.scenes import load_scene, select_views
+    from fadiv_cli.trajectories import load_trajectory
+    from fadiv_cli.writers import check_output, ffmpeg_exe
+
+    kind, out_path = check_output(Path(output), overwrite=overwrite, resume=resume)
+    if kind == "video":
+        if resume:
+            raise BadOptionError("--resume works with a frames folder (-o DIR/), not with a video file")
+        ffmpeg_exe()
+    if mask_video and kind != "video":
+        raise BadOptionError("--mask-video needs a video output (-o OUT.mp4); use --masks DIR with frames")
+    if masks_dir:
+        mp = Path(masks_dir)
+        if not (mp if mp.exists() else mp.parent).exists():
+            raise OutputError(f"masks folder {mp.parent} does not exist: create it first")
+    sc = load_scene(Path(scene) if not str(scene).startswith("skimage:") else scene,
+                    frames=Path(frames_dir) if frames_dir else None)
+    count = view_count or (len(sc.inputs) if sc.inputs else 2)
+    spec = views if views is not None else (",".join(sc.inputs[:count]) if sc.inputs else None)
+    chosen = select_views(sc, spec, count)
+    if scale != 1.0:
+        for v in chosen:
+            cam = v.camera
+            v.camera = cam.scaled(max(1, round(cam.width * scale)), max(1, round(cam.height * scale)))
+            v._image = None
+    traj = load_trajectory(trajectory, chosen, frames=num_frames)
+    if not traj.cameras:
+        raise BadOptionError(f"trajectory {trajectory} has 0 frames: give it at least 1 (-n/--num-frames)")
+    targets = traj.cameras
+    w0, h0 = chosen[0].camera.width, chosen[0].camera.height
+    targets = [c if (c.width, c.height) == (w0, h0) or scale == 1.0 else
+               c.scaled(max(1, round(c.width * scale)), max(1, round(c.height * scale))) for c in targets]
+    skip: set[int] = set()
+    if kind == "frames":
+        from fadiv_cli.writers import FrameWriter
+
+        fw = FrameWriter(out_path, frame_format)
+        done = fw.existing(len(targets)) if out_path.exists() else set()
+        if done and not (resume or overwrite):
+            raise OutputError(
+                f"output folder {out_path} already holds {len(done)} of {len(targets)} frames: "
+                "pass --resume to keep them and render the rest, or --overwrite to render all again"
+            )
+        if resume:
+            skip = done
+    return dict(scene=sc, views=chosen, trajectory=traj, targets=targets, kind=kind, out=out_path,
+                fps=fps or traj.fps or 30.0, fmt=frame_format, masks_dir=Path(masks_dir) if masks_dir else None,
+                mask_video=mask_video, skip=skip, scene_arg=str(scene), traj_arg=trajectory)
+
+
+def run_render_job(job, model, *, crf, near, far, batch_size, device, console, quiet=False, progress=None):
+    """Render a prepared job with progress; on Ctrl-C or a failure keep every finished frame."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from fadiv_cli.render import choose_batch_size, render_views
+    from fadiv_cli.writers import FrameWriter, MaskWriter, VideoWriter, tile_masks
+
+    targets = job["targets"]
+    w, h = targets[0].width, targets[0].height
+    bsz = choose_batch_size(len(job["views"]), int(model.num_planes), w, h, model, batch_size, memory_limit())
+    if job["kind"] == "video":
+        writer = VideoWriter(job["out"], fps=job["fps"], crf=crf).open()
+    else:
+        writer = FrameWriter(job["out"], job["fmt"]).open()
+    mwriter = MaskWriter(job["masks_dir"]).open() if job["masks_dir"] else None
+    mvideo = None
+    if job["mask_video"]:
+        out = job["out"]
+        mvideo = VideoWriter(out.with_name(f"{out.stem}_masks{out.suffix}"), fps=job["fps"], crf=crf).open()
+    todo = len(targets) - len(job["skip"])
+    t_start = time.perf_counter()
+    done = {"n": 0}
+    own_progress = progress is None
+    if own_progress:
+        progress = Progress(
+            TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+            TextColumn("{task.fields[fps]:.2f} frames/s"), TimeRemainingColumn(),
+            console=console, transient=False, disable=quiet,
+        )
+    task = progress.add_task("rendering", total=todo, fps=0.0)
+
+    def on_frame(i, rgb, masks):
+        writer.write(i, rgb)
+        if mwriter is not None and masks is not None:
+            mwriter.write(i, masks)
+        if mvideo is not None and masks is not None:
+            mvideo.write(i, tile_masks(masks))
+        done["n"] += 1
+        el = time.perf_counter() - t_start
+        progress.update(task, advance=1, fps=done["n"] / el if el > 0 else 0.0)
+
+    status = "complete"
+    error = None
+    try:
+        if own_progress:
+            progress.start()
+        info = render_views(job["views"], targets, model, near=near, far=far,
+                            scene_range=job["scene"].depth_range, batch_size=bsz, skip=job["skip"],
+                            on_frame=on_frame, device=device)
+    except KeyboardInterrupt:
+        status = "interrupted"
+        info = None
+    except BaseException as e:
+        status = "failed"
+        error = e
+        info = None
+    finally:
+        if own_progress:
+            progress.stop()
+        writer.close()
+        if mvideo is not None:
+            mvideo.close()
+    seconds = time.perf_counter() - t_start
+    n = done["n"]
+    total = len(targets)
+    have = n + len(job["skip"])
+    if status != "complete":
+        if job["kind"] == "video":
+            where = (f"{job['out']} was finalised as a valid video of {n} of {total} frames; "
+                     "re-run with --overwrite to render it whole, or write frames (-o DIR/) to resume later"
+                     if n else "no frame was finished, so no video was written")
+        else:
+            where = (f"{have} of {total} frames are complete in {job['out']}; "
+                     "re-run the same command with --resume to render the rest")
+        console.print(f"[yellow]Stopped ({status}) after {n} frame(s): {where}[/yellow]")
+        if status == "interrupted":
+            raise KeyboardInterrupt
+        raise error
+    summary = {
+        "scene": job["scene_arg"],
+        "model": getattr(model, "name", "?"),
+        "trajectory": job["traj_arg"],
+        "frames": total,
+        "rendered": n,
+        "skipped": len(job["skip"]),
+        "width": w,
+        "height": h,
+        "planes": int(model.num_planes),
+        "batch_size": bsz,
+        "seconds": round(seconds, 3),
+        "frames_per_second": round(n / seconds, 3) if seconds > 0 else None,
+        "depth": info.depth.describe() if info and info.depth else None,
+        "output": str(job["out"]),
+        "outputs": writer.outputs() + (mvideo.outputs() if mvideo else []) + (mwriter.outputs() if mwriter else []),
+        "views": [v.name for v in job["views"]],
+    }
+    if not quiet:
+        print_summary(console, summary, job)
+    return summary
+
+
+def print_summary(console, s, job):
+    from rich.table import Table
+
+    for warn in getattr(job["scene"], "warnings", []) or []:
+        console.print(f"[yellow]Warning:[/yellow] {warn}")
+    t = Table(title="fadiv render", show_header=False, box=None)
+    for k in ("scene", "views", "model", "trajectory", "frames", "rendered", "skipped", "width", "height",
+              "planes", "batch_size", "seconds", "frames_per_second", "depth", "output"):
+        v = s[k]
+        t.add_row(k, ", ".join(v) if isinstance(v, list) else str(v))
+    console.print(t)
+
+
+COMMANDS = [render_cmd]
