@@ -1,0 +1,33 @@
+# Set-up on a fresh machine: a venv with the CPU build of torch 2.13.0 (installed first and pinned,
+# so no requirement can pull a CUDA build), then this package in editable mode.
+PYTHON ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+
+.PHONY: demo test test-slow bench-quality bench-speed clean
+
+$(BIN)/.fadiv-installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q torch==2.13.0
+	$(BIN)/pip install -q -e '.[test,plot]'
+	touch $@
+
+demo: $(BIN)/.fadiv-installed
+	mkdir -p out
+	$(BIN)/fadiv render skimage:motorcycle -t trajectories/demo.yaml -o out/demo.mp4 --overwrite
+
+test: $(BIN)/.fadiv-installed
+	$(BIN)/python -m pytest -q
+
+test-slow: $(BIN)/.fadiv-installed
+	$(BIN)/python -m pytest -q -m slow
+
+bench-quality: $(BIN)/.fadiv-installed
+	$(BIN)/fadiv bench quality --out docs/quality.md
+
+bench-speed: $(BIN)/.fadiv-installed
+	$(BIN)/fadiv bench speed
+
+clean:
+	rm -rf $(VENV) out *.egg-info
