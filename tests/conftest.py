@@ -1,0 +1,63 @@
+"""Fixtures shared by the CLI, render and batch tests: tiny posed scenes written on the fly."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+SHARED_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+
+
+def write_tiny_scene(folder: Path, width: int = 48, height: int = 32, views: int = 3, seed: int = 0,
+                     depth_range=(2.0, 20.0), inputs=None) -> Path:
+    """A scene.json with `views` cameras stepping along x in front of a textured plane at depth 4.
+
+    The images are exact renders of that plane (nearest-pixel texture lookup), so every view is
+    consistent with its camera. Returns the scene.json path.
+    """
+    import cv2
+
+    folder.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    tex = (rng.random((height * 2, width * 4, 3)) * 255).astype(np.uint8)
+    tex = cv2.GaussianBlur(tex, (3, 3), 0)
+    f, depth = float(width), 4.0
+    K = [[f, 0.0, (width - 1) / 2], [0.0, f, (height - 1) / 2], [0.0, 0.0, 1.0]]
+    entries = []
+    for i in range(views):
+        tx = -0.2 * i  # camera centre at x = 0.2 i
+        # pixel u in view i sees plane point X = (u - cx) depth / f + 0.2 i -> texture column
+        us = np.arange(width)
+        vs = np.arange(height)
+        X = (us - K[0][2]) * depth / f + 0.2 * i
+        Y = (vs - K[1][2]) * depth / f
+        cols = np.clip(np.round(X * f / depth + width * 1.5).astype(int), 0, tex.shape[1] - 1)
+        rows = np.clip(np.round(Y * f / depth + height).astype(int), 0, tex.shape[0] - 1)
+        img = tex[rows][:, cols]
+        name = f"v{i}"
+        cv2.imwrite(str(folder / f"{name}.png"), img[..., ::-1])
+        entries.append({"name": name, "image": f"{name}.png", "K": K,
+                        "R": [[1, 0, 0], [0, 1, 0], [0, 0, 1]], "t": [tx, 0.0, 0.0]})
+    data = {"views": entries}
+    if depth_range is not None:
+        data["depth_range"] = list(depth_range)
+    if inputs is not None:
+        data["inputs"] = list(inputs)
+    path = folder / "scene.json"
+    path.write_text(json.dumps(data, indent=2))
+    return path
+
+
+@pytest.fixture
+def tiny_scene(tmp_path) -> Path:
+    return write_tiny_scene(tmp_path / "scene")
+
+
+@pytest.fixture
+def shared_data() -> Path:
+    if not SHARED_DATA.is_dir():
+        pytest.skip("../shared/data is not present")
+    return SHARED_DATA
