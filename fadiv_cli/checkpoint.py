@@ -1,0 +1,288 @@
+"""Self-describing checkpoints: one safetensors file holds the weights and everything needed to
+rebuild the network.
+
+File layout (format "fadiv-checkpoint", version 1):
+- tensors `model/<state-dict key>`: the model's state dict (floating tensors optionally stored in
+  float16 or bfloat16, `weights_dtype` below; they are converted back when loaded into a model).
+- tensors `optimizer/<param id>/<state key>`: tensor entries of the optimizer state, if saved.
+- tensor `rng/torch`: torch's CPU random generator state, if saved.
+- metadata key "fadiv": a JSON object with
+  `format`, `format_version`, `variant`, `architecture`, `config` (the full config dict),
+  `num_planes`, `num_views`, `depth_range`, `soft_masks`, `step`, `weights_dtype`,
+  `optimizer` (null, or {"class", "param_groups", "scalars": {param id: {key: number}}}),
+  `created` (UTC, ISO 8601), `fadiv_version`, `torch_version`, `extra` (caller's JSON object),
+  and `content_sha256`, a digest of every tensor (name, dtype, shape, bytes) so that a damaged file
+  is detected even where the safetensors header still parses.
+
+Training state therefore lives in the same file as the weights; a bundled inference checkpoint
+simply has no optimizer entries. Files are written to a temporary name in the same folder and
+renamed into place, so a crash never leaves a half-written checkpoint under the final name.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from fadiv_cli.errors import CheckpointError, ModelError
+
+FORMAT = "fadiv-checkpoint"
+FORMAT_VERSION = 1
+META_KEY = "fadiv"
+
+_MODEL = "model/"
+_OPTIM = "optimizer/"
+_RNG = "rng/torch"
+
+
+@dataclass
+class Checkpoint:
+    """A loaded checkpoint.
+
+    Attributes:
+        variant: variant name the weights belong to.
+        config: the stored config, rebuilt as its architecture's config class.
+        step: training step at which it was saved.
+        state_dict: model weights as stored (dtype `meta["weights_dtype"]`).
+        optimizer_state: an `optimizer.state_dict()`-shaped dict, or None.
+        meta: the whole JSON header.
+        rng_state: torch CPU generator state (uint8 tensor), or None.
+    """
+
+    variant: str
+    config: Any
+    step: int
+    state_dict: dict[str, torch.Tensor]
+    optimizer_state: dict[str, Any] | None
+    meta: dict[str, Any]
+    rng_state: torch.Tensor | None = field(default=None)
+
+
+def _digest(tensors: dict[str, torch.Tensor]) -> str:
+    h = hashlib.sha256()
+    for name in sorted(tensors):
+        t = tensors[name].detach().cpu().contiguous()
+        h.update(f"{name}|{t.dtype}|{tuple(t.shape)}|".encode())
+        h.update(t.reshape(-1).view(torch.uint8).numpy().tobytes())
+    return h.hexdigest()
+
+
+def _jsonable(value: Any, what: str) -> Any:
+    try:
+        return json.loads(json.dumps(value))
+    except (TypeError, ValueError) as e:
+        raise TypeError(f"{what} must be JSON-serialisable: {e}") from None
+
+
+def save_checkpoint(
+    path: str | os.PathLike,
+    model: torch.nn.Module,
+    variant: str,
+    config: Any = None,
+    step: int = 0,
+    optimizer: torch.optim.Optimizer | None = None,
+    extra: dict[str, Any] | None = None,
+    *,
+    weights_dtype: torch.dtype | None = None,
+    save_rng: bool = False,
+) -> Path:
+    """Write `model` (and optionally the optimizer and RNG state) to `path` atomically.
+
+    Args:
+        path: target file (conventionally `*.safetensors`); its folder must exist.
+        model: the network; its `state_dict()` is stored.
+        variant: variant name recorded in the file (checked by `build_from_checkpoint`).
+        config: the model's config; defaults to `model.config`.
+        step: training step.
+        optimizer: its `state_dict()` is stored when given.
+        extra: any JSON-serialisable dict (training options, metrics, ...).
+        weights_dtype: store floating-point weights in this dtype (e.g. torch.float16 for bundled
+            weights); None keeps them as they are.
+        save_rng: also store torch's CPU random generator state.
+    Returns:
+        The path written.
+    """
+    from fadiv_cli import __version__
+    from fadiv_cli.models.registry import config_to_dict
+    from safetensors.torch import save_file
+
+    path = Path(path)
+    if config is None:
+        config = getattr(model, "config", None)
+        if config is None:
+            raise TypeError("save_checkpoint needs a config (the model has no .config)")
+    config_dict = config_to_dict(config)
+
+    tensors: dict[str, torch.Tensor] = {}
+    for k, v in model.state_dict().items():
+        t = v.detach().cpu()
+        if weights_dtype is not None and t.is_floating_point():
+            t = t.to(weights_dtype)
+        tensors[_MODEL + k] = t.contiguous().clone()
+
+    optim_meta = None
+    if optimizer is not None:
+        sd = optimizer.state_dict()
+        scalars: dict[str, dict[str, Any]] = {}
+        for pid, entries in sd["state"].items():
+            for key, value in entries.items():
+                if torch.is_tensor(value):
+                    tensors[f"{_OPTIM}{pid}/{key}"] = value.detach().cpu().contiguous().clone()
+                else:
+                    scalars.setdefault(str(pid), {})[key] = value
+        optim_meta = {
+            "class": type(optimizer).__name__,
+            "param_groups": _jsonable(sd["param_groups"], "optimizer param_groups"),
+            "scalars": _jsonable(scalars, "optimizer state"),
+            "param_ids": [str(p) for p in sd["state"]],
+        }
+    if save_rng:
+        tensors[_RNG] = torch.get_rng_state().clone()
+
+    weights_dt = str(weights_dtype).removeprefix("torch.") if weights_dtype is not None else "as-trained"
+    meta = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "variant": variant,
+        "architecture": config_dict.get("architecture", "fadiv"),
+        "config": config_dict,
+        "num_planes": config_dict.get("num_planes"),
+        "num_views": config_dict.get("num_views"),
+        "depth_range": config_dict.get("depth_range"),
+        "soft_masks": config_dict.get("soft_masks"),
+        "step": int(step),
+        "weights_dtype": weights_dt,
+        "optimizer": optim_meta,
+        "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "fadiv_version": __version__,
+        "torch_version": torch.__version__,
+        "extra": _jsonable(extra or {}, "extra"),
+        "content_sha256": _digest(tensors),
+    }
+
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        save_file(tensors, tmp, metadata={META_KEY: json.dumps(meta)})
+        with open(tmp, "rb+") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def load_checkpoint(path: str | os.PathLike) -> Checkpoint:
+    """Read a checkpoint written by `save_checkpoint`.
+
+    Raises:
+        CheckpointError: missing file, not a fadiv checkpoint, corrupt or truncated file, a format
+            version newer than this program, or a config that does not validate.
+    """
+    from safetensors import safe_open
+
+    path = Path(path)
+    if not path.exists():
+        raise CheckpointError(f"checkpoint {path} does not exist: check the path")
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path} is not a file")
+    corrupt = f"checkpoint {path} is corrupt or truncated"
+    try:
+        with safe_open(str(path), framework="pt") as f:
+            header = f.metadata() or {}
+            tensors = {k: f.get_tensor(k) for k in f.keys()}
+    except Exception as e:  # safetensors raises its own error types for damaged headers and data
+        raise CheckpointError(f"{corrupt} ({type(e).__name__}: {e}); re-save or re-download it") from None
+    if META_KEY not in header:
+        raise CheckpointError(
+            f"{path} is a safetensors file but not a fadiv checkpoint (no '{META_KEY}' metadata); "
+            "save it with fadiv_cli.checkpoint.save_checkpoint"
+        )
+    try:
+        meta = json.loads(header[META_KEY])
+    except json.JSONDecodeError as e:
+        raise CheckpointError(f"{corrupt}: its metadata is not valid JSON ({e})") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise CheckpointError(f"{path} is not a fadiv checkpoint (format {meta.get('format')!r})")
+    version = meta.get("format_version")
+    if not isinstance(version, int) or version > FORMAT_VERSION:
+        raise CheckpointError(
+            f"checkpoint {path} has format version {version!r}; this fadiv reads up to "
+            f"{FORMAT_VERSION}: update fadiv"
+        )
+    if meta.get("content_sha256") != _digest(tensors):
+        raise CheckpointError(f"{corrupt}: its tensors do not match the stored checksum")
+
+    from fadiv_cli.models.registry import config_from_dict
+
+    try:
+        config = config_from_dict(meta.get("config"))
+    except ModelError as e:
+        raise CheckpointError(f"checkpoint {path} has an unusable config: {e}") from None
+
+    state = {k[len(_MODEL):]: v for k, v in tensors.items() if k.startswith(_MODEL)}
+    optim_state = None
+    om = meta.get("optimizer")
+    if om:
+        st: dict[int, dict[str, Any]] = {int(p): {} for p in om.get("param_ids", [])}
+        for k, v in tensors.items():
+            if k.startswith(_OPTIM):
+                pid, key = k[len(_OPTIM):].split("/", 1)
+                st.setdefault(int(pid), {})[key] = v
+        for pid, entries in om.get("scalars", {}).items():
+            st.setdefault(int(pid), {}).update(entries)
+        optim_state = {"state": st, "param_groups": om["param_groups"]}
+    return Checkpoint(
+        variant=str(meta.get("variant")),
+        config=config,
+        step=int(meta.get("step", 0)),
+        state_dict=state,
+        optimizer_state=optim_state,
+        meta=meta,
+        rng_state=tensors.get(_RNG),
+    )
+
+
+def build_from_checkpoint(
+    path: str | os.PathLike, expect_variant: str | None = None, device: str | torch.device = "cpu"
+) -> torch.nn.Module:
+    """Rebuild the network from the config stored in `path` and load its weights.
+
+    The model is returned in eval mode on `device`, in float32 (weights stored in float16 are
+    converted), with `model.checkpoint_meta` set to the file's JSON header.
+
+    Raises:
+        CheckpointError: see `load_checkpoint`; also when `expect_variant` is given and the file
+            holds another variant, or when the weights do not fit the stored config.
+    """
+    from fadiv_cli.models.registry import build_model
+
+    ckpt = load_checkpoint(path)
+    if expect_variant is not None and ckpt.variant != expect_variant:
+        raise CheckpointError(
+            f"checkpoint {path} holds variant {ckpt.variant!r}, not the asked {expect_variant!r}: "
+            f"ask for --model {ckpt.variant} or pass a checkpoint of {expect_variant}"
+        )
+    try:
+        model = build_model(ckpt.config, name=ckpt.variant)
+    except ModelError as e:
+        raise CheckpointError(f"checkpoint {path}: cannot build its network: {e}") from None
+    try:
+        model.load_state_dict(ckpt.state_dict, strict=True)
+    except RuntimeError as e:
+        first = str(e).strip().splitlines()
+        raise CheckpointError(
+            f"checkpoint {path}: the weights do not fit the stored {ckpt.variant!r} config "
+            f"({' '.join(first[:3])})"
+        ) from None
+    model.checkpoint_meta = ckpt.meta
+    return model.to(device).eval()

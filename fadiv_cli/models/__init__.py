@@ -1,0 +1,1 @@
+"""Models: variant registry, the FaDIV-Syn network, the classical renderer."""

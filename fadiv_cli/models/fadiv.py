@@ -1,0 +1,163 @@
+"""The FaDIV-Syn view synthesis network (paper Sec. 3.2, Fig. 3, appendix tables).
+
+PSV -> [Soft-Masking net -> masks m] -> learned gating (grouped per plane, eqs. (3)-(5))
+    -> fusion U-Net (bottleneck, 4 down blocks, dilated middle, 4 up blocks, 1x1 conv, tanh) -> RGB.
+NoSM variants have no SM net; their gating reads the PSV alone and every down block is gated.
+
+Output range: the fusion net ends in tanh (in [-1, 1], as the paper); `forward` maps it to
+[0, 1] with (tanh + 1) / 2, the library's image range. A model trained elsewhere on targets in
+[-1, 1] therefore loads unchanged.
+
+Input size: any H, W. The PSV is zero-padded at the bottom and right to a multiple of 16 (32 in
+mixed scale, where the SM net runs at half resolution) and the outputs are cropped back. Zero is
+what the PSV holds where a view sees nothing, so padding looks like the image border.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from fadiv_cli.errors import BadOptionError, ModelError
+from fadiv_cli.models.blocks import DownBlock, PlaneGating, SoftMaskNet, UpBlock, gate, to_gray, ConvBNReLU
+from fadiv_cli.models.config import ModelConfig
+
+
+class FadivNet(nn.Module):
+    """FaDIV-Syn network for a `ModelConfig` (architecture "fadiv").
+
+    Attributes:
+        name, num_planes, num_views, depth_range, has_masks: the renderer interface.
+        mixed_scale: default of `forward(mixed_scale=...)`: soft masks at half resolution,
+            upsampled, fusion at full resolution (paper Sec. 4.3). Only with soft masks.
+    """
+
+    def __init__(self, config: ModelConfig):
+        super().__init__()
+        if config.architecture != "fadiv":
+            raise ModelError(f"FadivNet cannot build architecture {config.architecture!r}")
+        self.config = config
+        self.name = "fadiv"
+        self.num_planes = D = config.num_planes
+        self.num_views = V = config.num_views
+        self.depth_range = tuple(config.depth_range)
+        self.has_masks = config.soft_masks
+        self._mixed_scale = False
+
+        if config.soft_masks:
+            self.soft_mask = SoftMaskNet(V * D, D, config.sm_widths)
+        cin = config.gate_inputs_per_plane
+        hidden = config.gate_hidden_per_plane or cin  # the tables: c1 = (6 + 1) N, i.e. what it reads
+        f = config.gate_features_per_plane
+        self.gating = PlaneGating(D, cin, hidden, f)
+
+        gated = config.gate_every_block
+        b1, b2 = config.bottleneck_widths
+        # bottleneck: "G(groupconv)" -> (c1, c2); in NoSM its output is gated too ("G(bottleneck)")
+        self.bottleneck = DownBlock(D * f, b1, b2, gated=gated, stride=1)
+        downs, c = [], b2
+        for c1, c2 in config.down_widths:
+            downs.append(DownBlock(c, c1, c2, gated=gated))
+            c = c2
+        self.downs = nn.ModuleList(downs)
+        m1, m2 = config.dilated_widths
+        self.middle = nn.Sequential(
+            ConvBNReLU(c, m1, dilation=config.dilation), ConvBNReLU(m1, m2, dilation=config.dilation)
+        )
+        skips = [config.down_widths[2][1], config.down_widths[1][1], config.down_widths[0][1], b2]
+        ups, c = [], m2
+        for (c1, c2), cs in zip(config.up_widths, skips):
+            ups.append(UpBlock(c, cs, c1, c2))
+            c = c2
+        self.ups = nn.ModuleList(ups)
+        self.head = nn.Conv2d(c, 3, 1)
+
+    # -- mixed scale -----------------------------------------------------------------------------
+    @property
+    def mixed_scale(self) -> bool:
+        return self._mixed_scale
+
+    @mixed_scale.setter
+    def mixed_scale(self, value: bool) -> None:
+        if value and not self.has_masks:
+            raise BadOptionError(
+                f"--mixed-scale needs soft masks, and {self.name} has none (NoSM variant): drop --mixed-scale"
+            )
+        self._mixed_scale = bool(value)
+
+    # -- forward ---------------------------------------------------------------------------------
+    def check_input(self, volume: torch.Tensor, valid: torch.Tensor | None) -> None:
+        """ModelError unless volume is (B, V, D, 3, H, W) with this model's V and D."""
+        if volume.dim() != 6 or volume.shape[3] != 3:
+            raise ModelError(f"{self.name}: expected a PSV of shape (B, V, D, 3, H, W), got {tuple(volume.shape)}")
+        B, V, D = volume.shape[:3]
+        if V != self.num_views:
+            raise ModelError(
+                f"{self.name} takes {self.num_views} input views, got {V}: select exactly "
+                f"{self.num_views} views (e.g. --views A,B{',C' if self.num_views == 3 else ''})"
+            )
+        if D != self.num_planes:
+            raise ModelError(f"{self.name} takes a PSV of {self.num_planes} planes, got {D}")
+        if valid is not None and (valid.dim() != 6 or valid.shape[:3] != volume.shape[:3] or valid.shape[-2:] != volume.shape[-2:]):
+            raise ModelError(f"{self.name}: valid mask {tuple(valid.shape)} does not match the PSV {tuple(volume.shape)}")
+
+    def forward(
+        self, volume: torch.Tensor, valid: torch.Tensor | None = None, mixed_scale: bool | None = None
+    ) -> dict[str, torch.Tensor | None]:
+        """Synthesise the target view.
+
+        Args:
+            volume: (B, V, D, 3, H, W) PSV in [0, 1], zero where invalid.
+            valid: (B, V, D, 1, H, W); checked for shape only: as in the paper the network reads
+                the PSV alone, whose zeros already mark what a view does not see.
+            mixed_scale: override of `self.mixed_scale` for this call.
+        Returns:
+            dict(rgb=(B, 3, H, W) in [0, 1], masks=(B, D, H, W) in [0, 1] or None for NoSM).
+        """
+        self.check_input(volume, valid)
+        mixed = self._mixed_scale if mixed_scale is None else bool(mixed_scale)
+        if mixed and not self.has_masks:
+            raise BadOptionError(f"--mixed-scale needs soft masks, and {self.name} has none: drop --mixed-scale")
+        B, V, D, _, H, W = volume.shape
+        mult = 32 if mixed else 16
+        Hp, Wp = -(-H // mult) * mult, -(-W // mult) * mult
+        dtype = self.head.weight.dtype if not torch.is_autocast_enabled(volume.device.type) else volume.dtype
+        channels_last = self.bottleneck.conv1[0].weight.is_contiguous(memory_format=torch.channels_last)
+
+        x = volume.to(dtype)
+        if (Hp, Wp) != (H, W):
+            x = F.pad(x, (0, Wp - W, 0, Hp - H))  # (B, V, D, 3, Hp, Wp), zeros at bottom/right
+
+        masks = None
+        if self.has_masks:
+            gray = to_gray(x, dim=3).reshape(B, V * D, Hp, Wp)  # (B, V*D, Hp, Wp), view-major
+            if channels_last:
+                gray = gray.contiguous(memory_format=torch.channels_last)
+            if mixed:
+                small = F.avg_pool2d(gray, 2)  # (B, V*D, Hp/2, Wp/2)
+                masks = self.soft_mask(small)  # (B, D, Hp/2, Wp/2)
+                masks = F.interpolate(masks, size=(Hp, Wp), mode="bilinear", align_corners=False)
+            else:
+                masks = self.soft_mask(gray)  # (B, D, Hp, Wp)
+
+        # plane-major channels for the grouped gating convs: plane j holds [P_1^j .. P_V^j, m^j]
+        planes = x.permute(0, 2, 1, 3, 4, 5).reshape(B, D, V * 3, Hp, Wp)  # (B, D, 3V, Hp, Wp)
+        if masks is not None:
+            planes = torch.cat([planes, masks[:, :, None].to(planes.dtype)], dim=2)  # (B, D, 3V+1, Hp, Wp)
+        planes = planes.reshape(B, -1, Hp, Wp)  # (B, D*(3V[+1]), Hp, Wp)
+        if channels_last:
+            planes = planes.contiguous(memory_format=torch.channels_last)
+
+        y = self.gating(planes)  # (B, D*f, Hp, Wp)
+        skips = [self.bottleneck(y)]  # (B, b2, Hp, Wp)
+        for down in self.downs:
+            skips.append(down(skips[-1]))  # down_k at 1/2^k
+        y = self.middle(skips[-1])  # (B, m2, Hp/16, Wp/16)
+        for up, skip in zip(self.ups, reversed(skips[:-1])):
+            y = up(y, skip)  # up_1 + down_3, up_2 + down_2, up_3 + down_1, up_4 + bottleneck
+        rgb = (torch.tanh(self.head(y)) + 1) * 0.5  # (B, 3, Hp, Wp), tanh output mapped to [0, 1]
+        rgb = rgb[:, :, :H, :W]
+        if masks is not None:
+            masks = masks[:, :, :H, :W]
+        return {"rgb": rgb, "masks": masks}
