@@ -1,0 +1,201 @@
+"""`fadiv eval`: render held-out views of a scene and report PSNR / SSIM (/ LPIPS) against the photos."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+
+import click
+
+from fadiv_cli.cli.common import model_options, stderr_console, variant_facts
+
+
+def lpips_options(f):
+    """--lpips-weights VGG16 and --lpips-lin LINEAR: both local files, or neither."""
+    f = click.option("--lpips-lin", type=click.Path(dir_okay=False), default=None, metavar="FILE",
+                     help="LPIPS v0.1 linear-layer weights for VGG (the lpips package's weights/v0.1/vgg.pth).")(f)
+    f = click.option("--lpips-weights", type=click.Path(dir_okay=False), default=None, metavar="FILE",
+                     help="torchvision-format VGG16 state dict (.pth or .safetensors): adds LPIPS "
+                          "(with --lpips-lin). Local files only; nothing is downloaded.")(f)
+    return f
+
+
+def load_lpips(vgg_file, lin_file):
+    """The LPIPS metric from the two option values, or None; option errors exit 2, file errors 1."""
+    from fadiv_cli.errors import BadOptionError, FadivError
+    from fadiv_cli.metrics import LpipsVGG, LpipsWeightError
+
+    if vgg_file is None and lin_file is None:
+        return None
+    if vgg_file is None or lin_file is None:
+        raise BadOptionError("LPIPS needs both --lpips-weights (VGG16) and --lpips-lin (linear layers), or neither")
+    try:
+        return LpipsVGG.from_files(Path(vgg_file), Path(lin_file))
+    except LpipsWeightError as e:
+        raise FadivError(f"{e}: pass a torchvision VGG16 state dict to --lpips-weights and the LPIPS "
+                         "v0.1 vgg.pth to --lpips-lin") from None
+
+
+def resolve_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device):
+    """'nearest' -> the baseline; anything else through the shared model loader."""
+    from fadiv_cli.cli.common import load_model
+    from fadiv_cli.errors import BadOptionError
+    from fadiv_cli.evaluate import NEAREST
+
+    if model_name == NEAREST:
+        if checkpoint:
+            raise BadOptionError("--model nearest takes no --checkpoint: drop one of them")
+        return NEAREST
+    return load_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device)
+
+
+def check_save_dir(save: str | None) -> Path | None:
+    """The --save folder (created if its parent exists), checked before any work."""
+    from fadiv_cli.errors import OutputError
+
+    if save is None:
+        return None
+    p = Path(save)
+    if p.exists() and not p.is_dir():
+        raise OutputError(f"--save {p} is a file, not a folder: give a folder for the comparison images")
+    if not p.exists():
+        if not p.parent.exists():
+            raise OutputError(f"--save folder's parent {p.parent} does not exist: create it first")
+        p.mkdir()
+    if not os.access(p, os.W_OK):
+        raise OutputError(f"--save folder {p} is not writable: choose another folder")
+    return p
+
+
+def comparison_image(pred, gt):
+    """prediction | ground truth | error (|difference| x 4, gray) side by side, (3, H, 3 W)."""
+    import torch
+
+    from fadiv_cli.metrics import error_image
+
+    return torch.cat([pred.clamp(0, 1), gt, error_image(pred, gt)], dim=2)  # (3, H, 3 W)
+
+
+def fmt_psnr(v) -> str:
+    return "inf" if v is not None and math.isinf(v) else f"{v:.2f}"
+
+
+@click.command("eval")
+@click.argument("scene", metavar="SCENE")
+@click.option("--inputs", "inputs_spec", required=True, metavar="A,B[,C]",
+              help="Input views by name or 0-based index.")
+@click.option("--targets", "targets_spec", required=True, metavar="T1[,T2...]",
+              help="Held-out views to render and compare, by name or 0-based index.")
+@click.option("--crop", type=click.IntRange(min=0), default=0, show_default=True, metavar="PX",
+              help="Exclude this many pixels at every border from the metrics.")
+@click.option("--save", "save_dir", type=click.Path(file_okay=False), default=None, metavar="DIR",
+              help="Write <target>.png per target: prediction | ground truth | error (4x |difference|).")
+@click.option("--near", type=float, default=None, help="Nearest plane depth in scene units (with --far).")
+@click.option("--far", type=float, default=None, help="Farthest plane depth in scene units (with --near).")
+@click.option("--batch-size", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Target views per forward pass.")
+@click.option("--json", "as_json", is_flag=True, help="Print the results as JSON on stdout (and nothing else there).")
+@lpips_options
+@model_options
+def eval_cmd(scene, inputs_spec, targets_spec, crop, save_dir, near, far, batch_size, as_json, lpips_weights,
+             lpips_lin, model_name, checkpoint, allow_untrained, precision, mixed_scale, device):
+    """Render the --targets views of SCENE from the --inputs views and compare them with the photos.
+
+    Prints PSNR (dB, images on [0, 1]) and SSIM (scikit-image's Gaussian SSIM) per target and their
+    mean; LPIPS too when local VGG16 and LPIPS weight files are given. `--model nearest` evaluates the
+    closest input view, unwarped.
+    """
+    from fadiv_cli.errors import BadOptionError, OutputError
+    from fadiv_cli.evaluate import evaluate_views, find_views, parse_list
+    from fadiv_cli.scenes import load_scene
+
+    # 1. options, before anything is read
+    if (near is None) != (far is None):
+        raise BadOptionError("give both --near and --far, or neither")
+    if near is not None and not 0 < near < far:
+        raise BadOptionError(f"--near/--far need 0 < near < far, got near={near}, far={far}")
+    in_specs, tg_specs = parse_list(inputs_spec), parse_list(targets_spec)
+    if len(in_specs) < 2:
+        raise BadOptionError(f"--inputs needs at least 2 views, got {len(in_specs)}: e.g. --inputs A,B")
+    if not tg_specs:
+        raise BadOptionError("--targets needs at least 1 view: e.g. --targets C")
+    if model_name != "nearest":
+        need, _ = variant_facts(model_name, checkpoint)
+        if need and len(in_specs) != need:
+            raise BadOptionError(f"model {model_name} takes {need} input views, but --inputs names {len(in_specs)}")
+    save = check_save_dir(save_dir)
+    # 2. scene and views
+    sc = load_scene(Path(scene))
+    inputs = find_views(sc, in_specs, "input")
+    targets = find_views(sc, tg_specs, "target")
+    both = [t.name for t in targets if any(t is v for v in inputs)]
+    if both:
+        raise BadOptionError(f"view {both[0]!r} is both an input and a target: a target must be held out")
+    lpips = load_lpips(lpips_weights, lpips_lin)
+    # 3. model, then the work
+    console = stderr_console()
+    model = resolve_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device)
+    saved: list[str] = []
+
+    def on_prediction(i, view, pred):
+        if save is None:
+            return
+        from fadiv_cli.writers import atomic_write_image, to_uint8
+
+        path = save / f"{view.name}.png"
+        try:
+            atomic_write_image(path, to_uint8(comparison_image(pred, view.image())))
+        except OSError as e:
+            raise OutputError(f"could not write {path}: {e}") from None
+        saved.append(str(path))
+
+    with console.status(f"evaluating {len(targets)} target(s) with {getattr(model, 'name', model)}"):
+        result = evaluate_views(inputs, targets, model, near=near, far=far, scene_range=sc.depth_range,
+                                crop=crop, lpips=lpips, batch_size=batch_size, device=device,
+                                on_prediction=on_prediction)
+    if as_json:
+        out = {"scene": str(scene), **result.to_dict(), "saved": saved}
+        click.echo(json.dumps(out, indent=2))
+        return
+    print_table(result, str(scene))
+    for p in saved:
+        console.print(f"wrote {p}")
+
+
+def print_table(result, scene: str) -> None:
+    """The results table, on stdout (it is the command's result)."""
+    from rich.console import Console
+    from rich.table import Table
+
+    has_lpips = result.mean_lpips is not None
+    t = Table(title=f"fadiv eval: {scene}  model {result.model}  inputs {', '.join(result.inputs)}")
+    t.add_column("target")
+    t.add_column("PSNR (dB)", justify="right")
+    t.add_column("SSIM", justify="right")
+    if has_lpips:
+        t.add_column("LPIPS", justify="right")
+    if result.model == "nearest":
+        t.add_column("nearest input")
+    for r in result.targets:
+        row = [r.target, fmt_psnr(r.psnr), f"{r.ssim:.4f}"]
+        if has_lpips:
+            row.append(f"{r.lpips:.4f}")
+        if result.model == "nearest":
+            row.append(r.source or "")
+        t.add_row(*row)
+    mean = ["mean", fmt_psnr(result.mean_psnr), f"{result.mean_ssim:.4f}"]
+    if has_lpips:
+        mean.append(f"{result.mean_lpips:.4f}")
+    if result.model == "nearest":
+        mean.append("")
+    t.add_row(*mean, style="bold")
+    caption = [f"crop {result.crop} px", f"{result.seconds:.2f} s"]
+    if result.depth:
+        caption.append(result.depth)
+    t.caption = "; ".join(caption)
+    Console(width=max(100, Console().width)).print(t)
+
+
+COMMANDS = [eval_cmd]
