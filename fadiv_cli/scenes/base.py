@@ -44,6 +44,8 @@ class Scene:
         source: where it was loaded from (file or folder).
         format: name of the loader that read it ("scene.json", "middlebury", "llff", ...).
         inputs: view names the source suggests as inputs (scene.json `inputs`), or None.
+        warnings: things the loader could not honour exactly (ignored lens distortion, resized
+            views, skipped frames), one sentence each; the loader never prints them itself.
     """
 
     views: list[View]
@@ -51,10 +53,18 @@ class Scene:
     source: Path
     format: str
     inputs: list[str] | None = None
+    warnings: list[str] = field(default_factory=list)
 
     @property
     def names(self) -> list[str]:
         return [v.name for v in self.views]
+
+    def view(self, name: str) -> View:
+        """The view called `name` (KeyError if there is none)."""
+        for v in self.views:
+            if v.name == name:
+                return v
+        raise KeyError(name)
 
 
 def load_image(path: Path, size: tuple[int, int] | None = None) -> torch.Tensor:
@@ -68,6 +78,7 @@ def load_image(path: Path, size: tuple[int, int] | None = None) -> torch.Tensor:
     path = Path(path)
     if not path.is_file():
         raise ImageError(f"image {path} does not exist: check the path in the pose file")
+    check_complete(path)
     arr = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if arr is None or arr.size == 0:
         try:
@@ -103,6 +114,23 @@ def load_image(path: Path, size: tuple[int, int] | None = None) -> torch.Tensor:
         interp = cv2.INTER_AREA if size[0] < img.shape[1] else cv2.INTER_LINEAR
         img = cv2.resize(np.ascontiguousarray(img), tuple(size), interpolation=interp)
     return torch.from_numpy(np.ascontiguousarray(img)).permute(2, 0, 1).contiguous()
+
+
+def check_complete(path: Path) -> None:
+    """Refuse PNG and JPEG files that stop before their end marker (decoders would pad them silently)."""
+    suffix = path.suffix.lower()
+    if suffix not in (".png", ".jpg", ".jpeg"):
+        return
+    with open(path, "rb") as f:
+        head = f.read(8)
+        f.seek(0, 2)
+        size = f.tell()
+        f.seek(max(0, size - 4096))
+        tail = f.read()
+    if suffix == ".png" and head.startswith(b"\x89PNG") and b"IEND" not in tail[-64:]:
+        raise ImageError(f"image {path} is truncated (the PNG has no IEND chunk): copy or export the file again")
+    if suffix != ".png" and head.startswith(b"\xff\xd8") and b"\xff\xd9" not in tail:
+        raise ImageError(f"image {path} is truncated (the JPEG has no end marker): copy or export the file again")
 
 
 def image_size(path: Path) -> tuple[int, int]:

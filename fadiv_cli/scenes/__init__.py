@@ -1,0 +1,235 @@
+"""Posed scenes: one loader per pose format, each converting to the fadiv camera convention at load time.
+
+Convention (stated in `fadiv_cli.geometry`): OpenCV axes, x ~ K (R X + t), R, t world-to-camera,
+K in pixels of the image as used, pixel (0, 0) the centre of the top-left pixel.
+
+Formats (`load_scene` tells them apart; each module's docstring gives the source convention and
+the conversion):
+
+| format | what to pass | module |
+|---|---|---|
+| fadiv scene.json | the file or its folder | `scene_json` |
+| Middlebury multi-view `cameras.txt`, `cameras_pseudo.txt`, `*_par.txt` | the file or its folder | `middlebury` |
+| Middlebury 2014 stereo `calib.txt` + im0/im1 | the file or its folder | `middlebury` |
+| LLFF `poses_bounds.npy` + images_N/ | the file or its folder | `llff` |
+| COLMAP text model `cameras.txt` + `images.txt` | the model folder, its `images.txt`, or the project folder with `sparse/0` | `colmap` |
+| RealEstate10k `<seq>.txt` + `<seq>/<timestamp>.png` | the .txt (frames folder via `frames=`) | `realestate` |
+| nerfstudio / NeRF `transforms.json` | the file or its folder | `nerfstudio` |
+| built-in `skimage:motorcycle` | the string | `builtin` |
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from fadiv_cli.errors import BadOptionError, SceneError
+from fadiv_cli.scenes.base import Scene, View, image_size, load_image
+from fadiv_cli.scenes.validate import check_camera, check_depth_range, short_list
+
+__all__ = ["Scene", "View", "load_scene", "select_views", "load_image", "image_size", "check_camera",
+           "check_depth_range", "detect_format", "FORMATS"]
+
+FORMATS = ("scene.json", "middlebury", "middlebury2014", "llff", "colmap", "realestate10k", "nerfstudio", "skimage")
+
+FOLDER_HINT = ("scene.json, transforms.json, poses_bounds.npy, a COLMAP text model (cameras.txt + images.txt, "
+               "or sparse/0/), Middlebury cameras.txt / cameras_pseudo.txt / *_par.txt / calib.txt, "
+               "or a RealEstate10k <sequence>.txt")
+
+
+def detect_format(path: Path) -> tuple[str, Path]:
+    """(format, file or model folder to load) for a scene path, without loading it.
+
+    Raises:
+        SceneError when the path does not exist or holds no scene this package can read.
+    """
+    from fadiv_cli.scenes.colmap import is_colmap_cameras
+    from fadiv_cli.scenes.realestate import is_realestate
+
+    path = Path(path)
+    if not path.exists():
+        raise SceneError(f"scene {path} does not exist: give a scene folder or pose file ({FOLDER_HINT})")
+    if path.is_dir():
+        for name, fmt in (("scene.json", "scene.json"), ("transforms.json", "nerfstudio"),
+                          ("poses_bounds.npy", "llff")):
+            if (path / name).is_file():
+                return fmt, path / name
+        for model in (path, path / "sparse" / "0", path / "sparse"):
+            if (model / "images.txt").is_file() and (model / "cameras.txt").is_file() \
+                    and is_colmap_cameras(model / "cameras.txt"):
+                return "colmap", model
+        for name in ("cameras.txt", "cameras_pseudo.txt"):
+            if (path / name).is_file():
+                return "middlebury", path / name
+        par = sorted(path.glob("*_par.txt"))
+        if par:
+            return "middlebury", par[0]
+        if (path / "calib.txt").is_file():
+            return "middlebury2014", path / "calib.txt"
+        re10k = [p for p in sorted(path.glob("*.txt")) if is_realestate(p)]
+        if len(re10k) == 1:
+            return "realestate10k", re10k[0]
+        if len(re10k) > 1:
+            raise SceneError(f"folder {path} holds {len(re10k)} RealEstate10k camera files: give one of them "
+                             f"({short_list([p.name for p in re10k], 5)})")
+        raise SceneError(f"no scene found in folder {path}: expected {FOLDER_HINT}")
+    name, suffix = path.name, path.suffix.lower()
+    if suffix == ".json":
+        return "json", path  # scene.json or transforms.json: decided on the parsed content
+    if suffix == ".npy":
+        return "llff", path
+    if name == "calib.txt":
+        return "middlebury2014", path
+    if name in ("images.txt", "cameras.txt") and (path.parent / "images.txt").is_file() \
+            and (path.parent / "cameras.txt").is_file() and is_colmap_cameras(path.parent / "cameras.txt"):
+        return "colmap", path.parent
+    if name == "cameras.txt" and is_colmap_cameras(path):
+        raise SceneError(f"{path} is a COLMAP cameras.txt but {path.parent / 'images.txt'} is missing: "
+                         "export the whole model as text (colmap model_converter --output_type TXT)")
+    if suffix == ".txt":
+        if is_realestate(path):
+            return "realestate10k", path
+        return "middlebury", path
+    raise SceneError(f"cannot tell the scene format of {path}: give {FOLDER_HINT}")
+
+
+def load_scene(path: Path | str, frames: Path | None = None) -> Scene:
+    """Load a posed scene from a folder, a pose file, or a built-in name, auto-detecting the format.
+
+    Args:
+        path: a folder or pose file (see the table in this module's docstring), or
+            `skimage:motorcycle`.
+        frames: the image folder for RealEstate10k (default `<seq>/` beside `<seq>.txt`), LLFF
+            (default the smallest `images_N/`) or COLMAP scenes.
+    Returns:
+        The Scene, every camera in the fadiv convention, all views of one image size.
+    Raises:
+        SceneError (or ImageError) naming the file and the fix; BadOptionError for `frames` with
+        a format that has no use for it.
+    """
+    if str(path).startswith("skimage:"):
+        from fadiv_cli.scenes.builtin import load_builtin
+
+        if frames is not None:
+            raise BadOptionError(f"--frames does not apply to the built-in scene {path}")
+        return load_builtin(str(path))
+    fmt, target = detect_format(Path(path))
+    if frames is not None and fmt not in ("realestate10k", "llff", "colmap"):
+        raise BadOptionError(f"--frames applies to RealEstate10k, LLFF and COLMAP scenes, not to {fmt} ({target})")
+    if frames is not None and not Path(frames).is_dir():
+        raise SceneError(f"frames folder {frames} does not exist: give the folder that holds the images")
+    if fmt == "json":
+        from fadiv_cli.scenes.nerfstudio import is_nerfstudio, load_nerfstudio
+        from fadiv_cli.scenes.scene_json import load_scene_json, read_json
+
+        data = read_json(target)
+        if isinstance(data, dict) and "views" in data:
+            return load_scene_json(target)
+        if is_nerfstudio(data):
+            return load_nerfstudio(target, data)
+        if isinstance(data, dict) and "camera_path" in data:
+            raise SceneError(f"{target} is a nerfstudio camera path, not a scene: pass it as the trajectory (-t)")
+        raise SceneError(f"pose file {target} is neither a fadiv scene.json (a \"views\" list) nor a "
+                         "nerfstudio transforms.json (a \"frames\" list)")
+    if fmt == "scene.json":
+        from fadiv_cli.scenes.scene_json import load_scene_json
+
+        return load_scene_json(target)
+    if fmt == "nerfstudio":
+        from fadiv_cli.scenes.nerfstudio import load_nerfstudio
+
+        return load_nerfstudio(target)
+    if fmt == "llff":
+        from fadiv_cli.scenes.llff import load_llff
+
+        return load_llff(target, images=frames)
+    if fmt == "colmap":
+        from fadiv_cli.scenes.colmap import load_colmap
+
+        return load_colmap(target, images=frames)
+    if fmt == "middlebury":
+        from fadiv_cli.scenes.middlebury import load_middlebury
+
+        return load_middlebury(target)
+    if fmt == "middlebury2014":
+        from fadiv_cli.scenes.middlebury import load_middlebury2014
+
+        return load_middlebury2014(target)
+    from fadiv_cli.scenes.realestate import load_realestate
+
+    return load_realestate(target, frames=frames)
+
+
+def _resolve(scene: Scene, token: str, source: str) -> View:
+    for v in scene.views:
+        if v.name == token:
+            return v
+    for v in scene.views:
+        if v.image_path.name == token:
+            return v
+    n = len(scene.views)
+    if token.isdigit():
+        i = int(token)
+        if i < n:
+            return scene.views[i]
+        raise SceneError(f"{source}: view index {i} is out of range: scene {scene.source} has {n} views "
+                         f"(indices 0-{n - 1})")
+    raise SceneError(f"{source}: view {token!r} is not in scene {scene.source}: the views are "
+                     f"{short_list(scene.names)} (or 0-based indices 0-{n - 1})")
+
+
+def select_views(scene: Scene, spec: str | None, count: int) -> list[View]:
+    """The input views chosen by `spec`, "A,B[,C]": view names (or image file names) or 0-based indices.
+
+    Args:
+        scene: the loaded scene.
+        spec: comma-separated names or indices; None or "" = the scene's `inputs`, else the first views.
+        count: how many views the model takes; 0 = any number from 2 up.
+    Raises:
+        SceneError for an unknown name or index, or two views at the same position (zero baseline);
+        BadOptionError for a repeated view or the wrong number of views.
+    """
+    if spec is None or not spec.strip():
+        if scene.inputs:
+            source = f"the 'inputs' of {scene.source}"
+            tokens = list(scene.inputs)
+            if count and len(tokens) > count:
+                tokens = tokens[:count]
+        else:
+            want = count or 2
+            if len(scene.views) < want:
+                raise SceneError(f"scene {scene.source} has {len(scene.views)} view(s) but {want} inputs are needed: "
+                                 "add views to the scene")
+            return _check_baseline(scene.views[:want], f"scene {scene.source}")
+    else:
+        source = f"--views {spec}"
+        tokens = [s.strip() for s in spec.split(",")]
+        if any(not s for s in tokens):
+            raise BadOptionError(f"--views {spec!r} has an empty entry: give view names or 0-based indices "
+                                 "separated by commas, e.g. --views 0,1")
+    views = [_resolve(scene, tok, source) for tok in tokens]
+    seen: dict[str, str] = {}
+    for tok, v in zip(tokens, views):
+        if v.name in seen:
+            raise BadOptionError(f"{source}: view {v.name!r} is given twice ({seen[v.name]!r} and {tok!r}): "
+                                 "pick distinct views")
+        seen[v.name] = tok
+    if count and len(views) != count:
+        raise BadOptionError(f"{source}: {len(views)} view(s) given but the model takes {count}: "
+                             f"give exactly {count}, e.g. --views {','.join(str(i) for i in range(count))}")
+    if not count and len(views) < 2:
+        raise BadOptionError(f"{source}: {len(views)} view given, at least 2 are needed: e.g. --views 0,1")
+    return _check_baseline(views, source)
+
+
+def _check_baseline(views: list[View], source: str) -> list[View]:
+    """Refuse two inputs at the same position: with zero baseline there is no parallax to use."""
+    for i in range(len(views)):
+        for j in range(i + 1, len(views)):
+            ci, cj = views[i].camera.center, views[j].camera.center
+            scale = max(1.0, float(ci.norm()), float(cj.norm()))
+            if float(torch.linalg.norm(ci - cj)) <= 1e-9 * scale:
+                raise SceneError(f"{source}: views {views[i].name!r} and {views[j].name!r} are at the same position "
+                                 "(zero baseline), so depth cannot be seen: pick views taken from different places")
+    return list(views)

@@ -1,0 +1,118 @@
+"""`scene.json`, the fadiv scene file.
+
+    {"depth_range": [near, far],                 optional, world units
+     "inputs": ["im2", "im6"],                   optional, the views to use as inputs by default
+     "views": [{"name": "im2", "image": "im2.png",
+                "K": [[fx, 0, cx], [0, fy, cy], [0, 0, 1]],
+                "R": [[...], [...], [...]], "t": [tx, ty, tz],
+                "width": W, "height": H}]}       width/height optional: the size K is given for
+
+Source convention: the fadiv convention itself (`fadiv_cli.geometry`): x ~ K (R X + t), R, t
+world-to-camera, OpenCV axes, pixel (0, 0) the centre of the top-left pixel. Image paths are
+relative to the file. `name` defaults to the image file name without its extension. Without
+width/height, K is for the image as stored; with them, K is rescaled to the image found when the
+aspect ratio matches.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import torch
+
+from fadiv_cli.errors import SceneError
+from fadiv_cli.geometry import Camera
+from fadiv_cli.scenes.base import Scene, View, image_size
+from fadiv_cli.scenes.validate import check_camera, finish_scene, fit_to_image
+
+VIEW_KEYS = {"name", "image", "K", "R", "t", "width", "height"}
+TOP_KEYS = {"depth_range", "inputs", "views", "name", "description"}
+
+
+def read_json(path: Path):
+    """Parse a JSON file; a clear SceneError for an empty, truncated or malformed file."""
+    try:
+        text = Path(path).read_text()
+    except UnicodeDecodeError:
+        raise SceneError(f"pose file {path} is not a text file: give a JSON file") from None
+    if not text.strip():
+        raise SceneError(f"pose file {path} is empty: write the scene as JSON (see the scene.json format)")
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as e:
+        raise SceneError(f"pose file {path} is not valid JSON (line {e.lineno}, column {e.colno}: {e.msg}): "
+                         "fix the file (a truncated file ends early)") from None
+
+
+def as_tensor(value, shape: tuple[int, ...], where: str, what: str) -> torch.Tensor:
+    """A nested list of numbers as a float64 tensor of `shape`, or a SceneError naming `what`."""
+    try:
+        x = torch.tensor(value, dtype=torch.float64)
+    except (TypeError, ValueError, RuntimeError):
+        x = None
+    if x is None or x.numel() != math.prod(shape):
+        dims = "x".join(str(s) for s in shape)
+        raise SceneError(f"{where}: {what} must be a {dims} list of numbers, got {value!r:.80}")
+    return x.reshape(shape)
+
+
+def load_scene_json(path: Path) -> Scene:
+    """Load a fadiv `scene.json`."""
+    path = Path(path)
+    data = read_json(path)
+    if not isinstance(data, dict) or "views" not in data:
+        raise SceneError(f"pose file {path} has no \"views\" list: see the scene.json format "
+                         '({"views": [{"name", "image", "K", "R", "t"}, ...]})')
+    extra = sorted(set(data) - TOP_KEYS)
+    if extra:
+        raise SceneError(f"pose file {path}: unknown key {extra[0]!r}: the known keys are {', '.join(sorted(TOP_KEYS))}")
+    entries = data["views"]
+    if not isinstance(entries, list) or not entries:
+        raise SceneError(f"pose file {path}: \"views\" must be a non-empty list of views")
+    views = []
+    for i, v in enumerate(entries):
+        where = f"pose file {path}, view {i}"
+        if not isinstance(v, dict):
+            raise SceneError(f"{where}: each view must be an object with image, K, R, t")
+        extra = sorted(set(v) - VIEW_KEYS)
+        if extra:
+            raise SceneError(f"{where}: unknown key {extra[0]!r}: the known keys are {', '.join(sorted(VIEW_KEYS))}")
+        for key in ("image", "K", "R", "t"):
+            if key not in v:
+                raise SceneError(f"{where} has no {key!r}: every view needs image, K, R and t")
+        if not isinstance(v["image"], str) or not v["image"]:
+            raise SceneError(f"{where}: 'image' must be a file name")
+        name = v.get("name", Path(v["image"]).stem)
+        if not isinstance(name, str) or not name:
+            raise SceneError(f"{where}: 'name' must be a non-empty string")
+        where = f"pose file {path}, view {name!r}"
+        img = path.parent / v["image"]
+        if not img.is_file():
+            raise SceneError(f"{where}: image {img} does not exist: fix the 'image' path (relative to {path.name})")
+        w, h = image_size(img)
+        K = as_tensor(v["K"], (3, 3), where, "K")
+        R = as_tensor(v["R"], (3, 3), where, "R")
+        t = as_tensor(v["t"], (3,), where, "t")
+        if ("width" in v) != ("height" in v):
+            raise SceneError(f"{where}: give both 'width' and 'height' (the size K is for) or neither")
+        if "width" in v:
+            try:
+                W, H = int(v["width"]), int(v["height"])
+            except (TypeError, ValueError):
+                raise SceneError(f"{where}: 'width' and 'height' must be integers") from None
+        else:
+            W, H = w, h
+        cam = check_camera(Camera(K=K, R=R, t=t, width=W, height=H), where)
+        cam = fit_to_image(cam, (w, h), where, img)
+        views.append(View(name=name, image_path=img, camera=cam))
+    depth_range = data.get("depth_range")
+    if depth_range is not None:
+        if not isinstance(depth_range, (list, tuple)) or len(depth_range) != 2:
+            raise SceneError(f"pose file {path}: depth_range must be [near, far], got {depth_range!r:.80}")
+    inputs = data.get("inputs")
+    if inputs is not None:
+        if not isinstance(inputs, list) or not all(isinstance(n, str) for n in inputs):
+            raise SceneError(f"pose file {path}: 'inputs' must be a list of view names")
+    return finish_scene(views, depth_range, path, "scene.json", inputs=inputs)

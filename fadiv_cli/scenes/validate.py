@@ -1,0 +1,157 @@
+"""Checks every loader runs on what it read, so that a bad pose file fails at load time with a message.
+
+`check_camera` is the one place that decides whether a camera is usable (finite numbers, positive
+focal lengths, invertible K, R a rotation); every loader and the explicit trajectory poses call it.
+`finish_scene` applies the scene-level checks (unique names, depth range, inputs) and brings views
+of different sizes to one size.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from pathlib import Path
+
+import torch
+
+from fadiv_cli.errors import SceneError
+from fadiv_cli.geometry import Camera
+
+ROTATION_TOLERANCE = 1e-3  # max |R^T R - I| accepted; R is then projected onto the nearest rotation
+
+
+def check_camera(cam: Camera, where: str, error=SceneError) -> Camera:
+    """Validate a camera read from a file and return it with R made exactly orthonormal.
+
+    Args:
+        cam: the camera as read (already converted to the fadiv convention).
+        where: what to name in a message, e.g. "pose file scene.json, view 'im2'".
+        error: the FadivError subclass to raise.
+    Raises:
+        `error` naming `where` when a number is NaN/inf, a focal length is not positive, K is singular
+        or its last row is not [0, 0, 1], R is not a rotation, or the image size is not positive.
+    """
+    K, R, t = cam.K, cam.R, cam.t
+    for name, m in (("K", K), ("R", R), ("t", t)):
+        if not torch.isfinite(m).all():
+            raise error(f"{where}: {name} contains NaN or inf: fix the pose or remove the view")
+    if cam.width <= 0 or cam.height <= 0:
+        raise error(f"{where}: image size {cam.width}x{cam.height} is not positive: fix the width and height")
+    if not torch.allclose(K[2], torch.tensor([0.0, 0.0, 1.0], dtype=K.dtype), atol=1e-9, rtol=0):
+        raise error(f"{where}: the last row of K must be [0, 0, 1], got {fmt_list(K[2])}: "
+                    "write K as [[fx, s, cx], [0, fy, cy], [0, 0, 1]] in pixels")
+    fx, fy = float(K[0, 0]), float(K[1, 1])
+    if fx <= 0 or fy <= 0:
+        raise error(f"{where}: focal length must be positive, got fx={fx:g}, fy={fy:g}: "
+                    "fix K (fx = K[0][0] and fy = K[1][1], in pixels)")
+    det_k = float(torch.linalg.det(K))
+    if abs(det_k) <= 1e-9 * fx * fy:
+        raise error(f"{where}: K is singular (det K = {det_k:.3g}): "
+                    "give an invertible K, [[fx, s, cx], [0, fy, cy], [0, 0, 1]]")
+    err = float((R.T @ R - torch.eye(3, dtype=R.dtype)).abs().max())
+    if err > ROTATION_TOLERANCE:
+        raise error(f"{where}: R is not a rotation (max |R^T R - I| = {err:.3g}, must be below "
+                    f"{ROTATION_TOLERANCE:g}): give an orthonormal world-to-camera rotation")
+    det_r = float(torch.linalg.det(R))
+    if det_r < 0:
+        raise error(f"{where}: R is a reflection (det R = {det_r:.3g}), not a rotation: the camera axes "
+                    "must be right-handed (x right, y down, z forward); flip the sign of one axis in the source")
+    if err > 1e-12:
+        U, _, Vh = torch.linalg.svd(R)
+        R = U @ Vh
+    return Camera(K=K.clone(), R=R.clone(), t=t.clone(), width=int(cam.width), height=int(cam.height))
+
+
+def check_depth_range(near, far, where: str, error=SceneError) -> tuple[float, float]:
+    """Validate (near, far): finite, 0 < near < far. Returns them as floats."""
+    try:
+        near, far = float(near), float(far)
+    except (TypeError, ValueError):
+        raise error(f"{where}: depth range must be two numbers [near, far], got {near!r}, {far!r}") from None
+    if not (torch.isfinite(torch.tensor([near, far])).all()):
+        raise error(f"{where}: depth range must be finite, got near={near:g}, far={far:g}: give 0 < near < far")
+    if near <= 0:
+        raise error(f"{where}: near must be positive, got near={near:g}: give 0 < near < far")
+    if near >= far:
+        raise error(f"{where}: near ({near:g}) must be less than far ({far:g}): give 0 < near < far")
+    return near, far
+
+
+def fit_to_image(cam: Camera, size: tuple[int, int], where: str, image: Path) -> Camera:
+    """A camera whose K is stated for one image size, made to fit the image actually found.
+
+    The same aspect ratio (within a pixel of rounding, as for a downsampled folder like LLFF's
+    images_8) rescales K with `Camera.scaled`; a different aspect ratio is an error.
+    """
+    w, h = size
+    W, H = cam.width, cam.height
+    if (w, h) == (W, H):
+        return cam
+    if abs(w - W * h / H) <= 1.0 or abs(h - H * w / W) <= 1.0:
+        return cam.scaled(w, h)
+    raise SceneError(f"{where}: image {image} is {w}x{h} but the pose file gives its camera for {W}x{H}, "
+                     "a different aspect ratio: use the images the poses were made for, or fix the stated size")
+
+
+def fmt_list(x) -> str:
+    return "[" + ", ".join(f"{float(v):g}" for v in x) + "]"
+
+
+def unique_names(paths: list[str]) -> list[str]:
+    """View names from image paths: the file stem when the stems are unique, else the path without suffix."""
+    stems = [Path(p).stem for p in paths]
+    if len(set(stems)) == len(stems):
+        return stems
+    return [Path(p).with_suffix("").as_posix() for p in paths]
+
+
+def finish_scene(views, depth_range, source: Path, fmt: str, inputs=None, warnings=None, where=None):
+    """Scene-level checks shared by every loader, then the Scene.
+
+    - at least one view, names unique;
+    - depth_range (if any) finite with 0 < near < far;
+    - `inputs` (if any) name existing views, without repeats;
+    - views of different image sizes are brought to the size most views have (ties: the first
+      view's), K scaled with `Camera.scaled`, and a warning says which views were resized.
+    """
+    from fadiv_cli.scenes.base import Scene
+
+    where = where or f"pose file {source}"
+    warnings = list(warnings or [])
+    if not views:
+        raise SceneError(f"{where} holds no views: add at least two posed images")
+    counts = Counter(v.name for v in views)
+    dup = [n for n, c in counts.items() if c > 1]
+    if dup:
+        raise SceneError(f"{where}: view name {dup[0]!r} appears {counts[dup[0]]} times: give every view a unique name")
+    if depth_range is not None:
+        depth_range = check_depth_range(depth_range[0], depth_range[1], f"{where}, depth_range")
+    if inputs is not None:
+        names = [v.name for v in views]
+        for n in inputs:
+            if n not in names:
+                raise SceneError(f"{where}: input {n!r} is not one of its views ({short_list(names)}): "
+                                 "fix the 'inputs' list")
+        if len(set(inputs)) != len(inputs):
+            raise SceneError(f"{where}: 'inputs' names a view twice: list distinct views")
+    sizes = [(v.camera.width, v.camera.height) for v in views]
+    size_counts = Counter(sizes)
+    if len(size_counts) > 1:
+        best = max(size_counts.values())
+        common = next(s for s in sizes if size_counts[s] == best)
+        resized = []
+        for v in views:
+            if (v.camera.width, v.camera.height) != common:
+                resized.append(f"{v.name} ({v.camera.width}x{v.camera.height})")
+                v.camera = v.camera.scaled(*common)
+                v._image = None
+        warnings.append(f"{where}: views of different sizes; resized {', '.join(resized[:5])}"
+                        f"{' and others' if len(resized) > 5 else ''} to {common[0]}x{common[1]} with K scaled")
+    return Scene(views=list(views), depth_range=depth_range, source=Path(source), format=fmt,
+                 inputs=list(inputs) if inputs is not None else None, warnings=warnings)
+
+
+def short_list(names: list[str], limit: int = 12) -> str:
+    """'a, b, c' or 'a, b, ... (40 in all)'."""
+    if len(names) <= limit:
+        return ", ".join(names)
+    return ", ".join(names[:limit]) + f", ... ({len(names)} in all)"
