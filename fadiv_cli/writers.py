@@ -221,6 +221,17 @@ class MaskWriter:
         return [str(self.folder)] if self.written else []
 
 
+def folder_writable(folder: Path) -> bool:
+    """Whether a file can really be created in `folder` (permission bits alone mislead root)."""
+    import tempfile
+
+    try:
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".fadiv-probe-"):
+            return True
+    except OSError:
+        return False
+
+
 def check_output(path: Path, overwrite: bool, resume: bool = False) -> tuple[str, Path]:
     """Classify and check an output path before any work.
 
@@ -235,7 +246,7 @@ def check_output(path: Path, overwrite: bool, resume: bool = False) -> tuple[str
         parent = path if path.exists() else path.parent
         if not parent.exists():
             raise OutputError(f"output folder {path.parent} does not exist: create it first")
-        if not os.access(parent, os.W_OK):
+        if not folder_writable(parent):
             raise OutputError(f"output folder {parent} is not writable: choose another -o")
         return "frames", path
     ext = path.suffix.lower()
@@ -246,7 +257,7 @@ def check_output(path: Path, overwrite: bool, resume: bool = False) -> tuple[str
         )
     if not path.parent.exists():
         raise OutputError(f"output folder {path.parent} does not exist: create it first")
-    if not os.access(path.parent, os.W_OK):
+    if not folder_writable(path.parent):
         raise OutputError(f"output folder {path.parent} is not writable: choose another -o")
     if path.exists() and not overwrite:
         raise OutputError(f"output {path} already exists: pass --overwrite to replace it")

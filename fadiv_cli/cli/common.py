@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import functools
-
 import click
 
 DEFAULT_MODEL = "classic"
@@ -72,9 +70,21 @@ def stderr_console():
     return Console(stderr=True)
 
 
-@functools.lru_cache(maxsize=1)
 def memory_limit():
+    """Bytes a render may use: FADIV_MEMORY_LIMIT (e.g. 8G, 512M) if set, else 80 % of MemAvailable."""
+    import os
+
+    from fadiv_cli.errors import BadOptionError
     from fadiv_cli.render import available_memory_bytes
 
+    env = os.environ.get("FADIV_MEMORY_LIMIT")
+    if env:
+        units = {"K": 2**10, "M": 2**20, "G": 2**30, "T": 2**40}
+        txt = env.strip().upper().rstrip("B")
+        try:
+            mult = units.get(txt[-1:], 1)
+            return int(float(txt[:-1] if txt[-1:] in units else txt) * mult)
+        except ValueError:
+            raise BadOptionError(f"FADIV_MEMORY_LIMIT={env!r} is not a size: use e.g. 8G or 512M") from None
     avail = available_memory_bytes()
     return None if avail is None else int(avail * 0.8)
