@@ -1,0 +1,513 @@
+"""Camera trajectories: input views in, target cameras out (fadiv convention, `fadiv_cli.geometry`).
+
+A trajectory is given by a built-in name or a file (`load_trajectory`):
+
+- `interpolate`: from view A to view B (and on to C with three inputs), camera centres on straight
+  lines, rotations by SLERP, K linear; the first frame is view A's camera exactly, the last the last
+  view's. Frames are evenly spaced along the path.
+- `extrapolate`: along the baseline A -> B for `range: [s0, s1]` in baseline units (0 = A,
+  1 = B), evenly spaced; rotation along the same geodesic (SLERP extended beyond [0, 1]); K
+  interpolated on [0, 1] and held beyond.
+- `swing`: the same line, from s0 to s1 and back with a cosine ease; a seamless loop.
+- `spiral`: around the mean input pose (mean centre, chordal mean rotation): `radius` in
+  baseline units ([rx, ry] in the image plane, optional rz along the viewing axis, one period per
+  path), `turns` loops, every camera looking at the point `focus` (world units) in front of the mean
+  pose. A closed loop: the last frame does not repeat the first.
+- `poses`: an explicit list `{"kind": "poses", "poses": [{"K", "R", "t", "width", "height"}]}`
+  in the fadiv convention; K and size default to view A's (a size without K scales view A's K).
+- a nerfstudio `camera_path.json` (`camera_path[i].camera_to_world`, a row-major 4x4 OpenGL
+  camera-to-world; `fov`, vertical, in degrees; `render_width`, `render_height`; `fps`), with a
+  `dataparser_transforms.json` beside it undone when present (nerfstudio's viewer works in the
+  dataparser's normalised frame).
+- a RealEstate10k camera `.txt` (see `fadiv_cli.scenes.realestate`), its intrinsics taken at view
+  A's size, fps from the timestamps.
+
+Options in files: `frames` (number of frames), `fps` (video rate). `load_trajectory(frames=N)`
+overrides the file's count; for explicit lists it keeps N evenly spaced poses.
+Baseline unit b = |C_B - C_A| for A, B the first two views.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from fadiv_cli.errors import TrajectoryError
+from fadiv_cli.geometry import Camera
+
+BUILTIN_KINDS = ("interpolate", "extrapolate", "spiral", "swing")
+KINDS = BUILTIN_KINDS + ("poses",)
+DEFAULT_FPS = 30.0
+
+COMMON_KEYS = {"kind", "frames", "fps", "name", "description"}
+KIND_KEYS = {
+    "interpolate": set(),
+    "extrapolate": {"range"},
+    "swing": {"range"},
+    "spiral": {"radius", "turns", "focus"},
+    "poses": {"poses"},
+}
+DEFAULTS = {
+    "interpolate": {"frames": 60},
+    "extrapolate": {"frames": 60, "range": [-0.5, 1.5]},
+    "swing": {"frames": 90, "range": [0.0, 1.0]},
+    "spiral": {"frames": 90, "radius": 0.5, "turns": 2.0, "focus": None},
+}
+
+
+@dataclass
+class Trajectory:
+    """Target cameras to render.
+
+    Attributes:
+        cameras: one Camera per frame, in order.
+        fps: frame rate for video output.
+        kind: interpolate, extrapolate, swing, spiral, poses, nerfstudio or realestate10k.
+    """
+
+    cameras: list[Camera]
+    fps: float
+    kind: str
+
+
+# ----------------------------------------------------------------------------- rotation helpers
+
+def rotation_to_quaternion(R: torch.Tensor) -> torch.Tensor:
+    """Rotation matrix (3, 3) -> unit quaternion (w, x, y, z), shape (4,), w >= 0."""
+    m = R.to(torch.float64)
+    tr = float(m[0, 0] + m[1, 1] + m[2, 2])
+    if tr > 0:
+        s = math.sqrt(tr + 1.0) * 2
+        q = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = math.sqrt(1.0 + float(m[0, 0] - m[1, 1] - m[2, 2])) * 2
+        q = [(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s]
+    elif m[1, 1] > m[2, 2]:
+        s = math.sqrt(1.0 + float(m[1, 1] - m[0, 0] - m[2, 2])) * 2
+        q = [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s]
+    else:
+        s = math.sqrt(1.0 + float(m[2, 2] - m[0, 0] - m[1, 1])) * 2
+        q = [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
+    q = torch.tensor([float(v) for v in q], dtype=torch.float64)
+    q = q / q.norm()
+    return -q if q[0] < 0 else q
+
+
+def quaternion_to_rotation(q: torch.Tensor) -> torch.Tensor:
+    """Quaternion (w, x, y, z) (4,) -> rotation matrix (3, 3), float64 (q is normalised first)."""
+    w, x, y, z = (q / q.norm()).tolist()
+    return torch.tensor([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ], dtype=torch.float64)
+
+
+def slerp(q0: torch.Tensor, q1: torch.Tensor, s: float) -> torch.Tensor:
+    """Spherical linear interpolation of unit quaternions (4,) along the shorter arc.
+
+    s in [0, 1] interpolates; s outside continues along the same geodesic (constant angular speed).
+    """
+    q0, q1 = q0 / q0.norm(), q1 / q1.norm()
+    d = float(q0 @ q1)
+    if d < 0:
+        q1, d = -q1, -d
+    d = min(1.0, d)
+    omega = math.acos(d)
+    if omega < 1e-9:
+        q = q0 + s * (q1 - q0)
+    else:
+        q = (math.sin((1 - s) * omega) * q0 + math.sin(s * omega) * q1) / math.sin(omega)
+    return q / q.norm()
+
+
+def slerp_rotation(R0: torch.Tensor, R1: torch.Tensor, s: float) -> torch.Tensor:
+    """Rotation (3, 3) at fraction s along the geodesic from R0 to R1 (R0 at s = 0, R1 at s = 1)."""
+    return quaternion_to_rotation(slerp(rotation_to_quaternion(R0), rotation_to_quaternion(R1), s))
+
+
+def mean_rotation(Rs: list[torch.Tensor]) -> torch.Tensor:
+    """Chordal L2 mean of rotations: the rotation nearest to their sum, (3, 3)."""
+    M = torch.stack(Rs).sum(0)
+    U, _, Vh = torch.linalg.svd(M)
+    D = torch.diag(torch.tensor([1.0, 1.0, float(torch.linalg.det(U @ Vh))], dtype=torch.float64))
+    return U @ D @ Vh
+
+
+def look_at(center: torch.Tensor, target: torch.Tensor, down: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """World-to-camera (R (3, 3), t (3,)) of a camera at `center` looking at `target`.
+
+    OpenCV axes: z towards the target, y as close to `down` as possible, x = y cross z (right).
+    """
+    z = target - center
+    if float(z.norm()) == 0:
+        raise TrajectoryError("look-at target coincides with the camera centre: move the focus point")
+    z = z / z.norm()
+    x = torch.linalg.cross(down.to(torch.float64), z)
+    if float(x.norm()) < 1e-9:
+        raise TrajectoryError("look-at direction is parallel to the down vector: choose another focus")
+    x = x / x.norm()
+    y = torch.linalg.cross(z, x)
+    R = torch.stack([x, y, z])
+    return R, -R @ center
+
+
+# ----------------------------------------------------------------------------- paths
+
+def pose_along(A: Camera, B: Camera, s: float) -> Camera:
+    """The camera at s along A -> B: centre A + s (B - A), rotation by SLERP (extended beyond
+    [0, 1]), K linear in s clamped to [0, 1]; exactly A at s = 0 and B at s = 1."""
+    if s == 0:
+        return A
+    if s == 1:
+        return B
+    C = A.center + s * (B.center - A.center)
+    R = slerp_rotation(A.R, B.R, s)
+    if (A.width, A.height) == (B.width, B.height):
+        u = min(1.0, max(0.0, s))
+        K = (1 - u) * A.K + u * B.K
+    else:
+        K = A.K
+    return Camera(K=K, R=R, t=-R @ C, width=A.width, height=A.height)
+
+
+def baseline(views) -> float:
+    b = float((views[1].camera.center - views[0].camera.center).norm())
+    if b <= 0:
+        raise TrajectoryError(f"views {views[0].name!r} and {views[1].name!r} are at the same position "
+                              "(zero baseline): pick views taken from different places")
+    return b
+
+
+def interpolate(views, frames: int) -> list[Camera]:
+    """Frames evenly spaced along the polyline of the input centres (first = view 0, last = last view)."""
+    cams = [v.camera for v in views]
+    seg = [float((cams[i + 1].center - cams[i].center).norm()) for i in range(len(cams) - 1)]
+    total = sum(seg)
+    if total <= 0:
+        raise TrajectoryError("the input views are all at the same position (zero baseline): nothing to interpolate")
+    if frames == 1:
+        return [cams[0]]
+    out = []
+    for k in range(frames):
+        if k == frames - 1:
+            out.append(cams[-1])
+            continue
+        d = total * k / (frames - 1)
+        i = 0
+        while i < len(seg) - 1 and d > seg[i]:
+            d -= seg[i]
+            i += 1
+        out.append(pose_along(cams[i], cams[i + 1], d / seg[i] if seg[i] > 0 else 0.0))
+    return out
+
+
+def extrapolate(views, frames: int, s0: float, s1: float) -> list[Camera]:
+    """Frames at s = linspace(s0, s1, frames) along A -> B (baseline units)."""
+    baseline(views)
+    A, B = views[0].camera, views[1].camera
+    if frames == 1:
+        return [pose_along(A, B, s0)]
+    return [pose_along(A, B, s0 + (s1 - s0) * k / (frames - 1)) for k in range(frames)]
+
+
+def swing(views, frames: int, s0: float, s1: float) -> list[Camera]:
+    """s0 -> s1 -> s0 with a cosine ease, a loop of `frames` frames (the last does not repeat the first)."""
+    baseline(views)
+    A, B = views[0].camera, views[1].camera
+    return [pose_along(A, B, s0 + (s1 - s0) * (1 - math.cos(2 * math.pi * k / frames)) / 2) for k in range(frames)]
+
+
+def spiral(views, frames: int, radius, turns: float, focus: float) -> list[Camera]:
+    """A loop around the mean input pose, every camera looking at the focus point.
+
+    Centre k: c + b (rx cos a x + ry sin a y + rz sin(a / turns) z), a = 2 pi turns k / frames, with
+    (x, y, z) the mean pose's axes in world coordinates and b the baseline.
+    """
+    b = baseline(views)
+    cams = [v.camera for v in views]
+    C = torch.stack([c.center for c in cams]).mean(0)
+    Rm = mean_rotation([c.R for c in cams])
+    x, y, z = Rm[0], Rm[1], Rm[2]
+    rx, ry, rz = radius
+    target = C + focus * z
+    out = []
+    A = cams[0]
+    for k in range(frames):
+        a = 2 * math.pi * turns * k / frames
+        c = C + b * (rx * math.cos(a) * x + ry * math.sin(a) * y + rz * math.sin(a / turns) * z)
+        R, t = look_at(c, target, y)
+        out.append(Camera(K=A.K, R=R, t=t, width=A.width, height=A.height))
+    return out
+
+
+# ----------------------------------------------------------------------------- files
+
+def _number(value, what: str, where: str, positive=False, integer=False):
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if ok and integer:
+        ok = float(value).is_integer()
+    if ok and positive:
+        ok = value > 0
+    if not ok:
+        kind = "a positive " if positive else "a "
+        kind += "whole number" if integer else "number"
+        raise TrajectoryError(f"{where}: {what} must be {kind}, got {value!r}")
+    return int(value) if integer else float(value)
+
+
+def _frames(value, where: str) -> int:
+    if isinstance(value, (int, float)) and not isinstance(value, bool) and value == 0:
+        raise TrajectoryError(f"{where} has 0 frames: give at least 1 (frames: N in the file, or -n/--num-frames)")
+    return _number(value, "frames", where, positive=True, integer=True)
+
+
+def read_trajectory_file(path: Path):
+    """Parse a YAML or JSON trajectory file; TrajectoryError for an empty or malformed file."""
+    try:
+        text = path.read_text()
+    except UnicodeDecodeError:
+        raise TrajectoryError(f"trajectory file {path} is not a text file: give a YAML or JSON file") from None
+    if not text.strip():
+        raise TrajectoryError(f"trajectory file {path} is empty: give at least `kind: interpolate`")
+    if path.suffix.lower() == ".json":
+        try:
+            return json.loads(text)
+        except json.JSONDecodeError as e:
+            raise TrajectoryError(f"trajectory file {path} is not valid JSON (line {e.lineno}, column {e.colno}: "
+                                  f"{e.msg}): fix the file") from None
+    import yaml
+
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        raise TrajectoryError(f"trajectory file {path} is not valid YAML ({getattr(e, 'problem', None) or e}{at}): "
+                              "fix the file") from None
+
+
+def load_trajectory(spec: str, views, frames: int | None = None, *, fps: float | None = None,
+                    depth_range: tuple[float, float] | None = None) -> Trajectory:
+    """Target cameras from a built-in name or a trajectory file.
+
+    Args:
+        spec: `interpolate`, `extrapolate`, `spiral`, `swing`, or a path to a YAML/JSON trajectory
+            file, a nerfstudio camera_path.json or a RealEstate10k .txt.
+        views: the input views (first two define the baseline); their cameras set K and size.
+        frames: number of frames, overriding the file (None: the file's or the kind's default).
+        fps: frame rate, overriding the file.
+        depth_range: the scene's (near, far); the default spiral focus is their harmonic mean
+            (the middle plane in disparity). Without it the focus is 10 baselines.
+    Raises:
+        TrajectoryError for a missing or malformed file, an unknown kind or key, or 0 frames.
+    """
+    views = list(views)
+    if not views:
+        raise TrajectoryError("a trajectory needs at least one input view")
+    if frames is not None:
+        frames = _frames(frames, f"trajectory {spec}")
+    if fps is not None:
+        fps = _number(fps, "fps", f"trajectory {spec}", positive=True)
+    spec = str(spec)
+    if spec in BUILTIN_KINDS:
+        return _from_params({"kind": spec}, views, frames, fps, depth_range, f"trajectory {spec}")
+    path = Path(spec)
+    if not path.is_file():
+        if path.exists():
+            raise TrajectoryError(f"trajectory {path} is a folder: give a trajectory file or a built-in name "
+                                  f"({', '.join(BUILTIN_KINDS)})")
+        if path.suffix or "/" in spec or "\\" in spec:
+            raise TrajectoryError(f"trajectory file {path} does not exist: check the path, or use a built-in name "
+                                  f"({', '.join(BUILTIN_KINDS)})")
+        raise TrajectoryError(f"unknown trajectory {spec!r}: give a trajectory file (YAML/JSON, nerfstudio "
+                              f"camera_path.json, RealEstate10k .txt) or a built-in name ({', '.join(BUILTIN_KINDS)})")
+    where = f"trajectory file {path}"
+    if path.suffix.lower() == ".txt":
+        return _from_realestate(path, views, frames, fps)
+    if path.suffix.lower() not in (".yaml", ".yml", ".json"):
+        raise TrajectoryError(f"{where}: unknown file type {path.suffix!r}: give a .yaml, .json or RealEstate10k .txt file")
+    data = read_trajectory_file(path)
+    if isinstance(data, dict) and "camera_path" in data:
+        return _from_nerfstudio(path, data, views, frames, fps)
+    if not isinstance(data, dict):
+        raise TrajectoryError(f"{where} must hold a mapping with a 'kind' (one of {', '.join(KINDS)})")
+    return _from_params(data, views, frames, fps, depth_range, where)
+
+
+def _from_params(data: dict, views, frames, fps, depth_range, where: str) -> Trajectory:
+    kind = data.get("kind")
+    if kind is None:
+        raise TrajectoryError(f"{where} has no 'kind': give one of {', '.join(KINDS)}")
+    if kind not in KINDS:
+        raise TrajectoryError(f"{where}: unknown kind {kind!r}: the known kinds are {', '.join(KINDS)}")
+    allowed = COMMON_KEYS | KIND_KEYS[kind]
+    extra = sorted(set(data) - allowed)
+    if extra:
+        raise TrajectoryError(f"{where}: unknown key {extra[0]!r} for kind {kind}: the known keys are "
+                              f"{', '.join(sorted(allowed))}")
+    p = dict(DEFAULTS.get(kind, {}))
+    p.update(data)
+    if fps is None:
+        fps = _number(p["fps"], "fps", where, positive=True) if p.get("fps") is not None else DEFAULT_FPS
+    if kind == "poses":
+        cams = _explicit_poses(p.get("poses"), views, where)
+        return Trajectory(_subsample(cams, frames, where), fps, kind)
+    n = frames if frames is not None else _frames(p["frames"], where)
+    if len(views) < 2:
+        raise TrajectoryError(f"{where}: {kind} needs at least two input views")
+    if kind == "interpolate":
+        cams = interpolate(views, n)
+    elif kind in ("extrapolate", "swing"):
+        rng = p["range"]
+        if not isinstance(rng, (list, tuple)) or len(rng) != 2:
+            raise TrajectoryError(f"{where}: range must be [s0, s1] in baseline units (0 = view A, 1 = view B)")
+        s0, s1 = (_number(v, "range", where) for v in rng)
+        cams = (extrapolate if kind == "extrapolate" else swing)(views, n, s0, s1)
+    else:  # spiral
+        r = p["radius"]
+        r = [r] if isinstance(r, (int, float)) and not isinstance(r, bool) else r
+        if not isinstance(r, (list, tuple)) or not 1 <= len(r) <= 3:
+            raise TrajectoryError(f"{where}: radius must be a number or [rx, ry] / [rx, ry, rz] in baseline units")
+        r = [_number(v, "radius", where) for v in r]
+        radius = (r[0], r[0], 0.0) if len(r) == 1 else (r[0], r[1], r[2] if len(r) == 3 else 0.0)
+        turns = _number(p["turns"], "turns", where, positive=True)
+        if p["focus"] is not None:
+            focus = _number(p["focus"], "focus", where, positive=True)
+        elif depth_range is not None:
+            focus = 2.0 / (1.0 / depth_range[0] + 1.0 / depth_range[1])
+        else:
+            focus = 10.0 * baseline(views)
+        cams = spiral(views, n, radius, turns, focus)
+    return Trajectory(cams, fps, kind)
+
+
+def _subsample(cams: list[Camera], frames: int | None, where: str) -> list[Camera]:
+    """Keep `frames` evenly spaced cameras of an explicit list (all when frames is None)."""
+    if frames is None or frames == len(cams):
+        return cams
+    if frames > len(cams):
+        raise TrajectoryError(f"{where} holds {len(cams)} poses, fewer than the {frames} frames asked: "
+                              "ask for fewer frames or add poses")
+    if frames == 1:
+        return [cams[0]]
+    idx = [round(k * (len(cams) - 1) / (frames - 1)) for k in range(frames)]
+    return [cams[i] for i in idx]
+
+
+def _explicit_poses(poses, views, where: str) -> list[Camera]:
+    from fadiv_cli.scenes.scene_json import as_tensor
+    from fadiv_cli.scenes.validate import check_camera
+    from fadiv_cli.errors import SceneError
+
+    if not isinstance(poses, list):
+        raise TrajectoryError(f"{where}: 'poses' must be a list of {{K, R, t, width, height}}")
+    if not poses:
+        raise TrajectoryError(f"{where} has 0 frames: 'poses' is empty; give at least one pose")
+    A = views[0].camera
+    out = []
+    for i, p in enumerate(poses):
+        w = f"{where}, pose {i}"
+        if not isinstance(p, dict):
+            raise TrajectoryError(f"{w}: each pose must be a mapping with R and t (K, width, height optional)")
+        extra = sorted(set(p) - {"K", "R", "t", "width", "height"})
+        if extra:
+            raise TrajectoryError(f"{w}: unknown key {extra[0]!r}: the known keys are K, R, t, width, height")
+        for key in ("R", "t"):
+            if key not in p:
+                raise TrajectoryError(f"{w} has no {key!r}: every pose needs R and t (world-to-camera)")
+        try:
+            R = as_tensor(p["R"], (3, 3), w, "R")
+            t = as_tensor(p["t"], (3,), w, "t")
+            K = as_tensor(p["K"], (3, 3), w, "K") if "K" in p else None
+        except SceneError as e:
+            raise TrajectoryError(str(e)) from None
+        if ("width" in p) != ("height" in p):
+            raise TrajectoryError(f"{w}: give both width and height, or neither")
+        if "width" in p:
+            W = _number(p["width"], "width", w, positive=True, integer=True)
+            H = _number(p["height"], "height", w, positive=True, integer=True)
+        else:
+            W, H = A.width, A.height
+        if K is None:
+            K = A.K if (W, H) == (A.width, A.height) else A.scaled(W, H).K
+        out.append(check_camera(Camera(K=K, R=R, t=t, width=W, height=H), w, error=TrajectoryError))
+    return out
+
+
+def _from_nerfstudio(path: Path, data: dict, views, frames, fps) -> Trajectory:
+    import numpy as np
+
+    from fadiv_cli.scenes.nerfstudio import opengl_c2w_to_opencv, read_c2w
+    from fadiv_cli.scenes.validate import check_camera
+
+    where = f"camera path {path}"
+    if data.get("camera_type", "perspective") != "perspective":
+        raise TrajectoryError(f"{where}: camera_type {data['camera_type']!r} is not supported: use a perspective camera path")
+    path_list = data["camera_path"]
+    if not isinstance(path_list, list):
+        raise TrajectoryError(f"{where}: camera_path must be a list of cameras")
+    if not path_list:
+        raise TrajectoryError(f"{where} has 0 frames: camera_path is empty")
+    A = views[0].camera
+    H = data.get("render_height", A.height)
+    H = _number(H, "render_height", where, positive=True, integer=True)
+    if "render_width" in data:
+        W = _number(data["render_width"], "render_width", where, positive=True, integer=True)
+    else:
+        aspect = path_list[0].get("aspect", A.width / A.height) if isinstance(path_list[0], dict) else None
+        W = max(1, round(H * _number(aspect, "aspect", where, positive=True)))
+    T, scale = None, 1.0
+    dp = path.parent / "dataparser_transforms.json"
+    if dp.is_file():
+        try:
+            d = json.loads(dp.read_text())
+            T = np.asarray(d["transform"], dtype=np.float64).reshape(-1, 4)[:3]
+            scale = float(d.get("scale", 1.0))
+        except (ValueError, KeyError, TypeError):
+            raise TrajectoryError(f"{dp} is not a nerfstudio dataparser_transforms.json (transform 3x4, scale): "
+                                  "fix or remove it") from None
+    cams = []
+    for i, c in enumerate(path_list):
+        w = f"{where}, camera {i}"
+        if not isinstance(c, dict) or "camera_to_world" not in c or "fov" not in c:
+            raise TrajectoryError(f"{w}: each camera needs camera_to_world (4x4) and fov (vertical, degrees)")
+        c2w = read_c2w(c["camera_to_world"], w, error=TrajectoryError)  # (3, 4) OpenGL camera-to-world
+        if T is not None:
+            # viewer frame = scale * (T @ world): undo it
+            Rt, tt = T[:, :3], T[:, 3]
+            c2w = np.concatenate([Rt.T @ c2w[:, :3], (Rt.T @ (c2w[:, 3] / scale - tt))[:, None]], axis=1)
+        fov = _number(c["fov"], "fov", w, positive=True)
+        if fov >= 180:
+            raise TrajectoryError(f"{w}: fov {fov:g} must be below 180 degrees")
+        f = H / 2 / math.tan(math.radians(fov) / 2)
+        R, t = opengl_c2w_to_opencv(c2w)
+        K = [[f, 0.0, W / 2 - 0.5], [0.0, f, H / 2 - 0.5], [0.0, 0.0, 1.0]]  # nerfstudio: cx = W / 2, origin (0.5, 0.5)
+        cams.append(check_camera(Camera.from_lists(K, R, t, W, H), w, error=TrajectoryError))
+    if fps is None:
+        if data.get("fps") is not None:
+            fps = _number(data["fps"], "fps", where, positive=True)
+        elif data.get("seconds"):
+            fps = len(cams) / _number(data["seconds"], "seconds", where, positive=True)
+        else:
+            fps = DEFAULT_FPS
+    return Trajectory(_subsample(cams, frames, where), fps, "nerfstudio")
+
+
+def _from_realestate(path: Path, views, frames, fps) -> Trajectory:
+    from fadiv_cli.scenes.realestate import read_realestate
+    from fadiv_cli.scenes.validate import check_camera
+
+    _, entries = read_realestate(path, error=TrajectoryError)
+    A = views[0].camera
+    cams = [check_camera(e.camera(A.width, A.height), f"camera file {path}, line {e.lineno}", error=TrajectoryError)
+            for e in entries]
+    if fps is None:
+        ts = sorted(float(e.timestamp) for e in entries)
+        steps = sorted(b - a for a, b in zip(ts, ts[1:]) if b > a)
+        fps = 1e6 / steps[len(steps) // 2] if steps else DEFAULT_FPS
+    return Trajectory(_subsample(cams, frames, f"camera file {path}"), fps, "realestate10k")
