@@ -35,7 +35,6 @@ def candidate_models(names: list[str] | None, checkpoints: list[str], precision:
     """
     from fadiv_cli.errors import FadivError
     from fadiv_cli.evaluate import NEAREST
-    from fadiv_cli.models import get_model
 
     chosen, skipped = [], {}
     if names is None:
@@ -49,6 +48,8 @@ def candidate_models(names: list[str] | None, checkpoints: list[str], precision:
         if name == NEAREST:
             chosen.append((NEAREST, NEAREST))
             continue
+        from fadiv_cli.models import get_model
+
         try:
             chosen.append((name, get_model(name, precision=precision, device=device)))
         except FadivError as e:
@@ -56,6 +57,8 @@ def candidate_models(names: list[str] | None, checkpoints: list[str], precision:
                 raise
             skipped[name] = str(e).split(": pass")[0].split("; ")[0]
     for ck in checkpoints:
+        from fadiv_cli.models import get_model
+
         model = get_model(None, checkpoint=Path(ck), precision=precision, device=device)
         chosen.append((f"{getattr(model, 'name', 'checkpoint')} ({Path(ck).name})", model))
     return chosen, skipped
@@ -109,8 +112,8 @@ def quality_cmd(definition_path, data_dir, out_path, models_spec, checkpoints, p
         console.print(f"[yellow]skipping {label}[/yellow]: {why}")
 
     def on_task(label, task, n, total):
-        console.print(f"[{label}] {n}/{total} {task.scene}: {','.join(task.inputs)} -> {','.join(task.targets)}",
-                      highlight=False)
+        console.print(f"{label} {n}/{total} {task.scene}: {','.join(task.inputs)} -> {','.join(task.targets)}",
+                      markup=False, highlight=False, soft_wrap=True)
 
     runs = run_benchmark(definition, models, batch_size=batch_size, device=device, on_task=on_task)
     command = "fadiv bench quality" + "".join(
