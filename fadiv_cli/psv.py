@@ -2,22 +2,49 @@
 
 Planes are fronto-parallel in the target camera, spaced linearly in disparity over [near, far];
 plane 0 is the nearest. Every input view is warped into every target camera on every plane.
+
+Convention (shared by both backends, see `fadiv_cli.geometry`):
+    The plane z = d of the target camera induces the homography `src_homo_tgt` (3, 3) that maps a
+    target pixel (x, y, 1) to the source pixel where the same 3D point is seen. Pixel (0, 0) is the
+    centre of the top-left pixel in both images. A target pixel is valid for a source view when its
+    source location lies inside the source image, x in [-0.5, W_in - 0.5] and y in
+    [-0.5, H_in - 0.5], and in front of the source camera. Colours within half a pixel of the
+    border repeat the border pixel; invalid pixels are zero.
+
+Backends:
+    "cv2": `cv2.warpPerspective` with `WARP_INVERSE_MAP` (which samples src at M @ (x, y, 1) with
+    integer pixel centres: the convention above), bilinear, one float32 channel at a time straight
+    into the output (no uint8 round trip, so no quantisation: float32 warps measured as fast as
+    uint8 ones once the layout change a uint8 HWC warp needs is counted); the mask is a
+    nearest-neighbour warp of an all-ones image (rounding to the nearest pixel, so it tests the
+    [-0.5, W_in - 0.5] interval). Fast; not differentiable. Matches "torch" to ~1e-5.
+    "torch": `grid_sample` through `fadiv_cli.geometry.warp.sample_pixels`; differentiable with
+    respect to the images and the camera tensors, runs on any device and dtype.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
+from fadiv_cli.errors import BadOptionError
 from fadiv_cli.geometry import Camera, stack_cameras
 from fadiv_cli.geometry.warp import pixel_grid, plane_homography_terms, sample_pixels
+
+BACKENDS = ("auto", "cv2", "torch")
 
 
 def plane_depths(near: float, far: float, num_planes: int) -> torch.Tensor:
     """Depths (D,) float64, linear in disparity from near (index 0) to far (index D-1)."""
-    if not (near > 0 and far > near):
-        raise ValueError(f"need 0 < near < far, got near={near}, far={far}")
+    if not (near > 0 and far > near and np.isfinite(far)):
+        raise BadOptionError(
+            f"depth range must satisfy 0 < near < far < inf, got near={near}, far={far}: "
+            "pass --near and --far with near smaller than far"
+        )
+    if num_planes < 1:
+        raise BadOptionError(f"need at least one depth plane, got {num_planes}")
     if num_planes == 1:
         return torch.tensor([2.0 / (1.0 / near + 1.0 / far)], dtype=torch.float64)
     disp = torch.linspace(1.0 / near, 1.0 / far, num_planes, dtype=torch.float64)
@@ -39,41 +66,158 @@ class PlaneSweepVolume:
     depths: torch.Tensor
 
 
+def plane_homographies(sources: list[Camera], targets: list[Camera], depths: torch.Tensor) -> torch.Tensor:
+    """Homographies `src_homo_tgt` of every (target, source, plane), shape (B, V, D, 3, 3), float64.
+
+    Not normalised: the third row applied to a target pixel (x, y, 1) gives the point's depth in the
+    source camera divided by the plane depth, so its sign tells whether the point is in front.
+    """
+    Ks, Rs, ts = stack_cameras(sources)  # (V, 3, 3), (V, 3, 3), (V, 3)
+    Kt, Rt, tt = stack_cameras(targets)  # (B, 3, 3), (B, 3, 3), (B, 3)
+    Hm, b = plane_homography_terms(
+        Ks[None], Rs[None], ts[None], Kt[:, None], Rt[:, None], tt[:, None]
+    )  # (B, V, 3, 3), (B, V, 3)
+    inv_d = 1.0 / depths.to(torch.float64)  # (D,)
+    Hd = Hm[:, :, None].repeat(1, 1, inv_d.shape[0], 1, 1)  # (B, V, D, 3, 3)
+    Hd[..., :, 2] = Hd[..., :, 2] + inv_d[None, None, :, None] * b[:, :, None, :]
+    return Hd
+
+
+def _check_inputs(images, sources, targets, depths) -> None:
+    if images.ndim != 4 or images.shape[1] != 3:
+        raise ValueError(f"images must be (V, 3, H, W), got {tuple(images.shape)}")
+    if len(sources) != images.shape[0]:
+        raise ValueError(f"{images.shape[0]} images but {len(sources)} source cameras")
+    h_in, w_in = images.shape[-2:]
+    for i, c in enumerate(sources):
+        if (c.width, c.height) != (w_in, h_in):
+            raise ValueError(f"source camera {i} is for {c.width}x{c.height} but its image is {w_in}x{h_in}")
+    if not targets:
+        raise ValueError("no target cameras")
+    W, H = targets[0].width, targets[0].height
+    for i, c in enumerate(targets):
+        if (c.width, c.height) != (W, H):
+            raise ValueError(f"target cameras differ in size: {W}x{H} and {c.width}x{c.height} (target {i})")
+    if depths.ndim != 1 or depths.shape[0] < 1:
+        raise ValueError(f"depths must be (D,) with D >= 1, got {tuple(depths.shape)}")
+
+
 def plane_sweep(
-    images: torch.Tensor, sources: list[Camera], targets: list[Camera], depths: torch.Tensor
+    images: torch.Tensor,
+    sources: list[Camera],
+    targets: list[Camera],
+    depths: torch.Tensor,
+    *,
+    backend: str = "auto",
 ) -> PlaneSweepVolume:
     """Build the PSV of `images` seen from `sources`, for every target camera.
 
     Args:
-        images: (V, 3, H_in, W_in) float32 RGB in [0, 1], one per source camera.
+        images: (V, 3, H_in, W_in) RGB in [0, 1], one per source camera (float32 for "cv2").
         sources: V cameras (their K for H_in x W_in).
         targets: B cameras, all of the same size (W, H).
         depths: (D,) plane depths in the target camera.
+        backend: "cv2", "torch", or "auto" (torch when a gradient is needed or the images are not
+            on the CPU, else cv2). Both follow the convention in the module docstring.
     Returns:
-        PlaneSweepVolume with volume (B, V, D, 3, H, W).
+        PlaneSweepVolume with volume (B, V, D, 3, H, W) and valid (B, V, D, 1, H, W).
     """
-    V = images.shape[0]
-    B, D = len(targets), depths.shape[0]
+    _check_inputs(images, sources, targets, depths)
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown PSV backend {backend!r}; choose one of {BACKENDS}")
+    if backend == "auto":
+        needs_grad = images.requires_grad or any(
+            x.requires_grad for c in list(sources) + list(targets) for x in (c.K, c.R, c.t)
+        )
+        backend = "torch" if needs_grad or images.device.type != "cpu" else "cv2"
+    homs = plane_homographies(sources, targets, depths)  # (B, V, D, 3, 3)
     W, H = targets[0].width, targets[0].height
-    Ks, Rs, ts = stack_cameras(sources)  # (V, 3, 3), (V, 3, 3), (V, 3)
-    Kt, Rt, tt = stack_cameras(targets)  # (B, 3, 3), ...
-    Hm, b = plane_homography_terms(
-        Ks[None], Rs[None], ts[None], Kt[:, None], Rt[:, None], tt[:, None]
-    )  # (B, V, 3, 3), (B, V, 3)
-    pix = pixel_grid(W, H, dtype=torch.float64)  # (3, H*W)
-    base = Hm @ pix  # (B, V, 3, H*W)
-    inv_d = (1.0 / depths).to(torch.float64)
-    p = base[:, :, None] + inv_d[None, None, :, None, None] * b[:, :, None, :, None]  # (B, V, D, 3, H*W)
-    z = p[:, :, :, 2]
-    xy = p[:, :, :, :2] / z.unsqueeze(3).clamp(min=1e-12)
-    xy = xy.to(torch.float32)
+    if backend == "cv2":
+        volume, valid = _sweep_cv2(images, homs, W, H)
+    else:
+        volume, valid = _sweep_torch(images, homs, W, H)
+    return PlaneSweepVolume(volume=volume, valid=valid, depths=depths)
+
+
+def _behind_planes(homs: torch.Tensor, W: int, H: int) -> torch.Tensor:
+    """(B, V, D) bool: planes where some target pixel lies behind the source camera.
+
+    The third row of `src_homo_tgt` gives the source depth (over the plane depth) of a target
+    pixel; it is linear in (x, y), so it is positive everywhere when it is positive at the corners.
+    """
+    corners = torch.tensor(
+        [[0, W - 1, 0, W - 1], [0, 0, H - 1, H - 1], [1, 1, 1, 1]], dtype=homs.dtype
+    )  # (3, 4)
+    z = homs[..., 2, :] @ corners  # (B, V, D, 4)
+    return (z <= 1e-9).any(dim=-1)
+
+
+def _front_mask(M: np.ndarray, W: int, H: int) -> np.ndarray:
+    """(H, W) float32 mask of target pixels in front of the source camera of `src_homo_tgt` M."""
+    xs = np.arange(W, dtype=np.float64)[None, :]
+    ys = np.arange(H, dtype=np.float64)[:, None]
+    return ((M[2, 0] * xs + M[2, 1] * ys + M[2, 2]) > 1e-9).astype(np.float32)
+
+
+def _sweep_cv2(images: torch.Tensor, homs: torch.Tensor, W: int, H: int):
+    """cv2 backend: (B, V, D, 3, H, W) volume and (B, V, D, 1, H, W) mask, float32.
+
+    Each channel is warped on its own straight into the output (no layout change afterwards);
+    the mask multiplies each plane while it is still in cache.
+    """
+    import cv2
+
+    B, V, D = homs.shape[:3]
+    src = images.detach().to(torch.float32).contiguous().numpy()  # (V, 3, H_in, W_in)
+    h_in, w_in = src.shape[-2:]
+    ones = np.ones((h_in, w_in), np.float32)
+    # One border pixel repeated around each channel: inside the valid interval the samples then
+    # match BORDER_REPLICATE exactly, while cv2 takes its fast path (BORDER_CONSTANT) for the
+    # pixels that fall outside; BORDER_REPLICATE itself is several times slower there.
+    padded = np.pad(src, ((0, 0), (0, 0), (1, 1), (1, 1)), mode="edge")  # (V, 3, H_in + 2, W_in + 2)
+    shift = np.array([[1.0, 0.0, 1.0], [0.0, 1.0, 1.0], [0.0, 0.0, 1.0]])  # padded_from_src
+    # numpy allocates large arrays with transparent huge pages, which cuts the page-fault cost
+    # of touching a fresh output of ~100 MB to about half of that of torch.empty
+    volume = np.empty((B, V, D, 3, H, W), np.float32)
+    valid = np.empty((B, V, D, 1, H, W), np.float32)
+    Ms = homs.numpy()
+    behind = _behind_planes(homs, W, H).numpy()
+    lin = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+    near = cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP
+    for b in range(B):
+        for v in range(V):
+            for d in range(D):
+                M = Ms[b, v, d]
+                mask = valid[b, v, d, 0]  # (H, W) view into the output
+                cv2.warpPerspective(ones, M, (W, H), dst=mask, flags=near, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+                if behind[b, v, d]:
+                    mask *= _front_mask(M, W, H)
+                Mp = shift @ M  # padded_homo_tgt
+                for c in range(3):
+                    cv2.warpPerspective(
+                        padded[v, c], Mp, (W, H), dst=volume[b, v, d, c], flags=lin, borderMode=cv2.BORDER_CONSTANT
+                    )
+                volume[b, v, d] *= mask  # (3, H, W) * (H, W): zero where invalid
+    return torch.from_numpy(volume), torch.from_numpy(valid)
+
+
+def _sweep_torch(images: torch.Tensor, homs: torch.Tensor, W: int, H: int):
+    """torch backend (differentiable): (B, V, D, 3, H, W) volume and (B, V, D, 1, H, W) mask."""
+    B, V, D = homs.shape[:3]
     h_in, w_in = images.shape[-2:]
-    x, y = xy[:, :, :, 0], xy[:, :, :, 1]  # (B, V, D, H*W)
-    valid = (z > 1e-9) & (x >= -0.5) & (x <= w_in - 0.5) & (y >= -0.5) & (y <= h_in - 0.5)
-    grid = xy.permute(1, 0, 2, 4, 3).reshape(V, B * D * H * W, 1, 2)  # (V, B*D*H*W, 1, 2)
-    # border pixels within half a pixel of the edge are clamped to the edge instead of fading to zero
-    grid = torch.stack([grid[..., 0].clamp(0, w_in - 1), grid[..., 1].clamp(0, h_in - 1)], dim=-1)
-    warped = sample_pixels(images, grid)  # (V, 3, B*D*H*W, 1)
+    dtype = images.dtype if images.dtype in (torch.float32, torch.float64) else torch.float32
+    pix = pixel_grid(W, H, dtype=torch.float64, device=homs.device)  # (3, H*W)
+    p = homs @ pix  # (B, V, D, 3, H*W)
+    z = p[:, :, :, 2]  # (B, V, D, H*W)
+    front = z > 1e-9
+    xy = p[:, :, :, :2] / torch.where(front, z, torch.ones_like(z)).unsqueeze(3)  # (B, V, D, 2, H*W)
+    x, y = xy[:, :, :, 0], xy[:, :, :, 1]
+    inside = (x >= -0.5) & (x <= w_in - 0.5) & (y >= -0.5) & (y <= h_in - 0.5)
+    valid = (front & inside).to(dtype).reshape(B, V, D, 1, H, W)  # (B, V, D, 1, H, W)
+    # within half a pixel of the border, repeat the border pixel (like cv2.BORDER_REPLICATE)
+    xy = torch.stack([x.clamp(0, w_in - 1), y.clamp(0, h_in - 1)], dim=-1).to(dtype)  # (B, V, D, H*W, 2)
+    grid = xy.permute(1, 0, 2, 3, 4).reshape(V, B * D * H * W, 1, 2)  # (V, B*D*H*W, 1, 2)
+    warped = sample_pixels(images.to(dtype), grid.to(images.device))  # (V, 3, B*D*H*W, 1)
     warped = warped.reshape(V, 3, B, D, H, W).permute(2, 0, 3, 1, 4, 5)  # (B, V, D, 3, H, W)
-    valid = valid.reshape(B, V, D, 1, H, W).to(torch.float32)
-    return PlaneSweepVolume(volume=(warped * valid).contiguous(), valid=valid, depths=depths)
+    valid = valid.to(images.device)
+    return (warped * valid).contiguous(), valid
