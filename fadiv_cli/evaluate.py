@@ -128,16 +128,21 @@ def find_views(scene: Scene, specs: list[str], what: str) -> list[View]:
     for spec in specs:
         s = spec.strip()
         v = by_name.get(s) or by_stem.get(_strip_image_ext(s))
+        n = len(scene.views)
         if v is None and s.isdigit():
             i = int(s)
-            if i >= len(scene.views):
+            if i >= n:
                 raise SceneError(
-                    f"{what} index {i} is out of range: scene {scene.source} has {len(scene.views)} views (0-{len(scene.views) - 1})"
+                    f"{what} view index {i} is out of range: scene {scene.source} has {n} views (indices 0-{n - 1})"
                 )
             v = scene.views[i]
         if v is None:
-            listed = ", ".join(scene.names[:12]) + (", ..." if len(scene.names) > 12 else "")
-            raise SceneError(f"{what} view {s!r} is not in scene {scene.source}: its views are {listed}")
+            from fadiv_cli.scenes.validate import short_list
+
+            raise SceneError(
+                f"{what} view {s!r} is not in scene {scene.source}: the views are {short_list(scene.names)} "
+                f"(or 0-based indices 0-{n - 1})"
+            )
         if any(o is v for o in out):
             raise BadOptionError(f"{what} view {v.name!r} is named twice: name each view once")
         out.append(v)
