@@ -203,6 +203,9 @@ def load_colmap(model_dir: Path, images: Path | None = None) -> Scene:
             lo, hi = np.percentile(z, [1, 99])
             if hi > lo > 0:
                 depth_range = (0.9 * float(lo), 1.1 * float(hi))
+        if depth_range is None:
+            warnings.append(f"point file {pts_file} gives no usable depths (unreadable, or fewer than 10 points "
+                            "in front of the cameras): so the scene gives no depth range")
     return finish_scene(views, depth_range, model_dir, "colmap", warnings=warnings,
                         where=f"COLMAP model {model_dir}")
 
