@@ -18,6 +18,15 @@ from fadiv_cli.cli.common import stderr_console
 DEFAULT_DEFINITION = "benchmarks/quality.yaml"
 
 
+def default_definition() -> Path:
+    """benchmarks/quality.yaml in the current folder, else in the source tree this package runs from."""
+    here = Path(DEFAULT_DEFINITION)
+    if here.is_file():
+        return here
+    repo = Path(__file__).resolve().parents[2] / DEFAULT_DEFINITION
+    return repo if repo.is_file() else here
+
+
 @click.group("bench")
 def bench_group():
     """Benchmarks: quality on held-out real views, and speed of each stage."""
@@ -79,8 +88,8 @@ def atomic_write_text(path: Path, text: str) -> None:
 
 
 @bench_group.command("quality")
-@click.option("--definition", "definition_path", type=click.Path(dir_okay=False), default=DEFAULT_DEFINITION,
-              show_default=True, help="Benchmark definition (YAML).")
+@click.option("--definition", "definition_path", type=click.Path(dir_okay=False), default=None,
+              help=f"Benchmark definition (YAML). Default: {DEFAULT_DEFINITION} (here, else in the source tree).")
 @click.option("--data", "data_dir", type=click.Path(file_okay=False), default=None,
               help="Folder holding the scenes (default: the definition's `data:`, relative to it).")
 @click.option("--out", "out_path", type=click.Path(dir_okay=False), default=None,
@@ -98,7 +107,8 @@ def quality_cmd(definition_path, data_dir, out_path, models_spec, checkpoints, p
     """Run the quality benchmark for each model and write the README's Markdown table."""
     from fadiv_cli.evaluate import load_definition, markdown_table, parse_list, run_benchmark, runs_to_dict
 
-    definition = load_definition(Path(definition_path), Path(data_dir) if data_dir else None)
+    definition = load_definition(Path(definition_path) if definition_path else default_definition(),
+                                 Path(data_dir) if data_dir else None)
     if out_path is not None:
         p = Path(out_path)
         if not p.parent.exists():
@@ -119,7 +129,8 @@ def quality_cmd(definition_path, data_dir, out_path, models_spec, checkpoints, p
     command = "fadiv bench quality" + "".join(
         f" {a}" for a in _quality_args(definition_path, data_dir, out_path, models_spec, checkpoints)
     )
-    md = markdown_table(definition, runs, skipped, command)
+    label = DEFAULT_DEFINITION if definition_path is None else str(definition_path)
+    md = markdown_table(definition, runs, skipped, command, source_label=label)
     if out_path is not None:
         atomic_write_text(Path(out_path), md)
         console.print(f"wrote {out_path}")
@@ -131,7 +142,7 @@ def quality_cmd(definition_path, data_dir, out_path, models_spec, checkpoints, p
 
 def _quality_args(definition_path, data_dir, out_path, models_spec, checkpoints) -> list[str]:
     args = []
-    if definition_path != DEFAULT_DEFINITION:
+    if definition_path:
         args += ["--definition", shlex.quote(str(definition_path))]
     if data_dir:
         args += ["--data", shlex.quote(str(data_dir))]
@@ -220,7 +231,8 @@ def measure_psv(width, height, planes: int, views: int, repeats: int) -> float:
 
 def model_precision(model, requested: str) -> str:
     """The precision a model runs in, as it reports it (fp32 when it says nothing)."""
-    p = getattr(model, "precision", None)
+    plan = getattr(model, "plan", None)
+    p = getattr(plan, "precision", None) or getattr(model, "precision", None)
     if isinstance(p, str) and p in ("fp32", "bf16", "fp16"):
         return p
     dt = getattr(model, "dtype", None)
