@@ -14,6 +14,7 @@ from pathlib import Path
 import click
 
 from fadiv_cli.cli.common import stderr_console
+from fadiv_cli.cli.eval_cmd import load_lpips, lpips_options
 
 DEFAULT_DEFINITION = "benchmarks/quality.yaml"
 
@@ -103,7 +104,9 @@ def atomic_write_text(path: Path, text: str) -> None:
 @click.option("--device", default="cpu", show_default=True)
 @click.option("--batch-size", type=click.IntRange(min=1), default=1, show_default=True)
 @click.option("--json", "as_json", is_flag=True, help="Print all results as JSON on stdout (and nothing else there).")
-def quality_cmd(definition_path, data_dir, out_path, models_spec, checkpoints, precision, device, batch_size, as_json):
+@lpips_options
+def quality_cmd(definition_path, data_dir, out_path, models_spec, checkpoints, precision, device, batch_size, as_json,
+                lpips_weights, lpips_lin):
     """Run the quality benchmark for each model and write the README's Markdown table."""
     from fadiv_cli.evaluate import load_definition, markdown_table, parse_list, run_benchmark, runs_to_dict
 
@@ -115,6 +118,7 @@ def quality_cmd(definition_path, data_dir, out_path, models_spec, checkpoints, p
             from fadiv_cli.errors import OutputError
 
             raise OutputError(f"output folder {p.parent} does not exist: create it first (or change --out)")
+    lpips = load_lpips(lpips_weights, lpips_lin)
     console = stderr_console()
     names = parse_list(models_spec) if models_spec else None
     models, skipped = candidate_models(names, list(checkpoints), precision, device)
@@ -125,7 +129,7 @@ def quality_cmd(definition_path, data_dir, out_path, models_spec, checkpoints, p
         console.print(f"{label} {n}/{total} {task.scene}: {','.join(task.inputs)} -> {','.join(task.targets)}",
                       markup=False, highlight=False, soft_wrap=True)
 
-    runs = run_benchmark(definition, models, batch_size=batch_size, device=device, on_task=on_task)
+    runs = run_benchmark(definition, models, lpips=lpips, batch_size=batch_size, device=device, on_task=on_task)
     command = "fadiv bench quality" + "".join(
         f" {a}" for a in _quality_args(definition_path, data_dir, out_path, models_spec, checkpoints)
     )
