@@ -116,7 +116,8 @@ def load_scene(path: Path | str, frames: Path | None = None) -> Scene:
         return load_builtin(str(path))
     fmt, target = detect_format(Path(path))
     if frames is not None and fmt not in ("realestate10k", "llff", "colmap"):
-        raise BadOptionError(f"--frames applies to RealEstate10k, LLFF and COLMAP scenes, not to {fmt} ({target})")
+        raise BadOptionError(f"--frames applies to RealEstate10k, LLFF and COLMAP scenes, not to "
+                             f"{target.name if fmt == 'json' else fmt} ({target})")
     if frames is not None and not Path(frames).is_dir():
         raise SceneError(f"frames folder {frames} does not exist: give the folder that holds the images")
     if fmt == "json":

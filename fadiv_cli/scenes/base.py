@@ -143,7 +143,7 @@ def image_size(path: Path) -> tuple[int, int]:
     try:
         import imageio.v3 as iio
 
-        props = iio.improps(path)
+        props = iio.improps(path, plugin="pillow")
         h, w = props.shape[:2]
         return int(w), int(h)
     except Exception:

@@ -119,14 +119,16 @@ def load_realestate(path: Path, frames: Path | None = None) -> Scene:
 
 
 def is_realestate(path: Path) -> bool:
-    """Whether a .txt file looks like a RealEstate10k camera file: a first line that is not a
-    number, then lines of 19 numbers."""
+    """Whether a .txt file looks like a RealEstate10k camera file: a first line that is a URL, or
+    that is not a number and is followed by a line of 19 numbers."""
     try:
         with open(path, "r", errors="replace") as f:
             first = f.readline().split()
             second = f.readline().split()
     except OSError:
         return False
+    if first and first[0].startswith(("http://", "https://")):
+        return True
     if len(second) != 19:
         return False
     try:
