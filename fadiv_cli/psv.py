@@ -215,7 +215,7 @@ def _sweep_torch(images: torch.Tensor, homs: torch.Tensor, W: int, H: int):
     inside = (x >= -0.5) & (x <= w_in - 0.5) & (y >= -0.5) & (y <= h_in - 0.5)
     valid = (front & inside).to(dtype).reshape(B, V, D, 1, H, W)  # (B, V, D, 1, H, W)
     # within half a pixel of the border, repeat the border pixel (like cv2.BORDER_REPLICATE)
-    xy = torch.stack([x.clamp(0, w_in - 1), y.clamp(0, h_in - 1)], dim=-1).to(dtype)  # (B, V, D, H*W, 2)
+    xy = torch.stack([x.clamp(0, w_in - 1), y.clamp(0, h_in - 1)], dim=-1)  # (B, V, D, H*W, 2), float64
     grid = xy.permute(1, 0, 2, 3, 4).reshape(V, B * D * H * W, 1, 2)  # (V, B*D*H*W, 1, 2)
     warped = sample_pixels(images.to(dtype), grid.to(images.device))  # (V, 3, B*D*H*W, 1)
     warped = warped.reshape(V, 3, B, D, H, W).permute(2, 0, 3, 1, 4, 5)  # (B, V, D, 3, H, W)

@@ -66,11 +66,12 @@ def sample_pixels(images: torch.Tensor, xy: torch.Tensor, mode: str = "bilinear"
 
     Args:
         images: (N, C, H_in, W_in).
-        xy: (N, H_out, W_out, 2) source pixel coordinates (x, y).
+        xy: (N, H_out, W_out, 2) source pixel coordinates (x, y), any float dtype.
     Returns:
         (N, C, H_out, W_out).
     """
     h, w = images.shape[-2:]
     scale = xy.new_tensor([2.0 / max(w - 1, 1), 2.0 / max(h - 1, 1)])
-    grid = xy * scale - 1.0
+    # normalise in the precision of xy (pass float64 pixels for sub-1e-5 px accuracy), then match images
+    grid = (xy * scale - 1.0).to(images.dtype)
     return F.grid_sample(images, grid, mode=mode, padding_mode="zeros", align_corners=True)
