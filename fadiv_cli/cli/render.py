@@ -108,7 +108,7 @@ def prepare_render_job(scene, trajectory, output, views, frames_dir, num_frames,
             cam = v.camera
             v.camera = cam.scaled(max(1, round(cam.width * scale)), max(1, round(cam.height * scale)))
             v._image = None
-    traj = load_trajectory(trajectory, chosen, frames=num_frames)
+    traj = load_trajectory(trajectory, chosen, frames=num_frames, depth_range=sc.depth_range)
     if not traj.cameras:
         raise BadOptionError(f"trajectory {trajectory} has 0 frames: give it at least 1 (-n/--num-frames)")
     targets = traj.cameras
