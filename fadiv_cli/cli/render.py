@@ -54,6 +54,10 @@ def render_cmd(scene, trajectory, output, views, frames_dir, num_frames, fps, cr
     # 1. options that conflict, before anything is read
     if (near is None) != (far is None):
         raise BadOptionError("give both --near and --far, or neither")
+    if near is not None:
+        from fadiv_cli.render import check_range
+
+        check_range(near, far, "--near/--far")
     if resume and overwrite:
         raise BadOptionError("--resume and --overwrite contradict each other: choose one")
     n_views_asked = parse_views_count(views)
@@ -108,6 +112,8 @@ def prepare_render_job(scene, trajectory, output, views, frames_dir, num_frames,
             cam = v.camera
             v.camera = cam.scaled(max(1, round(cam.width * scale)), max(1, round(cam.height * scale)))
             v._image = None
+    for v in chosen:
+        v.image()  # decode every input now: a bad image must fail before any model is loaded
     traj = load_trajectory(trajectory, chosen, frames=num_frames, depth_range=sc.depth_range)
     if not traj.cameras:
         raise BadOptionError(f"trajectory {trajectory} has 0 frames: give it at least 1 (-n/--num-frames)")
