@@ -1,0 +1,65 @@
+"""Ctrl-C or a crash at any frame keeps every finished frame; a video is finalised shorter; --resume continues."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from torch import nn
+
+from fadiv_cli.cli.common import stderr_console
+from fadiv_cli.cli.render import prepare_render_job, run_render_job
+
+
+class StopAt(nn.Module):
+    """Mean-over-planes renderer that raises `exc` on forward call number `at` (0-based)."""
+
+    name = "stopper"
+    has_masks = False
+    num_planes, num_views, depth_range = 4, 0, None
+
+    def __init__(self, at, exc):
+        super().__init__()
+        self.at, self.exc, self.calls = at, exc, 0
+
+    def forward(self, volume, valid):  # (B, V, D, 3, H, W)
+        if self.calls == self.at:
+            raise self.exc
+        self.calls += 1
+        return {"rgb": (volume * valid).sum((1, 2)) / valid.sum((1, 2)).clamp(min=1), "masks": None}
+
+
+def job_for(scene, out, resume=False, frames=6):
+    return prepare_render_job(str(scene), "interpolate", str(out), "v0,v2", None, frames, None, "png", 1.0,
+                              None, False, resume, False, 2)
+
+
+@pytest.mark.parametrize("exc", [KeyboardInterrupt(), RuntimeError("disk on fire")], ids=["ctrl-c", "crash"])
+def test_frames_before_the_failure_are_kept_and_resume_finishes(tiny_scene, tmp_path, exc):
+    out = str(tmp_path / "frames") + "/"
+    with pytest.raises(type(exc)):
+        run_render_job(job_for(tiny_scene, out), StopAt(3, exc), crf=18, near=None, far=None, batch_size=1,
+                       device="cpu", console=stderr_console(), quiet=True)
+    names = sorted(p.name for p in (tmp_path / "frames").iterdir())
+    assert names == ["000000.png", "000001.png", "000002.png"]  # whole files only, no temporaries
+    from fadiv_cli.scenes.base import load_image
+
+    for n in names:
+        assert load_image(tmp_path / "frames" / n).shape == (3, 32, 48)
+    job = job_for(tiny_scene, out, resume=True)
+    assert job["skip"] == {0, 1, 2}
+    model = StopAt(-1, None)
+    s = run_render_job(job, model, crf=18, near=None, far=None, batch_size=1, device="cpu",
+                       console=stderr_console(), quiet=True)
+    assert (s["rendered"], s["skipped"]) == (3, 3) and model.calls == 3
+    assert len(list((tmp_path / "frames").iterdir())) == 6
+
+
+def test_interrupted_video_is_a_valid_shorter_video(tiny_scene, tmp_path):
+    import imageio.v3 as iio
+
+    out = tmp_path / "v.mp4"
+    with pytest.raises(KeyboardInterrupt):
+        run_render_job(job_for(tiny_scene, out), StopAt(4, KeyboardInterrupt()), crf=18, near=None, far=None,
+                       batch_size=1, device="cpu", console=stderr_console(), quiet=True)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["scene", "v.mp4"]  # no partial file left
+    assert len(list(iio.imiter(out))) == 4
