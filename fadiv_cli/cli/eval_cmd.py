@@ -170,7 +170,11 @@ def print_table(result, scene: str) -> None:
     from rich.table import Table
 
     has_lpips = result.mean_lpips is not None
-    t = Table(title=f"fadiv eval: {scene}  model {result.model}  inputs {', '.join(result.inputs)}")
+    out = Console(width=max(100, Console().width))
+    out.print(f"scene   {scene}", markup=False, highlight=False)
+    out.print(f"model   {result.model}", markup=False, highlight=False)
+    out.print(f"inputs  {', '.join(result.inputs)}", markup=False, highlight=False)
+    t = Table()
     t.add_column("target")
     t.add_column("PSNR (dB)", justify="right")
     t.add_column("SSIM", justify="right")
@@ -191,11 +195,11 @@ def print_table(result, scene: str) -> None:
     if result.model == "nearest":
         mean.append("")
     t.add_row(*mean, style="bold")
-    caption = [f"crop {result.crop} px", f"{result.seconds:.2f} s"]
+    out.print(t)
+    notes = [f"crop {result.crop} px", f"{result.seconds:.2f} s"]
     if result.depth:
-        caption.append(result.depth)
-    t.caption = "; ".join(caption)
-    Console(width=max(100, Console().width)).print(t)
+        notes.append(result.depth)
+    out.print("; ".join(notes), markup=False, highlight=False)
 
 
 COMMANDS = [eval_cmd]
