@@ -298,3 +298,75 @@ def test_repository_definition_matches_the_real_cameras(shared_data):
         evaluate.check_task_kinds(sc, s.tasks)  # raises on an unknown view or a wrong kind
         for t in s.tasks:
             assert len(evaluate.find_views(sc, t.targets, "target")) == len(t.targets)
+
+
+# ---------------------------------------------------------------------------------------------
+# with real renderers (classic, the registered variants)
+
+
+def test_eval_classic_beats_nearest_on_an_exact_plane(scene4):
+    # the views are exact renders of one textured plane at depth 4 inside the scene's [2, 20]
+    args = ["eval", scene4, "--inputs", "v0,v2", "--targets", "v1", "--json"]
+    near = json.loads(run(*args, "--model", "nearest").stdout)["targets"][0]
+    r = run(*args, "--model", "classic")
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.stdout)
+    classic = out["targets"][0]
+    assert out["model"] == "classic" and out["planes"] and "depth range" in out["depth"]
+    assert classic["psnr"] > near["psnr"] + 5, (classic, near)
+    assert classic["ssim"] > near["ssim"]
+
+
+def test_eval_model_view_count_checked_before_work(scene4):
+    r = run("eval", scene4, "--inputs", "v0,v1", "--targets", "v2", "--model", "fadiv-19-3view")
+    assert r.exit_code == 2
+    assert "Error: model fadiv-19-3view takes 3 input views, but --inputs names 2" in r.stderr
+    r = run("eval", scene4, "--inputs", "v0,v1", "--targets", "v2", "--model", "no-such-model")
+    assert r.exit_code == 1
+    assert "Error: unknown model 'no-such-model'" in r.stderr
+
+
+def test_bench_quality_default_models_run_or_are_listed_as_skipped(scene4, tmp_path):
+    from fadiv_cli.models.registry import list_variants
+
+    d = write_definition(tmp_path / "q.yaml", scene4, TINY_TASKS[:2])
+    r = run("bench", "quality", "--definition", d, "--json")
+    assert r.exit_code == 0, r.output
+    data = json.loads(r.stdout)
+    assert data["models"][:2] == ["nearest", "classic"]
+    for v in list_variants():
+        assert (v.name in data["models"]) != (v.name in data["skipped_models"]), v.name
+        if v.weights_path is None:
+            assert v.name in data["skipped_models"]
+    row = next(s for s in data["summary"] if s["scene"] == "tiny" and s["kind"] == "interpolation")
+    assert row["results"]["classic"]["psnr"] > row["results"]["nearest"]["psnr"]
+
+
+def test_bench_speed_quick_run_reports_every_stage():
+    r = run("bench", "speed", "--resolution", "32x32", "--variants", "classic,fadiv-test-tiny", "--planes", "4",
+            "--batches", "1,2", "--repeats", "1", "--frames", "2", "--e2e", "classic", "--matmul-size", "256",
+            "--json")
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.stdout)
+    assert set(out["peak_gflops"]) == {"fp32", "bf16"} and all(v > 0 for v in out["peak_gflops"].values())
+    assert [(p["planes"], p["ms_per_frame"] > 0) for p in out["psv"]] == [(4, True)]
+    fwd = {f["model"]: f for f in out["forward"]}
+    assert set(fwd) == {"classic", "fadiv-test-tiny"}
+    tiny = fwd["fadiv-test-tiny"]
+    assert tiny["best_batch"] in (1, 2) and set(tiny["ms_by_batch"]) == {"1", "2"}
+    assert tiny["gflop_per_frame"] > 0 and tiny["gflops"] > 0 and tiny["peak_fraction"] > 0
+    assert fwd["classic"]["gflops"] is None  # no FLOP count for the classic renderer
+    assert [m["model"] for m in out["mixed_scale"]] == ["fadiv-test-tiny"]  # the soft-mask one
+    assert out["video"][0]["ms_per_frame"] > 0
+    assert out["end_to_end"][0]["model"] == "classic" and out["end_to_end"][0]["frames_per_second"] > 0
+
+
+def test_bench_speed_bad_options():
+    r = run("bench", "speed", "--resolution", "12x7")
+    assert r.exit_code == 2 and "Error: --resolution 12x7: need at least 16x16" in r.stderr
+    r = run("bench", "speed", "--resolution", "wide")
+    assert r.exit_code == 2 and "Error: --resolution must look like WxH, e.g. 512x288; got 'wide'" in r.stderr
+    r = run("bench", "speed", "--variants", "nope", "--repeats", "1")
+    assert r.exit_code == 1 and "Error: unknown model 'nope'" in r.stderr
+    r = run("bench", "speed", "--batches", "0")
+    assert r.exit_code == 2 and "Error: --batches must be >= 1" in r.stderr

@@ -329,7 +329,8 @@ def measure_end_to_end(model, width, height, frames: int) -> dict:
     return {"frames": frames, "seconds": s, "frames_per_second": frames / s}
 
 
-def run_speed(resolutions, variants, planes, batches, repeats, frames, e2e, precision, device, log) -> dict:
+def run_speed(resolutions, variants, planes, batches, repeats, frames, e2e, precision, device, log,
+              matmul_size: int = 2048) -> dict:
     """Every speed figure as plain data. `log(msg)` reports progress."""
     import torch
 
@@ -340,6 +341,7 @@ def run_speed(resolutions, variants, planes, batches, repeats, frames, e2e, prec
         "threads": torch.get_num_threads(),
         "cpu": _cpu_name(),
         "repeats": repeats,
+        "matmul_size": matmul_size,
         "peak_gflops": {},
         "psv": [],
         "forward": [],
@@ -349,7 +351,7 @@ def run_speed(resolutions, variants, planes, batches, repeats, frames, e2e, prec
     }
     for dt in ("fp32", "bf16"):
         log(f"matmul peak {dt}")
-        out["peak_gflops"][dt] = matmul_peak(dt, repeats)
+        out["peak_gflops"][dt] = matmul_peak(dt, repeats, matmul_size)
     for (w, h) in resolutions:
         for d in planes:
             log(f"PSV {w}x{h} D={d}")
@@ -411,7 +413,8 @@ def speed_tables(res: dict):
     from rich.table import Table
 
     tables = []
-    t = Table(title=f"matmul peak (2048^2, {res['threads']} threads, {res['cpu']})")
+    n = res["matmul_size"]
+    t = Table(title=f"matmul peak ({n}x{n} @ {n}x{n}, {res['threads']} threads, {res['cpu']})")
     t.add_column("dtype")
     t.add_column("GFLOP/s", justify="right")
     for k, v in res["peak_gflops"].items():
@@ -471,11 +474,13 @@ def _f(v, digits: int) -> str:
               help="Frames for the video-encoding and end-to-end figures.")
 @click.option("--e2e", "e2e_spec", default="classic", show_default=True, metavar="M1,M2",
               help="Models for the end-to-end render (PSV + model + H.264), '' for none.")
+@click.option("--matmul-size", type=click.IntRange(min=64), default=2048, show_default=True,
+              help="Size of the square matmul whose GFLOP/s is the peak the forwards are compared with.")
 @click.option("--precision", type=click.Choice(["auto", "fp32", "bf16", "fp16"]), default="auto", show_default=True)
 @click.option("--device", default="cpu", show_default=True)
 @click.option("--json", "as_json", is_flag=True, help="Print the figures as JSON on stdout (and nothing else there).")
-def speed_cmd(resolutions, variants_spec, planes_spec, batches_spec, repeats, frames, e2e_spec, precision, device,
-              as_json):
+def speed_cmd(resolutions, variants_spec, planes_spec, batches_spec, repeats, frames, e2e_spec, matmul_size, precision,
+              device, as_json):
     """Time every stage: PSV construction, each model's forward (batch 1 and best batch, GFLOP/s
     against a matmul peak measured in the same run), mixed scale, video encoding, end-to-end render."""
     from rich.console import Console
@@ -511,7 +516,7 @@ def speed_cmd(resolutions, variants_spec, planes_spec, batches_spec, repeats, fr
     console = stderr_console()
     console.print("[dim]timings are medians; on a shared machine they are noisy[/dim]")
     out = run_speed(res, variants, planes, batches, repeats, frames, e2e, precision, device,
-                    log=lambda m: console.print(f"[dim]measuring {m}[/dim]", highlight=False))
+                    log=lambda m: console.print(f"[dim]measuring {m}[/dim]", highlight=False), matmul_size=matmul_size)
     if as_json:
         click.echo(json.dumps(out, indent=2))
         return
