@@ -8,7 +8,8 @@ Choices the paper leaves open, made here (all of them also noted where they are 
   the skips listed in the table (up_1+down_3, up_2+down_2, up_3+down_1, up_4+P) meet at equal
   resolution. `P` in the last row is the grayscale PSV the SM net reads.
 - Soft masks: the last SM conv gives 2 N maps, read as 2 classes per plane; the softmax is taken
-  over the two classes of each plane and the mask is the probability of the second class.
+  over the two classes of each plane and the mask is the probability of the second class
+  (computed as sigmoid(l_1 - l_0), which is that softmax exactly).
 - Fusion net: every convolution but the gating row and the 1x1 output is followed by BN and ReLU
   (convolutions before BN have no bias); the second convolution of each down block has stride 2;
   the middle block's two convolutions have dilation 2 (`ModelConfig.dilation`); upsampling is
@@ -16,6 +17,12 @@ Choices the paper leaves open, made here (all of them also noted where they are 
 - Gating "G" (eq. (5), and the NoSM table: "reduces the number of feature maps by factor 2"):
   a convolution with 2 c outputs, the first c are features f, the last c gates g;
   G = ReLU(f) * sigmoid(g). In NoSM down blocks the BN sits before G.
+
+Inference fusion: `fuse_for_inference(module)` folds every BN into its convolution and, on CPU,
+runs convolution + activation as one oneDNN call (`mkldnn._convolution_pointwise`); a gated
+convolution becomes two convolutions (features with ReLU, gates with sigmoid) and one product.
+Numerically the same function (up to rounding); it removes whole passes over full-resolution
+tensors, which on a CPU cost about as much as a convolution.
 """
 
 from __future__ import annotations
@@ -25,56 +32,130 @@ import torch.nn.functional as F
 from torch import nn
 
 # ITU-R BT.601 luma, for the grayscale PSV of the SM net (the paper says "grayscale" only)
-_LUMA = (0.299, 0.587, 0.114)
+LUMA = (0.299, 0.587, 0.114)
+
+_ACTS = {
+    None: lambda x: x,
+    "relu": torch.relu,
+    "sigmoid": torch.sigmoid,
+    "tanh": torch.tanh,
+}
 
 
-def to_gray(rgb: torch.Tensor, dim: int) -> torch.Tensor:
-    """Luma of an RGB tensor along `dim` (size 3), which is removed."""
-    r, g, b = rgb.unbind(dim)
-    return _LUMA[0] * r + _LUMA[1] * g + _LUMA[2] * b
+def _fused_kernel_ok(x: torch.Tensor) -> bool:
+    return x.device.type == "cpu" and x.dtype in (torch.float32, torch.bfloat16) and torch.backends.mkldnn.is_available()
 
 
-def gate(x: torch.Tensor) -> torch.Tensor:
-    """Gating G: (B, 2C, H, W) -> (B, C, H, W), ReLU(features) * sigmoid(gates)."""
-    f, g = x.chunk(2, dim=1)
-    return torch.relu(f) * torch.sigmoid(g)
+class ConvAct(nn.Module):
+    """Convolution, optional BatchNorm, optional activation ("relu", "sigmoid", "tanh" or None).
+
+    (B, cin, H, W) -> (B, cout, H / stride, W / stride).
+    """
+
+    def __init__(self, cin: int, cout: int, kernel: int = 3, stride: int = 1, dilation: int = 1,
+                 groups: int = 1, bn: bool = False, act: str | None = "relu"):
+        super().__init__()
+        pad = dilation * (kernel - 1) // 2
+        self.conv = nn.Conv2d(cin, cout, kernel, stride=stride, padding=pad, dilation=dilation,
+                              groups=groups, bias=not bn)
+        self.bn = nn.BatchNorm2d(cout) if bn else None
+        self.act = act
+        self.fused = False
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        c = self.conv
+        if self.fused and _fused_kernel_ok(x):
+            return torch.ops.mkldnn._convolution_pointwise(
+                x, c.weight, c.bias, list(c.padding), list(c.stride), list(c.dilation), c.groups,
+                self.act or "none", [None], None,
+            )
+        y = c(x)
+        if self.bn is not None:
+            y = self.bn(y)
+        return _ACTS[self.act](y)
+
+    @torch.no_grad()
+    def fuse_(self) -> None:
+        """Fold BN (eval statistics) into the convolution; use the fused oneDNN kernel."""
+        if self.bn is not None:
+            w, b = nn.utils.fusion.fuse_conv_bn_weights(
+                self.conv.weight, self.conv.bias, self.bn.running_mean, self.bn.running_var,
+                self.bn.eps, self.bn.weight, self.bn.bias,
+            )
+            self.conv.weight, self.conv.bias = w, b
+            self.bn = None
+        self.fused = True
 
 
-class ConvBNReLU(nn.Sequential):
-    """3x3 convolution (no bias) + BatchNorm + ReLU."""
+class GatedConv(nn.Module):
+    """Gated convolution G: one convolution to 2 c channels per group, then per group
+    ReLU(first c) * sigmoid(last c), optionally with BN before the gate.
 
-    def __init__(self, cin: int, cout: int, stride: int = 1, dilation: int = 1, relu: bool = True):
-        layers: list[nn.Module] = [
-            nn.Conv2d(cin, cout, 3, stride=stride, padding=dilation, dilation=dilation, bias=False),
-            nn.BatchNorm2d(cout),
-        ]
-        if relu:
-            layers.append(nn.ReLU(inplace=True))
-        super().__init__(*layers)
+    (B, cin, H, W) -> (B, c * groups, H / stride, W / stride); with groups > 1 the channels are
+    group-major on both sides (group j owns a contiguous block), as the per-plane gating needs.
+    """
+
+    def __init__(self, cin: int, c: int, kernel: int = 3, stride: int = 1, dilation: int = 1,
+                 groups: int = 1, bn: bool = False):
+        super().__init__()
+        self.groups, self.c = groups, c
+        self.conv = ConvAct(cin, 2 * c * groups, kernel, stride, dilation, groups, bn=bn, act=None)
+        self.features: ConvAct | None = None  # set by fuse_(): W3 rows with ReLU
+        self.gates: ConvAct | None = None  # set by fuse_(): W2 rows with sigmoid
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.features is not None:
+            return self.features(x) * self.gates(x)
+        y = self.conv(x)  # (B, G*2*c, H', W')
+        B, _, H, W = y.shape
+        y = y.reshape(B, self.groups, 2, self.c, H, W)  # (B, G, [features | gates], c, H', W')
+        out = torch.relu(y[:, :, 0]) * torch.sigmoid(y[:, :, 1])  # (B, G, c, H', W')
+        return out.reshape(B, self.groups * self.c, H, W)  # (B, G*c, H', W')
+
+    @torch.no_grad()
+    def fuse_(self) -> None:
+        """Split into a ReLU conv (features) and a sigmoid conv (gates), BN folded into both."""
+        self.conv.fuse_()
+        src = self.conv.conv
+        G, c = self.groups, self.c
+        w = src.weight.reshape(G, 2, c, *src.weight.shape[1:])  # (G, 2, c, cin/G, k, k)
+        b = src.bias.reshape(G, 2, c)  # (G, 2, c)
+        for half, act in ((0, "relu"), (1, "sigmoid")):
+            m = ConvAct(src.in_channels, G * c, src.kernel_size[0], src.stride[0], src.dilation[0], G, act=act)
+            m.conv.weight.copy_(w[:, half].reshape(G * c, *src.weight.shape[1:]))  # (G*c, cin/G, k, k)
+            m.conv.bias.copy_(b[:, half].reshape(G * c))
+            m.to(device=src.weight.device, dtype=src.weight.dtype)
+            m.fuse_()
+            if half == 0:
+                self.features = m
+            else:
+                self.gates = m
+        self.conv = None
 
 
 class DownBlock(nn.Module):
-    """Two 3x3 convolutions, the second with stride 2. Gated: the second outputs 2 c2 channels
-    that G reduces to c2 (NoSM)."""
+    """Two 3x3 conv + BN, the second with stride `stride`; ReLU after both, or for a gated block
+    (NoSM) the second outputs 2 c2 channels that G reduces to c2."""
 
     def __init__(self, cin: int, c1: int, c2: int, gated: bool, stride: int = 2, dilation: int = 1):
         super().__init__()
-        self.gated = gated
-        self.conv1 = ConvBNReLU(cin, c1, dilation=dilation)
-        self.conv2 = ConvBNReLU(c1, 2 * c2 if gated else c2, stride=stride, dilation=dilation, relu=not gated)
+        self.conv1 = ConvAct(cin, c1, dilation=dilation, bn=True)
+        if gated:
+            self.conv2 = GatedConv(c1, c2, stride=stride, dilation=dilation, bn=True)
+        else:
+            self.conv2 = ConvAct(c1, c2, stride=stride, dilation=dilation, bn=True)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        y = self.conv2(self.conv1(x))
-        return gate(y) if self.gated else y
+        return self.conv2(self.conv1(x))
 
 
 class UpBlock(nn.Module):
-    """Bilinear x2 upsampling, concatenation with the skip, two 3x3 conv + BN + ReLU."""
+    """Bilinear upsampling to the skip's size, concatenation with the skip, two 3x3 conv + BN + ReLU."""
 
     def __init__(self, cin: int, cskip: int, c1: int, c2: int):
         super().__init__()
-        self.conv1 = ConvBNReLU(cin + cskip, c1)
-        self.conv2 = ConvBNReLU(c1, c2)
+        self.conv1 = ConvAct(cin + cskip, c1, bn=True)
+        self.conv2 = ConvAct(c1, c2, bn=True)
 
     def forward(self, x: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
         x = F.interpolate(x, size=skip.shape[-2:], mode="bilinear", align_corners=False)
@@ -84,34 +165,40 @@ class UpBlock(nn.Module):
 class SoftMaskNet(nn.Module):
     """Hourglass on the grayscale PSV (appendix table "Soft-Masking network").
 
-    Input (B, V*D, H, W) grayscale planes (H, W multiples of 16); output masks (B, D, H, W) in
-    [0, 1], one per plane.
+    Input (B, cin, H, W) grayscale planes (H, W multiples of 16). Output logit pairs
+    (B, 2 D, H, W), plane-major ([l_0, l_1] of plane 0, then plane 1, ...); `masks_from_logits`
+    turns them into the soft masks.
     """
 
-    def __init__(self, in_planes: int, num_planes: int, widths: tuple[int, ...]):
+    def __init__(self, cin: int, num_planes: int, widths: tuple[int, ...]):
         super().__init__()
         d1, d2, d3, d4, u1, u2, u3, u4 = widths
-        conv = lambda cin, cout: nn.Conv2d(cin, cout, 3, padding=1)  # noqa: E731
         self.num_planes = num_planes
-        self.down = nn.ModuleList([conv(in_planes, d1), conv(d1, d2), conv(d2, d3), conv(d3, d4)])
-        # up_1 reads Pool(down_4); up_2..up_4 read Up(previous) with the skip of the table
-        self.up = nn.ModuleList([conv(d4, u1), conv(u1 + d3, u2), conv(u2 + d2, u3), conv(u3 + d1, u4)])
-        self.final = conv(u4 + in_planes, 2 * num_planes)
+        self.down = nn.ModuleList([ConvAct(cin, d1), ConvAct(d1, d2), ConvAct(d2, d3), ConvAct(d3, d4)])
+        # up_1 reads Pool(down_4); up_2..up_4 read Up(previous) and the skip of the table
+        self.up = nn.ModuleList([ConvAct(d4, u1), ConvAct(u1 + d3, u2), ConvAct(u2 + d2, u3), ConvAct(u3 + d1, u4)])
+        self.final = ConvAct(u4 + cin, 2 * num_planes, act=None)
 
     def forward(self, gray: torch.Tensor) -> torch.Tensor:
         skips = []
         x = gray
         for conv in self.down:
-            x = F.avg_pool2d(torch.relu(conv(x)), 2)  # down_k: conv, then 2x2 average pooling
+            x = F.avg_pool2d(conv(x), 2)  # down_k: conv + ReLU, then 2x2 average pooling
             skips.append(x)
         for i, conv in enumerate(self.up):
             if i > 0:
                 x = torch.cat([x, skips[3 - i]], dim=1)  # up_{i+1} with down_{4-i}
-            x = F.interpolate(torch.relu(conv(x)), scale_factor=2, mode="bilinear", align_corners=False)
-        logits = self.final(torch.cat([x, gray], dim=1))  # (B, 2D, H, W)
-        B, _, H, W = logits.shape
-        logits = logits.reshape(B, self.num_planes, 2, H, W)  # (B, D, 2, H, W): two classes per plane
-        return torch.softmax(logits.float(), dim=2)[:, :, 1].to(logits.dtype)  # (B, D, H, W)
+            x = F.interpolate(conv(x), scale_factor=2, mode="bilinear", align_corners=False)
+        return self.final(torch.cat([x, gray], dim=1))  # (B, 2D, H, W)
+
+
+def masks_from_logits(logits: torch.Tensor) -> torch.Tensor:
+    """(B, 2D, H, W) plane-major logit pairs -> (B, H, W, D) masks: softmax over each pair,
+    probability of class 1, i.e. sigmoid(l_1 - l_0). Computed in float32, returned channels-last
+    ordered (a (B, H, W, D) tensor) because the gating consumes it per pixel."""
+    B, C, H, W = logits.shape
+    pairs = logits.permute(0, 2, 3, 1).reshape(B, H, W, C // 2, 2)  # (B, H, W, D, 2)
+    return torch.sigmoid(pairs[..., 1].float() - pairs[..., 0].float())  # (B, H, W, D)
 
 
 class PlaneGating(nn.Module):
@@ -129,14 +216,22 @@ class PlaneGating(nn.Module):
 
     def __init__(self, num_planes: int, cin: int, hidden: int, cout: int):
         super().__init__()
-        self.num_planes, self.cout = num_planes, cout
-        self.w1 = nn.Conv2d(num_planes * cin, num_planes * hidden, 3, padding=1, groups=num_planes)
-        self.w23 = nn.Conv2d(num_planes * hidden, num_planes * 2 * cout, 3, padding=1, groups=num_planes)
+        self.w1 = ConvAct(num_planes * cin, num_planes * hidden, groups=num_planes, act="relu")
+        self.w23 = GatedConv(num_planes * hidden, cout, groups=num_planes)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        ggc1 = torch.relu(self.w1(x))  # (B, D*hidden, H, W)
-        y = self.w23(ggc1)  # (B, D*2*cout, H, W)
-        B, _, H, W = y.shape
-        y = y.reshape(B, self.num_planes, 2, self.cout, H, W)  # (B, D, [W3 | W2], cout, H, W)
-        out = torch.relu(y[:, :, 0]) * torch.sigmoid(y[:, :, 1])  # (B, D, cout, H, W)
-        return out.reshape(B, self.num_planes * self.cout, H, W)  # (B, D*cout, H, W)
+        return self.w23(self.w1(x))
+
+
+def fuse_for_inference(module: nn.Module) -> nn.Module:
+    """Fold BN into convolutions and switch to fused conv + activation kernels, in place.
+    Only for eval mode (uses BN running statistics); returns `module`."""
+    if module.training:
+        raise RuntimeError("fuse_for_inference needs an eval-mode module (call .eval() first)")
+    for m in list(module.modules()):
+        if isinstance(m, GatedConv) and m.features is None:
+            m.fuse_()
+    for m in module.modules():
+        if isinstance(m, ConvAct) and not m.fused:
+            m.fuse_()
+    return module

@@ -20,8 +20,15 @@ import torch.nn.functional as F
 from torch import nn
 
 from fadiv_cli.errors import BadOptionError, ModelError
-from fadiv_cli.models.blocks import DownBlock, PlaneGating, SoftMaskNet, UpBlock, gate, to_gray, ConvBNReLU
+from fadiv_cli.models.blocks import LUMA, ConvAct, DownBlock, PlaneGating, SoftMaskNet, UpBlock, masks_from_logits
 from fadiv_cli.models.config import ModelConfig
+
+
+def mixed_scale_error(name: str) -> BadOptionError:
+    return BadOptionError(
+        f"--mixed-scale computes the soft masks at half resolution, and {name} has no soft masks: "
+        "drop --mixed-scale or pick a soft-mask variant (e.g. fadiv-19)"
+    )
 
 
 class FadivNet(nn.Module):
@@ -63,7 +70,7 @@ class FadivNet(nn.Module):
         self.downs = nn.ModuleList(downs)
         m1, m2 = config.dilated_widths
         self.middle = nn.Sequential(
-            ConvBNReLU(c, m1, dilation=config.dilation), ConvBNReLU(m1, m2, dilation=config.dilation)
+            ConvAct(c, m1, dilation=config.dilation, bn=True), ConvAct(m1, m2, dilation=config.dilation, bn=True)
         )
         skips = [config.down_widths[2][1], config.down_widths[1][1], config.down_widths[0][1], b2]
         ups, c = [], m2
@@ -71,7 +78,7 @@ class FadivNet(nn.Module):
             ups.append(UpBlock(c, cs, c1, c2))
             c = c2
         self.ups = nn.ModuleList(ups)
-        self.head = nn.Conv2d(c, 3, 1)
+        self.head = ConvAct(c, 3, kernel=1, act="tanh")
 
     # -- mixed scale -----------------------------------------------------------------------------
     @property
@@ -81,9 +88,7 @@ class FadivNet(nn.Module):
     @mixed_scale.setter
     def mixed_scale(self, value: bool) -> None:
         if value and not self.has_masks:
-            raise BadOptionError(
-                f"--mixed-scale needs soft masks, and {self.name} has none (NoSM variant): drop --mixed-scale"
-            )
+            raise mixed_scale_error(self.name)
         self._mixed_scale = bool(value)
 
     # -- forward ---------------------------------------------------------------------------------
@@ -118,46 +123,55 @@ class FadivNet(nn.Module):
         self.check_input(volume, valid)
         mixed = self._mixed_scale if mixed_scale is None else bool(mixed_scale)
         if mixed and not self.has_masks:
-            raise BadOptionError(f"--mixed-scale needs soft masks, and {self.name} has none: drop --mixed-scale")
+            raise mixed_scale_error(self.name)
         B, V, D, _, H, W = volume.shape
         mult = 32 if mixed else 16
         Hp, Wp = -(-H // mult) * mult, -(-W // mult) * mult
-        dtype = self.head.weight.dtype if not torch.is_autocast_enabled(volume.device.type) else volume.dtype
-        channels_last = self.bottleneck.conv1[0].weight.is_contiguous(memory_format=torch.channels_last)
+        dtype = self.head.conv.weight.dtype
+        if torch.is_autocast_enabled(volume.device.type):
+            dtype = torch.get_autocast_dtype(volume.device.type)
 
-        x = volume.to(dtype)
-        if (Hp, Wp) != (H, W):
-            x = F.pad(x, (0, Wp - W, 0, Hp - H))  # (B, V, D, 3, Hp, Wp), zeros at bottom/right
+        # Per-pixel plane-major buffer (B, Hp, Wp, D, 3V[+1]): plane j holds [P_1^j .. P_V^j, m^j].
+        # Seen as (B, D*(3V[+1]), Hp, Wp) it is a channels-last image, the layout every conv
+        # below runs in. Built with one strided copy; only the padding is zeroed.
+        cin = 3 * V + (1 if self.has_masks else 0)
+        buf = torch.empty((B, Hp, Wp, D, cin), dtype=dtype, device=volume.device)
+        rgb_in = buf[..., : 3 * V]  # (B, Hp, Wp, D, 3V)
+        src = volume.permute(0, 4, 5, 2, 1, 3)  # (B, H, W, D, V, 3), a strided view
+        dst = rgb_in.unflatten(-1, (V, 3))  # (B, Hp, Wp, D, V, 3)
+        for h0 in range(0, H, 32):  # a transpose: by bands of rows it stays in cache (2x faster)
+            dst[:, h0 : min(h0 + 32, H), :W].copy_(src[:, h0 : h0 + 32])
+        if Hp > H:
+            rgb_in[:, H:] = 0
+        if Wp > W:
+            rgb_in[:, :H, W:] = 0
 
-        masks = None
+        masks_nhwc = None
         if self.has_masks:
-            gray = to_gray(x, dim=3).reshape(B, V * D, Hp, Wp)  # (B, V*D, Hp, Wp), view-major
-            if channels_last:
-                gray = gray.contiguous(memory_format=torch.channels_last)
+            r, g, b = dst.unbind(-1)  # 3 x (B, Hp, Wp, D, V)
+            gray = torch.add(r * LUMA[0], g, alpha=LUMA[1]).add_(b, alpha=LUMA[2])  # (B, Hp, Wp, D, V)
+            gray = gray.reshape(B, Hp, Wp, D * V).permute(0, 3, 1, 2)  # (B, D*V, Hp, Wp) channels-last
             if mixed:
-                small = F.avg_pool2d(gray, 2)  # (B, V*D, Hp/2, Wp/2)
-                masks = self.soft_mask(small)  # (B, D, Hp/2, Wp/2)
-                masks = F.interpolate(masks, size=(Hp, Wp), mode="bilinear", align_corners=False)
+                small = F.avg_pool2d(gray, 2)  # (B, D*V, Hp/2, Wp/2)
+                masks_small = masks_from_logits(self.soft_mask(small))  # (B, Hp/2, Wp/2, D)
+                masks_nhwc = F.interpolate(
+                    masks_small.permute(0, 3, 1, 2), size=(Hp, Wp), mode="bilinear", align_corners=False
+                ).permute(0, 2, 3, 1)  # (B, Hp, Wp, D)
             else:
-                masks = self.soft_mask(gray)  # (B, D, Hp, Wp)
+                masks_nhwc = masks_from_logits(self.soft_mask(gray))  # (B, Hp, Wp, D)
+            buf[..., 3 * V] = masks_nhwc.to(dtype)
 
-        # plane-major channels for the grouped gating convs: plane j holds [P_1^j .. P_V^j, m^j]
-        planes = x.permute(0, 2, 1, 3, 4, 5).reshape(B, D, V * 3, Hp, Wp)  # (B, D, 3V, Hp, Wp)
-        if masks is not None:
-            planes = torch.cat([planes, masks[:, :, None].to(planes.dtype)], dim=2)  # (B, D, 3V+1, Hp, Wp)
-        planes = planes.reshape(B, -1, Hp, Wp)  # (B, D*(3V[+1]), Hp, Wp)
-        if channels_last:
-            planes = planes.contiguous(memory_format=torch.channels_last)
-
-        y = self.gating(planes)  # (B, D*f, Hp, Wp)
+        x = buf.reshape(B, Hp, Wp, D * cin).permute(0, 3, 1, 2)  # (B, D*cin, Hp, Wp) channels-last
+        y = self.gating(x)  # (B, D*f, Hp, Wp)
         skips = [self.bottleneck(y)]  # (B, b2, Hp, Wp)
         for down in self.downs:
             skips.append(down(skips[-1]))  # down_k at 1/2^k
         y = self.middle(skips[-1])  # (B, m2, Hp/16, Wp/16)
         for up, skip in zip(self.ups, reversed(skips[:-1])):
             y = up(y, skip)  # up_1 + down_3, up_2 + down_2, up_3 + down_1, up_4 + bottleneck
-        rgb = (torch.tanh(self.head(y)) + 1) * 0.5  # (B, 3, Hp, Wp), tanh output mapped to [0, 1]
+        rgb = (self.head(y) + 1) * 0.5  # (B, 3, Hp, Wp): tanh output mapped to [0, 1]
         rgb = rgb[:, :, :H, :W]
-        if masks is not None:
-            masks = masks[:, :, :H, :W]
+        masks = None
+        if masks_nhwc is not None:
+            masks = masks_nhwc[:, :H, :W].permute(0, 3, 1, 2).contiguous()  # (B, D, H, W)
         return {"rgb": rgb, "masks": masks}

@@ -1,0 +1,54 @@
+"""`fadiv models`: JSON listing and table, through click's CliRunner."""
+
+from __future__ import annotations
+
+import json
+
+from click.testing import CliRunner
+
+from fadiv_cli.cli import cli
+from fadiv_cli.models.registry import list_variants
+
+REQUIRED = {"name", "params", "planes", "views", "soft_masks", "depth_range", "weights"}
+
+
+def _json():
+    result = CliRunner().invoke(cli, ["models", "--json"])
+    assert result.exit_code == 0, result.output
+    return json.loads(result.stdout)
+
+
+def test_json_lists_every_variant_and_classic():
+    rows = _json()
+    assert [r["name"] for r in rows] == ["classic"] + [s.name for s in list_variants()]
+    for r in rows:
+        assert REQUIRED <= set(r), r
+    classic = rows[0]
+    assert classic["params"] == 0 and classic["soft_masks"] is False and classic["weights"] is None
+
+
+def test_json_figures_of_the_paper_variants():
+    rows = {r["name"]: r for r in _json()}
+    f19 = rows["fadiv-19"]
+    assert (f19["params"], f19["planes"], f19["views"], f19["soft_masks"]) == (8_707_703, 19, 2, True)
+    assert f19["depth_range"] == [1.0, 100.0]
+    f13 = rows["fadiv-13-nosm"]
+    assert (f13["planes"], f13["soft_masks"], f13["depth_range"]) == (13, False, [0.3, 16.0])
+    assert rows["fadiv-19-3view"]["views"] == 3
+    assert rows["fadiv-32"]["params"] == 11_447_843
+    for r in rows.values():
+        assert r["weights"] is None or r["weights"].startswith("weights/")
+
+
+def test_table_goes_to_stderr_and_names_every_variant():
+    result = CliRunner().invoke(cli, ["models"], terminal_width=160)
+    assert result.exit_code == 0
+    assert result.stdout == ""
+    for s in list_variants():
+        assert s.name in result.stderr
+    assert "8.71M" in result.stderr and "classic" in result.stderr
+
+
+def test_help():
+    result = CliRunner().invoke(cli, ["models", "--help"])
+    assert result.exit_code == 0 and "--json" in result.output
