@@ -5,20 +5,25 @@ How it differs from the paper's FaDIV-Syn variants (which regress RGB with a gat
 - The output is not regressed. For every target pixel the net produces weights over the PSV planes
   (a softmax over D) and weights over the input views; the colour is the weighted blend of the warped
   input pixels themselves, plus a small learned residual. Sharp input texture stays sharp.
-- The classical matching cost is an input: per plane, the colour disagreement of the views, box-filtered
-  at several window sizes, and each view's validity.
-- It is initialised to be a classical renderer: with the learned layers at zero the plane weights are a
-  softmax of the negative aggregated cost (winner-takes-most plane selection) and the views are blended
-  equally. Training learns corrections: occlusion edges, disocclusions, borders, textureless regions.
-- Geometry uses many planes (32) while the learned part sees a compact summary of them.
+- The classical matching cost is an input: per plane, the brightness-normalised colour difference of
+  every pair of views, box-filtered at several window sizes, with the fraction of each window that
+  two views see.
+- It is initialised to be the classical renderer (`fadiv_cli.models.classic`, eq. (1) of the paper
+  made robust): with the learned layers at zero the plane weights are the soft-argmin of the windowed
+  cost over supported planes, the views are blended equally, and holes no view sees are filled by a
+  push-pull pyramid. Training learns corrections: occlusion edges, disocclusions, borders,
+  textureless regions, which view to trust.
+- Geometry uses many planes (96) while the learned part works on groups of them (32 groups of 3):
+  its inputs are the group minima of the costs and its plane correction is shared by a group.
 
-The soft plane weights are returned as `masks` (B, D, H, W).
+The plane weights (B, D, H, W) are returned as `masks`.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from itertools import combinations
 
 import torch
 import torch.nn as nn
@@ -30,19 +35,29 @@ class PlaneSelectConfig:
     """Configuration of the plane-selection network.
 
     Attributes:
-        num_planes: PSV planes D the model expects.
-        num_views: input views V (2 or 3).
+        num_planes: PSV planes D the model expects (the geometry).
+        plane_group: planes per group of the learned part (D must be a multiple).
+        num_views: input views V.
         widths: channel widths of the U-Net levels (full resolution first).
-        cost_windows: box-filter sizes at which the matching cost is aggregated.
+        cost_windows: box-filter sizes at which the matching cost is aggregated; the last one is the
+            window of the classical selection.
         init_temperature: initial softness of the classical plane selection, in cost units.
+        brightness_floor: the matching error is divided by (local brightness + this).
+        min_support: planes whose selection window two views see less than this fraction of are
+            not selected by the classical part.
         residual_scale: scale of the learned RGB residual (its last layer starts at zero).
+        depth_range: fixed (near, far) of the planes, or None to sweep each scene's own range.
+        architecture: builder name in the registry.
     """
 
-    num_planes: int = 32
+    num_planes: int = 96
+    plane_group: int = 3
     num_views: int = 2
     widths: tuple[int, ...] = (24, 32, 48, 64, 64)
-    cost_windows: tuple[int, ...] = (1, 5, 11, 21)
-    init_temperature: float = 0.004
+    cost_windows: tuple[int, ...] = (5, 21)
+    init_temperature: float = 0.01
+    brightness_floor: float = 0.1
+    min_support: float = 0.25
     residual_scale: float = 0.1
     depth_range: tuple[float, float] | None = None
     architecture: str = "plane-select"
@@ -58,11 +73,13 @@ class PlaneSelectConfig:
             raise ValueError(f"architecture must be 'plane-select', got {self.architecture!r}")
         if self.num_planes < 2:
             raise ValueError(f"num_planes must be >= 2, got {self.num_planes}")
+        if self.plane_group < 1 or self.num_planes % self.plane_group:
+            raise ValueError(f"num_planes ({self.num_planes}) must be a multiple of plane_group ({self.plane_group})")
         if self.num_views < 2:
             raise ValueError(f"num_views must be >= 2, got {self.num_views}")
         if not self.widths or any(w < 1 for w in self.widths):
             raise ValueError(f"widths must be positive, got {self.widths}")
-        if any(k < 1 or k % 2 == 0 for k in self.cost_windows):
+        if not self.cost_windows or any(k < 1 or k % 2 == 0 for k in self.cost_windows):
             raise ValueError(f"cost_windows must be odd sizes >= 1, got {self.cost_windows}")
         if self.init_temperature <= 0:
             raise ValueError(f"init_temperature must be > 0, got {self.init_temperature}")
@@ -88,32 +105,56 @@ def box_filter(x: torch.Tensor, k: int) -> torch.Tensor:
     return s / cnt
 
 
-def matching_cost(volume: torch.Tensor, valid: torch.Tensor, windows: tuple[int, ...]):
-    """Classical per-plane matching cost and the consensus colour.
+def matching_cost(volume: torch.Tensor, valid: torch.Tensor, windows: tuple[int, ...], floor: float):
+    """Classical per-plane matching cost (as `fadiv_cli.models.classic`).
 
     Args:
         volume: (B, V, D, 3, H, W) warped inputs in [0, 1].
         valid: (B, V, D, 1, H, W).
         windows: box sizes for aggregating the cost.
+        floor: brightness floor of the normalised error.
     Returns:
-        mean (B, D, 3, H, W) valid-weighted mean colour over views,
-        costs (B, len(windows), D, H, W) aggregated colour disagreement (mean abs deviation from the mean),
-        both (B, D, H, W) 1 where at least two views are valid.
+        costs (B, S, D, H, W): windowed mean of the normalised pairwise error (10 where no pair sees
+            any pixel of the window), S = len(windows);
+        support (B, S, D, H, W): fraction of each window that a pair of views sees.
     """
-    n = valid.sum(1)  # (B, D, 1, H, W)
-    mean = (volume * valid).sum(1) / n.clamp(min=1)  # (B, D, 3, H, W)
-    dev = ((volume - mean[:, None]).abs() * valid).sum(1) / n.clamp(min=1)  # (B, D, 3, H, W)
-    raw = dev.mean(2)  # (B, D, H, W)
-    both = (n[:, :, 0] >= 2).to(volume.dtype)  # (B, D, H, W)
-    costs = []
+    B, V, D, _, H, W = volume.shape
+    err = volume.new_zeros(B, D, H, W)
+    pairs = volume.new_zeros(B, D, H, W)
+    for i, j in combinations(range(V), 2):
+        m = valid[:, i, :, 0] * valid[:, j, :, 0]  # (B, D, H, W)
+        a, b = volume[:, i], volume[:, j]  # (B, D, 3, H, W)
+        e = (a - b).abs().mean(2) / ((a + b).mean(2) * 0.5 + floor)
+        err += e * m
+        pairs += m
+    err = err.reshape(B * D, 1, H, W)  # (B*D, 1, H, W)
+    pairs = pairs.reshape(B * D, 1, H, W)
+    costs, support = [], []
     for k in windows:
-        if k == 1:
-            costs.append(raw)
-        else:
-            num = box_filter(raw * both, k)
-            den = box_filter(both, k)
-            costs.append(num / den.clamp(min=1e-3))
-    return mean, torch.stack(costs, 1), both
+        num, den = box_filter(err, k), box_filter(pairs, k)  # window means
+        c = torch.where(den > 1e-6, num / den.clamp(min=1e-6), torch.full_like(num, 10.0))
+        costs.append(c.reshape(B, D, H, W))
+        support.append(den.reshape(B, D, H, W))
+    return torch.stack(costs, 1), torch.stack(support, 1)
+
+
+def push_pull(rgb: torch.Tensor, known: torch.Tensor, levels: int = 12) -> torch.Tensor:
+    """Fill unknown pixels from a pyramid of averages of the known ones.
+
+    Args:
+        rgb: (B, 3, H, W); known: (B, 1, H, W) in {0, 1}.
+    Returns:
+        (B, 3, H, W): rgb where known, else the colour of the finest pyramid level that has some.
+    """
+    H, W = rgb.shape[-2:]
+    if levels == 0 or min(H, W) <= 1:
+        total = (rgb * known).flatten(2).sum(2) / known.flatten(2).sum(2).clamp(min=1e-6)
+        return known * rgb + (1 - known) * total[..., None, None]
+    c = F.avg_pool2d(rgb * known, 2, ceil_mode=True)
+    m = F.avg_pool2d(known, 2, ceil_mode=True)
+    coarse = push_pull(c / m.clamp(min=1e-6), (m > 0).to(rgb.dtype), levels - 1)
+    up = F.interpolate(coarse, size=(H, W), mode="bilinear", align_corners=False)
+    return known * rgb + (1 - known) * up
 
 
 class _Block(nn.Module):
@@ -143,33 +184,34 @@ class PlaneSelectNet(nn.Module):
         self.num_planes = config.num_planes
         self.num_views = config.num_views
         self.depth_range = config.depth_range
-        D, V, S = config.num_planes, config.num_views, len(config.cost_windows)
-        # inputs: S*D costs (normalised), D "both valid" flags, classical colour (3), and per view:
-        # validity at the selected planes, deviation from the consensus there, parallax (3 V)
-        cin = S * D + D + 3 + 3 * V
+        V, S = config.num_views, len(config.cost_windows)
+        G = config.num_planes // config.plane_group
+        # inputs per group: S costs (group minima, normalised) + support; then the classical colour (3),
+        # hole mask (1), and per view: validity at the selected planes, deviation there, parallax (3 V)
+        cin = S * G + G + 3 + 1 + 3 * V
         w = config.widths
-        self.enc = nn.ModuleList([_Block(cin, w[0])] + [_Block(w[i - 1], w[i], stride=2) for i in range(1, len(w))])
+        self.stem = nn.Conv2d(cin, w[0], 1)
+        self.enc = nn.ModuleList([_Block(w[0], w[0])] + [_Block(w[i - 1], w[i], stride=2) for i in range(1, len(w))])
         self.dec = nn.ModuleList([_Block(w[i] + w[i - 1], w[i - 1]) for i in range(len(w) - 1, 0, -1)])
-        self.head_plane = nn.Conv2d(w[0], D, 3, padding=1)
+        self.head_plane = nn.Conv2d(w[0], G, 3, padding=1)
         self.head_view = nn.Conv2d(w[0], V, 3, padding=1)
         self.head_rgb = nn.Conv2d(w[0], 3, 3, padding=1)
         self.head_fill = nn.Conv2d(w[0], 3, 3, padding=1)
         for head in (self.head_plane, self.head_view, self.head_rgb, self.head_fill):
             nn.init.zeros_(head.weight)
             nn.init.zeros_(head.bias)
-        # classical selection: logits = -cost_window / T; a learned temperature and window mix
+        # classical selection: logits = -cost / T over supported planes, with a learned T and window mix
         self.log_temp = nn.Parameter(torch.tensor(math.log(config.init_temperature)))
-        mix = torch.full((S,), -4.0)
-        mix[-1] = 4.0  # start from the largest window (measured best on real views)
+        mix = torch.full((S,), -8.0)
+        mix[-1] = 8.0  # start from the classical window
         self.window_logits = nn.Parameter(mix)
-        self.missing_cost = nn.Parameter(torch.tensor(0.25))
 
-    def classical_logits(self, costs: torch.Tensor, both: torch.Tensor) -> torch.Tensor:
-        """Plane logits (B, D, H, W) of the classical renderer from costs (B, S, D, H, W)."""
+    def classical_logits(self, costs: torch.Tensor, support: torch.Tensor) -> torch.Tensor:
+        """Plane logits (B, D, H, W) of the classical renderer from costs and support (B, S, D, H, W)."""
         mix = torch.softmax(self.window_logits, 0)
         cost = (costs * mix[None, :, None, None, None]).sum(1)  # (B, D, H, W)
-        cost = torch.where(both > 0, cost, self.missing_cost.expand_as(cost))
-        return -cost / self.log_temp.exp()
+        unsupported = (support[:, -1] < self.config.min_support).to(cost.dtype)
+        return -cost / self.log_temp.exp() - 1e3 * unsupported
 
     def forward(self, volume: torch.Tensor, valid: torch.Tensor) -> dict:
         B, V, D, _, H, W = volume.shape
@@ -180,26 +222,45 @@ class PlaneSelectNet(nn.Module):
                 f"{self.name} expects {self.num_views} views and {self.num_planes} planes, got V={V}, D={D}: "
                 "build the PSV with the model's num_planes and num_views"
             )
+        cfg = self.config
+        g = cfg.plane_group
+        G = D // g
         volume = volume.float()
         valid = valid.float()
-        mult = 2 ** (len(self.config.widths) - 1)
-        ph, pw = (-H) % mult, (-W) % mult
         with torch.no_grad():  # the classical cost has no parameters
-            mean, costs, both = matching_cost(volume, valid, self.config.cost_windows)
-        base_logits = self.classical_logits(costs, both)  # (B, D, H, W)
-        base_w = torch.softmax(base_logits, 1)
-        base_rgb = (base_w[:, :, None] * mean).sum(1)  # (B, 3, H, W)
-        view_valid = (valid[:, :, :, 0] * base_w[:, None]).sum(2)  # (B, V, H, W)
-        view_dev = (base_w[:, None] * (volume - mean[:, None]).abs().mean(3) * valid[:, :, :, 0]).sum(2)
-        # parallax: how much a view's warp changes from plane to plane (small for a view near the target)
-        step = ((volume[:, :, 1:] - volume[:, :, :-1]).abs().mean(3) * valid[:, :, 1:, 0] * valid[:, :, :-1, 0])
-        parallax = step.mean(2)  # (B, V, H, W)
-        parallax = parallax / parallax.detach().flatten(1).mean(1).clamp(min=1e-3)[:, None, None, None]
-        scale = costs.detach().flatten(1).mean(1).clamp(min=1e-3)[:, None, None, None, None]
-        feats = torch.cat(
-            [(costs / scale).flatten(1, 2), both, base_rgb, view_valid, view_dev * 10.0, parallax], 1
-        )  # (B, S*D + D + 3 + 3V, H, W)
-        x = F.pad(feats, (0, pw, 0, ph), mode="replicate")
+            costs, support = matching_cost(volume, valid, cfg.cost_windows, cfg.brightness_floor)
+        vmask = valid[:, :, :, 0]  # (B, V, D, H, W)
+        any_valid = (vmask.sum(1) > 0).to(volume.dtype)  # (B, D, H, W)
+        base_logits = self.classical_logits(costs, support)  # (B, D, H, W)
+
+        def blend(plane_w, view_w):
+            """Colour (B, 3, H, W), coverage (B, 1, H, W) of plane weights (B, D, H, W) and view weights."""
+            wts = plane_w[:, None] * view_w  # (B, V, D, H, W)
+            cov = wts.sum((1, 2))[:, None]  # (B, 1, H, W)
+            col = (wts[:, :, :, None] * volume).sum((1, 2)) / cov.clamp(min=1e-6)  # (B, 3, H, W)
+            return col, cov
+
+        equal = vmask / vmask.sum(1, keepdim=True).clamp(min=1)  # (B, V, D, H, W)
+        with torch.no_grad():
+            base_w = torch.softmax(base_logits, 1)
+            base_rgb, base_cov = blend(base_w, equal)
+            base_hole = (base_cov < 1e-4).to(volume.dtype)
+            base_rgb = push_pull(base_rgb * (1 - base_hole), 1 - base_hole)
+            view_valid = (vmask * base_w[:, None]).sum(2)  # (B, V, H, W)
+            view_dev = (base_w[:, None] * (volume - base_rgb[:, None, None]).abs().mean(3) * vmask).sum(2)
+            # parallax: how much a view's warp changes from plane to plane (small for a view near the target)
+            step = (volume[:, :, 1:] - volume[:, :, :-1]).abs().mean(3) * vmask[:, :, 1:] * vmask[:, :, :-1]
+            parallax = step.mean(2)  # (B, V, H, W)
+            parallax = parallax / parallax.flatten(1).mean(1).clamp(min=1e-3)[:, None, None, None]
+            scale = costs.clamp(max=1.0).flatten(2).mean(2).clamp(min=1e-3)[:, :, None, None, None]
+            gcost = (costs.clamp(max=1.0) / scale).reshape(B, -1, G, g, H, W).amin(3)  # (B, S, G, H, W)
+            gsupp = support[:, -1].reshape(B, G, g, H, W).mean(2)  # (B, G, H, W)
+            feats = torch.cat(
+                [gcost.flatten(1, 2), gsupp, base_rgb, base_hole, view_valid, view_dev * 10.0, parallax], 1
+            )  # (B, S*G + G + 4 + 3V, H, W)
+        mult = 2 ** (len(cfg.widths) - 1)
+        x = F.pad(feats, (0, (-W) % mult, 0, (-H) % mult), mode="replicate")
+        x = self.stem(x)
         skips = []
         for i, blk in enumerate(self.enc):
             x = blk(x)
@@ -209,31 +270,29 @@ class PlaneSelectNet(nn.Module):
             s = skips.pop()
             x = F.interpolate(x, size=s.shape[-2:], mode="bilinear", align_corners=False)
             x = blk(torch.cat([x, s], 1))
-        x = x[..., :H, :W]
-        plane_w = torch.softmax(base_logits + self.head_plane(x), 1)  # (B, D, H, W)
-        view_logits = self.head_view(x)  # (B, V, H, W)
-        vw = torch.softmax(view_logits, 1)[:, :, None] * valid[:, :, :, 0]  # (B, V, D, H, W)
-        vw_sum = vw.sum(1, keepdim=True)
-        vw = torch.where(vw_sum > 0, vw / vw_sum.clamp(min=1e-8), vw)
-        weights = plane_w[:, None] * vw  # (B, V, D, H, W)
-        rgb = (weights[:, :, :, None] * volume).sum((1, 2))  # (B, 3, H, W)
-        # where the selected planes are seen by no view, a learned fill colour (grey at the start)
-        coverage = weights.sum((1, 2))[:, None]  # (B, 1, H, W)
-        rgb = rgb + (1.0 - coverage) * torch.sigmoid(self.head_fill(x))
-        rgb = rgb + self.config.residual_scale * torch.tanh(self.head_rgb(x))
+        x = x[..., :H, :W].float()
+        corr = self.head_plane(x).repeat_interleave(g, dim=1)  # (B, D, H, W), one value per group
+        plane_w = torch.softmax(base_logits + corr, 1)  # (B, D, H, W)
+        vw = torch.softmax(self.head_view(x), 1)[:, :, None] * vmask  # (B, V, D, H, W)
+        vw = vw / vw.sum(1, keepdim=True).clamp(min=1e-8)
+        rgb, cov = blend(plane_w, vw)
+        hole = (cov < 1e-4).to(rgb.dtype)
+        fill = push_pull(rgb.detach() * (1 - hole), 1 - hole) + 0.5 * torch.tanh(self.head_fill(x))
+        rgb = hole * fill + (1 - hole) * rgb
+        rgb = rgb + cfg.residual_scale * torch.tanh(self.head_rgb(x))
         return {"rgb": rgb.clamp(0.0, 1.0), "masks": plane_w}
 
 
 DEFAULT_CONFIG = PlaneSelectConfig()
-TINY_CONFIG = PlaneSelectConfig(num_planes=8, widths=(8, 8, 8), cost_windows=(1, 5))
+TINY_CONFIG = PlaneSelectConfig(num_planes=8, plane_group=2, widths=(8, 8, 8), cost_windows=(3, 5))
 
 VARIANTS = {
     "fadiv-default": (
         "Bundled default (not in the paper): learned plane and view selection over the PSV, initialised as "
-        "a classical cost-volume renderer, 32 planes, 2 views",
+        "the classical renderer, 96 planes (32 learned groups), 2 views",
         DEFAULT_CONFIG,
     ),
-    "fadiv-default-tiny": ("Tiny plane-selection net for tests (8 planes)", TINY_CONFIG),
+    "fadiv-default-tiny": ("Tiny plane-selection net for tests (8 planes; not for real use)", TINY_CONFIG),
 }
 
 
