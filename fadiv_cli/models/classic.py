@@ -26,15 +26,19 @@ import torch
 from torch import nn
 
 
-def _box(x: torch.Tensor, k: int) -> torch.Tensor:
-    """Unnormalised k x k box sum of every plane of x (D, H, W) float32, zero outside; O(1) in k."""
+def _box(x: torch.Tensor, k: int, out: torch.Tensor | None = None) -> torch.Tensor:
+    """Unnormalised k x k box sum of every plane of x (D, H, W) float32, zero outside; O(1) in k.
+
+    `out` (D, H, W), contiguous, receives the result when given.
+    """
     import cv2
 
     arr = x.contiguous().numpy()
-    out = np.empty_like(arr)
+    out = torch.empty_like(x) if out is None else out
+    dst = out.numpy()
     for d in range(arr.shape[0]):
-        cv2.boxFilter(arr[d], -1, (k, k), dst=out[d], normalize=False, borderType=cv2.BORDER_CONSTANT)
-    return torch.from_numpy(out)
+        cv2.boxFilter(arr[d], -1, (k, k), dst=dst[d], normalize=False, borderType=cv2.BORDER_CONSTANT)
+    return out
 
 
 class ClassicRenderer(nn.Module):
@@ -62,7 +66,7 @@ class ClassicRenderer(nn.Module):
         brightness_floor: float = 0.1,
         min_support: float = 0.25,
         mode: str = "soft",
-        chunk: int = 8,
+        chunk: int = 2,
     ):
         super().__init__()
         self.num_planes = int(num_planes)
@@ -101,95 +105,117 @@ class ClassicRenderer(nn.Module):
     def _render_one(self, vol: torch.Tensor, val: torch.Tensor) -> torch.Tensor:
         """vol (V, D, 3, H, W), val (V, D, 1, H, W) -> rgb (3, H, W).
 
-        Planes are processed in chunks with a streaming softmax, so the whole cost volume never
-        exists at once (a few MB per chunk instead of several (D, H, W) tensors).
+        Two passes over the planes in chunks: the first stores the windowed cost of every plane as
+        softmax logits (D, H, W), the second mixes the colours with the normalised weights.
         """
         V, D, _, H, W = vol.shape
         k = self.window
         min_den = self.min_support * k * k
         inv_t = 1.0 / self.temperature
-        run_max = torch.full((H, W), -torch.inf)
+        pairs_all = list(combinations(range(V), 2))
+        C = min(self.chunk, D)
+        # buffers reused by every chunk (fresh large allocations cost page faults each time)
+        csum_b = torch.empty(C, 3, H, W)
+        diff_b = torch.empty(C, 3, H, W)
+        count_b, err_b, pairs_b, m_b, e_b, br_b, den_b, w_b = (torch.empty(C, H, W) for _ in range(8))
+        logits = torch.empty(D, H, W)
+
+        def colour_sum(sl, n):
+            """The views' colour sum (n, 3, H, W) (zero where invalid, so validity-weighted) and count."""
+            csum, count = csum_b[:n], count_b[:n]
+            torch.add(vol[0, sl], vol[1, sl], out=csum)
+            torch.add(val[0, sl, 0], val[1, sl, 0], out=count)
+            for v in range(2, V):
+                csum.add_(vol[v, sl])
+                count.add_(val[v, sl, 0])
+            return csum, count
+
+        for d0 in range(0, D, C):
+            d1 = min(D, d0 + C)
+            n, sl = d1 - d0, slice(d0, d1)
+            csum, _ = colour_sum(sl, n)
+            diff, err, pairs, m, e, bright = diff_b[:n], err_b[:n], pairs_b[:n], m_b[:n], e_b[:n], br_b[:n]
+            # 1. pairwise matching error (mean absolute colour difference) and pair validity, (n, H, W)
+            err.zero_()
+            pairs.zero_()
+            for i, j in pairs_all:
+                torch.mul(val[i, sl, 0], val[j, sl, 0], out=m)
+                torch.sub(vol[i, sl], vol[j, sl], out=diff).abs_()
+                torch.add(diff[:, 0], diff[:, 1], out=e).add_(diff[:, 2])  # 3 x the mean
+                if self.normalised:
+                    pair_sum = csum if V == 2 else torch.add(vol[i, sl], vol[j, sl], out=diff)
+                    torch.add(pair_sum[:, 0], pair_sum[:, 1], out=bright).add_(pair_sum[:, 2])  # 6 x mean
+                    e.div_(bright.mul_(1.0 / 6.0).add_(self.brightness_floor))  # over the mean brightness
+                err.addcmul_(e, m)
+                pairs.add_(m)
+            err.mul_(1.0 / 3.0)
+            # 2. windowed cost by normalised box filtering, stored as logits -cost / temperature
+            num = _box(err, k, out=logits[sl])
+            den = _box(pairs, k, out=den_b[:n])
+            num.div_(den.clamp(min=1e-6)).mul_(-inv_t)
+            num.masked_fill_(den < min_den, -torch.inf)
+        # 3. soft-argmin over planes: weights below e^-40 of the best are set to 0 (they do not
+        #    matter, and as denormal floats they would be slow)
+        best = logits.max(dim=0).values  # (H, W)
+        supported = torch.isfinite(best)  # some plane had enough support
+        best.masked_fill_(~supported, 0.0)
         run_sum = torch.zeros(H, W)
         run_idx = torch.zeros(H, W)
         run_rgb = torch.zeros(3, H, W)
         run_cnt = torch.zeros(H, W)
-        pairs_all = list(combinations(range(V), 2))
-        for d0 in range(0, D, self.chunk):
-            d1 = min(D, d0 + self.chunk)
-            sl = slice(d0, d1)
-            # 1. pairwise matching error and pair validity, (Dc, H, W)
-            err = torch.zeros(d1 - d0, H, W)
-            pairs = torch.zeros(d1 - d0, H, W)
-            for i, j in pairs_all:
-                m = val[i, sl, 0] * val[j, sl, 0]  # (Dc, H, W)
-                e = (vol[i, sl] - vol[j, sl]).abs_().mean(dim=1)  # (Dc, H, W)
-                if self.normalised:
-                    bright = (vol[i, sl] + vol[j, sl]).mean(dim=1).mul_(0.5).add_(self.brightness_floor)
-                    e.div_(bright)
-                err.addcmul_(e, m)
-                pairs.add_(m)
-            # 2. windowed cost by normalised box filtering
-            num = _box(err, k)
-            den = _box(pairs, k)
-            logit = num.div_(den.clamp(min=1e-6)).mul_(-inv_t)  # (Dc, H, W)
-            logit.masked_fill_(den < min_den, -torch.inf)
-            # 3. streaming softmax over planes
-            # weights below e^-40 of the best are set to 0: they do not matter and would otherwise
-            # end up as denormal floats, which are many times slower to compute with
-            new_max = torch.maximum(run_max, logit.max(dim=0).values)  # (H, W)
-            safe_max = torch.where(torch.isfinite(new_max), new_max, torch.zeros_like(new_max))
-            rel = run_max - safe_max  # (H, W), <= 0 or -inf
-            scale = torch.exp(rel).masked_fill_(rel < -40, 0.0)
-            logit.sub_(safe_max)
-            w = torch.exp(logit).masked_fill_(logit < -40, 0.0)  # (Dc, H, W), 0 for unsupported planes
-            idx = torch.arange(d0, d1, dtype=torch.float32)[:, None, None]
-            run_sum.mul_(scale).add_(w.sum(dim=0))
-            run_idx.mul_(scale).add_((w * idx).sum(dim=0))
-            run_rgb.mul_(scale)
-            run_cnt.mul_(scale)
-            for v in range(V):
-                wv = w * val[v, sl, 0]  # (Dc, H, W)
-                run_rgb.add_(torch.einsum("dhw,dchw->chw", wv, vol[v, sl]))
-                run_cnt.add_(wv.sum(dim=0))
-            run_max = new_max
-        supported = torch.isfinite(run_max)  # (H, W): some plane had enough support
+        for d0 in range(0, D, C):
+            d1 = min(D, d0 + C)
+            n, sl = d1 - d0, slice(d0, d1)
+            csum, count = colour_sum(sl, n)
+            lg = logits[sl].sub_(best)
+            w = torch.exp(lg, out=w_b[:n]).masked_fill_(lg < -40, 0.0)  # (n, H, W)
+            for d in range(n):
+                run_sum.add_(w[d])
+                run_idx.add_(w[d], alpha=float(d0 + d))
+                run_cnt.addcmul_(w[d], count[d])
+                run_rgb.addcmul_(csum[d], w[d])
         if self.mode == "soft":
             rgb = run_rgb / run_cnt.clamp(min=1e-12)
             filled = supported & (run_cnt > 1e-6 * run_sum.clamp(min=1e-30))
         else:  # colour at the soft-argmin plane
             index = run_idx / run_sum.clamp(min=1e-30)
-            rgb, filled = _colour_at(vol, val, index)
-            filled &= supported
+            rgb = torch.zeros(3, H, W)
+            filled = torch.zeros(H, W, dtype=torch.bool)
+            rgb[:, supported], filled[supported] = _colour_at(vol, val, index, supported)
         if not bool(supported.all()):
-            index = run_idx / run_sum.clamp(min=1e-30)
-            index = _fill_index(index, supported, D)
-            fb, fb_ok = _colour_at(vol, val, index)
+            # no plane had enough support (views barely overlap here): the plane of the neighbours
             use = ~supported
-            rgb[:, use] = fb[:, use]
-            filled = filled | (use & fb_ok)
+            index = _fill_index(run_idx / run_sum.clamp(min=1e-30), supported, D)
+            rgb[:, use], filled[use] = _colour_at(vol, val, index, use)
         holes = ~filled
         if bool(holes.any()):
             rgb = _inpaint(rgb, holes)
         return rgb.clamp(0, 1)
 
 
-def _colour_at(vol: torch.Tensor, val: torch.Tensor, index: torch.Tensor):
-    """Colour (3, H, W) at a fractional plane index (H, W), mean of the views that see it there.
+def _colour_at(vol: torch.Tensor, val: torch.Tensor, index: torch.Tensor, where: torch.Tensor):
+    """Colours at a fractional plane index, for the pixels `where` (H, W) bool.
 
-    Returns (rgb, seen): seen (H, W) is False where no view is valid at that plane.
+    Args:
+        vol: (V, D, 3, H, W); val: (V, D, 1, H, W); index: (H, W) float plane index.
+    Returns:
+        (rgb (3, N), seen (N,)) for the N selected pixels in row-major order: the mean of the views
+        valid at that plane (linear between the two nearest planes); seen is False where none is.
     """
-    V, D, _, H, W = vol.shape
-    lo = index.floor().clamp(0, D - 1)
-    frac = (index - lo).clamp(0, 1)
+    V, D = vol.shape[:2]
+    ys, xs = where.nonzero(as_tuple=True)  # (N,), (N,)
+    idx = index[ys, xs]
+    lo = idx.floor().clamp(0, D - 1)
+    frac = (idx - lo).clamp(0, 1)
     lo = lo.long()
     hi = (lo + 1).clamp(max=D - 1)
-    acc = torch.zeros(3, H, W)
-    cnt = torch.zeros(H, W)
+    acc = torch.zeros(3, ys.numel())
+    cnt = torch.zeros(ys.numel())
     for v in range(V):
         for ix, wt in ((lo, 1 - frac), (hi, frac)):
-            c = vol[v].gather(0, ix[None, None].expand(1, 3, H, W))[0]  # (3, H, W)
-            m = val[v, :, 0].gather(0, ix[None])[0] * wt  # (H, W)
-            acc += c * m
+            c = vol[v, ix, :, ys, xs]  # (N, 3)
+            m = val[v, ix, 0, ys, xs] * wt  # (N,)
+            acc += (c * m[:, None]).T
             cnt += m
     return acc / cnt.clamp(min=1e-8), cnt > 1e-6
 

@@ -1,0 +1,177 @@
+"""The classic renderer: interface, known behaviour on synthetic sweeps, a two-plane scene, real cones."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from fadiv_cli.geometry import Camera
+from fadiv_cli.models.classic import ClassicRenderer
+from fadiv_cli.psv import plane_depths, plane_sweep
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+f64 = torch.float64
+
+
+def psnr(a: torch.Tensor, b: torch.Tensor) -> float:
+    return 10 * math.log10(1.0 / max(float(((a - b) ** 2).mean()), 1e-12))
+
+
+def texture(seed: int, size: int = 256) -> np.ndarray:
+    """(3, size, size) float32 random texture with structure at several scales."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    out = np.zeros((3, size, size), np.float32)
+    for c in range(3):
+        for cell in (2, 4, 8, 16):
+            noise = rng.random((size // cell, size // cell)).astype(np.float32)
+            out[c] += cv2.resize(noise, (size, size), interpolation=cv2.INTER_CUBIC) / 4
+    return np.clip(out, 0, 1)
+
+
+def two_plane_camera(cx: float, W=128, H=96, f=120.0) -> Camera:
+    K = torch.tensor([[f, 0, (W - 1) / 2], [0, f, (H - 1) / 2], [0, 0, 1]], dtype=f64)
+    return Camera(K=K, R=torch.eye(3, dtype=f64), t=torch.tensor([-cx, 0.0, 0.0], dtype=f64), width=W, height=H)
+
+
+def render_two_planes(cam: Camera, near_z=3.0, far_z=8.0) -> torch.Tensor:
+    """Exact image (3, H, W) of a textured plane z = far_z partly hidden by a textured plane
+    z = near_z covering world x < 0.1, seen by an R = I camera (ray casting)."""
+    import cv2
+
+    W, H = cam.width, cam.height
+    K = cam.K.numpy()
+    cx = float(cam.center[0])
+    xs, ys = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
+    rx, ry = (xs - K[0, 2]) / K[0, 0], (ys - K[1, 2]) / K[1, 1]
+    on_near = cx + rx * near_z < 0.1
+    out = np.zeros((3, H, W), np.float32)
+    for z, seed, sel in ((far_z, 2, ~on_near), (near_z, 1, on_near)):
+        tex = texture(seed)
+        scale = 256 / (1.6 * z)  # texture pixels per world unit: about 1 per image pixel
+        mx = ((cx + rx * z) * scale + 128).astype(np.float32)
+        my = (ry * z * scale + 128).astype(np.float32)
+        for c in range(3):
+            out[c][sel] = cv2.remap(tex[c], mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)[sel]
+    return torch.from_numpy(out)
+
+
+def rand_psv(B=1, V=2, D=4, H=20, W=24, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    vol = torch.rand(B, V, D, 3, H, W, generator=g)
+    val = torch.ones(B, V, D, 1, H, W)
+    return vol, val
+
+
+def test_interface_and_output_shape():
+    m = ClassicRenderer()
+    assert m.name == "classic" and m.num_views == 0 and m.depth_range is None and m.has_masks is False
+    assert 64 <= m.num_planes <= 128
+    assert not list(m.parameters())
+    for V in (2, 3):
+        vol, val = rand_psv(B=2, V=V)
+        out = ClassicRenderer(num_planes=4, window=5)(vol, val)
+        assert out["masks"] is None
+        rgb = out["rgb"]
+        assert rgb.shape == (2, 3, 20, 24) and rgb.dtype == torch.float32
+        assert torch.isfinite(rgb).all() and rgb.min() >= 0 and rgb.max() <= 1
+    with pytest.raises(ValueError):
+        ClassicRenderer()(torch.rand(1, 2, 4, 3, 8, 8), torch.ones(1, 2, 3, 1, 8, 8))
+
+
+def test_picks_the_plane_where_the_views_agree():
+    """Two views agree on plane 2 only: the output is their colour there."""
+    vol, val = rand_psv(V=2, D=5, seed=1)
+    vol[0, 1, 2] = vol[0, 0, 2]
+    out = ClassicRenderer(num_planes=5, window=5, temperature=0.01)(vol, val)["rgb"][0]
+    assert torch.allclose(out, vol[0, 0, 2], atol=1e-4)
+    # three views, two of which agree on plane 3, the third is noise: still plane 3
+    vol3, val3 = rand_psv(V=3, D=5, seed=2)
+    vol3[0, 1, 3] = vol3[0, 0, 3]
+    vol3[0, 2, 3] = vol3[0, 0, 3]
+    out3 = ClassicRenderer(num_planes=5, window=5)(vol3, val3)["rgb"][0]
+    assert torch.allclose(out3, vol3[0, 0, 3], atol=1e-4)
+
+
+def test_single_valid_view_and_holes():
+    vol, val = rand_psv(V=2, D=3, H=16, W=40, seed=3)
+    vol[0, 1] = vol[0, 0]  # agree everywhere they overlap, on every plane
+    # view 1 sees only the left half; on the right only view 0 is valid
+    val[0, 1, :, :, :, 20:] = 0
+    vol[0, 1, :, :, :, 20:] = 0
+    # nothing sees the last 4 columns
+    val[0, :, :, :, :, 36:] = 0
+    vol[0, :, :, :, :, 36:] = 0
+    out = ClassicRenderer(num_planes=3, window=5)(vol, val)["rgb"][0]
+    assert torch.isfinite(out).all()
+    # right half: view 0's colour at one of the planes (all are consistent here per pixel)
+    right = out[:, :, 24:34]
+    candidates = vol[0, 0, :, :, :, 24:34]  # (D, 3, H, 10)
+    assert float((right[None] - candidates).abs().amin(dim=0).max()) < 0.35
+    # holes are filled (inpainted from their surroundings, not left black)
+    assert float(out[:, :, 37:].mean()) > 0.2
+
+
+def test_identity_target_returns_the_input():
+    """Target = an input camera: the PSV is that image at every plane for that view."""
+    cams = [two_plane_camera(0.0), two_plane_camera(0.3)]
+    imgs = torch.stack([render_two_planes(c) for c in cams])
+    psv = plane_sweep(imgs, cams, [cams[0]], plane_depths(2.5, 12.0, 32))
+    out = ClassicRenderer(num_planes=32, window=11)(psv.volume, psv.valid)["rgb"][0]
+    assert psnr(out, imgs[0]) > 30
+
+
+def test_two_plane_scene_held_out_view_beats_nearest_input():
+    inputs = [two_plane_camera(0.0), two_plane_camera(0.4)]
+    imgs = torch.stack([render_two_planes(c) for c in inputs])
+    model = ClassicRenderer(num_planes=48, window=11)
+    depths = plane_depths(2.5, 12.0, model.num_planes)
+    results = {}
+    for name, cx, nearest in (("interp", 0.2, 0), ("extrap", 0.6, 1)):
+        tgt = two_plane_camera(cx)
+        gt = render_two_planes(tgt)
+        psv = plane_sweep(imgs, inputs, [tgt], depths)
+        out = model(psv.volume, psv.valid)["rgb"][0]
+        results[name] = (psnr(out, gt), psnr(imgs[nearest], gt))
+    for name, (ours, base) in results.items():
+        assert ours > base + 6.0, (name, ours, base)
+    assert results["interp"][0] > 24.0
+
+
+def _load_cones_half():
+    import cv2
+
+    from fadiv_cli.scenes.middlebury import load_middlebury
+
+    if not DATA.is_dir():
+        pytest.skip(f"no real data at {DATA}")
+    scene = load_middlebury(DATA / "middlebury2003_cones" / "cameras_pseudo.txt")
+    out = {}
+    for v in scene.views:
+        img = v.image().permute(1, 2, 0).numpy()
+        W, H = v.camera.width // 2, v.camera.height // 2
+        small = cv2.resize(img, (W, H), interpolation=cv2.INTER_AREA)
+        out[v.name] = (torch.from_numpy(small).permute(2, 0, 1).contiguous(), v.camera.scaled(W, H))
+    return out
+
+
+def test_real_cones_half_resolution():
+    """im2 + im6 -> im4 (interpolation) and im2 + im4 -> im6 (extrapolation) at 225x187.
+
+    Measured with the defaults (README range 30-400): about 25.5 and 23.3 dB; the nearest input
+    gives about 14 dB. Thresholds leave ~2 dB of room."""
+    views = _load_cones_half()
+    model = ClassicRenderer()
+    depths = plane_depths(30.0, 400.0, model.num_planes)
+    for inputs, target, bar in ((("im2", "im6"), "im4", 23.0), (("im2", "im4"), "im6", 21.0)):
+        imgs = torch.stack([views[n][0] for n in inputs])
+        psv = plane_sweep(imgs, [views[n][1] for n in inputs], [views[target][1]], depths)
+        out = model(psv.volume, psv.valid)["rgb"][0]
+        gt = views[target][0]
+        ours, base = psnr(out, gt), psnr(imgs[-1] if target == "im6" else imgs[0], gt)
+        assert ours > bar and ours > base + 6.0, (target, ours, base)
