@@ -414,8 +414,8 @@ def sample_scene(seed: int, config: SynthConfig = SynthConfig(), task: str | Non
         config: how to draw.
         task: force "interpolation" or "extrapolation" (default: drawn with config.extrapolation_prob).
         motion: force one of MOTIONS (default: drawn with config.motion_probs).
-        num_views: if given, write `num_views` evenly spaced views along the path instead of a
-            training triplet (for `fadiv synth`): all of them are listed as sources except none.
+        num_views: if given, `num_views` evenly spaced views from the first to the last position
+            (one step apart, `sweep_px` of disparity) instead of a training triplet (`fadiv synth`).
     """
     rng = np.random.default_rng(seed)
     W, H = config.width, config.height
@@ -435,7 +435,7 @@ def sample_scene(seed: int, config: SynthConfig = SynthConfig(), task: str | Non
     # camera positions along the path (in "steps"), per task
     n_src = config.num_inputs
     if num_views is not None:
-        positions = [float(i) for i in range(num_views)]
+        positions = [i / (num_views - 1) for i in range(num_views)]  # first to last: one step
         inputs, targets = list(range(num_views)), []
     elif task == "interpolation":
         positions = [0.0, 1.0] if n_src == 2 else [0.0, 1.0, 2.0]
@@ -602,3 +602,34 @@ def make_sample(seed: int, config: SynthConfig = SynthConfig(), task: str | None
     return Sample(images=torch.stack(imgs[: len(scene.inputs)]), sources=[scene.cameras[i] for i in scene.inputs],
                   target=scene.cameras[scene.targets[0]], target_image=imgs[-1], depth_range=scene.depth_range,
                   task=scene.task)
+
+
+def scene_json(scene: SyntheticScene, image_names: list[str]) -> dict:
+    """The scene.json object of a synthetic scene whose view i is saved as `image_names[i]`.
+
+    Format: {"depth_range": [near, far], "inputs": [names], "views": [{"name", "image", "K", "R", "t",
+    "width", "height"}]}, with the views in path order and image paths relative to the file.
+    """
+    views = []
+    for cam, img in zip(scene.cameras, image_names):
+        views.append({"name": Path(img).stem, "image": img, "K": cam.K.tolist(), "R": cam.R.tolist(),
+                      "t": cam.t.tolist(), "width": cam.width, "height": cam.height})
+    return {"depth_range": [float(scene.depth_range[0]), float(scene.depth_range[1])],
+            "inputs": [Path(image_names[i]).stem for i in scene.inputs], "views": views,
+            "description": f"fadiv synthetic scene: {scene.motion} motion, {len(scene.layers)} layers, "
+                           f"{scene.sweep_px:.1f} px near-far disparity between neighbouring views"}
+
+
+def synth_scene(seed: int, config: SynthConfig = SynthConfig(), num_views: int = 5,
+                motion: str | None = None) -> SyntheticScene:
+    """A scene with `num_views` evenly spaced views along its camera path (for `fadiv synth`).
+
+    The first and the last view are the suggested inputs; the others are held-out ground truth
+    for interpolation.
+    """
+    if num_views < 2:
+        raise ValueError(f"num_views must be >= 2, got {num_views}")
+    scene = sample_scene(seed, config, motion=motion, num_views=num_views)
+    scene.inputs = [0, num_views - 1] if num_views > 2 else [0, 1]
+    scene.targets = [i for i in range(num_views) if i not in scene.inputs]
+    return scene

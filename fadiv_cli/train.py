@@ -16,7 +16,8 @@ Run folder layout:
     config.yaml          the resolved training configuration
     log.jsonl            one JSON object per logged step / validation
     curve.png            loss and validation PSNR
-    checkpoints/last.pt  latest state (model, optimizer, step, configs); step_<N>.pt every N steps
+    checkpoints/last.safetensors  latest state (`fadiv_cli.checkpoint`: weights, config, optimizer,
+                         step); step_<N>.safetensors every N steps with keep_every_checkpoint
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ import torch
 
 from fadiv_cli.errors import BadOptionError, CheckpointError, FadivError
 
-CHECKPOINT_FORMAT = "fadiv-train-state-1"
+CHECKPOINT_FORMAT = "fadiv-train-state-1"  # torch files of early runs; new runs use fadiv_cli.checkpoint
 
 
 @dataclass(frozen=True)
@@ -256,40 +257,59 @@ def psnr(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
 # ----------------------------------------------------------------------------------------- state
 
 
-def save_state(path: Path, model, optimizer, step: int, config: TrainConfig, extra: dict | None = None) -> None:
-    """Write the training state atomically: model and optimizer state, step, both configurations."""
-    from fadiv_cli.models.registry import config_to_dict, get_variant
+def save_state(path: Path, model, optimizer, step: int, config: TrainConfig, extra: dict | None = None) -> Path:
+    """Write the training state (a `fadiv_cli.checkpoint` file: weights, config, optimizer, step)."""
+    from fadiv_cli.checkpoint import save_checkpoint
 
-    spec = get_variant(config.variant)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    state = {
-        "format": CHECKPOINT_FORMAT,
-        "variant": config.variant,
-        "model_config": config_to_dict(spec.config),
-        "train_config": config.to_dict(),
-        "step": int(step),
-        "model": {k: v.detach().cpu() for k, v in _unwrap(model).state_dict().items()},
-        "optimizer": optimizer.state_dict(),
-        "extra": extra or {},
-    }
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(state, tmp)
-    os.replace(tmp, path)
+    net = _unwrap(model)
+    info = {"train_config": config.to_dict(), **(extra or {})}
+    return save_checkpoint(Path(path), net, config.variant, config=net.config, step=step, optimizer=optimizer,
+                           extra=info, save_rng=True)
 
 
 def load_state(path: Path) -> dict:
-    """Read a training state written by `save_state`."""
+    """Read a training state: dict(variant, model_config, step, model, optimizer, extra).
+
+    Reads `fadiv_cli.checkpoint` files and the torch files of format `fadiv-train-state-1`.
+    """
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint {path} does not exist: check --resume")
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as e:
-        raise CheckpointError(f"checkpoint {path} cannot be read ({e}): it may be truncated") from None
-    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
-        raise CheckpointError(f"checkpoint {path} is not a fadiv training state ({CHECKPOINT_FORMAT})")
-    return state
+    if path.suffix == ".pt":
+        try:
+            state = torch.load(path, map_location="cpu", weights_only=False)
+        except Exception as e:
+            raise CheckpointError(f"checkpoint {path} cannot be read ({e}): it may be truncated") from None
+        if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+            raise CheckpointError(f"checkpoint {path} is not a fadiv training state ({CHECKPOINT_FORMAT})")
+        from fadiv_cli.models.registry import config_from_dict
+
+        state = dict(state)
+        state["model_config"] = config_from_dict(state["model_config"])
+        return state
+    from fadiv_cli.checkpoint import load_checkpoint
+
+    ck = load_checkpoint(path)
+    if ck.optimizer_state is None:
+        raise CheckpointError(f"checkpoint {path} has no optimizer state: it is an inference file, not a "
+                              "training checkpoint; resume from the run's checkpoints/last.safetensors")
+    return {"variant": ck.variant, "model_config": ck.config, "step": ck.step,
+            "model": {k: v.float() if v.is_floating_point() else v for k, v in ck.state_dict.items()},
+            "optimizer": ck.optimizer_state, "extra": dict(ck.meta.get("extra") or {})}
+
+
+def export_weights(state_path: Path, out_path: Path, extra: dict | None = None) -> Path:
+    """Write the inference weights (fp16, no optimizer) of a training checkpoint for bundling."""
+    from fadiv_cli.checkpoint import save_checkpoint
+    from fadiv_cli.models.registry import build_model
+
+    state = load_state(state_path)
+    model = build_model(state["model_config"], name=state["variant"])
+    model.load_state_dict(state["model"])
+    info = {k: v for k, v in state["extra"].items() if k in ("train_seconds", "samples_seen", "train_config")}
+    info.update(extra or {})
+    return save_checkpoint(Path(out_path), model, state["variant"], config=state["model_config"],
+                           step=state["step"], extra=info, weights_dtype=torch.float16)
 
 
 def _unwrap(model):
@@ -394,9 +414,14 @@ def train(config: TrainConfig, out_dir: Path, resume: Path | None = None,
             "train the same variant or start a new run"
         )
     torch.manual_seed(config.seed)
-    model = spec.build().to(device)
-    if state is not None:
+    if state is not None:  # rebuilt from the stored configuration, whatever the registry says now
+        from fadiv_cli.models.registry import build_model
+
+        model = build_model(state["model_config"], name=config.variant)
         model.load_state_dict(state["model"])
+        model = model.to(device)
+    else:
+        model = spec.build().to(device)
     num_views = config.num_inputs or model.num_views
     optimizer = torch.optim.Adam(model.parameters(), lr=config.lr, betas=config.betas)
     if state is not None:
@@ -444,10 +469,11 @@ def train(config: TrainConfig, out_dir: Path, resume: Path | None = None,
     def checkpoint(tag: str | None = None) -> None:
         if not is_main:
             return
-        path = ckpt_dir / "last.pt"
+        ckpt_dir.mkdir(parents=True, exist_ok=True)
+        path = ckpt_dir / "last.safetensors"
         save_state(path, model, optimizer, step, config, extra())
         if tag and config.keep_every_checkpoint:
-            save_state(ckpt_dir / f"{tag}.pt", model, optimizer, step, config, extra())
+            save_state(ckpt_dir / f"{tag}.safetensors", model, optimizer, step, config, extra())
         emit({"event": "checkpoint", "step": step, "path": str(path)})
 
     def validate() -> float | None:
@@ -477,6 +503,7 @@ def train(config: TrainConfig, out_dir: Path, resume: Path | None = None,
         validate()
     model.train()
     reason = "done"
+    saved_at = step if state is not None else -1
     t_window, n_window = time.time(), 0
     try:
         while step < config.iterations:
@@ -495,13 +522,13 @@ def train(config: TrainConfig, out_dir: Path, resume: Path | None = None,
             else:
                 loss.backward()
                 optimizer.step()
-            if not math.isfinite(float(loss)):
+            if not math.isfinite(loss.item()):
                 raise FadivError(f"training diverged at step {step} (loss {float(loss)}): lower the learning rate")
             step += 1
             n_window += config.batch_size * world_size
             if step % config.log_every == 0 or step == config.iterations:
                 dt = max(time.time() - t_window, 1e-9)
-                rec = {"event": "step", "step": step, "loss": float(loss), "terms": terms,
+                rec = {"event": "step", "step": step, "loss": loss.item(), "terms": terms,
                        "samples_per_s": n_window / dt, "lr": config.lr, "time": time.time()}
                 log(rec)
                 emit(rec)
@@ -510,11 +537,14 @@ def train(config: TrainConfig, out_dir: Path, resume: Path | None = None,
                 validate()
             if step % config.checkpoint_every == 0:
                 checkpoint(f"step_{step}")
+                saved_at = step
     except KeyboardInterrupt:
-        checkpoint()
+        if saved_at != step:
+            checkpoint()
         emit({"event": "end", "step": step, "reason": "interrupted"})
         raise
-    checkpoint()
+    if saved_at != step:
+        checkpoint()
     if step % config.val_every != 0:
         validate()
     end = {"event": "end", "step": step, "reason": reason}

@@ -1,0 +1,172 @@
+"""`fadiv train`: train a variant on synthetic scenes and/or RealEstate10k (also under torchrun)."""
+
+from __future__ import annotations
+
+import click
+
+# option name -> TrainConfig field, for flags that override the config file
+_FIELDS = {
+    "variant": "variant", "synthetic": "synthetic", "re10k": "re10k_root", "re10k_frames": "re10k_frames",
+    "synthetic_fraction": "synthetic_fraction", "width": "width", "height": "height",
+    "batch_size": "batch_size", "iterations": "iterations", "lr": "lr", "betas": "betas",
+    "loss_l1": "loss_l1", "loss_perceptual": "loss_perceptual", "loss_ssim": "loss_ssim",
+    "vgg_weights": "vgg_weights", "interpolation_steps": "interpolation_steps",
+    "extrapolation_prob": "extrapolation_prob", "checkpoint_every": "checkpoint_every",
+    "val_every": "val_every", "val_scenes": "val_scenes", "seed": "seed", "threads": "threads",
+    "precision": "precision", "device": "device", "max_hours": "max_hours",
+}
+
+
+@click.command("train")
+@click.option("-c", "--config", "config_file", type=click.Path(dir_okay=False), default=None,
+              help="YAML file of training settings (keys: the option names with underscores); flags override it.")
+@click.option("-o", "--out", required=True, type=click.Path(file_okay=False),
+              help="Run folder: config.yaml, log.jsonl, curve.png, checkpoints/.")
+@click.option("--resume", "resume", default=None, metavar="CKPT|auto",
+              help="Continue from a training checkpoint ('auto': OUT/checkpoints/last.safetensors), with "
+                   "OUT/config.yaml as the settings unless --config is given.")
+@click.option("--variant", default=None, help="Model variant to train (see `fadiv models`). [default: fadiv-default]")
+@click.option("--synthetic/--no-synthetic", default=None, help="Train on procedural synthetic scenes. [default: on]")
+@click.option("--re10k", type=click.Path(file_okay=False), default=None,
+              help="RealEstate10k root: camera <seq>.txt files with frames in <seq>/<timestamp>.png|jpg.")
+@click.option("--re10k-frames", type=click.Path(file_okay=False), default=None,
+              help="Folder of the <seq>/ frame folders, if not beside the camera files.")
+@click.option("--synthetic-fraction", type=click.FloatRange(0, 1), default=None,
+              help="Share of synthetic samples when RealEstate10k is used too. [default: 0.5]")
+@click.option("--width", type=click.IntRange(16), default=None, help="Training width. [default: 160]")
+@click.option("--height", type=click.IntRange(16), default=None, help="Training height. [default: 120]")
+@click.option("--batch-size", type=click.IntRange(1), default=None, help="Samples per step and process. [default: 4]")
+@click.option("--iterations", type=click.IntRange(0), default=None, help="Total steps. [default: 100000]")
+@click.option("--lr", type=click.FloatRange(min=0, min_open=True), default=None, help="Adam learning rate. [default: 1e-4]")
+@click.option("--betas", type=(float, float), default=None, help="Adam betas. [default: 0.4 0.9]")
+@click.option("--loss-l1", type=float, default=None, help="Weight of the L1 loss. [default: 1]")
+@click.option("--loss-perceptual", type=float, default=None, help="Weight of the VGG-19 loss. [default: 0.1]")
+@click.option("--loss-ssim", type=float, default=None, help="Weight of 1 - SSIM (used without VGG weights). [default: 0.2]")
+@click.option("--vgg-weights", type=click.Path(dir_okay=False), default=None,
+              help="torchvision-format VGG-19 state dict for the perceptual loss (without it: L1 + SSIM).")
+@click.option("--interpolation-steps", type=click.IntRange(0), default=None,
+              help="Interpolation-only pre-training steps before the 20/80 mix. [default: 0]")
+@click.option("--extrapolation-prob", type=click.FloatRange(0, 1), default=None,
+              help="Share of extrapolation samples after pre-training. [default: 0.8]")
+@click.option("--checkpoint-every", type=click.IntRange(1), default=None, help="Steps between checkpoints. [default: 500]")
+@click.option("--val-every", type=click.IntRange(1), default=None, help="Steps between validations. [default: 500]")
+@click.option("--val-scenes", type=click.IntRange(0), default=None, help="Held-out synthetic validation scenes. [default: 32]")
+@click.option("--seed", type=int, default=None, help="Seed of data and initialisation. [default: 0]")
+@click.option("--threads", type=click.IntRange(0), default=None, help="torch threads per process (0: torch's choice).")
+@click.option("--precision", type=click.Choice(["auto", "fp32", "bf16", "fp16"]), default=None,
+              help="auto: bf16 autocast on CPU, fp16 AMP on CUDA.")
+@click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default=None, help="[default: auto]")
+@click.option("--max-hours", type=click.FloatRange(0), default=None, help="Stop with a checkpoint after this long (0: no limit).")
+def train_cmd(config_file, out, resume, **flags):
+    """Train a model; checkpoints every N steps and at exit (Ctrl-C included).
+
+    Multi-GPU / multi-node: `torchrun --nproc_per_node N -m fadiv_cli train ...` (DDP; rank 0
+    logs and writes checkpoints; gloo on CPU, nccl on CUDA).
+    """
+    import os
+    import signal
+    from pathlib import Path
+
+    from fadiv_cli.errors import BadOptionError, OutputError
+    from fadiv_cli.train import TrainConfig, load_config_file
+
+    out = Path(out)
+    if config_file:
+        data = load_config_file(Path(config_file))
+    elif resume is not None and (out / "config.yaml").is_file():
+        data = load_config_file(out / "config.yaml")  # continue with the run's own settings
+    else:
+        data = {}
+    for opt, value in flags.items():
+        if value is not None:
+            data[_FIELDS[opt]] = str(value) if opt in ("re10k", "re10k_frames", "vgg_weights") else value
+    source = f"training configuration {config_file}" if config_file else "the options"
+    config = TrainConfig.from_dict(data, source)
+    last = out / "checkpoints" / "last.safetensors"
+    resume_path = None
+    if resume == "auto":
+        resume_path = last if last.is_file() else None
+    elif resume is not None:
+        resume_path = Path(resume)
+        if not resume_path.is_file():
+            raise BadOptionError(f"--resume {resume}: no such checkpoint file")
+    elif last.is_file():
+        raise OutputError(f"{out} already holds a training run ({last}): pass --resume auto to continue it, "
+                          "or another --out")
+    if config.vgg_weights and not Path(config.vgg_weights).is_file():
+        raise BadOptionError(f"--vgg-weights {config.vgg_weights}: no such file")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise OutputError(f"cannot create the run folder {out}: {e.strerror}") from None
+
+    is_main = int(os.environ.get("RANK", "0")) == 0
+    # a background run (nohup, a scheduler) may start with SIGINT ignored; SIGTERM means stop cleanly too
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+
+    def _term(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, _term)
+
+    from rich.console import Console
+    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
+                               TimeRemainingColumn)
+
+    from fadiv_cli.train import train
+
+    console = Console(stderr=True)
+    progress = Progress(TextColumn("train"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]}"),
+                        TimeElapsedColumn(), TimeRemainingColumn(), TextColumn("{task.fields[status]}"),
+                        console=console, disable=not is_main)
+    task = None
+    status = {"loss": None, "val": None}
+    last_event = {}
+
+    def on_event(e: dict) -> None:
+        nonlocal task
+        last_event.update(e)
+        kind = e["event"]
+        if not is_main:
+            return
+        if kind == "start":
+            console.print(f"training {config.variant} ({e['parameters']:,} parameters) on {e['device']}, "
+                          f"{e['world_size']} process(es), loss {e['loss_kind']}"
+                          + (f", resumed at step {e['step']}" if e["resumed"] else ""))
+            task = progress.add_task("train", total=e["iterations"], completed=e["step"], rate="", status="")
+        elif kind == "note":
+            console.print(f"[yellow]note:[/] {e['message']}")
+        elif kind == "step" and task is not None:
+            status["loss"] = e["loss"]
+            progress.update(task, completed=e["step"], rate=f"{e['samples_per_s']:.1f} samples/s",
+                            status=_status(status))
+        elif kind == "val":
+            status["val"] = e["val_psnr"]
+            if task is not None:
+                progress.update(task, status=_status(status))
+        elif kind == "end" and task is not None:
+            progress.update(task, completed=e["step"])
+
+    with progress:
+        try:
+            train(config, out, resume=resume_path, on_event=on_event)
+        except KeyboardInterrupt:
+            if is_main:
+                console.print(f"interrupted at step {last_event.get('step', '?')}; checkpoint saved to {last}; "
+                              f"continue with --resume auto")
+            raise
+    if is_main:
+        console.print(f"done: step {last_event.get('step')}; checkpoint {last}; log {out / 'log.jsonl'}; "
+                      f"curve {out / 'curve.png'}")
+
+
+def _status(s: dict) -> str:
+    parts = []
+    if s["loss"] is not None:
+        parts.append(f"loss {s['loss']:.4f}")
+    if s["val"] is not None:
+        parts.append(f"val {s['val']:.2f} dB")
+    return "  ".join(parts)
+
+
+COMMANDS = [train_cmd]

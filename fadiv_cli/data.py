@@ -1,0 +1,175 @@
+"""Training datasets: procedural synthetic scenes and RealEstate10k triplets.
+
+Both yield `fadiv_cli.synthetic.Sample` objects (source images and cameras, target camera and
+image, depth range, task) at the training resolution, K scaled with the images.
+
+RealEstate10k (camera files `<seq>.txt`, frames `<seq>/<timestamp>.png|jpg`, as read by
+`fadiv_cli.scenes.realestate`) is sampled as in the paper:
+- interpolation: target between the two sources, gaps uniform in [4, 13] frames on each side;
+- extrapolation: sources 3-5 frames apart, target 5-7 frames after the second;
+both in either direction of time. RealEstate10k gives no depth range; the sample carries the range
+the caller chooses (`depth_range`, default (1, 100) as the paper's 19/32-plane models).
+"""
+
+from __future__ import annotations
+
+import random
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from torch.utils.data import Dataset
+
+from fadiv_cli.errors import SceneError
+from fadiv_cli.synthetic import Sample, SynthConfig, make_sample
+
+INTERP_GAP = (4, 13)
+EXTRAP_SOURCE_GAP = (3, 5)
+EXTRAP_TARGET_GAP = (5, 7)
+
+
+class SyntheticDataset(Dataset):
+    """`length` synthetic samples; item i is `make_sample(seed + i)` (deterministic)."""
+
+    def __init__(self, length: int, config: SynthConfig = SynthConfig(), seed: int = 0, task: str | None = None):
+        self.length, self.config, self.seed, self.task = int(length), config, int(seed), task
+
+    def __len__(self) -> int:
+        return self.length
+
+    def __getitem__(self, i: int) -> Sample:
+        if not 0 <= i < self.length:
+            raise IndexError(i)
+        return make_sample(self.seed + i, self.config, task=self.task)
+
+
+def sample_triplet(rng: random.Random, num_frames: int, mode: str, num_sources: int = 2) -> tuple[list[int], int]:
+    """Frame indices (sources in path order, target) of one training sample, as in the paper.
+
+    Args:
+        rng: random generator.
+        num_frames: frames in the sequence.
+        mode: "interpolation" or "extrapolation".
+        num_sources: 2 or 3.
+    Returns:
+        (sources, target); raises ValueError when the sequence is too short for the mode.
+    """
+    if mode == "interpolation":
+        gaps = [rng.randint(*INTERP_GAP) for _ in range(2 * (num_sources - 1))]
+        span = sum(gaps)
+        if span >= num_frames:
+            raise ValueError(f"sequence of {num_frames} frames is too short for interpolation (needs {span + 1})")
+        start = rng.randrange(num_frames - span)
+        # sources every second cut, target at one of the cuts in between
+        cuts = [start]
+        for g in gaps:
+            cuts.append(cuts[-1] + g)
+        sources = cuts[0::2]
+        target = cuts[1 + 2 * rng.randrange(num_sources - 1)]
+    elif mode == "extrapolation":
+        sgaps = [rng.randint(*EXTRAP_SOURCE_GAP) for _ in range(num_sources - 1)]
+        tgap = rng.randint(*EXTRAP_TARGET_GAP)
+        span = sum(sgaps) + tgap
+        if span >= num_frames:
+            raise ValueError(f"sequence of {num_frames} frames is too short for extrapolation (needs {span + 1})")
+        start = rng.randrange(num_frames - span)
+        sources = [start]
+        for g in sgaps:
+            sources.append(sources[-1] + g)
+        target = sources[-1] + tgap
+    else:
+        raise ValueError(f"mode must be 'interpolation' or 'extrapolation', got {mode!r}")
+    if rng.random() < 0.5:  # time reversed
+        sources = [num_frames - 1 - s for s in reversed(sources)]
+        target = num_frames - 1 - target
+    return sources, target
+
+
+@dataclass
+class _Sequence:
+    name: str
+    frames: list  # RealEstateFrame with an image
+    images: list[Path]
+
+
+class RealEstate10k(Dataset):
+    """RealEstate10k triplets at a fixed resolution.
+
+    Args:
+        root: folder of camera files `<seq>.txt` (searched recursively).
+        width, height: training resolution; images are resized and K scaled accordingly.
+        frames_root: folder holding `<seq>/` frame folders (default: beside each camera file).
+        num_views: 2 or 3 sources per sample.
+        extrapolation_prob: share of extrapolation samples drawn by `__getitem__`.
+        depth_range: the (near, far) every sample carries.
+        length: nominal dataset length for samplers (each index draws a fresh sample).
+    """
+
+    def __init__(self, root: Path, width: int, height: int, frames_root: Path | None = None, num_views: int = 2,
+                 extrapolation_prob: float = 0.8, depth_range: tuple[float, float] = (1.0, 100.0),
+                 length: int | None = None):
+        from fadiv_cli.scenes.realestate import find_frame, read_realestate
+
+        root = Path(root)
+        if not root.is_dir():
+            raise SceneError(f"RealEstate10k root {root} is not a folder: pass the folder of the camera .txt files")
+        self.width, self.height, self.num_views = int(width), int(height), int(num_views)
+        self.extrapolation_prob, self.depth_range = float(extrapolation_prob), tuple(depth_range)
+        need = 2 * (num_views - 1) * INTERP_GAP[0] + 1
+        self.sequences: list[_Sequence] = []
+        skipped = 0
+        for txt in sorted(root.rglob("*.txt")):
+            try:
+                _, frames = read_realestate(txt)
+            except SceneError:
+                skipped += 1
+                continue
+            folder = (Path(frames_root) / txt.stem) if frames_root is not None else txt.with_suffix("")
+            if not folder.is_dir():
+                skipped += 1
+                continue
+            kept, imgs = [], []
+            for fr in frames:
+                p = find_frame(folder, fr.timestamp)
+                if p is not None:
+                    kept.append(fr)
+                    imgs.append(p)
+            if len(kept) >= need:
+                self.sequences.append(_Sequence(txt.stem, kept, imgs))
+            else:
+                skipped += 1
+        if not self.sequences:
+            raise SceneError(f"no usable RealEstate10k sequence under {root}: expected <seq>.txt camera files with "
+                             f"frames in <seq>/<timestamp>.png|jpg, at least {need} frames each")
+        self.skipped = skipped
+        self.length = int(length) if length is not None else sum(len(s.frames) for s in self.sequences)
+
+    def __len__(self) -> int:
+        return self.length
+
+    def __getitem__(self, index: int) -> Sample:
+        rng = random.Random(index)
+        mode = "extrapolation" if rng.random() < self.extrapolation_prob else "interpolation"
+        return self.sample(index, mode)
+
+    def sample(self, seed: int, mode: str) -> Sample:
+        """One sample drawn with `seed` in `mode` ("interpolation" or "extrapolation")."""
+        from fadiv_cli.scenes.base import image_size, load_image
+
+        rng = random.Random(seed)
+        for _ in range(20):
+            seq = self.sequences[rng.randrange(len(self.sequences))]
+            try:
+                sources, target = sample_triplet(rng, len(seq.frames), mode, self.num_views)
+            except ValueError:
+                continue
+            break
+        else:
+            raise SceneError(f"no RealEstate10k sequence is long enough for {mode} with {self.num_views} sources")
+        cams, imgs = [], []
+        for i in sources + [target]:
+            w, h = image_size(seq.images[i])
+            cams.append(seq.frames[i].camera(w, h).scaled(self.width, self.height))
+            imgs.append(load_image(seq.images[i], size=(self.width, self.height)))
+        return Sample(images=torch.stack(imgs[:-1]), sources=cams[:-1], target=cams[-1], target_image=imgs[-1],
+                      depth_range=self.depth_range, task=mode)
