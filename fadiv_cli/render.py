@@ -219,6 +219,15 @@ def available_memory_bytes() -> int | None:
     return None
 
 
+def format_bytes(n: float) -> str:
+    """1536 -> '1.5 KiB', 3 * 2**30 -> '3.0 GiB'."""
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if n < 1024 or unit == "GiB":
+            return f"{n:.1f} {unit}" if unit != "B" else f"{int(n)} B"
+        n /= 1024
+    return f"{n:.1f} GiB"
+
+
 def choose_batch_size(
     num_views: int, num_planes: int, width: int, height: int, model, requested: int | None, limit_bytes: int | None
 ) -> int:
@@ -234,8 +243,8 @@ def choose_batch_size(
         s = math.sqrt(limit_bytes / need1) * 0.9
         s = math.floor(s * 100) / 100
         raise ResourceError(
-            f"rendering {width}x{height} with {num_planes} planes needs about {need1 / 2**30:.1f} GiB per frame, "
-            f"but only {limit_bytes / 2**30:.1f} GiB is available: pass --scale {max(s, 0.01):.2f} (or smaller)"
+            f"rendering {width}x{height} with {num_planes} planes needs about {format_bytes(need1)} per frame, "
+            f"but only {format_bytes(limit_bytes)} is available: pass --scale {max(s, 0.01):.2f} (or smaller)"
         )
     b = want
     while b > 1 and estimate_memory_bytes(num_views, num_planes, width, height, b, model) > limit_bytes:

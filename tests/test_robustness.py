@@ -2,7 +2,7 @@
 
 Each case builds its broken input in a fresh folder from the tiny exact scene of conftest.py, runs
 the CLI through click's CliRunner, and checks (1) the exit code, (2) the one-line `Error: ...`
-message (a regular expression over the whole line), (3) no traceback, and (4) that the output
+message, exactly ({tmp} stands for the test's folder; a trailing ... for a prefix), (3) no traceback, and (4) that the output
 folder holds nothing new (no partial file, no temporary file).
 """
 
@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 from pathlib import Path
 
 import pytest
@@ -97,82 +96,82 @@ def corrupt_checkpoint(sc: Path):
 
 def wrong_variant_checkpoint(sc: Path):
     from fadiv_cli.checkpoint import save_checkpoint
-    from fadiv_cli.models.registry import build_variant, get_variant
+    from fadiv_cli.models.registry import build_model, get_variant
 
     spec = get_variant("fadiv-test-tiny")
-    save_checkpoint(sc / "tiny.safetensors", build_variant("fadiv-test-tiny"), "fadiv-test-tiny", spec.config)
+    save_checkpoint(sc / "tiny.safetensors", build_model(spec.config, "fadiv-test-tiny"), "fadiv-test-tiny", spec.config)
     return ["--checkpoint", str(sc / "tiny.safetensors"), "--model", "fadiv-19"]
 
 
 RENDER = ["render", "{sc}/scene.json", "--views", "v0,v2", "-n", "2", "-o", "{out}/out.mp4"]
 
-# (case id, setup(scene folder) -> extra args, base args or None for RENDER, env, exit code, message regex)
+# (case id, setup(scene folder) -> extra args, base args or None for RENDER, env, exit code, message)
 CASES = [
     ("missing-scene", args(), ["render", "{sc}/nope.json", "-o", "{out}/out.mp4"], {}, 1,
-     r"scene .*nope\.json does not exist: .*"),
+     "scene {tmp}/scene/nope.json does not exist: give a scene folder or pose file (scene.json, transforms.json, poses_bounds.npy, a COLMAP text model (cameras.txt + images.txt, or sparse/0/), Middlebury cameras.txt / cameras_pseudo.txt / *_par.txt / calib.txt, or a RealEstate10k <sequence>.txt)"),
     ("missing-image", replace_image(None), None, {}, 1,
-     r"pose file .*scene\.json, view 'v0': image .*v0\.png does not exist: fix the 'image' path \(relative to scene\.json\)"),
+     "pose file {tmp}/scene/scene.json, view 'v0': image {tmp}/scene/v0.png does not exist: fix the 'image' path (relative to scene.json)"),
     ("corrupt-image", replace_image(b"this is not a png" * 20), None, {}, 1,
-     r"image .*v0\.png cannot be (decoded|read).*"),
-    ("truncated-image", replace_image(truncate=True), None, {}, 1, r"image .*v0\.png .*(corrupt|truncated).*"),
-    ("image-size-vs-K", big_image, None, {}, 1, r".*v0\.png.*64x64.*"),
-    ("empty-pose-file", raw_scene(""), None, {}, 1, r".*scene\.json is empty.*"),
+     "image {tmp}/scene/v0.png cannot be decoded (corrupt or truncated?): replace the file"),
+    ("truncated-image", replace_image(truncate=True), None, {}, 1, "image {tmp}/scene/v0.png is truncated (the PNG has no IEND chunk): copy or export the file again"),
+    ("image-size-vs-K", big_image, None, {}, 1, "pose file {tmp}/scene/scene.json, view 'v0': image {tmp}/scene/v0.png is 64x64 but the pose file gives its camera for 48x32, a different aspect ratio: use the images the poses were made for, or fix the stated size"),
+    ("empty-pose-file", raw_scene(""), None, {}, 1, "pose file {tmp}/scene/scene.json is empty: write the scene as JSON (see the scene.json format)"),
     ("truncated-pose-file", raw_scene('{"views": [{"name": "v0", "image": "v0.png", "K": [[48, 0'), None, {}, 1,
-     r".*scene\.json is not valid JSON.*"),
-    ("nan-in-pose", mutate(edit_view("t", [float("nan"), 0, 0])), None, {}, 1, r".*scene\.json.*(NaN|finite).*"),
-    ("inf-in-pose", mutate(edit_view("t", [1e999, 0, 0])), None, {}, 1, r".*scene\.json.*(inf|finite).*"),
+     "pose file {tmp}/scene/scene.json is not valid JSON (line 1, column 58: Expecting ',' delimiter): fix the file (a truncated file ends early)"),
+    ("nan-in-pose", mutate(edit_view("t", [float("nan"), 0, 0])), None, {}, 1, "pose file {tmp}/scene/scene.json, view 'v0': t contains NaN or inf: fix the pose or remove the view"),
+    ("inf-in-pose", mutate(edit_view("t", [1e999, 0, 0])), None, {}, 1, "pose file {tmp}/scene/scene.json, view 'v0': t contains NaN or inf: fix the pose or remove the view"),
     ("R-not-rotation", mutate(edit_view("R", [[1, 0, 0], [0, 2, 0], [0, 0, 1]])), None, {}, 1,
-     r".*scene\.json.*not a rotation.*"),
+     "pose file {tmp}/scene/scene.json, view 'v0': R is not a rotation (max |R^T R - I| = 3, must be below 0.001): give an orthonormal world-to-camera rotation"),
     ("R-reflection", mutate(edit_view("R", [[-1, 0, 0], [0, 1, 0], [0, 0, 1]])), None, {}, 1,
-     r".*scene\.json.*(det|reflection|not a rotation).*"),
+     "pose file {tmp}/scene/scene.json, view 'v0': R is a reflection (det R = -1), not a rotation: the camera axes must be right-handed (x right, y down, z forward); flip the sign of one axis in the source"),
     ("negative-focal", mutate(edit_view("K", [[-48, 0, 23.5], [0, 48, 15.5], [0, 0, 1]])), None, {}, 1,
-     r".*scene\.json.*focal.*"),
+     "pose file {tmp}/scene/scene.json, view 'v0': focal length must be positive, got fx=-48, fy=48: fix K (fx = K[0][0] and fy = K[1][1], in pixels)"),
     ("singular-K", mutate(edit_view("K", [[48, 0, 23.5], [0, 0, 15.5], [0, 0, 1]])), None, {}, 1,
-     r".*scene\.json.*(focal|singular).*"),
+     "pose file {tmp}/scene/scene.json, view 'v0': focal length must be positive, got fx=48, fy=0: fix K (fx = K[0][0] and fy = K[1][1], in pixels)"),
     ("duplicate-view-names", mutate(edit_view("name", "v1")), None, {}, 1,
-     r"pose file .*scene\.json: view name 'v1' appears 2 times: give every view a unique name"),
+     "pose file {tmp}/scene/scene.json: view name 'v1' appears 2 times: give every view a unique name"),
     ("unknown-view-name", args(), ["render", "{sc}/scene.json", "--views", "v0,zz", "-o", "{out}/out.mp4"], {}, 1,
-     r"--views v0,zz: view 'zz' is not in scene .*: the views are v0, v1, v2.*"),
+     "--views v0,zz: view 'zz' is not in scene {tmp}/scene/scene.json: the views are v0, v1, v2 (or 0-based indices 0-2)"),
     ("view-index-out-of-range", args(), ["render", "{sc}/scene.json", "--views", "0,7", "-o", "{out}/out.mp4"], {}, 1,
-     r".*view index 7 is out of range.*"),
+     "--views 0,7: view index 7 is out of range: scene {tmp}/scene/scene.json has 3 views (indices 0-2)"),
     ("zero-baseline", mutate(edit_view("t", [-0.4, 0.0, 0.0], view=0)), None, {}, 1,
-     r".*'v0' and 'v2' .*same position.*"),
-    ("near-not-positive", args("--near", "0", "--far", "5"), None, {}, 1, r".*near must be > 0.*"),
-    ("near-above-far", args("--near", "6", "--far", "5"), None, {}, 1, r".*near \(6\.0\) must be smaller than far \(5\.0\).*"),
-    ("only-near", args("--near", "1"), None, {}, 2, r"give both --near and --far, or neither"),
-    ("scene-bad-depth-range", mutate(lambda d: {**d, "depth_range": [5, 1]}), None, {}, 1, r".*scene\.json.*near.*far.*"),
+     "--views v0,v2: views 'v0' and 'v2' are at the same position (zero baseline), so depth cannot be seen: pick views taken from different places"),
+    ("near-not-positive", args("--near", "0", "--far", "5"), None, {}, 1, "--near/--far: near must be > 0, got 0.0: planes need a positive depth"),
+    ("near-above-far", args("--near", "6", "--far", "5"), None, {}, 1, "--near/--far: near (6.0) must be smaller than far (5.0)"),
+    ("only-near", args("--near", "1"), None, {}, 2, "give both --near and --far, or neither"),
+    ("scene-bad-depth-range", mutate(lambda d: {**d, "depth_range": [5, 1]}), None, {}, 1, "pose file {tmp}/scene/scene.json, depth_range: near (5) must be less than far (1): give 0 < near < far"),
     ("zero-frames", args(), ["render", "{sc}/scene.json", "--views", "v0,v2", "-n", "0", "-o", "{out}/out.mp4"], {}, 1,
-     r".*0 frames.*"),
+     "trajectory interpolate has 0 frames: give at least 1 (frames: N in the file, or -n/--num-frames)"),
     ("zero-frames-file", write_file("t.yaml", "kind: interpolate\nframes: 0\n", []),
-     ["render", "{sc}/scene.json", "--views", "v0,v2", "-t", "{sc}/t.yaml", "-o", "{out}/out.mp4"], {}, 1, r".*t\.yaml.*0 frames.*"),
+     ["render", "{sc}/scene.json", "--views", "v0,v2", "-t", "{sc}/t.yaml", "-o", "{out}/out.mp4"], {}, 1, "trajectory file {tmp}/scene/t.yaml has 0 frames: give at least 1 (frames: N in the file, or -n/--num-frames)"),
     ("unknown-trajectory-kind", write_file("t.yaml", "kind: zigzag\n", []),
      ["render", "{sc}/scene.json", "--views", "v0,v2", "-t", "{sc}/t.yaml", "-o", "{out}/out.mp4"], {}, 1,
-     r".*unknown kind 'zigzag': the known kinds are .*"),
+     "trajectory file {tmp}/scene/t.yaml: unknown kind 'zigzag': the known kinds are interpolate, extrapolate, spiral, swing, poses"),
     ("unknown-trajectory-name", args(), ["render", "{sc}/scene.json", "-t", "loopdeloop", "-o", "{out}/out.mp4"], {}, 1,
-     r"unknown trajectory 'loopdeloop'.*"),
+     "unknown trajectory 'loopdeloop': give a trajectory file (YAML/JSON, nerfstudio camera_path.json, RealEstate10k .txt) or a built-in name (interpolate, extrapolate, spiral, swing)"),
     ("output-folder-missing", args(), ["render", "{sc}/scene.json", "-o", "{out}/no/such/dir/out.mp4"], {}, 1,
-     r"output folder .*no/such/dir does not exist: create it first"),
+     "output folder {tmp}/out/no/such/dir does not exist: create it first"),
     ("output-folder-read-only", args(), ["render", "{sc}/scene.json", "-o", "/sys/fadiv-out.mp4"], {}, 1,
-     r"output folder /sys is not writable: choose another -o"),
+     "output folder /sys is not writable: choose another -o"),
     ("output-exists", lambda sc: [], ["render", "{sc}/scene.json", "-o", "{sc}/v0.png.mp4"], {}, 1,
-     r"output .*v0\.png\.mp4 already exists: pass --overwrite to replace it"),
+     "output {tmp}/scene/v0.png.mp4 already exists: pass --overwrite to replace it"),
     ("frames-exist", lambda sc: [], ["render", "{sc}/scene.json", "--views", "v0,v2", "-n", "2", "-o", "{sc}/frames/"], {}, 1,
-     r"output folder .*frames already holds 1 of 2 frames: pass --resume .*"),
+     "output folder {tmp}/scene/frames already holds 1 of 2 frames: pass --resume to keep them and render the rest, or --overwrite to render all again"),
     ("unsupported-extension", args(), ["render", "{sc}/scene.json", "-o", "{out}/out.gif"], {}, 1,
-     r"output .*out\.gif has unsupported extension '\.gif'.*"),
-    ("resume-with-video", args("--resume"), None, {}, 2, r"--resume works with a frames folder.*"),
-    ("corrupt-checkpoint", corrupt_checkpoint, None, {}, 1, r".*bad\.safetensors.*"),
-    ("checkpoint-wrong-variant", wrong_variant_checkpoint, None, {}, 1, r".*fadiv-test-tiny.*fadiv-19.*|.*fadiv-19.*fadiv-test-tiny.*"),
+     "output {tmp}/out/out.gif has unsupported extension '.gif': use .mp4 for a video, or end the path with / to write frames"),
+    ("resume-with-video", args("--resume"), None, {}, 2, "--resume works with a frames folder (-o DIR/), not with a video file"),
+    ("corrupt-checkpoint", corrupt_checkpoint, None, {}, 1, "checkpoint {tmp}/scene/bad.safetensors is corrupt or truncated (SafetensorError: Error while deserializing header: header too large); re-save or re-download it"),
+    ("checkpoint-wrong-variant", wrong_variant_checkpoint, None, {}, 1, "checkpoint {tmp}/scene/tiny.safetensors holds variant 'fadiv-test-tiny', not the asked 'fadiv-19': ask for --model fadiv-test-tiny or pass a checkpoint of fadiv-19"),
     ("two-views-to-3view-model", args("--model", "fadiv-19-3view", "--allow-untrained"), None, {}, 2,
-     r"model fadiv-19-3view takes 3 input views, but --views names 2"),
+     "model fadiv-19-3view takes 3 input views, but --views names 2"),
     ("masks-of-nosm", args("--model", "fadiv-19-nosm", "--allow-untrained", "--masks", "{out}/m"), None, {}, 2,
-     r"model fadiv-19-nosm has no soft masks to export.*"),
-    ("masks-of-classic", args("--masks", "{out}/m"), None, {}, 2, r"model classic has no soft masks to export.*"),
-    ("untrained-variant", args("--model", "fadiv-19"), None, {}, 1, r".*fadiv-19.*(--allow-untrained).*"),
-    ("unknown-model", args("--model", "fadiv-99"), None, {}, 1, r".*fadiv-99.*"),
-    ("ffmpeg-missing", args(), None, {"FADIV_FFMPEG": "/nonexistent/ffmpeg"}, 1, r"ffmpeg was not found.*-o DIR/"),
+     "model fadiv-19-nosm has no soft masks to export: drop --masks/--mask-video, or use a soft-mask variant such as fadiv-19"),
+    ("masks-of-classic", args("--masks", "{out}/m"), None, {}, 2, "model classic has no soft masks to export: drop --masks/--mask-video, or use a soft-mask variant such as fadiv-19"),
+    ("untrained-variant", args("--model", "fadiv-19"), None, {}, 1, "variant fadiv-19 has no trained weights: pass --checkpoint PATH or --allow-untrained to run it with random weights"),
+    ("unknown-model", args("--model", "fadiv-99"), None, {}, 1, "unknown model 'fadiv-99'; known models: classic,..."),
+    ("ffmpeg-missing", args(), None, {"FADIV_FFMPEG": "/nonexistent/ffmpeg"}, 1, "ffmpeg was not found, so no video can be written: reinstall imageio-ffmpeg (pip install imageio-ffmpeg), or write frames instead with -o DIR/"),
     ("too-large-for-memory", args(), None, {"FADIV_MEMORY_LIMIT": "1M"}, 1,
-     r"rendering 48x32 with \d+ planes needs about .* GiB per frame, but only .* is available: pass --scale 0\.\d\d.*"),
+     "rendering 48x32 with 96 planes needs about 10.1 MiB per frame, but only 1.0 MiB is available: pass --scale 0.28 (or smaller)"),
 ]
 
 
@@ -204,7 +203,12 @@ def test_bad_input(tmp_path, monkeypatch, case):
     assert "Traceback" not in result.output
     lines = [ln for ln in text.splitlines() if ln.startswith("Error: ")]
     assert len(lines) == 1, text
-    assert re.fullmatch(pattern, lines[0][len("Error: "):]), lines[0]
+    got = lines[0][len("Error: "):]
+    want = pattern.replace("{tmp}", str(tmp_path))
+    if want.endswith("..."):
+        assert got.startswith(want[:-3]), got
+    else:
+        assert got == want
     assert list(out.iterdir()) == [], f"left behind: {list(out.iterdir())}"
     assert sorted(p.name for p in sc.rglob("*")) == before
 
