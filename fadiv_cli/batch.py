@@ -9,47 +9,29 @@ from pathlib import Path
 
 from fadiv_cli.errors import BadOptionError, SceneError
 
-# File names that mark a folder as a scene, in the order the loaders are tried.
-SCENE_MARKERS = ("scene.json", "transforms.json", "poses_bounds.npy", "cameras.txt", "cameras_pseudo.txt")
-
-
-def is_realestate_txt(path: Path) -> bool:
-    """A RealEstate10k camera file: first line a URL, second line 19 numbers."""
-    try:
-        with open(path, "r", errors="replace") as f:
-            first = f.readline().strip()
-            second = f.readline().split()
-    except OSError:
-        return False
-    return first.startswith(("http://", "https://")) and len(second) == 19
-
-
 def discover_scenes(root: Path) -> list[Path]:
-    """Every scene under `root`, sorted: folders holding a marker file (not searched further),
-    COLMAP models (`sparse/0` or a folder with cameras.txt + images.txt), Middlebury `*_par.txt`,
-    and RealEstate10k camera `.txt` files.
+    """Every scene under `root`, sorted: each folder that `detect_format` recognises (not searched
+    further), and each RealEstate10k camera `.txt` of a folder that holds several sequences.
     """
+    from fadiv_cli.scenes import detect_format
+    from fadiv_cli.scenes.realestate import is_realestate
+
     root = Path(root)
     if not root.exists():
         raise SceneError(f"batch root {root} does not exist: check the path")
     if not root.is_dir():
         raise SceneError(f"batch root {root} is not a folder: give the folder that holds the scenes")
     found: list[Path] = []
-    for dirpath, dirnames, filenames in os.walk(root):
+    for dirpath, dirnames, _ in os.walk(root):
         dirnames.sort()
         d = Path(dirpath)
-        names = set(filenames)
-        if any(m in names for m in SCENE_MARKERS) or any(n.endswith("_par.txt") for n in names):
-            found.append(d)
-            dirnames[:] = []
+        try:
+            detect_format(d)
+        except SceneError:
+            found.extend(p for p in sorted(d.glob("*.txt")) if is_realestate(p))
             continue
-        if (d / "sparse" / "0" / "images.txt").is_file():
-            found.append(d)
-            dirnames[:] = []
-            continue
-        for n in sorted(filenames):
-            if n.endswith(".txt") and is_realestate_txt(d / n):
-                found.append(d / n)
+        found.append(d)
+        dirnames[:] = []
     return sorted(found)
 
 
