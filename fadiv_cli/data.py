@@ -80,7 +80,7 @@ def sample_triplet(rng: random.Random, num_frames: int, mode: str, num_sources: 
     else:
         raise ValueError(f"mode must be 'interpolation' or 'extrapolation', got {mode!r}")
     if rng.random() < 0.5:  # time reversed
-        sources = [num_frames - 1 - s for s in reversed(sources)]
+        sources = [num_frames - 1 - s for s in sources]  # path order kept: the target stays beyond the last
         target = num_frames - 1 - target
     return sources, target
 

@@ -1,0 +1,154 @@
+"""Training: loss goes down, resume continues exactly, Ctrl-C saves, torchrun with 2 gloo processes, losses."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+from click.testing import CliRunner
+
+from fadiv_cli.errors import BadOptionError, CheckpointError
+from fadiv_cli.losses import VGG19Features, ViewSynthesisLoss, load_vgg19, ssim
+from fadiv_cli.models.registry import get_variant
+from fadiv_cli.synthetic import SynthConfig, make_sample
+from fadiv_cli.train import TrainConfig, load_state, psv_batch, train
+
+TINY = dict(variant="fadiv-default-tiny", width=32, height=24, batch_size=2, val_scenes=2, threads=1,
+            precision="fp32", log_every=1, checkpoint_every=100, val_every=100)
+
+
+def test_two_training_steps_of_the_tiny_variant_lower_the_loss():
+    torch.manual_seed(0)
+    model = get_variant("fadiv-default-tiny").build()
+    cfg = SynthConfig(width=32, height=24, max_layers=3)
+    batch = psv_batch([make_sample(s, cfg) for s in range(4)], model.num_planes, None)
+    loss_fn = ViewSynthesisLoss()
+    opt = torch.optim.Adam(model.parameters(), lr=1e-2, betas=(0.4, 0.9))
+
+    def loss():
+        return loss_fn(model(batch.volume, batch.valid)["rgb"], batch.target)[0]
+
+    first = loss()
+    for _ in range(2):
+        opt.zero_grad()
+        loss().backward()
+        opt.step()
+    with torch.no_grad():
+        assert float(loss()) < float(first)
+
+
+def test_resume_continues_from_the_same_step_and_optimizer_state(tmp_path):
+    straight = tmp_path / "straight"
+    train(TrainConfig(**TINY, iterations=4), straight)
+    part = tmp_path / "part"
+    train(TrainConfig(**TINY, iterations=2), part)
+    s2 = load_state(part / "checkpoints" / "last.safetensors")
+    assert s2["step"] == 2
+    exp_avg = s2["optimizer"]["state"][0]["exp_avg"]
+    assert float(exp_avg.abs().sum()) > 0
+    events = []
+    train(TrainConfig(**TINY, iterations=4), part, resume=part / "checkpoints" / "last.safetensors",
+          on_event=events.append)
+    start = next(e for e in events if e["event"] == "start")
+    assert start["step"] == 2 and start["resumed"]
+    steps = [e["step"] for e in events if e["event"] == "step"]
+    assert steps == [3, 4]
+    a = load_state(straight / "checkpoints" / "last.safetensors")
+    b = load_state(part / "checkpoints" / "last.safetensors")
+    assert a["step"] == b["step"] == 4
+    for k in a["model"]:  # same data per step + restored Adam moments = the same weights
+        torch.testing.assert_close(a["model"][k], b["model"][k], rtol=1e-4, atol=1e-6)
+    torch.testing.assert_close(a["optimizer"]["state"][0]["exp_avg_sq"], b["optimizer"]["state"][0]["exp_avg_sq"])
+    log = [json.loads(line) for line in (part / "log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in log if r["event"] == "step"] == [1, 2, 3, 4]
+    assert (part / "curve.png").stat().st_size > 1000
+
+
+def test_interrupt_saves_a_checkpoint_at_the_current_step(tmp_path):
+    def stop_at_3(e):
+        if e["event"] == "step" and e["step"] == 3:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train(TrainConfig(**TINY, iterations=10), tmp_path, on_event=stop_at_3)
+    assert load_state(tmp_path / "checkpoints" / "last.safetensors")["step"] == 3
+
+
+def test_resume_refuses_another_variant(tmp_path):
+    train(TrainConfig(**TINY, iterations=1), tmp_path)
+    cfg = TrainConfig(**{**TINY, "variant": "fadiv-test-tiny"}, iterations=2)
+    with pytest.raises(CheckpointError, match="holds variant"):
+        train(cfg, tmp_path / "x", resume=tmp_path / "checkpoints" / "last.safetensors")
+
+
+def test_config_validation_and_yaml(tmp_path):
+    with pytest.raises(BadOptionError, match="unknown keys"):
+        TrainConfig.from_dict({"learning_rate": 1e-3})
+    with pytest.raises(BadOptionError, match="no training data"):
+        TrainConfig(synthetic=False)
+    assert TrainConfig().lr == 1e-4 and TrainConfig().betas == (0.4, 0.9)
+    from fadiv_cli.cli import cli
+
+    yml = tmp_path / "t.yaml"
+    yml.write_text("variant: fadiv-default-tiny\nwidth: 32\nheight: 24\nbatch_size: 1\niterations: 1\n"
+                   "val_scenes: 1\nthreads: 1\nprecision: fp32\n")
+    run = tmp_path / "run"
+    r = CliRunner().invoke(cli, ["train", "-c", str(yml), "-o", str(run)])
+    assert r.exit_code == 0, r.output
+    assert load_state(run / "checkpoints" / "last.safetensors")["step"] == 1
+    r = CliRunner().invoke(cli, ["train", "-c", str(yml), "-o", str(run)])
+    assert r.exit_code == 1 and "already holds a training run" in r.output
+    r = CliRunner().invoke(cli, ["train", "-o", str(run), "--resume", "auto", "--iterations", "2"])
+    assert r.exit_code == 0, r.output
+    assert load_state(run / "checkpoints" / "last.safetensors")["step"] == 2
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("widht: 3\n")
+    r = CliRunner().invoke(cli, ["train", "-c", str(bad), "-o", str(tmp_path / "r2")])
+    assert r.exit_code == 2 and "unknown keys ['widht']" in r.output
+
+
+def test_torchrun_two_gloo_processes_run_two_steps(tmp_path):
+    out = tmp_path / "ddp"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29517",
+           "-m", "fadiv_cli", "train", "-o", str(out), "--variant", "fadiv-default-tiny", "--width", "32",
+           "--height", "24", "--batch-size", "1", "--iterations", "2", "--val-scenes", "1", "--threads", "1",
+           "--precision", "fp32", "--device", "cpu"]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=240, env=env)
+    assert r.returncode == 0, r.stderr[-3000:]
+    st = load_state(out / "checkpoints" / "last.safetensors")
+    assert st["step"] == 2 and st["extra"]["samples_seen"] == 4  # 2 steps x 2 processes x 1 sample
+    start = [json.loads(x) for x in (out / "log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in start if r["event"] == "step"][-1] == 2
+
+
+def test_vgg19_loads_torchvision_layout_and_adds_the_perceptual_term(tmp_path):
+    net = VGG19Features()
+    state = {k: torch.randn_like(v) * 0.01 for k, v in net.state_dict().items()}
+    state["classifier.0.weight"] = torch.zeros(2, 2)  # other torchvision keys are ignored
+    path = tmp_path / "vgg19.pth"
+    torch.save(state, path)
+    vgg = load_vgg19(path)
+    assert not any(p.requires_grad for p in vgg.parameters())
+    loss_fn = ViewSynthesisLoss(vgg=vgg)
+    x, y = torch.rand(1, 3, 32, 32), torch.rand(1, 3, 32, 32)
+    loss, terms = loss_fn(x, y)
+    assert "perceptual" in terms and terms["perceptual"] > 0
+    assert float(loss_fn(x, x)[0]) == pytest.approx(0.0, abs=1e-6)
+    del state["features.0.weight"]
+    torch.save(state, path)
+    with pytest.raises(CheckpointError, match="lack"):
+        load_vgg19(path)
+
+
+def test_ssim_of_identical_images_is_one_and_drops_with_noise():
+    x = torch.rand(2, 3, 24, 24)
+    assert float(ssim(x, x)) == pytest.approx(1.0, abs=1e-5)
+    assert float(ssim(x, (x + 0.3 * torch.randn_like(x)).clamp(0, 1))) < 0.9
+    loss, terms = ViewSynthesisLoss()(x, x)
+    assert "ssim" in terms and float(loss) == pytest.approx(0.0, abs=1e-5)
