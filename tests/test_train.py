@@ -152,3 +152,24 @@ def test_ssim_of_identical_images_is_one_and_drops_with_noise():
     assert float(ssim(x, (x + 0.3 * torch.randn_like(x)).clamp(0, 1))) < 0.9
     loss, terms = ViewSynthesisLoss()(x, x)
     assert "ssim" in terms and float(loss) == pytest.approx(0.0, abs=1e-5)
+
+
+def test_untrained_default_net_reproduces_the_classic_renderer():
+    """The learned layers start at zero: the output is the classical renderer's (holes aside)."""
+    from fadiv_cli.models.classic import ClassicRenderer
+    from fadiv_cli.models.default_net import PlaneSelectConfig, PlaneSelectNet
+
+    cfg = PlaneSelectConfig(num_planes=24, plane_group=3, widths=(8, 8, 8), cost_windows=(3, 7))
+    net = PlaneSelectNet(cfg).eval()
+    classic = ClassicRenderer(num_planes=24, window=7, temperature=cfg.init_temperature,
+                              brightness_floor=cfg.brightness_floor, min_support=cfg.min_support)
+    samples = [make_sample(s, SynthConfig(width=64, height=48), task="interpolation") for s in (1, 2)]
+    batch = psv_batch(samples, 24, None)
+    with torch.no_grad():
+        a = net(batch.volume, batch.valid)
+        b = classic(batch.volume, batch.valid)["rgb"]
+    seen = (batch.valid.amax(dim=(1, 2)) > 0).expand_as(b)  # pixels some view sees on some plane
+    diff = (a["rgb"] - b).abs()[seen]
+    assert float(diff.median()) < 1e-4 and float(diff.mean()) < 5e-3
+    assert a["masks"].shape == (2, 24, 48, 64)
+    torch.testing.assert_close(a["masks"].sum(1), torch.ones(2, 48, 64))
