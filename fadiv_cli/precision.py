@@ -1,19 +1,20 @@
 """Inference precision and memory layout: how a network runs for rendering.
 
-`InferenceModel` wraps a network for rendering: eval mode, `torch.inference_mode`, channels-last
-weights and activations, and the chosen precision:
+`InferenceModel` wraps a network for rendering: eval mode, `torch.inference_mode`, fused
+kernels (BN folded, conv + activation in one oneDNN call: `fadiv_cli.models.blocks`),
+channels-last weights and activations, and the chosen precision:
 - fp32: plain float32.
-- bf16: weights and activations in bfloat16 (CPU with native bf16 matrix units: AVX512-BF16 /
-  AMX), softmax of the soft masks in float32. The weights are converted once rather than cast by
-  autocast at every call (measured faster on CPU: no per-call weight casts).
+- bf16: bfloat16 on CPUs with native bf16 units (AVX512-BF16 / AMX). Networks that declare
+  `supports_bf16_weights` (the FaDIV-Syn net: it casts its own input and keeps the soft-mask
+  sigmoid in float32) get their weights converted once; others run under bf16 autocast.
 - fp16: float16 autocast, on CUDA only.
 - auto: fp16 on CUDA; on CPU bf16 if a one-off measurement (a 1024^3 matmul, ~0.1 s, once per
   process) shows bf16 at least 1.5x faster than fp32, else fp32.
-Outputs always come back as float32 (rgb and masks), on the CPU side of the caller's device.
+Outputs always come back as float32 (rgb and masks) on the model's device.
 
-torch.compile is opt-in (`compile=True`): it changes nothing numerically, costs a compile per
-input size (tens of seconds on CPU), and pays only over long trajectories; see
-benchmarks/bench_models.py for the figures.
+torch.compile is opt-in (`compile=True`; the manual fusion is then left to inductor, with
+`freezing`). Measured on this 2-core CPU for fadiv-19 at 512x288 bf16 it took ~90 s to compile
+per input size and ran no faster than the fused eager path, so it is off by default.
 """
 
 from __future__ import annotations
@@ -86,15 +87,6 @@ class PrecisionPlan:
     def dtype(self) -> torch.dtype:
         return _DTYPES[self.precision]
 
-    @property
-    def cast_weights(self) -> bool:
-        """bf16 on CPU: convert weights once; fp16 on CUDA uses autocast (BN and softmax stay fp32)."""
-        return self.precision == "bf16"
-
-    @property
-    def autocast(self) -> bool:
-        return self.precision == "fp16"
-
 
 class InferenceModel(nn.Module):
     """A network prepared for rendering (see the module doc). Attribute reads that the wrapper
@@ -103,18 +95,28 @@ class InferenceModel(nn.Module):
     def __init__(self, net: nn.Module, plan: PrecisionPlan):
         super().__init__()
         net = net.eval()
-        if plan.fuse:
+        if plan.fuse and not plan.compile:  # inductor does its own fusion on the plain graph
             from fadiv_cli.models.blocks import fuse_for_inference
 
             fuse_for_inference(net)
         net = net.to(plan.device)
-        if plan.cast_weights:
+        # bf16: convert the weights once when the network supports it (the FaDIV-Syn net casts
+        # its own input and keeps the mask softmax in float32); other networks get autocast
+        self.cast_weights = plan.precision == "bf16" and bool(getattr(net, "supports_bf16_weights", False))
+        self.use_autocast = plan.precision == "fp16" or (plan.precision == "bf16" and not self.cast_weights)
+        if self.cast_weights:
             net = net.to(plan.dtype)
         if plan.channels_last:
             net = net.to(memory_format=torch.channels_last)
         self.net = net
         self.plan = plan
-        self._forward = torch.compile(net, dynamic=False) if plan.compile else net
+        if plan.compile:
+            import torch._inductor.config as inductor_config
+
+            inductor_config.freezing = True  # constant-fold weights: conv + BN folding, prepacking
+            self._forward = torch.compile(net, dynamic=False)
+        else:
+            self._forward = net
         super().train(False)
 
     def __getattr__(self, name: str):
@@ -142,9 +144,7 @@ class InferenceModel(nn.Module):
         volume = volume.to(plan.device, non_blocking=True)
         if valid is not None:
             valid = valid.to(plan.device, non_blocking=True)
-        if plan.cast_weights:
-            volume = volume.to(plan.dtype)
-        with torch.inference_mode(), torch.autocast(plan.device.type, dtype=plan.dtype, enabled=plan.autocast):
+        with torch.inference_mode(), torch.autocast(plan.device.type, dtype=plan.dtype, enabled=self.use_autocast):
             out = self._forward(volume, valid, **kwargs)
         return {k: (v.float() if torch.is_tensor(v) else v) for k, v in out.items()}
 
@@ -162,3 +162,64 @@ def prepare(
         raise BadOptionError("--device cuda asked, but this torch build sees no CUDA device: use --device cpu")
     plan = PrecisionPlan(resolve_precision(precision, dev), dev, channels_last, compile)
     return InferenceModel(net, plan)
+
+
+_BATCH_CACHE: dict[tuple, int] = {}
+
+
+def recommended_batch_size(
+    model: nn.Module,
+    height: int,
+    width: int,
+    device: str | torch.device = "cpu",
+    frames: int | None = None,
+    candidates: tuple[int, ...] = (1, 2, 4),
+    memory_limit: int | None = None,
+) -> int:
+    """Target poses per forward pass that render fastest per frame, found by measurement.
+
+    Times one call of each candidate batch (after a warm-up call) on random input of the render
+    size and returns the fastest per frame; a larger batch must be at least 5 % faster per frame
+    to be chosen, so that batching is never slower than batch 1. Cached per (model, size,
+    device, precision) for the process. The measurement costs about 2 * sum(candidates) frames,
+    so for renders of fewer than 8 * max(candidates) frames it returns 1 without measuring.
+
+    Args:
+        model: a renderer (num_views, num_planes; classic: num_views 0 means 2 are assumed).
+        height, width: frame size.
+        device: where the model runs.
+        frames: frames the render will produce, or None if unknown.
+        candidates: batch sizes to try, ascending.
+        memory_limit: bytes; candidates whose PSV (B, V, D, 3, H, W) float32 plus a rough 4x
+            working set exceed it are skipped.
+    """
+    if frames is not None and frames < 8 * max(candidates):
+        return 1
+    precision = getattr(getattr(model, "plan", None), "precision", "fp32")
+    key = (getattr(model, "name", type(model).__name__), height, width, str(device), precision, tuple(candidates))
+    if key in _BATCH_CACHE:
+        return _BATCH_CACHE[key]
+    V = max(2, int(getattr(model, "num_views", 2) or 2))
+    D = int(model.num_planes)
+    per_frame: dict[int, float] = {}
+    for b in candidates:
+        psv_bytes = b * V * D * 4 * height * width * 4  # volume + valid, float32
+        if memory_limit is not None and 4 * psv_bytes > memory_limit:
+            break
+        volume = torch.rand(b, V, D, 3, height, width, device=device)
+        valid = torch.ones(b, V, D, 1, height, width, device=device)
+        with torch.inference_mode():
+            model(volume, valid)  # warm-up: kernel selection for this shape
+            if torch.device(device).type == "cuda":
+                torch.cuda.synchronize()
+            t = time.perf_counter()
+            model(volume, valid)
+            if torch.device(device).type == "cuda":
+                torch.cuda.synchronize()
+            per_frame[b] = (time.perf_counter() - t) / b
+    best = candidates[0]
+    for b in candidates[1:]:
+        if b in per_frame and per_frame[b] < 0.95 * per_frame[best]:
+            best = b
+    _BATCH_CACHE[key] = best
+    return best

@@ -221,7 +221,7 @@ def test_masks_are_per_plane_softmax_of_the_sm_logits():
     net = spec.build().eval()
     volume, valid = psv(spec)
     seen = {}
-    net.soft_mask.register_forward_hook(lambda m, i, o: seen.setdefault("logits", o))
+    net.soft_mask.final.register_forward_hook(lambda m, i, o: seen.setdefault("logits", o))
     with torch.no_grad():
         masks = net(volume, valid)["masks"]
     logits = seen["logits"]  # (B, 2D, H, W)

@@ -42,6 +42,9 @@ _ACTS = {
 }
 
 
+_ACTS_INPLACE = {"sigmoid": torch.sigmoid_, "tanh": torch.tanh_}
+
+
 def _fused_kernel_ok(x: torch.Tensor) -> bool:
     return x.device.type == "cpu" and x.dtype in (torch.float32, torch.bfloat16) and torch.backends.mkldnn.is_available()
 
@@ -62,16 +65,23 @@ class ConvAct(nn.Module):
         self.act = act
         self.fused = False
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, other: torch.Tensor | None = None) -> torch.Tensor:
+        """act(bn(conv(x)) [+ other]); `other` (same shape as the output) is added before the
+        activation, in the same oneDNN call when fused (used by `split_input_conv`)."""
         c = self.conv
         if self.fused and _fused_kernel_ok(x):
-            return torch.ops.mkldnn._convolution_pointwise(
-                x, c.weight, c.bias, list(c.padding), list(c.stride), list(c.dilation), c.groups,
-                self.act or "none", [None], None,
-            )
+            args = (list(c.padding), list(c.stride), list(c.dilation), c.groups)
+            if other is not None:  # oneDNN fuses add + ReLU; other activations follow in place
+                fused_act = self.act if self.act == "relu" else None
+                y = torch.ops.mkldnn._convolution_pointwise.binary(
+                    x, other, c.weight, c.bias, *args, "add", 1.0, fused_act, [None], None)
+                return y if self.act in (None, "relu") else _ACTS_INPLACE[self.act](y)
+            return torch.ops.mkldnn._convolution_pointwise(x, c.weight, c.bias, *args, self.act or "none", [None], None)
         y = c(x)
         if self.bn is not None:
             y = self.bn(y)
+        if other is not None:
+            y = y + other
         return _ACTS[self.act](y)
 
     @torch.no_grad()
@@ -85,6 +95,23 @@ class ConvAct(nn.Module):
             self.conv.weight, self.conv.bias = w, b
             self.bn = None
         self.fused = True
+
+
+def split_input_conv(conv: ConvAct, at: int) -> tuple[ConvAct, ConvAct]:
+    """conv(cat([a, b])) as second(b, other=first(a)): `first` reads the first `at` input channels
+    (no bias, no activation), `second` the rest, adds `first`'s output, then the activation.
+    Saves materialising the concatenation (a full pass over both inputs). `conv` must be fused
+    (BN folded) and ungrouped."""
+    c = conv.conv
+    first = ConvAct(at, c.out_channels, c.kernel_size[0], c.stride[0], c.dilation[0], act=None)
+    second = ConvAct(c.in_channels - at, c.out_channels, c.kernel_size[0], c.stride[0], c.dilation[0], act=conv.act)
+    with torch.no_grad():
+        first.conv.weight = nn.Parameter(c.weight[:, :at].clone(), requires_grad=False)
+        first.conv.bias = None
+        second.conv.weight = nn.Parameter(c.weight[:, at:].clone(), requires_grad=False)
+        second.conv.bias = nn.Parameter(c.bias.clone(), requires_grad=False)
+    first.fused = second.fused = True
+    return first, second
 
 
 class GatedConv(nn.Module):
@@ -154,20 +181,31 @@ class UpBlock(nn.Module):
 
     def __init__(self, cin: int, cskip: int, c1: int, c2: int):
         super().__init__()
+        self.cin = cin
         self.conv1 = ConvAct(cin + cskip, c1, bn=True)
         self.conv2 = ConvAct(c1, c2, bn=True)
+        self.conv1_up: ConvAct | None = None  # set by fuse_(): conv1 split at the concatenation
+        self.conv1_skip: ConvAct | None = None
 
     def forward(self, x: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
         x = F.interpolate(x, size=skip.shape[-2:], mode="bilinear", align_corners=False)
+        if self.conv1_up is not None:
+            return self.conv2(self.conv1_skip(skip, other=self.conv1_up(x)))
         return self.conv2(self.conv1(torch.cat([x, skip], dim=1)))
+
+    def fuse_(self) -> None:
+        self.conv1.fuse_()
+        self.conv1_up, self.conv1_skip = split_input_conv(self.conv1, self.cin)
+        self.conv1 = None
 
 
 class SoftMaskNet(nn.Module):
     """Hourglass on the grayscale PSV (appendix table "Soft-Masking network").
 
-    Input (B, cin, H, W) grayscale planes (H, W multiples of 16). Output logit pairs
-    (B, 2 D, H, W), plane-major ([l_0, l_1] of plane 0, then plane 1, ...); `masks_from_logits`
-    turns them into the soft masks.
+    Input (B, cin, H, W) grayscale planes (H, W multiples of 16). The last convolution gives
+    (B, 2 D, H, W) logit pairs, plane-major ([l_0, l_1] of plane 0, then plane 1, ...); the soft
+    mask of plane j is the softmax over its pair, probability of class 1, i.e. sigmoid(l_1 - l_0).
+    Output masks (B, D, H, W) in [0, 1].
     """
 
     def __init__(self, cin: int, num_planes: int, widths: tuple[int, ...]):
@@ -178,6 +216,10 @@ class SoftMaskNet(nn.Module):
         # up_1 reads Pool(down_4); up_2..up_4 read Up(previous) and the skip of the table
         self.up = nn.ModuleList([ConvAct(d4, u1), ConvAct(u1 + d3, u2), ConvAct(u2 + d2, u3), ConvAct(u3 + d1, u4)])
         self.final = ConvAct(u4 + cin, 2 * num_planes, act=None)
+        self.u4 = u4
+        # set by fuse_(): D outputs l_1 - l_0 with a sigmoid, split at the concatenation [Up(up_4), P]
+        self.final_up: ConvAct | None = None
+        self.final_gray: ConvAct | None = None
 
     def forward(self, gray: torch.Tensor) -> torch.Tensor:
         skips = []
@@ -189,16 +231,27 @@ class SoftMaskNet(nn.Module):
             if i > 0:
                 x = torch.cat([x, skips[3 - i]], dim=1)  # up_{i+1} with down_{4-i}
             x = F.interpolate(conv(x), scale_factor=2, mode="bilinear", align_corners=False)
-        return self.final(torch.cat([x, gray], dim=1))  # (B, 2D, H, W)
+        if self.final_up is not None:
+            return self.final_gray(gray, other=self.final_up(x))  # (B, D, H, W)
+        x = torch.cat([x, gray], dim=1)  # (B, u4 + cin, H, W)
+        logits = self.final(x)  # (B, 2D, H, W)
+        B, _, H, W = logits.shape
+        pairs = logits.reshape(B, self.num_planes, 2, H, W)  # (B, D, 2, H, W)
+        return torch.sigmoid(pairs[:, :, 1].float() - pairs[:, :, 0].float()).to(logits.dtype)  # (B, D, H, W)
 
-
-def masks_from_logits(logits: torch.Tensor) -> torch.Tensor:
-    """(B, 2D, H, W) plane-major logit pairs -> (B, H, W, D) masks: softmax over each pair,
-    probability of class 1, i.e. sigmoid(l_1 - l_0). Computed in float32, returned channels-last
-    ordered (a (B, H, W, D) tensor) because the gating consumes it per pixel."""
-    B, C, H, W = logits.shape
-    pairs = logits.permute(0, 2, 3, 1).reshape(B, H, W, C // 2, 2)  # (B, H, W, D, 2)
-    return torch.sigmoid(pairs[..., 1].float() - pairs[..., 0].float())  # (B, H, W, D)
+    @torch.no_grad()
+    def fuse_(self) -> None:
+        """The mask needs only l_1 - l_0, a linear function of the input: one conv with D outputs
+        (weights W_1 - W_0, bias b_1 - b_0) and a fused sigmoid gives the masks directly."""
+        src = self.final.conv
+        w = src.weight.reshape(self.num_planes, 2, *src.weight.shape[1:])  # (D, 2, cin, 3, 3)
+        b = src.bias.reshape(self.num_planes, 2)  # (D, 2)
+        m = ConvAct(src.in_channels, self.num_planes, act="sigmoid").to(src.weight.device, src.weight.dtype)
+        m.conv.weight.copy_(w[:, 1] - w[:, 0])
+        m.conv.bias.copy_(b[:, 1] - b[:, 0])
+        m.fuse_()
+        self.final_up, self.final_gray = split_input_conv(m, self.u4)
+        self.final = None
 
 
 class PlaneGating(nn.Module):
@@ -230,6 +283,10 @@ def fuse_for_inference(module: nn.Module) -> nn.Module:
         raise RuntimeError("fuse_for_inference needs an eval-mode module (call .eval() first)")
     for m in list(module.modules()):
         if isinstance(m, GatedConv) and m.features is None:
+            m.fuse_()
+        if isinstance(m, SoftMaskNet) and m.final is not None:
+            m.fuse_()
+        if isinstance(m, UpBlock) and m.conv1 is not None:
             m.fuse_()
     for m in module.modules():
         if isinstance(m, ConvAct) and not m.fused:

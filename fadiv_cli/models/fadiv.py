@@ -20,7 +20,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from fadiv_cli.errors import BadOptionError, ModelError
-from fadiv_cli.models.blocks import LUMA, ConvAct, DownBlock, PlaneGating, SoftMaskNet, UpBlock, masks_from_logits
+from fadiv_cli.models.blocks import LUMA, ConvAct, DownBlock, PlaneGating, SoftMaskNet, UpBlock
 from fadiv_cli.models.config import ModelConfig
 
 
@@ -40,6 +40,8 @@ class FadivNet(nn.Module):
             upsampled, fusion at full resolution (paper Sec. 4.3). Only with soft masks.
     """
 
+    supports_bf16_weights = True  # runs with bf16 weights: casts its input, masks in float32
+
     def __init__(self, config: ModelConfig):
         super().__init__()
         if config.architecture != "fadiv":
@@ -51,6 +53,7 @@ class FadivNet(nn.Module):
         self.depth_range = tuple(config.depth_range)
         self.has_masks = config.soft_masks
         self._mixed_scale = False
+        self._gray_cache: dict = {}
 
         if config.soft_masks:
             self.soft_mask = SoftMaskNet(V * D, D, config.sm_widths)
@@ -92,6 +95,20 @@ class FadivNet(nn.Module):
         self._mixed_scale = bool(value)
 
     # -- forward ---------------------------------------------------------------------------------
+    def _gray_weight(self, width: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+        """1x1 conv weight (D*V, D*width, 1, 1): gray of view v on plane j (output d*V + v, the SM
+        net's plane-major input order) from channels j*width + 3v + c of the plane buffer."""
+        key = (width, dtype, device)
+        if key not in self._gray_cache:
+            D, V = self.num_planes, self.num_views
+            w = torch.zeros(D * V, D * width, 1, 1)
+            for d in range(D):
+                for v in range(V):
+                    for c in range(3):
+                        w[d * V + v, d * width + 3 * v + c] = LUMA[c]
+            self._gray_cache[key] = w.to(device=device, dtype=dtype).contiguous(memory_format=torch.channels_last)
+        return self._gray_cache[key]
+
     def check_input(self, volume: torch.Tensor, valid: torch.Tensor | None) -> None:
         """ModelError unless volume is (B, V, D, 3, H, W) with this model's V and D."""
         if volume.dim() != 6 or volume.shape[3] != 3:
@@ -133,9 +150,12 @@ class FadivNet(nn.Module):
 
         # Per-pixel plane-major buffer (B, Hp, Wp, D, 3V[+1]): plane j holds [P_1^j .. P_V^j, m^j].
         # Seen as (B, D*(3V[+1]), Hp, Wp) it is a channels-last image, the layout every conv
-        # below runs in. Built with one strided copy; only the padding is zeroed.
+        # below runs in. Built with one strided copy; only the padding is zeroed. Without
+        # autograd the mask slot is written in place; with autograd the masks are concatenated.
         cin = 3 * V + (1 if self.has_masks else 0)
-        buf = torch.empty((B, Hp, Wp, D, cin), dtype=dtype, device=volume.device)
+        inplace = not torch.is_grad_enabled()
+        width = cin if inplace else 3 * V  # channels per plane of the buffer
+        buf = torch.empty((B, Hp, Wp, D, width), dtype=dtype, device=volume.device)
         rgb_in = buf[..., : 3 * V]  # (B, Hp, Wp, D, 3V)
         src = volume.permute(0, 4, 5, 2, 1, 3)  # (B, H, W, D, V, 3), a strided view
         dst = rgb_in.unflatten(-1, (V, 3))  # (B, Hp, Wp, D, V, 3)
@@ -148,18 +168,20 @@ class FadivNet(nn.Module):
 
         masks_nhwc = None
         if self.has_masks:
-            r, g, b = dst.unbind(-1)  # 3 x (B, Hp, Wp, D, V)
-            gray = torch.add(r * LUMA[0], g, alpha=LUMA[1]).add_(b, alpha=LUMA[2])  # (B, Hp, Wp, D, V)
-            gray = gray.reshape(B, Hp, Wp, D * V).permute(0, 3, 1, 2)  # (B, D*V, Hp, Wp) channels-last
+            if width > 3 * V:
+                buf[..., 3 * V :] = 0  # the mask slot, read (with weight 0) by the gray conv
+            planes = buf.reshape(B, Hp, Wp, D * width).permute(0, 3, 1, 2)  # (B, D*width, Hp, Wp)
+            gray = F.conv2d(planes, self._gray_weight(width, dtype, volume.device))  # (B, D*V, Hp, Wp)
             if mixed:
                 small = F.avg_pool2d(gray, 2)  # (B, D*V, Hp/2, Wp/2)
-                masks_small = masks_from_logits(self.soft_mask(small))  # (B, Hp/2, Wp/2, D)
-                masks_nhwc = F.interpolate(
-                    masks_small.permute(0, 3, 1, 2), size=(Hp, Wp), mode="bilinear", align_corners=False
-                ).permute(0, 2, 3, 1)  # (B, Hp, Wp, D)
+                masks = F.interpolate(self.soft_mask(small), size=(Hp, Wp), mode="bilinear", align_corners=False)
             else:
-                masks_nhwc = masks_from_logits(self.soft_mask(gray))  # (B, Hp, Wp, D)
-            buf[..., 3 * V] = masks_nhwc.to(dtype)
+                masks = self.soft_mask(gray)  # (B, D, Hp, Wp)
+            masks_nhwc = masks.permute(0, 2, 3, 1)  # (B, Hp, Wp, D)
+            if inplace:
+                buf[..., 3 * V] = masks_nhwc
+            else:
+                buf = torch.cat([buf, masks_nhwc[..., None].to(dtype)], dim=-1)  # (B, Hp, Wp, D, 3V+1)
 
         x = buf.reshape(B, Hp, Wp, D * cin).permute(0, 3, 1, 2)  # (B, D*cin, Hp, Wp) channels-last
         y = self.gating(x)  # (B, D*f, Hp, Wp)

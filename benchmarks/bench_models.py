@@ -1,0 +1,173 @@
+"""Network speed on this machine: ms per frame, achieved GFLOP/s and its fraction of a large
+matmul's peak measured in the same run, for fp32 and bf16, eager and torch.compile; mixed scale
+against full scale; batch sizes.
+
+    .venv/bin/python benchmarks/bench_models.py                  # F-19 and F-13-NoSM, 512x288 and 960x540
+    .venv/bin/python benchmarks/bench_models.py --quick          # F-19 at 512x288 only, fewer runs
+    .venv/bin/python benchmarks/bench_models.py --compile        # also torch.compile (tens of s each)
+    .venv/bin/python benchmarks/bench_models.py --json out.json
+
+Times are medians over --runs calls after two warm-up calls, wall clock; "cpu" is the process
+CPU time divided by the thread count, which stays meaningful when other processes share the
+cores (wall time then overstates, cpu time approximates a quiet machine). FLOPs are counted with
+torch.utils.flop_counter (convolutions and matmuls; element-wise work is not counted).
+Untrained weights: speed does not depend on them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+
+import torch
+
+
+def timed(fn, runs: int) -> tuple[float, float]:
+    """(median wall s, median cpu s / threads) of fn() after two warm-up calls."""
+    fn()
+    fn()
+    walls, cpus = [], []
+    threads = torch.get_num_threads()
+    for _ in range(runs):
+        w, c = time.perf_counter(), time.process_time()
+        fn()
+        walls.append(time.perf_counter() - w)
+        cpus.append((time.process_time() - c) / threads)
+    return statistics.median(walls), statistics.median(cpus)
+
+
+def matmul_peak(dtype: torch.dtype, n: int = 2048, runs: int = 10) -> tuple[float, float]:
+    """Best (wall, cpu) GFLOP/s of an n^3 matmul in dtype."""
+    a = torch.randn(n, n).to(dtype)
+    b = torch.randn(n, n).to(dtype)
+    flops = 2 * n**3
+    with torch.inference_mode():
+        a @ b
+        best_w = best_c = float("inf")
+        threads = torch.get_num_threads()
+        for _ in range(runs):
+            w, c = time.perf_counter(), time.process_time()
+            a @ b
+            best_w = min(best_w, time.perf_counter() - w)
+            best_c = min(best_c, (time.process_time() - c) / threads)
+    return flops / best_w / 1e9, flops / max(best_c, 1e-9) / 1e9
+
+
+def count_flops(name: str, h: int, w: int, batch: int = 1, mixed: bool = False) -> int:
+    from torch.utils.flop_counter import FlopCounterMode
+
+    from fadiv_cli.models.registry import get_variant
+
+    spec = get_variant(name)
+    net = spec.build().eval()
+    volume = torch.rand(batch, spec.num_views, spec.num_planes, 3, h, w)
+    counter = FlopCounterMode(display=False)
+    with torch.inference_mode(), counter:
+        net(volume, None, mixed_scale=mixed) if mixed else net(volume, None)
+    return counter.get_total_flops()
+
+
+def make(name: str, precision: str, compile: bool = False, mixed: bool = False):
+    from fadiv_cli.models import get_model
+
+    return get_model(name, allow_untrained=True, precision=precision, mixed_scale=mixed, compile=compile)
+
+
+def psv(model, h: int, w: int, batch: int = 1):
+    return torch.rand(batch, model.num_views, model.num_planes, 3, h, w)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--variants", default="fadiv-19,fadiv-13-nosm")
+    ap.add_argument("--sizes", default="512x288,960x540", help="WxH list")
+    ap.add_argument("--precisions", default="fp32,bf16")
+    ap.add_argument("--runs", type=int, default=5)
+    ap.add_argument("--compile", action="store_true", help="also measure torch.compile (slow to compile)")
+    ap.add_argument("--quick", action="store_true", help="fadiv-19 at 512x288, bf16 and fp32, 3 runs")
+    ap.add_argument("--no-extras", action="store_true", help="skip the mixed-scale and batch sections")
+    ap.add_argument("--json", help="write all figures to this file")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.variants, args.sizes, args.runs = "fadiv-19", "512x288", 3
+
+    from fadiv_cli.precision import cpu_bf16_speedup
+
+    variants = args.variants.split(",")
+    sizes = [tuple(int(x) for x in s.split("x")) for s in args.sizes.split(",")]
+    precisions = args.precisions.split(",")
+    if "bf16" in precisions and cpu_bf16_speedup() == 0.0:
+        precisions.remove("bf16")
+    results: dict = {"threads": torch.get_num_threads(), "torch": torch.__version__, "rows": []}
+
+    peaks = {}
+    for p in precisions:
+        dt = {"fp32": torch.float32, "bf16": torch.bfloat16}[p]
+        peaks[p] = matmul_peak(dt)
+    results["matmul_peak_gflops"] = {p: {"wall": round(v[0]), "cpu": round(v[1])} for p, v in peaks.items()}
+    print(f"threads {torch.get_num_threads()}; 2048^3 matmul peak: "
+          + ", ".join(f"{p} {v[0]:.0f} GFLOP/s (cpu-time {v[1]:.0f})" for p, v in peaks.items()), flush=True)
+
+    print(f"{'variant':15s} {'size':>8s} {'prec':>5s} {'mode':>8s} {'GFLOP':>6s} {'ms wall':>8s} {'ms cpu':>7s}"
+          f" {'GFLOP/s':>8s} {'%peak':>6s} {'%peak(cpu)':>10s} {'compile s':>9s}")
+    for name in variants:
+        for (w, h) in sizes:
+            flops = count_flops(name, h, w)
+            for p in precisions:
+                modes = [False, True] if args.compile else [False]
+                for comp in modes:
+                    model = make(name, p, compile=comp)
+                    volume = psv(model, h, w)
+                    t0 = time.perf_counter()
+                    model(volume)
+                    first = time.perf_counter() - t0
+                    wall, cpu = timed(lambda: model(volume), args.runs)
+                    gf = flops / wall / 1e9
+                    row = {
+                        "variant": name, "size": f"{w}x{h}", "precision": p, "compile": comp,
+                        "gflop": round(flops / 1e9, 1), "ms_wall": round(wall * 1e3, 1), "ms_cpu": round(cpu * 1e3, 1),
+                        "gflops": round(gf), "peak_fraction": round(gf / peaks[p][0], 3),
+                        "peak_fraction_cpu": round(flops / cpu / 1e9 / peaks[p][1], 3),
+                        "first_call_s": round(first, 1),
+                    }
+                    results["rows"].append(row)
+                    print(f"{name:15s} {w}x{h:<4d} {p:>5s} {'compile' if comp else 'eager':>8s} {flops/1e9:6.1f}"
+                          f" {wall*1e3:8.0f} {cpu*1e3:7.0f} {gf:8.0f} {row['peak_fraction']*100:5.0f}%"
+                          f" {row['peak_fraction_cpu']*100:9.0f}% {first if comp else 0:9.1f}", flush=True)
+                    del model
+
+    if not args.no_extras and not args.quick:
+        p = "bf16" if "bf16" in precisions else precisions[0]
+        print(f"\nmixed scale vs full, fadiv-19, 960x540, {p}:")
+        out = {}
+        for mixed in (False, True):
+            model = make("fadiv-19", p, mixed=mixed)
+            volume = psv(model, 540, 960)
+            out[mixed] = timed(lambda: model(volume), args.runs)
+            print(f"  {'mixed' if mixed else 'full ':5s}: {out[mixed][0]*1e3:6.0f} ms wall, {out[mixed][1]*1e3:6.0f} ms cpu", flush=True)
+        speed = out[False][0] / out[True][0]
+        print(f"  speed-up {speed:.2f}x (wall), {out[False][1] / out[True][1]:.2f}x (cpu)")
+        results["mixed_scale_960x540"] = {"full_ms": round(out[False][0] * 1e3), "mixed_ms": round(out[True][0] * 1e3),
+                                          "speedup_wall": round(speed, 2),
+                                          "speedup_cpu": round(out[False][1] / out[True][1], 2)}
+
+        print(f"\nbatch size, fadiv-19, 512x288, {p}: ms per frame")
+        model = make("fadiv-19", p)
+        results["batch_512x288"] = {}
+        for b in (1, 2, 4):
+            volume = psv(model, 288, 512, batch=b)
+            wall, cpu = timed(lambda: model(volume), max(2, args.runs // 2))
+            results["batch_512x288"][b] = {"ms_per_frame_wall": round(wall / b * 1e3), "ms_per_frame_cpu": round(cpu / b * 1e3)}
+            print(f"  batch {b}: {wall / b * 1e3:6.0f} ms/frame wall, {cpu / b * 1e3:6.0f} ms/frame cpu", flush=True)
+
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(results, f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
