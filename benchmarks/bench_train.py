@@ -136,10 +136,10 @@ def data_speed(args) -> None:
         t0 = time.perf_counter()
         for i in range(args.n):
             s = make_sample(rep * 100000 + i, cfg)
-            plane_sweep(s.images, s.sources, [s.target], plane_depths(*s.depth_range, 32))
+            plane_sweep(s.images, s.sources, [s.target], plane_depths(*s.depth_range, args.planes))
         times.append(args.n / (time.perf_counter() - t0))
     times.sort()
-    print(f"synthetic samples/s at {args.width}x{args.height} incl. 32-plane PSV, 1 thread: "
+    print(f"synthetic samples/s at {args.width}x{args.height} incl. {args.planes}-plane PSV, 1 thread: "
           f"median {times[1]:.1f} (runs: {', '.join(f'{t:.1f}' for t in times)})")
 
 
@@ -161,6 +161,7 @@ def main() -> None:
     d.add_argument("--width", type=int, default=128)
     d.add_argument("--height", type=int, default=96)
     d.add_argument("--n", type=int, default=40)
+    d.add_argument("--planes", type=int, default=96)
     args = ap.parse_args()
     if args.cmd == "quality":
         if not args.data.is_dir():

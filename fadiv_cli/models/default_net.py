@@ -121,10 +121,11 @@ def matching_cost(volume: torch.Tensor, valid: torch.Tensor, windows: tuple[int,
     B, V, D, _, H, W = volume.shape
     err = volume.new_zeros(B, D, H, W)
     pairs = volume.new_zeros(B, D, H, W)
+    csum = volume.sum(3)  # (B, V, D, H, W) channel sums
     for i, j in combinations(range(V), 2):
         m = valid[:, i, :, 0] * valid[:, j, :, 0]  # (B, D, H, W)
-        a, b = volume[:, i], volume[:, j]  # (B, D, 3, H, W)
-        e = (a - b).abs().mean(2) / ((a + b).mean(2) * 0.5 + floor)
+        dif = (volume[:, i] - volume[:, j]).abs_().sum(2)  # (B, D, H, W)
+        e = dif / ((csum[:, i] + csum[:, j]) * 0.5 + 3.0 * floor)  # = mean|a-b| / (mean (a+b)/2 + floor)
         err += e * m
         pairs += m
     err = err.reshape(B * D, 1, H, W)  # (B*D, 1, H, W)
@@ -237,8 +238,8 @@ class PlaneSelectNet(nn.Module):
             """Colour (B, 3, H, W), coverage (B, 1, H, W) of plane weights (B, D, H, W) and view weights."""
             wts = plane_w[:, None] * view_w  # (B, V, D, H, W)
             cov = wts.sum((1, 2))[:, None]  # (B, 1, H, W)
-            col = (wts[:, :, :, None] * volume).sum((1, 2)) / cov.clamp(min=1e-6)  # (B, 3, H, W)
-            return col, cov
+            col = torch.stack([(wts * volume[:, :, :, c]).sum((1, 2)) for c in range(3)], 1)  # (B, 3, H, W)
+            return col / cov.clamp(min=1e-6), cov
 
         equal = vmask / vmask.sum(1, keepdim=True).clamp(min=1)  # (B, V, D, H, W)
         with torch.no_grad():
@@ -247,10 +248,11 @@ class PlaneSelectNet(nn.Module):
             base_hole = (base_cov < 1e-4).to(volume.dtype)
             base_rgb = push_pull(base_rgb * (1 - base_hole), 1 - base_hole)
             view_valid = (vmask * base_w[:, None]).sum(2)  # (B, V, H, W)
-            view_dev = (base_w[:, None] * (volume - base_rgb[:, None, None]).abs().mean(3) * vmask).sum(2)
+            dev = (volume - base_rgb[:, None, None]).abs_().sum(3)  # (B, V, D, H, W)
+            view_dev = (base_w[:, None] * dev * vmask).sum(2) / 3.0  # (B, V, H, W)
             # parallax: how much a view's warp changes from plane to plane (small for a view near the target)
-            step = (volume[:, :, 1:] - volume[:, :, :-1]).abs().mean(3) * vmask[:, :, 1:] * vmask[:, :, :-1]
-            parallax = step.mean(2)  # (B, V, H, W)
+            step = (volume[:, :, 1:] - volume[:, :, :-1]).abs_().sum(3)  # (B, V, D-1, H, W)
+            parallax = (step * (vmask[:, :, 1:] * vmask[:, :, :-1])).mean(2) / 3.0  # (B, V, H, W)
             parallax = parallax / parallax.flatten(1).mean(1).clamp(min=1e-3)[:, None, None, None]
             scale = costs.clamp(max=1.0).flatten(2).mean(2).clamp(min=1e-3)[:, :, None, None, None]
             gcost = (costs.clamp(max=1.0) / scale).reshape(B, -1, G, g, H, W).amin(3)  # (B, S, G, H, W)
