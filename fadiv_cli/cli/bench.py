@@ -331,7 +331,7 @@ def measure_end_to_end(model, width, height, frames: int) -> dict:
 
 def run_speed(resolutions, variants, planes, batches, repeats, frames, e2e, precision, device, log,
               matmul_size: int = 2048) -> dict:
-    """Every speed figure as plain data. `log(msg)` reports progress."""
+    """Every speed figure as plain data. `log(msg)` reports progress. Batch 1 is always timed."""
     import torch
 
     from fadiv_cli.models import get_model
@@ -349,6 +349,7 @@ def run_speed(resolutions, variants, planes, batches, repeats, frames, e2e, prec
         "video": [],
         "end_to_end": [],
     }
+    batches = sorted(set(batches) | {1})
     for dt in ("fp32", "bf16"):
         log(f"matmul peak {dt}")
         out["peak_gflops"][dt] = matmul_peak(dt, repeats, matmul_size)
@@ -380,9 +381,8 @@ def run_speed(resolutions, variants, planes, batches, repeats, frames, e2e, prec
                 log(f"mixed scale {name} {w}x{h}")
                 mixed = get_model(name, allow_untrained=True, precision=precision, device=device, mixed_scale=True)
                 ms = measure_forward(mixed, w, h, 1, repeats)
-                out["mixed_scale"].append({"model": name, "width": w, "height": h, "ms_full": per_batch.get(1) or
-                                           measure_forward(model, w, h, 1, repeats), "ms_mixed": ms})
-                out["mixed_scale"][-1]["speedup"] = out["mixed_scale"][-1]["ms_full"] / ms
+                out["mixed_scale"].append({"model": name, "width": w, "height": h, "ms_full": per_batch[1],
+                                           "ms_mixed": ms, "speedup": per_batch[1] / ms})
             del model
         log(f"video {w}x{h}")
         out["video"].append({"width": w, "height": h, "frames": frames,
@@ -414,13 +414,14 @@ def speed_tables(res: dict):
 
     tables = []
     n = res["matmul_size"]
-    t = Table(title=f"matmul peak ({n}x{n} @ {n}x{n}, {res['threads']} threads, {res['cpu']})")
+    t = Table(title="matmul peak")
     t.add_column("dtype")
+    t.add_column("size", justify="right")
     t.add_column("GFLOP/s", justify="right")
     for k, v in res["peak_gflops"].items():
-        t.add_row(k, f"{v:.0f}")
+        t.add_row(k, f"{n}x{n}", f"{v:.0f}")
     tables.append(t)
-    t = Table(title="plane sweep volume (2 views, per target pose)")
+    t = Table(title="plane sweep volume, 2 views")
     for c in ("resolution", "planes", "ms/frame"):
         t.add_column(c, justify="right")
     for r in res["psv"]:
@@ -442,7 +443,7 @@ def speed_tables(res: dict):
             t.add_row(r["model"], f"{r['width']}x{r['height']}", _f(r["ms_full"], 1), _f(r["ms_mixed"], 1),
                       f"{r['speedup']:.2f}x")
         tables.append(t)
-    t = Table(title="video encoding (H.264, imageio-ffmpeg) and end-to-end render to MP4")
+    t = Table(title="H.264 encoding and end-to-end render to MP4")
     for c in ("stage", "resolution", "frames", "ms/frame", "frames/s"):
         t.add_column(c, justify="right")
     for r in res["video"]:
@@ -472,7 +473,7 @@ def _f(v, digits: int) -> str:
               help="Timed runs per figure (median reported), after one warm-up run.")
 @click.option("--frames", type=click.IntRange(min=2), default=8, show_default=True,
               help="Frames for the video-encoding and end-to-end figures.")
-@click.option("--e2e", "e2e_spec", default="classic", show_default=True, metavar="M1,M2",
+@click.option("--e2e", "e2e_spec", default="classic,fadiv-19", show_default=True, metavar="M1,M2",
               help="Models for the end-to-end render (PSV + model + H.264), '' for none.")
 @click.option("--matmul-size", type=click.IntRange(min=64), default=2048, show_default=True,
               help="Size of the square matmul whose GFLOP/s is the peak the forwards are compared with.")
@@ -521,6 +522,8 @@ def speed_cmd(resolutions, variants_spec, planes_spec, batches_spec, repeats, fr
         click.echo(json.dumps(out, indent=2))
         return
     stdout = Console(width=max(110, Console().width))
+    stdout.print(f"{out['cpu']}, {out['threads']} threads, torch {out['torch']}, median of {out['repeats']} runs",
+                 markup=False, highlight=False)
     for t in speed_tables(out):
         stdout.print(t)
 
