@@ -24,7 +24,7 @@ test-slow: $(BIN)/.fadiv-installed
 	$(BIN)/python -m pytest -q -m slow
 
 bench-quality: $(BIN)/.fadiv-installed
-	$(BIN)/fadiv bench quality --out docs/quality.md
+	$(BIN)/fadiv bench quality --out docs/quality.md --readme README.md
 
 bench-speed: $(BIN)/.fadiv-installed
 	$(BIN)/fadiv bench speed

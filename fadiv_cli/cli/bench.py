@@ -95,6 +95,8 @@ def atomic_write_text(path: Path, text: str) -> None:
               help="Folder holding the scenes (default: the definition's `data:`, relative to it).")
 @click.option("--out", "out_path", type=click.Path(dir_okay=False), default=None,
               help="Write the Markdown table here (e.g. docs/quality.md); otherwise it is printed.")
+@click.option("--readme", "readme_path", type=click.Path(dir_okay=False, exists=True), default=None,
+              help="Also put the table into this Markdown file, between <!-- quality:begin --> and <!-- quality:end -->.")
 @click.option("--models", "models_spec", default=None, metavar="M1,M2",
               help="Only these (nearest, classic, variant names). Default: nearest, classic and every "
                    "variant with weights.")
@@ -105,8 +107,8 @@ def atomic_write_text(path: Path, text: str) -> None:
 @click.option("--batch-size", type=click.IntRange(min=1), default=1, show_default=True)
 @click.option("--json", "as_json", is_flag=True, help="Print all results as JSON on stdout (and nothing else there).")
 @lpips_options
-def quality_cmd(definition_path, data_dir, out_path, models_spec, checkpoints, precision, device, batch_size, as_json,
-                lpips_weights, lpips_lin):
+def quality_cmd(definition_path, data_dir, out_path, readme_path, models_spec, checkpoints, precision, device,
+                batch_size, as_json, lpips_weights, lpips_lin):
     """Run the quality benchmark for each model and write the README's Markdown table."""
     from fadiv_cli.evaluate import load_definition, markdown_table, parse_list, run_benchmark, runs_to_dict
 
@@ -118,6 +120,12 @@ def quality_cmd(definition_path, data_dir, out_path, models_spec, checkpoints, p
             from fadiv_cli.errors import OutputError
 
             raise OutputError(f"output folder {p.parent} does not exist: create it first (or change --out)")
+    if readme_path is not None:
+        readme_text = Path(readme_path).read_text()
+        if README_BEGIN not in readme_text or README_END not in readme_text:
+            from fadiv_cli.errors import OutputError
+
+            raise OutputError(f"{readme_path} has no {README_BEGIN} ... {README_END} block: add one where the table goes")
     lpips = load_lpips(lpips_weights, lpips_lin)
     console = stderr_console()
     names = parse_list(models_spec) if models_spec else None
@@ -138,10 +146,20 @@ def quality_cmd(definition_path, data_dir, out_path, models_spec, checkpoints, p
     if out_path is not None:
         atomic_write_text(Path(out_path), md)
         console.print(f"wrote {out_path}")
+    if readme_path is not None:
+        text = Path(readme_path).read_text()
+        head, rest = text.split(README_BEGIN, 1)
+        _, tail = rest.split(README_END, 1)
+        atomic_write_text(Path(readme_path), f"{head}{README_BEGIN}\n{md.rstrip()}\n{README_END}{tail}")
+        console.print(f"updated {readme_path}")
     if as_json:
         click.echo(json.dumps(runs_to_dict(definition, runs, skipped), indent=2))
     elif out_path is None:
         click.echo(md)
+
+
+README_BEGIN = "<!-- quality:begin -->"
+README_END = "<!-- quality:end -->"
 
 
 def _quality_args(definition_path, data_dir, out_path, models_spec, checkpoints) -> list[str]:
