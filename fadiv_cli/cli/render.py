@@ -148,7 +148,14 @@ def run_render_job(job, model, *, crf, near, far, batch_size, device, console, q
 
     targets = job["targets"]
     w, h = targets[0].width, targets[0].height
-    bsz = choose_batch_size(len(job["views"]), int(model.num_planes), w, h, model, batch_size, memory_limit())
+    limit = memory_limit()
+    if batch_size is None:
+        from fadiv_cli.precision import recommended_batch_size
+
+        # measured per device and size; batch 1 unless a larger batch is faster per frame
+        batch_size = recommended_batch_size(model, h, w, device, frames=len(targets) - len(job["skip"]),
+                                            memory_limit=limit)
+    bsz = choose_batch_size(len(job["views"]), int(model.num_planes), w, h, model, batch_size, limit)
     if job["kind"] == "video":
         writer = VideoWriter(job["out"], fps=job["fps"], crf=crf).open()
     else:
