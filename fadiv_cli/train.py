@@ -64,7 +64,10 @@ class TrainConfig:
         precision: "auto" (bf16 autocast on CPU, fp16 AMP on CUDA), "fp32", "bf16", "fp16".
         device: "auto", "cpu" or "cuda".
         max_hours: stop (with a checkpoint) after this many hours; 0 = no limit.
-        keep_every_checkpoint: keep step_<N>.pt files besides last.pt.
+        keep_every_checkpoint: keep step_<N>.safetensors files besides last.safetensors.
+        workers: data-loader processes that render samples and build the PSVs ahead of the
+            training step (0: in the training process). Batches stay in step order, so the run is
+            the same whatever the number of workers.
     """
 
     variant: str = "fadiv-default"
@@ -95,6 +98,7 @@ class TrainConfig:
     device: str = "auto"
     max_hours: float = 0.0
     keep_every_checkpoint: bool = False
+    workers: int = 0
 
     def __post_init__(self):
         set_ = object.__setattr__
@@ -120,6 +124,8 @@ class TrainConfig:
             bad.append(f"device must be auto, cpu or cuda, got {self.device!r}")
         if min(self.checkpoint_every, self.val_every, self.log_every) < 1:
             bad.append("checkpoint_every, val_every and log_every must be >= 1")
+        if self.workers < 0:
+            bad.append(f"workers must be >= 0, got {self.workers}")
         if self.num_inputs not in (0, 2, 3):
             bad.append(f"num_inputs must be 0 (the variant's), 2 or 3, got {self.num_inputs}")
         if bad:
@@ -235,6 +241,25 @@ class SampleSource:
                                 else "interpolation")
                 out.append(self.re10k.sample(seed, mode=mode))
         return out
+
+
+class StepBatches(torch.utils.data.IterableDataset):
+    """The PSV batches of steps start..stop-1 in order; DataLoader worker k makes steps k, k + n, ...
+
+    The DataLoader takes one item from each worker in turn, so the batches arrive in step order.
+    """
+
+    def __init__(self, source: SampleSource, start: int, stop: int, num_planes: int, depth_range):
+        self.source, self.start, self.stop = source, start, stop
+        self.num_planes, self.depth_range = num_planes, depth_range
+
+    def __iter__(self):
+        info = torch.utils.data.get_worker_info()
+        k, n = (info.id, info.num_workers) if info is not None else (0, 1)
+        if info is not None:
+            torch.set_num_threads(1)
+        for step in range(self.start + k, self.stop, n):
+            yield psv_batch(self.source.samples(step), self.num_planes, self.depth_range)
 
 
 VAL_SEED_OFFSET = 1_500_000_000
@@ -506,11 +531,15 @@ def train(config: TrainConfig, out_dir: Path, resume: Path | None = None,
     saved_at = step if state is not None else -1
     t_window, n_window = time.time(), 0
     try:
-        while step < config.iterations:
+        batches = StepBatches(source, step, config.iterations, model.num_planes, model.depth_range)
+        if config.workers > 0:
+            batches = torch.utils.data.DataLoader(batches, batch_size=None, num_workers=config.workers,
+                                                  prefetch_factor=2, persistent_workers=False)
+        for batch in batches:
             if config.max_hours > 0 and time.time() - t_start > config.max_hours * 3600:
                 reason = "time limit"
                 break
-            batch = psv_batch(source.samples(step), model.num_planes, model.depth_range).to(device)
+            batch = batch.to(device)
             with autocast:
                 out = train_model(batch.volume, batch.valid)
             loss, terms = loss_fn(out["rgb"], batch.target)

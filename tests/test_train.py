@@ -173,3 +173,12 @@ def test_untrained_default_net_reproduces_the_classic_renderer():
     assert float(diff.median()) < 1e-4 and float(diff.mean()) < 5e-3
     assert a["masks"].shape == (2, 24, 48, 64)
     torch.testing.assert_close(a["masks"].sum(1), torch.ones(2, 48, 64))
+
+
+def test_data_loader_workers_give_the_same_run(tmp_path):
+    train(TrainConfig(**TINY, iterations=3), tmp_path / "a")
+    train(TrainConfig(**TINY, iterations=3, workers=2), tmp_path / "b")
+    a = load_state(tmp_path / "a" / "checkpoints" / "last.safetensors")["model"]
+    b = load_state(tmp_path / "b" / "checkpoints" / "last.safetensors")["model"]
+    for k in a:
+        torch.testing.assert_close(a[k], b[k])

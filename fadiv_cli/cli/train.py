@@ -13,7 +13,7 @@ _FIELDS = {
     "vgg_weights": "vgg_weights", "interpolation_steps": "interpolation_steps",
     "extrapolation_prob": "extrapolation_prob", "checkpoint_every": "checkpoint_every",
     "val_every": "val_every", "val_scenes": "val_scenes", "seed": "seed", "threads": "threads",
-    "precision": "precision", "device": "device", "max_hours": "max_hours",
+    "precision": "precision", "device": "device", "max_hours": "max_hours", "workers": "workers",
 }
 
 
@@ -56,6 +56,8 @@ _FIELDS = {
 @click.option("--precision", type=click.Choice(["auto", "fp32", "bf16", "fp16"]), default=None,
               help="auto: bf16 autocast on CPU, fp16 AMP on CUDA.")
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default=None, help="[default: auto]")
+@click.option("--workers", type=click.IntRange(0), default=None,
+              help="Data-loader processes rendering samples ahead of the GPU/CPU step (0: none). [default: 0]")
 @click.option("--max-hours", type=click.FloatRange(0), default=None, help="Stop with a checkpoint after this long (0: no limit).")
 def train_cmd(config_file, out, resume, **flags):
     """Train a model; checkpoints every N steps and at exit (Ctrl-C included).
