@@ -311,6 +311,7 @@ def load_state(path: Path) -> dict:
 
         state = dict(state)
         state["model_config"] = config_from_dict(state["model_config"])
+        state["extra"] = {"train_config": state.get("train_config"), **(state.get("extra") or {})}
         return state
     from fadiv_cli.checkpoint import load_checkpoint
 

@@ -182,3 +182,17 @@ def test_data_loader_workers_give_the_same_run(tmp_path):
     b = load_state(tmp_path / "b" / "checkpoints" / "last.safetensors")["model"]
     for k in a:
         torch.testing.assert_close(a[k], b[k])
+
+
+def test_resume_from_a_checkpoint_file_reuses_its_training_settings(tmp_path):
+    from fadiv_cli.cli import cli
+
+    train(TrainConfig(**TINY, iterations=1), tmp_path / "a")
+    ck = tmp_path / "a" / "checkpoints" / "last.safetensors"
+    r = CliRunner().invoke(cli, ["train", "-o", str(tmp_path / "b"), "--resume", str(ck), "--iterations", "2"])
+    assert r.exit_code == 0, r.output
+    st = load_state(tmp_path / "b" / "checkpoints" / "last.safetensors")
+    assert st["step"] == 2 and st["variant"] == "fadiv-default-tiny"
+    assert st["extra"]["train_config"]["width"] == 32
+    r = CliRunner().invoke(cli, ["train", "-o", str(tmp_path / "c"), "--resume", str(tmp_path / "nope.safetensors")])
+    assert r.exit_code == 2 and "no such checkpoint file" in r.output

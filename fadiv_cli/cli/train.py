@@ -73,10 +73,16 @@ def train_cmd(config_file, out, resume, **flags):
     from fadiv_cli.train import TrainConfig, load_config_file
 
     out = Path(out)
+    if resume not in (None, "auto") and not Path(resume).is_file():
+        raise BadOptionError(f"--resume {resume}: no such checkpoint file")
     if config_file:
         data = load_config_file(Path(config_file))
     elif resume is not None and (out / "config.yaml").is_file():
         data = load_config_file(out / "config.yaml")  # continue with the run's own settings
+    elif resume not in (None, "auto"):
+        from fadiv_cli.train import load_state
+
+        data = dict(load_state(Path(resume))["extra"].get("train_config") or {})  # the settings it was trained with
     else:
         data = {}
     for opt, value in flags.items():
@@ -90,8 +96,6 @@ def train_cmd(config_file, out, resume, **flags):
         resume_path = last if last.is_file() else None
     elif resume is not None:
         resume_path = Path(resume)
-        if not resume_path.is_file():
-            raise BadOptionError(f"--resume {resume}: no such checkpoint file")
     elif last.is_file():
         raise OutputError(f"{out} already holds a training run ({last}): pass --resume auto to continue it, "
                           "or another --out")
