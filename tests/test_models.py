@@ -281,6 +281,33 @@ def test_mixed_scale_runs_the_masks_at_half_resolution():
     assert sizes == [(32, 48), (64, 96)]
 
 
+def test_sm_input_is_the_plane_major_gray_psv_full_and_pooled():
+    spec = get_variant("fadiv-test-tiny")
+    net = spec.build().eval()
+    seen = []
+    net.soft_mask.register_forward_hook(lambda m, i, o: seen.append(i[0]))
+    volume, valid = psv(spec, h=64, w=96)
+    with torch.no_grad():
+        net(volume, valid)
+        net(volume, valid, mixed_scale=True)
+    r, g, b = volume.unbind(3)  # (B, V, D, H, W) each
+    gray = (0.299 * r + 0.587 * g + 0.114 * b).permute(0, 2, 1, 3, 4).reshape(1, -1, 64, 96)  # (B, D*V, H, W)
+    torch.testing.assert_close(seen[0], gray, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(seen[1], F.avg_pool2d(gray, 2), rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("name", ["fadiv-test-tiny", "fadiv-19"])
+def test_fused_mixed_scale_matches_eager(name):
+    spec = get_variant(name)
+    net = _randomise_bn(spec.build()).eval()
+    volume, valid = psv(spec, h=37, w=53)
+    with torch.no_grad():
+        ref = net(volume, valid, mixed_scale=True)
+        got = fuse_for_inference(copy.deepcopy(net))(volume, valid, mixed_scale=True)
+    torch.testing.assert_close(got["rgb"], ref["rgb"], rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(got["masks"], ref["masks"], rtol=1e-4, atol=1e-5)
+
+
 @pytest.mark.parametrize("name", ["fadiv-test-tiny-nosm", "fadiv-13-nosm"])
 def test_mixed_scale_refused_without_masks(name):
     with torch.device("meta"):
@@ -520,3 +547,66 @@ def test_duplicate_variant_refused():
     with pytest.raises(ValueError, match="already registered"):
         registry.register_variant(registry.VariantSpec("fadiv-19", "other", get_variant("fadiv-32").config))
     assert registry.register_variant(spec) is spec  # the same declaration twice is harmless
+
+
+# ---------------------------------------------------------------------------------------------
+# precision choice and batch size
+
+
+def test_auto_precision_follows_the_measurement(monkeypatch):
+    from fadiv_cli import precision
+
+    monkeypatch.setattr(precision, "cpu_bf16_speedup", lambda: 3.0)
+    assert precision.resolve_precision("auto", "cpu") == "bf16"
+    monkeypatch.setattr(precision, "cpu_bf16_speedup", lambda: 1.1)
+    assert precision.resolve_precision("auto", "cpu") == "fp32"
+    monkeypatch.setattr(precision, "cpu_bf16_speedup", lambda: 0.0)
+    with pytest.raises(BadOptionError, match="no bfloat16 support"):
+        precision.resolve_precision("bf16", "cpu")
+    assert precision.resolve_precision("fp32", "cpu") == "fp32"
+    assert precision.resolve_precision("auto", "cuda") == "fp16"
+
+
+def test_inference_outputs_carry_no_graph():
+    model = get_model("fadiv-test-tiny", allow_untrained=True, precision="fp32")
+    volume, valid = psv(get_variant("fadiv-test-tiny"))
+    out = model(volume.requires_grad_(), valid)
+    assert not out["rgb"].requires_grad and out["rgb"].dtype == torch.float32
+
+
+class _FakeRenderer(torch.nn.Module):
+    """Sleeps `cost(batch)` seconds per call; counts calls."""
+
+    num_views, num_planes, name = 2, 2, "fake"
+
+    def __init__(self, cost):
+        super().__init__()
+        self.cost, self.calls = cost, []
+
+    def forward(self, volume, valid):
+        import time
+
+        b = volume.shape[0]
+        self.calls.append(b)
+        time.sleep(self.cost(b))
+        return {"rgb": volume[:, 0, 0], "masks": None}
+
+
+def test_batch_size_choice_by_measurement():
+    from fadiv_cli.precision import recommended_batch_size
+
+    faster = _FakeRenderer(lambda b: 0.04 * b ** 0.25)  # per frame 0.04, 0.024, 0.014 s
+    assert recommended_batch_size(faster, 8, 8, candidates=(1, 2, 4)) == 4
+    slower = _FakeRenderer(lambda b: 0.04 * b * 2 if b > 1 else 0.04)  # batching doubles the cost
+    slower.name = "slower"
+    assert recommended_batch_size(slower, 8, 8, candidates=(1, 2, 4)) == 1
+    assert slower.calls == [1, 1, 2, 2, 4, 4]  # one warm-up and one timed call each
+
+
+def test_batch_size_not_measured_for_short_renders():
+    from fadiv_cli.precision import recommended_batch_size
+
+    fake = _FakeRenderer(lambda b: 0.0)
+    fake.name = "short"
+    assert recommended_batch_size(fake, 8, 8, frames=10, candidates=(1, 2, 4)) == 1
+    assert fake.calls == []

@@ -217,6 +217,8 @@ class SoftMaskNet(nn.Module):
         self.up = nn.ModuleList([ConvAct(d4, u1), ConvAct(u1 + d3, u2), ConvAct(u2 + d2, u3), ConvAct(u3 + d1, u4)])
         self.final = ConvAct(u4 + cin, 2 * num_planes, act=None)
         self.u4 = u4
+        self.up_in = (u1, u2, u3)  # channels of Up(up_k) entering up_{k+1}, before the skip
+        self.up_split: nn.ModuleList | None = None  # set by fuse_(): up_2..up_4 split at the cat
         # set by fuse_(): D outputs l_1 - l_0 with a sigmoid, split at the concatenation [Up(up_4), P]
         self.final_up: ConvAct | None = None
         self.final_gray: ConvAct | None = None
@@ -228,9 +230,14 @@ class SoftMaskNet(nn.Module):
             x = F.avg_pool2d(conv(x), 2)  # down_k: conv + ReLU, then 2x2 average pooling
             skips.append(x)
         for i, conv in enumerate(self.up):
-            if i > 0:
-                x = torch.cat([x, skips[3 - i]], dim=1)  # up_{i+1} with down_{4-i}
-            x = F.interpolate(conv(x), scale_factor=2, mode="bilinear", align_corners=False)
+            if i > 0 and self.up_split is not None:  # fused: conv(cat) as two convs, one add
+                first, second = self.up_split[i - 1]
+                y = second(skips[3 - i], other=first(x))
+            elif i > 0:
+                y = conv(torch.cat([x, skips[3 - i]], dim=1))  # up_{i+1} with down_{4-i}
+            else:
+                y = conv(x)
+            x = F.interpolate(y, scale_factor=2, mode="bilinear", align_corners=False)
         if self.final_up is not None:
             return self.final_gray(gray, other=self.final_up(x))  # (B, D, H, W)
         x = torch.cat([x, gray], dim=1)  # (B, u4 + cin, H, W)
@@ -252,6 +259,11 @@ class SoftMaskNet(nn.Module):
         m.fuse_()
         self.final_up, self.final_gray = split_input_conv(m, self.u4)
         self.final = None
+        for conv in self.up:
+            conv.fuse_()
+        self.up_split = nn.ModuleList(
+            nn.ModuleList(split_input_conv(self.up[i], self.up_in[i - 1])) for i in (1, 2, 3)
+        )
 
 
 class PlaneGating(nn.Module):

@@ -11,6 +11,17 @@ Output range: the fusion net ends in tanh (in [-1, 1], as the paper); `forward` 
 Input size: any H, W. The PSV is zero-padded at the bottom and right to a multiple of 16 (32 in
 mixed scale, where the SM net runs at half resolution) and the outputs are cropped back. Zero is
 what the PSV holds where a view sees nothing, so padding looks like the image border.
+
+Choices the paper leaves open (besides those listed in `fadiv_cli.models.blocks`):
+- The `valid` masks are not an input: the network reads the PSV, whose zeros already mark what a
+  view does not see (as the paper's P_k). `valid` is checked for shape only.
+- Channel order: the gating reads plane-major [P_1^(j), ..., P_V^(j), m^(j)] per plane j (the
+  grouping needs it); the SM net reads the gray planes plane-major too (j * V + v).
+- Three views (F-19-3view): the SM net reads V N gray planes with the widths of the table in N;
+  the grouped gating reads 3 V + 1 = 10 channels per plane and keeps its first conv as wide as
+  its input (10 N), the rest of the network is that of F-19.
+- Mixed scale: the gray PSV is 2x2 average pooled, the SM net runs on it, its masks are
+  upsampled bilinearly to full resolution before the gating.
 """
 
 from __future__ import annotations
@@ -171,11 +182,13 @@ class FadivNet(nn.Module):
             if width > 3 * V:
                 buf[..., 3 * V :] = 0  # the mask slot, read (with weight 0) by the gray conv
             planes = buf.reshape(B, Hp, Wp, D * width).permute(0, 3, 1, 2)  # (B, D*width, Hp, Wp)
-            gray = F.conv2d(planes, self._gray_weight(width, dtype, volume.device))  # (B, D*V, Hp, Wp)
             if mixed:
-                small = F.avg_pool2d(gray, 2)  # (B, D*V, Hp/2, Wp/2)
+                # gray and 2x2 average pooling in one stride-2 conv (both are linear)
+                w = self._gray_weight(width, dtype, volume.device).expand(-1, -1, 2, 2) / 4
+                small = F.conv2d(planes, w.contiguous(memory_format=torch.channels_last), stride=2)  # (B, D*V, Hp/2, Wp/2)
                 masks = F.interpolate(self.soft_mask(small), size=(Hp, Wp), mode="bilinear", align_corners=False)
             else:
+                gray = F.conv2d(planes, self._gray_weight(width, dtype, volume.device))  # (B, D*V, Hp, Wp)
                 masks = self.soft_mask(gray)  # (B, D, Hp, Wp)
             masks_nhwc = masks.permute(0, 2, 3, 1)  # (B, Hp, Wp, D)
             if inplace:
