@@ -101,6 +101,9 @@ def main() -> None:
     ap.add_argument("--temperature", type=float, default=None)
     ap.add_argument("--brightness-floor", type=float, default=None)
     ap.add_argument("--min-support", type=float, default=None)
+    ap.add_argument("--view-power", type=float, default=None)
+    ap.add_argument("--chunk", type=int, default=None)
+    ap.add_argument("--shift", type=int, default=None)
     ap.add_argument("--raw", action="store_true", help="plain absolute difference (no normalised cost)")
     ap.add_argument("--mode", choices=["soft", "hard"], default=None)
     args = ap.parse_args()
@@ -111,6 +114,7 @@ def main() -> None:
         for k, v in dict(
             num_planes=args.planes, window=args.window, temperature=args.temperature,
             brightness_floor=args.brightness_floor, min_support=args.min_support, mode=args.mode,
+            view_power=args.view_power, chunk=args.chunk, shift=args.shift,
         ).items()
         if v is not None
     }
@@ -118,7 +122,7 @@ def main() -> None:
         kw["normalised"] = False
     model = ClassicRenderer(**kw)
     print(f"{model}; depth range: {'known (README)' if args.known_range else 'estimated from the inputs'}")
-    print(f"{'scene':8s} {'kind':6s} {'inputs -> target':34s} {'classic':>7s} {'crop16':>7s} {'nearest':>7s} {'crop16':>7s} {'ms':>6s}")
+    print(f"{'scene':8s} {'kind':6s} {'inputs -> target':34s} {'classic':>7s} {'crop16':>7s} {'nearest':>7s} {'crop16':>7s} {'ms':>6s} {'cpu':>6s}")
     rows = []
     for key in args.scenes:
         path, known, tasks = SCENES[key]
@@ -133,19 +137,20 @@ def main() -> None:
             depths = plane_depths(near, far, model.num_planes)
             for tname in targets:
                 tv = by_name[tname]
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 psv = plane_sweep(images, [v.camera for v in views], [tv.camera], depths)
                 out = model(psv.volume, psv.valid)["rgb"][0]
                 ms = (time.perf_counter() - t0) * 1e3
+                cpu_ms = (time.process_time() - c0) * 1e3
                 del psv
                 gt = tv.image()
                 dist = [float(torch.linalg.norm(v.camera.center - tv.camera.center)) for v in views]
                 nearest = views[dist.index(min(dist))].image()
-                r = (key, kind, psnr(out, gt), psnr(out, gt, 16), psnr(nearest, gt), psnr(nearest, gt, 16), ms)
+                r = (key, kind, psnr(out, gt), psnr(out, gt, 16), psnr(nearest, gt), psnr(nearest, gt, 16), ms, cpu_ms)
                 rows.append(r)
                 short = ",".join(n.replace(T, "").replace(F, "").replace(S, "c") for n in inputs)
                 label = f"{short} -> {tname.replace(T, '').replace(F, '').replace(S, 'c')} [{near:.3g},{far:.3g}]"
-                print(f"{key:8s} {kind:6s} {label:34s} {r[2]:7.2f} {r[3]:7.2f} {r[4]:7.2f} {r[5]:7.2f} {ms:6.0f}", flush=True)
+                print(f"{key:8s} {kind:6s} {label:34s} {r[2]:7.2f} {r[3]:7.2f} {r[4]:7.2f} {r[5]:7.2f} {ms:6.0f} {cpu_ms:6.0f}", flush=True)
     print()
     print(f"{'scene':8s} {'kind':6s} {'n':>3s} {'classic':>7s} {'crop16':>7s} {'nearest':>7s} {'crop16':>7s}")
 
@@ -166,7 +171,11 @@ def main() -> None:
     scene_means = [sum(r[2] for r in rows if r[0] == k) / max(1, sum(1 for r in rows if r[0] == k)) for k in args.scenes]
     print(f"mean of scene means: classic {sum(scene_means) / len(scene_means):.2f} dB")
     ms = sorted(r[6] for r in rows)
-    print(f"ms per frame (PSV + render), median {ms[len(ms) // 2]:.0f}, max {ms[-1]:.0f} (shared machine: noisy)")
+    cpu = sorted(r[7] for r in rows)
+    print(
+        f"ms per frame (PSV + render): wall median {ms[len(ms) // 2]:.0f}, max {ms[-1]:.0f}; process CPU "
+        f"(all threads) median {cpu[len(cpu) // 2]:.0f}, max {cpu[-1]:.0f}"
+    )
 
 
 if __name__ == "__main__":

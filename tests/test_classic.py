@@ -163,12 +163,12 @@ def _load_cones_half():
 def test_real_cones_half_resolution():
     """im2 + im6 -> im4 (interpolation) and im2 + im4 -> im6 (extrapolation) at 225x187.
 
-    Measured with the defaults (README range 30-400): about 25.5 and 23.3 dB; the nearest input
-    gives about 14 dB. Thresholds leave ~2 dB of room."""
+    Measured with the defaults (README range 30-400): 27.1 and 24.8 dB; the nearest input gives
+    14.5 dB. The thresholds leave about 2 dB of room."""
     views = _load_cones_half()
     model = ClassicRenderer()
     depths = plane_depths(30.0, 400.0, model.num_planes)
-    for inputs, target, bar in ((("im2", "im6"), "im4", 23.0), (("im2", "im4"), "im6", 21.0)):
+    for inputs, target, bar in ((("im2", "im6"), "im4", 25.0), (("im2", "im4"), "im6", 22.5)):
         imgs = torch.stack([views[n][0] for n in inputs])
         psv = plane_sweep(imgs, [views[n][1] for n in inputs], [views[target][1]], depths)
         out = model(psv.volume, psv.valid)["rgb"][0]

@@ -1,24 +1,31 @@
 """The classical (non-learned) renderer: eq. (1) of the FaDIV-Syn paper, made robust.
 
-Per target pixel p and plane j the warped inputs P_v^(j) are compared; the plane where they agree
-best gives the colour. Concretely, for a batch element:
+Per target pixel p and plane j the warped inputs P_v^(j) are compared; the planes where they agree
+best give the colour. Concretely, for a batch element:
 
 1. matching error per plane: the mean absolute colour difference of every pair of views that
-   both see the pixel, optionally divided by the pair's local brightness (a normalised cost, so
-   dark regions are not matched for free);
+   both see the pixel, divided by the pair's mean brightness plus a floor (a normalised cost, so
+   dark regions are not matched for free: black matches black perfectly in absolute terms);
 2. windowed cost: a k x k box filter (running sums: cost independent of k) of the error and of the
    pair-validity mask, their ratio (a normalised convolution, so partially seen windows and image
-   borders are handled);
+   borders are handled), then the best of the windows that contain the pixel (a max filter of the
+   logits: "shiftable windows", which keeps wide windows from fattening foreground edges);
 3. soft-argmin over planes: weights softmax(-cost / temperature) over planes with enough support;
-4. colour: the validity-weighted mean of the views at each plane, mixed with those weights; where
-   only one view sees the pixel it is that view's colour; pixels no plane supports take the weights
-   of their neighbourhood (a wider window); holes no view sees are inpainted.
+4. colour: the validity-weighted mean of the views at each plane (views nearer the target weigh
+   more, nearness read from the PSV itself), mixed with those weights; where only one view sees the
+   pixel it is that view's colour; pixels no plane supports take the plane of their neighbourhood;
+   holes no view sees are inpainted.
 
+Defaults were chosen on held-out real views (benchmarks/bench_classic.py --quick, 8 tasks over the
+four scenes): 64 planes matched 96 and 128 within 0.05 dB; a 31 px window beat 21 by 0.3 dB and 15
+by 0.7 dB; the normalised cost beat plain absolute difference by 0.27 dB, the shiftable windows
+added 0.14 dB, the soft mix beat the colour at the soft-argmin plane by 0.5 dB.
 Not differentiable (cv2 box filters, inpainting); it has no parameters.
 """
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from itertools import combinations
 
 import numpy as np
@@ -59,16 +66,36 @@ class ClassicRenderer(nn.Module):
 
     def __init__(
         self,
-        num_planes: int = 96,
-        window: int = 21,
+        num_planes: int = 64,
+        window: int = 31,
         temperature: float = 0.01,
         normalised: bool = True,
-        brightness_floor: float = 0.1,
+        brightness_floor: float = 0.3,
         min_support: float = 0.25,
         mode: str = "soft",
         chunk: int = 2,
+        view_power: float = 2.0,
+        shift: int = 9,
+        threads: int | None = None,
     ):
+        """
+        Args:
+            num_planes: planes asked of the PSV.
+            window: side of the box window of the matching cost, in pixels (odd).
+            temperature: softness of the soft-argmin, in units of the (normalised) cost.
+            normalised: divide the colour difference by the local brightness (+ brightness_floor).
+            brightness_floor: added to the brightness before dividing; larger = closer to plain SAD.
+            min_support: fraction of the window both views must see for a plane to count.
+            mode: "soft" mixes the colours of all planes with the soft-argmin weights; "hard" takes
+                the colour at the soft-argmin plane.
+            chunk: planes processed at a time (memory and cache locality only).
+            view_power: views are weighted by 1 / parallax^view_power (0: equally).
+            shift: side of the shiftable-window neighbourhood (0 or 1: off).
+            threads: worker threads over plane chunks (default: torch.get_num_threads()).
+        """
         super().__init__()
+        if mode not in ("soft", "hard"):
+            raise ValueError(f"mode must be 'soft' or 'hard', got {mode!r}")
         self.num_planes = int(num_planes)
         self.window = int(window) | 1
         self.temperature = float(temperature)
@@ -77,11 +104,15 @@ class ClassicRenderer(nn.Module):
         self.min_support = float(min_support)
         self.mode = mode
         self.chunk = int(chunk)
+        self.view_power = float(view_power)
+        self.shift = int(shift)
+        self.threads = threads
 
     def extra_repr(self) -> str:
         return (
-            f"num_planes={self.num_planes}, window={self.window}, temperature={self.temperature}, "
-            f"normalised={self.normalised}, mode={self.mode}"
+            f"num_planes={self.num_planes}, window={self.window}, shift={self.shift}, "
+            f"temperature={self.temperature}, normalised={self.normalised}, "
+            f"brightness_floor={self.brightness_floor}, view_power={self.view_power}, mode={self.mode}"
         )
 
     @torch.no_grad()
@@ -106,74 +137,44 @@ class ClassicRenderer(nn.Module):
         """vol (V, D, 3, H, W), val (V, D, 1, H, W) -> rgb (3, H, W).
 
         Two passes over the planes in chunks: the first stores the windowed cost of every plane as
-        softmax logits (D, H, W), the second mixes the colours with the normalised weights.
+        softmax logits (D, H, W), the second mixes the colours with the normalised weights. The
+        chunks are spread over worker threads, each running single-threaded torch ops on its own
+        buffers: coarse tasks, instead of many small ops each split across threads, which measured
+        up to 5x slower on a busy 2-core machine.
         """
         V, D, _, H, W = vol.shape
-        k = self.window
-        min_den = self.min_support * k * k
-        inv_t = 1.0 / self.temperature
-        pairs_all = list(combinations(range(V), 2))
         C = min(self.chunk, D)
-        # buffers reused by every chunk (fresh large allocations cost page faults each time)
-        csum_b = torch.empty(C, 3, H, W)
-        diff_b = torch.empty(C, 3, H, W)
-        count_b, err_b, pairs_b, m_b, e_b, br_b, den_b, w_b = (torch.empty(C, H, W) for _ in range(8))
+        chunks = [(d0, min(D, d0 + C)) for d0 in range(0, D, C)]
+        workers = max(1, min(self.threads or torch.get_num_threads(), len(chunks)))
+        groups = [chunks[i::workers] for i in range(workers)]
         logits = torch.empty(D, H, W)
+        view_w = self._view_weights(vol, val)
+        import cv2
 
-        def colour_sum(sl, n):
-            """The views' colour sum (n, 3, H, W) (zero where invalid, so validity-weighted) and count."""
-            csum, count = csum_b[:n], count_b[:n]
-            torch.add(vol[0, sl], vol[1, sl], out=csum)
-            torch.add(val[0, sl, 0], val[1, sl, 0], out=count)
-            for v in range(2, V):
-                csum.add_(vol[v, sl])
-                count.add_(val[v, sl, 0])
-            return csum, count
-
-        for d0 in range(0, D, C):
-            d1 = min(D, d0 + C)
-            n, sl = d1 - d0, slice(d0, d1)
-            csum, _ = colour_sum(sl, n)
-            diff, err, pairs, m, e, bright = diff_b[:n], err_b[:n], pairs_b[:n], m_b[:n], e_b[:n], br_b[:n]
-            # 1. pairwise matching error (mean absolute colour difference) and pair validity, (n, H, W)
-            err.zero_()
-            pairs.zero_()
-            for i, j in pairs_all:
-                torch.mul(val[i, sl, 0], val[j, sl, 0], out=m)
-                torch.sub(vol[i, sl], vol[j, sl], out=diff).abs_()
-                torch.add(diff[:, 0], diff[:, 1], out=e).add_(diff[:, 2])  # 3 x the mean
-                if self.normalised:
-                    pair_sum = csum if V == 2 else torch.add(vol[i, sl], vol[j, sl], out=diff)
-                    torch.add(pair_sum[:, 0], pair_sum[:, 1], out=bright).add_(pair_sum[:, 2])  # 6 x mean
-                    e.div_(bright.mul_(1.0 / 6.0).add_(self.brightness_floor))  # over the mean brightness
-                err.addcmul_(e, m)
-                pairs.add_(m)
-            err.mul_(1.0 / 3.0)
-            # 2. windowed cost by normalised box filtering, stored as logits -cost / temperature
-            num = _box(err, k, out=logits[sl])
-            den = _box(pairs, k, out=den_b[:n])
-            num.div_(den.clamp(min=1e-6)).mul_(-inv_t)
-            num.masked_fill_(den < min_den, -torch.inf)
-        # 3. soft-argmin over planes: weights below e^-40 of the best are set to 0 (they do not
-        #    matter, and as denormal floats they would be slow)
-        best = logits.max(dim=0).values  # (H, W)
-        supported = torch.isfinite(best)  # some plane had enough support
-        best.masked_fill_(~supported, 0.0)
-        run_sum = torch.zeros(H, W)
-        run_idx = torch.zeros(H, W)
-        run_rgb = torch.zeros(3, H, W)
-        run_cnt = torch.zeros(H, W)
-        for d0 in range(0, D, C):
-            d1 = min(D, d0 + C)
-            n, sl = d1 - d0, slice(d0, d1)
-            csum, count = colour_sum(sl, n)
-            lg = logits[sl].sub_(best)
-            w = torch.exp(lg, out=w_b[:n]).masked_fill_(lg < -40, 0.0)  # (n, H, W)
-            for d in range(n):
-                run_sum.add_(w[d])
-                run_idx.add_(w[d], alpha=float(d0 + d))
-                run_cnt.addcmul_(w[d], count[d])
-                run_rgb.addcmul_(csum[d], w[d])
+        prev, prev_cv = torch.get_num_threads(), cv2.getNumThreads()
+        torch.set_num_threads(1)
+        if workers > 1:
+            cv2.setNumThreads(1)  # the workers already use the cores; nested pools only contend
+        try:
+            if workers == 1:
+                self._cost_pass(vol, val, logits, groups[0])
+            else:
+                with ThreadPoolExecutor(workers) as pool:
+                    list(pool.map(lambda g: self._cost_pass(vol, val, logits, g), groups))
+            # 3. soft-argmin over planes: weights below e^-40 of the best are set to 0 (they do
+            #    not matter, and as denormal floats they would be slow)
+            best = logits.max(dim=0).values  # (H, W)
+            supported = torch.isfinite(best)  # some plane had enough support
+            best.masked_fill_(~supported, 0.0)
+            if workers == 1:
+                parts = [self._mix_pass(vol, val, logits, best, view_w, groups[0])]
+            else:
+                with ThreadPoolExecutor(workers) as pool:
+                    parts = list(pool.map(lambda g: self._mix_pass(vol, val, logits, best, view_w, g), groups))
+        finally:
+            torch.set_num_threads(prev)
+            cv2.setNumThreads(prev_cv)
+        run_sum, run_idx, run_cnt, run_rgb = (sum(p[i] for p in parts) for i in range(4))
         if self.mode == "soft":
             rgb = run_rgb / run_cnt.clamp(min=1e-12)
             filled = supported & (run_cnt > 1e-6 * run_sum.clamp(min=1e-30))
@@ -191,6 +192,97 @@ class ClassicRenderer(nn.Module):
         if bool(holes.any()):
             rgb = _inpaint(rgb, holes)
         return rgb.clamp(0, 1)
+
+
+    def _cost_pass(self, vol, val, logits, chunks) -> None:
+        """Write the logits -cost / temperature (n, H, W) of the planes of `chunks` into `logits`."""
+        torch.set_num_threads(1)  # OpenMP keeps the thread count per thread: set it in the worker too
+        V, D, _, H, W = vol.shape
+        k = self.window
+        min_den = self.min_support * k * k
+        inv_t = 1.0 / self.temperature
+        n_max = max(d1 - d0 for d0, d1 in chunks)
+        diff_b = torch.empty(n_max, 3, H, W)
+        err_b, pairs_b, m_b, e_b, br_b, den_b = (torch.empty(n_max, H, W) for _ in range(6))
+        for d0, d1 in chunks:
+            n, sl = d1 - d0, slice(d0, d1)
+            diff, err, pairs, m, e, bright = diff_b[:n], err_b[:n], pairs_b[:n], m_b[:n], e_b[:n], br_b[:n]
+            # 1. pairwise matching error (mean absolute colour difference) and pair validity, (n, H, W)
+            err.zero_()
+            pairs.zero_()
+            for i, j in combinations(range(V), 2):
+                torch.mul(val[i, sl, 0], val[j, sl, 0], out=m)
+                torch.sub(vol[i, sl], vol[j, sl], out=diff).abs_()
+                torch.add(diff[:, 0], diff[:, 1], out=e).add_(diff[:, 2])  # 3 x the mean
+                if self.normalised:
+                    pair_sum = torch.add(vol[i, sl], vol[j, sl], out=diff)  # (n, 3, H, W)
+                    torch.add(pair_sum[:, 0], pair_sum[:, 1], out=bright).add_(pair_sum[:, 2])  # 6 x mean
+                    e.div_(bright.mul_(1.0 / 6.0).add_(self.brightness_floor))  # over the mean brightness
+                err.addcmul_(e, m)
+                pairs.add_(m)
+            err.mul_(1.0 / 3.0)
+            # 2. windowed cost by normalised box filtering, stored as logits -cost / temperature
+            num = _box(err, k, out=logits[sl])
+            den = _box(pairs, k, out=den_b[:n])
+            num.div_(den.clamp(min=1e-6)).mul_(-inv_t)
+            num.masked_fill_(den < min_den, -torch.inf)
+            if self.shift > 1:  # shiftable windows: the best window that contains the pixel
+                _max_filter(num, self.shift)
+
+    def _mix_pass(self, vol, val, logits, best, view_w, chunks):
+        """Soft-argmin sums over the planes of `chunks`: (sum w, sum w j, sum w count, sum w colour)."""
+        torch.set_num_threads(1)
+        V, D, _, H, W = vol.shape
+        n_max = max(d1 - d0 for d0, d1 in chunks)
+        csum_b = torch.empty(n_max, 3, H, W)
+        count_b, w_b = torch.empty(n_max, H, W), torch.empty(n_max, H, W)
+        run_sum, run_idx, run_cnt = torch.zeros(H, W), torch.zeros(H, W), torch.zeros(H, W)
+        run_rgb = torch.zeros(3, H, W)
+        for d0, d1 in chunks:
+            n, sl = d1 - d0, slice(d0, d1)
+            # the views' colour sum (zero where invalid, so validity-weighted) and count, weighted per view
+            csum, count = csum_b[:n], count_b[:n]
+            torch.mul(vol[0, sl], view_w[0], out=csum)  # (n, 3, H, W)
+            torch.mul(val[0, sl, 0], view_w[0], out=count)  # (n, H, W)
+            for v in range(1, V):
+                csum.add_(vol[v, sl], alpha=view_w[v])
+                count.add_(val[v, sl, 0], alpha=view_w[v])
+            lg = logits[sl].sub_(best)
+            w = torch.exp(lg, out=w_b[:n]).masked_fill_(lg < -40, 0.0)  # (n, H, W)
+            for d in range(n):
+                run_sum.add_(w[d])
+                run_idx.add_(w[d], alpha=float(d0 + d))
+                run_cnt.addcmul_(w[d], count[d])
+                run_rgb.addcmul_(csum[d], w[d])
+        return run_sum, run_idx, run_cnt, run_rgb
+
+    def _view_weights(self, vol: torch.Tensor, val: torch.Tensor) -> list[float]:
+        """Blend weight per view: views nearer the target pose weigh more.
+
+        The PSV tells how near a view is: its warp changes less between the nearest and the
+        farthest plane the smaller its baseline to the target. Weight = 1 / parallax^power,
+        normalised; power 0 weighs every view equally.
+        """
+        V, D = vol.shape[:2]
+        if self.view_power == 0 or D < 2:
+            return [1.0] * V
+        par = []
+        for v in range(V):
+            m = val[v, 0, 0] * val[v, D - 1, 0]  # (H, W)
+            diff = (vol[v, 0] - vol[v, D - 1]).abs().sum(dim=0)  # (H, W)
+            par.append(float((diff * m).sum() / m.sum().clamp(min=1.0)) + 1e-3)
+        w = [p ** -self.view_power for p in par]
+        return [x * V / sum(w) for x in w]
+
+
+def _max_filter(x: torch.Tensor, k: int) -> None:
+    """In-place k x k maximum filter of every plane of x (D, H, W) float32 (edges replicated)."""
+    import cv2
+
+    arr = x.numpy()
+    kernel = np.ones((k, k), np.uint8)
+    for d in range(arr.shape[0]):
+        cv2.dilate(arr[d], kernel, dst=arr[d], borderType=cv2.BORDER_REPLICATE)
 
 
 def _colour_at(vol: torch.Tensor, val: torch.Tensor, index: torch.Tensor, where: torch.Tensor):
