@@ -350,10 +350,11 @@ def _camera(K: np.ndarray, R_wc: np.ndarray, C: np.ndarray, w: int, h: int) -> C
     return Camera.from_lists(K, R, t, w, h)
 
 
-def _path(motion: str, rng: np.random.Generator, n: int, centre_depth: float):
-    """Unit-magnitude camera path: a function s -> (R_wc (3, 3), C (3,)) for positions s = 0..n-1.
+def _path(motion: str, rng: np.random.Generator, centre_depth: float):
+    """A camera path: a function (s, magnitude) -> (R_wc (3, 3) camera-to-world, C (3,) centre).
 
-    The magnitude is scaled later to reach the wanted disparity sweep.
+    s is the position along the path in steps (sources at 0, 1, ...); the magnitude (length of a
+    step, or its angle in radians for an orbit) is chosen by the caller to reach the wanted sweep.
     """
     if motion == "stereo":
         direction = np.array([1.0, 0.0, 0.0]) * (1 if rng.random() < 0.5 else -1)
@@ -395,14 +396,12 @@ def _sweep(K: np.ndarray, pose_a, pose_b, near: float, far: float, w: int, h: in
     xs, ys = np.meshgrid(np.linspace(0.2 * w, 0.8 * w, 5), np.linspace(0.2 * h, 0.8 * h, 5))
     pix = np.stack([xs.ravel(), ys.ravel(), np.ones(xs.size)])
     rays = Ra @ (Kinv @ pix)  # world directions of camera-a rays, z component in camera a = 1
-    best = 0.0
     proj = []
     for depth in (near, far):
         X = Ca[:, None] + rays * depth  # (3, N)
         xb = K @ (Rb.T @ (X - Cb[:, None]))
         proj.append(xb[:2] / xb[2:3])
-    best = float(np.max(np.linalg.norm(proj[0] - proj[1], axis=0)))
-    return best
+    return float(np.max(np.linalg.norm(proj[0] - proj[1], axis=0)))
 
 
 def sample_scene(seed: int, config: SynthConfig = SynthConfig(), task: str | None = None,
@@ -447,8 +446,7 @@ def sample_scene(seed: int, config: SynthConfig = SynthConfig(), task: str | Non
         ext = float(rng.uniform(1.0, 2.3))  # paper: sources 3-5 frames apart, target 5-7 beyond
         positions.append((n_src - 1) + ext if rng.random() < 0.7 else -ext)
         inputs, targets = list(range(n_src)), [n_src]
-    # jitter of the target off the path (users rarely move exactly on a line)
-    pose = _path(motion, rng, len(positions), centre_depth=float(np.sqrt(near * far)))
+    pose = _path(motion, rng, centre_depth=float(np.sqrt(near * far)))
 
     sweep = float(rng.uniform(*config.sweep_px))
     unit = _sweep(K, pose(0.0, 1e-3 if motion == "orbit" else 1.0), pose(1.0, 1e-3 if motion == "orbit" else 1.0),
@@ -460,7 +458,7 @@ def sample_scene(seed: int, config: SynthConfig = SynthConfig(), task: str | Non
         # keep forward motion from driving through the near content
         mag = min(mag, 0.3 * near)
     poses = [pose(s, mag) for s in positions]
-    # small extra rotation jitter on every camera
+    # small extra rotation jitter on every camera (users rarely move exactly along a path)
     jit = [(_rot(rng.normal(0, 1, 3), math.radians(float(rng.uniform(0, 0.5)))) if motion != "stereo" else np.eye(3))
            for _ in positions]
     cams = [_camera(K, Rw @ J, C, W, H) for (Rw, C), J in zip(poses, jit)]
