@@ -103,14 +103,16 @@ def test_forward_backward_every_variant(name):
 
 
 @pytest.mark.parametrize("name", ALL)
-def test_eval_forward_odd_size(name):
+def test_inference_path_odd_size(name):
+    """What `fadiv render` runs: get_model (fused kernels, automatic precision), odd frame size."""
     spec = get_variant(name)
-    net = spec.build().eval()
+    model = get_model(name, allow_untrained=True, precision="auto")
     volume, valid = psv(spec, h=37, w=53)
-    with torch.no_grad():
-        out = net(volume, valid)
-    assert out["rgb"].shape == (1, 3, 37, 53)
-    assert torch.isfinite(out["rgb"]).all()
+    out = model(volume, valid)
+    assert out["rgb"].shape == (1, 3, 37, 53) and out["rgb"].dtype == torch.float32
+    assert torch.isfinite(out["rgb"]).all() and out["rgb"].min() >= 0 and out["rgb"].max() <= 1
+    if model.has_masks:
+        assert out["masks"].shape == (1, spec.num_planes, 37, 53) and out["masks"].dtype == torch.float32
 
 
 # ---------------------------------------------------------------------------------------------

@@ -150,7 +150,7 @@ class GatedConv(nn.Module):
         for half, act in ((0, "relu"), (1, "sigmoid")):
             m = ConvAct(src.in_channels, G * c, src.kernel_size[0], src.stride[0], src.dilation[0], G, act=act)
             m.conv.weight.copy_(w[:, half].reshape(G * c, *src.weight.shape[1:]))  # (G*c, cin/G, k, k)
-            m.conv.bias.copy_(b[:, half].reshape(G * c))
+            m.conv.bias.copy_(b[:, half].reshape(G * c))  # (G*c,)
             m.to(device=src.weight.device, dtype=src.weight.dtype)
             m.fuse_()
             if half == 0:
