@@ -88,7 +88,7 @@ def plan_depth(
         from fadiv_cli.depth_range import estimate_depth_range
 
         s_near, s_far, info = estimate_depth_range(views)
-        source = f"estimated: {info}" if isinstance(info, str) else "estimated from the input views"
+        source = f"estimated: {info}"
     model_range = getattr(model, "depth_range", None)
     if model_range is None:
         return DepthPlan(s_near, s_far, source, 1.0, s_near, s_far)
