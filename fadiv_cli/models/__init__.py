@@ -19,13 +19,6 @@ from pathlib import Path
 from fadiv_cli.errors import BadOptionError, ModelError
 
 
-def _mixed_scale_error(name: str) -> BadOptionError:
-    return BadOptionError(
-        f"--mixed-scale computes the soft masks at half resolution, and {name} has no soft masks: "
-        "drop --mixed-scale or pick a soft-mask variant (e.g. fadiv-19)"
-    )
-
-
 def get_model(
     name: str | None,
     checkpoint: Path | str | None = None,
@@ -52,6 +45,7 @@ def get_model(
     """
     import torch
 
+    from fadiv_cli.models.fadiv import mixed_scale_error
     from fadiv_cli.precision import prepare, resolve_precision
 
     if name is None and checkpoint is None:
@@ -62,7 +56,7 @@ def get_model(
         if checkpoint is not None:
             raise BadOptionError("the classic renderer has no weights: drop --checkpoint")
         if mixed_scale:
-            raise _mixed_scale_error("classic")
+            raise mixed_scale_error("classic")
         try:
             from fadiv_cli.models.classic import ClassicRenderer
         except ModuleNotFoundError as e:
@@ -85,7 +79,7 @@ def get_model(
     else:
         spec = get_variant(name)
         if mixed_scale and not spec.soft_masks:
-            raise _mixed_scale_error(name)
+            raise mixed_scale_error(name)
         weights = spec.weights_path
         if weights is not None:
             net = build_from_checkpoint(weights, expect_variant=name)
@@ -100,7 +94,7 @@ def get_model(
             )
     if mixed_scale:
         if not getattr(net, "has_masks", False):
-            raise _mixed_scale_error(getattr(net, "name", str(name)))
+            raise mixed_scale_error(getattr(net, "name", str(name)))
         if not hasattr(net, "mixed_scale"):
             raise BadOptionError(f"{net.name} does not support --mixed-scale: drop it")
         net.mixed_scale = True
