@@ -175,3 +175,13 @@ def test_real_cones_half_resolution():
         gt = views[target][0]
         ours, base = psnr(out, gt), psnr(imgs[-1] if target == "im6" else imgs[0], gt)
         assert ours > bar and ours > base + 6.0, (target, ours, base)
+
+
+def test_worker_threads_under_inference_mode_match_one_thread():
+    """The plane chunks run on worker threads; under torch.inference_mode (as render does) they must
+    still work and give the single-threaded result."""
+    vol, val = rand_psv(D=16)
+    one = ClassicRenderer(num_planes=16, threads=1)(vol, val)["rgb"]
+    with torch.inference_mode():
+        two = ClassicRenderer(num_planes=16, threads=2)(vol, val)["rgb"]
+    assert torch.allclose(one, two, atol=1e-6)

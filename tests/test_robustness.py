@@ -170,8 +170,8 @@ CASES = [
     ("untrained-variant", args("--model", "fadiv-19"), None, {}, 1, "variant fadiv-19 has no trained weights: pass --checkpoint PATH or --allow-untrained to run it with random weights"),
     ("unknown-model", args("--model", "fadiv-99"), None, {}, 1, "unknown model 'fadiv-99'; known models: classic,..."),
     ("ffmpeg-missing", args(), None, {"FADIV_FFMPEG": "/nonexistent/ffmpeg"}, 1, "ffmpeg was not found, so no video can be written: reinstall imageio-ffmpeg (pip install imageio-ffmpeg), or write frames instead with -o DIR/"),
-    ("too-large-for-memory", args(), None, {"FADIV_MEMORY_LIMIT": "1M"}, 1,
-     "rendering 48x32 with 96 planes needs about 10.1 MiB per frame, but only 1.0 MiB is available: pass --scale 0.28 (or smaller)"),
+    ("too-large-for-memory", args("--model", "fadiv-test-tiny", "--allow-untrained"), None, {"FADIV_MEMORY_LIMIT": "1M"}, 1,
+     "rendering 48x32 with 4 planes needs about 3.3 MiB per frame, but only 1.0 MiB is available: pass --scale 0.49 (or smaller)"),
 ]
 
 

@@ -151,6 +151,14 @@ class ClassicRenderer(nn.Module):
         view_w = self._view_weights(vol, val)
         import cv2
 
+        inference = torch.is_inference_mode_enabled()
+
+        def in_mode(fn, *args):
+            # inference mode is per thread: workers must share the caller's, or in-place writes into
+            # tensors made under it fail
+            with torch.inference_mode(inference):
+                return fn(*args)
+
         prev, prev_cv = torch.get_num_threads(), cv2.getNumThreads()
         torch.set_num_threads(1)
         if workers > 1:
@@ -160,7 +168,7 @@ class ClassicRenderer(nn.Module):
                 self._cost_pass(vol, val, logits, groups[0])
             else:
                 with ThreadPoolExecutor(workers) as pool:
-                    list(pool.map(lambda g: self._cost_pass(vol, val, logits, g), groups))
+                    list(pool.map(lambda g: in_mode(self._cost_pass, vol, val, logits, g), groups))
             # 3. soft-argmin over planes: weights below e^-40 of the best are set to 0 (they do
             #    not matter, and as denormal floats they would be slow)
             best = logits.max(dim=0).values  # (H, W)
@@ -170,7 +178,8 @@ class ClassicRenderer(nn.Module):
                 parts = [self._mix_pass(vol, val, logits, best, view_w, groups[0])]
             else:
                 with ThreadPoolExecutor(workers) as pool:
-                    parts = list(pool.map(lambda g: self._mix_pass(vol, val, logits, best, view_w, g), groups))
+                    parts = list(pool.map(lambda g: in_mode(self._mix_pass, vol, val, logits, best, view_w, g),
+                                          groups))
         finally:
             torch.set_num_threads(prev)
             cv2.setNumThreads(prev_cv)
