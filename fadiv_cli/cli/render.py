@@ -227,6 +227,7 @@ def run_render_job(job, model, *, crf, near, far, batch_size, device, console, q
     summary = {
         "scene": job["scene_arg"],
         "model": getattr(model, "name", "?"),
+        "weights": getattr(model, "weights_source", None),
         "trajectory": job["traj_arg"],
         "frames": total,
         "rendered": n,
@@ -253,7 +254,7 @@ def print_summary(console, s, job):
     for warn in getattr(job["scene"], "warnings", []) or []:
         console.print(f"[yellow]Warning:[/yellow] {warn}")
     t = Table(title="fadiv render", show_header=False, box=None)
-    for k in ("scene", "views", "model", "trajectory", "frames", "rendered", "skipped", "width", "height",
+    for k in ("scene", "views", "model", "weights", "trajectory", "frames", "rendered", "skipped", "width", "height",
               "planes", "batch_size", "seconds", "frames_per_second", "depth", "output"):
         v = s[k]
         t.add_row(k, ", ".join(v) if isinstance(v, list) else str(v))
