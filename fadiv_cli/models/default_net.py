@@ -10,10 +10,10 @@ How it differs from the paper's FaDIV-Syn variants (which regress RGB with a gat
   two views see.
 - It is initialised to be the classical renderer (`fadiv_cli.models.classic`, eq. (1) of the paper
   made robust): with the learned layers at zero the plane weights are the soft-argmin of the windowed
-  cost over supported planes, the views are blended equally, and holes no view sees are filled by a
-  push-pull pyramid. Training learns corrections: occlusion edges, disocclusions, borders,
+  cost over supported planes (with shiftable windows), the views are weighted by their nearness to
+  the target as read from the PSV, and holes no view sees are filled by a push-pull pyramid. Training learns corrections: occlusion edges, disocclusions, borders,
   textureless regions, which view to trust.
-- Geometry uses many planes (96) while the learned part works on groups of them (32 groups of 3):
+- Geometry uses many planes (64) while the learned part works on groups of them (32 groups of 2):
   its inputs are the group minima of the costs and its plane correction is shared by a group.
 
 The plane weights (B, D, H, W) are returned as `masks`.
@@ -46,19 +46,25 @@ class PlaneSelectConfig:
         min_support: planes whose selection window two views see less than this fraction of are
             not selected by the classical part.
         residual_scale: scale of the learned RGB residual (its last layer starts at zero).
+        shift: shiftable windows: each plane's logit is the best of the windows within a shift x shift
+            neighbourhood (a max filter; 0 or 1: off), which keeps wide windows from fattening edges.
+        view_power: classical view weights 1 / parallax^view_power (views nearer the target weigh
+            more; parallax read from the PSV); 0 weighs the views equally.
         depth_range: fixed (near, far) of the planes, or None to sweep each scene's own range.
         architecture: builder name in the registry.
     """
 
-    num_planes: int = 96
-    plane_group: int = 3
+    num_planes: int = 64
+    plane_group: int = 2
     num_views: int = 2
     widths: tuple[int, ...] = (24, 32, 48, 64, 64)
-    cost_windows: tuple[int, ...] = (5, 21)
+    cost_windows: tuple[int, ...] = (5, 31)
     init_temperature: float = 0.01
-    brightness_floor: float = 0.1
+    brightness_floor: float = 0.3
     min_support: float = 0.25
     residual_scale: float = 0.1
+    shift: int = 9
+    view_power: float = 2.0
     depth_range: tuple[float, float] | None = None
     architecture: str = "plane-select"
 
@@ -81,6 +87,10 @@ class PlaneSelectConfig:
             raise ValueError(f"widths must be positive, got {self.widths}")
         if not self.cost_windows or any(k < 1 or k % 2 == 0 for k in self.cost_windows):
             raise ValueError(f"cost_windows must be odd sizes >= 1, got {self.cost_windows}")
+        if self.shift < 0 or (self.shift > 1 and self.shift % 2 == 0):
+            raise ValueError(f"shift must be 0, 1 or an odd size, got {self.shift}")
+        if self.view_power < 0:
+            raise ValueError(f"view_power must be >= 0, got {self.view_power}")
         if self.init_temperature <= 0:
             raise ValueError(f"init_temperature must be > 0, got {self.init_temperature}")
 
@@ -212,7 +222,24 @@ class PlaneSelectNet(nn.Module):
         mix = torch.softmax(self.window_logits, 0)
         cost = (costs * mix[None, :, None, None, None]).sum(1)  # (B, D, H, W)
         unsupported = (support[:, -1] < self.config.min_support).to(cost.dtype)
-        return -cost / self.log_temp.exp() - 1e3 * unsupported
+        logits = -cost / self.log_temp.exp() - 1e3 * unsupported
+        k = self.config.shift
+        if k > 1:  # shiftable windows: the best window containing the pixel
+            logits = F.max_pool2d(logits, k, stride=1, padding=k // 2)
+        return logits
+
+    def view_prior(self, volume: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """Classical view weights (B, V), summing to V: 1 / parallax^view_power, where a view's
+        parallax is how much its warp changes between the nearest and the farthest plane."""
+        B, V, D = volume.shape[:3]
+        p = self.config.view_power
+        if p == 0 or D < 2:
+            return volume.new_ones(B, V)
+        m = valid[:, :, 0, 0] * valid[:, :, D - 1, 0]  # (B, V, H, W)
+        diff = (volume[:, :, 0] - volume[:, :, D - 1]).abs().sum(2)  # (B, V, H, W)
+        par = (diff * m).flatten(2).sum(2) / m.flatten(2).sum(2).clamp(min=1.0) + 1e-3  # (B, V)
+        w = par.pow(-p)
+        return w * V / w.sum(1, keepdim=True)
 
     def forward(self, volume: torch.Tensor, valid: torch.Tensor) -> dict:
         B, V, D, _, H, W = volume.shape
@@ -231,7 +258,6 @@ class PlaneSelectNet(nn.Module):
         with torch.no_grad():  # the classical cost has no parameters
             costs, support = matching_cost(volume, valid, cfg.cost_windows, cfg.brightness_floor)
         vmask = valid[:, :, :, 0]  # (B, V, D, H, W)
-        any_valid = (vmask.sum(1) > 0).to(volume.dtype)  # (B, D, H, W)
         base_logits = self.classical_logits(costs, support)  # (B, D, H, W)
 
         def blend(plane_w, view_w):
@@ -241,10 +267,11 @@ class PlaneSelectNet(nn.Module):
             col = torch.stack([(wts * volume[:, :, :, c]).sum((1, 2)) for c in range(3)], 1)  # (B, 3, H, W)
             return col / cov.clamp(min=1e-6), cov
 
-        equal = vmask / vmask.sum(1, keepdim=True).clamp(min=1)  # (B, V, D, H, W)
         with torch.no_grad():
+            prior = self.view_prior(volume, valid)  # (B, V)
+            classic_views = prior[:, :, None, None, None] * vmask  # (B, V, D, H, W)
             base_w = torch.softmax(base_logits, 1)
-            base_rgb, base_cov = blend(base_w, equal)
+            base_rgb, base_cov = blend(base_w, classic_views)
             base_hole = (base_cov < 1e-4).to(volume.dtype)
             base_rgb = push_pull(base_rgb * (1 - base_hole), 1 - base_hole)
             view_valid = (vmask * base_w[:, None]).sum(2)  # (B, V, H, W)
@@ -275,9 +302,8 @@ class PlaneSelectNet(nn.Module):
         x = x[..., :H, :W].float()
         corr = self.head_plane(x).repeat_interleave(g, dim=1)  # (B, D, H, W), one value per group
         plane_w = torch.softmax(base_logits + corr, 1)  # (B, D, H, W)
-        vw = torch.softmax(self.head_view(x), 1)[:, :, None] * vmask  # (B, V, D, H, W)
-        vw = vw / vw.sum(1, keepdim=True).clamp(min=1e-8)
-        rgb, cov = blend(plane_w, vw)
+        learned = V * torch.softmax(self.head_view(x), 1)  # (B, V, H, W), 1 at the start
+        rgb, cov = blend(plane_w, classic_views * learned[:, :, None])
         hole = (cov < 1e-4).to(rgb.dtype)
         fill = push_pull(rgb.detach() * (1 - hole), 1 - hole) + 0.5 * torch.tanh(self.head_fill(x))
         rgb = hole * fill + (1 - hole) * rgb
@@ -286,12 +312,12 @@ class PlaneSelectNet(nn.Module):
 
 
 DEFAULT_CONFIG = PlaneSelectConfig()
-TINY_CONFIG = PlaneSelectConfig(num_planes=8, plane_group=2, widths=(8, 8, 8), cost_windows=(3, 5))
+TINY_CONFIG = PlaneSelectConfig(num_planes=8, plane_group=2, widths=(8, 8, 8), cost_windows=(3, 5), shift=3)
 
 VARIANTS = {
     "fadiv-default": (
         "Bundled default (not in the paper): learned plane and view selection over the PSV, initialised as "
-        "the classical renderer, 96 planes (32 learned groups), 2 views",
+        "the classical renderer, 64 planes (32 learned groups), 2 views",
         DEFAULT_CONFIG,
     ),
     "fadiv-default-tiny": ("Tiny plane-selection net for tests (8 planes; not for real use)", TINY_CONFIG),
