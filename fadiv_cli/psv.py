@@ -24,6 +24,7 @@ Backends:
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -159,11 +160,14 @@ def _front_mask(M: np.ndarray, W: int, H: int) -> np.ndarray:
     return ((M[2, 0] * xs + M[2, 1] * ys + M[2, 2]) > 1e-9).astype(np.float32)
 
 
-def _sweep_cv2(images: torch.Tensor, homs: torch.Tensor, W: int, H: int):
+def _sweep_cv2(images: torch.Tensor, homs: torch.Tensor, W: int, H: int, workers: int | None = None):
     """cv2 backend: (B, V, D, 3, H, W) volume and (B, V, D, 1, H, W) mask, float32.
 
     Each channel is warped on its own straight into the output (no layout change afterwards);
-    the mask multiplies each plane while it is still in cache.
+    the mask multiplies each plane while it is still in cache. The (b, v, d) planes are spread
+    over `workers` threads (default: torch's thread count), each running single-threaded cv2
+    calls: one plane is too small a job to split across threads (measured 2-4x slower), and cv2
+    releases the GIL, so whole planes per thread use the cores fully.
     """
     import cv2
 
@@ -184,20 +188,33 @@ def _sweep_cv2(images: torch.Tensor, homs: torch.Tensor, W: int, H: int):
     behind = _behind_planes(homs, W, H).numpy()
     lin = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
     near = cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP
-    for b in range(B):
-        for v in range(V):
-            for d in range(D):
-                M = Ms[b, v, d]
-                mask = valid[b, v, d, 0]  # (H, W) view into the output
-                cv2.warpPerspective(ones, M, (W, H), dst=mask, flags=near, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-                if behind[b, v, d]:
-                    mask *= _front_mask(M, W, H)
-                Mp = shift @ M  # padded_homo_tgt
-                for c in range(3):
-                    cv2.warpPerspective(
-                        padded[v, c], Mp, (W, H), dst=volume[b, v, d, c], flags=lin, borderMode=cv2.BORDER_CONSTANT
-                    )
-                volume[b, v, d] *= mask  # (3, H, W) * (H, W): zero where invalid
+
+    def warp(jobs):
+        for b, v, d in jobs:
+            M = Ms[b, v, d]
+            mask = valid[b, v, d, 0]  # (H, W) view into the output
+            cv2.warpPerspective(ones, M, (W, H), dst=mask, flags=near, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+            if behind[b, v, d]:
+                mask *= _front_mask(M, W, H)
+            Mp = shift @ M  # padded_homo_tgt
+            for c in range(3):
+                cv2.warpPerspective(
+                    padded[v, c], Mp, (W, H), dst=volume[b, v, d, c], flags=lin, borderMode=cv2.BORDER_CONSTANT
+                )
+            np.multiply(volume[b, v, d], mask, out=volume[b, v, d])  # (3, H, W) * (H, W): zero where invalid
+
+    jobs = [(b, v, d) for b in range(B) for v in range(V) for d in range(D)]
+    workers = max(1, min(workers or torch.get_num_threads(), len(jobs)))
+    prev = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        if workers == 1:
+            warp(jobs)
+        else:
+            with ThreadPoolExecutor(workers) as pool:
+                list(pool.map(warp, [jobs[i::workers] for i in range(workers)]))
+    finally:
+        cv2.setNumThreads(prev)
     return torch.from_numpy(volume), torch.from_numpy(valid)
 
 

@@ -231,3 +231,14 @@ def test_auto_backend_and_input_checks():
         plane_sweep(imgs, [c], [c, cam(w=20, h=10)], torch.tensor([2.0], dtype=f64))
     with pytest.raises(ValueError):
         plane_sweep(imgs, [c], [c], torch.tensor([2.0], dtype=f64), backend="gpu")
+
+
+def test_cv2_worker_threads_give_the_same_volume():
+    from fadiv_cli.psv import _sweep_cv2
+
+    imgs = rand_images(2)
+    homs = plane_homographies([cam(), cam(C=(0.3, 0.0, 0.0))], [cam(C=(0.1, 0.05, 0.0)), cam(R=rot_y(0.05))],
+                              plane_depths(1.0, 50.0, 7))
+    one = _sweep_cv2(imgs, homs, W, H, workers=1)
+    two = _sweep_cv2(imgs, homs, W, H, workers=2)
+    assert torch.equal(one[0], two[0]) and torch.equal(one[1], two[1])
