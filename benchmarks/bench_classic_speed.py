@@ -1,0 +1,52 @@
+"""Classic renderer at its defaults on a real 504x378 frame (llff_fern): PSV + render, ms per frame.
+
+    .venv/bin/python benchmarks/bench_classic_speed.py [--runs 7]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from pathlib import Path
+
+import torch
+
+from fadiv_cli.models import get_model
+from fadiv_cli.psv import plane_depths, plane_sweep
+from fadiv_cli.scenes import load_scene
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=7)
+    ap.add_argument("--data", type=Path, default=DATA)
+    args = ap.parse_args()
+    scene = load_scene(args.data / "llff_fern")
+    a, t, b = scene.views[0], scene.views[1], scene.views[2]
+    model = get_model("classic")
+    depths = plane_depths(*scene.depth_range, model.num_planes)
+    images = torch.stack([a.image(), b.image()])
+    psv_ms, model_ms, total_ms = [], [], []
+    for i in range(args.runs + 1):
+        t0 = time.perf_counter()
+        psv = plane_sweep(images, [a.camera, b.camera], [t.camera], depths)
+        t1 = time.perf_counter()
+        with torch.inference_mode():
+            model(psv.volume, psv.valid)
+        t2 = time.perf_counter()
+        if i:  # the first run warms up
+            psv_ms.append((t1 - t0) * 1e3)
+            model_ms.append((t2 - t1) * 1e3)
+            total_ms.append((t2 - t0) * 1e3)
+    w, h = t.camera.width, t.camera.height
+    print(f"classic, {model.num_planes} planes, {w}x{h}, {torch.get_num_threads()} threads, median of {args.runs}:")
+    print(f"  PSV     {statistics.median(psv_ms):7.1f} ms")
+    print(f"  render  {statistics.median(model_ms):7.1f} ms")
+    print(f"  total   {statistics.median(total_ms):7.1f} ms per frame (min {min(total_ms):.1f})")
+
+
+if __name__ == "__main__":
+    main()
