@@ -75,8 +75,11 @@ def quality(args) -> None:
     from fadiv_cli.scenes.middlebury import load_middlebury
 
     torch.set_num_threads(args.threads)
-    net = load_net(args.checkpoint, args.bundled, args.variant)
+    net = load_net(args.checkpoint, args.bundled, args.variant) if not args.classic_only else None
     classic = ClassicRenderer()
+    cache = {}
+    if args.classic_cache is not None and args.classic_cache.is_file():
+        cache = json.loads(args.classic_cache.read_text())
     rows = []
     print(f"{'scene':8s} {'kind':6s} {'target':18s} {'classic':>7s} {'net':>7s} {'diff':>6s}")
     for key in args.scenes:
@@ -87,7 +90,7 @@ def quality(args) -> None:
             if args.quick and ti not in QUICK[key]:
                 continue
             views = [by_name[n] for n in inputs]
-            if len(views) != net.num_views:
+            if len(views) != (net.num_views if net is not None else 2):
                 continue
             near, far = known if args.known_range else estimate_depth_range(views)[:2]
             W0, H0 = views[0].camera.width, views[0].camera.height
@@ -103,11 +106,21 @@ def quality(args) -> None:
                 if args.scale != 1:
                     gt = torch.nn.functional.interpolate(gt[None], size=(H, W), mode="area")[0]
                 res = {}
-                for label, model in (("classic", classic), ("net", net)):
+                key_c = f"{key}|{','.join(inputs)}|{tname}|{args.known_range}|{args.scale}|{classic!r}"
+                todo = [("net", net)] if net is not None else []
+                if key_c in cache:
+                    res["classic"] = cache[key_c]
+                else:
+                    todo.insert(0, ("classic", classic))
+                for label, model in todo:
                     psv = plane_sweep(images, cams, [tcam], plane_depths(near, far, model.num_planes))
                     with torch.no_grad():
                         res[label] = psnr(model(psv.volume, psv.valid)["rgb"][0], gt)
                     del psv
+                cache[key_c] = res["classic"]
+                if args.classic_cache is not None:
+                    args.classic_cache.write_text(json.dumps(cache, indent=1))
+                res.setdefault("net", float("nan"))
                 rows.append({"scene": key, "kind": kind, "inputs": inputs, "target": tname, **res})
                 print(f"{key:8s} {kind:6s} {tname:18s} {res['classic']:7.2f} {res['net']:7.2f} "
                       f"{res['net'] - res['classic']:+6.2f}", flush=True)
@@ -157,6 +170,9 @@ def main() -> None:
     q.add_argument("--threads", type=int, default=1)
     q.add_argument("--scenes", nargs="+", default=list(SCENES))
     q.add_argument("--json", type=Path, default=None)
+    q.add_argument("--classic-cache", type=Path, default=None,
+                   help="JSON file of classic PSNRs per task: reused when present, written otherwise")
+    q.add_argument("--classic-only", action="store_true", help="only the classic renderer (e.g. to fill the cache)")
     d = sub.add_parser("data")
     d.add_argument("--width", type=int, default=128)
     d.add_argument("--height", type=int, default=96)
