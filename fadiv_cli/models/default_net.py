@@ -316,11 +316,10 @@ TINY_CONFIG = PlaneSelectConfig(num_planes=8, plane_group=2, widths=(8, 8, 8), c
 
 VARIANTS = {
     "fadiv-default": (
-        "Bundled default (not in the paper): learned plane and view selection over the PSV, initialised as "
-        "the classical renderer, 64 planes (32 learned groups), 2 views",
+        "not in the paper: learned plane/view selection on the classic renderer's cost (starts as classic)",
         DEFAULT_CONFIG,
     ),
-    "fadiv-default-tiny": ("Tiny plane-selection net for tests (8 planes; not for real use)", TINY_CONFIG),
+    "fadiv-default-tiny": ("tiny fadiv-default for tests (not for real use)", TINY_CONFIG),
 }
 
 
