@@ -86,7 +86,7 @@ def models_cmd(as_json: bool):
             "-" if r["planes"] is None else str(r["planes"]), str(r["views"]),
             "yes" if r["soft_masks"] else "no",
             "scene" if dr is None else f"{dr[0]:g}-{dr[1]:g}",
-            r["weights"] or ("-" if r["name"] == "classic" else "none"),
+            "bundled" if r["weights"] else ("-" if r["name"] == "classic" else "none"),
         )
     console.print(table)
     if any(r["weights"] is None and r["name"] != "classic" for r in rows):
