@@ -149,6 +149,8 @@ def run_render_job(job, model, *, crf, near, far, batch_size, device, console, q
     targets = job["targets"]
     w, h = targets[0].width, targets[0].height
     limit = memory_limit()
+    if batch_size is None and getattr(model, "name", "") == "classic":
+        batch_size = 1  # the classic renderer works frame by frame: nothing to gain from measuring batches
     if batch_size is None:
         from fadiv_cli.precision import recommended_batch_size
 
