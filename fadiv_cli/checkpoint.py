@@ -66,6 +66,17 @@ class Checkpoint:
     rng_state: torch.Tensor | None = field(default=None)
 
 
+def read_state_dict_file(path: str | os.PathLike) -> Any:
+    """The raw contents of a weights file: safetensors by suffix, else a torch file read with
+    weights_only=True. Raises whatever the reader raises; callers turn that into their own error."""
+    path = Path(path)
+    if path.suffix == ".safetensors":
+        from safetensors.torch import load_file
+
+        return load_file(str(path))
+    return torch.load(path, map_location="cpu", weights_only=True)
+
+
 def _digest(tensors: dict[str, torch.Tensor]) -> str:
     h = hashlib.sha256()
     for name in sorted(tensors):

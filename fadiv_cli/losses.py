@@ -59,13 +59,10 @@ def load_vgg19(path: Path) -> VGG19Features:
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"VGG-19 weights {path} do not exist: pass a torchvision vgg19 state dict file")
-    try:
-        if path.suffix == ".safetensors":
-            from safetensors.torch import load_file
+    from fadiv_cli.checkpoint import read_state_dict_file
 
-            state = load_file(str(path))
-        else:
-            state = torch.load(path, map_location="cpu", weights_only=True)
+    try:
+        state = read_state_dict_file(path)
     except Exception as e:
         raise CheckpointError(f"VGG-19 weights {path} cannot be read ({e}): pass a torchvision vgg19 state dict") from None
     net = VGG19Features()

@@ -229,13 +229,10 @@ def _find(sd: dict, keys: list[str], shape: tuple[int, ...], what: str) -> torch
 def _load_state(path: Path) -> dict[str, torch.Tensor]:
     if not path.is_file():
         raise LpipsWeightError(f"weight file {path} does not exist")
-    try:
-        if path.suffix == ".safetensors":
-            from safetensors.torch import load_file
+    from fadiv_cli.checkpoint import read_state_dict_file
 
-            sd = load_file(str(path))
-        else:
-            sd = torch.load(path, map_location="cpu", weights_only=True)
+    try:
+        sd = read_state_dict_file(path)
     except Exception as e:
         raise LpipsWeightError(f"weight file {path} cannot be read as a state dict ({type(e).__name__}: {e})") from None
     if isinstance(sd, dict) and "state_dict" in sd and isinstance(sd["state_dict"], dict):

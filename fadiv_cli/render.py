@@ -193,7 +193,7 @@ def render_views(
     for start in range(0, len(todo), info.batch_size):
         idx = todo[start : start + info.batch_size]
         cams = [rescale_camera(targets[i], plan.scale) for i in idx]
-        psv = plane_sweep(images, sources, cams, depths.to(device) if device != "cpu" else depths)
+        psv = plane_sweep(images, sources, cams, depths.to(device))
         with torch.inference_mode():
             out = model(psv.volume, psv.valid)
         rgb = out["rgb"].float().clamp(0, 1).cpu()  # (B, 3, H, W)

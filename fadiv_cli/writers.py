@@ -7,6 +7,7 @@ when it is closed, including on interruption (then it is a valid, shorter video)
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 
@@ -177,7 +178,7 @@ def normalise_masks(masks: torch.Tensor) -> torch.Tensor:
 def tile_masks(masks: torch.Tensor) -> torch.Tensor:
     """(D, H, W) -> one grayscale mosaic (3, rows*H, cols*W), planes row-major, near plane first."""
     d, h, w = masks.shape
-    cols = math_ceil_sqrt(d)
+    cols = math.isqrt(d - 1) + 1 if d > 1 else 1  # ceil(sqrt(d))
     rows = -(-d // cols)
     norm = normalise_masks(masks)
     canvas = torch.zeros(rows * h, cols * w)
@@ -185,13 +186,6 @@ def tile_masks(masks: torch.Tensor) -> torch.Tensor:
         r, c = divmod(k, cols)
         canvas[r * h : (r + 1) * h, c * w : (c + 1) * w] = norm[k]
     return canvas.unsqueeze(0).expand(3, -1, -1)
-
-
-def math_ceil_sqrt(n: int) -> int:
-    c = 1
-    while c * c < n:
-        c += 1
-    return c
 
 
 class MaskWriter:
@@ -232,12 +226,12 @@ def folder_writable(folder: Path) -> bool:
         return False
 
 
-def check_output(path: Path, overwrite: bool, resume: bool = False) -> tuple[str, Path]:
+def check_output(path: str | Path, overwrite: bool) -> tuple[str, Path]:
     """Classify and check an output path before any work.
 
-    Returns ("video", path) or ("frames", folder). Raises OutputError for a missing or read-only
-    parent folder, an existing output without --overwrite (or --resume for frames), or an
-    unsupported extension.
+    Returns ("video", path) or ("frames", folder; a trailing slash or an existing folder). Raises
+    OutputError for a missing or read-only parent folder, an existing video without --overwrite,
+    or an unsupported extension. Existing frames are checked by the caller, which knows the count.
     """
     raw = str(path)
     path = Path(path)

@@ -51,12 +51,9 @@ def variant_facts(model_name, checkpoint):
         return None, None
     if name == "classic":
         return 0, False
-    try:
-        from fadiv_cli.models.registry import get_variant
+    from fadiv_cli.models.registry import get_variant
 
-        cfg = get_variant(name).config
-    except ImportError:
-        return None, None
+    cfg = get_variant(name).config
     return cfg.num_views, bool(cfg.soft_masks)
 
 

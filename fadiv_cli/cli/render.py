@@ -91,7 +91,7 @@ def prepare_render_job(scene, trajectory, output, views, frames_dir, num_frames,
     from fadiv_cli.trajectories import load_trajectory
     from fadiv_cli.writers import check_output, ffmpeg_exe
 
-    kind, out_path = check_output(str(output), overwrite=overwrite, resume=resume)
+    kind, out_path = check_output(str(output), overwrite=overwrite)
     if kind == "video":
         if resume:
             raise BadOptionError("--resume works with a frames folder (-o DIR/), not with a video file")
