@@ -12,6 +12,12 @@ CPU time divided by the thread count, which stays meaningful when other processe
 cores (wall time then overstates, cpu time approximates a quiet machine). FLOPs are counted with
 torch.utils.flop_counter (convolutions and matmuls; element-wise work is not counted).
 Untrained weights: speed does not depend on them.
+
+Like the `fadiv` command, the script keeps freed memory in the process (`fadiv_cli.runtime`):
+without it every large activation is mapped and zero-filled by the kernel again on each call.
+`--system-malloc` measures the C library's default instead. The matmul peak is the best of
+several sizes (2048^3 to 4096^3). Mixed and full scale are timed alternately, call by call, so
+that a slow spell of the machine hits both.
 """
 
 from __future__ import annotations
@@ -39,21 +45,43 @@ def timed(fn, runs: int) -> tuple[float, float]:
     return statistics.median(walls), statistics.median(cpus)
 
 
-def matmul_peak(dtype: torch.dtype, n: int = 2048, runs: int = 10) -> tuple[float, float]:
-    """Best (wall, cpu) GFLOP/s of an n^3 matmul in dtype."""
-    a = torch.randn(n, n).to(dtype)
-    b = torch.randn(n, n).to(dtype)
-    flops = 2 * n**3
-    with torch.inference_mode():
-        a @ b
-        best_w = best_c = float("inf")
-        threads = torch.get_num_threads()
-        for _ in range(runs):
-            w, c = time.perf_counter(), time.process_time()
+PEAK_SIZES = (2048, 3072, 4096)
+
+
+def matmul_peak(dtype: torch.dtype, sizes: tuple[int, ...] = PEAK_SIZES, runs: int = 6) -> tuple[float, float]:
+    """Best (wall, cpu) GFLOP/s of n^3 matmuls in dtype, over the sizes n."""
+    best = (0.0, 0.0)
+    threads = torch.get_num_threads()
+    for n in sizes:
+        a = torch.randn(n, n).to(dtype)
+        b = torch.randn(n, n).to(dtype)
+        flops = 2 * n**3
+        with torch.inference_mode():
             a @ b
-            best_w = min(best_w, time.perf_counter() - w)
-            best_c = min(best_c, (time.process_time() - c) / threads)
-    return flops / best_w / 1e9, flops / max(best_c, 1e-9) / 1e9
+            best_w = best_c = float("inf")
+            for _ in range(runs):
+                w, c = time.perf_counter(), time.process_time()
+                a @ b
+                best_w = min(best_w, time.perf_counter() - w)
+                best_c = min(best_c, (time.process_time() - c) / threads)
+        best = (max(best[0], flops / best_w / 1e9), max(best[1], flops / max(best_c, 1e-9) / 1e9))
+    return best
+
+
+def timed_alternately(fns, runs: int) -> list[tuple[float, float]]:
+    """timed() for several functions, calling them in turn: (median wall s, median cpu s) each."""
+    for fn in fns:
+        fn()
+        fn()
+    walls, cpus = [[] for _ in fns], [[] for _ in fns]
+    threads = torch.get_num_threads()
+    for _ in range(runs):
+        for i, fn in enumerate(fns):
+            w, c = time.perf_counter(), time.process_time()
+            fn()
+            walls[i].append(time.perf_counter() - w)
+            cpus[i].append((time.process_time() - c) / threads)
+    return [(statistics.median(w), statistics.median(c)) for w, c in zip(walls, cpus)]
 
 
 def count_flops(name: str, h: int, w: int, batch: int = 1, mixed: bool = False) -> int:
@@ -90,7 +118,14 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="fadiv-19 at 512x288, bf16 and fp32, 3 runs")
     ap.add_argument("--no-extras", action="store_true", help="skip the mixed-scale and batch sections")
     ap.add_argument("--json", help="write all figures to this file")
+    ap.add_argument("--system-malloc", action="store_true",
+                    help="leave the C library's allocator as it is (what fadiv does with FADIV_MALLOC=system)")
     args = ap.parse_args(argv)
+    kept = False
+    if not args.system_malloc:
+        from fadiv_cli.runtime import keep_freed_memory
+
+        kept = keep_freed_memory()
     if args.quick:
         args.variants, args.sizes, args.runs = "fadiv-19", "512x288", 3
 
@@ -101,14 +136,15 @@ def main(argv=None) -> int:
     precisions = args.precisions.split(",")
     if "bf16" in precisions and cpu_bf16_speedup() == 0.0:
         precisions.remove("bf16")
-    results: dict = {"threads": torch.get_num_threads(), "torch": torch.__version__, "rows": []}
+    results: dict = {"threads": torch.get_num_threads(), "torch": torch.__version__, "keep_freed_memory": kept,
+                     "rows": []}
 
     peaks = {}
     for p in precisions:
         dt = {"fp32": torch.float32, "bf16": torch.bfloat16}[p]
         peaks[p] = matmul_peak(dt)
     results["matmul_peak_gflops"] = {p: {"wall": round(v[0]), "cpu": round(v[1])} for p, v in peaks.items()}
-    print(f"threads {torch.get_num_threads()}; 2048^3 matmul peak: "
+    print(f"threads {torch.get_num_threads()}; freed memory kept: {kept}; matmul peak (best of n^3, n in {PEAK_SIZES}): "
           + ", ".join(f"{p} {v[0]:.0f} GFLOP/s (cpu-time {v[1]:.0f})" for p, v in peaks.items()), flush=True)
 
     print(f"{'variant':15s} {'size':>8s} {'prec':>5s} {'mode':>8s} {'GFLOP':>6s} {'ms wall':>8s} {'ms cpu':>7s}"
@@ -142,12 +178,13 @@ def main(argv=None) -> int:
     if not args.no_extras and not args.quick:
         p = "bf16" if "bf16" in precisions else precisions[0]
         print(f"\nmixed scale vs full, fadiv-19, 960x540, {p}:")
-        out = {}
+        models = {mixed: make("fadiv-19", p, mixed=mixed) for mixed in (False, True)}
+        volume = psv(models[False], 540, 960)
+        times = timed_alternately([lambda: models[False](volume), lambda: models[True](volume)], args.runs)
+        out = dict(zip((False, True), times))
         for mixed in (False, True):
-            model = make("fadiv-19", p, mixed=mixed)
-            volume = psv(model, 540, 960)
-            out[mixed] = timed(lambda: model(volume), args.runs)
             print(f"  {'mixed' if mixed else 'full ':5s}: {out[mixed][0]*1e3:6.0f} ms wall, {out[mixed][1]*1e3:6.0f} ms cpu", flush=True)
+        del models
         speed = out[False][0] / out[True][0]
         print(f"  speed-up {speed:.2f}x (wall), {out[False][1] / out[True][1]:.2f}x (cpu)")
         results["mixed_scale_960x540"] = {"full_ms": round(out[False][0] * 1e3), "mixed_ms": round(out[True][0] * 1e3),

@@ -612,3 +612,34 @@ def test_batch_size_not_measured_for_short_renders():
     fake.name = "short"
     assert recommended_batch_size(fake, 8, 8, frames=10, candidates=(1, 2, 4)) == 1
     assert fake.calls == []
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+@pytest.mark.parametrize("channels_last", [False, True])
+@pytest.mark.parametrize("shape", [(2, 5, 7, 9), (1, 3, 1, 6), (1, 1, 4, 4)])
+def test_upsample2x_is_bilinear_interpolation(dtype, channels_last, shape):
+    from fadiv_cli.models.blocks import upsample2x
+
+    torch.manual_seed(0)
+    x = torch.randn(*shape).to(dtype)
+    if channels_last:
+        x = x.contiguous(memory_format=torch.channels_last)
+    ref = F.interpolate(x.float(), scale_factor=2, mode="bilinear", align_corners=False)
+    y = upsample2x(x)
+    assert y.shape == ref.shape and y.dtype == dtype
+    if channels_last and shape[1] > 1:
+        assert y.is_contiguous(memory_format=torch.channels_last)
+    # float32: the same function; bf16: within about one bf16 step of the neighbouring values
+    tol = 1e-6 if dtype == torch.float32 else 2 ** -8 * float(x.float().abs().max()) * 2
+    assert float((y.float() - ref).abs().max()) <= tol
+
+
+def test_keep_freed_memory_takes_effect_on_glibc():
+    import platform
+
+    from fadiv_cli.runtime import keep_freed_memory
+
+    took = keep_freed_memory()
+    assert isinstance(took, bool)
+    if platform.libc_ver()[0] == "glibc":
+        assert took

@@ -46,6 +46,10 @@ class FadivGroup(click.Group):
 @click.version_option(__version__, prog_name="fadiv")
 def cli():
     """fadiv: fly-through videos from two or three posed photos (FaDIV-Syn view synthesis)."""
+    if os.environ.get("FADIV_MALLOC", "keep") != "system":
+        from fadiv_cli.runtime import keep_freed_memory
+
+        keep_freed_memory()  # large tensors reused instead of re-mapped every frame (see runtime.py)
 
 
 def _register() -> None:

@@ -22,7 +22,8 @@ Inference fusion: `fuse_for_inference(module)` folds every BN into its convoluti
 runs convolution + activation as one oneDNN call (`mkldnn._convolution_pointwise`); a gated
 convolution becomes two convolutions (features with ReLU, gates with sigmoid) and one product.
 Numerically the same function (up to rounding); it removes whole passes over full-resolution
-tensors, which on a CPU cost about as much as a convolution.
+tensors, which on a CPU cost about as much as a convolution. Fused modules also upsample with
+`upsample2x` (separable lerps; 3-5x faster than `F.interpolate` on channels-last bf16 here).
 """
 
 from __future__ import annotations
@@ -47,6 +48,38 @@ _ACTS_INPLACE = {"sigmoid": torch.sigmoid_, "tanh": torch.tanh_}
 
 def _fused_kernel_ok(x: torch.Tensor) -> bool:
     return x.device.type == "cpu" and x.dtype in (torch.float32, torch.bfloat16) and torch.backends.mkldnn.is_available()
+
+
+def upsample2x(x: torch.Tensor) -> torch.Tensor:
+    """Bilinear 2x upsampling, align_corners=False, as `F.interpolate(x, scale_factor=2,
+    mode="bilinear")`, in the memory format of x.
+
+    (B, C, H, W) -> (B, C, 2H, 2W). Separable: output sample 2i is lerp(x[i-1], x[i], 0.75) and
+    2i+1 is lerp(x[i+1], x[i], 0.75), edges replicated (what align_corners=False does at a border).
+    Four strided `torch.lerp` passes, each computed in float32 and rounded once to x's dtype; the
+    horizontal intermediate is stored in x's dtype, so in bf16 the result may differ from
+    `F.interpolate` by about one bf16 step of the neighbouring values (exact in float32 up to 1e-6).
+    """
+    B, C, H, W = x.shape
+    fmt = torch.channels_last if x.is_contiguous(memory_format=torch.channels_last) and C > 1 else torch.contiguous_format
+    xp = F.pad(x, (1, 1, 1, 1), mode="replicate")  # (B, C, H+2, W+2)
+    hor = torch.empty((B, C, H + 2, 2 * W), dtype=x.dtype, device=x.device, memory_format=fmt)
+    centre = xp[..., 1:-1]
+    torch.lerp(xp[..., :-2], centre, 0.75, out=hor[..., 0::2])
+    torch.lerp(xp[..., 2:], centre, 0.75, out=hor[..., 1::2])
+    out = torch.empty((B, C, 2 * H, 2 * W), dtype=x.dtype, device=x.device, memory_format=fmt)
+    centre = hor[..., 1:-1, :]
+    torch.lerp(hor[..., :-2, :], centre, 0.75, out=out[..., 0::2, :])
+    torch.lerp(hor[..., 2:, :], centre, 0.75, out=out[..., 1::2, :])
+    return out
+
+
+def upsample_to(x: torch.Tensor, size: tuple[int, int], fast: bool) -> torch.Tensor:
+    """Bilinear upsampling (align_corners=False) of x (B, C, h, w) to size (H, W); with `fast`
+    and an exact factor 2, by `upsample2x`."""
+    if fast and tuple(size) == (2 * x.shape[-2], 2 * x.shape[-1]):
+        return upsample2x(x)
+    return F.interpolate(x, size=tuple(size), mode="bilinear", align_corners=False)
 
 
 class ConvAct(nn.Module):
@@ -188,7 +221,7 @@ class UpBlock(nn.Module):
         self.conv1_skip: ConvAct | None = None
 
     def forward(self, x: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
-        x = F.interpolate(x, size=skip.shape[-2:], mode="bilinear", align_corners=False)
+        x = upsample_to(x, skip.shape[-2:], fast=self.conv1_up is not None)
         if self.conv1_up is not None:
             return self.conv2(self.conv1_skip(skip, other=self.conv1_up(x)))
         return self.conv2(self.conv1(torch.cat([x, skip], dim=1)))
@@ -237,7 +270,7 @@ class SoftMaskNet(nn.Module):
                 y = conv(torch.cat([x, skips[3 - i]], dim=1))  # up_{i+1} with down_{4-i}
             else:
                 y = conv(x)
-            x = F.interpolate(y, scale_factor=2, mode="bilinear", align_corners=False)
+            x = upsample_to(y, (2 * y.shape[-2], 2 * y.shape[-1]), fast=self.final_up is not None)
         if self.final_up is not None:
             return self.final_gray(gray, other=self.final_up(x))  # (B, D, H, W)
         x = torch.cat([x, gray], dim=1)  # (B, u4 + cin, H, W)

@@ -31,7 +31,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from fadiv_cli.errors import BadOptionError, ModelError
-from fadiv_cli.models.blocks import LUMA, ConvAct, DownBlock, PlaneGating, SoftMaskNet, UpBlock
+from fadiv_cli.models.blocks import LUMA, ConvAct, DownBlock, PlaneGating, SoftMaskNet, UpBlock, upsample_to
 from fadiv_cli.models.config import ModelConfig
 
 
@@ -187,7 +187,8 @@ class FadivNet(nn.Module):
                 # gray and 2x2 average pooling in one stride-2 conv (both are linear)
                 w = self._gray_weight(width, dtype, volume.device).expand(-1, -1, 2, 2) / 4
                 small = F.conv2d(planes, w.contiguous(memory_format=torch.channels_last), stride=2)  # (B, D*V, Hp/2, Wp/2)
-                masks = F.interpolate(self.soft_mask(small), size=(Hp, Wp), mode="bilinear", align_corners=False)
+                fast = self.soft_mask.final_up is not None  # fused for inference
+                masks = upsample_to(self.soft_mask(small), (Hp, Wp), fast=fast)
             else:
                 gray = F.conv2d(planes, self._gray_weight(width, dtype, volume.device))  # (B, D*V, Hp, Wp)
                 masks = self.soft_mask(gray)  # (B, D, Hp, Wp)
