@@ -50,9 +50,10 @@ def _fused_kernel_ok(x: torch.Tensor) -> bool:
     return x.device.type == "cpu" and x.dtype in (torch.float32, torch.bfloat16) and torch.backends.mkldnn.is_available()
 
 
-def upsample2x(x: torch.Tensor) -> torch.Tensor:
+def upsample2x(x: torch.Tensor, out: torch.Tensor | None = None) -> torch.Tensor:
     """Bilinear 2x upsampling, align_corners=False, as `F.interpolate(x, scale_factor=2,
-    mode="bilinear")`, in the memory format of x.
+    mode="bilinear")`, in the memory format of x, or written into `out` (B, C, 2H, 2W) of any
+    strides (a view into a larger buffer) and returned.
 
     (B, C, H, W) -> (B, C, 2H, 2W). Separable: output sample 2i is lerp(x[i-1], x[i], 0.75) and
     2i+1 is lerp(x[i+1], x[i], 0.75), edges replicated (what align_corners=False does at a border).
@@ -67,7 +68,10 @@ def upsample2x(x: torch.Tensor) -> torch.Tensor:
     centre = xp[..., 1:-1]
     torch.lerp(xp[..., :-2], centre, 0.75, out=hor[..., 0::2])
     torch.lerp(xp[..., 2:], centre, 0.75, out=hor[..., 1::2])
-    out = torch.empty((B, C, 2 * H, 2 * W), dtype=x.dtype, device=x.device, memory_format=fmt)
+    if out is None:
+        out = torch.empty((B, C, 2 * H, 2 * W), dtype=x.dtype, device=x.device, memory_format=fmt)
+    elif out.shape != (B, C, 2 * H, 2 * W):
+        raise ValueError(f"upsample2x: out has shape {tuple(out.shape)}, expected {(B, C, 2 * H, 2 * W)}")
     centre = hor[..., 1:-1, :]
     torch.lerp(hor[..., :-2, :], centre, 0.75, out=out[..., 0::2, :])
     torch.lerp(hor[..., 2:, :], centre, 0.75, out=out[..., 1::2, :])

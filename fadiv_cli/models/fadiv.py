@@ -31,7 +31,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from fadiv_cli.errors import BadOptionError, ModelError
-from fadiv_cli.models.blocks import LUMA, ConvAct, DownBlock, PlaneGating, SoftMaskNet, UpBlock, upsample_to
+from fadiv_cli.models.blocks import LUMA, ConvAct, DownBlock, PlaneGating, SoftMaskNet, UpBlock, upsample2x, upsample_to
 from fadiv_cli.models.config import ModelConfig
 
 
@@ -178,25 +178,29 @@ class FadivNet(nn.Module):
         if Wp > W:
             rgb_in[:, :H, W:] = 0
 
-        masks_nhwc = None
+        masks_full = None  # (B, D, Hp, Wp), any strides
         if self.has_masks:
             if width > 3 * V:
                 buf[..., 3 * V :] = 0  # the mask slot, read (with weight 0) by the gray conv
             planes = buf.reshape(B, Hp, Wp, D * width).permute(0, 3, 1, 2)  # (B, D*width, Hp, Wp)
+            slot = buf[..., 3 * V].permute(0, 3, 1, 2) if inplace else None  # (B, D, Hp, Wp) view of the mask slot
             if mixed:
                 # gray and 2x2 average pooling in one stride-2 conv (both are linear)
                 w = self._gray_weight(width, dtype, volume.device).expand(-1, -1, 2, 2) / 4
                 small = F.conv2d(planes, w.contiguous(memory_format=torch.channels_last), stride=2)  # (B, D*V, Hp/2, Wp/2)
-                fast = self.soft_mask.final_up is not None  # fused for inference
-                masks = upsample_to(self.soft_mask(small), (Hp, Wp), fast=fast)
+                small_masks = self.soft_mask(small)  # (B, D, Hp/2, Wp/2)
+                if slot is not None and self.soft_mask.final_up is not None:  # fused: upsample into the slot
+                    masks_full = upsample2x(small_masks, out=slot)
+                else:
+                    masks_full = upsample_to(small_masks, (Hp, Wp), fast=False)
             else:
                 gray = F.conv2d(planes, self._gray_weight(width, dtype, volume.device))  # (B, D*V, Hp, Wp)
-                masks = self.soft_mask(gray)  # (B, D, Hp, Wp)
-            masks_nhwc = masks.permute(0, 2, 3, 1)  # (B, Hp, Wp, D)
-            if inplace:
-                buf[..., 3 * V] = masks_nhwc
+                masks_full = self.soft_mask(gray)  # (B, D, Hp, Wp)
+            if slot is not None:
+                if masks_full.data_ptr() != slot.data_ptr():
+                    slot.copy_(masks_full)
             else:
-                buf = torch.cat([buf, masks_nhwc[..., None].to(dtype)], dim=-1)  # (B, Hp, Wp, D, 3V+1)
+                buf = torch.cat([buf, masks_full.permute(0, 2, 3, 1)[..., None].to(dtype)], dim=-1)  # (B, Hp, Wp, D, 3V+1)
 
         x = buf.reshape(B, Hp, Wp, D * cin).permute(0, 3, 1, 2)  # (B, D*cin, Hp, Wp) channels-last
         y = self.gating(x)  # (B, D*f, Hp, Wp)
@@ -209,6 +213,6 @@ class FadivNet(nn.Module):
         rgb = (self.head(y) + 1) * 0.5  # (B, 3, Hp, Wp): tanh output mapped to [0, 1]
         rgb = rgb[:, :, :H, :W]
         masks = None
-        if masks_nhwc is not None:
-            masks = masks_nhwc[:, :H, :W].permute(0, 3, 1, 2).contiguous()  # (B, D, H, W)
+        if masks_full is not None:
+            masks = masks_full[:, :, :H, :W]  # (B, D, H, W), a view (strided when read from the slot)
         return {"rgb": rgb, "masks": masks}
