@@ -23,7 +23,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=7)
     ap.add_argument("--data", type=Path, default=DATA)
+    ap.add_argument("--system-malloc", action="store_true", help="leave the C library's allocator as it is")
     args = ap.parse_args()
+    if not args.system_malloc:  # as the fadiv command does (fadiv_cli.runtime)
+        from fadiv_cli.runtime import keep_freed_memory
+
+        keep_freed_memory()
     scene = load_scene(args.data / "llff_fern")
     a, t, b = scene.views[0], scene.views[1], scene.views[2]
     model = get_model("classic")

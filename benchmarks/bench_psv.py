@@ -54,7 +54,12 @@ def main() -> None:
     ap.add_argument("--backend", nargs="+", default=["cv2"], choices=["cv2", "torch"])
     ap.add_argument("--runs", type=int, default=7)
     ap.add_argument("--sizes", nargs="+", default=["512x288", "960x540"])
+    ap.add_argument("--system-malloc", action="store_true", help="leave the C library's allocator as it is")
     args = ap.parse_args()
+    if not args.system_malloc:  # as the fadiv command does (fadiv_cli.runtime)
+        from fadiv_cli.runtime import keep_freed_memory
+
+        keep_freed_memory()
     import cv2
 
     print(
