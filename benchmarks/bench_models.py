@@ -187,9 +187,21 @@ def main(argv=None) -> int:
         del models
         speed = out[False][0] / out[True][0]
         print(f"  speed-up {speed:.2f}x (wall), {out[False][1] / out[True][1]:.2f}x (cpu)")
+        # what mixed scale can save at most: the SM net's own time at full and at half resolution
+        sm = make("fadiv-19", p).net.soft_mask
+        dt = {"fp32": torch.float32, "bf16": torch.bfloat16}[p]
+        D, V = 19, 2
+        grays = [torch.rand(1, D * V, 544 // s, 960 // s).to(dt).contiguous(memory_format=torch.channels_last) for s in (1, 2)]
+        with torch.inference_mode():
+            (sm_full, _), (sm_half, _) = timed_alternately([lambda: sm(grays[0]), lambda: sm(grays[1])], args.runs)
+        bound = out[False][0] / (out[False][0] - sm_full + sm_half)
+        print(f"  SM net alone: {sm_full * 1e3:.0f} ms at 960x544, {sm_half * 1e3:.0f} ms at half resolution: "
+              f"saving only that bounds the speed-up at {bound:.2f}x")
         results["mixed_scale_960x540"] = {"full_ms": round(out[False][0] * 1e3), "mixed_ms": round(out[True][0] * 1e3),
                                           "speedup_wall": round(speed, 2),
-                                          "speedup_cpu": round(out[False][1] / out[True][1], 2)}
+                                          "speedup_cpu": round(out[False][1] / out[True][1], 2),
+                                          "sm_full_ms": round(sm_full * 1e3), "sm_half_ms": round(sm_half * 1e3),
+                                          "speedup_bound": round(bound, 3)}
 
         print(f"\nbatch size, fadiv-19, 512x288, {p}: ms per frame")
         model = make("fadiv-19", p)
