@@ -643,3 +643,31 @@ def test_keep_freed_memory_takes_effect_on_glibc():
     assert isinstance(took, bool)
     if platform.libc_ver()[0] == "glibc":
         assert took
+
+
+@pytest.mark.parametrize("views,planes", [(2, 5), (3, 5), (2, 8)])
+def test_packed_gating_is_the_same_function(views, planes):
+    """Fused inference packs the per-plane gating into wider block-diagonal groups and pads the
+    plane count; the output must not change (plane padding 5 -> 8 with 2 views, 5 -> 6 with 3)."""
+    import dataclasses
+
+    from fadiv_cli.models.blocks import PackedPlaneGating
+    from fadiv_cli.models.fadiv import FadivNet
+
+    config = dataclasses.replace(get_variant("fadiv-test-tiny").config, num_planes=planes, num_views=views)
+    torch.manual_seed(1)
+    net = _randomise_bn(FadivNet(config)).eval()
+    volume = torch.rand(2, views, planes, 3, 21, 35)
+    with torch.no_grad():
+        ref = net(volume)
+        fused = fuse_for_inference(copy.deepcopy(net))
+        got = fused(volume)
+        got_mixed = fused(volume, mixed_scale=True)
+        ref_mixed = net(volume, mixed_scale=True)
+    gating = fused.gating
+    assert isinstance(gating, PackedPlaneGating)
+    assert gating.k == (4 if views == 2 else 2) and gating.padded_planes % gating.k == 0
+    assert gating.padded_planes >= planes
+    torch.testing.assert_close(got["rgb"], ref["rgb"], rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(got["masks"], ref["masks"], rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(got_mixed["rgb"], ref_mixed["rgb"], rtol=1e-4, atol=1e-5)

@@ -325,6 +325,69 @@ class PlaneGating(nn.Module):
         return self.w23(self.w1(x))
 
 
+def _ceil_to(n: int, m: int) -> int:
+    return -(-n // m) * m
+
+
+class PackedPlaneGating(nn.Module):
+    """Inference form of a fused `PlaneGating`: the same function, laid out for the CPU kernels.
+
+    oneDNN's grouped convolution runs slowly on groups of 7 channels (about 120 GFLOP/s here,
+    while a dense convolution reaches 1200-1700). This form pads every plane's channels to a
+    multiple of 8 (`cpad`, `hpad`) and packs `k` planes into one group (k * cpad = 32 where it
+    fits), with block-diagonal weights: the zero blocks keep the planes apart exactly, as the
+    paper's one-group-per-plane convolution does. The plane count is padded to `Dp`, a multiple
+    of k, with zero planes whose outputs are exactly 0 (ReLU(0) * sigmoid(0)). Measured here at
+    512x288 bf16: W1 18.7 -> 10.9 ms, W2 / W3 18.0 -> 10.2 ms each, for ~4x the raw FLOPs.
+
+    Input (B, Dp * cpad, H, W): per plane [its cin channels, zeros]; output (B, Dp * cout, H, W),
+    plane-major, the pad planes' channels zero.
+    """
+
+    def __init__(self, gating: "PlaneGating", num_planes: int):
+        super().__init__()
+        w1, feats, gates = gating.w1, gating.w23.features, gating.w23.gates
+        if not (w1.fused and feats is not None and gates is not None):
+            raise RuntimeError("PackedPlaneGating needs a fused PlaneGating (fuse_for_inference)")
+        D = num_planes
+        hidden = w1.conv.out_channels // D
+        cin = w1.conv.in_channels // D
+        cout = feats.conv.out_channels // D
+        self.cpad, self.hpad, self.cout = _ceil_to(cin, 8), _ceil_to(hidden, 8), cout
+        self.k = k = max(1, 32 // max(self.cpad, self.hpad))
+        self.num_planes, self.padded_planes = D, _ceil_to(D, k)
+        G = self.padded_planes // k
+        ref = w1.conv.weight
+        self.w1 = ConvAct(G * k * self.cpad, G * k * self.hpad, groups=G, act="relu").to(ref.device, ref.dtype)
+        self.features = ConvAct(G * k * self.hpad, G * k * cout, groups=G, act="relu").to(ref.device, ref.dtype)
+        self.gates = ConvAct(G * k * self.hpad, G * k * cout, groups=G, act="sigmoid").to(ref.device, ref.dtype)
+        with torch.no_grad():
+            self._pack(self.w1, w1, cin, hidden, self.cpad, self.hpad)
+            self._pack(self.features, feats, hidden, cout, self.hpad, cout)
+            self._pack(self.gates, gates, hidden, cout, self.hpad, cout)
+        for m in (self.w1, self.features, self.gates):
+            m.fused = True
+
+    def _pack(self, dst: "ConvAct", src: "ConvAct", ci: int, co: int, ci_pad: int, co_pad: int) -> None:
+        """Block-diagonal weight of `dst` (G*k*co_pad, k*ci_pad, 3, 3) from the per-plane weight of
+        `src` (D*co, ci, 3, 3): plane j sits in group j // k at slot j % k."""
+        k = self.k
+        w = torch.zeros_like(dst.conv.weight)
+        b = torch.zeros_like(dst.conv.bias)
+        for j in range(self.num_planes):
+            g, r = divmod(j, k)
+            rows = slice((g * k + r) * co_pad, (g * k + r) * co_pad + co)
+            w[rows, r * ci_pad : r * ci_pad + ci] = src.conv.weight[j * co : (j + 1) * co]
+            b[rows] = src.conv.bias[j * co : (j + 1) * co]
+        dst.conv.weight.copy_(w)
+        dst.conv.bias.copy_(b)
+        dst.conv.weight.data = dst.conv.weight.data.contiguous(memory_format=torch.channels_last)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        h = self.w1(x)
+        return self.features(h) * self.gates(h)
+
+
 def fuse_for_inference(module: nn.Module) -> nn.Module:
     """Fold BN into convolutions and switch to fused conv + activation kernels, in place.
     Only for eval mode (uses BN running statistics); returns `module`."""
@@ -340,4 +403,7 @@ def fuse_for_inference(module: nn.Module) -> nn.Module:
     for m in module.modules():
         if isinstance(m, ConvAct) and not m.fused:
             m.fuse_()
+    for m in list(module.modules()):
+        if hasattr(m, "after_fuse_"):  # e.g. FadivNet packs its gating for the CPU kernels
+            m.after_fuse_()
     return module

@@ -31,7 +31,9 @@ import torch.nn.functional as F
 from torch import nn
 
 from fadiv_cli.errors import BadOptionError, ModelError
-from fadiv_cli.models.blocks import LUMA, ConvAct, DownBlock, PlaneGating, SoftMaskNet, UpBlock, upsample2x, upsample_to
+from fadiv_cli.models.blocks import (
+    LUMA, ConvAct, DownBlock, PackedPlaneGating, PlaneGating, SoftMaskNet, UpBlock, upsample2x, upsample_to,
+)
 from fadiv_cli.models.config import ModelConfig
 
 
@@ -106,19 +108,41 @@ class FadivNet(nn.Module):
         self._mixed_scale = bool(value)
 
     # -- forward ---------------------------------------------------------------------------------
-    def _gray_weight(self, width: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
-        """1x1 conv weight (D*V, D*width, 1, 1): gray of view v on plane j (output d*V + v, the SM
-        net's plane-major input order) from channels j*width + 3v + c of the plane buffer."""
-        key = (width, dtype, device)
+    def _gray_weight(self, width: int, planes: int, dtype: torch.dtype, device: torch.device) -> torch.Tensor:
+        """1x1 conv weight (D*V, planes*width, 1, 1): gray of view v on plane j (output d*V + v, the
+        SM net's plane-major input order) from channels j*width + 3v + c of the plane buffer
+        (`planes` >= D: a buffer padded with zero planes)."""
+        key = (width, planes, dtype, device)
         if key not in self._gray_cache:
             D, V = self.num_planes, self.num_views
-            w = torch.zeros(D * V, D * width, 1, 1)
+            w = torch.zeros(D * V, planes * width, 1, 1)
             for d in range(D):
                 for v in range(V):
                     for c in range(3):
                         w[d * V + v, d * width + 3 * v + c] = LUMA[c]
             self._gray_cache[key] = w.to(device=device, dtype=dtype).contiguous(memory_format=torch.channels_last)
         return self._gray_cache[key]
+
+    @torch.no_grad()
+    def after_fuse_(self) -> None:
+        """Called by `fuse_for_inference`: the gating becomes a `PackedPlaneGating` (planes packed
+        into wider groups, zero-padded to `padded_planes`), and the bottleneck's first convolution
+        gets zero weights for the pad planes' features. The same function, faster on the CPU."""
+        if not isinstance(self.gating, PlaneGating):
+            return
+        packed = PackedPlaneGating(self.gating, self.num_planes)
+        extra = (packed.padded_planes - self.num_planes) * packed.cout
+        conv = self.bottleneck.conv1.conv
+        if extra:
+            w = conv.weight
+            pad = w.new_zeros(w.shape[0], extra, *w.shape[2:])
+            new = nn.Conv2d(conv.in_channels + extra, conv.out_channels, conv.kernel_size, conv.stride,
+                            conv.padding, conv.dilation, bias=conv.bias is not None).to(w.device, w.dtype)
+            new.weight.copy_(torch.cat([w, pad], 1))
+            if conv.bias is not None:
+                new.bias.copy_(conv.bias)
+            self.bottleneck.conv1.conv = new
+        self.gating = packed
 
     def check_input(self, volume: torch.Tensor, valid: torch.Tensor | None) -> None:
         """ModelError unless volume is (B, V, D, 3, H, W) with this model's V and D."""
@@ -159,15 +183,18 @@ class FadivNet(nn.Module):
         if torch.is_autocast_enabled(volume.device.type):
             dtype = torch.get_autocast_dtype(volume.device.type)
 
-        # Per-pixel plane-major buffer (B, Hp, Wp, D, 3V[+1]): plane j holds [P_1^j .. P_V^j, m^j].
-        # Seen as (B, D*(3V[+1]), Hp, Wp) it is a channels-last image, the layout every conv
-        # below runs in. Built with one strided copy; only the padding is zeroed. Without
-        # autograd the mask slot is written in place; with autograd the masks are concatenated.
+        # Per-pixel plane-major buffer (B, Hp, Wp, Dp, width): plane j holds [P_1^j .. P_V^j, m^j]
+        # (then zeros up to `width` when the gating is packed, and Dp - D zero planes). Seen as
+        # (B, Dp*width, Hp, Wp) it is a channels-last image, the layout every conv below runs in.
+        # Built with one strided copy; only the padding is zeroed. Without autograd (or packed)
+        # the mask slot is written in place; with autograd the masks are concatenated.
         cin = 3 * V + (1 if self.has_masks else 0)
-        inplace = not torch.is_grad_enabled()
-        width = cin if inplace else 3 * V  # channels per plane of the buffer
-        buf = torch.empty((B, Hp, Wp, D, width), dtype=dtype, device=volume.device)
-        rgb_in = buf[..., : 3 * V]  # (B, Hp, Wp, D, 3V)
+        packed = isinstance(self.gating, PackedPlaneGating)
+        inplace = packed or not torch.is_grad_enabled()
+        Dp = self.gating.padded_planes if packed else D
+        width = self.gating.cpad if packed else (cin if inplace else 3 * V)  # channels per plane of the buffer
+        buf = torch.empty((B, Hp, Wp, Dp, width), dtype=dtype, device=volume.device)
+        rgb_in = buf[:, :, :, :D, : 3 * V]  # (B, Hp, Wp, D, 3V)
         src = volume.permute(0, 4, 5, 2, 1, 3)  # (B, H, W, D, V, 3), a strided view
         dst = rgb_in.unflatten(-1, (V, 3))  # (B, Hp, Wp, D, V, 3)
         for v in range(V):  # a transpose; one (D, H*W) -> (H*W, D) copy per colour is 3x faster
@@ -177,16 +204,18 @@ class FadivNet(nn.Module):
             rgb_in[:, H:] = 0
         if Wp > W:
             rgb_in[:, :H, W:] = 0
+        if width > 3 * V:
+            buf[:, :, :, :D, 3 * V :] = 0  # the mask slot (read with weight 0 by the gray conv) and pads
+        if Dp > D:
+            buf[:, :, :, D:] = 0
 
         masks_full = None  # (B, D, Hp, Wp), any strides
         if self.has_masks:
-            if width > 3 * V:
-                buf[..., 3 * V :] = 0  # the mask slot, read (with weight 0) by the gray conv
-            planes = buf.reshape(B, Hp, Wp, D * width).permute(0, 3, 1, 2)  # (B, D*width, Hp, Wp)
-            slot = buf[..., 3 * V].permute(0, 3, 1, 2) if inplace else None  # (B, D, Hp, Wp) view of the mask slot
+            planes = buf.reshape(B, Hp, Wp, Dp * width).permute(0, 3, 1, 2)  # (B, Dp*width, Hp, Wp)
+            slot = buf[:, :, :, :D, 3 * V].permute(0, 3, 1, 2) if inplace else None  # (B, D, Hp, Wp) view of the mask slot
             if mixed:
                 # gray and 2x2 average pooling in one stride-2 conv (both are linear)
-                w = self._gray_weight(width, dtype, volume.device).expand(-1, -1, 2, 2) / 4
+                w = self._gray_weight(width, Dp, dtype, volume.device).expand(-1, -1, 2, 2) / 4
                 small = F.conv2d(planes, w.contiguous(memory_format=torch.channels_last), stride=2)  # (B, D*V, Hp/2, Wp/2)
                 small_masks = self.soft_mask(small)  # (B, D, Hp/2, Wp/2)
                 if slot is not None and self.soft_mask.final_up is not None:  # fused: upsample into the slot
@@ -194,7 +223,7 @@ class FadivNet(nn.Module):
                 else:
                     masks_full = upsample_to(small_masks, (Hp, Wp), fast=False)
             else:
-                gray = F.conv2d(planes, self._gray_weight(width, dtype, volume.device))  # (B, D*V, Hp, Wp)
+                gray = F.conv2d(planes, self._gray_weight(width, Dp, dtype, volume.device))  # (B, D*V, Hp, Wp)
                 masks_full = self.soft_mask(gray)  # (B, D, Hp, Wp)
             if slot is not None:
                 if masks_full.data_ptr() != slot.data_ptr():
@@ -202,8 +231,8 @@ class FadivNet(nn.Module):
             else:
                 buf = torch.cat([buf, masks_full.permute(0, 2, 3, 1)[..., None].to(dtype)], dim=-1)  # (B, Hp, Wp, D, 3V+1)
 
-        x = buf.reshape(B, Hp, Wp, D * cin).permute(0, 3, 1, 2)  # (B, D*cin, Hp, Wp) channels-last
-        y = self.gating(x)  # (B, D*f, Hp, Wp)
+        x = buf.reshape(B, Hp, Wp, -1).permute(0, 3, 1, 2)  # (B, Dp*width, Hp, Wp) channels-last
+        y = self.gating(x)  # (B, Dp*f, Hp, Wp)
         skips = [self.bottleneck(y)]  # (B, b2, Hp, Wp)
         for down in self.downs:
             skips.append(down(skips[-1]))  # down_k at 1/2^k
