@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import pytest
 from click.testing import CliRunner
 
 from fadiv_cli.cli import cli
@@ -52,3 +53,18 @@ def test_table_goes_to_stderr_and_names_every_variant():
 def test_help():
     result = CliRunner().invoke(cli, ["models", "--help"])
     assert result.exit_code == 0 and "--json" in result.output
+
+
+@pytest.mark.parametrize("setting,expected", [(None, 1), ("keep", 1), ("system", 0)])
+def test_allocator_setting_follows_fadiv_malloc(monkeypatch, setting, expected):
+    import fadiv_cli.runtime as runtime
+
+    calls = []
+    monkeypatch.setattr(runtime, "keep_freed_memory", lambda: calls.append(1) or True)
+    if setting is None:
+        monkeypatch.delenv("FADIV_MALLOC", raising=False)
+    else:
+        monkeypatch.setenv("FADIV_MALLOC", setting)
+    result = CliRunner().invoke(cli, ["models", "--json"])
+    assert result.exit_code == 0
+    assert len(calls) == expected
