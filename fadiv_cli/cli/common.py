@@ -54,7 +54,8 @@ def variant_facts(model_name, checkpoint):
     from fadiv_cli.models.registry import get_variant
 
     cfg = get_variant(name).config
-    return cfg.num_views, bool(cfg.soft_masks)
+    masks = getattr(cfg, "soft_masks", None)  # architectures without the field decide once loaded
+    return getattr(cfg, "num_views", None), None if masks is None else bool(masks)
 
 
 def parse_views_count(spec: str | None) -> int | None:

@@ -1,0 +1,52 @@
+"""Every kind of renderer goes through the commands that take `--model`: render (with masks), eval, batch.
+(A regression: a variant whose config has no `soft_masks` field, like fadiv-default, once crashed them.)"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from fadiv_cli.cli import cli
+from conftest import write_tiny_scene
+
+LEARNED = ["fadiv-test-tiny", "fadiv-default-tiny"]  # paper architecture, plane-select architecture
+
+
+def run(*args):
+    result = CliRunner().invoke(cli, [str(a) for a in args])
+    assert result.exception is None or isinstance(result.exception, SystemExit), result.exception
+    return result
+
+
+@pytest.mark.parametrize("model", LEARNED)
+def test_render_with_masks(tmp_path, model):
+    scene = write_tiny_scene(tmp_path / "scene")
+    r = run("render", scene, "-t", "interpolate", "-n", "2", "-o", f"{tmp_path}/out/", "--model", model,
+            "--allow-untrained", "--masks", tmp_path / "masks", "--json")
+    assert r.exit_code == 0, r.output
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["000000.png", "000001.png"]
+    masks = np.load(tmp_path / "masks" / "000001.npy")
+    assert masks.dtype == np.float16 and masks.ndim == 3 and masks.shape[1:] == (32, 48)
+    assert np.isfinite(masks.astype(np.float32)).all()
+
+
+@pytest.mark.parametrize("model", LEARNED)
+def test_eval(tmp_path, model):
+    scene = write_tiny_scene(tmp_path / "scene")
+    r = run("eval", scene, "--inputs", "v0,v2", "--targets", "v1", "--model", model, "--allow-untrained", "--json")
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.stdout)
+    assert out["model"] == model and [t["target"] for t in out["targets"]] == ["v1"]
+    assert out["targets"][0]["psnr"] > 5
+
+
+@pytest.mark.parametrize("model", LEARNED)
+def test_batch(tmp_path, model):
+    write_tiny_scene(tmp_path / "root" / "a")
+    r = run("batch", tmp_path / "root", "-o", tmp_path / "out", "-n", "2", "--model", model, "--allow-untrained")
+    assert r.exit_code == 0, r.output
+    rep = json.loads((tmp_path / "out" / "batch_report.json").read_text())
+    assert [s["status"] for s in rep["scenes"]] == ["done"]
