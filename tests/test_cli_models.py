@@ -50,3 +50,11 @@ def test_batch(tmp_path, model):
     assert r.exit_code == 0, r.output
     rep = json.loads((tmp_path / "out" / "batch_report.json").read_text())
     assert [s["status"] for s in rep["scenes"]] == ["done"]
+
+
+def test_bench_speed_skips_mixed_scale_where_a_model_has_none():
+    r = run("bench", "speed", "--variants", "fadiv-default-tiny,fadiv-test-tiny", "--e2e", "", "--resolution", "64x48",
+            "--frames", "2", "--repeats", "1", "--batches", "1", "--planes", "8", "--matmul-size", "128", "--json")
+    assert r.exit_code == 0, r.output
+    res = json.loads(r.stdout)
+    assert [m["model"] for m in res["mixed_scale"]] == ["fadiv-test-tiny"]

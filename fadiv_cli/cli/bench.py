@@ -395,7 +395,8 @@ def run_speed(resolutions, variants, planes, batches, repeats, frames, e2e, prec
                 peak = out["peak_gflops"].get(prec) or out["peak_gflops"]["fp32"]
                 row["peak_fraction"] = row["gflops"] / peak
             out["forward"].append(row)
-            if getattr(model, "has_masks", False) and hasattr(model, "mixed_scale"):
+            net = getattr(model, "net", model)  # the wrapped network: only some have a mixed-scale mode
+            if getattr(model, "has_masks", False) and hasattr(net, "mixed_scale"):
                 log(f"mixed scale {name} {w}x{h}")
                 mixed = get_model(name, allow_untrained=True, precision=precision, device=device, mixed_scale=True)
                 ms = measure_forward(mixed, w, h, 1, repeats)
