@@ -14,7 +14,6 @@ training job. No-op (returns False) where the C library is not glibc.
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import functools
 
 # glibc mallopt parameters (malloc.h)
@@ -25,14 +24,11 @@ _M_MMAP_MAX = -4
 @functools.cache
 def keep_freed_memory() -> bool:
     """Keep freed large blocks in the process heap (glibc); True if the setting took effect."""
-    name = ctypes.util.find_library("c")
-    if not name:
-        return False
     try:
-        libc = ctypes.CDLL(name)
+        libc = ctypes.CDLL(None)  # the process's own symbols: no library search (find_library runs ldconfig)
         mallopt = libc.mallopt
         libc.gnu_get_libc_version  # glibc only
-    except (OSError, AttributeError):
+    except (OSError, AttributeError, TypeError):
         return False
     mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
     mallopt.restype = ctypes.c_int

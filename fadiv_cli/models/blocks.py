@@ -381,7 +381,6 @@ class PackedPlaneGating(nn.Module):
             b[rows] = src.conv.bias[j * co : (j + 1) * co]
         dst.conv.weight.copy_(w)
         dst.conv.bias.copy_(b)
-        dst.conv.weight.data = dst.conv.weight.data.contiguous(memory_format=torch.channels_last)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         h = self.w1(x)
