@@ -22,6 +22,10 @@ A trajectory is given by a built-in name or a file (`load_trajectory`):
 - a RealEstate10k camera `.txt` (see `fadiv_cli.scenes.realestate`), its intrinsics taken at view
   A's size, fps from the timestamps.
 
+A bare name that is no kind and no file names a trajectory file shipped in the package
+(`fadiv_cli/trajectories_data/NAME.yaml`, e.g. `demo`; `builtin_trajectory_files`), so names work
+outside the repository and from a wheel.
+
 Options in files: `frames` (number of frames), `fps` (video rate). `load_trajectory(frames=N)`
 overrides the file's count; for explicit lists it keeps N evenly spaced poses.
 Baseline unit b = |C_B - C_A| for A, B the first two views.
@@ -291,13 +295,25 @@ def read_trajectory_file(path: Path):
                               "fix the file") from None
 
 
+def builtin_trajectory_files() -> dict[str, Path]:
+    """The trajectory files shipped in the package, by name (file stem): {"demo": Path, ...}."""
+    from importlib.resources import files
+
+    folder = files("fadiv_cli") / "trajectories_data"
+    if not folder.is_dir():
+        return {}
+    return {p.name.rsplit(".", 1)[0]: Path(str(p)) for p in sorted(folder.iterdir(), key=lambda p: p.name)
+            if p.name.endswith((".yaml", ".yml", ".json"))}
+
+
 def load_trajectory(spec: str, views, frames: int | None = None, *, fps: float | None = None,
                     depth_range: tuple[float, float] | None = None) -> Trajectory:
     """Target cameras from a built-in name or a trajectory file.
 
     Args:
-        spec: `interpolate`, `extrapolate`, `spiral`, `swing`, or a path to a YAML/JSON trajectory
-            file, a nerfstudio camera_path.json or a RealEstate10k .txt.
+        spec: `interpolate`, `extrapolate`, `spiral`, `swing`, the name of a shipped trajectory file
+            (`demo`, ...), or a path to a YAML/JSON trajectory file, a nerfstudio camera_path.json or
+            a RealEstate10k .txt.
         views: the input views (first two define the baseline); their cameras set K and size.
         frames: number of frames, overriding the file (None: the file's or the kind's default).
         fps: frame rate, overriding the file.
@@ -317,6 +333,8 @@ def load_trajectory(spec: str, views, frames: int | None = None, *, fps: float |
     if spec in BUILTIN_KINDS:
         return _from_params({"kind": spec}, views, frames, fps, depth_range, f"trajectory {spec}")
     path = Path(spec)
+    if not path.exists() and spec in builtin_trajectory_files():
+        path = builtin_trajectory_files()[spec]
     if not path.is_file():
         if path.exists():
             raise TrajectoryError(f"trajectory {path} is a folder: give a trajectory file or a built-in name "
