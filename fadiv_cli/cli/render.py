@@ -214,6 +214,8 @@ def run_render_job(job, model, *, crf, near, far, batch_size, device, console, q
     n = done["n"]
     total = len(targets)
     have = n + len(job["skip"])
+    if status == "failed" and have == 0:
+        raise error  # nothing was written, so nothing to resume: the error alone says what to do
     if status != "complete":
         if job["kind"] == "video":
             where = (f"{job['out']} was finalised as a valid video of {n} of {total} frames; "
