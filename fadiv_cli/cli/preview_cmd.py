@@ -1,0 +1,112 @@
+"""`fadiv preview`: the cameras, the trajectory and a strip of small frames in one figure, in a second or two."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+
+from fadiv_cli.cli.common import parse_views_count, stderr_console
+
+
+@click.command("preview")
+@click.argument("scene", metavar="SCENE")
+@click.option("-t", "--trajectory", default="interpolate", show_default=True, metavar="FILE|NAME",
+              help="Trajectory file or built-in name, as for `fadiv render`.")
+@click.option("-o", "--output", required=True, metavar="PREVIEW.png",
+              help="Figure file (.png, .jpg, .svg or .pdf).")
+@click.option("--views", default=None, metavar="A,B[,C]", help="Input views by name or 0-based index.")
+@click.option("--frames", "frames_dir", type=click.Path(file_okay=False), default=None,
+              help="Folder of a RealEstate10k sequence's frames (default: beside the .txt, named like it).")
+@click.option("-n", "--num-frames", type=click.IntRange(min=0), default=None,
+              help="Override the trajectory's number of frames.")
+@click.option("--near", type=float, default=None, help="Nearest plane depth in scene units (with --far).")
+@click.option("--far", type=float, default=None, help="Farthest plane depth in scene units (with --near).")
+@click.option("--strip", "strip_frames", type=click.IntRange(0, 12), default=6, show_default=True,
+              help="Low-resolution frames rendered (classic renderer) below the plots; 0 for none.")
+@click.option("--strip-size", type=click.IntRange(32, 512), default=192, show_default=True,
+              help="Longer side of the strip's frames in pixels.")
+@click.option("--overwrite", is_flag=True, help="Replace an existing figure.")
+@click.option("--json", "as_json", is_flag=True, help="Print a JSON summary on stdout.")
+def preview_cmd(scene, trajectory, output, views, frames_dir, num_frames, near, far, strip_frames, strip_size,
+                overwrite, as_json):
+    """Draw where SCENE's input cameras and the trajectory are (top-down and side), with a strip of frames.
+
+    A check of a camera path before a long render: the input cameras with their frusta and names,
+    the trajectory numbered by frame, the depth range the render would sweep, and a few frames
+    rendered small with the classic renderer.
+    """
+    from fadiv_cli.errors import BadOptionError, OutputError
+    from fadiv_cli.preview import FIGURE_FORMATS, build_preview, require_matplotlib, write_preview
+
+    if (near is None) != (far is None):
+        raise BadOptionError("give both --near and --far, or neither")
+    out = Path(output)
+    if out.suffix.lower() not in FIGURE_FORMATS:
+        raise OutputError(f"preview {out} has unsupported extension {out.suffix or '(none)'!r}: use .png "
+                          "(or .jpg, .svg, .pdf)")
+    if not out.parent.is_dir():
+        raise OutputError(f"output folder {out.parent} does not exist: create it first")
+    if out.exists() and not overwrite:
+        raise OutputError(f"output {out} already exists: pass --overwrite to replace it")
+    require_matplotlib()  # before any work
+    if near is not None:
+        from fadiv_cli.render import check_range
+
+        check_range(near, far, "--near/--far")
+    sc, chosen, traj = load_inputs(scene, trajectory, views, frames_dir, num_frames)
+    pv = build_preview(chosen, traj.cameras, near=near, far=far, scene_range=sc.depth_range, frames=strip_frames,
+                       long_side=strip_size)
+    write_preview(out, pv, title=preview_title(scene, trajectory, traj, chosen))
+    console = stderr_console()
+    for warn in getattr(sc, "warnings", []) or []:
+        console.print(f"[yellow]Warning:[/yellow] {warn}")
+    summary = preview_summary(pv, scene, trajectory, traj, out)
+    if as_json:
+        click.echo(json.dumps(summary, indent=2))
+    else:
+        console.print(f"preview: {out} ({summary['frames']} frames, views {', '.join(summary['views'])}, "
+                      f"depth range [{pv.near:.4g}, {pv.far:.4g}] ({pv.depth_source}); {pv.seconds:.1f} s)")
+
+
+def load_inputs(scene, trajectory, views, frames_dir, num_frames, view_count=None):
+    """(scene, chosen views, trajectory) as `fadiv render` reads them, images decoded."""
+    from fadiv_cli.errors import BadOptionError
+    from fadiv_cli.scenes import load_scene, select_views
+    from fadiv_cli.trajectories import load_trajectory
+
+    sc = load_scene(Path(scene) if not str(scene).startswith("skimage:") else scene,
+                    frames=Path(frames_dir) if frames_dir else None)
+    count = view_count or parse_views_count(views) or (len(sc.inputs) if sc.inputs else 2)
+    spec = views if views is not None else (",".join(sc.inputs[:count]) if sc.inputs else None)
+    chosen = select_views(sc, spec, count)
+    for v in chosen:
+        v.image()
+    traj = load_trajectory(trajectory, chosen, frames=num_frames, depth_range=sc.depth_range)
+    if not traj.cameras:
+        raise BadOptionError(f"trajectory {trajectory} has 0 frames: give it at least 1 (-n/--num-frames)")
+    return sc, chosen, traj
+
+
+def preview_title(scene, trajectory, traj, views) -> str:
+    return (f"{scene}  |  trajectory {trajectory} ({traj.kind}, {len(traj.cameras)} frames at {traj.fps:g} fps)  |  "
+            f"views {', '.join(str(v.name) for v in views)}")
+
+
+def preview_summary(pv, scene, trajectory, traj, out) -> dict:
+    return {
+        "scene": str(scene),
+        "trajectory": str(trajectory),
+        "kind": traj.kind,
+        "frames": len(traj.cameras),
+        "fps": traj.fps,
+        "views": list(pv.input_names),
+        "depth": {"near": pv.near, "far": pv.far, "source": pv.depth_source},
+        "strip": [i for i, _ in pv.strip],
+        "output": str(out),
+        "seconds": round(pv.seconds, 3),
+    }
+
+
+COMMANDS = [preview_cmd]
