@@ -1,0 +1,275 @@
+"""The HTML report of a render or a batch: one static page, relative links, no network.
+
+`write_report(path, title, scenes, meta)` writes `path` (e.g. OUTDIR/report.html) from a list of
+`ReportScene`: per scene its summary figures, warnings, the video (an HTML5 `<video>`) or a few
+frames, input thumbnails, the preview figure, soft-mask and depth tiles where they were exported,
+and, for a failed scene, its message. Files the report makes itself (thumbnails, mask mosaics) go
+into `<stem>_files/` beside it (`report_files/` for `report.html`); everything else is linked where
+it lies, by a path relative to the report, so the folder can be moved or served as it is. Every
+user string (scene names, paths, messages) is HTML-escaped; every link is URL-quoted.
+"""
+
+from __future__ import annotations
+
+import html
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from urllib.parse import quote
+
+import numpy as np
+import torch
+
+from fadiv_cli.errors import OutputError
+
+THUMB_LONG_SIDE = 256
+TILE_LONG_SIDE = 480
+
+
+@dataclass
+class ReportScene:
+    """One scene of a report.
+
+    Attributes:
+        name: the scene's name (batch: its folder relative to the root).
+        status: "done", "skipped" (complete from an earlier run), "failed" or "interrupted".
+        error: the failure's message.
+        video: the rendered video, if one was written.
+        frames: a few rendered frame files (shown when there is no video).
+        inputs: (view name, image file) of the input thumbnails.
+        preview: the preview figure (`fadiv_cli.preview`).
+        mask_tiles, depth_tiles: (caption, image file) of exported soft masks and depth.
+        figures: the summary figures, label -> text, in order.
+        warnings: what the loaders or the render could not honour exactly.
+    """
+
+    name: str
+    status: str = "done"
+    error: str | None = None
+    video: Path | None = None
+    frames: list[Path] = field(default_factory=list)
+    inputs: list[tuple[str, Path]] = field(default_factory=list)
+    preview: Path | None = None
+    mask_tiles: list[tuple[str, Path]] = field(default_factory=list)
+    depth_tiles: list[tuple[str, Path]] = field(default_factory=list)
+    figures: dict[str, str] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+
+
+def files_dir(report: Path) -> Path:
+    """Where a report's own files go: `<stem>_files/` beside it."""
+    report = Path(report)
+    return report.with_name(f"{report.stem}_files")
+
+
+def safe_name(text: str) -> str:
+    """A file-name-safe version of a scene name (letters, digits, '-', '_', '.'; others -> '_')."""
+    out = "".join(c if c.isalnum() or c in "-_." else "_" for c in str(text)).strip("._")
+    return out or "scene"
+
+
+def _shrink(rgb: np.ndarray, long_side: int) -> np.ndarray:
+    import cv2
+
+    h, w = rgb.shape[:2]
+    s = long_side / max(h, w)
+    if s >= 1.0:
+        return rgb
+    return cv2.resize(rgb, (max(1, round(w * s)), max(1, round(h * s))), interpolation=cv2.INTER_AREA)
+
+
+def write_thumbnail(image: torch.Tensor | np.ndarray, dest: Path, long_side: int = THUMB_LONG_SIDE) -> Path:
+    """A JPEG/PNG (by `dest`'s extension) of an image shrunk to `long_side`.
+
+    Args:
+        image: (3, H, W) float in [0, 1] or (H, W, 3) / (H, W) uint8.
+    """
+    from fadiv_cli.writers import atomic_write_image, to_uint8
+
+    arr = to_uint8(image) if isinstance(image, torch.Tensor) else np.asarray(image)
+    dest = Path(dest)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_image(dest, np.ascontiguousarray(_shrink(arr, long_side)))
+    return dest
+
+
+def write_mask_tile(masks_npy: Path, dest: Path, long_side: int = TILE_LONG_SIDE) -> Path:
+    """The mosaic of one frame's soft masks ((D, H, W) .npy as `MaskWriter` writes it) as an image."""
+    from fadiv_cli.writers import tile_masks
+
+    masks = torch.from_numpy(np.load(masks_npy).astype(np.float32))
+    return write_thumbnail(tile_masks(masks), dest, long_side)
+
+
+def _link(target: Path, base: Path) -> str:
+    """URL of `target` relative to the folder `base`, quoted (spaces, '#', '?', non-ASCII) and ready
+    for an HTML attribute."""
+    rel = os.path.relpath(os.path.abspath(target), os.path.abspath(base))
+    return html.escape(quote(Path(rel).as_posix(), safe="/"), quote=True)
+
+
+def _e(text) -> str:
+    return html.escape(str(text), quote=True)
+
+
+CSS = """
+body { font-family: system-ui, -apple-system, "Segoe UI", sans-serif; margin: 1.5em auto; max-width: 1200px;
+       padding: 0 1em; color: #222; background: #fff; }
+h1 { font-size: 1.5em; margin-bottom: 0.2em; }
+h2 { font-size: 1.2em; margin: 0; }
+h3 { font-size: 1em; margin: 1em 0 0.4em; color: #444; }
+.meta { color: #555; margin-top: 0; }
+table { border-collapse: collapse; margin: 0.5em 0 1em; }
+th, td { border-bottom: 1px solid #ddd; padding: 0.25em 0.8em 0.25em 0; text-align: left; vertical-align: top; }
+th { font-weight: 600; }
+section.scene { border: 1px solid #ddd; border-radius: 6px; padding: 1em; margin: 1.2em 0; }
+.status { font-size: 0.8em; padding: 0.1em 0.5em; border-radius: 4px; margin-left: 0.5em; vertical-align: middle; }
+.done { background: #dff3df; color: #1d6b1d; } .skipped { background: #e8eefa; color: #2b4f8c; }
+.failed, .interrupted { background: #fbe0e0; color: #9b1c1c; }
+pre.error { background: #fff4f4; border-left: 4px solid #d33; padding: 0.6em; white-space: pre-wrap; }
+ul.warnings { color: #8a5a00; }
+.row { display: flex; flex-wrap: wrap; gap: 0.8em; align-items: flex-start; }
+figure { margin: 0; } figcaption { font-size: 0.85em; color: #555; text-align: center; }
+img.thumb { max-height: 180px; border: 1px solid #ccc; }
+img.tile { max-width: 480px; border: 1px solid #ccc; }
+img.preview { max-width: 100%; border: 1px solid #ccc; }
+video { max-width: 100%; background: #000; }
+"""
+
+
+def _figure(src: str, caption: str, cls: str) -> str:
+    return f'<figure><a href="{src}"><img class="{cls}" src="{src}" alt="{_e(caption)}"></a>' \
+           f"<figcaption>{_e(caption)}</figcaption></figure>"
+
+
+def render_html(title: str, scenes: list[ReportScene], meta: dict[str, str], base: Path) -> str:
+    """The report page; links are made relative to the folder `base`."""
+    now = time.strftime("%Y-%m-%d %H:%M:%S")
+    out = ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
+           '<meta name="viewport" content="width=device-width, initial-scale=1">',
+           f"<title>{_e(title)}</title><style>{CSS}</style></head><body>", f"<h1>{_e(title)}</h1>"]
+    facts = "; ".join(f"{_e(k)}: {_e(v)}" for k, v in meta.items())
+    out.append(f'<p class="meta">{facts}{"; " if facts else ""}written {_e(now)}</p>')
+    counts = {s: sum(sc.status == s for sc in scenes) for s in ("done", "skipped", "failed", "interrupted")}
+    out.append("<p>" + ", ".join(f"{n} {s}" for s, n in counts.items() if n) + f" of {len(scenes)} scene(s)</p>")
+    if len(scenes) > 1:
+        out.append("<table><tr><th>scene</th><th>status</th><th>frames</th><th>seconds</th><th>message</th></tr>")
+        for k, sc in enumerate(scenes):
+            msg = (sc.error or "").splitlines()[0][:160] if sc.error else ""
+            out.append(f'<tr><td><a href="#scene-{k}">{_e(sc.name)}</a></td>'
+                       f'<td><span class="status {_e(sc.status)}">{_e(sc.status)}</span></td>'
+                       f"<td>{_e(sc.figures.get('frames', ''))}</td><td>{_e(sc.figures.get('seconds', ''))}</td>"
+                       f"<td>{_e(msg)}</td></tr>")
+        out.append("</table>")
+    failed = [(k, sc) for k, sc in enumerate(scenes) if sc.status in ("failed", "interrupted")]
+    if failed:
+        out.append("<h2>Failures</h2><ul>")
+        for k, sc in failed:
+            out.append(f'<li><a href="#scene-{k}">{_e(sc.name)}</a>: {_e(sc.error or sc.status)}</li>')
+        out.append("</ul>")
+    for k, sc in enumerate(scenes):
+        out.append(f'<section class="scene" id="scene-{k}"><h2>{_e(sc.name)}'
+                   f'<span class="status {_e(sc.status)}">{_e(sc.status)}</span></h2>')
+        if sc.error:
+            out.append(f'<pre class="error">{_e(sc.error)}</pre>')
+        if sc.warnings:
+            out.append('<ul class="warnings">' + "".join(f"<li>Warning: {_e(w)}</li>" for w in sc.warnings) + "</ul>")
+        if sc.figures:
+            out.append("<table>" + "".join(f"<tr><th>{_e(a)}</th><td>{_e(b)}</td></tr>" for a, b in sc.figures.items())
+                       + "</table>")
+        if sc.video is not None:
+            src = _link(sc.video, base)
+            kind = "video/mp4" if sc.video.suffix.lower() in (".mp4", ".mov") else "video/webm" \
+                if sc.video.suffix.lower() == ".webm" else ""
+            type_attr = f' type="{kind}"' if kind else ""
+            out.append(f'<h3>Video</h3><video controls loop muted playsinline preload="metadata">'
+                       f'<source src="{src}"{type_attr}>Your browser cannot play this video: '
+                       f'<a href="{src}">download it</a>.</video>')
+        elif sc.frames:
+            out.append('<h3>Frames</h3><div class="row">'
+                       + "".join(_figure(_link(f, base), f.name, "thumb") for f in sc.frames) + "</div>")
+        if sc.inputs:
+            out.append('<h3>Input views</h3><div class="row">'
+                       + "".join(_figure(_link(p, base), name, "thumb") for name, p in sc.inputs) + "</div>")
+        if sc.preview is not None:
+            out.append(f'<h3>Preview</h3><a href="{_link(sc.preview, base)}">'
+                       f'<img class="preview" src="{_link(sc.preview, base)}" alt="preview of {_e(sc.name)}"></a>')
+        if sc.mask_tiles:
+            out.append('<h3>Soft masks</h3><div class="row">'
+                       + "".join(_figure(_link(p, base), cap, "tile") for cap, p in sc.mask_tiles) + "</div>")
+        if sc.depth_tiles:
+            out.append('<h3>Depth</h3><div class="row">'
+                       + "".join(_figure(_link(p, base), cap, "tile") for cap, p in sc.depth_tiles) + "</div>")
+        out.append("</section>")
+    out.append("</body></html>")
+    return "\n".join(out) + "\n"
+
+
+def write_report(path: Path, title: str, scenes: list[ReportScene], meta: dict[str, str] | None = None) -> Path:
+    """Write the HTML report to `path` via a temporary name (OutputError if its folder is missing)."""
+    path = Path(path)
+    if not path.parent.is_dir():
+        raise OutputError(f"report folder {path.parent} does not exist: create it first")
+    text = render_html(title, scenes, dict(meta or {}), path.parent)
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, path)
+    except OSError as e:
+        if tmp.exists():
+            tmp.unlink()
+        raise OutputError(f"could not write the report {path} ({e.strerror}): check the folder is writable") from None
+    return path
+
+
+def scene_assets(report: Path, key: str, views=None, *, masks_dir: Path | None = None,
+                 depth_dir: Path | None = None, frame_count: int = 0, tiles: int = 3) -> dict:
+    """Thumbnails and tiles of one scene, written into the report's files folder.
+
+    Args:
+        report: the report's path (its files go to `files_dir(report) / safe_name(key)`).
+        views: the input views (`fadiv_cli.scenes.View`); their images are shrunk to thumbnails.
+        masks_dir: a `--masks` folder: the mosaics of `tiles` evenly spaced frames' masks.
+        depth_dir: a depth folder: its colour previews (8-bit PNG/JPEG of those frames) are linked.
+        frame_count: frames of the render (to pick the tiles' frames).
+    Returns:
+        {"inputs": [(name, path)], "mask_tiles": [(caption, path)], "depth_tiles": [(caption, path)]}.
+    """
+    folder = files_dir(report) / safe_name(key)
+    out = {"inputs": [], "mask_tiles": [], "depth_tiles": []}
+    for i, v in enumerate(views or []):
+        out["inputs"].append((str(v.name), write_thumbnail(v.image(), folder / f"input_{i}.jpg")))
+    picks = _picks(frame_count, tiles)
+    if masks_dir is not None and Path(masks_dir).is_dir():
+        for i in picks:
+            npy = Path(masks_dir) / f"{i:06d}.npy"
+            if npy.is_file():
+                out["mask_tiles"].append((f"frame {i}: planes near to far",
+                                          write_mask_tile(npy, folder / f"masks_{i:06d}.png")))
+    if depth_dir is not None and Path(depth_dir).is_dir():
+        for i in picks:
+            found = _depth_preview(Path(depth_dir), i)
+            if found is not None:
+                out["depth_tiles"].append((f"frame {i}", found))
+    return out
+
+
+def _picks(n: int, k: int) -> list[int]:
+    if n <= 0:
+        return []
+    if n <= k:
+        return list(range(n))
+    return sorted({round(j * (n - 1) / (k - 1)) for j in range(k)}) if k > 1 else [n // 2]
+
+
+def _depth_preview(folder: Path, i: int) -> Path | None:
+    """The 8-bit colour image of frame i's depth in `folder` (not the 16-bit data PNG), if any."""
+    import cv2
+
+    cands = sorted(p for p in folder.glob(f"{i:06d}*") if p.suffix.lower() in (".png", ".jpg", ".jpeg"))
+    for p in cands:
+        img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+        if img is not None and img.dtype == np.uint8 and img.ndim == 3:
+            return p
+    return None
