@@ -16,11 +16,13 @@ A trajectory is given by a built-in name or a file (`load_trajectory`):
 - `poses`: an explicit list `{"kind": "poses", "poses": [{"K", "R", "t", "width", "height"}]}`
   in the fadiv convention; K and size default to view A's (a size without K scales view A's K).
 - a nerfstudio `camera_path.json` (`camera_path[i].camera_to_world`, a row-major 4x4 OpenGL
-  camera-to-world; `fov`, vertical, in degrees; `render_width`, `render_height`; `fps`), with a
-  `dataparser_transforms.json` beside it undone when present (nerfstudio's viewer works in the
-  dataparser's normalised frame).
+  camera-to-world, a uniform scale in it divided out; `fov`, vertical, in degrees; `render_width`,
+  `render_height`; `seconds`, `fps`), with the run's `dataparser_transforms.json` undone (nerfstudio's
+  viewer works in the dataparser's normalised frame): the file given, else one found where
+  nerfstudio puts it (`fadiv_cli.scenes.nerfstudio.find_dataparser_transforms`). Timing as
+  ns-render: one frame per path camera, fps = frames / seconds (else the file's fps).
 - a RealEstate10k camera `.txt` (see `fadiv_cli.scenes.realestate`), its intrinsics taken at view
-  A's size, fps from the timestamps.
+  A's size with square pixels, fps from the timestamps.
 
 A bare name that is no kind and no file names a trajectory file shipped in the package
 (`fadiv_cli/trajectories_data/NAME.yaml`, e.g. `demo`; `builtin_trajectory_files`), so names work
@@ -35,7 +37,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
@@ -71,11 +73,13 @@ class Trajectory:
         cameras: one Camera per frame, in order.
         fps: frame rate for video output.
         kind: interpolate, extrapolate, swing, spiral, poses, nerfstudio or realestate10k.
+        warnings: what the file asked that was adapted (a scale divided out, intrinsics fitted).
     """
 
     cameras: list[Camera]
     fps: float
     kind: str
+    warnings: list[str] = field(default_factory=list)
 
 
 # ----------------------------------------------------------------------------- rotation helpers
@@ -307,7 +311,8 @@ def builtin_trajectory_files() -> dict[str, Path]:
 
 
 def load_trajectory(spec: str, views, frames: int | None = None, *, fps: float | None = None,
-                    depth_range: tuple[float, float] | None = None) -> Trajectory:
+                    depth_range: tuple[float, float] | None = None, dataparser_transforms: Path | None = None,
+                    scene_source: Path | None = None) -> Trajectory:
     """Target cameras from a built-in name or a trajectory file.
 
     Args:
@@ -319,6 +324,8 @@ def load_trajectory(spec: str, views, frames: int | None = None, *, fps: float |
         fps: frame rate, overriding the file.
         depth_range: the scene's (near, far); the default spiral focus is their harmonic mean
             (the middle plane in disparity). Without it the focus is 10 baselines.
+        dataparser_transforms: for a nerfstudio camera path, the run's dataparser_transforms.json
+            (default: looked for, see the module docstring; `scene_source` is the scene's file or folder).
     Raises:
         TrajectoryError for a missing or malformed file, an unknown kind or key, or 0 frames.
     """
@@ -330,6 +337,8 @@ def load_trajectory(spec: str, views, frames: int | None = None, *, fps: float |
     if fps is not None:
         fps = _number(fps, "fps", f"trajectory {spec}", positive=True)
     spec = str(spec)
+    if dataparser_transforms is not None and not spec.lower().endswith(".json"):
+        _not_a_camera_path(f"trajectory {spec}")
     if spec in BUILTIN_KINDS:
         return _from_params({"kind": spec}, views, frames, fps, depth_range, f"trajectory {spec}")
     path = Path(spec)
@@ -351,10 +360,18 @@ def load_trajectory(spec: str, views, frames: int | None = None, *, fps: float |
         raise TrajectoryError(f"{where}: unknown file type {path.suffix!r}: give a .yaml, .json or RealEstate10k .txt file")
     data = read_trajectory_file(path)
     if isinstance(data, dict) and "camera_path" in data:
-        return _from_nerfstudio(path, data, views, frames, fps)
+        return _from_nerfstudio(path, data, views, frames, fps, dataparser_transforms, scene_source)
+    if dataparser_transforms is not None:
+        _not_a_camera_path(where)
     if not isinstance(data, dict):
         raise TrajectoryError(f"{where} must hold a mapping with a 'kind' (one of {', '.join(KINDS)})")
     return _from_params(data, views, frames, fps, depth_range, where)
+
+
+def _not_a_camera_path(what: str):
+    from fadiv_cli.errors import BadOptionError
+
+    raise BadOptionError(f"--dataparser-transforms applies to nerfstudio camera paths, not to {what}")
 
 
 def _from_params(data: dict, views, frames, fps, depth_range, where: str) -> Trajectory:
@@ -457,10 +474,11 @@ def _explicit_poses(poses, views, where: str) -> list[Camera]:
     return out
 
 
-def _from_nerfstudio(path: Path, data: dict, views, frames, fps) -> Trajectory:
+def _from_nerfstudio(path: Path, data: dict, views, frames, fps, dp=None, scene_source=None) -> Trajectory:
     import numpy as np
 
-    from fadiv_cli.scenes.nerfstudio import opengl_c2w_to_opencv, read_c2w
+    from fadiv_cli.scenes.nerfstudio import (SCALE_TOLERANCE, find_dataparser_transforms, opengl_c2w_to_opencv,
+                                             read_c2w, read_dataparser_transforms, remove_scale)
     from fadiv_cli.scenes.validate import check_camera
 
     where = f"camera path {path}"
@@ -479,22 +497,25 @@ def _from_nerfstudio(path: Path, data: dict, views, frames, fps) -> Trajectory:
     else:
         aspect = path_list[0].get("aspect", A.width / A.height) if isinstance(path_list[0], dict) else None
         W = max(1, round(H * _number(aspect, "aspect", where, positive=True)))
-    T, scale = None, 1.0
-    dp = path.parent / "dataparser_transforms.json"
-    if dp.is_file():
-        try:
-            d = json.loads(dp.read_text())
-            T = np.asarray(d["transform"], dtype=np.float64).reshape(-1, 4)[:3]
-            scale = float(d.get("scale", 1.0))
-        except (ValueError, KeyError, TypeError):
-            raise TrajectoryError(f"{dp} is not a nerfstudio dataparser_transforms.json (transform 3x4, scale): "
-                                  "fix or remove it") from None
+    T, scale, warnings = None, 1.0, []
+    if dp is not None and not Path(dp).is_file():
+        raise TrajectoryError(f"dataparser transforms {dp} does not exist: give the dataparser_transforms.json "
+                              "that ns-train wrote beside its config.yml")
+    dp = Path(dp) if dp is not None else find_dataparser_transforms(path, scene_source, error=TrajectoryError)
+    if dp is not None:
+        T, scale = read_dataparser_transforms(dp, error=TrajectoryError)
+        if dp.parent != path.parent:
+            warnings.append(f"{where}: in nerfstudio's viewer frame, undone with {dp} (scale {scale:.4g})")
     cams = []
     for i, c in enumerate(path_list):
         w = f"{where}, camera {i}"
         if not isinstance(c, dict) or "camera_to_world" not in c or "fov" not in c:
             raise TrajectoryError(f"{w}: each camera needs camera_to_world (4x4) and fov (vertical, degrees)")
         c2w = read_c2w(c["camera_to_world"], w, error=TrajectoryError)  # (3, 4) OpenGL camera-to-world
+        c2w, s = remove_scale(c2w, w, error=TrajectoryError)
+        if abs(s - 1.0) > SCALE_TOLERANCE and not any("uniform scale" in x for x in warnings):
+            warnings.append(f"{where}: camera_to_world matrices carry a uniform scale ({s:.4g} at camera {i}): "
+                            "their rotation is used with the scale divided out")
         if T is not None:
             # viewer frame = scale * (T @ world): undo it
             Rt, tt = T[:, :3], T[:, 3]
@@ -506,26 +527,29 @@ def _from_nerfstudio(path: Path, data: dict, views, frames, fps) -> Trajectory:
         R, t = opengl_c2w_to_opencv(c2w)
         K = [[f, 0.0, W / 2 - 0.5], [0.0, f, H / 2 - 0.5], [0.0, 0.0, 1.0]]  # nerfstudio: cx = W / 2, origin (0.5, 0.5)
         cams.append(check_camera(Camera.from_lists(K, R, t, W, H), w, error=TrajectoryError))
-    if fps is None:
-        if data.get("fps") is not None:
-            fps = _number(data["fps"], "fps", where, positive=True)
-        elif data.get("seconds"):
+    if fps is None:  # as ns-render: every path camera is a frame, shown over `seconds`
+        if data.get("seconds"):
             fps = len(cams) / _number(data["seconds"], "seconds", where, positive=True)
+        elif data.get("fps") is not None:
+            fps = _number(data["fps"], "fps", where, positive=True)
         else:
             fps = DEFAULT_FPS
-    return Trajectory(_subsample(cams, frames, where), fps, "nerfstudio")
+    return Trajectory(_subsample(cams, frames, where), fps, "nerfstudio", warnings)
 
 
 def _from_realestate(path: Path, views, frames, fps) -> Trajectory:
     from fadiv_cli.scenes.realestate import read_realestate
     from fadiv_cli.scenes.validate import check_camera
 
+    from fadiv_cli.scenes.realestate import square_pixel_fit
+
     _, entries = read_realestate(path, error=TrajectoryError)
     A = views[0].camera
-    cams = [check_camera(e.camera(A.width, A.height), f"camera file {path}, line {e.lineno}", error=TrajectoryError)
-            for e in entries]
+    square, note = square_pixel_fit(entries, A.width, A.height, f"camera file {path}")
+    cams = [check_camera(e.camera(A.width, A.height, square=square), f"camera file {path}, line {e.lineno}",
+                         error=TrajectoryError) for e in entries]
     if fps is None:
         ts = sorted(float(e.timestamp) for e in entries)
         steps = sorted(b - a for a, b in zip(ts, ts[1:]) if b > a)
         fps = 1e6 / steps[len(steps) // 2] if steps else DEFAULT_FPS
-    return Trajectory(_subsample(cams, frames, f"camera file {path}"), fps, "realestate10k")
+    return Trajectory(_subsample(cams, frames, f"camera file {path}"), fps, "realestate10k", [note] if note else [])

@@ -67,9 +67,10 @@ def ffmpeg_exe() -> str:
 class FrameWriter:
     """Writes frames `000000.png`, `000001.png`, ... into a folder."""
 
-    def __init__(self, folder: Path, fmt: str = "png"):
+    def __init__(self, folder: Path, fmt: str = "png", quality: int = 95):
         self.folder = Path(folder)
         self.fmt = fmt
+        self.quality = int(quality)  # JPEG quality
         self.written: list[Path] = []
 
     def path(self, i: int) -> Path:
@@ -85,7 +86,7 @@ class FrameWriter:
 
     def write(self, i: int, rgb: torch.Tensor) -> None:
         p = self.path(i)
-        atomic_write_image(p, to_uint8(rgb))
+        atomic_write_image(p, to_uint8(rgb), quality=self.quality)
         self.written.append(p)
 
     def close(self) -> None:

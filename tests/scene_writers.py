@@ -95,8 +95,39 @@ def write_middlebury(folder: Path, cams, file_name="cameras.txt") -> Path:
     return folder / file_name
 
 
-def write_colmap(folder: Path, cams, model="PINHOLE", stated_size=None, distortion=(), points=None) -> Path:
-    """COLMAP text model in folder/sparse/0 with images in folder/images.
+COLMAP_MODEL_IDS = {"SIMPLE_PINHOLE": 0, "PINHOLE": 1, "SIMPLE_RADIAL": 2, "RADIAL": 3, "OPENCV": 4, "FULL_OPENCV": 6}
+
+
+def write_colmap_bin(model_dir: Path, cameras, images, points=None) -> Path:
+    """COLMAP binary model files, packed as COLMAP's read_write_model.py reads them (little-endian).
+
+    cameras: [(id, model name, width, height, params)]; images: [(id, (qw, qx, qy, qz), (tx, ty, tz),
+    camera id, name)], each written with two 2D points; points: (P, 3) array or None (no file).
+    """
+    import struct
+
+    model_dir.mkdir(parents=True, exist_ok=True)
+    b = struct.pack("<Q", len(cameras))
+    for cid, model, w, h, params in cameras:
+        b += struct.pack("<iiQQ", cid, COLMAP_MODEL_IDS[model], w, h) + struct.pack(f"<{len(params)}d", *params)
+    (model_dir / "cameras.bin").write_bytes(b)
+    b = struct.pack("<Q", len(images))
+    for iid, q, t, cid, name in images:
+        b += struct.pack("<i", iid) + struct.pack("<7d", *q, *t) + struct.pack("<i", cid) + name.encode() + b"\0"
+        b += struct.pack("<Q", 2) + struct.pack("<ddq", 10.5, 12.5, -1) + struct.pack("<ddq", 3.0, 4.0, 0)
+    (model_dir / "images.bin").write_bytes(b)
+    if points is not None:
+        b = struct.pack("<Q", len(points))
+        for i, X in enumerate(points):
+            b += struct.pack("<Q3d3BdQ", i + 1, *map(float, X), 128, 128, 128, 0.5, 2)
+            b += struct.pack("<ii", 1, 0) + struct.pack("<ii", 2, 1)
+        (model_dir / "points3D.bin").write_bytes(b)
+    return model_dir
+
+
+def write_colmap(folder: Path, cams, model="PINHOLE", stated_size=None, distortion=(), points=None,
+                 binary=False) -> Path:
+    """COLMAP text model (or, with `binary`, the binary one) in folder/sparse/0 with images in folder/images.
 
     COLMAP's pixel origin is the image corner (centre of the top-left pixel at (0.5, 0.5)), so the
     principal point written is ours + 0.5. `stated_size` writes WIDTH HEIGHT different from the
@@ -105,6 +136,7 @@ def write_colmap(folder: Path, cams, model="PINHOLE", stated_size=None, distorti
     model_dir = folder / "sparse" / "0"
     model_dir.mkdir(parents=True, exist_ok=True)
     cam_lines, img_lines = ["# Camera list with one line of data per camera:"], ["# Image list with two lines of data per image:"]
+    bin_cams, bin_imgs = [], []
     for i, (K, R, t, w, h) in enumerate(cams):
         write_image(folder / "images" / f"img{i:02d}.jpg", w, h, seed=i)
         W, H = stated_size or (w, h)
@@ -122,12 +154,18 @@ def write_colmap(folder: Path, cams, model="PINHOLE", stated_size=None, distorti
             params = [fx, cx, cy] + list(distortion or [0.0, 0.0])
         elif model == "OPENCV":
             params = [fx, fy, cx, cy] + list(distortion or [0.0] * 4)
+        elif model == "FULL_OPENCV":
+            params = [fx, fy, cx, cy] + list(distortion or [0.0] * 8)
         else:
             raise ValueError(model)
         cam_lines.append(f"{i + 1} {model} {W} {H} " + " ".join(repr(float(p)) for p in params))
         q = rotation_to_quaternion_wxyz(R)
+        bin_cams.append((i + 1, model, W, H, [float(p) for p in params]))
+        bin_imgs.append((i + 1, q, list(t), i + 1, f"img{i:02d}.jpg"))
         img_lines.append(f"{i + 1} " + " ".join(repr(float(v)) for v in list(q) + list(t)) + f" {i + 1} img{i:02d}.jpg")
         img_lines.append("" if i % 2 == 0 else "10.5 12.5 -1 3.0 4.0 7")  # 2D points line (empty or not)
+    if binary:
+        return write_colmap_bin(model_dir, bin_cams, bin_imgs, points)
     (model_dir / "cameras.txt").write_text("\n".join(cam_lines) + "\n")
     (model_dir / "images.txt").write_text("\n".join(img_lines) + "\n")
     if points is not None:
@@ -204,3 +242,26 @@ def write_nerfstudio(folder: Path, cams, per_frame: bool = False, stated_size=No
         data.update(intr(K, w, h))
     (folder / "transforms.json").write_text(json.dumps(data))
     return folder / "transforms.json"
+
+
+def write_blender(folder: Path, cams, splits=("train", "test")) -> Path:
+    """A Blender (NeRF synthetic) folder: transforms_<split>.json with camera_angle_x (horizontal field of
+    view, principal point at the centre) and OpenGL camera-to-world, RGBA images `<split>/r_<i>.png`
+    (file_path without suffix, as in that data) whose left half is transparent. Cameras must be
+    `centred`; they are dealt to the splits in turn."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for k, split in enumerate(splits):
+        frames = []
+        for i, (K, R, t, w, h) in enumerate(cams):
+            if i % len(splits) != k:
+                continue
+            p = write_image(folder / split / f"r_{i}.png", w, h, seed=i, channels=4)
+            img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+            img[:, : w // 2, 3] = 0
+            img[:, w // 2:, 3] = 255
+            cv2.imwrite(str(p), img)
+            frames.append({"file_path": f"./{split}/r_{i}", "rotation": 0.1, "transform_matrix": opengl_c2w(R, t).tolist()})
+        K, _, _, w, h = cams[0]
+        angle = 2 * math.atan(w / 2 / K[0, 0])
+        (folder / f"transforms_{split}.json").write_text(json.dumps({"camera_angle_x": angle, "frames": frames}))
+    return folder

@@ -113,8 +113,8 @@ def test_colmap_distortion_is_ignored_with_a_warning(tmp_path):
     assert len(sc.warnings) == 2
     assert sc.warnings[0] == (
         f"camera file {model / 'cameras.txt'}: camera 1 is SIMPLE_RADIAL with lens distortion (0.0198), which is "
-        "ignored: expect errors of a few pixels near the image borders (undistort with `colmap image_undistorter` "
-        "for exact geometry)")
+        "ignored: expect errors of up to 0.11 px near the image corners at 40x30 (undistort with "
+        "`colmap image_undistorter` for exact geometry)")
 
 
 def test_colmap_stated_size_rescaled_to_images(tmp_path):

@@ -56,7 +56,7 @@ def _register() -> None:
     """Attach every command module that is present."""
     import importlib
 
-    for mod in ("render", "models_cmd", "eval_cmd", "bench", "train", "synth", "batch", "preview_cmd"):
+    for mod in ("render", "models_cmd", "eval_cmd", "bench", "train", "synth", "batch", "preview_cmd", "views_cmd"):
         try:
             m = importlib.import_module(f"fadiv_cli.cli.{mod}")
         except ModuleNotFoundError as e:

@@ -84,7 +84,7 @@ def fmt_psnr(v) -> str:
 
 @click.command("eval")
 @click.argument("scene", metavar="SCENE")
-@click.option("--inputs", "inputs_spec", required=True, metavar="A,B[,C]",
+@click.option("--inputs", "--views", "inputs_spec", required=True, metavar="A,B[,C]",
               help="Input views by name or 0-based index.")
 @click.option("--targets", "targets_spec", required=True, metavar="T1[,T2...]",
               help="Held-out views to render and compare, by name or 0-based index.")

@@ -12,9 +12,10 @@ the conversion):
 | Middlebury multi-view `cameras.txt`, `cameras_pseudo.txt`, `*_par.txt` | the file or its folder | `middlebury` |
 | Middlebury 2014 stereo `calib.txt` + im0/im1 | the file or its folder | `middlebury` |
 | LLFF `poses_bounds.npy` + images_N/ | the file or its folder | `llff` |
-| COLMAP text model `cameras.txt` + `images.txt` | the model folder, its `images.txt`, or the project folder with `sparse/0` | `colmap` |
+| COLMAP model, text (`cameras.txt` + `images.txt`) or binary (`cameras.bin` + `images.bin`) | the model folder, its images file, or the project folder with `sparse/0` | `colmap` |
 | RealEstate10k `<seq>.txt` + `<seq>/<timestamp>.png` | the .txt (frames folder via `frames=`) | `realestate` |
 | nerfstudio / NeRF `transforms.json` | the file or its folder | `nerfstudio` |
+| Blender (NeRF synthetic) `transforms_train.json` (+ `_val`, `_test`) | the folder or one of the files | `nerfstudio` |
 | built-in `skimage:motorcycle` | the string | `builtin` |
 """
 
@@ -31,10 +32,11 @@ from fadiv_cli.scenes.validate import check_camera, check_depth_range, short_lis
 __all__ = ["Scene", "View", "load_scene", "select_views", "load_image", "image_size", "check_camera",
            "check_depth_range", "detect_format", "FORMATS"]
 
-FORMATS = ("scene.json", "middlebury", "middlebury2014", "llff", "colmap", "realestate10k", "nerfstudio", "skimage")
+FORMATS = ("scene.json", "middlebury", "middlebury2014", "llff", "colmap", "realestate10k", "nerfstudio", "blender",
+           "skimage")
 
-FOLDER_HINT = ("scene.json, transforms.json, poses_bounds.npy, a COLMAP text model (cameras.txt + images.txt, "
-               "or sparse/0/), Middlebury cameras.txt / cameras_pseudo.txt / *_par.txt / calib.txt, "
+FOLDER_HINT = ("scene.json, transforms.json (or Blender transforms_train.json), poses_bounds.npy, a COLMAP model "
+               "(cameras.txt + images.txt, cameras.bin + images.bin, or sparse/0/), Middlebury cameras.txt / cameras_pseudo.txt / *_par.txt / calib.txt, "
                "or a RealEstate10k <sequence>.txt")
 
 
@@ -44,7 +46,8 @@ def detect_format(path: Path) -> tuple[str, Path]:
     Raises:
         SceneError when the path does not exist or holds no scene this package can read.
     """
-    from fadiv_cli.scenes.colmap import is_colmap_cameras
+    from fadiv_cli.scenes.colmap import is_colmap_cameras, is_colmap_model
+    from fadiv_cli.scenes.nerfstudio import BLENDER_SPLITS
     from fadiv_cli.scenes.realestate import is_realestate
 
     path = Path(path)
@@ -55,9 +58,10 @@ def detect_format(path: Path) -> tuple[str, Path]:
                           ("poses_bounds.npy", "llff")):
             if (path / name).is_file():
                 return fmt, path / name
+        if any((path / f"transforms_{split}.json").is_file() for split in BLENDER_SPLITS):
+            return "blender", path
         for model in (path, path / "sparse" / "0", path / "sparse"):
-            if (model / "images.txt").is_file() and (model / "cameras.txt").is_file() \
-                    and is_colmap_cameras(model / "cameras.txt"):
+            if is_colmap_model(model):
                 return "colmap", model
         for name in ("cameras.txt", "cameras_pseudo.txt"):
             if (path / name).is_file():
@@ -75,6 +79,8 @@ def detect_format(path: Path) -> tuple[str, Path]:
                              f"({short_list([p.name for p in re10k], 5)})")
         raise SceneError(f"no scene found in folder {path}: expected {FOLDER_HINT}")
     name, suffix = path.name, path.suffix.lower()
+    if suffix == ".json" and name.startswith("transforms_") and name[11:-5] in BLENDER_SPLITS:
+        return "blender", path.parent
     if suffix == ".json":
         return "json", path  # scene.json or transforms.json: decided on the parsed content
     if suffix == ".npy":
@@ -84,6 +90,12 @@ def detect_format(path: Path) -> tuple[str, Path]:
     if name in ("images.txt", "cameras.txt") and (path.parent / "images.txt").is_file() \
             and (path.parent / "cameras.txt").is_file() and is_colmap_cameras(path.parent / "cameras.txt"):
         return "colmap", path.parent
+    if name in ("images.bin", "cameras.bin", "points3D.bin"):
+        if is_colmap_model(path.parent):
+            return "colmap", path.parent
+        other = "images.bin" if name != "images.bin" else "cameras.bin"
+        raise SceneError(f"{path} is part of a COLMAP binary model but {path.parent / other} is missing: give the "
+                         "whole model folder as COLMAP writes it (cameras.bin, images.bin, points3D.bin)")
     if name == "cameras.txt" and is_colmap_cameras(path):
         raise SceneError(f"{path} is a COLMAP cameras.txt but {path.parent / 'images.txt'} is missing: "
                          "export the whole model as text (colmap model_converter --output_type TXT)")
@@ -94,7 +106,8 @@ def detect_format(path: Path) -> tuple[str, Path]:
     raise SceneError(f"cannot tell the scene format of {path}: give {FOLDER_HINT}")
 
 
-def load_scene(path: Path | str, frames: Path | None = None) -> Scene:
+def load_scene(path: Path | str, frames: Path | None = None, *, undistort: bool = True,
+               background: tuple[float, float, float] | None = None) -> Scene:
     """Load a posed scene from a folder, a pose file, or a built-in name, auto-detecting the format.
 
     Args:
@@ -102,6 +115,10 @@ def load_scene(path: Path | str, frames: Path | None = None) -> Scene:
             `skimage:motorcycle`.
         frames: the image folder for RealEstate10k (default `<seq>/` beside `<seq>.txt`), LLFF
             (default the smallest `images_N/`) or COLMAP scenes.
+        undistort: undistort the images of COLMAP cameras with a noticeable lens distortion (see
+            `fadiv_cli.scenes.colmap`); False ignores it, with a warning.
+        background: RGB in [0, 1] that transparent (RGBA) images are composited over; default
+            white for Blender scenes (as that data is meant), else the alpha channel is dropped.
     Returns:
         The Scene, every camera in the fadiv convention, all views of one image size.
     Raises:
@@ -115,6 +132,17 @@ def load_scene(path: Path | str, frames: Path | None = None) -> Scene:
             raise BadOptionError(f"--frames does not apply to the built-in scene {path}")
         return load_builtin(str(path))
     fmt, target = detect_format(Path(path))
+    scene = _load(fmt, target, frames, undistort)
+    if fmt == "blender" and background is None:
+        background = (1.0, 1.0, 1.0)
+    if background is not None:
+        for v in scene.views:
+            v.background = tuple(float(c) for c in background)
+            v._image = None
+    return scene
+
+
+def _load(fmt: str, target: Path, frames: Path | None, undistort: bool) -> Scene:
     if frames is not None and fmt not in ("realestate10k", "llff", "colmap"):
         raise BadOptionError(f"--frames applies to RealEstate10k, LLFF and COLMAP scenes, not to "
                              f"{target.name if fmt == 'json' else fmt} ({target})")
@@ -141,6 +169,10 @@ def load_scene(path: Path | str, frames: Path | None = None) -> Scene:
         from fadiv_cli.scenes.nerfstudio import load_nerfstudio
 
         return load_nerfstudio(target)
+    if fmt == "blender":
+        from fadiv_cli.scenes.nerfstudio import load_blender
+
+        return load_blender(target)
     if fmt == "llff":
         from fadiv_cli.scenes.llff import load_llff
 
@@ -148,7 +180,7 @@ def load_scene(path: Path | str, frames: Path | None = None) -> Scene:
     if fmt == "colmap":
         from fadiv_cli.scenes.colmap import load_colmap
 
-        return load_colmap(target, images=frames)
+        return load_colmap(target, images=frames, undistort=undistort)
     if fmt == "middlebury":
         from fadiv_cli.scenes.middlebury import load_middlebury
 

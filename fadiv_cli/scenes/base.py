@@ -20,17 +20,27 @@ class View:
         name: the name the source format gives the view (image file name, RealEstate10k timestamp).
         image_path: where the image lives; read lazily by `image()`.
         camera: its camera in the fadiv convention, K for the size the image is used at.
+        distortion: OpenCV lens distortion coefficients the image is undistorted with on reading
+            (to the pinhole `camera`), or None.
+        background: RGB in [0, 1] that transparent pixels are composited over, or None (alpha dropped).
     """
 
     name: str
     image_path: Path
     camera: Camera
     _image: torch.Tensor | None = field(default=None, repr=False)
+    distortion: tuple[float, ...] | None = None
+    background: tuple[float, float, float] | None = None
 
     def image(self) -> torch.Tensor:
         """The image as float32 RGB in [0, 1], shape (3, H, W) with (W, H) = camera size."""
         if self._image is None:
-            self._image = load_image(self.image_path, size=(self.camera.width, self.camera.height))
+            img = load_image(self.image_path, size=(self.camera.width, self.camera.height), background=self.background)
+            if self.distortion:
+                from fadiv_cli.scenes.distortion import undistort_image
+
+                img = undistort_image(img, self.camera.K, self.distortion)
+            self._image = img
         return self._image
 
 
@@ -67,10 +77,11 @@ class Scene:
         raise KeyError(name)
 
 
-def load_image(path: Path, size: tuple[int, int] | None = None) -> torch.Tensor:
+def load_image(path: Path, size: tuple[int, int] | None = None, background=None) -> torch.Tensor:
     """Read an image file as float32 RGB in [0, 1], shape (3, H, W).
 
-    Grayscale is replicated to RGB, alpha is dropped, 16-bit and float images are scaled to [0, 1].
+    Grayscale is replicated to RGB, alpha is dropped (or, with `background` (r, g, b) in [0, 1],
+    the image is composited over it), 16-bit and float images are scaled to [0, 1].
     With `size=(W, H)` the image is resized to that size (area filter when shrinking).
     """
     import cv2
@@ -103,10 +114,12 @@ def load_image(path: Path, size: tuple[int, int] | None = None) -> torch.Tensor:
     elif img.shape[2] == 1:
         img = np.repeat(img, 3, axis=2)
     elif img.shape[2] == 2:  # gray + alpha
-        img = np.repeat(img[..., :1], 3, axis=2)
+        img = np.concatenate([np.repeat(img[..., :1], 3, axis=2), img[..., 1:]], axis=2)
     else:
-        img = img[..., 2::-1] if img.shape[2] >= 3 else img  # BGR(A) -> RGB
-        img = img[..., :3]
+        img = np.concatenate([img[..., 2::-1], img[..., 3:4]], axis=2)  # BGR(A) -> RGB(A)
+    if img.shape[2] == 4:
+        alpha = np.clip(img[..., 3:], 0.0, 1.0)
+        img = img[..., :3] if background is None else img[..., :3] * alpha + np.asarray(background, np.float32) * (1 - alpha)
     if not np.isfinite(img).all():
         raise ImageError(f"image {path} contains NaN or inf pixels: replace the file")
     img = np.clip(img, 0.0, 1.0)

@@ -1,9 +1,17 @@
-"""COLMAP text model: `cameras.txt` + `images.txt` (+ optional `points3D.txt`).
+"""COLMAP models: text (`cameras.txt` + `images.txt` (+ `points3D.txt`)) or binary (`.bin`, COLMAP's default).
 
-Source format:
+Source format (text):
     cameras.txt  CAMERA_ID MODEL WIDTH HEIGHT PARAMS...
     images.txt   IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME, then a line of 2D points (may be empty)
     points3D.txt POINT3D_ID X Y Z R G B ERROR TRACK...
+Source format (binary, little-endian, as COLMAP's `read_write_model.py` documents it):
+    cameras.bin  uint64 count; per camera int32 id, int32 model id, uint64 width, uint64 height, double params
+    images.bin   uint64 count; per image int32 id, double qw qx qy qz tx ty tz, int32 camera id,
+                 NUL-terminated name, uint64 n2D, n2D x (double x, double y, int64 point id)
+    points3D.bin uint64 count; per point uint64 id, double x y z, uint8 r g b, double error,
+                 uint64 track length, track x (int32 image id, int32 point2D index)
+A folder with both text and binary files is read from the text files.
+
 Source convention: R (from the unit quaternion QW, QX, QY, QZ) and t map world to camera, OpenCV
 axes: as ours. COLMAP's pixel origin is the top-left corner of the image, so the centre of the
 top-left pixel is (0.5, 0.5): cx_ours = cx - 0.5, cy_ours = cy - 0.5. K is for WIDTH x HEIGHT and
@@ -11,17 +19,21 @@ is rescaled to the images found when their aspect ratio matches.
 
 Camera models: SIMPLE_PINHOLE (f, cx, cy), PINHOLE (fx, fy, cx, cy), and the radial models
 SIMPLE_RADIAL (f, cx, cy, k), RADIAL (f, cx, cy, k1, k2), OPENCV (fx, fy, cx, cy, k1, k2, p1, p2),
-FULL_OPENCV (fx, fy, cx, cy, k1..k6 with p1, p2). Lens distortion is ignored (a warning in
-`Scene.warnings` says so); undistort with `colmap image_undistorter` for exact geometry.
-Fisheye models are refused.
+FULL_OPENCV (fx, fy, cx, cy, k1, k2, p1, p2, k3..k6). Lens distortion is measured as the largest
+displacement it causes at the image corners (`fadiv_cli.scenes.distortion`): above
+`UNDISTORT_ABOVE_PX` the images are undistorted on reading (OpenCV, same K), unless the caller
+asks not to (`undistort=False`); otherwise, or then, it is ignored. Either way a warning in
+`Scene.warnings` gives the size. Fisheye models are refused.
 
 Images are looked for beside the model, in `images/` there, and in `images/` of the folder above
-`sparse/` (the usual COLMAP project layout). Views are sorted by image name. With points3D.txt the
+`sparse/` (the usual COLMAP project layout). Views are sorted by image name. With points3D the
 depth range spans the 1st to 99th percentile of the point depths over all views, with a 10% margin.
 """
 
 from __future__ import annotations
 
+import struct
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +41,7 @@ import numpy as np
 from fadiv_cli.errors import SceneError
 from fadiv_cli.geometry import Camera
 from fadiv_cli.scenes.base import Scene, View, image_size
+from fadiv_cli.scenes.distortion import UNDISTORT_ABOVE_PX, corner_displacement
 from fadiv_cli.scenes.middlebury import read_text
 from fadiv_cli.scenes.validate import check_camera, finish_scene, fit_to_image, unique_names
 
@@ -41,17 +54,40 @@ MODELS = {
     "OPENCV": (8, 0, 1, 2, 3),
     "FULL_OPENCV": (12, 0, 1, 2, 3),
 }
-FISHEYE = ("SIMPLE_RADIAL_FISHEYE", "RADIAL_FISHEYE", "OPENCV_FISHEYE", "FOV", "THIN_PRISM_FISHEYE")
+FISHEYE = ("SIMPLE_RADIAL_FISHEYE", "RADIAL_FISHEYE", "OPENCV_FISHEYE", "FOV", "THIN_PRISM_FISHEYE",
+           "RAD_TAN_THIN_PRISM_FISHEYE")
+# COLMAP's model ids (src/colmap/sensor/models.h) -> (name, number of parameters)
+MODEL_IDS = {
+    0: ("SIMPLE_PINHOLE", 3), 1: ("PINHOLE", 4), 2: ("SIMPLE_RADIAL", 4), 3: ("RADIAL", 5), 4: ("OPENCV", 8),
+    5: ("OPENCV_FISHEYE", 8), 6: ("FULL_OPENCV", 12), 7: ("FOV", 5), 8: ("SIMPLE_RADIAL_FISHEYE", 4),
+    9: ("RADIAL_FISHEYE", 5), 10: ("THIN_PRISM_FISHEYE", 12), 11: ("RAD_TAN_THIN_PRISM_FISHEYE", 16),
+}
+
+
+@dataclass
+class ColmapCamera:
+    """One camera of a model, in our pixel convention.
+
+    Attributes:
+        K: (3, 3) for width x height, centre of the top-left pixel at (0, 0).
+        width, height: the size COLMAP states.
+        model: the COLMAP model name.
+        distortion: OpenCV distortion coefficients (k1, k2, p1, p2[, k3, k4, k5, k6]), or () for none.
+    """
+
+    K: list
+    width: int
+    height: int
+    model: str
+    distortion: tuple[float, ...]
 
 
 def quat_to_rotation(q: np.ndarray) -> np.ndarray:
     """Unit quaternion (w, x, y, z) -> rotation matrix (3, 3)."""
-    w, x, y, z = q / np.linalg.norm(q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    from scipy.spatial.transform import Rotation
+
+    w, x, y, z = np.asarray(q, dtype=np.float64)
+    return Rotation.from_quat([x, y, z, w]).as_matrix()
 
 
 def data_lines(path: Path) -> list[tuple[int, str]]:
@@ -59,9 +95,34 @@ def data_lines(path: Path) -> list[tuple[int, str]]:
     return [(i + 1, ln) for i, ln in enumerate(read_text(path).splitlines()) if not ln.lstrip().startswith("#")]
 
 
-def read_cameras(path: Path) -> tuple[dict, list[str]]:
-    """cameras.txt -> ({id: (K (3, 3) in our pixel convention, width, height)}, warnings)."""
-    cams, warnings = {}, []
+def make_camera(model: str, W: int, H: int, params: list[float], where: str) -> ColmapCamera:
+    """A camera from COLMAP's model name and parameters (SceneError for fisheye or unknown models)."""
+    if model in FISHEYE:
+        raise SceneError(f"{where}: camera model {model} is a fisheye model, which fadiv cannot use: "
+                         "undistort the images with `colmap image_undistorter` and load its output")
+    if model not in MODELS:
+        raise SceneError(f"{where}: unknown camera model {model!r}: supported are {', '.join(MODELS)}")
+    n, ifx, ify, icx, icy = MODELS[model]
+    if len(params) != n:
+        raise SceneError(f"{where}: {model} takes {n} parameters, got {len(params)} (a truncated line?)")
+    fx = params[ifx]
+    fy = params[ify] if ify is not None else fx
+    K = [[fx, 0.0, params[icx] - 0.5], [0.0, fy, params[icy] - 0.5], [0.0, 0.0, 1.0]]
+    extra = list(params[max(icx, icy) + 1:])
+    if model == "SIMPLE_RADIAL":
+        dist = (extra[0], 0.0, 0.0, 0.0)
+    elif model == "RADIAL":
+        dist = (extra[0], extra[1], 0.0, 0.0)
+    else:
+        dist = tuple(extra)  # OPENCV: k1 k2 p1 p2; FULL_OPENCV: k1 k2 p1 p2 k3 k4 k5 k6 (OpenCV's order)
+    if not any(abs(d) > 0 for d in dist):
+        dist = ()
+    return ColmapCamera(K, W, H, model, tuple(float(d) for d in dist))
+
+
+def read_cameras(path: Path) -> dict[int, ColmapCamera]:
+    """cameras.txt -> {id: ColmapCamera}."""
+    cams = {}
     for lineno, ln in data_lines(path):
         tok = ln.split()
         if not tok:
@@ -70,35 +131,21 @@ def read_cameras(path: Path) -> tuple[dict, list[str]]:
         if len(tok) < 4:
             raise SceneError(f"{where}: expected CAMERA_ID MODEL WIDTH HEIGHT PARAMS..., got {len(tok)} fields")
         model = tok[1]
-        if model in FISHEYE:
-            raise SceneError(f"{where}: camera model {model} is a fisheye model, which fadiv cannot use: "
-                             "undistort the images with `colmap image_undistorter` and load its output")
-        if model not in MODELS:
-            raise SceneError(f"{where}: unknown camera model {model!r}: supported are {', '.join(MODELS)}")
-        n, ifx, ify, icx, icy = MODELS[model]
+        if model in FISHEYE or model not in MODELS:
+            make_camera(model, 0, 0, [], where)  # raises the model's error
         try:
             cid, W, H = int(tok[0]), int(tok[2]), int(tok[3])
             params = [float(x) for x in tok[4:]]
         except ValueError:
             raise SceneError(f"{where}: a field is not a number") from None
-        if len(params) != n:
-            raise SceneError(f"{where}: {model} takes {n} parameters, got {len(params)} (a truncated line?)")
-        fx = params[ifx]
-        fy = params[ify] if ify is not None else fx
-        K = [[fx, 0.0, params[icx] - 0.5], [0.0, fy, params[icy] - 0.5], [0.0, 0.0, 1.0]]
-        dist = params[max(icx, icy) + 1:]
-        if any(abs(d) > 0 for d in dist):
-            warnings.append(f"camera file {path}: camera {cid} is {model} with lens distortion "
-                            f"({', '.join(f'{d:.3g}' for d in dist)}), which is ignored: expect errors of a few "
-                            "pixels near the image borders (undistort with `colmap image_undistorter` for exact geometry)")
-        cams[cid] = (K, W, H)
+        cams[cid] = make_camera(model, W, H, params, where)
     if not cams:
         raise SceneError(f"camera file {path} holds no cameras: expected lines CAMERA_ID MODEL WIDTH HEIGHT PARAMS...")
-    return cams, warnings
+    return cams
 
 
-def read_images(path: Path) -> list[tuple[str, np.ndarray, np.ndarray, int, int]]:
-    """images.txt -> [(name, R (3, 3), t (3,), camera id, line number)]."""
+def read_images(path: Path) -> list[tuple[str, np.ndarray, np.ndarray, int, str]]:
+    """images.txt -> [(name, R (3, 3), t (3,), camera id, where)]."""
     lines = data_lines(path)
     out = []
     i = 0
@@ -119,13 +166,7 @@ def read_images(path: Path) -> list[tuple[str, np.ndarray, np.ndarray, int, int]
         except ValueError:
             raise SceneError(f"{where}: a pose field is not a number") from None
         name = " ".join(tok[9:])
-        if not (np.isfinite(q).all() and np.isfinite(t).all()):
-            raise SceneError(f"{where} (image {name!r}): the pose contains NaN or inf: fix the pose or remove the image")
-        norm = float(np.linalg.norm(q))
-        if abs(norm - 1.0) > 1e-3:
-            raise SceneError(f"{where} (image {name!r}): the quaternion has norm {norm:.4g}, not 1, so R is not "
-                             "a rotation: write a unit quaternion QW QX QY QZ")
-        out.append((name, quat_to_rotation(q), t, cid, lineno))
+        out.append(image_entry(name, q, t, cid, where))
         # The next line lists the image's 2D points (possibly empty); an image line always has
         # 10 fields, a points line a multiple of 3, so a missing points line is recognised.
         nxt = lines[i + 1][1].split() if i + 1 < len(lines) else []
@@ -135,8 +176,19 @@ def read_images(path: Path) -> list[tuple[str, np.ndarray, np.ndarray, int, int]
     return out
 
 
-def read_point_depths(path: Path, poses: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray | None:
-    """Depths (N,) of the points3D.txt points in front of each camera, or None if unusable."""
+def image_entry(name: str, q: np.ndarray, t: np.ndarray, cid: int, where: str):
+    """Check one image pose and convert its quaternion: (name, R, t, camera id, where)."""
+    if not (np.isfinite(q).all() and np.isfinite(t).all()):
+        raise SceneError(f"{where} (image {name!r}): the pose contains NaN or inf: fix the pose or remove the image")
+    norm = float(np.linalg.norm(q))
+    if abs(norm - 1.0) > 1e-3:
+        raise SceneError(f"{where} (image {name!r}): the quaternion has norm {norm:.4g}, not 1, so R is not "
+                         "a rotation: write a unit quaternion QW QX QY QZ")
+    return name, quat_to_rotation(q / norm), t, cid, where
+
+
+def read_points(path: Path) -> np.ndarray | None:
+    """points3D.txt -> (P, 3) points, or None if unreadable or empty."""
     pts = []
     for _, ln in data_lines(path):
         tok = ln.split()
@@ -145,11 +197,120 @@ def read_point_depths(path: Path, poses: list[tuple[np.ndarray, np.ndarray]]) ->
                 pts.append([float(x) for x in tok[1:4]])
             except ValueError:
                 return None
-    if not pts:
-        return None
-    X = np.asarray(pts)  # (P, 3)
-    depths = [(X @ R[2] + t[2]) for R, t in poses]  # z of each point in each camera
-    z = np.concatenate(depths)
+    return np.asarray(pts) if pts else None
+
+
+# ----------------------------------------------------------------------------- binary model
+
+class _Reader:
+    """Little-endian struct reads from a file's bytes; a short file is a SceneError naming it."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        try:
+            self.data = path.read_bytes()
+        except OSError as e:
+            raise SceneError(f"cannot read {path}: {e.strerror or e}") from None
+        self.off = 0
+
+    def read(self, fmt: str):
+        size = struct.calcsize("<" + fmt)
+        if self.off + size > len(self.data):
+            raise SceneError(f"COLMAP file {self.path} is truncated (it ends at byte {len(self.data)}, inside a "
+                             "record): write the model again (colmap model_converter)")
+        vals = struct.unpack_from("<" + fmt, self.data, self.off)
+        self.off += size
+        return vals
+
+    def skip(self, nbytes: int) -> None:
+        if self.off + nbytes > len(self.data):
+            self.read(f"{nbytes}x")
+        self.off += nbytes
+
+    def cstring(self) -> str:
+        end = self.data.find(b"\0", self.off)
+        if end < 0:
+            self.read(f"{len(self.data) - self.off + 1}x")  # raises: truncated
+        s = self.data[self.off:end].decode("utf-8", errors="replace")
+        self.off = end + 1
+        return s
+
+    def count(self, what: str, min_record: int) -> int:
+        (n,) = self.read("Q")
+        if n * min_record > len(self.data) - self.off:
+            raise SceneError(f"COLMAP file {self.path} says it holds {n} {what} but is only {len(self.data)} bytes: "
+                             "it is truncated or not a COLMAP binary model; write the model again")
+        return n
+
+    def done(self) -> None:
+        if self.off != len(self.data):
+            raise SceneError(f"COLMAP file {self.path} has {len(self.data) - self.off} bytes after its last record: "
+                             "it is not a COLMAP binary model of this layout (or is damaged); export it as text "
+                             "(colmap model_converter --output_type TXT)")
+
+
+def read_cameras_bin(path: Path) -> dict[int, ColmapCamera]:
+    """cameras.bin -> {id: ColmapCamera}."""
+    r = _Reader(path)
+    cams = {}
+    for k in range(r.count("cameras", 24)):
+        cid, mid, W, H = r.read("iiQQ")
+        where = f"camera file {path}, camera {k} (id {cid})"
+        if mid not in MODEL_IDS:
+            raise SceneError(f"{where}: unknown camera model id {mid}: supported are "
+                             + ", ".join(f"{i} ({MODEL_IDS[i][0]})" for i in (0, 1, 2, 3, 4, 6)))
+        model, n = MODEL_IDS[mid]
+        params = list(r.read(f"{n}d"))
+        cams[cid] = make_camera(model, int(W), int(H), params, where)
+    r.done()
+    if not cams:
+        raise SceneError(f"camera file {path} holds no cameras")
+    return cams
+
+
+def read_images_bin(path: Path) -> list[tuple[str, np.ndarray, np.ndarray, int, str]]:
+    """images.bin -> [(name, R (3, 3), t (3,), camera id, where)]."""
+    r = _Reader(path)
+    out = []
+    for k in range(r.count("images", 64 + 1 + 8)):
+        iid, qw, qx, qy, qz, tx, ty, tz, cid = r.read("i7di")
+        name = r.cstring()
+        (n2d,) = r.read("Q")
+        r.skip(24 * n2d)
+        out.append(image_entry(name, np.array([qw, qx, qy, qz]), np.array([tx, ty, tz]), cid,
+                               f"image file {path}, image {k} (id {iid})"))
+    r.done()
+    if not out:
+        raise SceneError(f"image file {path} holds no images: the model has no registered image")
+    return out
+
+
+def read_points_bin(path: Path) -> np.ndarray | None:
+    """points3D.bin -> (P, 3) points, or None if empty."""
+    r = _Reader(path)
+    pts = []
+    for _ in range(r.count("points", 43 + 8)):
+        _, x, y, z, _, _, _, _, ntrack = r.read("Q3d3BdQ")
+        r.skip(8 * ntrack)
+        pts.append((x, y, z))
+    r.done()
+    return np.asarray(pts) if pts else None
+
+
+def model_files(model_dir: Path) -> tuple[str, Path, Path, Path] | None:
+    """("txt" or "bin", cameras, images, points3D) of a model folder, text first; None if neither is whole."""
+    for ext in ("txt", "bin"):
+        cam, img = model_dir / f"cameras.{ext}", model_dir / f"images.{ext}"
+        if cam.is_file() and img.is_file():
+            return ext, cam, img, model_dir / f"points3D.{ext}"
+    return None
+
+
+# ----------------------------------------------------------------------------- loading
+
+def point_depths(X: np.ndarray, poses: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray | None:
+    """Depths (N,) of the points (P, 3) in front of each camera, or None if none is."""
+    z = np.concatenate([(X @ R[2] + t[2]) for R, t in poses])  # z of each point in each camera
     z = z[np.isfinite(z) & (z > 0)]
     return z if z.size else None
 
@@ -165,40 +326,67 @@ def image_folders(model_dir: Path) -> list[Path]:
     return out
 
 
-def load_colmap(model_dir: Path, images: Path | None = None) -> Scene:
-    """Load a COLMAP text model from the folder holding cameras.txt and images.txt.
+def distortion_warning(cam_file: Path, cid: int, cam: ColmapCamera, fitted: Camera, undistort: bool) -> tuple[str, bool]:
+    """(warning, whether to undistort) for a camera with lens distortion, at the image size used (`fitted`)."""
+    K, w, h = fitted.K.numpy(), fitted.width, fitted.height
+    d = corner_displacement(K, cam.distortion, w, h)
+    coeffs = ", ".join(f"{c:.3g}" for c in cam.distortion if c != 0) or "0"
+    head = f"camera file {cam_file}: camera {cid} is {cam.model} with lens distortion ({coeffs})"
+    if d > UNDISTORT_ABOVE_PX and undistort:
+        return (f"{head}, which moves the image corners by {d:.2g} px at {w}x{h}: the images are undistorted "
+                "(OpenCV, same K) before use (--no-undistort uses them as they are)"), True
+    why = " (--no-undistort)" if d > UNDISTORT_ABOVE_PX else ""
+    return (f"{head}, which is ignored{why}: expect errors of up to {d:.2g} px near the image corners at {w}x{h} "
+            "(undistort with `colmap image_undistorter` for exact geometry)"), False
+
+
+def load_colmap(model_dir: Path, images: Path | None = None, undistort: bool = True) -> Scene:
+    """Load a COLMAP model (text or binary) from the folder holding cameras.* and images.*.
 
     Args:
         model_dir: the model folder (e.g. `sparse/0`).
         images: the image folder; default: see the module docstring.
+        undistort: undistort the images of cameras whose distortion moves the corners by more
+            than `UNDISTORT_ABOVE_PX` (False: ignore the distortion, with a warning).
     """
     model_dir = Path(model_dir)
-    cam_file, img_file = model_dir / "cameras.txt", model_dir / "images.txt"
-    for f in (cam_file, img_file):
-        if not f.is_file():
-            raise SceneError(f"COLMAP model {model_dir} has no {f.name}: export the model as text "
-                             "(colmap model_converter --output_type TXT)")
-    cams, warnings = read_cameras(cam_file)
-    entries = sorted(read_images(img_file), key=lambda e: e[0])
+    files = model_files(model_dir)
+    if files is None:
+        have = "cameras" if (model_dir / "cameras.txt").is_file() or (model_dir / "cameras.bin").is_file() else "images"
+        missing = "images" if have == "cameras" else "cameras"
+        raise SceneError(f"COLMAP model {model_dir} has no {missing}.txt or {missing}.bin: give the whole model "
+                         "folder (cameras, images, and optionally points3D), as COLMAP writes it")
+    ext, cam_file, img_file, pts_file = files
+    if ext == "txt":
+        cams, entries = read_cameras(cam_file), read_images(img_file)
+    else:
+        cams, entries = read_cameras_bin(cam_file), read_images_bin(img_file)
+    entries = sorted(entries, key=lambda e: e[0])
     folders = [Path(images)] if images is not None else image_folders(model_dir)
     names = unique_names([e[0] for e in entries])
     views = []
-    for (img_name, R, t, cid, lineno), name in zip(entries, names):
-        where = f"image file {img_file}, line {lineno} (image {img_name!r})"
+    warnings: list[str] = []
+    undistorted: dict[int, bool] = {}
+    for (img_name, R, t, cid, where0), name in zip(entries, names):
+        where = f"{where0} (image {img_name!r})"
         if cid not in cams:
             raise SceneError(f"{where}: camera {cid} is not in {cam_file}: fix CAMERA_ID")
         img = next((d / img_name for d in folders if (d / img_name).is_file()), None)
         if img is None:
             raise SceneError(f"{where}: image {img_name} was not found in {', '.join(str(d) for d in folders)}: "
                              "put the images there or pass the image folder (--frames)")
-        K, W, H = cams[cid]
-        cam = check_camera(Camera.from_lists(K, R, t, W, H), where)
+        c = cams[cid]
+        cam = check_camera(Camera.from_lists(c.K, R, t, c.width, c.height), where)
         cam = fit_to_image(cam, image_size(img), where, img)
-        views.append(View(name=name, image_path=img, camera=cam))
+        if c.distortion and cid not in undistorted:
+            text, undistorted[cid] = distortion_warning(cam_file, cid, c, cam, undistort)
+            warnings.append(text)
+        dist = c.distortion if undistorted.get(cid) else None
+        views.append(View(name=name, image_path=img, camera=cam, distortion=dist))
     depth_range = None
-    pts_file = model_dir / "points3D.txt"
     if pts_file.is_file():
-        z = read_point_depths(pts_file, [(e[1], e[2]) for e in entries])
+        X = read_points(pts_file) if ext == "txt" else read_points_bin(pts_file)
+        z = point_depths(X, [(e[1], e[2]) for e in entries]) if X is not None else None
         if z is not None and z.size >= 10:
             lo, hi = np.percentile(z, [1, 99])
             if hi > lo > 0:
@@ -221,3 +409,10 @@ def is_colmap_cameras(path: Path) -> bool:
         return False
     return False
 
+
+def is_colmap_model(folder: Path) -> bool:
+    """Whether a folder holds a whole COLMAP model (text with a COLMAP cameras.txt, or binary)."""
+    files = model_files(folder)
+    if files is None:
+        return False
+    return files[0] == "bin" or is_colmap_cameras(files[1])

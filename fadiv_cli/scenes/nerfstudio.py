@@ -11,6 +11,17 @@ Conversion: OpenCV camera-to-world = OpenGL camera-to-world @ diag(1, -1, -1) (f
 R = its rotation transposed, t = -R C. nerfstudio puts the centre of the top-left pixel at
 (0.5, 0.5): cx_ours = cx - 0.5, cy_ours = cy - 0.5 (cx defaults to w / 2). K is for w x h and is
 rescaled to the images found when the aspect ratio matches. Distortion is ignored with a warning.
+A camera-to-world rotation part that is a rotation times one uniform scale (some exporters write
+them; nerfstudio accepts them) is used after dividing the scale out, with a warning.
+
+Blender (the NeRF synthetic scenes): a folder with `transforms_train.json` (and `_val`, `_test`),
+each a transforms file as above; the views of every split are loaded (train first) and named by
+file stem, or `split/stem` where stems repeat across splits. Its RGBA images are meant to be seen
+over white (`load_scene` composites them so unless told another background).
+
+nerfstudio's viewer and camera paths work in the dataparser's frame: viewer = scale * (T @ world)
+with T (3, 4) and scale from the run's `dataparser_transforms.json`; `find_dataparser_transforms`
+looks for that file where nerfstudio puts it.
 """
 
 from __future__ import annotations
@@ -29,6 +40,8 @@ from fadiv_cli.scenes.validate import check_camera, finish_scene, fit_to_image, 
 INTRINSIC_KEYS = ("fl_x", "fl_y", "cx", "cy", "w", "h", "camera_angle_x", "camera_angle_y", "camera_model")
 DISTORTION_KEYS = ("k1", "k2", "k3", "k4", "p1", "p2")
 SUPPORTED_MODELS = ("OPENCV", "PINHOLE", "SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL")
+BLENDER_SPLITS = ("train", "val", "test")
+SCALE_TOLERANCE = 1e-3  # relative spread of the singular values accepted as one uniform scale
 
 GL_TO_CV = np.diag([1.0, -1.0, -1.0])  # OpenGL camera axes (x right, y up, z back) -> OpenCV (x right, y down, z forward)
 
@@ -60,6 +73,27 @@ def read_c2w(value, where: str, error=SceneError) -> np.ndarray:
     if not np.isfinite(c2w).all():
         raise error(f"{where}: the camera-to-world matrix contains NaN or inf: fix the pose or remove the frame")
     return c2w
+
+
+def remove_scale(c2w: np.ndarray, where: str, error=SceneError) -> tuple[np.ndarray, float]:
+    """(c2w (3, 4) with a rotation part, the uniform scale divided out of it).
+
+    Raises `error` naming `where` when the 3x3 part is not a rotation times one positive scale
+    (unequal singular values: shear or non-uniform scale; or a reflection).
+    """
+    M = c2w[:, :3]
+    sv = np.linalg.svd(M, compute_uv=False)
+    s = float(sv.mean())
+    if s <= 0 or float(np.abs(sv - s).max()) > SCALE_TOLERANCE * s:
+        raise error(f"{where}: the 3x3 part of the camera-to-world matrix is not a rotation (its singular values "
+                    f"are {', '.join(f'{v:.4g}' for v in sv)}; a rotation has 1, 1, 1, or one uniform scale): give "
+                    "a camera-to-world matrix [R | C] with R a rotation (times at most one scale factor)")
+    if float(np.linalg.det(M)) < 0:
+        raise error(f"{where}: the 3x3 part of the camera-to-world matrix is a reflection (det < 0), not a rotation: "
+                    "the camera axes must be right-handed (OpenGL: x right, y up, z backwards)")
+    out = c2w.copy()
+    out[:, :3] = M / s
+    return out, s
 
 
 def is_nerfstudio(data) -> bool:
@@ -95,7 +129,7 @@ def load_nerfstudio(path: Path, data=None) -> Scene:
         paths.append(str(fr["file_path"]))
     names = unique_names(paths)
     views = []
-    warned = False
+    warned = scaled = False
     for i, (fr, name) in enumerate(zip(frames, names)):
         where = f"pose file {path}, frame {i} ({fr['file_path']})"
         img = find_frame_image(path.parent, str(fr["file_path"]))
@@ -132,9 +166,104 @@ def load_nerfstudio(path: Path, data=None) -> Scene:
             warnings.append(f"pose file {path}: lens distortion ({', '.join(f'{d:.3g}' for d in dist)}) is ignored: "
                             "expect errors of a few pixels near the image borders (undistort the images for exact geometry)")
             warned = True
-        c2w = read_c2w(fr["transform_matrix"], where)
+        c2w, s = remove_scale(read_c2w(fr["transform_matrix"], where), where)
+        if abs(s - 1.0) > SCALE_TOLERANCE and not scaled:
+            warnings.append(f"pose file {path}: camera-to-world matrices carry a uniform scale ({s:.4g} in frame {i}): "
+                            "their rotation is used with the scale divided out")
+            scaled = True
         R, t = opengl_c2w_to_opencv(c2w)
         K = [[fx, 0.0, cx - 0.5], [0.0, fy, cy - 0.5], [0.0, 0.0, 1.0]]
         cam = check_camera(Camera.from_lists(K, R, t, W, H), where)
         views.append(View(name=name, image_path=img, camera=fit_to_image(cam, (iw, ih), where, img)))
     return finish_scene(views, None, path, "nerfstudio", warnings=warnings)
+
+
+def load_blender(folder: Path) -> Scene:
+    """Load a Blender (NeRF synthetic) folder: the views of transforms_train/val/test.json, train first."""
+    folder = Path(folder)
+    parts = []
+    for split in BLENDER_SPLITS:
+        f = folder / f"transforms_{split}.json"
+        if f.is_file():
+            parts.append((split, load_nerfstudio(f)))
+    if not parts:
+        raise SceneError(f"folder {folder} has no transforms_train.json, transforms_val.json or transforms_test.json")
+    views, warnings, paths = [], [], []
+    for split, sc in parts:
+        views += sc.views
+        warnings += sc.warnings
+        paths += [f"{split}/{v.image_path.stem}" for v in sc.views]
+    stems = [Path(p).name for p in paths]
+    names = stems if len(set(stems)) == len(stems) else paths
+    for v, n in zip(views, names):
+        v.name = n
+    return finish_scene(views, None, folder, "blender", warnings=warnings, where=f"Blender scene {folder}")
+
+
+# ----------------------------------------------------------------------------- the viewer's frame
+
+def read_dataparser_transforms(path: Path, error=SceneError) -> tuple[np.ndarray, float]:
+    """(T (3, 4), scale) of a nerfstudio dataparser_transforms.json."""
+    try:
+        d = read_json(path)
+        T = np.asarray(d["transform"], dtype=np.float64).reshape(-1, 4)[:3]
+        scale = float(d.get("scale", 1.0))
+        if T.shape != (3, 4) or not np.isfinite(T).all() or not (np.isfinite(scale) and scale > 0):
+            raise ValueError
+    except (ValueError, KeyError, TypeError, AttributeError, SceneError):
+        raise error(f"{path} is not a nerfstudio dataparser_transforms.json (\"transform\": 3x4 numbers, "
+                    "\"scale\": a positive number): give the file ns-train wrote beside its config.yml") from None
+    return T, scale
+
+
+def dataparser_candidates(camera_path: Path, scene_source: Path | None) -> list[list[Path]]:
+    """Where nerfstudio puts a run's dataparser_transforms.json, as tiers searched in order.
+
+    1. beside the camera path;
+    2. beside the scene's transforms.json;
+    3. the outputs of ns-train, `outputs/<experiment>/<method>/<timestamp>/`: under the scene folder, and
+       `outputs/<scene folder name>/*/*/` in the folders above it and in the working directory
+       (the experiment is named after the data folder). A path saved by the viewer lives in
+       `<data>/camera_paths/`, so its data folder is searched the same way.
+    """
+    tiers = [[camera_path.parent / "dataparser_transforms.json"]]
+    datas = []
+    if scene_source is not None:
+        s = Path(scene_source)
+        datas.append(s.parent if s.suffix else s)
+    if camera_path.parent.name == "camera_paths":
+        datas.append(camera_path.parent.parent)
+    tiers.append([d / "dataparser_transforms.json" for d in datas])
+    outs = []
+    for d in datas:
+        outs += sorted(d.glob("outputs/*/*/*/dataparser_transforms.json"))
+        for base in (d.parent, d.parent.parent, Path.cwd()):
+            outs += sorted(base.glob(f"outputs/{d.name}/*/*/dataparser_transforms.json"))
+    tiers.append(outs)
+    return tiers
+
+
+def find_dataparser_transforms(camera_path: Path, scene_source: Path | None = None,
+                               error=SceneError) -> Path | None:
+    """The dataparser_transforms.json that belongs to a nerfstudio camera path, or None.
+
+    The first tier of `dataparser_candidates` that has any file wins; several files there that
+    disagree are an error asking for the file by name.
+    """
+    for tier in dataparser_candidates(Path(camera_path), scene_source):
+        found = []
+        for f in tier:
+            if f.is_file() and f.resolve() not in [g.resolve() for g in found]:
+                found.append(f)
+        if not found:
+            continue
+        first = read_dataparser_transforms(found[0], error)
+        for f in found[1:]:
+            other = read_dataparser_transforms(f, error)
+            if not (np.allclose(first[0], other[0]) and np.isclose(first[1], other[1])):
+                raise error(f"camera path {camera_path}: {len(found)} nerfstudio runs with different "
+                            f"dataparser_transforms.json were found ({', '.join(str(g) for g in found[:3])}"
+                            f"{', ...' if len(found) > 3 else ''}): pass the one of the run the path was made in "
+                            "with --dataparser-transforms FILE")
+        return found[0]
+    return None

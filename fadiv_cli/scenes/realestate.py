@@ -10,6 +10,11 @@ coordinates): (0, 0) is the top-left corner of the image and (1, 1) the bottom-r
 cx = 0.5 is the image centre. In our convention: fx_px = fx W, fy_px = fy H, cx_px = cx W - 0.5,
 cy_px = cy H - 0.5.
 
+Used as a trajectory on images of another aspect ratio (the normalised intrinsics at the target
+size would make pixels non-square), the focal length in pixels becomes max(fx W, fy H) for both
+axes: square pixels, and a field of view no wider than the file's in either direction (the target
+shows the middle of what the file's camera saw); the principal point keeps its relative position.
+
 Views are named by their timestamp (as written in the file). A frame whose image is missing is
 skipped with a warning (RealEstate10k users often extract only some frames); no frame at all is an
 error.
@@ -48,11 +53,40 @@ class RealEstateFrame:
     t: np.ndarray
     lineno: int
 
-    def camera(self, width: int, height: int) -> Camera:
-        """The camera for an image of (width, height) pixels, in the fadiv convention."""
+    def camera(self, width: int, height: int, square: bool = False) -> Camera:
+        """The camera for an image of (width, height) pixels, in the fadiv convention.
+
+        With `square`, one focal length max(fx W, fy H) for both axes (see the module docstring).
+        """
         fx, fy, cx, cy = self.intrinsics
-        K = [[fx * width, 0.0, cx * width - 0.5], [0.0, fy * height, cy * height - 0.5], [0.0, 0.0, 1.0]]
+        fx_px, fy_px = fx * width, fy * height
+        if square:
+            fx_px = fy_px = max(fx_px, fy_px)
+        K = [[fx_px, 0.0, cx * width - 0.5], [0.0, fy_px, cy * height - 0.5], [0.0, 0.0, 1.0]]
         return Camera.from_lists(K, self.R, self.t, width, height)
+
+
+PIXEL_ASPECT_TOLERANCE = 0.1  # |fx / fy - 1| beyond this at the target size: the file is for another aspect ratio
+
+
+def square_pixel_fit(entries: list[RealEstateFrame], width: int, height: int, where: str) -> tuple[bool, str | None]:
+    """(whether to give the frames square pixels at width x height, a note saying what was done or None).
+
+    The file's intrinsics are normalised by its own video's size; at another aspect ratio they
+    would give pixels of aspect fx W / (fy H) (the median over the frames) instead of 1.
+    """
+    ratios = sorted(e.intrinsics[0] * width / (e.intrinsics[1] * height) for e in entries)
+    r = ratios[len(ratios) // 2]
+    if abs(r - 1.0) <= PIXEL_ASPECT_TOLERANCE:
+        return False, None
+    fx, fy = entries[0].intrinsics[:2]
+    src = fy / fx  # the file's width / height, for square pixels there
+    f = max(fx * width, fy * height)
+    crop = "top and bottom" if fx * width > fy * height else "the sides"
+    return True, (f"{where} is for images of aspect {src:.3g}:1 but the render is {width}x{height} "
+                  f"({width / height:.3g}:1): its intrinsics would make pixels {r:.3g}x wider than tall, so they "
+                  f"keep square pixels (focal {f:.4g} px for both axes), showing less of the file's view at "
+                  f"{crop}")
 
 
 def read_realestate(path: Path, error=SceneError) -> tuple[str, list[RealEstateFrame]]:
