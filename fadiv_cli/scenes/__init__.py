@@ -35,9 +35,12 @@ __all__ = ["Scene", "View", "load_scene", "select_views", "load_image", "image_s
 FORMATS = ("scene.json", "middlebury", "middlebury2014", "llff", "colmap", "realestate10k", "nerfstudio", "blender",
            "skimage")
 
-FOLDER_HINT = ("scene.json, transforms.json (or Blender transforms_train.json), poses_bounds.npy, a COLMAP model "
-               "(cameras.txt + images.txt, cameras.bin + images.bin, or sparse/0/), Middlebury cameras.txt / cameras_pseudo.txt / *_par.txt / calib.txt, "
+FOLDER_HINT = ("scene.json, transforms.json, poses_bounds.npy, a COLMAP text model (cameras.txt + images.txt, "
+               "or sparse/0/), Middlebury cameras.txt / cameras_pseudo.txt / *_par.txt / calib.txt, "
                "or a RealEstate10k <sequence>.txt")
+FORMAT_HINT = ("scene.json, transforms.json (or Blender transforms_train.json), poses_bounds.npy, a COLMAP model "
+               "(cameras.txt + images.txt, cameras.bin + images.bin, or sparse/0/), Middlebury cameras.txt / "
+               "cameras_pseudo.txt / *_par.txt / calib.txt, or a RealEstate10k <sequence>.txt")
 
 
 def detect_format(path: Path) -> tuple[str, Path]:
@@ -77,7 +80,7 @@ def detect_format(path: Path) -> tuple[str, Path]:
         if len(re10k) > 1:
             raise SceneError(f"folder {path} holds {len(re10k)} RealEstate10k camera files: give one of them "
                              f"({short_list([p.name for p in re10k], 5)})")
-        raise SceneError(f"no scene found in folder {path}: expected {FOLDER_HINT}")
+        raise SceneError(f"no scene found in folder {path}: expected {FORMAT_HINT}")
     name, suffix = path.name, path.suffix.lower()
     if suffix == ".json" and name.startswith("transforms_") and name[11:-5] in BLENDER_SPLITS:
         return "blender", path.parent
@@ -103,7 +106,7 @@ def detect_format(path: Path) -> tuple[str, Path]:
         if is_realestate(path):
             return "realestate10k", path
         return "middlebury", path
-    raise SceneError(f"cannot tell the scene format of {path}: give {FOLDER_HINT}")
+    raise SceneError(f"cannot tell the scene format of {path}: give {FORMAT_HINT}")
 
 
 def load_scene(path: Path | str, frames: Path | None = None, *, undistort: bool = True,
