@@ -3,7 +3,7 @@
 The VGG-19 feature layers are built here in plain torch with the layer names of torchvision's
 `vgg19().features`, so a torchvision-format state dict (`features.0.weight`, ...) loads directly.
 Nothing is downloaded: without a weights file the perceptual term is replaced by an SSIM term and
-the caller is told so once (through `PerceptualUnavailable`, which the trainer reports).
+the user is told so once (the trainer reports a note when it has no weights file).
 """
 
 from __future__ import annotations

@@ -30,10 +30,10 @@ import numpy as np
 import torch
 
 from fadiv_cli.geometry import Camera
+from fadiv_cli.geometry.rotations import rotation_about
 from fadiv_cli.geometry.warp import pixel_grid, sample_pixels
 
 MOTIONS = ("re10k", "stereo", "orbit")
-TASKS = ("interpolation", "extrapolation")
 
 # Photos of scikit-image used as textures. The Middlebury motorcycle pair is left out on purpose:
 # the same scene is part of the evaluation data.
@@ -333,14 +333,8 @@ def _alpha(rng: np.random.Generator, h: int, w: int) -> np.ndarray:
 
 
 def _rot(axis: np.ndarray, angle: float) -> np.ndarray:
-    """Rotation matrix (3, 3) for `angle` radians about `axis` (Rodrigues)."""
-    axis = np.asarray(axis, np.float64)
-    n = np.linalg.norm(axis)
-    if n < 1e-12 or abs(angle) < 1e-15:
-        return np.eye(3)
-    k = axis / n
-    Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + math.sin(angle) * Kx + (1 - math.cos(angle)) * Kx @ Kx
+    """Rotation matrix (3, 3) for `angle` radians about `axis`, as numpy."""
+    return rotation_about(axis, angle).numpy()
 
 
 def _camera(K: np.ndarray, R_wc: np.ndarray, C: np.ndarray, w: int, h: int) -> Camera:

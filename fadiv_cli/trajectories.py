@@ -44,6 +44,7 @@ import torch
 
 from fadiv_cli.errors import TrajectoryError
 from fadiv_cli.geometry import Camera
+from fadiv_cli.geometry.rotations import look_at, mean_rotation, slerp
 
 BUILTIN_KINDS = ("interpolate", "extrapolate", "spiral", "swing")
 KINDS = BUILTIN_KINDS + ("poses",)
@@ -82,88 +83,6 @@ class Trajectory:
     warnings: list[str] = field(default_factory=list)
 
 
-# ----------------------------------------------------------------------------- rotation helpers
-
-def rotation_to_quaternion(R: torch.Tensor) -> torch.Tensor:
-    """Rotation matrix (3, 3) -> unit quaternion (w, x, y, z), shape (4,), w >= 0."""
-    m = R.to(torch.float64)
-    tr = float(m[0, 0] + m[1, 1] + m[2, 2])
-    if tr > 0:
-        s = math.sqrt(tr + 1.0) * 2
-        q = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = math.sqrt(1.0 + float(m[0, 0] - m[1, 1] - m[2, 2])) * 2
-        q = [(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s]
-    elif m[1, 1] > m[2, 2]:
-        s = math.sqrt(1.0 + float(m[1, 1] - m[0, 0] - m[2, 2])) * 2
-        q = [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s]
-    else:
-        s = math.sqrt(1.0 + float(m[2, 2] - m[0, 0] - m[1, 1])) * 2
-        q = [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
-    q = torch.tensor([float(v) for v in q], dtype=torch.float64)
-    q = q / q.norm()
-    return -q if q[0] < 0 else q
-
-
-def quaternion_to_rotation(q: torch.Tensor) -> torch.Tensor:
-    """Quaternion (w, x, y, z) (4,) -> rotation matrix (3, 3), float64 (q is normalised first)."""
-    w, x, y, z = (q / q.norm()).tolist()
-    return torch.tensor([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ], dtype=torch.float64)
-
-
-def slerp(q0: torch.Tensor, q1: torch.Tensor, s: float) -> torch.Tensor:
-    """Spherical linear interpolation of unit quaternions (4,) along the shorter arc.
-
-    s in [0, 1] interpolates; s outside continues along the same geodesic (constant angular speed).
-    """
-    q0, q1 = q0 / q0.norm(), q1 / q1.norm()
-    d = float(q0 @ q1)
-    if d < 0:
-        q1, d = -q1, -d
-    d = min(1.0, d)
-    omega = math.acos(d)
-    if omega < 1e-9:
-        q = q0 + s * (q1 - q0)
-    else:
-        q = (math.sin((1 - s) * omega) * q0 + math.sin(s * omega) * q1) / math.sin(omega)
-    return q / q.norm()
-
-
-def slerp_rotation(R0: torch.Tensor, R1: torch.Tensor, s: float) -> torch.Tensor:
-    """Rotation (3, 3) at fraction s along the geodesic from R0 to R1 (R0 at s = 0, R1 at s = 1)."""
-    return quaternion_to_rotation(slerp(rotation_to_quaternion(R0), rotation_to_quaternion(R1), s))
-
-
-def mean_rotation(Rs: list[torch.Tensor]) -> torch.Tensor:
-    """Chordal L2 mean of rotations: the rotation nearest to their sum, (3, 3)."""
-    M = torch.stack(Rs).sum(0)
-    U, _, Vh = torch.linalg.svd(M)
-    D = torch.diag(torch.tensor([1.0, 1.0, float(torch.linalg.det(U @ Vh))], dtype=torch.float64))
-    return U @ D @ Vh
-
-
-def look_at(center: torch.Tensor, target: torch.Tensor, down: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """World-to-camera (R (3, 3), t (3,)) of a camera at `center` looking at `target`.
-
-    OpenCV axes: z towards the target, y as close to `down` as possible, x = y cross z (right).
-    """
-    z = target - center
-    if float(z.norm()) == 0:
-        raise TrajectoryError("look-at target coincides with the camera centre: move the focus point")
-    z = z / z.norm()
-    x = torch.linalg.cross(down.to(torch.float64), z)
-    if float(x.norm()) < 1e-9:
-        raise TrajectoryError("look-at direction is parallel to the down vector: choose another focus")
-    x = x / x.norm()
-    y = torch.linalg.cross(z, x)
-    R = torch.stack([x, y, z])
-    return R, -R @ center
-
-
 # ----------------------------------------------------------------------------- paths
 
 def pose_along(A: Camera, B: Camera, s: float) -> Camera:
@@ -174,7 +93,7 @@ def pose_along(A: Camera, B: Camera, s: float) -> Camera:
     if s == 1:
         return B
     C = A.center + s * (B.center - A.center)
-    R = slerp_rotation(A.R, B.R, s)
+    R = slerp(A.R, B.R, s)
     if (A.width, A.height) == (B.width, B.height):
         u = min(1.0, max(0.0, s))
         K = (1 - u) * A.K + u * B.K
@@ -248,7 +167,10 @@ def spiral(views, frames: int, radius, turns: float, focus: float) -> list[Camer
     for k in range(frames):
         a = 2 * math.pi * turns * k / frames
         c = C + b * (rx * math.cos(a) * x + ry * math.sin(a) * y + rz * math.sin(a / turns) * z)
-        R, t = look_at(c, target, y)
+        try:
+            R, t = look_at(c, target, y)
+        except ValueError as e:
+            raise TrajectoryError(f"spiral: {e}: move the focus point") from None
         out.append(Camera(K=A.K, R=R, t=t, width=A.width, height=A.height))
     return out
 

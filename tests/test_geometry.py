@@ -1,15 +1,18 @@
-"""Camera convention, plane homographies, the sampling helper and rigid transforms: known answers."""
+"""Camera convention, plane homographies, the sampling helper and rotations: known answers, and scipy agreement."""
 
 from __future__ import annotations
 
 import math
 
+import cv2
+import numpy as np
 import pytest
 import torch
+from scipy.spatial.transform import Rotation, Slerp
 
 from fadiv_cli.geometry import Camera
-from fadiv_cli.geometry.transforms import compose, invert, look_at, make_pose, quaternion_to_rotation, slerp
-from fadiv_cli.geometry.warp import plane_homography, plane_homography_terms, sample_pixels
+from fadiv_cli.geometry.rotations import look_at, mean_rotation, rotation_about, slerp
+from fadiv_cli.geometry.warp import plane_homography_terms, sample_pixels
 
 f64 = torch.float64
 
@@ -51,8 +54,6 @@ def test_convention_projects_a_known_point():
     c3 = cam(K=K, R=R, t=-R @ C)
     ahead = C + R.T @ torch.tensor([0.0, 0, 3.0], dtype=f64)
     assert torch.allclose(c3.project(ahead[None]), torch.tensor([[50.0, 40.0]], dtype=f64))
-    T = c3.cam_from_world() @ c3.world_from_cam()
-    assert torch.allclose(T, torch.eye(4, dtype=f64))
 
 
 def test_scaled_round_trip_and_pixel_centres():
@@ -68,6 +69,15 @@ def test_scaled_round_trip_and_pixel_centres():
 
 
 # --- plane homographies ----------------------------------------------------------------------
+
+
+def plane_homography(K_src, R_src, t_src, K_tgt, R_tgt, t_tgt, depth: float) -> torch.Tensor:
+    """Full homography (3, 3) target -> source pixels for the plane z = depth, from the PSV's terms."""
+    H, b = plane_homography_terms(K_src, R_src, t_src, K_tgt, R_tgt, t_tgt)
+    # x_src ~ H x + b / d = (H + b e3^T / d) x, since x_3 = 1 for pixels
+    Hd = H.clone()
+    Hd[..., :, 2] = Hd[..., :, 2] + b / depth
+    return Hd
 
 
 def random_pair(seed: int):
@@ -150,16 +160,7 @@ def test_sample_pixels_gradcheck():
     assert torch.autograd.gradcheck(lambda i, p: sample_pixels(i, p), (img, xy))
 
 
-# --- rigid transforms -----------------------------------------------------------------------------
-
-
-def test_compose_and_invert():
-    A = make_pose(rot("x", 0.4) @ rot("z", 0.2), torch.tensor([1.0, -2.0, 0.5], dtype=f64))
-    B = make_pose(rot("y", -0.7), torch.tensor([0.0, 3.0, 1.0], dtype=f64))
-    assert torch.allclose(compose(A, invert(A)), torch.eye(4, dtype=f64), atol=1e-12)
-    assert torch.allclose(invert(compose(A, B)), compose(invert(B), invert(A)), atol=1e-12)
-    c = cam(R=A[:3, :3], t=A[:3, 3])
-    assert torch.allclose(invert(c.cam_from_world()), c.world_from_cam(), atol=1e-12)
+# --- rotations --------------------------------------------------------------------------------
 
 
 def test_slerp_endpoints_and_constant_speed():
@@ -172,8 +173,46 @@ def test_slerp_endpoints_and_constant_speed():
     assert abs(float(torch.linalg.det(mid)) - 1.0) < 1e-12
     # the shorter arc, also when the quaternions have opposite signs
     assert torch.allclose(slerp(rot("z", 3.0), rot("z", -3.0), 0.5), rot("z", math.pi), atol=1e-9)
-    q = torch.tensor([0.5, 0.5, 0.5, 0.5], dtype=f64)
-    assert abs(float(torch.linalg.det(quaternion_to_rotation(q))) - 1.0) < 1e-12
+    A, B = rot("z", 0.0), rot("z", math.pi / 2)
+    assert torch.allclose(slerp(A, B, 0.5), rot("z", math.pi / 4), atol=1e-12)
+    assert torch.allclose(slerp(A, B, 1.5), rot("z", 3 * math.pi / 4), atol=1e-12)  # extended geodesic
+    assert torch.allclose(slerp(rot("z", math.radians(170)), rot("z", math.radians(-170)), 0.5), rot("z", math.pi),
+                          atol=1e-12)  # short arc
+
+
+def test_slerp_agrees_with_scipy_and_extends_its_geodesic():
+    g = np.random.default_rng(0)
+    for _ in range(5):
+        r0, r1 = Rotation.random(2, random_state=g)
+        R0, R1 = (torch.from_numpy(r.as_matrix()) for r in (r0, r1))
+        ref = Slerp([0.0, 1.0], Rotation.concatenate([r0, r1]))
+        for s in (0.0, 0.2, 0.5, 0.9, 1.0):
+            np.testing.assert_allclose(slerp(R0, R1, s).numpy(), ref(s).as_matrix(), atol=1e-12)
+        # beyond [0, 1]: the same constant-speed geodesic, so two steps of 0.5 past R1 land at s = 2
+        angle = (r1 * r0.inv()).magnitude()
+        if angle < 0.9 * math.pi / 2:  # 2 * angle stays below pi: still the shorter arc from R0
+            np.testing.assert_allclose(slerp(R0, R1, 2.0).numpy(), (r1 * r0.inv() * r1).as_matrix(), atol=1e-12)
+
+
+def test_mean_rotation_is_the_chordal_mean():
+    assert torch.allclose(mean_rotation([rot("z", math.radians(10)), rot("z", math.radians(30))]),
+                          rot("z", math.radians(20)), atol=1e-12)
+    g = np.random.default_rng(1)
+    base = Rotation.random(random_state=g)
+    Rs = [torch.from_numpy((Rotation.from_rotvec(0.3 * g.normal(size=3)) * base).as_matrix()) for _ in range(4)]
+    U, _, Vh = torch.linalg.svd(torch.stack(Rs).sum(0))  # projection of the sum onto SO(3)
+    D = torch.diag(torch.tensor([1.0, 1.0, float(torch.linalg.det(U @ Vh))], dtype=f64))
+    assert torch.allclose(mean_rotation(Rs), U @ D @ Vh, atol=1e-12)
+
+
+def test_rotation_about_agrees_with_rodrigues():
+    for rv in ([0.1, -0.2, 0.3], [3.0, 0.1, 0.0], [0.0, 3.1, 0.2], [0.1, 0.0, -3.1]):
+        rv = np.array(rv)
+        R = rotation_about(2.5 * rv, float(np.linalg.norm(rv)))  # the axis need not be a unit vector
+        np.testing.assert_allclose(R.numpy(), cv2.Rodrigues(rv)[0], atol=1e-12)
+    assert torch.equal(rotation_about([0.0, 0.0, 0.0], 1.0), torch.eye(3, dtype=f64))
+    assert torch.allclose(rotation_about([0, 0, 1], math.pi / 2) @ torch.tensor([1.0, 0, 0], dtype=f64),
+                          torch.tensor([0.0, 1, 0], dtype=f64), atol=1e-15)  # right-handed
 
 
 def test_look_at_points_the_camera_at_the_target():
@@ -188,5 +227,11 @@ def test_look_at_points_the_camera_at_the_target():
     # world -y (up) appears up in the image: a point above the target has a smaller image y
     above = c.project((target + torch.tensor([0.0, -1.0, 0.0], dtype=f64))[None])
     assert float(above[0, 1]) < float(c.K[1, 2])
-    with pytest.raises(ValueError):
+    # another down vector: world +x appears down in the image
+    R2, t2 = look_at(eye, target, torch.tensor([1.0, 0.0, 0.0], dtype=f64))
+    c2 = cam(R=R2, t=t2)
+    assert float(c2.project((target + torch.tensor([1.0, 0, 0], dtype=f64))[None])[0, 1]) > float(c2.K[1, 2])
+    with pytest.raises(ValueError, match="coincides"):
         look_at(eye, eye)
+    with pytest.raises(ValueError, match="parallel"):
+        look_at(eye, eye + torch.tensor([0.0, 2.0, 0.0], dtype=f64))

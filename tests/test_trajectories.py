@@ -15,7 +15,8 @@ import yaml
 from fadiv_cli.errors import TrajectoryError
 from fadiv_cli.geometry import Camera
 from fadiv_cli.scenes.base import View
-from fadiv_cli.trajectories import load_trajectory, mean_rotation, rotation_to_quaternion, quaternion_to_rotation, slerp_rotation
+from fadiv_cli.geometry.rotations import mean_rotation
+from fadiv_cli.trajectories import load_trajectory
 from scene_writers import known_cameras, opengl_c2w
 
 REPO = Path(__file__).resolve().parents[1]
@@ -47,19 +48,6 @@ def assert_rotations(cams):
 
 def centres(cams):
     return torch.stack([c.center for c in cams])
-
-
-# ----------------------------------------------------------------------------- rotation helpers
-
-def test_quaternion_round_trip_and_slerp():
-    for rv in ([0.1, -0.2, 0.3], [3.0, 0.1, 0.0], [0.0, 3.1, 0.2], [0.1, 0.0, -3.1]):
-        R = torch.from_numpy(cv2.Rodrigues(np.array(rv))[0])
-        np.testing.assert_allclose(quaternion_to_rotation(rotation_to_quaternion(R)).numpy(), R.numpy(), atol=1e-12)
-    A, B = rotz(0), rotz(90)
-    np.testing.assert_allclose(slerp_rotation(A, B, 0.5).numpy(), rotz(45).numpy(), atol=1e-12)
-    np.testing.assert_allclose(slerp_rotation(A, B, 1.5).numpy(), rotz(135).numpy(), atol=1e-12)  # extended geodesic
-    np.testing.assert_allclose(slerp_rotation(rotz(170), rotz(-170), 0.5).numpy(), rotz(180).numpy(), atol=1e-12)  # short arc
-    np.testing.assert_allclose(mean_rotation([rotz(10), rotz(30)]).numpy(), rotz(20).numpy(), atol=1e-12)
 
 
 # ----------------------------------------------------------------------------- built-in kinds

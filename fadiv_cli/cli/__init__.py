@@ -1,20 +1,28 @@
 """The `fadiv` command line: a thin click + rich boundary over the library.
 
 This package is the only place that prints, exits, or reads the environment. Each command lives in
-its own module and is registered below; heavy imports (torch, cv2) happen inside command bodies so
-that `fadiv --help` is instant. Library errors (`FadivError`) become one line `Error: ...` on stderr
-and the error's exit code (1, or 2 for bad options); a traceback appears only for real bugs, with
-locals when FADIV_DEBUG=1.
+its own module, imported and registered below by name (a broken command module fails loudly); heavy
+imports (torch, cv2) happen inside command bodies so that `fadiv --help` is instant. Library errors
+(`FadivError`) become one line `Error: ...` on stderr and the error's exit code (1, or 2 for bad
+options); a traceback appears only for real bugs, with locals when FADIV_DEBUG=1.
 """
 
 from __future__ import annotations
 
 import os
-import sys
 
 import click
 
 from fadiv_cli import __version__
+from fadiv_cli.cli.batch import batch_cmd
+from fadiv_cli.cli.bench import bench_group
+from fadiv_cli.cli.eval_cmd import eval_cmd
+from fadiv_cli.cli.models_cmd import models_cmd
+from fadiv_cli.cli.preview_cmd import preview_cmd
+from fadiv_cli.cli.render import render_cmd
+from fadiv_cli.cli.synth import synth
+from fadiv_cli.cli.train import train_cmd
+from fadiv_cli.cli.views_cmd import views_cmd
 
 
 class FadivGroup(click.Group):
@@ -52,22 +60,9 @@ def cli():
         keep_freed_memory()  # large tensors reused instead of re-mapped every frame (see runtime.py)
 
 
-def _register() -> None:
-    """Attach every command module that is present."""
-    import importlib
-
-    for mod in ("render", "models_cmd", "eval_cmd", "bench", "train", "synth", "batch", "preview_cmd", "views_cmd"):
-        try:
-            m = importlib.import_module(f"fadiv_cli.cli.{mod}")
-        except ModuleNotFoundError as e:
-            if e.name == f"fadiv_cli.cli.{mod}":
-                continue
-            raise
-        for cmd in getattr(m, "COMMANDS", []):
-            cli.add_command(cmd)
-
-
-_register()
+for _command in (render_cmd, models_cmd, eval_cmd, bench_group, train_cmd, synth, batch_cmd, preview_cmd,
+                 views_cmd):
+    cli.add_command(_command)
 
 
 def main() -> None:

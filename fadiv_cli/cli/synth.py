@@ -68,5 +68,3 @@ def synth(out, num_scenes, seed, width, height, views, motion, sweep, overwrite)
             prog.advance(task)
     console.print(f"wrote {num_scenes} scene(s) of {views} views at {width}x{height} to {out}")
 
-
-COMMANDS = [synth]

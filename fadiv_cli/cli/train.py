@@ -174,5 +174,3 @@ def _status(s: dict) -> str:
         parts.append(f"val {s['val']:.2f} dB")
     return "  ".join(parts)
 
-
-COMMANDS = [train_cmd]

@@ -1,4 +1,4 @@
-"""Cameras and transforms. The one camera convention of fadiv is stated here.
+"""Cameras, rotations and plane warps. The one camera convention of fadiv is stated here.
 
 Convention:
     OpenCV axes: x right, y down, z forward (the camera looks along +z).
@@ -9,6 +9,9 @@ Convention:
 
 Every loader converts its source format to this convention at load time (see `fadiv_cli.scenes`);
 nothing downstream ever sees another convention. Geometry is computed in float64.
+
+Modules: `camera` (the pinhole `Camera`), `rotations` (slerp, mean rotation, look-at, axis-angle;
+scipy's `Rotation`), `warp` (plane-induced homographies and the one `grid_sample` helper).
 """
 
 from fadiv_cli.geometry.camera import Camera, stack_cameras

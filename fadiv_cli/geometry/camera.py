@@ -29,20 +29,6 @@ class Camera:
         """Camera centre in world coordinates, C = -R^T t, shape (3,)."""
         return -self.R.T @ self.t
 
-    def world_from_cam(self) -> torch.Tensor:
-        """Camera-to-world 4x4 matrix, shape (4, 4)."""
-        T = torch.eye(4, dtype=torch.float64)
-        T[:3, :3] = self.R.T
-        T[:3, 3] = self.center
-        return T
-
-    def cam_from_world(self) -> torch.Tensor:
-        """World-to-camera 4x4 matrix, shape (4, 4)."""
-        T = torch.eye(4, dtype=torch.float64)
-        T[:3, :3] = self.R
-        T[:3, 3] = self.t
-        return T
-
     def project(self, X: torch.Tensor) -> torch.Tensor:
         """Project world points X (N, 3) to pixels (N, 2)."""
         x = (self.K @ (self.R @ X.T + self.t[:, None])).T

@@ -39,15 +39,6 @@ def plane_homography_terms(K_src, R_src, t_src, K_tgt, R_tgt, t_tgt):
     return H, b
 
 
-def plane_homography(K_src, R_src, t_src, K_tgt, R_tgt, t_tgt, depth: float) -> torch.Tensor:
-    """Full 3x3 homography (..., 3, 3) mapping target pixels to source pixels for the plane z = depth."""
-    H, b = plane_homography_terms(K_src, R_src, t_src, K_tgt, R_tgt, t_tgt)
-    # x_src ~ H x + b / d = (H + b e3^T / d) x, since x_3 = 1 for pixels.
-    Hd = H.clone()
-    Hd[..., :, 2] = Hd[..., :, 2] + b / depth
-    return Hd
-
-
 def pixel_grid(width: int, height: int, dtype=torch.float32, device=None) -> torch.Tensor:
     """Homogeneous pixel coordinates (3, H*W): x in 0..W-1, y in 0..H-1, row-major."""
     ys, xs = torch.meshgrid(
