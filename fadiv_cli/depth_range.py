@@ -1,22 +1,77 @@
-"""Estimate a scene's depth range from its posed input views, for scenes that give none.
+"""Depth ranges: the one checked (near, far) value, and its estimate from posed views for scenes that give none.
 
-SIFT features are matched between every pair of input views (Lowe's ratio test), matches far from
+`DepthRange` is how every part of fadiv holds a plane range (scene files, --near/--far, the PSV):
+one check, one error class (`DepthRangeError`), one "give both --near and --far" rule.
+
+Estimation (`estimate_depth_range`): SIFT features are matched between every pair of input views (Lowe's ratio test), matches far from
 the epipolar line of the known cameras are dropped, the rest are triangulated with the known
 cameras, and points in front of both cameras with a small reprojection error and enough parallax
 are kept. Robust percentiles of their depths in the input cameras, widened in disparity by a
-margin (targets beyond the inputs see the scene nearer or farther), give (near, far). The cameras are trusted: this never changes a pose.
+margin (targets beyond the inputs see the scene nearer or farther), give (near, far). The cameras
+are trusted: this never changes a pose.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import InitVar, dataclass, field
 
 import numpy as np
 import torch
 
-from fadiv_cli.errors import SceneError
+from fadiv_cli.errors import BadOptionError, DepthRangeError, SceneError
 from fadiv_cli.geometry import Camera
+
+OPTIONS = "--near/--far"
+
+
+@dataclass(frozen=True)
+class DepthRange:
+    """A depth range in scene units, checked on construction: two finite numbers, 0 < near < far.
+
+    Attributes:
+        near, far: the nearest and farthest plane depths, floats.
+        where: what gave the range (e.g. "--near/--far", "pose file x.json, depth_range"); every
+            error message starts with it.
+    `option=True` (not stored) marks a range given on the command line: its errors exit with 2.
+    Unpacks as a pair: `near, far = DepthRange(2, 20)`.
+
+    Raises:
+        DepthRangeError naming `where`, what is wrong and the fix.
+    """
+
+    near: float
+    far: float
+    where: str = field(default="depth range", compare=False)
+    option: InitVar[bool] = False
+
+    def __post_init__(self, option: bool) -> None:
+        def fail(problem: str):
+            raise DepthRangeError(f"{self.where}: {problem}", exit_code=2 if option else 1)
+
+        try:
+            near, far = float(self.near), float(self.far)
+        except (TypeError, ValueError):
+            fail(f"depth range must be two numbers [near, far], got {self.near!r}, {self.far!r}")
+        if not (math.isfinite(near) and math.isfinite(far)):
+            fail(f"depth range must be finite, got near={near:g}, far={far:g}: give 0 < near < far")
+        if near <= 0:
+            fail(f"near must be positive, got near={near:g}: give 0 < near < far")
+        if near >= far:
+            fail(f"near ({near:g}) must be less than far ({far:g}): give 0 < near < far")
+        object.__setattr__(self, "near", near)
+        object.__setattr__(self, "far", far)
+
+    @classmethod
+    def from_options(cls, near: float | None, far: float | None) -> "DepthRange | None":
+        """The range of --near/--far: None when neither is given, BadOptionError when only one is."""
+        if (near is None) != (far is None):
+            raise BadOptionError("give both --near and --far, or neither")
+        return None if near is None else cls(near, far, OPTIONS, option=True)
+
+    def __iter__(self):
+        yield self.near
+        yield self.far
 
 
 @dataclass
@@ -177,27 +232,8 @@ def estimate_depth_range(
     """
     if len(views) < 2:
         raise SceneError("estimating a depth range needs at least 2 input views: pass --near and --far")
-    feats = []
-    cams = []
-    for v in views:
-        gray, s = _gray_u8(v.image(), max_side)
-        cam = v.camera
-        small = cam.scaled(gray.shape[1], gray.shape[0]) if s < 1.0 else cam
-        pts, desc = _features(gray, max_features)
-        feats.append((pts, desc, s))
-        cams.append(small)
-    points = []
-    pairs = []
-    for i in range(len(views)):
-        for j in range(i + 1, len(views)):
-            idx = _match(feats[i][1], feats[j][1], ratio)
-            s = min(feats[i][2], feats[j][2])
-            X = triangulate_pair(
-                cams[i], cams[j], feats[i][0][idx[:, 0]], feats[j][0][idx[:, 1]], max_error_px * s, min_parallax_deg
-            )
-            pairs.append((views[i].name, views[j].name, len(X)))
-            points.append(X)
-    X = np.concatenate(points, 0) if points else np.zeros((0, 3))
+    X, pairs = _triangulate_views(views, ratio=ratio, max_side=max_side, max_features=max_features,
+                                  max_error_px=max_error_px, min_parallax_deg=min_parallax_deg)
     names = " and ".join(str(v.name) for v in views)
     if len(X) < min_points:
         raise SceneError(
@@ -205,22 +241,52 @@ def estimate_depth_range(
             f"survived triangulation (need {min_points}; the views may be textureless, too far apart, or their "
             "poses may not fit the images): pass --near and --far in scene units"
         )
-    depths = []
-    for v in views:
-        Xc = X @ v.camera.R.numpy().T + v.camera.t.numpy()
-        z = Xc[:, 2]
-        depths.append(z[z > 0])
-    z = np.concatenate(depths)
+    z = np.concatenate([_depths_in(v.camera, X) for v in views])
     lo, hi = (float(np.percentile(z, p)) for p in percentiles)
     if not (lo > 0 and hi >= lo and math.isfinite(hi)):
         raise SceneError(f"could not estimate the depth range from the input views {names}: pass --near and --far")
-    # widen in disparity (where the planes are spaced evenly) by `margin` of the span at both ends;
-    # the far end never goes beyond p_high / far_margin
-    span = 1.0 / lo - 1.0 / hi
-    near = 1.0 / (1.0 / lo + margin * span)
-    far = 1.0 / max(1.0 / hi - margin * span, far_margin / hi)
+    near, far = _widen_in_disparity(lo, hi, margin, far_margin)
     info = DepthRangeInfo(
         num_points=len(X), pairs=pairs, depth_percentiles=(lo, hi), percentiles=tuple(percentiles),
         margin=(margin, far_margin),
     )
     return near, far, info
+
+
+def _triangulate_views(views: list, *, ratio: float, max_side: int, max_features: int, max_error_px: float,
+                       min_parallax_deg: float) -> tuple[np.ndarray, list[tuple[str, str, int]]]:
+    """World points (N, 3) triangulated from every pair of `views`, and (name_a, name_b, kept) per pair.
+
+    Features are found on images shrunk to `max_side` (K scaled with them); the pixel tolerance
+    shrinks with the images of the pair.
+    """
+    feats, cams = [], []
+    for v in views:
+        gray, s = _gray_u8(v.image(), max_side)
+        cams.append(v.camera.scaled(gray.shape[1], gray.shape[0]) if s < 1.0 else v.camera)
+        feats.append((*_features(gray, max_features), s))
+    points, pairs = [], []
+    for i in range(len(views)):
+        for j in range(i + 1, len(views)):
+            (pts_i, desc_i, s_i), (pts_j, desc_j, s_j) = feats[i], feats[j]
+            idx = _match(desc_i, desc_j, ratio)
+            X = triangulate_pair(cams[i], cams[j], pts_i[idx[:, 0]], pts_j[idx[:, 1]], max_error_px * min(s_i, s_j),
+                                 min_parallax_deg)
+            pairs.append((views[i].name, views[j].name, len(X)))
+            points.append(X)
+    return (np.concatenate(points, 0) if points else np.zeros((0, 3))), pairs
+
+
+def _depths_in(cam: Camera, X: np.ndarray) -> np.ndarray:
+    """Depths (M,) of the world points X (N, 3) in front of `cam` (camera z > 0)."""
+    z = (X @ cam.R.numpy().T + cam.t.numpy())[:, 2]
+    return z[z > 0]
+
+
+def _widen_in_disparity(lo: float, hi: float, margin: float, far_margin: float) -> tuple[float, float]:
+    """(near, far): the disparity range [1 / hi, 1 / lo] widened by `margin` of its span at both ends
+    (planes are spaced evenly in disparity), the far disparity kept at least `far_margin` / hi."""
+    span = 1.0 / lo - 1.0 / hi
+    near = 1.0 / (1.0 / lo + margin * span)
+    far = 1.0 / max(1.0 / hi - margin * span, far_margin / hi)
+    return near, far

@@ -22,6 +22,17 @@ class SceneError(FadivError):
     """A scene folder or pose file that cannot be read or does not make sense."""
 
 
+class DepthRangeError(SceneError):
+    """A depth range that is not two numbers with 0 < near < far < inf (`fadiv_cli.depth_range.DepthRange`).
+
+    Exit code 1 for a range read from a scene or benchmark file, 2 for one given as --near/--far.
+    """
+
+    def __init__(self, message: str, exit_code: int = 1):
+        super().__init__(message)
+        self.exit_code = exit_code
+
+
 class ImageError(SceneError):
     """An input image that is missing, corrupt or unusable."""
 

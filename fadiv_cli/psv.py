@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from fadiv_cli.depth_range import DepthRange
 from fadiv_cli.errors import BadOptionError
 from fadiv_cli.geometry import Camera, stack_cameras
 from fadiv_cli.geometry.warp import pixel_grid, plane_homography_terms, sample_pixels
@@ -38,12 +39,11 @@ BACKENDS = ("auto", "cv2", "torch")
 
 
 def plane_depths(near: float, far: float, num_planes: int) -> torch.Tensor:
-    """Depths (D,) float64, linear in disparity from near (index 0) to far (index D-1)."""
-    if not (near > 0 and far > near and np.isfinite(far)):
-        raise BadOptionError(
-            f"depth range must satisfy 0 < near < far < inf, got near={near}, far={far}: "
-            "pass --near and --far with near smaller than far"
-        )
+    """Depths (D,) float64, linear in disparity from near (index 0) to far (index D-1).
+
+    Raises DepthRangeError unless 0 < near < far < inf, BadOptionError for no planes.
+    """
+    near, far = DepthRange(near, far, "depth range of the planes")
     if num_planes < 1:
         raise BadOptionError(f"need at least one depth plane, got {num_planes}")
     if num_planes == 1:

@@ -1,4 +1,5 @@
-"""Depth range estimation: a synthetic two-plane scene with known depths, textureless failure, real scenes."""
+"""Depth ranges: the checked DepthRange value; estimation on a synthetic two-plane scene with known depths,
+textureless failure, real scenes."""
 
 from __future__ import annotations
 
@@ -9,8 +10,8 @@ import numpy as np
 import pytest
 import torch
 
-from fadiv_cli.depth_range import estimate_depth_range
-from fadiv_cli.errors import SceneError
+from fadiv_cli.depth_range import DepthRange, estimate_depth_range
+from fadiv_cli.errors import BadOptionError, DepthRangeError, SceneError
 from fadiv_cli.geometry import Camera
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
@@ -25,6 +26,40 @@ class FakeView:
 
     def image(self) -> torch.Tensor:
         return self.img
+
+
+@pytest.mark.parametrize("near, far, problem", [
+    (0, 10, "near must be positive, got near=0: give 0 < near < far"),
+    (-1, 10, "near must be positive, got near=-1: give 0 < near < far"),
+    (5, 5, "near (5) must be less than far (5): give 0 < near < far"),
+    (8, 2, "near (8) must be less than far (2): give 0 < near < far"),
+    (1, float("inf"), "depth range must be finite, got near=1, far=inf: give 0 < near < far"),
+    (float("nan"), 2, "depth range must be finite, got near=nan, far=2: give 0 < near < far"),
+    ("a", 2, "depth range must be two numbers [near, far], got 'a', 2"),
+    ([1], 2, "depth range must be two numbers [near, far], got [1], 2"),
+])
+def test_depth_range_check_names_the_source_and_the_fix(near, far, problem):
+    with pytest.raises(DepthRangeError) as e:
+        DepthRange(near, far, "pose file x.json, depth_range")
+    assert str(e.value) == f"pose file x.json, depth_range: {problem}"
+    assert isinstance(e.value, SceneError) and e.value.exit_code == 1
+    with pytest.raises(DepthRangeError) as e:
+        DepthRange.from_options(near, far)
+    assert str(e.value) == f"--near/--far: {problem}" and e.value.exit_code == 2  # a bad option
+
+
+def test_depth_range_value_and_options():
+    r = DepthRange(2, 20)
+    assert (r.near, r.far) == (2.0, 20.0) and isinstance(r.near, float)
+    near, far = r
+    assert (near, far) == (2.0, 20.0)
+    assert DepthRange(2, 20, "a") == DepthRange(2.0, 20.0, "b")  # where it came from is not part of the value
+    assert DepthRange.from_options(None, None) is None
+    assert DepthRange.from_options(1.5, 3.0) == DepthRange(1.5, 3.0)
+    for near, far in ((1.0, None), (None, 3.0)):
+        with pytest.raises(BadOptionError) as e:
+            DepthRange.from_options(near, far)
+        assert str(e.value) == "give both --near and --far, or neither"
 
 
 def texture(seed: int, size: int = 512) -> np.ndarray:

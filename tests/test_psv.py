@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from fadiv_cli.errors import BadOptionError
+from fadiv_cli.errors import DepthRangeError
 from fadiv_cli.geometry import Camera
 from fadiv_cli.psv import plane_depths, plane_homographies, plane_sweep
 
@@ -43,7 +43,7 @@ def test_plane_depths_linear_in_disparity():
     disp = 1.0 / d
     assert torch.allclose(disp[1:] - disp[:-1], torch.full((4,), (1 / 50 - 1 / 2) / 4, dtype=f64))
     for near, far in [(0.0, 1.0), (5.0, 5.0), (5.0, 2.0), (1.0, math.inf)]:
-        with pytest.raises(BadOptionError):
+        with pytest.raises(DepthRangeError, match="give 0 < near < far"):
             plane_depths(near, far, 8)
 
 
