@@ -425,32 +425,10 @@ def sample_scene(seed: int, config: SynthConfig = SynthConfig(), task: str | Non
     ratio = float(np.exp(rng.uniform(np.log(1.5), np.log(25.0))))
     far = near * ratio
 
-    # camera positions along the path (in "steps"), per task
-    n_src = config.num_inputs
-    if num_views is not None:
-        positions = [i / (num_views - 1) for i in range(num_views)]  # first to last: one step
-        inputs, targets = list(range(num_views)), []
-    elif task == "interpolation":
-        positions = [0.0, 1.0] if n_src == 2 else [0.0, 1.0, 2.0]
-        tpos = float(rng.uniform(0.15, 0.85)) + (float(rng.integers(0, n_src - 1)))
-        positions.append(tpos)
-        inputs, targets = list(range(n_src)), [n_src]
-    else:
-        positions = [0.0, 1.0] if n_src == 2 else [0.0, 1.0, 2.0]
-        ext = float(rng.uniform(1.0, 2.3))  # paper: sources 3-5 frames apart, target 5-7 beyond
-        positions.append((n_src - 1) + ext if rng.random() < 0.7 else -ext)
-        inputs, targets = list(range(n_src)), [n_src]
+    positions, inputs, targets = _positions(rng, task, config.num_inputs, num_views)
     pose = _path(motion, rng, centre_depth=float(np.sqrt(near * far)))
-
     sweep = float(rng.uniform(*config.sweep_px))
-    unit = _sweep(K, pose(0.0, 1e-3 if motion == "orbit" else 1.0), pose(1.0, 1e-3 if motion == "orbit" else 1.0),
-                  near, far, W, H)
-    if motion == "orbit":
-        mag = min(1e-3 * sweep / max(unit, 1e-9), math.radians(config.max_orbit_deg))
-    else:
-        mag = sweep / max(unit, 1e-9)
-        # keep forward motion from driving through the near content
-        mag = min(mag, 0.3 * near)
+    mag = _step_size(motion, pose, K, near, far, sweep, config)
     poses = [pose(s, mag) for s in positions]
     # small extra rotation jitter on every camera (users rarely move exactly along a path)
     jit = [(_rot(rng.normal(0, 1, 3), math.radians(float(rng.uniform(0, 0.5)))) if motion != "stereo" else np.eye(3))
@@ -464,10 +442,37 @@ def sample_scene(seed: int, config: SynthConfig = SynthConfig(), task: str | Non
     s1, s2 = rng.uniform(0, config.range_slack, 2)
     d_near, d_far = 1.0 / near, 1.0 / far
     span = d_near - d_far
-    rng_near = 1.0 / (d_near + s1 * span)
-    rng_far = 1.0 / max(d_far - s2 * span, 0.25 * d_far)
+    depth_range = (1.0 / (d_near + s1 * span), 1.0 / max(d_far - s2 * span, 0.25 * d_far))
     return SyntheticScene(layers=layers, cameras=cams, inputs=inputs, targets=targets,
-                          depth_range=(rng_near, rng_far), task=task, motion=motion, sweep_px=actual_sweep)
+                          depth_range=depth_range, task=task, motion=motion, sweep_px=actual_sweep)
+
+
+def _positions(rng: np.random.Generator, task: str, n_src: int, num_views: int | None):
+    """Camera positions along the path in steps (sources at 0, 1[, 2]), and the input and target indices.
+
+    With `num_views`, evenly spaced views from the first to the last position (one step) and no
+    targets; else the sources and one target between them (interpolation) or beyond (extrapolation).
+    """
+    if num_views is not None:
+        return [i / (num_views - 1) for i in range(num_views)], list(range(num_views)), []
+    positions = [0.0, 1.0] if n_src == 2 else [0.0, 1.0, 2.0]
+    if task == "interpolation":
+        positions.append(float(rng.uniform(0.15, 0.85)) + (float(rng.integers(0, n_src - 1))))
+    else:
+        ext = float(rng.uniform(1.0, 2.3))  # paper: sources 3-5 frames apart, target 5-7 beyond
+        positions.append((n_src - 1) + ext if rng.random() < 0.7 else -ext)
+    return positions, list(range(n_src)), [n_src]
+
+
+def _step_size(motion: str, pose, K: np.ndarray, near: float, far: float, sweep: float, config: SynthConfig) -> float:
+    """The path magnitude whose step gives `sweep` px of near-to-far disparity (radians for an orbit,
+    at most `config.max_orbit_deg`; a length otherwise, at most 0.3 near so as not to drive through
+    the near content)."""
+    probe = 1e-3 if motion == "orbit" else 1.0
+    unit = _sweep(K, pose(0.0, probe), pose(1.0, probe), near, far, config.width, config.height)
+    if motion == "orbit":
+        return min(1e-3 * sweep / max(unit, 1e-9), math.radians(config.max_orbit_deg))
+    return min(sweep / max(unit, 1e-9), 0.3 * near)
 
 
 def _fit_rect(cams: list[Camera], depth: float, margin: float = 1.3):

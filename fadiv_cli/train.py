@@ -33,10 +33,7 @@ from typing import Any, Callable
 
 import torch
 
-from fadiv_cli.errors import BadOptionError, CheckpointError, FadivError
-
-CHECKPOINT_FORMAT = "fadiv-train-state-1"  # torch files of early runs; new runs use fadiv_cli.checkpoint
-
+from fadiv_cli.errors import BadOptionError, CheckpointError, FadivError, OutputError
 
 @dataclass(frozen=True)
 class TrainConfig:
@@ -159,6 +156,52 @@ def load_config_file(path: Path) -> dict[str, Any]:
     if not isinstance(data, dict):
         raise BadOptionError(f"training configuration {path} must be a mapping of keys to values")
     return data
+
+
+def prepare_run(out_dir: Path, *, config_file: Path | None = None, resume: str | Path | None = None,
+                overrides: dict[str, Any] | None = None) -> tuple[TrainConfig, Path | None]:
+    """The configuration of a run in `out_dir` and the checkpoint it resumes from (`fadiv train`).
+
+    Settings: `config_file` if given; else, when resuming, the run's own config.yaml, or the
+    settings stored in the checkpoint; `overrides` (TrainConfig field -> value) go on top.
+
+    Args:
+        resume: None (a new run), "auto" (out_dir/checkpoints/last.safetensors if there is one) or a
+            checkpoint file.
+    Raises:
+        BadOptionError for a missing --resume file or VGG weights file, or bad settings;
+        OutputError when out_dir holds a run and no resume was asked, or cannot be created.
+    """
+    out_dir = Path(out_dir)
+    if resume not in (None, "auto") and not Path(resume).is_file():
+        raise BadOptionError(f"--resume {resume}: no such checkpoint file")
+    if config_file:
+        data = load_config_file(Path(config_file))
+    elif resume is not None and (out_dir / "config.yaml").is_file():
+        data = load_config_file(out_dir / "config.yaml")  # continue with the run's own settings
+    elif resume not in (None, "auto"):
+        data = dict(load_state(Path(resume))["extra"].get("train_config") or {})  # the settings it was trained with
+    else:
+        data = {}
+    data.update(overrides or {})
+    config = TrainConfig.from_dict(data, f"training configuration {config_file}" if config_file else "the options")
+    last = out_dir / "checkpoints" / "last.safetensors"
+    if resume == "auto":
+        resume_path = last if last.is_file() else None
+    elif resume is not None:
+        resume_path = Path(resume)
+    elif last.is_file():
+        raise OutputError(f"{out_dir} already holds a training run ({last}): pass --resume auto to continue it, "
+                          "or another --out")
+    else:
+        resume_path = None
+    if config.vgg_weights and not Path(config.vgg_weights).is_file():
+        raise BadOptionError(f"--vgg-weights {config.vgg_weights}: no such file")
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise OutputError(f"cannot create the run folder {out_dir}: {e.strerror}") from None
+    return config, resume_path
 
 
 # ----------------------------------------------------------------------------------------- batches
@@ -293,26 +336,11 @@ def save_state(path: Path, model, optimizer, step: int, config: TrainConfig, ext
 
 
 def load_state(path: Path) -> dict:
-    """Read a training state: dict(variant, model_config, step, model, optimizer, extra).
-
-    Reads `fadiv_cli.checkpoint` files and the torch files of format `fadiv-train-state-1`.
-    """
+    """Read a training state (a `fadiv_cli.checkpoint` file with optimizer state):
+    dict(variant, model_config, step, model, optimizer, extra)."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint {path} does not exist: check --resume")
-    if path.suffix == ".pt":
-        try:
-            state = torch.load(path, map_location="cpu", weights_only=False)
-        except Exception as e:
-            raise CheckpointError(f"checkpoint {path} cannot be read ({e}): it may be truncated") from None
-        if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
-            raise CheckpointError(f"checkpoint {path} is not a fadiv training state ({CHECKPOINT_FORMAT})")
-        from fadiv_cli.models.registry import config_from_dict
-
-        state = dict(state)
-        state["model_config"] = config_from_dict(state["model_config"])
-        state["extra"] = {"train_config": state.get("train_config"), **(state.get("extra") or {})}
-        return state
     from fadiv_cli.checkpoint import load_checkpoint
 
     ck = load_checkpoint(path)
@@ -322,20 +350,6 @@ def load_state(path: Path) -> dict:
     return {"variant": ck.variant, "model_config": ck.config, "step": ck.step,
             "model": {k: v.float() if v.is_floating_point() else v for k, v in ck.state_dict.items()},
             "optimizer": ck.optimizer_state, "extra": dict(ck.meta.get("extra") or {})}
-
-
-def export_weights(state_path: Path, out_path: Path, extra: dict | None = None) -> Path:
-    """Write the inference weights (fp16, no optimizer) of a training checkpoint for bundling."""
-    from fadiv_cli.checkpoint import save_checkpoint
-    from fadiv_cli.models.registry import build_model
-
-    state = load_state(state_path)
-    model = build_model(state["model_config"], name=state["variant"])
-    model.load_state_dict(state["model"])
-    info = {k: v for k, v in state["extra"].items() if k in ("train_seconds", "samples_seen", "train_config")}
-    info.update(extra or {})
-    return save_checkpoint(Path(out_path), model, state["variant"], config=state["model_config"],
-                           step=state["step"], extra=info, weights_dtype=torch.float16)
 
 
 def _unwrap(model):
@@ -406,182 +420,253 @@ def write_plot(log_path: Path, out_path: Path) -> None:
     os.replace(tmp, out_path)
 
 
-def train(config: TrainConfig, out_dir: Path, resume: Path | None = None,
-          on_event: Callable[[dict], None] | None = None) -> dict:
-    """Train `config.variant`; writes the run folder `out_dir`. Returns the last "end" event.
+class Trainer:
+    """One training run of `config.variant` into the run folder `out_dir`.
 
-    KeyboardInterrupt (Ctrl-C, or a signal the caller turns into one) saves a checkpoint and re-raises.
+    `__init__` sets everything up (process group, model and optimizer, possibly restored from
+    `resume`, loss, data, run folder); `run()` is the loop, built from `step` (one optimizer step),
+    `validate` (PSNR on the held-out scenes, logged and plotted) and `checkpoint` (rank 0 writes).
+    Progress goes to `on_event` (see the module docstring); nothing is printed.
     """
-    from fadiv_cli.losses import LossWeights, ViewSynthesisLoss, load_vgg19
-    from fadiv_cli.models.registry import get_variant
 
-    emit = on_event or (lambda e: None)
-    out_dir = Path(out_dir)
-    world_size = int(os.environ.get("WORLD_SIZE", "1"))
-    rank = int(os.environ.get("RANK", "0"))
-    device = _device(config)
-    if config.threads > 0:
-        torch.set_num_threads(config.threads)
-    distributed = world_size > 1
-    if distributed:
-        import torch.distributed as dist
+    def __init__(self, config: TrainConfig, out_dir: Path, resume: Path | None = None,
+                 on_event: Callable[[dict], None] | None = None):
+        self.config = config
+        self.out_dir = Path(out_dir)
+        self.emit = on_event or (lambda e: None)
+        self.log_path = self.out_dir / "log.jsonl"
+        self.ckpt_dir = self.out_dir / "checkpoints"
+        self._setup_process()
+        self._setup_model(resume)
+        self._setup_loss()
+        self._setup_data()
+        self.start_step = self.step_count
+        self.t_start = time.time()
+        self._window = (self.t_start, 0)  # (time, samples) since the last reported step
 
-        if not dist.is_initialized():
-            dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
-        if device.type == "cuda":
-            torch.cuda.set_device(device)
-    is_main = rank == 0
+    # ------------------------------------------------------------------------------------- setup
 
-    spec = get_variant(config.variant)
-    state = load_state(resume) if resume is not None else None
-    if state is not None and state["variant"] != config.variant:
-        raise CheckpointError(
-            f"checkpoint {resume} holds variant {state['variant']!r}, not {config.variant!r}: "
-            "train the same variant or start a new run"
-        )
-    torch.manual_seed(config.seed)
-    if state is not None:  # rebuilt from the stored configuration, whatever the registry says now
-        from fadiv_cli.models.registry import build_model
+    def _setup_process(self) -> None:
+        """Rank, world size and device; under torchrun, the process group (nccl on CUDA, else gloo)."""
+        self.world_size = int(os.environ.get("WORLD_SIZE", "1"))
+        self.rank = int(os.environ.get("RANK", "0"))
+        self.is_main = self.rank == 0
+        self.device = _device(self.config)
+        if self.config.threads > 0:
+            torch.set_num_threads(self.config.threads)
+        self.distributed = self.world_size > 1
+        if self.distributed:
+            import torch.distributed as dist
 
-        model = build_model(state["model_config"], name=config.variant)
-        model.load_state_dict(state["model"])
-        model = model.to(device)
-    else:
-        model = spec.build().to(device)
-    num_views = config.num_inputs or model.num_views
-    optimizer = torch.optim.Adam(model.parameters(), lr=config.lr, betas=config.betas)
-    if state is not None:
-        optimizer.load_state_dict(state["optimizer"])
-    step = int(state["step"]) if state is not None else 0
-    train_model = model
-    if distributed:
-        from torch.nn.parallel import DistributedDataParallel as DDP
+            if not dist.is_initialized():
+                dist.init_process_group("nccl" if self.device.type == "cuda" else "gloo")
+            if self.device.type == "cuda":
+                torch.cuda.set_device(self.device)
 
-        train_model = DDP(model, device_ids=[device.index] if device.type == "cuda" else None)
+    def _setup_model(self, resume: Path | None) -> None:
+        """The model and Adam, fresh (seeded) or restored from the training state `resume`."""
+        from fadiv_cli.models.registry import build_model, get_variant
 
-    vgg = None
-    if config.vgg_weights:
-        vgg = load_vgg19(Path(config.vgg_weights)).to(device)
-    elif is_main:
-        emit({"event": "note", "message": "no VGG-19 weights given (--vgg-weights): training with L1 + SSIM "
-              "instead of L1 + perceptual loss"})
-    loss_fn = ViewSynthesisLoss(LossWeights(config.loss_l1, config.loss_perceptual, config.loss_ssim), vgg)
-    autocast, use_scaler = _autocast(config, device)
-    scaler = torch.amp.GradScaler("cuda") if use_scaler else None
+        config = self.config
+        spec = get_variant(config.variant)
+        self.state = load_state(resume) if resume is not None else None
+        if self.state is not None and self.state["variant"] != config.variant:
+            raise CheckpointError(
+                f"checkpoint {resume} holds variant {self.state['variant']!r}, not {config.variant!r}: "
+                "train the same variant or start a new run"
+            )
+        torch.manual_seed(config.seed)
+        if self.state is not None:  # rebuilt from the stored configuration, whatever the registry says now
+            model = build_model(self.state["model_config"], name=config.variant)
+            model.load_state_dict(self.state["model"])
+            self.model = model.to(self.device)
+        else:
+            self.model = spec.build().to(self.device)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.lr, betas=config.betas)
+        if self.state is not None:
+            self.optimizer.load_state_dict(self.state["optimizer"])
+        self.step_count = int(self.state["step"]) if self.state is not None else 0
+        self.train_model = self.model
+        if self.distributed:
+            from torch.nn.parallel import DistributedDataParallel as DDP
 
-    source = SampleSource(config, num_views, rank=rank, world_size=world_size)
-    val = validation_samples(config, num_views) if is_main and config.val_scenes > 0 else []
-    log_path = out_dir / "log.jsonl"
-    ckpt_dir = out_dir / "checkpoints"
-    if is_main:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        import yaml
+            self.train_model = DDP(self.model, device_ids=[self.device.index] if self.device.type == "cuda" else None)
 
-        (out_dir / "config.yaml").write_text(yaml.safe_dump(config.to_dict(), sort_keys=False))
-    elapsed_before = float(state["extra"].get("train_seconds", 0.0)) if state is not None else 0.0
-    samples_before = int(state["extra"].get("samples_seen", 0)) if state is not None else 0
+    def _setup_loss(self) -> None:
+        """L1 + perceptual (with VGG-19 weights) or L1 + SSIM; autocast and the fp16 grad scaler."""
+        from fadiv_cli.losses import LossWeights, ViewSynthesisLoss, load_vgg19
 
-    def log(record: dict) -> None:
-        if is_main:
-            with open(log_path, "a") as f:
+        config = self.config
+        self.vgg = None
+        if config.vgg_weights:
+            self.vgg = load_vgg19(Path(config.vgg_weights)).to(self.device)
+        elif self.is_main:
+            self.emit({"event": "note", "message": "no VGG-19 weights given (--vgg-weights): training with L1 + "
+                       "SSIM instead of L1 + perceptual loss"})
+        self.loss_fn = ViewSynthesisLoss(LossWeights(config.loss_l1, config.loss_perceptual, config.loss_ssim),
+                                         self.vgg)
+        self.autocast, use_scaler = _autocast(config, self.device)
+        self.scaler = torch.amp.GradScaler("cuda") if use_scaler else None
+
+    def _setup_data(self) -> None:
+        """Training samples, the held-out validation scenes (rank 0), the run folder and config.yaml."""
+        config = self.config
+        num_views = config.num_inputs or self.model.num_views
+        self.source = SampleSource(config, num_views, rank=self.rank, world_size=self.world_size)
+        self.val = validation_samples(config, num_views) if self.is_main and config.val_scenes > 0 else []
+        if self.is_main:
+            import yaml
+
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            (self.out_dir / "config.yaml").write_text(yaml.safe_dump(config.to_dict(), sort_keys=False))
+        extra = self.state["extra"] if self.state is not None else {}
+        self.elapsed_before = float(extra.get("train_seconds", 0.0))
+        self.samples_before = int(extra.get("samples_seen", 0))
+
+    # ------------------------------------------------------------------------------------- parts
+
+    def log(self, record: dict) -> None:
+        """Append one record to log.jsonl (rank 0)."""
+        if self.is_main:
+            with open(self.log_path, "a") as f:
                 f.write(json.dumps(record) + "\n")
 
-    t_start = time.time()
+    def extra(self) -> dict:
+        """Totals over the whole run, resumed parts included: train_seconds, samples_seen."""
+        return {"train_seconds": self.elapsed_before + time.time() - self.t_start,
+                "samples_seen": self.samples_before
+                + (self.step_count - self.start_step) * self.config.batch_size * self.world_size}
 
-    def extra() -> dict:
-        return {"train_seconds": elapsed_before + time.time() - t_start,
-                "samples_seen": samples_before + (step - start_step) * config.batch_size * world_size}
-
-    def checkpoint(tag: str | None = None) -> None:
-        if not is_main:
+    def checkpoint(self, tag: str | None = None) -> None:
+        """Save checkpoints/last.safetensors (and <tag>.safetensors with keep_every_checkpoint); rank 0."""
+        if not self.is_main:
             return
-        ckpt_dir.mkdir(parents=True, exist_ok=True)
-        path = ckpt_dir / "last.safetensors"
-        save_state(path, model, optimizer, step, config, extra())
-        if tag and config.keep_every_checkpoint:
-            save_state(ckpt_dir / f"{tag}.safetensors", model, optimizer, step, config, extra())
-        emit({"event": "checkpoint", "step": step, "path": str(path)})
+        self.ckpt_dir.mkdir(parents=True, exist_ok=True)
+        path = self.ckpt_dir / "last.safetensors"
+        save_state(path, self.model, self.optimizer, self.step_count, self.config, self.extra())
+        if tag and self.config.keep_every_checkpoint:
+            save_state(self.ckpt_dir / f"{tag}.safetensors", self.model, self.optimizer, self.step_count,
+                       self.config, self.extra())
+        self.emit({"event": "checkpoint", "step": self.step_count, "path": str(path)})
 
-    def validate() -> float | None:
-        if not val:
+    def validate(self) -> float | None:
+        """Mean PSNR on the validation scenes (None without any), logged, reported and plotted."""
+        if not self.val:
             return None
+        model = self.model
         model.eval()
         vals = []
-        with torch.no_grad(), autocast:
-            for i in range(0, len(val), 4):
-                b = psv_batch(val[i : i + 4], model.num_planes, model.depth_range).to(device)
+        with torch.no_grad(), self.autocast:
+            for i in range(0, len(self.val), 4):
+                b = psv_batch(self.val[i : i + 4], model.num_planes, model.depth_range).to(self.device)
                 vals.append(psnr(model(b.volume, b.valid)["rgb"], b.target))
         model.train()
         v = float(torch.cat(vals).mean())
-        log({"event": "val", "step": step, "val_psnr": v, "time": time.time()})
-        emit({"event": "val", "step": step, "val_psnr": v})
+        self.log({"event": "val", "step": self.step_count, "val_psnr": v, "time": time.time()})
+        self.emit({"event": "val", "step": self.step_count, "val_psnr": v})
         try:
-            write_plot(log_path, out_dir / "curve.png")
+            write_plot(self.log_path, self.out_dir / "curve.png")
         except Exception as e:  # a plot must never stop a run
-            emit({"event": "note", "message": f"could not write curve.png: {e}"})
+            self.emit({"event": "note", "message": f"could not write curve.png: {e}"})
         return v
 
-    start_step = step
-    emit({"event": "start", "step": step, "iterations": config.iterations, "resumed": state is not None,
-          "loss_kind": "L1 + perceptual" if vgg is not None else "L1 + SSIM", "world_size": world_size,
-          "device": str(device), "parameters": sum(p.numel() for p in model.parameters())})
-    if is_main and state is None:
-        validate()
-    model.train()
-    reason = "done"
-    saved_at = step if state is not None else -1
-    t_window, n_window = time.time(), 0
-    try:
-        batches = StepBatches(source, step, config.iterations, model.num_planes, model.depth_range)
+    def step(self, batch: Batch) -> tuple[torch.Tensor, dict]:
+        """One optimizer step on `batch`; returns (loss, its terms). FadivError if the loss diverged."""
+        batch = batch.to(self.device)
+        with self.autocast:
+            out = self.train_model(batch.volume, batch.valid)
+        loss, terms = self.loss_fn(out["rgb"], batch.target)
+        self.optimizer.zero_grad(set_to_none=True)
+        if self.scaler is not None:
+            self.scaler.scale(loss).backward()
+            self.scaler.step(self.optimizer)
+            self.scaler.update()
+        else:
+            loss.backward()
+            self.optimizer.step()
+        if not math.isfinite(loss.item()):
+            raise FadivError(f"training diverged at step {self.step_count} (loss {float(loss)}): "
+                             "lower the learning rate")
+        self.step_count += 1
+        return loss, terms
+
+    def batches(self):
+        """The PSV batches of the remaining steps, in step order (from `workers` processes if asked)."""
+        config = self.config
+        batches = StepBatches(self.source, self.step_count, config.iterations, self.model.num_planes,
+                              self.model.depth_range)
         if config.workers > 0:
             batches = torch.utils.data.DataLoader(batches, batch_size=None, num_workers=config.workers,
                                                   prefetch_factor=2, persistent_workers=False)
-        for batch in batches:
-            if config.max_hours > 0 and time.time() - t_start > config.max_hours * 3600:
-                reason = "time limit"
-                break
-            batch = batch.to(device)
-            with autocast:
-                out = train_model(batch.volume, batch.valid)
-            loss, terms = loss_fn(out["rgb"], batch.target)
-            optimizer.zero_grad(set_to_none=True)
-            if scaler is not None:
-                scaler.scale(loss).backward()
-                scaler.step(optimizer)
-                scaler.update()
-            else:
-                loss.backward()
-                optimizer.step()
-            if not math.isfinite(loss.item()):
-                raise FadivError(f"training diverged at step {step} (loss {float(loss)}): lower the learning rate")
-            step += 1
-            n_window += config.batch_size * world_size
-            if step % config.log_every == 0 or step == config.iterations:
-                dt = max(time.time() - t_window, 1e-9)
-                rec = {"event": "step", "step": step, "loss": loss.item(), "terms": terms,
-                       "samples_per_s": n_window / dt, "lr": config.lr, "time": time.time()}
-                log(rec)
-                emit(rec)
-                t_window, n_window = time.time(), 0
-            if step % config.val_every == 0:
-                validate()
-            if step % config.checkpoint_every == 0:
-                checkpoint(f"step_{step}")
-                saved_at = step
-    except KeyboardInterrupt:
-        if saved_at != step:
-            checkpoint()
-        emit({"event": "end", "step": step, "reason": "interrupted"})
-        raise
-    if saved_at != step:
-        checkpoint()
-    if step % config.val_every != 0:
-        validate()
-    end = {"event": "end", "step": step, "reason": reason}
-    emit(end)
-    if distributed:
-        import torch.distributed as dist
+        return batches
 
-        dist.barrier()
-        dist.destroy_process_group()
-    return end
+    def _report_step(self, loss: torch.Tensor, terms: dict) -> None:
+        """Count the step's samples; every `log_every` steps (and at the last) log and report the loss
+        and the samples per second since the previous report."""
+        config = self.config
+        t_window, n_window = self._window
+        n_window += config.batch_size * self.world_size
+        if self.step_count % config.log_every == 0 or self.step_count == config.iterations:
+            dt = max(time.time() - t_window, 1e-9)
+            rec = {"event": "step", "step": self.step_count, "loss": loss.item(), "terms": terms,
+                   "samples_per_s": n_window / dt, "lr": config.lr, "time": time.time()}
+            self.log(rec)
+            self.emit(rec)
+            t_window, n_window = time.time(), 0
+        self._window = (t_window, n_window)
+
+    # ------------------------------------------------------------------------------------- loop
+
+    def run(self) -> dict:
+        """Train to `config.iterations` (or the time limit); returns the "end" event.
+
+        KeyboardInterrupt (Ctrl-C, or a signal the caller turns into one) saves a checkpoint and re-raises.
+        """
+        config = self.config
+        self.emit({"event": "start", "step": self.step_count, "iterations": config.iterations,
+                   "resumed": self.state is not None,
+                   "loss_kind": "L1 + perceptual" if self.vgg is not None else "L1 + SSIM",
+                   "world_size": self.world_size, "device": str(self.device),
+                   "parameters": sum(p.numel() for p in self.model.parameters())})
+        if self.is_main and self.state is None:
+            self.validate()
+        self.model.train()
+        reason = "done"
+        saved_at = self.step_count if self.state is not None else -1
+        self._window = (time.time(), 0)
+        try:
+            for batch in self.batches():
+                if config.max_hours > 0 and time.time() - self.t_start > config.max_hours * 3600:
+                    reason = "time limit"
+                    break
+                loss, terms = self.step(batch)
+                step = self.step_count
+                self._report_step(loss, terms)
+                if step % config.val_every == 0:
+                    self.validate()
+                if step % config.checkpoint_every == 0:
+                    self.checkpoint(f"step_{step}")
+                    saved_at = step
+        except KeyboardInterrupt:
+            if saved_at != self.step_count:
+                self.checkpoint()
+            self.emit({"event": "end", "step": self.step_count, "reason": "interrupted"})
+            raise
+        if saved_at != self.step_count:
+            self.checkpoint()
+        if self.step_count % config.val_every != 0:
+            self.validate()
+        end = {"event": "end", "step": self.step_count, "reason": reason}
+        self.emit(end)
+        if self.distributed:
+            import torch.distributed as dist
+
+            dist.barrier()
+            dist.destroy_process_group()
+        return end
+
+
+def train(config: TrainConfig, out_dir: Path, resume: Path | None = None,
+          on_event: Callable[[dict], None] | None = None) -> dict:
+    """Train `config.variant` into the run folder `out_dir` (see `Trainer`); returns the "end" event."""
+    return Trainer(config, out_dir, resume=resume, on_event=on_event).run()

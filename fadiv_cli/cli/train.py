@@ -66,111 +66,93 @@ def train_cmd(config_file, out, resume, **flags):
     logs and writes checkpoints; gloo on CPU, nccl on CUDA).
     """
     import os
-    import signal
     from pathlib import Path
 
-    from fadiv_cli.errors import BadOptionError, OutputError
-    from fadiv_cli.train import TrainConfig, load_config_file
+    from fadiv_cli.train import prepare_run, train
 
+    overrides = {_FIELDS[opt]: str(v) if opt in _PATH_OPTIONS else v for opt, v in flags.items() if v is not None}
     out = Path(out)
-    if resume not in (None, "auto") and not Path(resume).is_file():
-        raise BadOptionError(f"--resume {resume}: no such checkpoint file")
-    if config_file:
-        data = load_config_file(Path(config_file))
-    elif resume is not None and (out / "config.yaml").is_file():
-        data = load_config_file(out / "config.yaml")  # continue with the run's own settings
-    elif resume not in (None, "auto"):
-        from fadiv_cli.train import load_state
-
-        data = dict(load_state(Path(resume))["extra"].get("train_config") or {})  # the settings it was trained with
-    else:
-        data = {}
-    for opt, value in flags.items():
-        if value is not None:
-            data[_FIELDS[opt]] = str(value) if opt in ("re10k", "re10k_frames", "vgg_weights") else value
-    source = f"training configuration {config_file}" if config_file else "the options"
-    config = TrainConfig.from_dict(data, source)
+    config, resume_path = prepare_run(out, config_file=config_file, resume=resume, overrides=overrides)
+    _stop_cleanly_on_signals()
+    report = _Report(config, is_main=int(os.environ.get("RANK", "0")) == 0)
     last = out / "checkpoints" / "last.safetensors"
-    resume_path = None
-    if resume == "auto":
-        resume_path = last if last.is_file() else None
-    elif resume is not None:
-        resume_path = Path(resume)
-    elif last.is_file():
-        raise OutputError(f"{out} already holds a training run ({last}): pass --resume auto to continue it, "
-                          "or another --out")
-    if config.vgg_weights and not Path(config.vgg_weights).is_file():
-        raise BadOptionError(f"--vgg-weights {config.vgg_weights}: no such file")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise OutputError(f"cannot create the run folder {out}: {e.strerror}") from None
+    with report.progress:
+        try:
+            train(config, out, resume=resume_path, on_event=report)
+        except KeyboardInterrupt:
+            report.say(f"interrupted at step {report.last.get('step', '?')}; checkpoint saved to {last}; "
+                       "continue with --resume auto")
+            raise
+    report.say(f"done: step {report.last.get('step')}; checkpoint {last}; log {out / 'log.jsonl'}; "
+               f"curve {out / 'curve.png'}")
 
-    is_main = int(os.environ.get("RANK", "0")) == 0
-    # a background run (nohup, a scheduler) may start with SIGINT ignored; SIGTERM means stop cleanly too
-    signal.signal(signal.SIGINT, signal.default_int_handler)
+
+_PATH_OPTIONS = ("re10k", "re10k_frames", "vgg_weights")
+
+
+def _stop_cleanly_on_signals() -> None:
+    """Ctrl-C and SIGTERM raise KeyboardInterrupt, which the trainer answers with a checkpoint.
+
+    A background run (nohup, a scheduler) may start with SIGINT ignored; SIGTERM means stop cleanly too.
+    """
+    import signal
 
     def _term(signum, frame):
         raise KeyboardInterrupt
 
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     signal.signal(signal.SIGTERM, _term)
 
-    from rich.console import Console
-    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
-                               TimeRemainingColumn)
 
-    from fadiv_cli.train import train
+class _Report:
+    """The trainer's events as a rich progress bar and lines on stderr (rank 0 only)."""
 
-    console = Console(stderr=True)
-    progress = Progress(TextColumn("train"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[rate]}"),
-                        TimeElapsedColumn(), TimeRemainingColumn(), TextColumn("{task.fields[status]}"),
-                        console=console, disable=not is_main)
-    task = None
-    status = {"loss": None, "val": None}
-    last_event = {}
+    def __init__(self, config, is_main: bool):
+        from rich.console import Console
+        from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
+                                   TimeRemainingColumn)
 
-    def on_event(e: dict) -> None:
-        nonlocal task
-        last_event.update(e)
+        self.config, self.is_main = config, is_main
+        self.console = Console(stderr=True)
+        self.progress = Progress(TextColumn("train"), BarColumn(), MofNCompleteColumn(),
+                                 TextColumn("{task.fields[rate]}"), TimeElapsedColumn(), TimeRemainingColumn(),
+                                 TextColumn("{task.fields[status]}"), console=self.console, disable=not is_main)
+        self.task = None
+        self.loss = self.val = None
+        self.last: dict = {}
+
+    def say(self, text: str) -> None:
+        if self.is_main:
+            self.console.print(text)
+
+    def __call__(self, e: dict) -> None:
+        self.last.update(e)
         kind = e["event"]
-        if not is_main:
+        if not self.is_main:
             return
         if kind == "start":
-            console.print(f"training {config.variant} ({e['parameters']:,} parameters) on {e['device']}, "
-                          f"{e['world_size']} process(es), loss {e['loss_kind']}"
-                          + (f", resumed at step {e['step']}" if e["resumed"] else ""))
-            task = progress.add_task("train", total=e["iterations"], completed=e["step"], rate="", status="")
+            self.say(f"training {self.config.variant} ({e['parameters']:,} parameters) on {e['device']}, "
+                     f"{e['world_size']} process(es), loss {e['loss_kind']}"
+                     + (f", resumed at step {e['step']}" if e["resumed"] else ""))
+            self.task = self.progress.add_task("train", total=e["iterations"], completed=e["step"], rate="",
+                                               status="")
         elif kind == "note":
-            console.print(f"[yellow]note:[/] {e['message']}")
-        elif kind == "step" and task is not None:
-            status["loss"] = e["loss"]
-            progress.update(task, completed=e["step"], rate=f"{e['samples_per_s']:.1f} samples/s",
-                            status=_status(status))
+            self.say(f"[yellow]note:[/] {e['message']}")
+        elif kind == "step" and self.task is not None:
+            self.loss = e["loss"]
+            self.progress.update(self.task, completed=e["step"], rate=f"{e['samples_per_s']:.1f} samples/s",
+                                 status=self.status())
         elif kind == "val":
-            status["val"] = e["val_psnr"]
-            if task is not None:
-                progress.update(task, status=_status(status))
-        elif kind == "end" and task is not None:
-            progress.update(task, completed=e["step"])
+            self.val = e["val_psnr"]
+            if self.task is not None:
+                self.progress.update(self.task, status=self.status())
+        elif kind == "end" and self.task is not None:
+            self.progress.update(self.task, completed=e["step"])
 
-    with progress:
-        try:
-            train(config, out, resume=resume_path, on_event=on_event)
-        except KeyboardInterrupt:
-            if is_main:
-                console.print(f"interrupted at step {last_event.get('step', '?')}; checkpoint saved to {last}; "
-                              f"continue with --resume auto")
-            raise
-    if is_main:
-        console.print(f"done: step {last_event.get('step')}; checkpoint {last}; log {out / 'log.jsonl'}; "
-                      f"curve {out / 'curve.png'}")
-
-
-def _status(s: dict) -> str:
-    parts = []
-    if s["loss"] is not None:
-        parts.append(f"loss {s['loss']:.4f}")
-    if s["val"] is not None:
-        parts.append(f"val {s['val']:.2f} dB")
-    return "  ".join(parts)
-
+    def status(self) -> str:
+        parts = []
+        if self.loss is not None:
+            parts.append(f"loss {self.loss:.4f}")
+        if self.val is not None:
+            parts.append(f"val {self.val:.2f} dB")
+        return "  ".join(parts)
