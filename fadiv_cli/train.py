@@ -316,12 +316,6 @@ def validation_samples(config: TrainConfig, num_views: int) -> list:
     return [make_sample(VAL_SEED_OFFSET + i, synth) for i in range(config.val_scenes)]
 
 
-def psnr(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """PSNR (B,) of images (B, 3, H, W) in [0, 1]."""
-    mse = ((pred.float() - target.float()) ** 2).flatten(1).mean(1).clamp(min=1e-10)
-    return -10.0 * torch.log10(mse)
-
-
 # ----------------------------------------------------------------------------------------- state
 
 
@@ -551,6 +545,8 @@ class Trainer:
 
     def validate(self) -> float | None:
         """Mean PSNR on the validation scenes (None without any), logged, reported and plotted."""
+        from fadiv_cli.metrics import psnr
+
         if not self.val:
             return None
         model = self.model
@@ -559,9 +555,9 @@ class Trainer:
         with torch.no_grad(), self.autocast:
             for i in range(0, len(self.val), 4):
                 b = psv_batch(self.val[i : i + 4], model.num_planes, model.depth_range).to(self.device)
-                vals.append(psnr(model(b.volume, b.valid)["rgb"], b.target))
+                vals += psnr(model(b.volume, b.valid)["rgb"], b.target)
         model.train()
-        v = float(torch.cat(vals).mean())
+        v = sum(vals) / len(vals)
         self.log({"event": "val", "step": self.step_count, "val_psnr": v, "time": time.time()})
         self.emit({"event": "val", "step": self.step_count, "val_psnr": v})
         try:
