@@ -97,9 +97,12 @@ def fmt_psnr(v) -> str:
 @click.option("--batch-size", type=click.IntRange(min=1), default=1, show_default=True,
               help="Target views per forward pass.")
 @click.option("--json", "as_json", is_flag=True, help="Print the results as JSON on stdout (and nothing else there).")
+@click.option("--no-undistort", is_flag=True,
+              help="Use COLMAP images with lens distortion as they are (default: undistort when it moves the "
+                   "corners by more than 1 px).")
 @lpips_options
 @model_options
-def eval_cmd(scene, inputs_spec, targets_spec, crop, save_dir, near, far, batch_size, as_json, lpips_weights,
+def eval_cmd(scene, inputs_spec, targets_spec, crop, save_dir, near, far, batch_size, as_json, no_undistort, lpips_weights,
              lpips_lin, model_name, checkpoint, allow_untrained, precision, mixed_scale, device):
     """Render the --targets views of SCENE from the --inputs views and compare them with the photos.
 
@@ -127,7 +130,7 @@ def eval_cmd(scene, inputs_spec, targets_spec, crop, save_dir, near, far, batch_
             raise BadOptionError(f"model {model_name} takes {need} input views, but --inputs names {len(in_specs)}")
     save = check_save_dir(save_dir)
     # 2. scene and views
-    sc = load_scene(Path(scene))
+    sc = load_scene(Path(scene), undistort=not no_undistort)
     inputs = find_views(sc, in_specs, "input")
     targets = find_views(sc, tg_specs, "target")
     both = [t.name for t in targets if any(t is v for v in inputs)]

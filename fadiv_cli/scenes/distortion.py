@@ -51,5 +51,6 @@ def undistort_image(image: torch.Tensor, K, distortion) -> torch.Tensor:
     map1, map2 = cv2.initUndistortRectifyMap(K, np.asarray(distortion, dtype=np.float64), None, K, (w, h),
                                              cv2.CV_32FC1)
     arr = np.ascontiguousarray(image.permute(1, 2, 0).numpy())
-    out = cv2.remap(arr, map1, map2, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    out = cv2.remap(arr, map1, map2, interpolation=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
+    out = np.clip(out, 0.0, 1.0)  # cubic overshoots at edges
     return torch.from_numpy(np.ascontiguousarray(out)).permute(2, 0, 1).contiguous()

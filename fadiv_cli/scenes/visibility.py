@@ -20,7 +20,7 @@ MIN_COVERAGE = 0.01  # a target with less of its image covered by the inputs doe
 
 
 def target_coverage(inputs: list[Camera], targets: list[Camera], depth_range: tuple[float, float],
-                    grid: tuple[int, int] = (16, 12), planes: int = 8, chunk: int = 256) -> torch.Tensor:
+                    grid: tuple[int, int] = (12, 8), planes: int = 6, chunk: int = 256) -> torch.Tensor:
     """Fraction of each target's image that sees input content, shape (N,), in [0, 1].
 
     Args:
@@ -29,25 +29,27 @@ def target_coverage(inputs: list[Camera], targets: list[Camera], depth_range: tu
         grid: (columns, rows) of target pixels tested. planes: depths tested per pixel.
     """
     near, far = float(depth_range[0]), float(depth_range[1])
-    disp = torch.linspace(1.0 / near, 1.0 / far, planes, dtype=torch.float64)
-    depths = 1.0 / disp  # (D,)
+    depths = 1.0 / torch.linspace(1.0 / near, 1.0 / far, planes, dtype=torch.float64)  # (D,)
     out = []
     for start in range(0, len(targets), chunk):
         tg = targets[start:start + chunk]
-        rays = []
-        for c in tg:
-            u = (torch.arange(grid[0], dtype=torch.float64) + 0.5) * c.width / grid[0] - 0.5
-            v = (torch.arange(grid[1], dtype=torch.float64) + 0.5) * c.height / grid[1] - 0.5
-            vv, uu = torch.meshgrid(v, u, indexing="ij")
-            pix = torch.stack([uu.ravel(), vv.ravel(), torch.ones(uu.numel(), dtype=torch.float64)])  # (3, G)
-            d_cam = torch.linalg.solve(c.K, pix)  # (3, G), z = 1
-            X = (d_cam[None] * depths[:, None, None])  # (D, 3, G) camera coordinates
-            Xw = torch.einsum("ij,djg->dig", c.R.T, X - c.t[None, :, None])  # (D, 3, G) world
-            rays.append(Xw)
-        Xw = torch.stack(rays)  # (N, D, 3, G)
+        W = torch.tensor([c.width for c in tg], dtype=torch.float64)
+        H = torch.tensor([c.height for c in tg], dtype=torch.float64)
+        gu = (torch.arange(grid[0], dtype=torch.float64) + 0.5) / grid[0]
+        gv = (torch.arange(grid[1], dtype=torch.float64) + 0.5) / grid[1]
+        vv, uu = torch.meshgrid(gv, gu, indexing="ij")
+        u = uu.ravel()[None] * W[:, None] - 0.5  # (N, G)
+        v = vv.ravel()[None] * H[:, None] - 0.5
+        pix = torch.stack([u, v, torch.ones_like(u)], dim=1)  # (N, 3, G)
+        Kinv = torch.linalg.inv(torch.stack([c.K for c in tg]))  # (N, 3, 3)
+        Rt = torch.stack([c.R for c in tg]).transpose(1, 2)  # (N, 3, 3) camera -> world rotation
+        C = torch.stack([c.center for c in tg])  # (N, 3)
+        rays = Rt @ (Kinv @ pix)  # (N, 3, G) world directions with camera z = 1
+        Xw = C[:, None, :, None] + depths[None, :, None, None] * rays[:, None]  # (N, D, 3, G)
         seen = torch.zeros(Xw.shape[0], Xw.shape[3], dtype=torch.bool)
         for s in inputs:
-            x = torch.einsum("ij,ndjg->ndig", s.K @ s.R, Xw) + (s.K @ s.t)[None, None, :, None]  # (N, D, 3, G)
+            P = s.K @ s.R
+            x = torch.einsum("ij,ndjg->ndig", P, Xw) + (s.K @ s.t)[None, None, :, None]  # (N, D, 3, G)
             z = x[:, :, 2]
             ok = z > 1e-12
             zs = torch.where(ok, z, torch.ones_like(z))
