@@ -469,3 +469,14 @@ def test_option_aliases_and_jpeg(tiny_scene, tmp_path):
         r = run("eval", tiny_scene, flag, "v0,v2", "--targets", "v1", "--json")
         assert r.exit_code == 0, r.output
         assert json.loads(r.stdout)["inputs"] == ["v0", "v2"]
+
+
+def test_eval_no_undistort(tmp_path):
+    cams = known_cameras(3, centred=True)
+    m = write_colmap(tmp_path / "s", cams, model="SIMPLE_RADIAL", distortion=[0.3])
+    out = []
+    for extra in ([], ["--no-undistort"]):
+        r = run("eval", m, "--views", "0,2", "--targets", "1", "--near", "3", "--far", "8", "--json", *extra)
+        assert r.exit_code == 0, r.output
+        out.append(json.loads(r.stdout)["mean"]["psnr"])
+    assert out[0] != out[1]  # the undistorted photos are other pixels
