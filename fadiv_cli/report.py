@@ -134,13 +134,35 @@ figure { margin: 0; } figcaption { font-size: 0.85em; color: #555; text-align: c
 img.thumb { max-height: 180px; border: 1px solid #ccc; }
 img.tile { max-width: 480px; border: 1px solid #ccc; }
 img.preview { max-width: 100%; border: 1px solid #ccc; }
-video { max-width: 100%; background: #000; }
+video { width: 720px; max-width: 100%; background: #000; }
 """
 
 
 def _figure(src: str, caption: str, cls: str) -> str:
     return f'<figure><a href="{src}"><img class="{cls}" src="{src}" alt="{_e(caption)}"></a>' \
            f"<figcaption>{_e(caption)}</figcaption></figure>"
+
+
+def figures_from_summary(s: dict) -> dict[str, str]:
+    """The summary figures of a render (`fadiv render --json` keys) as report rows, in order."""
+    rows = {}
+    if s.get("views"):
+        rows["views"] = ", ".join(str(v) for v in s["views"])
+    for key in ("model", "weights", "trajectory"):
+        if s.get(key) is not None:
+            rows[key] = str(s[key])
+    if "frames" in s:
+        kept = f", {s['skipped']} kept from before" if s.get("skipped") else ""
+        rows["frames"] = f"{s['frames']} ({s.get('rendered', s['frames'])} rendered{kept})"
+    if s.get("width"):
+        rows["size"] = f"{s['width']}x{s['height']}"
+    if s.get("fps") is not None:
+        rows["fps"] = f"{s['fps']:g}"
+    for key, label in (("planes", "planes"), ("seconds", "seconds"), ("frames_per_second", "frames per second"),
+                       ("depth", "depth")):
+        if s.get(key) is not None:
+            rows[label] = str(s[key])
+    return rows
 
 
 def render_html(title: str, scenes: list[ReportScene], meta: dict[str, str], base: Path) -> str:
@@ -156,7 +178,8 @@ def render_html(title: str, scenes: list[ReportScene], meta: dict[str, str], bas
     if len(scenes) > 1:
         out.append("<table><tr><th>scene</th><th>status</th><th>frames</th><th>seconds</th><th>message</th></tr>")
         for k, sc in enumerate(scenes):
-            msg = (sc.error or "").splitlines()[0][:160] if sc.error else ""
+            first = sc.error.splitlines()[0] if sc.error else ""
+            msg = first if len(first) <= 160 else first[:159] + "\u2026"
             out.append(f'<tr><td><a href="#scene-{k}">{_e(sc.name)}</a></td>'
                        f'<td><span class="status {_e(sc.status)}">{_e(sc.status)}</span></td>'
                        f"<td>{_e(sc.figures.get('frames', ''))}</td><td>{_e(sc.figures.get('seconds', ''))}</td>"

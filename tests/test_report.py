@@ -195,3 +195,22 @@ def test_report_in_chromium_video_loads_and_images_show(tmp_path):
     assert v["duration"] == pytest.approx(1.0, abs=0.1)  # 12 frames at 12 fps
     assert (v["width"], v["height"]) == (64, 48)
     assert seen["images"] and all(i["ok"] for i in seen["images"]), seen["images"]
+
+
+def test_figures_from_summary():
+    from fadiv_cli.report import figures_from_summary
+
+    s = {"scene": "x", "views": ["a", "b"], "model": "classic", "weights": None, "trajectory": "demo", "frames": 10,
+         "rendered": 4, "skipped": 6, "width": 64, "height": 48, "planes": 64, "seconds": 1.5,
+         "frames_per_second": 2.667, "depth": "depth range [2, 20] (scene file)"}
+    assert figures_from_summary(s) == {
+        "views": "a, b", "model": "classic", "trajectory": "demo", "frames": "10 (4 rendered, 6 kept from before)",
+        "size": "64x48", "planes": "64", "seconds": "1.5", "frames per second": "2.667",
+        "depth": "depth range [2, 20] (scene file)"}
+
+
+def test_long_messages_are_cut_in_the_table_but_whole_in_the_section(tmp_path):
+    msg = "x" * 300
+    report = write_report(tmp_path / "r.html", "t", [ReportScene(name="a"), ReportScene(name="b", status="failed", error=msg)])
+    page = report.read_text(encoding="utf-8")
+    assert "x" * 159 + "\u2026" in page and f'<pre class="error">{msg}</pre>' in page
