@@ -151,6 +151,24 @@ def build_preview(views: list[View], targets: list[Camera], *, near: float | Non
     return out
 
 
+def strip_from_files(files: list[tuple[int, Path]], long_side: int = STRIP_LONG_SIDE) -> list[tuple[int, np.ndarray]]:
+    """A strip from frames already rendered: (frame index, image file) -> (index, (h, w, 3) uint8) shrunk;
+    missing files are left out."""
+    import cv2
+
+    out = []
+    for i, path in files:
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if img is None:
+            continue
+        h, w = img.shape[:2]
+        s = min(1.0, long_side / max(h, w))
+        if s < 1.0:
+            img = cv2.resize(img, (max(1, round(w * s)), max(1, round(h * s))), interpolation=cv2.INTER_AREA)
+        out.append((i, np.ascontiguousarray(img[..., ::-1])))
+    return out
+
+
 # ----------------------------------------------------------------------------- drawing
 
 def _frustum(cam: Camera, depth: float) -> np.ndarray:

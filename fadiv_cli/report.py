@@ -296,3 +296,27 @@ def _depth_preview(folder: Path, i: int) -> Path | None:
         if img is not None and img.dtype == np.uint8 and img.ndim == 3:
             return p
     return None
+
+
+def job_scene(report: Path, name: str, job, summary: dict | None = None, *, preview: Path | None = None,
+              video: Path | None = None, status: str = "done", error: str | None = None,
+              depth_dir: Path | None = None, tiles: int = 3) -> ReportScene:
+    """The report entry of a render job (`fadiv_cli.render_job.RenderJob`) and its summary.
+
+    Thumbnails of the inputs and mosaics of exported soft masks are written into the report's files
+    folder; the video (the job's own, or `video`) or a few of its frames, and `preview`, are linked.
+    """
+    a = scene_assets(report, name, job.views, masks_dir=job.masks_dir, depth_dir=depth_dir,
+                     frame_count=len(job.targets), tiles=tiles)
+    sc = ReportScene(name=name, status=status, error=error, inputs=a["inputs"], preview=preview,
+                     mask_tiles=a["mask_tiles"], depth_tiles=a["depth_tiles"],
+                     figures=figures_from_summary({**(summary or {}), "fps": job.fps}),
+                     warnings=list(getattr(job.scene, "warnings", []) or []))
+    if video is None and job.kind == "video" and Path(job.out).is_file():
+        video = Path(job.out)
+    if video is not None and Path(video).is_file():
+        sc.video = Path(video)
+    elif job.kind == "frames":
+        frames = [Path(job.out) / f"{i:06d}.{job.frame_format}" for i in _picks(len(job.targets), tiles)]
+        sc.frames = [f for f in frames if f.is_file()]
+    return sc

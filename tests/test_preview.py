@@ -143,3 +143,22 @@ def test_cli_without_matplotlib_says_how_to_install_it(tmp_path, monkeypatch):
     assert res.output.strip() == ("Error: previews and report figures need matplotlib, which is not installed: "
                                   "pip install 'fadiv-cli[plot]' (or pip install matplotlib)")
     assert not out.exists()
+
+
+def test_strip_from_rendered_files(tmp_path):
+    import cv2
+
+    a = np.zeros((100, 200, 3), np.uint8)
+    a[..., 2] = 255  # BGR red
+    cv2.imwrite(str(tmp_path / "000000.png"), a)
+    strip = P.strip_from_files([(0, tmp_path / "000000.png"), (5, tmp_path / "missing.png")], long_side=50)
+    assert [i for i, _ in strip] == [0]
+    img = strip[0][1]
+    assert img.shape == (25, 50, 3) and tuple(img[0, 0]) == (255, 0, 0)  # RGB
+
+
+def test_preview_path_beside_the_output(tmp_path):
+    from fadiv_cli.cli.preview_cmd import preview_path
+
+    assert preview_path(tmp_path / "moto.mp4", "video") == tmp_path / "moto_preview.png"
+    assert preview_path(tmp_path / "frames", "frames") == tmp_path / "frames_preview.png"
