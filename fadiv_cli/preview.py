@@ -78,7 +78,7 @@ def strip_indices(n: int, k: int = STRIP_FRAMES) -> list[int]:
 
 def preview_frame(cameras: list[Camera]) -> tuple[torch.Tensor, torch.Tensor]:
     """(R (3, 3), c (3,)): the mean pose of `cameras`; p_preview = R (p_world - c)."""
-    from fadiv_cli.trajectories import mean_rotation
+    from fadiv_cli.geometry.rotations import mean_rotation
 
     R = mean_rotation([c.R for c in cameras])
     c = torch.stack([cam.center for cam in cameras]).mean(0)

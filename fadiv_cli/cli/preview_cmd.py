@@ -129,6 +129,3 @@ def write_job_preview(job, path, *, near=None, far=None, strip_files=None, strip
         pv.strip = strip_from_files(strip_files)
     write_preview(Path(path), pv, title=preview_title(job.scene_arg, job.trajectory_arg, job.trajectory, job.views))
     return pv
-
-
-COMMANDS = [preview_cmd]
