@@ -26,7 +26,7 @@ BACKWARD = [n if n in FAST or get_variant(n).config.architecture != "fadiv"
 # exact counts of this implementation (BN affine parameters included), and the paper's (Tab. 2)
 PINNED = {
     "fadiv-32": 11_447_843,
-    "fadiv-32-nosm": 17_628_195,
+    "fadiv-32-nosm": 16_226_851,
     "fadiv-19": 8_707_703,
     "fadiv-19-nosm": 14_265_771,
     "fadiv-17-nosm": 13_869_975,
@@ -127,6 +127,26 @@ def test_parameter_count_pinned(name):
 @pytest.mark.parametrize("name", list(PAPER))
 def test_parameter_count_within_15_percent_of_paper(name):
     assert abs(count(name) - PAPER[name]) <= 0.15 * PAPER[name], (count(name), PAPER[name])
+
+
+@pytest.mark.parametrize("name", list(PAPER))
+def test_parameter_count_within_5_percent_of_paper(name):
+    # the NoSM up_2 cap at 256 channels (see paper_config) brings Ours-32-NoSM to 16.23M
+    assert abs(count(name) - PAPER[name]) <= 0.05 * PAPER[name], (count(name), PAPER[name])
+
+
+@pytest.mark.parametrize("n", [13, 17, 19, 21, 22, 32])
+def test_nosm_up2_is_capped_at_256_channels(n):
+    from fadiv_cli.models.config import paper_config
+    from fadiv_cli.models.fadiv import FadivNet
+
+    cfg = paper_config(n, soft_masks=False)
+    assert cfg.up_widths[1] == (min(12 * n, 256), min(12 * n, 256))
+    assert cfg.up_widths[2] == (6 * n, 6 * n)  # up_3 is not capped: 6 N stays below 256 for N <= 42
+    with torch.device("meta"):
+        net = FadivNet(cfg)
+    assert net.ups[1].conv2.conv.out_channels == min(12 * n, 256)
+    assert net.ups[2].conv1.conv.in_channels == min(12 * n, 256) + cfg.down_widths[0][1]
 
 
 def test_nosm_has_more_parameters_than_soft_masking():

@@ -156,9 +156,20 @@ def paper_config(
     Fusion net: bottleneck (6N, 3N); down (6N, 6N), (128, 128), (256, 256), (256, 256);
     dilated (256, 256); up (256, 128), (128, 6N), (6N, 3N), (32, 32).
     NoSM net (widths after gating, which halves): bottleneck (6N, 3N); down (6N, 6N),
-    (128, 128), (256, 256), (256, 512); dilated (512, 512); up (256, 256), (12N, 12N),
+    (128, 128), (256, 256), (256, 512); dilated (512, 512); up (256, 256), (min(12N, 256), min(12N, 256)),
     (6N, 6N), (32, 32). The NoSM table's groupconv row reads "12 * 6" for c2; we take it as
     12 N like the fusion table (a 12-channel output could not be grouped per plane).
+
+    NoSM up_2 is min(12 N, 256) wide, not 12 N. Read literally, the NoSM table gives
+    Ours-32-NoSM 17.63M parameters against the 16M of the paper's Tab. 2, while every other
+    variant lands within 5 % (Ours-19-NoSM 14.27M vs 14M, Ours-17-NoSM 13.87M vs 14M, Ours-32
+    11.45M vs 12M, Ours-19 8.71M vs 9M). Readings that were counted for N = 32 / 19 / 17:
+    - up_2 capped at 256, as every width of the Soft-Masking table is: 16.23M / 14.27M / 13.87M.
+      Only N > 21 is affected (12 N > 256), so the other NoSM counts stay; chosen.
+    - c1 or c2 of up_2 capped alone: 16.74M or 16.96M for N = 32 (does not explain 16M).
+    - dilated block (512, 256): 15.86M / 12.50M / 12.10M (breaks the 14M of N = 19 and 17).
+    - down_4's "1024" read as the gated width (512 convolution outputs): 15.27M / 11.91M / 11.51M.
+    The cap also fits Tab. 5, where F-32-NoSM runs faster than F-32 despite more gated blocks.
     """
     n = num_planes
     if soft_masks:
@@ -185,6 +196,6 @@ def paper_config(
         bottleneck_widths=(6 * n, 3 * n),
         down_widths=((6 * n, 6 * n), (128, 128), (256, 256), (256, 512)),
         dilated_widths=(512, 512),
-        up_widths=((256, 256), (12 * n, 12 * n), (6 * n, 6 * n), (32, 32)),
+        up_widths=((256, 256), (min(12 * n, 256), min(12 * n, 256)), (6 * n, 6 * n), (32, 32)),
         gate_every_block=True,
     )
