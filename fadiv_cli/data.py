@@ -7,7 +7,12 @@ RealEstate10k (camera files `<seq>.txt`, frames `<seq>/<timestamp>.png|jpg`, as 
 `fadiv_cli.scenes.realestate`) is sampled as in the paper:
 - interpolation: target between the two sources, gaps uniform in [4, 13] frames on each side;
 - extrapolation: sources 3-5 frames apart, target 5-7 frames after the second;
-both in either direction of time. RealEstate10k gives no depth range; the sample carries the range
+both in either direction of time. With three sources, the third is drawn after the triplet, outside
+the two sources as the paper's F-19-3view ("a third frame outside of the two original source
+frames ... with at least four frames distance to the other frames"): 4-13 frames beyond the nearest
+source (the interpolation gap range; the paper gives the minimum only), on either side for
+interpolation, on the side away from the target for extrapolation (the target side has no room:
+the target is 5-7 frames from the second source). RealEstate10k gives no depth range; the sample carries the range
 the caller chooses (`depth_range`, default (1, 100) as the paper's 19/32-plane models).
 """
 
@@ -26,6 +31,7 @@ from fadiv_cli.synthetic import Sample, SynthConfig, make_sample
 INTERP_GAP = (4, 13)
 EXTRAP_SOURCE_GAP = (3, 5)
 EXTRAP_TARGET_GAP = (5, 7)
+THIRD_SOURCE_GAP = (4, 13)  # third source (3 views): frames beyond the nearest source
 
 
 class SyntheticDataset(Dataset):
@@ -43,6 +49,17 @@ class SyntheticDataset(Dataset):
         return make_sample(self.seed + i, self.config, task=self.task)
 
 
+def min_frames(mode: str, num_sources: int = 2) -> int:
+    """Shortest sequence `sample_triplet` can always draw from for `mode` and `num_sources`."""
+    if mode == "interpolation":
+        span = 2 * INTERP_GAP[0]
+    elif mode == "extrapolation":
+        span = EXTRAP_SOURCE_GAP[0] + EXTRAP_TARGET_GAP[0]
+    else:
+        raise ValueError(f"mode must be 'interpolation' or 'extrapolation', got {mode!r}")
+    return span + (THIRD_SOURCE_GAP[0] if num_sources == 3 else 0) + 1
+
+
 def sample_triplet(rng: random.Random, num_frames: int, mode: str, num_sources: int = 2) -> tuple[list[int], int]:
     """Frame indices (sources in path order, target) of one training sample, as in the paper.
 
@@ -50,32 +67,32 @@ def sample_triplet(rng: random.Random, num_frames: int, mode: str, num_sources: 
         rng: random generator.
         num_frames: frames in the sequence.
         mode: "interpolation" or "extrapolation".
-        num_sources: 2 or 3.
+        num_sources: 2 or 3 (the third source: see the module doc).
     Returns:
         (sources, target); raises ValueError when the sequence is too short for the mode.
     """
+    if num_sources not in (2, 3):
+        raise ValueError(f"num_sources must be 2 or 3, got {num_sources!r}")
+    third = rng.randint(*THIRD_SOURCE_GAP) if num_sources == 3 else 0
     if mode == "interpolation":
-        gaps = [rng.randint(*INTERP_GAP) for _ in range(2 * (num_sources - 1))]
-        span = sum(gaps)
+        gaps = [rng.randint(*INTERP_GAP) for _ in range(2)]
+        before = third if third and rng.random() < 0.5 else 0  # third source before the first or after the second
+        span = sum(gaps) + third
         if span >= num_frames:
             raise ValueError(f"sequence of {num_frames} frames is too short for interpolation (needs {span + 1})")
-        start = rng.randrange(num_frames - span)
-        # sources every second cut, target at one of the cuts in between
-        cuts = [start]
-        for g in gaps:
-            cuts.append(cuts[-1] + g)
-        sources = cuts[0::2]
-        target = cuts[1 + 2 * rng.randrange(num_sources - 1)]
+        start = rng.randrange(num_frames - span) + before
+        sources = [start, start + sum(gaps)]
+        target = start + gaps[0]
+        if third:
+            sources = [start - third, *sources] if before else [*sources, sources[-1] + third]
     elif mode == "extrapolation":
-        sgaps = [rng.randint(*EXTRAP_SOURCE_GAP) for _ in range(num_sources - 1)]
+        sgap = rng.randint(*EXTRAP_SOURCE_GAP)
         tgap = rng.randint(*EXTRAP_TARGET_GAP)
-        span = sum(sgaps) + tgap
+        span = third + sgap + tgap
         if span >= num_frames:
             raise ValueError(f"sequence of {num_frames} frames is too short for extrapolation (needs {span + 1})")
         start = rng.randrange(num_frames - span)
-        sources = [start]
-        for g in sgaps:
-            sources.append(sources[-1] + g)
+        sources = ([start] if third else []) + [start + third, start + third + sgap]
         target = sources[-1] + tgap
     else:
         raise ValueError(f"mode must be 'interpolation' or 'extrapolation', got {mode!r}")
@@ -115,7 +132,7 @@ class RealEstate10k(Dataset):
             raise SceneError(f"RealEstate10k root {root} is not a folder: pass the folder of the camera .txt files")
         self.width, self.height, self.num_views = int(width), int(height), int(num_views)
         self.extrapolation_prob, self.depth_range = float(extrapolation_prob), tuple(depth_range)
-        need = 2 * (num_views - 1) * INTERP_GAP[0] + 1
+        need = max(min_frames(m, num_views) for m in ("interpolation", "extrapolation"))
         self.sequences: list[_Sequence] = []
         skipped = 0
         for txt in sorted(root.rglob("*.txt")):

@@ -39,9 +39,59 @@ def test_extrapolation_triplets_respect_the_gaps(num_sources):
         step = 1 if sources[1] > sources[0] else -1
         directions.add(step)
         gaps = [step * (b - a) for a, b in zip(sources[:-1], sources[1:])]
-        assert all(3 <= g <= 5 for g in gaps)
+        assert 3 <= gaps[-1] <= 5  # the two sources of the triplet
+        if num_sources == 3:  # the third source: away from the target, 4-13 frames before the first
+            assert 4 <= gaps[0] <= 13
         assert 5 <= step * (target - sources[-1]) <= 7
     assert directions == {1, -1}
+
+
+@pytest.mark.parametrize("mode", ["interpolation", "extrapolation"])
+def test_third_source_lies_outside_the_pair_at_least_4_frames_away(mode):
+    # paper, F-19-3view: a third frame outside the two source frames, >= 4 frames from the others
+    rng = random.Random(2)
+    nearest, sides = [], set()
+    for _ in range(500):
+        sources, target = sample_triplet(rng, 60, mode, 3)
+        assert len(set(sources + [target])) == 4
+        s = sorted(sources)
+        assert sources in (s, s[::-1])
+        assert all(0 <= i < 60 for i in sources + [target])
+        if mode == "interpolation":
+            # exactly one pair of neighbouring sources has the target between them; the third is outside it
+            inner = [(a, b) for a, b in zip(s[:-1], s[1:]) if a < target < b]
+            assert len(inner) == 1
+            pair = list(inner[0])
+        else:
+            pair = sources[-2:]  # the target is 5-7 frames beyond the last source
+        third = next(i for i in sources if i not in pair)
+        assert not min(pair) < third < max(pair)
+        d = min(abs(third - i) for i in pair + [target])
+        assert 4 <= d
+        nearest.append(min(abs(third - i) for i in pair))
+        sides.add(third < min(pair))
+    assert min(nearest) == 4  # the minimum distance is reached: the paper's 4, not 8 as two gaps gave
+    assert max(nearest) <= 13
+    assert sides == {True, False}  # both sides of the pair occur (time reversal for extrapolation)
+
+
+def test_sequence_length_needed_for_three_views():
+    from fadiv_cli.data import min_frames
+
+    assert min_frames("interpolation", 2) == 9 and min_frames("interpolation", 3) == 13
+    assert min_frames("extrapolation", 2) == 9 and min_frames("extrapolation", 3) == 13
+    rng = random.Random(3)
+    for mode in ("interpolation", "extrapolation"):
+        drawn = 0
+        for _ in range(5000):
+            try:
+                sample_triplet(rng, 13, mode, 3)
+                drawn += 1
+            except ValueError:
+                pass
+            with pytest.raises(ValueError, match="too short"):
+                sample_triplet(rng, 12, mode, 3)
+        assert drawn > 0  # the shortest gaps fit in 13 frames, and nothing fits in 12
 
 
 def test_too_short_sequence_is_refused():
