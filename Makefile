@@ -10,7 +10,7 @@ $(BIN)/.fadiv-installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q torch==2.13.0
-	$(BIN)/pip install -q -e '.[test,plot]'
+	$(BIN)/pip install -q -e '.[test,plot,onnx]'
 	touch $@
 
 demo: $(BIN)/.fadiv-installed

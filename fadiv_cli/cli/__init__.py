@@ -17,6 +17,7 @@ from fadiv_cli import __version__
 from fadiv_cli.cli.batch import batch_cmd
 from fadiv_cli.cli.bench import bench_group
 from fadiv_cli.cli.eval_cmd import eval_cmd
+from fadiv_cli.cli.export_cmd import export_cmd
 from fadiv_cli.cli.models_cmd import models_cmd
 from fadiv_cli.cli.preview_cmd import preview_cmd
 from fadiv_cli.cli.render import render_cmd
@@ -61,7 +62,7 @@ def cli():
 
 
 for _command in (render_cmd, models_cmd, eval_cmd, bench_group, train_cmd, synth, batch_cmd, preview_cmd,
-                 views_cmd):
+                 views_cmd, export_cmd):
     cli.add_command(_command)
 
 
