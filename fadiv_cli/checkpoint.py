@@ -14,6 +14,12 @@ File layout (format "fadiv-checkpoint", version 1):
   and `content_sha256`, a digest of every tensor (name, dtype, shape, bytes) so that a damaged file
   is detected even where the safetensors header still parses.
 
+Split files (written only when `save_checkpoint(max_file_bytes=...)` has to; a reader without
+split support reports such a main file as damaged, since its checksum covers the parts):
+the tensors are spread over the main file and part files `<stem>.part1<suffix>`, ... beside it,
+each under the limit; the main file's header lists them (`parts`) and its `content_sha256` covers
+every tensor, so loading the main file loads and checks them all.
+
 Training state therefore lives in the same file as the weights; a bundled inference checkpoint
 simply has no optimizer entries. Files are written to a temporary name in the same folder and
 renamed into place, so a crash never leaves a half-written checkpoint under the final name.
@@ -104,6 +110,7 @@ def save_checkpoint(
     *,
     weights_dtype: torch.dtype | None = None,
     save_rng: bool = False,
+    max_file_bytes: int | None = None,
 ) -> Path:
     """Write `model` (and optionally the optimizer and RNG state) to `path` atomically.
 
@@ -118,12 +125,13 @@ def save_checkpoint(
         weights_dtype: store floating-point weights in this dtype (e.g. torch.float16 for bundled
             weights); None keeps them as they are.
         save_rng: also store torch's CPU random generator state.
+        max_file_bytes: split the tensors over part files beside `path` so that no file's tensor
+            data exceeds this many bytes (see the module doc); None: one file.
     Returns:
-        The path written.
+        The path written (the main file; `checkpoint_files(path)` lists the parts too).
     """
     from fadiv_cli import __version__
     from fadiv_cli.models.registry import config_to_dict
-    from safetensors.torch import save_file
 
     path = Path(path)
     if config is None:
@@ -179,17 +187,61 @@ def save_checkpoint(
         "content_sha256": _digest(tensors),
     }
 
+    groups = _split(tensors, max_file_bytes)
+    if len(groups) > 1:
+        meta["parts"] = [_part_name(path, i) for i in range(1, len(groups))]
+        for i, group in enumerate(groups[1:], 1):  # parts first: the main file refers to them
+            _write_file(path.parent / meta["parts"][i - 1], group,
+                        {META_KEY + "-part": json.dumps({"of": path.name, "index": i})})
+    _write_file(path, groups[0], {META_KEY: json.dumps(meta)})
+    return path
+
+
+def _part_name(path: Path, i: int) -> str:
+    return f"{path.stem}.part{i}{path.suffix}"
+
+
+def _split(tensors: dict[str, torch.Tensor], max_bytes: int | None) -> list[dict[str, torch.Tensor]]:
+    """Tensors in key order, in groups of at most `max_bytes` of data (one group without a limit)."""
+    if max_bytes is None:
+        return [tensors]
+    groups: list[dict[str, torch.Tensor]] = [{}]
+    used = 0
+    for k, t in tensors.items():
+        n = t.numel() * t.element_size()
+        if n > max_bytes:
+            raise ValueError(f"tensor {k} has {n} bytes, more than max_file_bytes={max_bytes}")
+        if used + n > max_bytes and groups[-1]:
+            groups.append({})
+            used = 0
+        groups[-1][k] = t
+        used += n
+    return groups
+
+
+def _write_file(path: Path, tensors: dict[str, torch.Tensor], metadata: dict[str, str]) -> None:
+    from safetensors.torch import save_file
+
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
-        save_file(tensors, tmp, metadata={META_KEY: json.dumps(meta)})
+        save_file(tensors, tmp, metadata=metadata)
         with open(tmp, "rb+") as f:
             os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
-    return path
+
+
+def checkpoint_files(path: str | os.PathLike) -> list[Path]:
+    """The main file and its part files (see the module doc)."""
+    from safetensors import safe_open
+
+    path = Path(path)
+    with safe_open(str(path), framework="pt") as f:
+        meta = json.loads((f.metadata() or {}).get(META_KEY, "{}"))
+    return [path] + [path.parent / p for p in meta.get("parts", [])]
 
 
 def load_checkpoint(path: str | os.PathLike) -> Checkpoint:
@@ -230,6 +282,16 @@ def load_checkpoint(path: str | os.PathLike) -> Checkpoint:
             f"checkpoint {path} has format version {version!r}; this fadiv reads up to "
             f"{FORMAT_VERSION}: update fadiv"
         )
+    for name in meta.get("parts", []) if isinstance(meta.get("parts"), list) else []:
+        part = path.parent / str(name)
+        if not part.is_file():
+            raise CheckpointError(f"checkpoint {path} is split and its part {part.name} is missing: keep the "
+                                  f"files {', '.join(meta['parts'])} beside it")
+        try:
+            with safe_open(str(part), framework="pt") as f:
+                tensors.update({k: f.get_tensor(k) for k in f.keys()})
+        except Exception as e:
+            raise CheckpointError(f"checkpoint part {part} is corrupt or truncated ({type(e).__name__}: {e})") from None
     if meta.get("content_sha256") != _digest(tensors):
         raise CheckpointError(f"{corrupt}: its tensors do not match the stored checksum")
 

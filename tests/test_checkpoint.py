@@ -184,3 +184,41 @@ def test_weights_not_fitting_config(saved, tmp_path):
 def test_wrong_variant(saved):
     with pytest.raises(CheckpointError, match="holds variant 'fadiv-test-tiny', not the asked 'fadiv-19'"):
         build_from_checkpoint(saved[3], expect_variant="fadiv-19")
+
+
+def test_split_checkpoint_files_stay_under_the_limit_and_load_as_one(tmp_path):
+    from fadiv_cli.checkpoint import build_from_checkpoint, checkpoint_files, load_checkpoint, save_checkpoint
+    from fadiv_cli.models.registry import get_variant
+
+    torch.manual_seed(0)
+    net = get_variant("fadiv-test-tiny").build().eval()
+    path = tmp_path / "w.safetensors"
+    save_checkpoint(path, net, "fadiv-test-tiny", weights_dtype=torch.float16, max_file_bytes=30_000)
+    files = checkpoint_files(path)
+    assert len(files) >= 3 and all(f.stat().st_size < 30_000 + 16_384 for f in files)
+    assert sorted(f.name for f in tmp_path.iterdir()) == sorted(f.name for f in files)  # no temporaries
+    ck = load_checkpoint(path)
+    assert ck.meta["parts"] == [f.name for f in files[1:]] and len(ck.state_dict) == len(net.state_dict())
+    loaded = build_from_checkpoint(path)
+    for k, v in net.state_dict().items():
+        assert torch.equal(loaded.state_dict()[k], v.half().to(v.dtype)), k
+    # a missing part is named; a damaged one is detected
+    files[1].rename(tmp_path / "away")
+    with pytest.raises(CheckpointError, match=f"part {files[1].name} is missing"):
+        load_checkpoint(path)
+    (tmp_path / "away").rename(files[1])
+    data = bytearray(files[2].read_bytes())
+    data[-3] ^= 0xFF
+    files[2].write_bytes(bytes(data))
+    with pytest.raises(CheckpointError, match="checksum"):
+        load_checkpoint(path)
+
+
+def test_unsplit_checkpoints_have_no_parts(tmp_path):
+    from fadiv_cli.checkpoint import checkpoint_files, load_checkpoint, save_checkpoint
+    from fadiv_cli.models.registry import get_variant
+
+    net = get_variant("fadiv-test-tiny").build()
+    path = save_checkpoint(tmp_path / "w.safetensors", net, "fadiv-test-tiny", max_file_bytes=10**9)
+    assert checkpoint_files(path) == [path]
+    assert "parts" not in load_checkpoint(path).meta
