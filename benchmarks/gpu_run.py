@@ -20,7 +20,8 @@ still leaves what it did):
    through that checkpoint, and the validation PSNR before / after.
 
 Budget: FADIV_GPU_BUDGET_S seconds in all (default 510: 9 minutes less start-up); the training
-gets what stages 1-2 leave, less FADIV_GPU_TAIL_S (default 60) for saving and the render.
+gets what stages 1-2 leave, less FADIV_GPU_TAIL_S (default 60) for saving and the render, or
+FADIV_GPU_TRAIN_S seconds when set (the dry run: 20 s of training, the other stages unbounded).
 Nothing is downloaded; imageio-ffmpeg and matplotlib are not needed (frames only, no plot).
 """
 
@@ -237,8 +238,8 @@ def train_stage(run: Run, cfg: dict, train_s: float, tail_s: float) -> None:
     run_dir = run.out / "train"
     run.note(f"\n## 3. Training {name} on synthetic scenes, {W}x{H}, batch {cfg['train_batch']}, "
              f"{train_s / 60:.1f} min\n")
-    if train_s < 20:
-        run.note("- skipped: less than 20 s left")
+    if train_s < 3:
+        run.note("- skipped: less than 3 s left")
         run.results["stages"]["train"] = {"skipped": True}
         return
     cmd = [sys.executable, "-m", "fadiv_cli", "train", "-o", str(run_dir), "--variant", name,
@@ -292,8 +293,10 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=os.environ.get("OUT") or str(ROOT / "gpu_out"))
     args = ap.parse_args(argv)
     cfg = DRY if args.dry_run else FULL
-    budget = float(os.environ.get("FADIV_GPU_BUDGET_S", 45 if args.dry_run else 510))
-    tail = float(os.environ.get("FADIV_GPU_TAIL_S", 15 if args.dry_run else 60))
+    budget = float(os.environ.get("FADIV_GPU_BUDGET_S", 510))
+    tail = float(os.environ.get("FADIV_GPU_TAIL_S", 60))
+    if args.dry_run:
+        os.environ.setdefault("FADIV_GPU_TRAIN_S", "20")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.md").write_text("")
@@ -304,11 +307,12 @@ def main(argv=None) -> int:
         run.save()
         return 2
     try:
-        tests_stage(run, timeout_s=min(120.0, 0.25 * run.left()))
+        tests_stage(run, timeout_s=120.0 if args.dry_run else min(120.0, 0.25 * run.left()))
         run.save()
-        speed_stage(run, cfg, deadline=time.time() + min(150.0, 0.3 * run.left()))
+        speed_stage(run, cfg, deadline=time.time() + (120.0 if args.dry_run else min(150.0, 0.3 * run.left())))
         run.save()
-        train_stage(run, cfg, train_s=run.left() - tail, tail_s=tail)
+        train_s = float(os.environ.get("FADIV_GPU_TRAIN_S", 0)) or (run.left() - tail)
+        train_stage(run, cfg, train_s=train_s, tail_s=tail)
     finally:
         run.save()
         run.note(f"\ntotal {time.time() - run.t0:.0f} s; results.json, summary.md in {out}")
