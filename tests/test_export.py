@@ -182,3 +182,18 @@ def test_cli_export_help_states_the_contract():
     text = " ".join(r.output.split())
     assert f"default: {OPSET}" in text and "(B, V, D, 3, H, W)" in text and "dynamic" in text
     assert "before the gating" in text
+
+
+def test_masks_info_tells_soft_masks_from_plane_softmax():
+    from fadiv_cli.models.masks import masks_info, masks_kind
+
+    soft = get_variant("fadiv-test-tiny").build()
+    plane = get_variant("fadiv-default-tiny").build()
+    assert masks_kind(soft) == "soft-mask" and masks_kind(plane) == "plane-softmax"
+    info = masks_info(soft, [1.0, 2.0, 4.0, 100.0], scene_scale=0.5, weights_source="untrained (random weights)")
+    assert info["model"] == "fadiv-test-tiny" and info["num_planes"] == 4
+    assert info["plane_depths_scene_units"] == [2.0, 4.0, 8.0, 200.0]
+    assert "before the learned gating" in info["meaning"] and info["polarity"].startswith("learned, not fixed")
+    pinfo = masks_info(plane, [1.0, 2.0])
+    assert "softmax over the D planes" in pinfo["meaning"] and "fixed" in pinfo["polarity"]
+    assert json.loads(json.dumps(info)) == info

@@ -183,7 +183,7 @@ def export_metadata(net: nn.Module, mixed_scale: bool, opset: int) -> dict[str, 
 
     near, far = net.depth_range
     depths = plane_depths(float(near), float(far), net.num_planes)
-    return {
+    meta = {
         "fadiv_model": str(net.name),
         "num_views": int(net.num_views),
         "num_planes": int(net.num_planes),
@@ -192,10 +192,13 @@ def export_metadata(net: nn.Module, mixed_scale: bool, opset: int) -> dict[str, 
         "mixed_scale": bool(mixed_scale),
         "opset": int(opset),
         "input": "psv (B, V, D, 3, H, W) float32 in [0, 1]; B, H, W dynamic",
-        "outputs": "image (B, 3, H, W) in [0, 1]" + (
-            "; masks (B, D, H, W) in [0, 1]: the Soft-Masking net's per-plane mask m before the gating "
-            "(polarity learned, not fixed)" if net.has_masks else ""),
+        "outputs": "image (B, 3, H, W) in [0, 1]" + ("; masks (B, D, H, W) in [0, 1]" if net.has_masks else ""),
     }
+    if net.has_masks:
+        from fadiv_cli.models.masks import SOFT_MASK_MEANING, SOFT_MASK_POLARITY
+
+        meta["masks_meaning"], meta["masks_polarity"] = SOFT_MASK_MEANING, SOFT_MASK_POLARITY
+    return meta
 
 
 def export_onnx(net: nn.Module, path: str | os.PathLike, mixed_scale: bool = False, opset: int = OPSET,
