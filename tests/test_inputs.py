@@ -480,3 +480,14 @@ def test_eval_no_undistort(tmp_path):
         assert r.exit_code == 0, r.output
         out.append(json.loads(r.stdout)["mean"]["psnr"])
     assert out[0] != out[1]  # the undistorted photos are other pixels
+
+
+def test_choose_three_views(tmp_path):
+    from fadiv_cli.scenes.choose import choose_views
+
+    sc = load_scene(line_scene(tmp_path, n=7))
+    idx, why = choose_views(sc.views, 3)
+    assert idx == [2, 3, 4] and why.startswith("views v2, v3, v4 (indices 2, 3, 4) chosen of 7")
+    targets = [sc.views[i].camera for i in (0, 1)]
+    idx, why = choose_views(sc.views, 3, targets)
+    assert idx[:2] == [0, 1] and "nearest to the trajectory" in why

@@ -110,7 +110,7 @@ def choose_views(views, count: int, targets=None) -> tuple[list[int], str]:
         if len(near) < count:
             near = list(range(n))
         best = None
-        for idx in itertools.combinations(near[:40], count):
+        for idx in itertools.combinations(near[:40 if count == 2 else 16], count):
             if not _usable(views, idx, min_base):
                 continue
             score = float(dt[:, list(idx)].min(dim=1).values.mean())
