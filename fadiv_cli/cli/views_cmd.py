@@ -65,6 +65,3 @@ def views_cmd(scene, frames_dir, neighbours, as_json):
     out.print(f"default inputs: {', '.join(default) or 'none'} ({why})", markup=False, highlight=False)
     for w in sc.warnings:
         Console(stderr=True).print(f"[yellow]Warning:[/yellow] {w}", highlight=False)
-
-
-COMMANDS = [views_cmd]
