@@ -479,6 +479,7 @@ def test_eval_no_undistort(tmp_path):
         r = run("eval", m, "--views", "0,2", "--targets", "1", "--near", "3", "--far", "8", "--json", *extra)
         assert r.exit_code == 0, r.output
         out.append(json.loads(r.stdout)["mean"]["psnr"])
+        assert "Warning: camera file" in r.stderr and "lens distortion (0.3)" in r.stderr
     assert out[0] != out[1]  # the undistorted photos are other pixels
 
 

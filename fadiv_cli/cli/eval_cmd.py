@@ -131,6 +131,8 @@ def eval_cmd(scene, inputs_spec, targets_spec, crop, save_dir, near, far, batch_
     save = check_save_dir(save_dir)
     # 2. scene and views
     sc = load_scene(Path(scene), undistort=not no_undistort)
+    for warn in sc.warnings:  # before the work: what the scene could not honour exactly (e.g. lens distortion)
+        click.echo(f"Warning: {warn}", err=True)
     inputs = find_views(sc, in_specs, "input")
     targets = find_views(sc, tg_specs, "target")
     both = [t.name for t in targets if any(t is v for v in inputs)]
