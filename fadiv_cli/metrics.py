@@ -7,11 +7,11 @@ weight files the caller names; nothing is ever downloaded.
 Definitions (the ones the benchmark tables use):
 - PSNR = 10 log10(1 / MSE) with the MSE over every pixel and channel of one image. Identical
   images give `math.inf`; JSON writers report that as null with a flag (see `json_number`).
-- SSIM as `skimage.metrics.structural_similarity(a, b, gaussian_weights=True, sigma=1.5,
+- SSIM is `skimage.metrics.structural_similarity(a, b, gaussian_weights=True, sigma=1.5,
   use_sample_covariance=False, data_range=1, channel_axis=-1)`: Gaussian window of 11 taps
   (truncate 3.5), C1 = 0.01^2, C2 = 0.03^2, the SSIM map averaged over the pixels at least 5 px
-  from the border (scikit-image crops that band after filtering, so its padding never matters and
-  a valid convolution gives the same numbers), then over channels.
+  from the border, then over channels. (The training loss has its own differentiable SSIM,
+  `fadiv_cli.losses.ssim`.)
 - `crop` removes that many pixels from every side before any metric.
 """
 
@@ -25,7 +25,7 @@ import torch
 import torch.nn.functional as F
 
 SSIM_SIGMA = 1.5
-SSIM_TRUNCATE = 3.5  # scikit-image / scipy.ndimage.gaussian_filter default
+SSIM_TRUNCATE = 3.5  # scipy.ndimage.gaussian_filter default, which scikit-image uses
 SSIM_K1, SSIM_K2 = 0.01, 0.03
 
 
@@ -78,42 +78,31 @@ def psnr(pred: torch.Tensor, target: torch.Tensor, crop: int = 0) -> list[float]
     return out
 
 
-def gaussian_taps(sigma: float = SSIM_SIGMA, truncate: float = SSIM_TRUNCATE) -> torch.Tensor:
-    """The 1-D Gaussian of scipy.ndimage.gaussian_filter, (2 r + 1,) float64, r = int(truncate sigma + 0.5)."""
-    radius = int(truncate * sigma + 0.5)
-    x = torch.arange(-radius, radius + 1, dtype=torch.float64)
-    g = torch.exp(-0.5 * (x / sigma) ** 2)
-    return g / g.sum()
+def ssim(pred: torch.Tensor, target: torch.Tensor, crop: int = 0) -> list[float]:
+    """Mean SSIM per image, B floats; 1.0 for identical images.
 
+    scikit-image's `structural_similarity` with the parameters in the module doc, computed in
+    float64 on (H, W, 3) arrays.
 
-def ssim_map(pred: torch.Tensor, target: torch.Tensor, crop: int = 0) -> torch.Tensor:
-    """SSIM map, shape (B, C, H - 10 - 2 crop, W - 10 - 2 crop) float64: only the pixels whose
-    11x11 window lies inside the (cropped) image, which are the ones scikit-image averages."""
+    Args:
+        pred, target: (3, H, W) or (B, 3, H, W) on [0, 1].
+    Raises:
+        ValueError: images smaller than the 11x11 window after cropping.
+    """
+    from skimage.metrics import structural_similarity
+
     p, t = _pair(pred, target, crop)
-    B, C, H, W = p.shape
-    g = gaussian_taps()
-    k = g.numel()
+    k = 2 * int(SSIM_TRUNCATE * SSIM_SIGMA + 0.5) + 1  # the Gaussian window's taps (11)
+    H, W = p.shape[-2:]
     if H < k or W < k:
         raise ValueError(f"SSIM needs images of at least {k}x{k} px after cropping, got {W}x{H}")
-    gx = g.view(1, 1, 1, k).expand(C, 1, 1, k)  # (C, 1, 1, k) depthwise
-    gy = g.view(1, 1, k, 1).expand(C, 1, k, 1)  # (C, 1, k, 1)
-
-    def blur(x: torch.Tensor) -> torch.Tensor:
-        return F.conv2d(F.conv2d(x, gx, groups=C), gy, groups=C)  # (B, C, H-k+1, W-k+1)
-
-    c1, c2 = SSIM_K1**2, SSIM_K2**2  # data range 1
-    mu_p, mu_t = blur(p), blur(t)
-    var_p = blur(p * p) - mu_p * mu_p
-    var_t = blur(t * t) - mu_t * mu_t
-    cov = blur(p * t) - mu_p * mu_t
-    num = (2 * mu_p * mu_t + c1) * (2 * cov + c2)
-    den = (mu_p * mu_p + mu_t * mu_t + c1) * (var_p + var_t + c2)
-    return num / den
-
-
-def ssim(pred: torch.Tensor, target: torch.Tensor, crop: int = 0) -> list[float]:
-    """Mean SSIM per image (scikit-image's definition above), B floats; 1.0 for identical images."""
-    return ssim_map(pred, target, crop).flatten(1).mean(dim=1).tolist()
+    pn = p.permute(0, 2, 3, 1).numpy()  # (B, H, W, 3)
+    tn = t.permute(0, 2, 3, 1).numpy()  # (B, H, W, 3)
+    return [
+        float(structural_similarity(a, b, gaussian_weights=True, sigma=SSIM_SIGMA, use_sample_covariance=False,
+                                    data_range=1.0, channel_axis=-1, K1=SSIM_K1, K2=SSIM_K2))
+        for a, b in zip(pn, tn)
+    ]
 
 
 def error_image(pred: torch.Tensor, target: torch.Tensor, gain: float = 4.0) -> torch.Tensor:

@@ -218,3 +218,49 @@ def test_lpips_loader_refuses_wrong_files(tmp_path, lpips_files):
     torch.save(bad, bad_path)
     with pytest.raises(metrics.LpipsWeightError, match=r"lin2.model.1.weight has shape \(1, 64, 1, 1\)"):
         metrics.LpipsVGG.from_files(vgg_path, bad_path)
+
+
+# ---------------------------------------------------------------------------------------------
+# SSIM: the evaluation SSIM is scikit-image's; it must give the numbers of the torch implementation
+# that the benchmark tables were made with (kept here as the reference).
+
+
+def ssim_torch_reference(pred: torch.Tensor, target: torch.Tensor) -> float:
+    """The former torch SSIM of fadiv_cli.metrics: separable 11-tap Gaussian (sigma 1.5), valid
+    convolution, float64, mean over the map and channels. (3, H, W) each."""
+    p, t = pred[None].double(), target[None].double()
+    C = p.shape[1]
+    x = torch.arange(-5, 6, dtype=torch.float64)
+    g = torch.exp(-0.5 * (x / 1.5) ** 2)
+    g = g / g.sum()
+    gx, gy = g.view(1, 1, 1, 11).expand(C, 1, 1, 11), g.view(1, 1, 11, 1).expand(C, 1, 11, 1)
+
+    def blur(a):
+        return torch.nn.functional.conv2d(torch.nn.functional.conv2d(a, gx, groups=C), gy, groups=C)
+
+    c1, c2 = 0.01**2, 0.03**2
+    mu_p, mu_t = blur(p), blur(t)
+    var_p, var_t, cov = blur(p * p) - mu_p**2, blur(t * t) - mu_t**2, blur(p * t) - mu_p * mu_t
+    m = (2 * mu_p * mu_t + c1) * (2 * cov + c2) / ((mu_p**2 + mu_t**2 + c1) * (var_p + var_t + c2))
+    return float(m.mean())
+
+
+@pytest.mark.parametrize("size", [(11, 11), (64, 48), (378, 504)])
+@pytest.mark.parametrize("distortion", ["noise", "shift", "dark"])
+def test_ssim_equals_the_former_torch_implementation(astro, size, distortion):
+    h, w = size
+    gt = torch.nn.functional.interpolate(astro[None], size=(h, w), mode="area")[0]
+    if distortion == "noise":
+        pred = (gt + 0.1 * torch.randn(gt.shape, generator=torch.Generator().manual_seed(4))).clamp(0, 1)
+    elif distortion == "shift":
+        pred = torch.roll(gt, shifts=(1, 2), dims=(1, 2))
+    else:
+        pred = gt * 0.3
+    assert metrics.ssim(pred, gt)[0] == pytest.approx(ssim_torch_reference(pred, gt), abs=1e-12)
+    assert metrics.ssim(pred, gt, crop=0) == metrics.ssim(pred[None], gt[None])
+
+
+def test_ssim_on_float32_and_float64_inputs_agree(astro):
+    gt = astro[:, :40, :60].contiguous()
+    pred = (gt * 0.8 + 0.1).contiguous()
+    assert metrics.ssim(pred, gt)[0] == pytest.approx(metrics.ssim(pred.double(), gt.double())[0], abs=1e-12)
