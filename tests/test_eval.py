@@ -12,7 +12,8 @@ import torch
 import yaml
 from click.testing import CliRunner
 
-from fadiv_cli import evaluate, metrics
+from fadiv_cli import metrics
+from fadiv_cli.evaluation import cameras, definition, targets
 from fadiv_cli.cli import cli
 from fadiv_cli.geometry import Camera
 from fadiv_cli.scenes.base import View
@@ -59,34 +60,34 @@ def view(name, camera) -> View:
 def test_nearest_input_by_centre_then_direction_then_order():
     target = cam([0.0, 0, 0])
     a, b, c = view("a", cam([1.0, 0, 0])), view("b", cam([0.5, 0, 0])), view("c", cam([-2.0, 0, 0]))
-    assert evaluate.nearest_input([a, b, c], target) == 1
+    assert cameras.nearest_input([a.camera, b.camera, c.camera], target) == 1
     # equal distance: the smaller angle between optical axes wins, whatever the order
     turned, straight = view("t", cam([-0.5, 0, 0], yaw_deg=20)), view("s", cam([0.5, 0, 0], yaw_deg=5))
-    assert evaluate.nearest_input([turned, straight], target) == 1
-    assert evaluate.nearest_input([straight, turned], target) == 0
+    assert cameras.nearest_input([turned.camera, straight.camera], target) == 1
+    assert cameras.nearest_input([straight.camera, turned.camera], target) == 0
     # equal distance and direction: input order
     left, right = view("l", cam([-0.5, 0, 0])), view("r", cam([0.5, 0, 0]))
-    assert evaluate.nearest_input([left, right], target) == 0
-    assert evaluate.nearest_input([right, left], target) == 0
+    assert cameras.nearest_input([left.camera, right.camera], target) == 0
+    assert cameras.nearest_input([right.camera, left.camera], target) == 0
 
 
 def test_classify_interpolation_and_extrapolation():
     ins = [cam([0.0, 0, 0]), cam([1.0, 0, 0])]
-    assert evaluate.classify(ins, cam([0.5, 0.1, 0])) == "interpolation"
-    assert evaluate.classify(ins, cam([1.5, 0, 0])) == "extrapolation"
-    assert evaluate.classify(ins, cam([-0.3, 0, 0])) == "extrapolation"
+    assert cameras.classify(ins, cam([0.5, 0.1, 0])) == "interpolation"
+    assert cameras.classify(ins, cam([1.5, 0, 0])) == "extrapolation"
+    assert cameras.classify(ins, cam([-0.3, 0, 0])) == "extrapolation"
     three = [cam([0.0, 0, 0]), cam([1.0, 0, 0]), cam([2.0, 0, 0])]
-    assert evaluate.classify(three, cam([1.5, 0, 0])) == "interpolation"
-    assert evaluate.classify(three, cam([2.5, 0, 0])) == "extrapolation"
+    assert cameras.classify(three, cam([1.5, 0, 0])) == "interpolation"
+    assert cameras.classify(three, cam([2.5, 0, 0])) == "extrapolation"
 
 
 def test_nearest_baseline_scores_the_nearest_input_image(scene4):
     from fadiv_cli.scenes import load_scene
 
     sc = load_scene(scene4)
-    ins = evaluate.find_views(sc, ["v0", "v3"], "input")
-    tg = evaluate.find_views(sc, ["v1", "2"], "target")
-    res = evaluate.evaluate_views(ins, tg, evaluate.NEAREST)
+    ins = targets.find_views(sc, ["v0", "v3"], "input")
+    tg = targets.find_views(sc, ["v1", "2"], "target")
+    res = targets.evaluate_views(ins, tg, targets.NEAREST)
     assert [t.source for t in res.targets] == ["v0", "v3"]
     folder = scene4.parent
     want = [
@@ -278,7 +279,7 @@ def test_bench_quality_definition_errors(scene4, tmp_path):
 
 
 def test_repository_definition_is_valid():
-    d = evaluate.load_definition(REPO / "benchmarks" / "quality.yaml")
+    d = definition.load_definition(REPO / "benchmarks" / "quality.yaml")
     keys = [s.key for s in d.scenes]
     assert keys == ["middlebury_temple_ring", "llff_fern", "middlebury2003_cones", "tsukuba_row3"]
     assert "stereo_middeval3_motorcycle" in d.skipped
@@ -292,12 +293,12 @@ def test_repository_definition_is_valid():
 def test_repository_definition_matches_the_real_cameras(shared_data):
     from fadiv_cli.scenes import load_scene
 
-    d = evaluate.load_definition(REPO / "benchmarks" / "quality.yaml", data=shared_data)
+    d = definition.load_definition(REPO / "benchmarks" / "quality.yaml", data=shared_data)
     for s in d.scenes:
         sc = load_scene(s.path)
-        evaluate.check_task_kinds(sc, s.tasks)  # raises on an unknown view or a wrong kind
+        definition.check_task_kinds(sc, s.tasks)  # raises on an unknown view or a wrong kind
         for t in s.tasks:
-            assert len(evaluate.find_views(sc, t.targets, "target")) == len(t.targets)
+            assert len(targets.find_views(sc, t.targets, "target")) == len(t.targets)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -1,4 +1,5 @@
-"""`fadiv bench quality` (held-out views of the benchmark definition) and `fadiv bench speed`."""
+"""`fadiv bench quality` (held-out views of the benchmark definition), `fadiv bench speed` and
+`fadiv bench stability` (frame-to-frame change of a rendered trajectory)."""
 
 from __future__ import annotations
 
@@ -6,72 +7,23 @@ import json
 import math
 import os
 import shlex
-import statistics
-import tempfile
-import time
 from pathlib import Path
 
 import click
 
 from fadiv_cli.cli.common import stderr_console
-from fadiv_cli.cli.eval_cmd import load_lpips, lpips_options
+from fadiv_cli.cli.eval_options import load_lpips, lpips_options, parse_ints, parse_list
 
 DEFAULT_DEFINITION = "benchmarks/quality.yaml"
 
 
-def default_definition() -> Path:
-    """benchmarks/quality.yaml in the current folder, else in the source tree this package runs from."""
-    here = Path(DEFAULT_DEFINITION)
-    if here.is_file():
-        return here
-    repo = Path(__file__).resolve().parents[2] / DEFAULT_DEFINITION
-    return repo if repo.is_file() else here
-
-
 @click.group("bench")
 def bench_group():
-    """Benchmarks: quality on held-out real views, and speed of each stage."""
+    """Benchmarks: quality on held-out real views, speed of each stage, temporal stability."""
 
 
 # ---------------------------------------------------------------------------------------------
 # quality
-
-
-def candidate_models(names: list[str] | None, checkpoints: list[str], precision: str, device: str):
-    """[(label, model)] to benchmark and {label: why skipped}.
-
-    Default: `nearest`, `classic`, then every registered variant that has weights (bundled or
-    resolvable by get_model without --allow-untrained); variants without are listed as skipped.
-    """
-    from fadiv_cli.errors import FadivError
-    from fadiv_cli.evaluate import NEAREST
-
-    chosen, skipped = [], {}
-    if names is None:
-        from fadiv_cli.models.registry import list_variants
-
-        names = [NEAREST, "classic"] + [v.name for v in list_variants()]
-        explicit = False
-    else:
-        explicit = True
-    for name in names:
-        if name == NEAREST:
-            chosen.append((NEAREST, NEAREST))
-            continue
-        from fadiv_cli.models import get_model
-
-        try:
-            chosen.append((name, get_model(name, precision=precision, device=device)))
-        except FadivError as e:
-            if explicit:
-                raise
-            skipped[name] = str(e).split(": pass")[0].split("; ")[0]
-    for ck in checkpoints:
-        from fadiv_cli.models import get_model
-
-        model = get_model(None, checkpoint=Path(ck), precision=precision, device=device)
-        chosen.append((f"{getattr(model, 'name', 'checkpoint')} ({Path(ck).name})", model))
-    return chosen, skipped
 
 
 def atomic_write_text(path: Path, text: str) -> None:
@@ -88,9 +40,35 @@ def atomic_write_text(path: Path, text: str) -> None:
         raise OutputError(f"could not write {path}: {e}") from None
 
 
+def definition_file(definition_path: str | None) -> Path:
+    """--definition, else benchmarks/quality.yaml in the current folder (the source tree's root)."""
+    from fadiv_cli.evaluation.definition import BenchmarkDefinitionError
+
+    if definition_path is not None:
+        return Path(definition_path)
+    here = Path(DEFAULT_DEFINITION)
+    if not here.is_file():
+        raise BenchmarkDefinitionError(
+            f"no benchmark definition: {DEFAULT_DEFINITION} is not in the current folder {Path.cwd()}; "
+            "run from the fadiv source folder or pass --definition FILE"
+        )
+    return here
+
+
+def check_outputs(out_path: str | None, readme_path: str | None) -> None:
+    """Refuse a missing --out folder and a --readme without the table's markers, before any work."""
+    from fadiv_cli.errors import OutputError
+    from fadiv_cli.evaluation.report import README_BEGIN, README_END, has_readme_block
+
+    if out_path is not None and not Path(out_path).parent.exists():
+        raise OutputError(f"output folder {Path(out_path).parent} does not exist: create it first (or change --out)")
+    if readme_path is not None and not has_readme_block(Path(readme_path).read_text()):
+        raise OutputError(f"{readme_path} has no {README_BEGIN} ... {README_END} block: add one where the table goes")
+
+
 @bench_group.command("quality")
 @click.option("--definition", "definition_path", type=click.Path(dir_okay=False), default=None,
-              help=f"Benchmark definition (YAML). Default: {DEFAULT_DEFINITION} (here, else in the source tree).")
+              help=f"Benchmark definition (YAML). Default: {DEFAULT_DEFINITION} in the current folder.")
 @click.option("--data", "data_dir", type=click.Path(file_okay=False), default=None,
               help="Folder holding the scenes (default: the definition's `data:`, relative to it).")
 @click.option("--out", "out_path", type=click.Path(dir_okay=False), default=None,
@@ -102,34 +80,27 @@ def atomic_write_text(path: Path, text: str) -> None:
                    "variant with weights.")
 @click.option("--checkpoint", "checkpoints", multiple=True, type=click.Path(dir_okay=False),
               help="Also benchmark this checkpoint (repeatable).")
+@click.option("--loose/--no-loose", default=True, show_default=True,
+              help="Also render every task with the depth range loosened to [near x0.7, far x2] "
+                   "(a column per model the range matters to).")
 @click.option("--precision", type=click.Choice(["auto", "fp32", "bf16", "fp16"]), default="auto", show_default=True)
 @click.option("--device", default="cpu", show_default=True)
 @click.option("--batch-size", type=click.IntRange(min=1), default=1, show_default=True)
 @click.option("--json", "as_json", is_flag=True, help="Print all results as JSON on stdout (and nothing else there).")
 @lpips_options
-def quality_cmd(definition_path, data_dir, out_path, readme_path, models_spec, checkpoints, precision, device,
+def quality_cmd(definition_path, data_dir, out_path, readme_path, models_spec, checkpoints, loose, precision, device,
                 batch_size, as_json, lpips_weights, lpips_lin):
     """Run the quality benchmark for each model and write the README's Markdown table."""
-    from fadiv_cli.evaluate import load_definition, markdown_table, parse_list, run_benchmark, runs_to_dict
+    from fadiv_cli.evaluation.definition import LOOSE, TIGHT, load_definition
+    from fadiv_cli.evaluation.report import markdown_table, runs_to_dict, splice_readme
+    from fadiv_cli.evaluation.runner import benchmark_models, run_benchmark
 
-    definition = load_definition(Path(definition_path) if definition_path else default_definition(),
-                                 Path(data_dir) if data_dir else None)
-    if out_path is not None:
-        p = Path(out_path)
-        if not p.parent.exists():
-            from fadiv_cli.errors import OutputError
-
-            raise OutputError(f"output folder {p.parent} does not exist: create it first (or change --out)")
-    if readme_path is not None:
-        readme_text = Path(readme_path).read_text()
-        if README_BEGIN not in readme_text or README_END not in readme_text:
-            from fadiv_cli.errors import OutputError
-
-            raise OutputError(f"{readme_path} has no {README_BEGIN} ... {README_END} block: add one where the table goes")
+    definition = load_definition(definition_file(definition_path), Path(data_dir) if data_dir else None)
+    check_outputs(out_path, readme_path)
     lpips = load_lpips(lpips_weights, lpips_lin)
     console = stderr_console()
     names = parse_list(models_spec) if models_spec else None
-    models, skipped = candidate_models(names, list(checkpoints), precision, device)
+    models, skipped = benchmark_models(names, [Path(c) for c in checkpoints], precision, device)
     for label, why in skipped.items():
         console.print(f"[yellow]skipping {label}[/yellow]: {why}")
 
@@ -137,20 +108,17 @@ def quality_cmd(definition_path, data_dir, out_path, readme_path, models_spec, c
         console.print(f"{label} {n}/{total} {task.scene}: {','.join(task.inputs)} -> {','.join(task.targets)}",
                       markup=False, highlight=False, soft_wrap=True)
 
-    runs = run_benchmark(definition, models, lpips=lpips, batch_size=batch_size, device=device, on_task=on_task)
+    runs = run_benchmark(definition, models, settings=(TIGHT, LOOSE) if loose else (TIGHT,), lpips=lpips,
+                         batch_size=batch_size, device=device, on_task=on_task)
     command = "fadiv bench quality" + "".join(
-        f" {a}" for a in _quality_args(definition_path, data_dir, out_path, models_spec, checkpoints)
-    )
+        f" {a}" for a in _quality_args(definition_path, data_dir, out_path, models_spec, checkpoints, loose))
     label = DEFAULT_DEFINITION if definition_path is None else str(definition_path)
     md = markdown_table(definition, runs, skipped, command, source_label=label)
     if out_path is not None:
         atomic_write_text(Path(out_path), md)
         console.print(f"wrote {out_path}")
     if readme_path is not None:
-        text = Path(readme_path).read_text()
-        head, rest = text.split(README_BEGIN, 1)
-        _, tail = rest.split(README_END, 1)
-        atomic_write_text(Path(readme_path), f"{head}{README_BEGIN}\n{md.rstrip()}\n{README_END}{tail}")
+        atomic_write_text(Path(readme_path), splice_readme(Path(readme_path).read_text(), md))
         console.print(f"updated {readme_path}")
     if as_json:
         click.echo(json.dumps(runs_to_dict(definition, runs, skipped), indent=2))
@@ -158,11 +126,7 @@ def quality_cmd(definition_path, data_dir, out_path, readme_path, models_spec, c
         click.echo(md)
 
 
-README_BEGIN = "<!-- quality:begin -->"
-README_END = "<!-- quality:end -->"
-
-
-def _quality_args(definition_path, data_dir, out_path, models_spec, checkpoints) -> list[str]:
+def _quality_args(definition_path, data_dir, out_path, models_spec, checkpoints, loose) -> list[str]:
     args = []
     if definition_path:
         args += ["--definition", shlex.quote(str(definition_path))]
@@ -174,11 +138,13 @@ def _quality_args(definition_path, data_dir, out_path, models_spec, checkpoints)
         args += ["--models", shlex.quote(models_spec)]
     for c in checkpoints:
         args += ["--checkpoint", shlex.quote(str(c))]
+    if not loose:
+        args += ["--no-loose"]
     return args
 
 
 # ---------------------------------------------------------------------------------------------
-# speed: measurements (return plain data; the command prints)
+# speed
 
 
 def parse_resolution(spec: str) -> tuple[int, int]:
@@ -191,240 +157,6 @@ def parse_resolution(spec: str) -> tuple[int, int]:
     if w < 16 or h < 16:
         raise BadOptionError(f"--resolution {spec}: need at least 16x16")
     return w, h
-
-
-def timed(fn, repeats: int, warmup: int = 1) -> float:
-    """Median seconds of `repeats` calls after `warmup` calls."""
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
-
-
-def matmul_peak(dtype_name: str, repeats: int, n: int = 2048) -> float:
-    """GFLOP/s of an n x n matmul in that dtype (median of repeats)."""
-    import torch
-
-    dtype = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}[dtype_name]
-    a = torch.randn(n, n).to(dtype)
-    b = torch.randn(n, n).to(dtype)
-    with torch.inference_mode():
-        s = timed(lambda: torch.mm(a, b), repeats)
-    return 2 * n**3 / s / 1e9
-
-
-def rig(width: int, height: int, views: int = 2):
-    """Two (or three) cameras 0.1 apart along x, f = width, looking at a scene at depth 1..100."""
-    import torch
-
-    from fadiv_cli.geometry import Camera
-
-    K = [[float(width), 0, (width - 1) / 2], [0, float(width), (height - 1) / 2], [0, 0, 1]]
-    eye = torch.eye(3, dtype=torch.float64)
-    cams = [Camera.from_lists(K, eye, [-0.1 * i, 0, 0], width, height) for i in range(views)]
-    return cams
-
-
-def rig_images(width: int, height: int, views: int):
-    """Real-looking inputs: scikit-image's astronaut, resized and shifted per view, (V, 3, H, W)."""
-    import cv2
-    import numpy as np
-    import torch
-    from skimage.data import astronaut
-
-    base = cv2.resize(astronaut(), (width + 8 * views, height), interpolation=cv2.INTER_AREA)
-    imgs = [base[:, 8 * i : 8 * i + width] for i in range(views)]
-    return torch.from_numpy(np.stack(imgs)).permute(0, 3, 1, 2).float().div(255).contiguous()
-
-
-def measure_psv(width, height, planes: int, views: int, repeats: int) -> float:
-    """ms per target pose of plane_sweep for `views` inputs and `planes` planes."""
-    from fadiv_cli.psv import plane_depths, plane_sweep
-
-    cams = rig(width, height, views + 1)
-    images = rig_images(width, height, views)
-    depths = plane_depths(1.0, 100.0, planes)
-    return 1e3 * timed(lambda: plane_sweep(images, cams[:views], [cams[-1]], depths), repeats)
-
-
-def model_precision(model, requested: str) -> str:
-    """The precision a model runs in, as it reports it (fp32 when it says nothing)."""
-    plan = getattr(model, "plan", None)
-    p = getattr(plan, "precision", None) or getattr(model, "precision", None)
-    if isinstance(p, str) and p in ("fp32", "bf16", "fp16"):
-        return p
-    dt = getattr(model, "dtype", None)
-    return {"torch.bfloat16": "bf16", "torch.float16": "fp16"}.get(str(dt), "fp32" if requested == "auto" else requested)
-
-
-def count_flops(name: str, width: int, height: int, mixed_scale: bool = False) -> float | None:
-    """FLOPs of one forward (batch 1) of a freshly built fp32 copy of the variant, by torch's
-    FlopCounterMode (convolutions and matrix products, 2 per multiply-add); None for `classic`."""
-    import torch
-    from torch.utils.flop_counter import FlopCounterMode
-
-    if name == "classic":
-        return None
-    from fadiv_cli.models.registry import get_variant
-
-    model = get_variant(name).build().eval()
-    if mixed_scale:
-        model.mixed_scale = True
-    vol, val = forward_inputs(model, width, height, 1)
-    with torch.inference_mode(), FlopCounterMode(display=False) as fc:
-        model(vol, val)
-    return float(fc.get_total_flops())
-
-
-def forward_inputs(model, width: int, height: int, batch: int):
-    import torch
-
-    V = int(getattr(model, "num_views", 0) or 2)
-    D = int(model.num_planes)
-    g = torch.Generator().manual_seed(0)
-    vol = torch.rand(batch, V, D, 3, height, width, generator=g)  # (B, V, D, 3, H, W)
-    val = torch.ones(batch, V, D, 1, height, width)  # (B, V, D, 1, H, W)
-    return vol, val
-
-
-def measure_forward(model, width, height, batch: int, repeats: int) -> float:
-    """ms per frame of model.forward at this batch size (median of repeats)."""
-    import torch
-
-    vol, val = forward_inputs(model, width, height, batch)
-
-    def run():
-        with torch.inference_mode():
-            model(vol, val)
-
-    return 1e3 * timed(run, repeats) / batch
-
-
-def measure_video(width, height, frames: int, repeats: int) -> float:
-    """ms per frame of H.264 encoding (imageio-ffmpeg, the render's settings) of `frames` frames."""
-    import torch
-
-    from fadiv_cli.writers import VideoWriter
-
-    imgs = rig_images(width, height, 2)
-    shifts = [torch.roll(imgs[i % 2], shifts=i, dims=2) for i in range(frames)]
-
-    def run():
-        with tempfile.TemporaryDirectory() as d:
-            w = VideoWriter(Path(d) / "bench.mp4", fps=30).open()
-            for i, f in enumerate(shifts):
-                w.write(i, f)
-            w.close()
-
-    return 1e3 * timed(run, repeats, warmup=0) / frames
-
-
-def measure_end_to_end(model, width, height, frames: int) -> dict:
-    """One render of `frames` target poses between two views into an MP4: frames/s, all stages."""
-    import torch
-
-    from fadiv_cli.render import render_views
-    from fadiv_cli.scenes.base import View
-    from fadiv_cli.writers import VideoWriter
-
-    views_needed = int(getattr(model, "num_views", 0) or 2)
-    cams = rig(width, height, views_needed)
-    imgs = rig_images(width, height, views_needed)
-    views = [View(name=f"v{i}", image_path=Path(f"v{i}.png"), camera=c, _image=imgs[i]) for i, c in enumerate(cams)]
-    c0 = cams[0]
-    targets = [c0.with_pose(c0.R, torch.tensor([-0.1 * (views_needed - 1) * k / max(frames - 1, 1), 0.0, 0.0],
-                                              dtype=torch.float64)) for k in range(frames)]
-    with tempfile.TemporaryDirectory() as d:
-        w = VideoWriter(Path(d) / "e2e.mp4", fps=30).open()
-        t0 = time.perf_counter()
-        render_views(views, targets, model, scene_range=(1.0, 100.0), on_frame=lambda i, rgb, m: w.write(i, rgb))
-        w.close()
-        s = time.perf_counter() - t0
-    return {"frames": frames, "seconds": s, "frames_per_second": frames / s}
-
-
-def run_speed(resolutions, variants, planes, batches, repeats, frames, e2e, precision, device, log,
-              matmul_size: int = 2048) -> dict:
-    """Every speed figure as plain data. `log(msg)` reports progress. Batch 1 is always timed."""
-    import torch
-
-    from fadiv_cli.models import get_model
-
-    out = {
-        "torch": torch.__version__,
-        "threads": torch.get_num_threads(),
-        "cpu": _cpu_name(),
-        "repeats": repeats,
-        "matmul_size": matmul_size,
-        "peak_gflops": {},
-        "psv": [],
-        "forward": [],
-        "mixed_scale": [],
-        "video": [],
-        "end_to_end": [],
-    }
-    batches = sorted(set(batches) | {1})
-    for dt in ("fp32", "bf16"):
-        log(f"matmul peak {dt}")
-        out["peak_gflops"][dt] = matmul_peak(dt, repeats, matmul_size)
-    for (w, h) in resolutions:
-        for d in planes:
-            log(f"PSV {w}x{h} D={d}")
-            out["psv"].append({"width": w, "height": h, "planes": d, "views": 2,
-                               "ms_per_frame": measure_psv(w, h, d, 2, repeats)})
-        for name in variants:
-            log(f"forward {name} {w}x{h}")
-            model = get_model(name, allow_untrained=True, precision=precision, device=device)
-            prec = model_precision(model, precision)
-            flops = count_flops(name, w, h)
-            per_batch = {}
-            for b in batches:
-                per_batch[b] = measure_forward(model, w, h, b, repeats)
-            best_b = min(per_batch, key=per_batch.get)
-            row = {"model": name, "width": w, "height": h, "precision": prec, "planes": int(model.num_planes),
-                   "ms_batch1": per_batch.get(1), "best_batch": best_b, "ms_best": per_batch[best_b],
-                   "ms_by_batch": {str(k): v for k, v in per_batch.items()}, "gflop_per_frame": None,
-                   "gflops": None, "peak_fraction": None}
-            if flops is not None:
-                row["gflop_per_frame"] = flops / 1e9
-                row["gflops"] = flops / 1e9 / (per_batch[best_b] / 1e3)
-                peak = out["peak_gflops"].get(prec) or out["peak_gflops"]["fp32"]
-                row["peak_fraction"] = row["gflops"] / peak
-            out["forward"].append(row)
-            net = getattr(model, "net", model)  # the wrapped network: only some have a mixed-scale mode
-            if getattr(model, "has_masks", False) and hasattr(net, "mixed_scale"):
-                log(f"mixed scale {name} {w}x{h}")
-                mixed = get_model(name, allow_untrained=True, precision=precision, device=device, mixed_scale=True)
-                ms = measure_forward(mixed, w, h, 1, repeats)
-                out["mixed_scale"].append({"model": name, "width": w, "height": h, "ms_full": per_batch[1],
-                                           "ms_mixed": ms, "speedup": per_batch[1] / ms})
-            del model
-        log(f"video {w}x{h}")
-        out["video"].append({"width": w, "height": h, "frames": frames,
-                             "ms_per_frame": measure_video(w, h, frames, max(1, min(repeats, 3)))})
-        for name in e2e:
-            log(f"end to end {name} {w}x{h}")
-            model = get_model(name, allow_untrained=True, precision=precision, device=device)
-            r = measure_end_to_end(model, w, h, frames)
-            out["end_to_end"].append({"model": name, "width": w, "height": h, **r})
-    return out
-
-
-def _cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    import platform
-
-    return platform.processor() or platform.machine()
 
 
 def speed_tables(res: dict):
@@ -505,31 +237,17 @@ def speed_cmd(resolutions, variants_spec, planes_spec, batches_spec, repeats, fr
     against a matmul peak measured in the same run), mixed scale, video encoding, end-to-end render."""
     from rich.console import Console
 
-    from fadiv_cli.errors import BadOptionError
-    from fadiv_cli.evaluate import parse_list
+    from fadiv_cli.models.registry import get_variant, list_variants
+    from fadiv_cli.speed import run_speed
 
     res = [parse_resolution(r) for r in resolutions]
-
-    def ints(spec, what):
-        try:
-            vals = [int(x) for x in parse_list(spec)]
-        except ValueError:
-            raise BadOptionError(f"{what} must be whole numbers separated by commas, got {spec!r}") from None
-        if any(v < 1 for v in vals):
-            raise BadOptionError(f"{what} must be >= 1, got {spec!r}")
-        return vals
-
-    planes = ints(planes_spec, "--planes")
-    batches = sorted(set(ints(batches_spec, "--batches")) | {1})
+    planes = parse_ints(planes_spec, "--planes")
+    batches = sorted(set(parse_ints(batches_spec, "--batches")) | {1})
     if variants_spec.strip() == "all":
-        from fadiv_cli.models.registry import list_variants
-
         variants = ["classic"] + [v.name for v in list_variants() if "test" not in v.name]
     else:
         variants = parse_list(variants_spec)
     e2e = parse_list(e2e_spec)
-    from fadiv_cli.models.registry import get_variant
-
     for name in set(variants) | set(e2e):
         if name != "classic":
             get_variant(name)  # unknown names fail here, before any timing

@@ -10,39 +10,14 @@ from pathlib import Path
 import click
 
 from fadiv_cli.cli.common import model_options, stderr_console, variant_facts
-
-
-def lpips_options(f):
-    """--lpips-weights VGG16 and --lpips-lin LINEAR: both local files, or neither."""
-    f = click.option("--lpips-lin", type=click.Path(dir_okay=False), default=None, metavar="FILE",
-                     help="LPIPS v0.1 linear-layer weights for VGG (the lpips package's weights/v0.1/vgg.pth).")(f)
-    f = click.option("--lpips-weights", type=click.Path(dir_okay=False), default=None, metavar="FILE",
-                     help="torchvision-format VGG16 state dict (.pth or .safetensors): adds LPIPS "
-                          "(with --lpips-lin). Local files only; nothing is downloaded.")(f)
-    return f
-
-
-def load_lpips(vgg_file, lin_file):
-    """The LPIPS metric from the two option values, or None; option errors exit 2, file errors 1."""
-    from fadiv_cli.errors import BadOptionError, FadivError
-    from fadiv_cli.metrics import LpipsVGG, LpipsWeightError
-
-    if vgg_file is None and lin_file is None:
-        return None
-    if vgg_file is None or lin_file is None:
-        raise BadOptionError("LPIPS needs both --lpips-weights (VGG16) and --lpips-lin (linear layers), or neither")
-    try:
-        return LpipsVGG.from_files(Path(vgg_file), Path(lin_file))
-    except LpipsWeightError as e:
-        raise FadivError(f"{e}: pass a torchvision VGG16 state dict to --lpips-weights and the LPIPS "
-                         "v0.1 vgg.pth to --lpips-lin") from None
+from fadiv_cli.cli.eval_options import load_lpips, lpips_options, parse_list
 
 
 def resolve_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device):
     """'nearest' -> the baseline; anything else through the shared model loader."""
     from fadiv_cli.cli.common import load_model
     from fadiv_cli.errors import BadOptionError
-    from fadiv_cli.evaluate import NEAREST
+    from fadiv_cli.evaluation.targets import NEAREST
 
     if model_name == NEAREST:
         if checkpoint:
@@ -111,7 +86,7 @@ def eval_cmd(scene, inputs_spec, targets_spec, crop, save_dir, near, far, batch_
     closest input view, unwarped.
     """
     from fadiv_cli.errors import BadOptionError, OutputError
-    from fadiv_cli.evaluate import evaluate_views, find_views, parse_list
+    from fadiv_cli.evaluation.targets import evaluate_views, find_views
     from fadiv_cli.scenes import load_scene
 
     # 1. options, before anything is read

@@ -1,0 +1,152 @@
+"""The quality benchmark's definition file (YAML, see benchmarks/quality.yaml).
+
+A definition names a data folder, a border crop and scenes, each with a pose file, a depth range
+and tasks {inputs, targets, kind}. `load_definition` reads and checks it; `check_task_kinds`
+checks each task's declared kind against the cameras. `RangeSetting` says how a task's depth range
+is used: as given (`TIGHT`) or loosened (`LOOSE`: near x0.7, far x2), for the robustness column.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from fadiv_cli.errors import FadivError
+from fadiv_cli.evaluation.cameras import KINDS, classify
+from fadiv_cli.evaluation.targets import find_views
+from fadiv_cli.scenes.base import Scene
+
+
+class BenchmarkDefinitionError(FadivError):
+    """A benchmark definition file that cannot be read or does not make sense."""
+
+
+@dataclass
+class Task:
+    """One benchmark task: render `targets` from `inputs`."""
+
+    scene: str
+    inputs: list[str]
+    targets: list[str]
+    kind: str
+
+    @property
+    def views(self) -> int:
+        return len(self.inputs)
+
+
+@dataclass
+class SceneSpec:
+    key: str
+    path: Path
+    depth_range: tuple[float, float] | None
+    tasks: list[Task]
+
+
+@dataclass
+class Definition:
+    source: Path
+    data: Path
+    crop: int
+    scenes: list[SceneSpec]
+    skipped: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def tasks(self) -> list[Task]:
+        return [t for s in self.scenes for t in s.tasks]
+
+
+@dataclass(frozen=True)
+class RangeSetting:
+    """How the benchmark's depth range [near, far] is given to a renderer: [near x near_scale,
+    far x far_scale]. `suffix` is added to the model's label in tables ("" for the range as given)."""
+
+    name: str
+    near_scale: float
+    far_scale: float
+    suffix: str
+
+    def apply(self, depth_range: tuple[float, float] | None) -> tuple[float, float] | None:
+        if depth_range is None:
+            return None
+        return depth_range[0] * self.near_scale, depth_range[1] * self.far_scale
+
+
+TIGHT = RangeSetting("benchmark", 1.0, 1.0, "")
+LOOSE = RangeSetting("loose", 0.7, 2.0, ", loose range")
+
+
+def load_definition(path: Path, data: Path | None = None) -> Definition:
+    """Read and check a benchmark definition (YAML). `data` overrides the file's `data` folder.
+
+    Raises BenchmarkDefinitionError naming the file and the entry for anything malformed.
+    """
+    path = Path(path)
+    doc = _read_yaml(path)
+    if data is None:
+        if "data" not in doc:
+            raise BenchmarkDefinitionError(f"benchmark definition {path} names no `data:` folder: pass --data DIR")
+        data = (path.parent / str(doc["data"])).resolve()
+    data = Path(data)
+    crop = doc.get("crop", 0)
+    if not isinstance(crop, int) or crop < 0:
+        raise BenchmarkDefinitionError(f"benchmark definition {path}: `crop` must be a whole number >= 0, got {crop!r}")
+    scenes = [_scene(f"benchmark definition {path}, scene {key}", str(key), spec, data)
+              for key, spec in doc["scenes"].items()]
+    skipped = {str(k): str(v) for k, v in (doc.get("skipped") or {}).items()}
+    return Definition(source=path, data=data, crop=crop, scenes=scenes, skipped=skipped)
+
+
+def _read_yaml(path: Path) -> dict:
+    if not path.is_file():
+        raise BenchmarkDefinitionError(f"benchmark definition {path} does not exist: pass --definition FILE")
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as e:
+        raise BenchmarkDefinitionError(f"benchmark definition {path} is not valid YAML: {e}") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("scenes"), dict) or not doc["scenes"]:
+        raise BenchmarkDefinitionError(f"benchmark definition {path} needs a non-empty `scenes:` mapping")
+    return doc
+
+
+def _scene(where: str, key: str, spec, data: Path) -> SceneSpec:
+    if not isinstance(spec, dict) or "path" not in spec or not spec.get("tasks"):
+        raise BenchmarkDefinitionError(f"{where}: needs `path:` and a non-empty `tasks:` list")
+    dr = spec.get("depth_range")
+    if dr is not None:
+        ok = isinstance(dr, list) and len(dr) == 2 and all(isinstance(x, (int, float)) for x in dr)
+        if not ok or not 0 < dr[0] < dr[1]:
+            raise BenchmarkDefinitionError(f"{where}: depth_range must be [near, far] with 0 < near < far, got {dr!r}")
+        dr = (float(dr[0]), float(dr[1]))
+    tasks = [_task(f"{where}, task {j + 1}", key, t) for j, t in enumerate(spec["tasks"])]
+    return SceneSpec(key=key, path=data / str(spec["path"]), depth_range=dr, tasks=tasks)
+
+
+def _task(where: str, scene: str, t) -> Task:
+    if not isinstance(t, dict):
+        raise BenchmarkDefinitionError(f"{where}: expected a mapping with inputs, targets, kind")
+    ins, tgs, kind = t.get("inputs"), t.get("targets"), t.get("kind")
+    if not (isinstance(ins, list) and len(ins) >= 2 and all(isinstance(x, str) for x in ins)):
+        raise BenchmarkDefinitionError(f"{where}: `inputs` must list at least 2 view names")
+    if not (isinstance(tgs, list) and tgs and all(isinstance(x, str) for x in tgs)):
+        raise BenchmarkDefinitionError(f"{where}: `targets` must list at least 1 view name")
+    if kind not in KINDS:
+        raise BenchmarkDefinitionError(f"{where}: `kind` must be one of {', '.join(KINDS)}, got {kind!r}")
+    if set(ins) & set(tgs):
+        raise BenchmarkDefinitionError(f"{where}: views {sorted(set(ins) & set(tgs))} are both inputs and targets")
+    return Task(scene=scene, inputs=list(ins), targets=list(tgs), kind=kind)
+
+
+def check_task_kinds(scene: Scene, tasks: list[Task]) -> None:
+    """Check each task's declared kind against the cameras (see `cameras.classify`)."""
+    for t in tasks:
+        ins = [v.camera for v in find_views(scene, t.inputs, "input")]
+        for tv in find_views(scene, t.targets, "target"):
+            got = classify(ins, tv.camera)
+            if got != t.kind:
+                raise BenchmarkDefinitionError(
+                    f"benchmark task {t.inputs} -> {tv.name} in scene {t.scene} is declared {t.kind}, "
+                    f"but its cameras make it {got}: fix its `kind`"
+                )

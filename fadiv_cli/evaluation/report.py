@@ -1,0 +1,187 @@
+"""Aggregate benchmark runs and write them as JSON-ready data or as the README's Markdown table.
+
+A group (scene, kind, number of inputs) is the mean over its targets; a "mean" row is the mean
+over the scene groups of that kind, so every scene weighs the same however many targets it has.
+Each run is one column (`ModelRun.column`: the model's label, with a suffix for a loosened range).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from fadiv_cli import metrics
+from fadiv_cli.evaluation.cameras import KINDS
+from fadiv_cli.evaluation.definition import LOOSE, TIGHT, Definition
+from fadiv_cli.evaluation.runner import ModelRun
+from fadiv_cli.evaluation.targets import TargetResult
+
+README_BEGIN = "<!-- quality:begin -->"
+README_END = "<!-- quality:end -->"
+
+Cell = tuple[float, float, int]  # (mean PSNR, mean SSIM, targets)
+
+
+@dataclass
+class Row:
+    """One line of the summary: a (scene, kind, views) group or a mean over scenes."""
+
+    scene: str  # scene key, or "mean"
+    kind: str  # interpolation | extrapolation | all
+    views: int
+    cells: dict[str, Cell | None]  # column -> (psnr, ssim, targets) or None
+
+
+def summarise(definition: Definition, runs: list[ModelRun]) -> list[Row]:
+    """Rows per (views, scene, kind) with the mean PSNR/SSIM over the group's targets, then per
+    view count the means over scenes for each kind and for all targets of a scene."""
+    rows: list[Row] = []
+    for views in sorted({t.views for t in definition.tasks}):
+        keys = [s.key for s in definition.scenes if any(t.views == views for t in s.tasks)]
+        kinds = {k: [kind for kind in KINDS if _has(definition, k, kind, views)] for k in keys}
+        per_scene = {(k, kind): {r.column: _cell(_targets(r, k, kind, views)) for r in runs}
+                     for k in keys for kind in kinds[k] + ["all"]}
+        rows += [Row(k, kind, views, per_scene[(k, kind)]) for k in keys for kind in kinds[k]]
+        for kind in KINDS + ("all",):
+            scenes = [k for k in keys if kind == "all" or kind in kinds[k]]
+            cells = {r.column: _mean_cell([per_scene[(k, kind)][r.column] for k in scenes]) for r in runs}
+            if any(c is not None for c in cells.values()):
+                rows.append(Row("mean", kind, views, cells))
+    return rows
+
+
+def _has(definition: Definition, scene: str, kind: str, views: int) -> bool:
+    return any(t.views == views and t.kind == kind and t.scene == scene for t in definition.tasks)
+
+
+def _targets(run: ModelRun, scene: str, kind: str, views: int) -> list[TargetResult]:
+    if kind == "all":
+        return run.group(scene, "interpolation", views) + run.group(scene, "extrapolation", views)
+    return run.group(scene, kind, views)
+
+
+def _cell(targets: list[TargetResult]) -> Cell | None:
+    if not targets:
+        return None
+    return metrics.mean([t.psnr for t in targets]), metrics.mean([t.ssim for t in targets]), len(targets)
+
+
+def _mean_cell(cells: list[Cell | None]) -> Cell | None:
+    """The mean over scenes, or None unless every scene has a value."""
+    if not cells or any(c is None for c in cells):
+        return None
+    return metrics.mean([c[0] for c in cells]), metrics.mean([c[1] for c in cells]), sum(c[2] for c in cells)
+
+
+def runs_to_dict(definition: Definition, runs: list[ModelRun], skipped_models: dict[str, str]) -> dict:
+    """Everything of a benchmark run as JSON-ready data. `summary` results are keyed by column."""
+    return {
+        "definition": str(definition.source),
+        "data": str(definition.data),
+        "crop": definition.crop,
+        "models": list(dict.fromkeys(r.label for r in runs)),
+        "columns": [r.column for r in runs],
+        "skipped_models": skipped_models,
+        "skipped_scenes": definition.skipped,
+        "summary": [
+            {"scene": r.scene, "kind": r.kind, "views": r.views,
+             "results": {col: _cell_dict(c) for col, c in r.cells.items()}}
+            for r in summarise(definition, runs)
+        ],
+        "runs": [_run_dict(run) for run in runs],
+    }
+
+
+def _cell_dict(c: Cell | None) -> dict | None:
+    if c is None:
+        return None
+    return {"psnr": metrics.json_number(c[0]), "psnr_infinite": math.isinf(c[0]), "ssim": c[1], "targets": c[2]}
+
+
+def _run_dict(run: ModelRun) -> dict:
+    return {
+        "model": run.label,
+        "column": run.column,
+        "range": {"setting": run.setting.name, "near_scale": run.setting.near_scale,
+                  "far_scale": run.setting.far_scale},
+        "seconds": round(run.seconds, 3),
+        "tasks": [
+            {"scene": tr.task.scene, "kind": tr.task.kind, "inputs": tr.task.inputs, "skipped": tr.skipped,
+             "result": tr.result.to_dict() if tr.result is not None else None}
+            for tr in run.tasks
+        ],
+    }
+
+
+def markdown_table(definition: Definition, runs: list[ModelRun], skipped_models: dict[str, str], command: str,
+                   source_label: str | None = None) -> str:
+    """The README's quality section: one table per input-view count, PSNR / SSIM per cell; a
+    loosened-range column also gives its PSNR change against the model's column at the benchmark's range."""
+    rows = summarise(definition, runs)
+    loose = [r for r in runs if r.setting != TIGHT]
+    intro = (f"Held-out real views from `{source_label or definition.source}`: each target view is rendered at its "
+             "own camera and compared with the photo. Cells are mean PSNR (dB) / SSIM over the group's targets; "
+             "`mean` rows average the scenes (each scene weighs the same). `nearest` is the closest input "
+             f"view, unwarped. Border crop: {definition.crop} px.")
+    if loose:
+        intro += (f" Columns marked `{LOOSE.suffix.lstrip(', ')}` render with the depth range loosened to "
+                  f"[near x{LOOSE.near_scale:g}, far x{LOOSE.far_scale:g}] (as a user's rough guess would be); "
+                  "in brackets the PSNR change against the benchmark's range.")
+    out = ["<!-- generated by `" + command + "`; do not edit by hand -->", "", intro, ""]
+    for views in sorted({r.views for r in rows}):
+        out += _view_table(views, [r for r in rows if r.views == views], runs)
+    notes = _notes(definition, runs, skipped_models)
+    if notes:
+        out += notes + [""]
+    return "\n".join(out)
+
+
+def _view_table(views: int, rows: list[Row], runs: list[ModelRun]) -> list[str]:
+    tight_of = {r.label: r.column for r in runs if r.setting == TIGHT}
+    out = [f"**{views} input views**", "",
+           "| scene | task | targets | " + " | ".join(r.column for r in runs) + " |",
+           "|---|---|---:|" + "---:|" * len(runs)]
+    for row in rows:
+        counts = {c[2] for c in row.cells.values() if c is not None}
+        n = str(max(counts)) if counts else ""
+        scene = "**mean**" if row.scene == "mean" else row.scene
+        cells = []
+        for run in runs:
+            ref = row.cells.get(tight_of.get(run.label)) if run.setting != TIGHT else None
+            cells.append(_fmt(row.cells.get(run.column), ref))
+        out.append(f"| {scene} | {row.kind} | {n} | " + " | ".join(cells) + " |")
+    return out + [""]
+
+
+def _notes(definition: Definition, runs: list[ModelRun], skipped_models: dict[str, str]) -> list[str]:
+    notes = [f"- scene `{key}` not benchmarked: {why}" for key, why in definition.skipped.items()]
+    notes += [f"- model `{label}` not run: {why}" for label, why in skipped_models.items()]
+    for run in runs:
+        skipped = [tr.skipped for tr in run.tasks if tr.skipped]
+        if skipped and run.setting == TIGHT:
+            notes.append(f"- `{run.label}` skipped {len(skipped)} task(s): {skipped[0]}")
+    return notes
+
+
+def _fmt(cell: Cell | None, ref: Cell | None = None) -> str:
+    if cell is None:
+        return "n/a"
+    p, s, _ = cell
+    txt = f"{'inf' if math.isinf(p) else f'{p:.2f}'} / {s:.3f}"
+    if ref is not None and math.isfinite(p) and math.isfinite(ref[0]):
+        txt += f" ({p - ref[0]:+.2f})"
+    return txt
+
+
+def splice_readme(text: str, table: str) -> str:
+    """`text` with the block between README_BEGIN and README_END replaced by `table`; ValueError
+    when the markers are missing."""
+    if not has_readme_block(text):
+        raise ValueError(f"no {README_BEGIN} ... {README_END} block")
+    head, rest = text.split(README_BEGIN, 1)
+    _, tail = rest.split(README_END, 1)
+    return f"{head}{README_BEGIN}\n{table.rstrip()}\n{README_END}{tail}"
+
+
+def has_readme_block(text: str) -> bool:
+    return README_BEGIN in text and README_END in text

@@ -1,0 +1,155 @@
+"""Run the quality benchmark: every task of a definition for each renderer, at the benchmark's
+depth range and optionally at a loosened one (`definition.LOOSE`)."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+from fadiv_cli import metrics
+from fadiv_cli.errors import FadivError
+from fadiv_cli.models import get_model
+from fadiv_cli.models.registry import get_variant, list_variants
+from fadiv_cli.evaluation.definition import TIGHT, BenchmarkDefinitionError, Definition, RangeSetting, Task, check_task_kinds
+from fadiv_cli.evaluation.targets import NEAREST, EvalResult, TargetResult, evaluate_views, find_views
+from fadiv_cli.scenes import load_scene
+from fadiv_cli.scenes.base import Scene
+
+TaskCallback = Callable[[str, Task, int, int], None]
+
+
+@dataclass
+class TaskResult:
+    task: Task
+    result: EvalResult | None
+    skipped: str | None = None  # why the model could not run this task
+
+
+@dataclass
+class ModelRun:
+    """One model (or baseline) over the whole definition at one range setting."""
+
+    label: str
+    tasks: list[TaskResult]
+    seconds: float = 0.0
+    setting: RangeSetting = TIGHT
+
+    @property
+    def column(self) -> str:
+        """The model's label with the range setting's suffix: one table column per run."""
+        return self.label + self.setting.suffix
+
+    def group(self, scene: str, kind: str, views: int) -> list[TargetResult]:
+        out = []
+        for tr in self.tasks:
+            t = tr.task
+            if tr.result is not None and t.scene == scene and t.kind == kind and t.views == views:
+                out.extend(tr.result.targets)
+        return out
+
+
+def benchmark_models(names: list[str] | None, checkpoints: list[Path], precision: str = "auto",
+                     device: str = "cpu") -> tuple[list[tuple[str, object]], dict[str, str]]:
+    """[(label, model)] to benchmark and {label: why not run}.
+
+    `names` None: `nearest`, `classic`, then every registered variant that has weights; those
+    without weights (or whose bundled weights do not load) are listed with the reason instead.
+    Explicit names must all load (their errors pass through). Each checkpoint is added as
+    "<its variant> (<file name>)".
+    """
+    explicit = names is not None
+    if names is None:
+        names = [NEAREST, "classic"] + [v.name for v in list_variants()]
+    chosen, skipped = [], {}
+    for name in names:
+        if name == NEAREST:
+            chosen.append((NEAREST, NEAREST))
+        elif not explicit and name != "classic" and get_variant(name).weights_path is None:
+            skipped[name] = f"variant {name} has no trained weights"
+        else:
+            try:
+                chosen.append((name, get_model(name, precision=precision, device=device)))
+            except FadivError as e:
+                if explicit:
+                    raise
+                skipped[name] = str(e)
+    for ck in checkpoints:
+        model = get_model(None, checkpoint=Path(ck), precision=precision, device=device)
+        chosen.append((f"{getattr(model, 'name', 'checkpoint')} ({Path(ck).name})", model))
+    return chosen, skipped
+
+
+def model_views(model) -> int:
+    """Input views a model takes: 0 = any number >= 2 (classic, nearest)."""
+    return 0 if isinstance(model, str) else int(getattr(model, "num_views", 0) or 0)
+
+
+def uses_depth_range(model) -> bool:
+    """Whether the depth range changes what the model renders (not for the nearest baseline)."""
+    return not isinstance(model, str)
+
+
+def run_benchmark(
+    definition: Definition,
+    models: list[tuple[str, object]],
+    *,
+    settings: tuple[RangeSetting, ...] = (TIGHT,),
+    load: Callable[[Path], Scene] = load_scene,
+    lpips: metrics.LpipsVGG | None = None,
+    batch_size: int = 1,
+    device: str = "cpu",
+    on_task: TaskCallback | None = None,
+) -> list[ModelRun]:
+    """Run every task of `definition` for each (label, model) pair and each range setting (only
+    the first for models the range does not affect); a model that takes a fixed number of views
+    skips the tasks with another number (recorded as skipped).
+
+    Scenes are loaded once (with `load`), their task kinds checked against the cameras before any
+    rendering. Runs come back model by model, settings in the given order.
+    """
+    loaded = _load_scenes(definition, load)
+    runs = []
+    for label, model in models:
+        for setting in settings if uses_depth_range(model) else settings[:1]:
+            progress = None if on_task is None else (
+                lambda task, n, total, col=label + setting.suffix: on_task(col, task, n, total))
+            runs.append(_run_model(definition, loaded, label, model, setting, progress,
+                                   lpips=lpips, batch_size=batch_size, device=device))
+    return runs
+
+
+def _load_scenes(definition: Definition, load: Callable[[Path], Scene]) -> dict[str, Scene]:
+    loaded: dict[str, Scene] = {}
+    for s in definition.scenes:
+        if not s.path.exists():
+            raise BenchmarkDefinitionError(
+                f"benchmark scene {s.key}: {s.path} does not exist (data folder {definition.data}); pass --data DIR"
+            )
+        sc = load(s.path)
+        check_task_kinds(sc, s.tasks)
+        loaded[s.key] = sc
+    return loaded
+
+
+def _run_model(definition: Definition, loaded: dict[str, Scene], label: str, model, setting: RangeSetting,
+               progress, **options) -> ModelRun:
+    run = ModelRun(label=label, tasks=[], setting=setting)
+    t0 = time.perf_counter()
+    total = len(definition.tasks)
+    need = model_views(model)
+    for s in definition.scenes:
+        sc = loaded[s.key]
+        for task in s.tasks:
+            if progress is not None:
+                progress(task, len(run.tasks) + 1, total)
+            if need and need != task.views:
+                run.tasks.append(TaskResult(task, None, f"takes {need} views, task has {task.views}"))
+                continue
+            res = evaluate_views(find_views(sc, task.inputs, "input"), find_views(sc, task.targets, "target"), model,
+                                 scene_range=setting.apply(s.depth_range or sc.depth_range), crop=definition.crop,
+                                 **options)
+            run.tasks.append(TaskResult(task, res))
+    run.seconds = time.perf_counter() - t0
+    return run

@@ -1,0 +1,249 @@
+"""Render held-out target views at their own cameras and score them against their photos.
+
+A target view is rendered from the input views (`fadiv_cli.render.render_views`) and compared
+with its real image (`fadiv_cli.metrics`). The `nearest` baseline instead returns the input view
+closest to the target (`cameras.nearest_input`), unwarped, resized to the target's size.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import torch
+import torch.nn.functional as F
+
+from fadiv_cli import metrics
+from fadiv_cli.errors import BadOptionError, SceneError
+from fadiv_cli.evaluation.cameras import nearest_input
+from fadiv_cli.geometry import Camera
+from fadiv_cli.render import render_views
+from fadiv_cli.scenes.base import Scene, View
+from fadiv_cli.scenes.validate import short_list
+
+NEAREST = "nearest"
+IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".ppm", ".pgm", ".tif", ".tiff", ".bmp", ".exr")
+
+PredictionCallback = Callable[[int, View, torch.Tensor], None]
+
+
+@dataclass
+class TargetResult:
+    """Metrics of one rendered target view."""
+
+    target: str
+    psnr: float
+    ssim: float
+    lpips: float | None = None
+    source: str | None = None  # the input view used (nearest baseline only)
+
+    def to_dict(self) -> dict:
+        d = {
+            "target": self.target,
+            "psnr": metrics.json_number(self.psnr),
+            "psnr_infinite": math.isinf(self.psnr),
+            "ssim": self.ssim,
+        }
+        if self.lpips is not None:
+            d["lpips"] = self.lpips
+        if self.source is not None:
+            d["source"] = self.source
+        return d
+
+
+@dataclass
+class EvalResult:
+    """Metrics of every target of one evaluation, and how it was made."""
+
+    model: str
+    inputs: list[str]
+    targets: list[TargetResult]
+    crop: int = 0
+    seconds: float = 0.0
+    depth: str | None = None  # how the planes were placed (render's DepthPlan.describe())
+    planes: int | None = None
+
+    @property
+    def mean_psnr(self) -> float:
+        return metrics.mean([t.psnr for t in self.targets])
+
+    @property
+    def mean_ssim(self) -> float:
+        return metrics.mean([t.ssim for t in self.targets])
+
+    @property
+    def mean_lpips(self) -> float | None:
+        vals = [t.lpips for t in self.targets if t.lpips is not None]
+        return metrics.mean(vals) if vals and len(vals) == len(self.targets) else None
+
+    def to_dict(self) -> dict:
+        d = {
+            "model": self.model,
+            "inputs": self.inputs,
+            "crop": self.crop,
+            "planes": self.planes,
+            "depth": self.depth,
+            "seconds": round(self.seconds, 3),
+            "targets": [t.to_dict() for t in self.targets],
+            "mean": {
+                "psnr": metrics.json_number(self.mean_psnr),
+                "psnr_infinite": math.isinf(self.mean_psnr),
+                "ssim": self.mean_ssim,
+            },
+        }
+        if self.mean_lpips is not None:
+            d["mean"]["lpips"] = self.mean_lpips
+        return d
+
+
+# ---------------------------------------------------------------------------------------------
+# Views by name
+
+
+def find_views(scene: Scene, specs: list[str], what: str) -> list[View]:
+    """Views by name (exact, or the name without its file extension) or 0-based index.
+
+    Raises SceneError naming the scene file and listing its views for an unknown name, and
+    BadOptionError for a view named twice.
+    """
+    out: list[View] = []
+    for spec in specs:
+        v = _find_view(scene, spec.strip(), what)
+        if any(o is v for o in out):
+            raise BadOptionError(f"{what} view {v.name!r} is named twice: name each view once")
+        out.append(v)
+    return out
+
+
+def _find_view(scene: Scene, s: str, what: str) -> View:
+    by_name = {v.name: v for v in scene.views}
+    by_stem = {_strip_image_ext(v.name): v for v in scene.views}
+    v = by_name.get(s) or by_stem.get(_strip_image_ext(s))
+    n = len(scene.views)
+    if v is None and s.isdigit():
+        i = int(s)
+        if i >= n:
+            raise SceneError(
+                f"{what} view index {i} is out of range: scene {scene.source} has {n} views (indices 0-{n - 1})"
+            )
+        v = scene.views[i]
+    if v is None:
+        raise SceneError(
+            f"{what} view {s!r} is not in scene {scene.source}: the views are {short_list(scene.names)} "
+            f"(or 0-based indices 0-{n - 1})"
+        )
+    return v
+
+
+def _strip_image_ext(name: str) -> str:
+    """'image000.png' -> 'image000'; names without an image extension stay as they are."""
+    p = Path(name)
+    return name[: -len(p.suffix)] if p.suffix.lower() in IMAGE_EXTENSIONS else name
+
+
+# ---------------------------------------------------------------------------------------------
+# Predictions
+
+
+def nearest_prediction(inputs: list[View], target: Camera) -> tuple[int, torch.Tensor]:
+    """The `nearest` baseline: (index, image (3, H, W)) of the nearest input, resized to the target size."""
+    i = nearest_input([v.camera for v in inputs], target)
+    img = inputs[i].image()
+    if img.shape[-2:] != (target.height, target.width):
+        img = F.interpolate(img[None], size=(target.height, target.width), mode="bilinear", align_corners=False)[0]
+    return i, img
+
+
+def check_held_out(inputs: list[View], targets: list[View]) -> None:
+    """Refuse an empty target list and a target that is also an input (BadOptionError)."""
+    if not targets:
+        raise BadOptionError("no target views given: name at least one with --targets")
+    in_names = {v.name for v in inputs}
+    for t in targets:
+        if t.name in in_names:
+            raise BadOptionError(
+                f"view {t.name!r} is both an input and a target: a target must be held out, pick another"
+            )
+
+
+def evaluate_views(
+    inputs: list[View],
+    targets: list[View],
+    model,
+    *,
+    near: float | None = None,
+    far: float | None = None,
+    scene_range: tuple[float, float] | None = None,
+    crop: int = 0,
+    lpips: metrics.LpipsVGG | None = None,
+    batch_size: int = 1,
+    device: str = "cpu",
+    on_prediction: PredictionCallback | None = None,
+) -> EvalResult:
+    """Render every target view at its own camera and compare it with its image.
+
+    Args:
+        inputs: the input views (2 or 3, as the model takes).
+        targets: held-out views; their cameras are rendered, their images are the ground truth.
+        model: a renderer (see `fadiv_cli.render.render_views`) or the string `NEAREST`.
+        near, far: explicit plane range (scene units), as `fadiv render --near/--far`.
+        scene_range: the scene's depth range (a scene file's, or the benchmark's), or None.
+        crop: border (px) excluded from the metrics.
+        lpips: an LPIPS-VGG metric to add, or None.
+        on_prediction: called as on_prediction(i, target_view, pred (3, H, W)) for each target.
+    Returns:
+        EvalResult in target order.
+    """
+    check_held_out(inputs, targets)
+    results: dict[int, TargetResult] = {}
+
+    def score(i: int, pred: torch.Tensor, source: str | None = None) -> None:
+        gt = targets[i].image()
+        lp = lpips(pred, gt, crop)[0] if lpips is not None else None
+        results[i] = TargetResult(targets[i].name, metrics.psnr(pred, gt, crop)[0], metrics.ssim(pred, gt, crop)[0],
+                                  lp, source)
+        if on_prediction is not None:
+            on_prediction(i, targets[i], pred)
+
+    t0 = time.perf_counter()
+    depth, planes = None, None
+    if isinstance(model, str):
+        name = _score_nearest(inputs, targets, model, score)
+    else:
+        name = getattr(model, "name", type(model).__name__)
+        planes = int(getattr(model, "num_planes", 0)) or None
+        depth = _score_rendered(inputs, targets, model, score, near=near, far=far, scene_range=scene_range,
+                                batch_size=batch_size, device=device)
+    seconds = time.perf_counter() - t0
+    missing = [targets[i].name for i in range(len(targets)) if i not in results]
+    if missing:
+        raise RuntimeError(f"render returned no frame for targets {missing}")
+    return EvalResult(model=name, inputs=[v.name for v in inputs], targets=[results[i] for i in range(len(targets))],
+                      crop=crop, seconds=seconds, depth=depth, planes=planes)
+
+
+def _score_nearest(inputs: list[View], targets: list[View], model: str, score) -> str:
+    if model != NEAREST:
+        raise BadOptionError(f"unknown baseline {model!r}: the only built-in baseline is {NEAREST!r}")
+    if len(inputs) < 1:
+        raise BadOptionError("the nearest baseline needs at least one input view")
+    for i, t in enumerate(targets):
+        k, img = nearest_prediction(inputs, t.camera)
+        score(i, img, inputs[k].name)
+    return NEAREST
+
+
+def _score_rendered(inputs: list[View], targets: list[View], model, score, **render) -> str | None:
+    """Render the targets grouped by image size (render_views takes one size per call), in their
+    order within each group; returns the depth plan's description."""
+    depth = None
+    for size in sorted({(t.camera.width, t.camera.height) for t in targets}):
+        idx = [i for i, t in enumerate(targets) if (t.camera.width, t.camera.height) == size]
+        info = render_views(inputs, [targets[i].camera for i in idx], model,
+                            on_frame=lambda k, rgb, masks, idx=idx: score(idx[k], rgb), **render)
+        if info.depth is not None:
+            depth = info.depth.describe()
+    return depth
