@@ -24,78 +24,27 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import sys
 import time
 
 import torch
 
-
-def timed(fn, runs: int) -> tuple[float, float]:
-    """(median wall s, median cpu s / threads) of fn() after two warm-up calls."""
-    fn()
-    fn()
-    walls, cpus = [], []
-    threads = torch.get_num_threads()
-    for _ in range(runs):
-        w, c = time.perf_counter(), time.process_time()
-        fn()
-        walls.append(time.perf_counter() - w)
-        cpus.append((time.process_time() - c) / threads)
-    return statistics.median(walls), statistics.median(cpus)
+from fadiv_cli.speed import variant_flops
+from fadiv_cli.timing import DTYPES, matmul_peak, time_alternately, time_call
 
 
 PEAK_SIZES = (2048, 3072, 4096)
 
 
-def matmul_peak(dtype: torch.dtype, sizes: tuple[int, ...] = PEAK_SIZES, runs: int = 6) -> tuple[float, float]:
-    """Best (wall, cpu) GFLOP/s of n^3 matmuls in dtype, over the sizes n."""
-    best = (0.0, 0.0)
-    threads = torch.get_num_threads()
-    for n in sizes:
-        a = torch.randn(n, n).to(dtype)
-        b = torch.randn(n, n).to(dtype)
-        flops = 2 * n**3
-        with torch.inference_mode():
-            a @ b
-            best_w = best_c = float("inf")
-            for _ in range(runs):
-                w, c = time.perf_counter(), time.process_time()
-                a @ b
-                best_w = min(best_w, time.perf_counter() - w)
-                best_c = min(best_c, (time.process_time() - c) / threads)
-        best = (max(best[0], flops / best_w / 1e9), max(best[1], flops / max(best_c, 1e-9) / 1e9))
-    return best
+def timed(fn, runs: int) -> tuple[float, float]:
+    """(median wall s, median cpu s / threads) of fn() after two warm-up calls."""
+    t = time_call(fn, runs, warmup=2)
+    return t.wall, t.cpu
 
 
 def timed_alternately(fns, runs: int) -> list[tuple[float, float]]:
-    """timed() for several functions, calling them in turn: (median wall s, median cpu s) each."""
-    for fn in fns:
-        fn()
-        fn()
-    walls, cpus = [[] for _ in fns], [[] for _ in fns]
-    threads = torch.get_num_threads()
-    for _ in range(runs):
-        for i, fn in enumerate(fns):
-            w, c = time.perf_counter(), time.process_time()
-            fn()
-            walls[i].append(time.perf_counter() - w)
-            cpus[i].append((time.process_time() - c) / threads)
-    return [(statistics.median(w), statistics.median(c)) for w, c in zip(walls, cpus)]
-
-
-def count_flops(name: str, h: int, w: int, batch: int = 1, mixed: bool = False) -> int:
-    from torch.utils.flop_counter import FlopCounterMode
-
-    from fadiv_cli.models.registry import get_variant
-
-    spec = get_variant(name)
-    net = spec.build().eval()
-    volume = torch.rand(batch, spec.num_views, spec.num_planes, 3, h, w)
-    counter = FlopCounterMode(display=False)
-    with torch.inference_mode(), counter:
-        net(volume, None, mixed_scale=mixed) if mixed else net(volume, None)
-    return counter.get_total_flops()
+    """timed() for several functions, calling them in turn."""
+    return [(t.wall, t.cpu) for t in time_alternately(fns, runs, warmup=2)]
 
 
 def make(name: str, precision: str, compile: bool = False, mixed: bool = False):
@@ -141,8 +90,8 @@ def main(argv=None) -> int:
 
     peaks = {}
     for p in precisions:
-        dt = {"fp32": torch.float32, "bf16": torch.bfloat16}[p]
-        peaks[p] = matmul_peak(dt)
+        peak = matmul_peak(DTYPES[p], PEAK_SIZES, repeats=6)
+        peaks[p] = (peak.wall, peak.cpu)
     results["matmul_peak_gflops"] = {p: {"wall": round(v[0]), "cpu": round(v[1])} for p, v in peaks.items()}
     print(f"threads {torch.get_num_threads()}; freed memory kept: {kept}; matmul peak (best of n^3, n in {PEAK_SIZES}): "
           + ", ".join(f"{p} {v[0]:.0f} GFLOP/s (cpu-time {v[1]:.0f})" for p, v in peaks.items()), flush=True)
@@ -151,7 +100,7 @@ def main(argv=None) -> int:
           f" {'GFLOP/s':>8s} {'%peak':>6s} {'%peak(cpu)':>10s} {'compile s':>9s}")
     for name in variants:
         for (w, h) in sizes:
-            flops = count_flops(name, h, w)
+            flops = variant_flops(name, w, h)
             for p in precisions:
                 modes = [False, True] if args.compile else [False]
                 for comp in modes:
@@ -189,7 +138,7 @@ def main(argv=None) -> int:
         print(f"  speed-up {speed:.2f}x (wall), {out[False][1] / out[True][1]:.2f}x (cpu)")
         # what mixed scale can save at most: the SM net's own time at full and at half resolution
         sm = make("fadiv-19", p).net.soft_mask
-        dt = {"fp32": torch.float32, "bf16": torch.bfloat16}[p]
+        dt = DTYPES[p]
         D, V = 19, 2
         grays = [torch.rand(1, D * V, 544 // s, 960 // s).to(dt).contiguous(memory_format=torch.channels_last) for s in (1, 2)]
         with torch.inference_mode():

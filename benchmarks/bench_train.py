@@ -4,10 +4,11 @@
         [--quick] [--scale 1.0] [--known-range] [--json OUT.json]
     .venv/bin/python benchmarks/bench_train.py data [--width 128 --height 96 --n 40]
 
-`quality`: for each task (the held-out views of benchmarks/bench_classic.py: temple, fern, cones,
-tsukuba; interpolation and extrapolation) the inputs are swept into the target camera, over the
-depth range estimated from the inputs (`fadiv_cli.depth_range`) unless --known-range, and rendered
-by `--model classic` and by the trained network; PSNR on [0, 1] RGB over the full frame. The network
+`quality`: for each two-view task of benchmarks/quality.yaml (temple, fern, cones, tsukuba;
+interpolation and extrapolation) the inputs are swept into the target camera, over the
+depth range estimated from the inputs (`fadiv_cli.depth_range`) unless --known-range (the
+definition's), and rendered by `--model classic` and by the trained network; PSNR by
+`fadiv_cli.metrics.psnr` over the full frame. The network
 gets a PSV with its own number of planes, classic with its own. Prints per task, per scene and the
 mean over tasks (the criterion of the default model: trained mean minus classic mean).
 
@@ -18,39 +19,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import time
 from pathlib import Path
 
 import torch
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
-
-T, F, C, S = "templeR00", "image0", "im", "scene1.row3.col"
-# the same held-out views as benchmarks/bench_classic.py
-SCENES = {
-    "temple": ("middlebury_temple_ring/cameras.txt", (0.48, 0.67), [
-        ([T + "13", T + "15"], [T + "14"], "interp"), ([T + "17", T + "19"], [T + "18"], "interp"),
-        ([T + "21", T + "23"], [T + "22"], "interp"), ([T + "13", T + "14"], [T + "15"], "extrap"),
-        ([T + "20", T + "21"], [T + "19"], "extrap"), ([T + "28", T + "29"], [T + "30"], "extrap")]),
-    "fern": ("llff_fern/cameras.txt", (16.0, 100.0), [
-        ([F + "00", F + "02"], [F + "01"], "interp"), ([F + "06", F + "08"], [F + "07"], "interp"),
-        ([F + "11", F + "13"], [F + "12"], "interp"), ([F + "00", F + "01"], [F + "02"], "extrap"),
-        ([F + "07", F + "08"], [F + "09"], "extrap"), ([F + "12", F + "13"], [F + "14"], "extrap")]),
-    "cones": ("middlebury2003_cones/cameras_pseudo.txt", (30.0, 400.0), [
-        ([C + "2", C + "6"], [C + "4"], "interp"), ([C + "2", C + "4"], [C + "6"], "extrap"),
-        ([C + "4", C + "6"], [C + "2"], "extrap")]),
-    "tsukuba": ("tsukuba_row3/cameras_pseudo.txt", (25.0, 100.0), [
-        ([S + "1", S + "3"], [S + "2"], "interp"), ([S + "3", S + "5"], [S + "4"], "interp"),
-        ([S + "1", S + "5"], [S + "3"], "interp"), ([S + "1", S + "2"], [S + "3"], "extrap"),
-        ([S + "4", S + "5"], [S + "3"], "extrap"), ([S + "2", S + "3"], [S + "4"], "extrap")]),
-}
-QUICK = {"temple": [0, 3], "fern": [0, 3], "cones": [0, 1], "tsukuba": [0, 3]}
-
-
-def psnr(a: torch.Tensor, b: torch.Tensor) -> float:
-    mse = float(((a.clamp(0, 1) - b) ** 2).mean())
-    return 10 * math.log10(1.0 / max(mse, 1e-12))
+DEFINITION = Path(__file__).resolve().parent / "quality.yaml"
 
 
 def load_net(checkpoint: Path | None, bundled: bool, variant: str):
@@ -70,11 +44,15 @@ def load_net(checkpoint: Path | None, bundled: bool, variant: str):
 
 def quality(args) -> None:
     from fadiv_cli.depth_range import estimate_depth_range
+    from fadiv_cli.evaluation.definition import load_definition, quick_tasks
+    from fadiv_cli.evaluation.targets import find_views
+    from fadiv_cli.metrics import psnr
     from fadiv_cli.models.classic import ClassicRenderer
     from fadiv_cli.psv import plane_depths, plane_sweep
-    from fadiv_cli.scenes.middlebury import load_middlebury
+    from fadiv_cli.scenes import load_scene
 
     torch.set_num_threads(args.threads)
+    definition = load_definition(args.definition, args.data)
     net = load_net(args.checkpoint, args.bundled, args.variant) if not args.classic_only else None
     classic = ClassicRenderer()
     cache = {}
@@ -82,31 +60,27 @@ def quality(args) -> None:
         cache = json.loads(args.classic_cache.read_text())
     rows = []
     print(f"{'scene':8s} {'kind':6s} {'target':18s} {'classic':>7s} {'net':>7s} {'diff':>6s}")
-    for key in args.scenes:
-        path, known, tasks = SCENES[key]
-        scene = load_middlebury(args.data / path)
-        by_name = {v.name: v for v in scene.views}
-        for ti, (inputs, targets, kind) in enumerate(tasks):
-            if args.quick and ti not in QUICK[key]:
-                continue
-            views = [by_name[n] for n in inputs]
+    scenes = [sc for sc in definition.scenes if args.scenes is None or sc.key in args.scenes]
+    for spec in scenes:
+        scene = load_scene(spec.path)
+        for task in quick_tasks(spec.tasks) if args.quick else spec.tasks:
+            views = find_views(scene, task.inputs, "input")
             if len(views) != (net.num_views if net is not None else 2):
                 continue
-            near, far = known if args.known_range else estimate_depth_range(views)[:2]
+            near, far = spec.depth_range if args.known_range else estimate_depth_range(views)[:2]
             W0, H0 = views[0].camera.width, views[0].camera.height
             W, H = round(W0 * args.scale), round(H0 * args.scale)
             cams = [v.camera.scaled(W, H) for v in views]
-            images = torch.nn.functional.interpolate(torch.stack([v.image() for v in views]), size=(H, W),
-                                                     mode="area") if args.scale != 1 else torch.stack(
-                [v.image() for v in views])
-            for tname in targets:
-                tv = by_name[tname]
+            images = torch.stack([v.image() for v in views])
+            if args.scale != 1:
+                images = torch.nn.functional.interpolate(images, size=(H, W), mode="area")
+            for tv in find_views(scene, task.targets, "target"):
                 tcam = tv.camera.scaled(W, H)
                 gt = tv.image()
                 if args.scale != 1:
                     gt = torch.nn.functional.interpolate(gt[None], size=(H, W), mode="area")[0]
                 res = {}
-                key_c = f"{key}|{','.join(inputs)}|{tname}|{args.known_range}|{args.scale}|{classic!r}"
+                key_c = f"{spec.key}|{','.join(task.inputs)}|{tv.name}|{args.known_range}|{args.scale}|{classic!r}"
                 todo = [("net", net)] if net is not None else []
                 if key_c in cache:
                     res["classic"] = cache[key_c]
@@ -115,22 +89,22 @@ def quality(args) -> None:
                 for label, model in todo:
                     psv = plane_sweep(images, cams, [tcam], plane_depths(near, far, model.num_planes))
                     with torch.no_grad():
-                        res[label] = psnr(model(psv.volume, psv.valid)["rgb"][0], gt)
+                        res[label] = psnr(model(psv.volume, psv.valid)["rgb"][0].clamp(0, 1), gt)[0]
                     del psv
                 cache[key_c] = res["classic"]
                 if args.classic_cache is not None:
                     args.classic_cache.write_text(json.dumps(cache, indent=1))
                 res.setdefault("net", float("nan"))
-                rows.append({"scene": key, "kind": kind, "inputs": inputs, "target": tname, **res})
-                print(f"{key:8s} {kind:6s} {tname:18s} {res['classic']:7.2f} {res['net']:7.2f} "
+                rows.append({"scene": spec.key, "kind": task.kind, "inputs": task.inputs, "target": tv.name, **res})
+                print(f"{spec.key[:8]:8s} {task.kind[:6]:6s} {tv.name:18s} {res['classic']:7.2f} {res['net']:7.2f} "
                       f"{res['net'] - res['classic']:+6.2f}", flush=True)
     print()
-    for key in args.scenes:
-        sel = [r for r in rows if r["scene"] == key]
+    for spec in scenes:
+        sel = [r for r in rows if r["scene"] == spec.key]
         if sel:
             c = sum(r["classic"] for r in sel) / len(sel)
             n = sum(r["net"] for r in sel) / len(sel)
-            print(f"{key:8s} n={len(sel):2d} classic {c:6.2f}  net {n:6.2f}  diff {n - c:+5.2f}")
+            print(f"{spec.key[:8]:8s} n={len(sel):2d} classic {c:6.2f}  net {n:6.2f}  diff {n - c:+5.2f}")
     c = sum(r["classic"] for r in rows) / len(rows)
     n = sum(r["net"] for r in rows) / len(rows)
     print(f"ALL      n={len(rows):2d} classic {c:6.2f}  net {n:6.2f}  diff {n - c:+5.2f}")
@@ -160,7 +134,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
     q = sub.add_parser("quality")
-    q.add_argument("--data", type=Path, default=DATA)
+    q.add_argument("--definition", type=Path, default=DEFINITION)
+    q.add_argument("--data", type=Path, default=None, help="scene folder (default: the definition's)")
     q.add_argument("--checkpoint", type=Path, default=None)
     q.add_argument("--bundled", action="store_true", help="the bundled weights of --variant")
     q.add_argument("--variant", default="fadiv-default")
@@ -168,7 +143,7 @@ def main() -> None:
     q.add_argument("--known-range", action="store_true")
     q.add_argument("--scale", type=float, default=1.0)
     q.add_argument("--threads", type=int, default=1)
-    q.add_argument("--scenes", nargs="+", default=list(SCENES))
+    q.add_argument("--scenes", nargs="+", default=None, help="scene keys of the definition (default: all)")
     q.add_argument("--json", type=Path, default=None)
     q.add_argument("--classic-cache", type=Path, default=None,
                    help="JSON file of classic PSNRs per task: reused when present, written otherwise")
@@ -180,8 +155,6 @@ def main() -> None:
     d.add_argument("--planes", type=int, default=96)
     args = ap.parse_args()
     if args.cmd == "quality":
-        if not args.data.is_dir():
-            raise SystemExit(f"no data folder at {args.data}: pass --data")
         quality(args)
     else:
         data_speed(args)

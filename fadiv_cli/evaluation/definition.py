@@ -150,3 +150,13 @@ def check_task_kinds(scene: Scene, tasks: list[Task]) -> None:
                     f"benchmark task {t.inputs} -> {tv.name} in scene {t.scene} is declared {t.kind}, "
                     f"but its cameras make it {got}: fix its `kind`"
                 )
+
+
+def quick_tasks(tasks: list[Task]) -> list[Task]:
+    """A short subset for quick checks: the first two-view task of each kind of each scene."""
+    seen, out = set(), []
+    for t in tasks:
+        if t.views == 2 and (t.scene, t.kind) not in seen:
+            seen.add((t.scene, t.kind))
+            out.append(t)
+    return out
