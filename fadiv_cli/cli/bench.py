@@ -11,7 +11,7 @@ from pathlib import Path
 
 import click
 
-from fadiv_cli.cli.common import stderr_console
+from fadiv_cli.cli.common import load_model, model_options, stderr_console, variant_facts
 from fadiv_cli.cli.eval_options import load_lpips, lpips_options, parse_ints, parse_list
 
 DEFAULT_DEFINITION = "benchmarks/quality.yaml"
@@ -263,6 +263,77 @@ def speed_cmd(resolutions, variants_spec, planes_spec, batches_spec, repeats, fr
                  markup=False, highlight=False)
     for t in speed_tables(out):
         stdout.print(t)
+
+
+# ---------------------------------------------------------------------------------------------
+# stability
+
+
+@bench_group.command("stability")
+@click.argument("scene", metavar="SCENE")
+@click.option("-t", "--trajectory", required=True, metavar="TRAJ",
+              help="Built-in trajectory name or trajectory file, as for `fadiv render`.")
+@click.option("--views", default=None, metavar="A,B[,C]", help="Input views by name or 0-based index.")
+@click.option("-n", "--num-frames", "num_frames", type=click.IntRange(min=3), default=None,
+              help="Number of frames (default: the trajectory's).")
+@click.option("--near", type=float, default=None, help="Nearest plane depth in scene units (with --far).")
+@click.option("--far", type=float, default=None, help="Farthest plane depth in scene units (with --near).")
+@click.option("--batch-size", type=click.IntRange(min=1), default=1, show_default=True)
+@click.option("--json", "as_json", is_flag=True, help="Print all figures (per frame too) as JSON on stdout.")
+@model_options
+def stability_cmd(scene, trajectory, views, num_frames, near, far, batch_size, as_json, model_name, checkpoint,
+                  allow_untrained, precision, mixed_scale, device):
+    """Render SCENE along the trajectory and measure how steady the video is: per segment
+    (interpolation between the input cameras, extrapolation beyond them) the mean change between
+    consecutive frames (grey levels), the image motion the camera step alone predicts (px), their
+    ratio, and the second difference over time (flicker)."""
+    from fadiv_cli.errors import BadOptionError
+    from fadiv_cli.evaluation.stability import measure_stability
+    from fadiv_cli.render import check_range
+    from fadiv_cli.scenes import load_scene, select_views
+    from fadiv_cli.trajectories import load_trajectory
+
+    if (near is None) != (far is None):
+        raise BadOptionError("give both --near and --far, or neither")
+    if near is not None:
+        check_range(near, far, "--near/--far")
+    need_views, _ = variant_facts(model_name, checkpoint)
+    sc = load_scene(scene if str(scene).startswith("skimage:") else Path(scene))
+    count = need_views or (len(sc.inputs) if sc.inputs else 2)
+    chosen = select_views(sc, views if views is not None else (",".join(sc.inputs[:count]) if sc.inputs else None),
+                          count)
+    traj = load_trajectory(trajectory, chosen, frames=num_frames, depth_range=sc.depth_range)
+    if len(traj.cameras) < 3:
+        raise BadOptionError(f"trajectory {trajectory} has {len(traj.cameras)} frames: stability needs at least 3")
+    model = load_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device)
+    with stderr_console().status(f"rendering {len(traj.cameras)} frames with {model.name}"):
+        res = measure_stability(chosen, traj.cameras, model, near=near, far=far, scene_range=sc.depth_range,
+                                batch_size=batch_size, device=device)
+    if as_json:
+        click.echo(json.dumps({"scene": str(scene), "trajectory": str(trajectory), **res.to_dict()}, indent=2))
+        return
+    print_stability(res, str(scene), str(trajectory))
+
+
+def print_stability(res, scene: str, trajectory: str) -> None:
+    """Segments and the per-kind summary, on stdout."""
+    from rich.console import Console
+    from rich.table import Table
+
+    out = Console(width=max(100, Console().width))
+    out.print(f"scene {scene}, trajectory {trajectory}, model {res.model}, {len(res.frames)} frames; {res.depth}; "
+              f"motion at depth {res.middle_depth:.4g}", markup=False, highlight=False)
+    t = Table(title="per segment (change: mean |frame - previous| in grey levels; motion: px the camera step moves "
+                    "the scene's middle plane)")
+    for c in ("frames", "kind", "change", "motion px", "change / px", "2nd diff", "max 2nd diff"):
+        t.add_column(c, justify="right")
+    for s in res.segments:
+        t.add_row(f"{s.first}-{s.last}", s.kind, _f(s.change, 2), _f(s.motion_px, 2), _f(s.change_per_px, 2),
+                  _f(s.second_diff, 2), _f(s.max_second_diff, 2))
+    for kind, m in res.kind_summary().items():
+        t.add_row(f"all {m['frames']}", kind, _f(m["change"], 2), _f(m["motion_px"], 2), _f(m["change_per_px"], 2),
+                  _f(m["second_diff"], 2), "", style="bold")
+    out.print(t)
 
 
 COMMANDS = [bench_group]

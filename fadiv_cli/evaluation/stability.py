@@ -1,0 +1,150 @@
+"""Temporal stability of a rendered trajectory: how much each frame changes against what the
+camera's motion alone would change.
+
+Per frame i >= 1 (frames as rendered, RGB on [0, 1], figures in grey levels of 0-255):
+- `change`: mean |f_i - f_{i-1}| over pixels and channels.
+- `motion_px`: the camera step's image motion, in pixels: the mean displacement of a grid of
+  pixels of frame i-1, placed on the fronto-parallel plane at the scene's middle depth (harmonic
+  mean of near and far: the middle plane in disparity) and projected into frame i.
+- `second_diff` (frames 1 .. n-2): mean |f_{i+1} - 2 f_i + f_{i-1}|: near 0 where the image changes
+  steadily, large where a frame jumps and comes back (flicker).
+Each frame is an interpolation or an extrapolation frame (`cameras.classify` against the inputs);
+a segment is a run of frames of one kind. Where the render follows the camera, `change_per_px`
+(mean change / mean motion) is the same in every segment; flicker where the path leaves the span
+of the inputs shows as a larger figure in the extrapolation segments and peaks of `second_diff`
+at the crossings.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+
+from fadiv_cli.evaluation.cameras import classify
+from fadiv_cli.geometry import Camera
+from fadiv_cli.render import render_views
+from fadiv_cli.scenes.base import View
+
+GREY = 255.0
+
+
+@dataclass
+class FrameFigures:
+    index: int
+    kind: str
+    change: float | None  # None for the first frame
+    motion_px: float | None
+    second_diff: float | None  # None for the first and last frame
+
+
+@dataclass
+class Segment:
+    """A run of frames of one kind, and the means of their figures."""
+
+    kind: str
+    first: int
+    last: int
+    change: float
+    motion_px: float
+    change_per_px: float | None  # None when the camera does not move
+    second_diff: float | None
+    max_second_diff: float | None
+
+
+@dataclass
+class StabilityResult:
+    model: str
+    frames: list[FrameFigures]
+    segments: list[Segment]
+    depth: str | None
+    middle_depth: float
+
+    def kind_summary(self) -> dict[str, dict]:
+        """Per kind, over all its frames: mean change, motion, change per px, second difference."""
+        return {kind: _means([f for f in self.frames if f.kind == kind])
+                for kind in dict.fromkeys(f.kind for f in self.frames)}
+
+    def to_dict(self) -> dict:
+        return {"model": self.model, "depth": self.depth, "middle_depth": self.middle_depth,
+                "by_kind": self.kind_summary(), "segments": [asdict(s) for s in self.segments],
+                "frames": [asdict(f) for f in self.frames]}
+
+
+def camera_motion_px(a: Camera, b: Camera, depth: float, grid: int = 16) -> float:
+    """Mean image displacement (px) of a grid x grid set of pixels of camera `a`, lifted to depth
+    `depth` along a's optical axis and projected into camera `b` (same image size)."""
+    xs = torch.linspace(0, a.width - 1, grid, dtype=torch.float64)
+    ys = torch.linspace(0, a.height - 1, grid, dtype=torch.float64)
+    yy, xx = torch.meshgrid(ys, xs, indexing="ij")
+    pix = torch.stack([xx.flatten(), yy.flatten(), torch.ones(grid * grid, dtype=torch.float64)])  # (3, N)
+    rays = torch.linalg.solve(a.K.double(), pix)  # (3, N), z = 1
+    X_cam = rays * depth  # (3, N) in a's camera frame
+    X_world = a.R.double().T @ (X_cam - a.t.double()[:, None])  # (3, N)
+    uv = b.project(X_world.T)  # (N, 2)
+    return float((uv - pix[:2].T).norm(dim=1).mean())
+
+
+class _FrameStats:
+    """Streaming frame figures: keeps only the last two frames."""
+
+    def __init__(self):
+        self.prev: list[torch.Tensor] = []
+        self.change: dict[int, float] = {}
+        self.second: dict[int, float] = {}
+
+    def add(self, i: int, rgb: torch.Tensor) -> None:
+        f = rgb.double() * GREY  # (3, H, W)
+        if self.prev:
+            self.change[i] = float((f - self.prev[-1]).abs().mean())
+        if len(self.prev) == 2:
+            self.second[i - 1] = float((f - 2 * self.prev[-1] + self.prev[-2]).abs().mean())
+        self.prev = (self.prev + [f])[-2:]
+
+
+def measure_stability(views: list[View], cameras: list[Camera], model, *, near: float | None = None,
+                      far: float | None = None, scene_range: tuple[float, float] | None = None,
+                      batch_size: int = 1, device: str = "cpu") -> StabilityResult:
+    """Render `cameras` (the trajectory, in frame order) from `views` with `model` and return the
+    figures of the module doc per frame and per segment. Frames are not kept."""
+    inputs = [v.camera for v in views]
+    kinds = [classify(inputs, c) for c in cameras]
+    stats = _FrameStats()
+    info = render_views(views, cameras, model, near=near, far=far, scene_range=scene_range, batch_size=batch_size,
+                        on_frame=lambda i, rgb, masks: stats.add(i, rgb), device=device)
+    d = info.depth
+    middle = 2.0 / (1.0 / d.scene_near + 1.0 / d.scene_far)
+    frames = []
+    for i, cam in enumerate(cameras):
+        motion = camera_motion_px(cameras[i - 1], cam, middle) if i else None
+        frames.append(FrameFigures(i, kinds[i], stats.change.get(i), motion, stats.second.get(i)))
+    return StabilityResult(model=getattr(model, "name", type(model).__name__), frames=frames,
+                           segments=segments(frames), depth=d.describe(), middle_depth=middle)
+
+
+def segments(frames: list[FrameFigures]) -> list[Segment]:
+    """Maximal runs of frames of one kind with the means of their figures (a frame's change is
+    the step that arrives at it)."""
+    out: list[Segment] = []
+    start = 0
+    for i in range(1, len(frames) + 1):
+        if i == len(frames) or frames[i].kind != frames[start].kind:
+            run = frames[start:i]
+            m = _means(run)
+            second = [f.second_diff for f in run if f.second_diff is not None]
+            out.append(Segment(run[0].kind, run[0].index, run[-1].index, m["change"], m["motion_px"],
+                               m["change_per_px"], m["second_diff"], max(second) if second else None))
+            start = i
+    return out
+
+
+def _means(frames: list[FrameFigures]) -> dict:
+    def mean(vals):
+        vals = [v for v in vals if v is not None]
+        return sum(vals) / len(vals) if vals else None
+
+    change = mean(f.change for f in frames)
+    motion = mean(f.motion_px for f in frames)
+    ratio = change / motion if change is not None and motion else None
+    return {"frames": len(frames), "change": change, "motion_px": motion, "change_per_px": ratio,
+            "second_diff": mean(f.second_diff for f in frames)}

@@ -1,0 +1,84 @@
+"""`fadiv bench stability`: frame-to-frame change of a rendered trajectory, per segment."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from fadiv_cli.evaluation import stability
+from fadiv_cli.geometry import Camera
+
+from conftest import write_tiny_scene
+from test_eval import run
+
+
+def cam_at(x: float, f: float = 40.0, w: int = 48, h: int = 32) -> Camera:
+    K = torch.tensor([[f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1]], dtype=torch.float64)
+    return Camera(K=K, R=torch.eye(3, dtype=torch.float64), t=torch.tensor([-x, 0.0, 0.0], dtype=torch.float64),
+                  width=w, height=h)
+
+
+def test_camera_motion_is_focal_times_step_over_depth():
+    # a sideways step d moves every point at depth z by f d / z pixels
+    assert stability.camera_motion_px(cam_at(0.0), cam_at(0.1), depth=4.0) == pytest.approx(40 * 0.1 / 4.0)
+    assert stability.camera_motion_px(cam_at(0.3), cam_at(0.3), depth=4.0) == pytest.approx(0.0, abs=1e-12)
+
+
+def frames_from(images: list[torch.Tensor], kinds: list[str]) -> list[stability.FrameFigures]:
+    stats = stability._FrameStats()
+    for i, img in enumerate(images):
+        stats.add(i, img)
+    return [stability.FrameFigures(i, k, stats.change.get(i), 1.0 if i else None, stats.second.get(i))
+            for i, k in enumerate(kinds)]
+
+
+def test_second_difference_is_zero_for_a_steady_change_and_catches_a_flicker():
+    ramp = [torch.full((3, 4, 4), i / 8) for i in range(6)]  # exact in binary
+    fr = frames_from(ramp, ["extrapolation"] * 2 + ["interpolation"] * 4)
+    assert [f.change for f in fr[1:]] == pytest.approx([255 / 8] * 5)
+    assert [f.second_diff for f in fr[1:-1]] == pytest.approx([0.0] * 4, abs=1e-12)
+    assert fr[0].change is None and fr[0].second_diff is None and fr[-1].second_diff is None
+    flicker = [img.clone() for img in ramp]
+    flicker[3] += 1 / 16  # one frame 16 grey levels too bright
+    fr = frames_from(flicker, ["interpolation"] * 6)
+    assert fr[3].second_diff == pytest.approx(2 * 255 / 16)
+    assert fr[2].second_diff == pytest.approx(255 / 16) and fr[4].second_diff == pytest.approx(255 / 16)
+
+
+def test_segments_are_runs_of_one_kind_with_their_means():
+    ramp = [torch.full((3, 4, 4), i / 8) for i in range(6)]  # exact in binary
+    segs = stability.segments(frames_from(ramp, ["extrapolation"] * 2 + ["interpolation"] * 3 + ["extrapolation"]))
+    assert [(s.kind, s.first, s.last) for s in segs] == [("extrapolation", 0, 1), ("interpolation", 2, 4),
+                                                         ("extrapolation", 5, 5)]
+    assert segs[1].change == pytest.approx(255 / 8) and segs[1].change_per_px == pytest.approx(255 / 8)
+    assert segs[2].second_diff is None  # the last frame has no successor
+
+
+def test_bench_stability_on_a_tiny_scene(tmp_path):
+    scene = write_tiny_scene(tmp_path / "s", views=2)
+    r = run("bench", "stability", scene, "-t", "swing", "-n", "12", "--json")
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.stdout)
+    assert out["model"] == "classic" and len(out["frames"]) == 12
+    kinds = [f["kind"] for f in out["frames"]]
+    assert set(kinds) == {"interpolation", "extrapolation"}  # the swing leaves the span of the inputs
+    assert sum(s["last"] - s["first"] + 1 for s in out["segments"]) == 12
+    assert all(f["change"] > 0 and f["motion_px"] > 0 for f in out["frames"][1:])
+    # the middle plane of the scene's [2, 20] range in disparity; the camera steps of a swing
+    assert out["middle_depth"] == pytest.approx(2 / (1 / 2 + 1 / 20))
+    assert set(out["by_kind"]) == {"interpolation", "extrapolation"}
+    table = run("bench", "stability", scene, "-t", "swing", "-n", "12")
+    assert table.exit_code == 0, table.output
+    assert "per segment" in table.stdout and "extrapolation" in table.stdout and "change / px" in table.stdout
+
+
+def test_bench_stability_bad_options(tmp_path):
+    scene = write_tiny_scene(tmp_path / "s", views=2)
+    r = run("bench", "stability", scene, "-t", "swing", "--near", "1")
+    assert r.exit_code == 2 and "Error: give both --near and --far, or neither" in r.stderr
+    r = run("bench", "stability", scene, "-t", "nowhere.yaml")
+    assert r.exit_code == 1 and "Error: trajectory file nowhere.yaml does not exist" in r.stderr
+    r = run("bench", "stability", scene, "-t", "swing", "-n", "2")
+    assert r.exit_code == 2 and "Invalid value for '-n' / '--num-frames'" in r.stderr
