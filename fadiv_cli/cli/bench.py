@@ -55,15 +55,40 @@ def definition_file(definition_path: str | None) -> Path:
     return here
 
 
-def check_outputs(out_path: str | None, readme_path: str | None) -> None:
-    """Refuse a missing --out folder and a --readme without the table's markers, before any work."""
+def check_outputs(out_path: str | None, readme_path: str | None, block: str) -> None:
+    """Refuse a missing --out folder and a --readme without the block's markers, before any work."""
     from fadiv_cli.errors import OutputError
-    from fadiv_cli.evaluation.report import README_BEGIN, README_END, has_readme_block
+    from fadiv_cli.evaluation.report import has_readme_block, readme_markers
 
     if out_path is not None and not Path(out_path).parent.exists():
         raise OutputError(f"output folder {Path(out_path).parent} does not exist: create it first (or change --out)")
-    if readme_path is not None and not has_readme_block(Path(readme_path).read_text()):
-        raise OutputError(f"{readme_path} has no {README_BEGIN} ... {README_END} block: add one where the table goes")
+    if readme_path is not None and not has_readme_block(Path(readme_path).read_text(), block):
+        begin, end = readme_markers(block)
+        raise OutputError(f"{readme_path} has no {begin} ... {end} block: add one where the table goes")
+
+
+def write_outputs(md: str, out_path: str | None, readme_path: str | None, block: str, console) -> None:
+    """The Markdown to --out and into the --readme block (each written whole or not at all)."""
+    from fadiv_cli.evaluation.report import splice_readme
+
+    if out_path is not None:
+        atomic_write_text(Path(out_path), md)
+        console.print(f"wrote {out_path}")
+    if readme_path is not None:
+        atomic_write_text(Path(readme_path), splice_readme(Path(readme_path).read_text(), md, block))
+        console.print(f"updated {readme_path}")
+
+
+def command_line(name: str, options: list[tuple[str, object]]) -> str:
+    """`fadiv bench NAME` with the options that were given (value None or False: left out; True: a
+    flag; option "": an argument)."""
+    args = [f"fadiv bench {name}"]
+    for opt, value in options:
+        if value is True:
+            args.append(opt)
+        elif value not in (None, False):
+            args += ([opt] if opt else []) + [shlex.quote(str(value))]
+    return " ".join(args)
 
 
 @bench_group.command("quality")
@@ -92,11 +117,11 @@ def quality_cmd(definition_path, data_dir, out_path, readme_path, models_spec, c
                 batch_size, as_json, lpips_weights, lpips_lin):
     """Run the quality benchmark for each model and write the README's Markdown table."""
     from fadiv_cli.evaluation.definition import LOOSE, TIGHT, load_definition
-    from fadiv_cli.evaluation.report import markdown_table, runs_to_dict, splice_readme
+    from fadiv_cli.evaluation.report import markdown_table, runs_to_dict
     from fadiv_cli.evaluation.runner import benchmark_models, run_benchmark
 
     definition = load_definition(definition_file(definition_path), Path(data_dir) if data_dir else None)
-    check_outputs(out_path, readme_path)
+    check_outputs(out_path, readme_path, "quality")
     lpips = load_lpips(lpips_weights, lpips_lin)
     console = stderr_console()
     names = parse_list(models_spec) if models_spec else None
@@ -110,37 +135,16 @@ def quality_cmd(definition_path, data_dir, out_path, readme_path, models_spec, c
 
     runs = run_benchmark(definition, models, settings=(TIGHT, LOOSE) if loose else (TIGHT,), lpips=lpips,
                          batch_size=batch_size, device=device, on_task=on_task)
-    command = "fadiv bench quality" + "".join(
-        f" {a}" for a in _quality_args(definition_path, data_dir, out_path, models_spec, checkpoints, loose))
+    command = command_line("quality", [("--definition", definition_path), ("--data", data_dir), ("--out", out_path),
+                                       ("--models", models_spec)] + [("--checkpoint", c) for c in checkpoints]
+                           + [("--no-loose", not loose)])
     label = DEFAULT_DEFINITION if definition_path is None else str(definition_path)
     md = markdown_table(definition, runs, skipped, command, source_label=label)
-    if out_path is not None:
-        atomic_write_text(Path(out_path), md)
-        console.print(f"wrote {out_path}")
-    if readme_path is not None:
-        atomic_write_text(Path(readme_path), splice_readme(Path(readme_path).read_text(), md))
-        console.print(f"updated {readme_path}")
+    write_outputs(md, out_path, readme_path, "quality", console)
     if as_json:
         click.echo(json.dumps(runs_to_dict(definition, runs, skipped), indent=2))
     elif out_path is None:
         click.echo(md)
-
-
-def _quality_args(definition_path, data_dir, out_path, models_spec, checkpoints, loose) -> list[str]:
-    args = []
-    if definition_path:
-        args += ["--definition", shlex.quote(str(definition_path))]
-    if data_dir:
-        args += ["--data", shlex.quote(str(data_dir))]
-    if out_path:
-        args += ["--out", shlex.quote(str(out_path))]
-    if models_spec:
-        args += ["--models", shlex.quote(models_spec)]
-    for c in checkpoints:
-        args += ["--checkpoint", shlex.quote(str(c))]
-    if not loose:
-        args += ["--no-loose"]
-    return args
 
 
 # ---------------------------------------------------------------------------------------------
@@ -279,15 +283,21 @@ def speed_cmd(resolutions, variants_spec, planes_spec, batches_spec, repeats, fr
 @click.option("--near", type=float, default=None, help="Nearest plane depth in scene units (with --far).")
 @click.option("--far", type=float, default=None, help="Farthest plane depth in scene units (with --near).")
 @click.option("--batch-size", type=click.IntRange(min=1), default=1, show_default=True)
+@click.option("--out", "out_path", type=click.Path(dir_okay=False), default=None,
+              help="Write the figures as a Markdown table here.")
+@click.option("--readme", "readme_path", type=click.Path(dir_okay=False, exists=True), default=None,
+              help="Also put the table into this Markdown file, between <!-- stability:begin --> and "
+                   "<!-- stability:end -->.")
 @click.option("--json", "as_json", is_flag=True, help="Print all figures (per frame too) as JSON on stdout.")
 @model_options
-def stability_cmd(scene, trajectory, views, num_frames, near, far, batch_size, as_json, model_name, checkpoint,
-                  allow_untrained, precision, mixed_scale, device):
+def stability_cmd(scene, trajectory, views, num_frames, near, far, batch_size, out_path, readme_path, as_json,
+                  model_name, checkpoint, allow_untrained, precision, mixed_scale, device):
     """Render SCENE along the trajectory and measure how steady the video is: per segment
     (interpolation between the input cameras, extrapolation beyond them) the mean change between
     consecutive frames (grey levels), the image motion the camera step alone predicts (px), their
     ratio, and the second difference over time (flicker)."""
     from fadiv_cli.errors import BadOptionError
+    from fadiv_cli.evaluation.report import stability_markdown
     from fadiv_cli.evaluation.stability import measure_stability
     from fadiv_cli.render import check_range
     from fadiv_cli.scenes import load_scene, select_views
@@ -297,6 +307,7 @@ def stability_cmd(scene, trajectory, views, num_frames, near, far, batch_size, a
         raise BadOptionError("give both --near and --far, or neither")
     if near is not None:
         check_range(near, far, "--near/--far")
+    check_outputs(out_path, readme_path, "stability")
     need_views, _ = variant_facts(model_name, checkpoint)
     sc = load_scene(scene if str(scene).startswith("skimage:") else Path(scene))
     count = need_views or (len(sc.inputs) if sc.inputs else 2)
@@ -306,13 +317,19 @@ def stability_cmd(scene, trajectory, views, num_frames, near, far, batch_size, a
     if len(traj.cameras) < 3:
         raise BadOptionError(f"trajectory {trajectory} has {len(traj.cameras)} frames: stability needs at least 3")
     model = load_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device)
-    with stderr_console().status(f"rendering {len(traj.cameras)} frames with {model.name}"):
+    console = stderr_console()
+    with console.status(f"rendering {len(traj.cameras)} frames with {model.name}"):
         res = measure_stability(chosen, traj.cameras, model, near=near, far=far, scene_range=sc.depth_range,
                                 batch_size=batch_size, device=device)
+    command = command_line("stability", [("", scene), ("-t", trajectory), ("--views", views), ("-n", num_frames),
+                                         ("--near", near), ("--far", far), ("-m", model_name),
+                                         ("--checkpoint", checkpoint), ("--out", out_path)])
+    write_outputs(stability_markdown(res, command), out_path, readme_path, "stability", console)
     if as_json:
         click.echo(json.dumps({"scene": str(scene), "trajectory": str(trajectory), **res.to_dict()}, indent=2))
         return
-    print_stability(res, str(scene), str(trajectory))
+    if out_path is None:
+        print_stability(res, str(scene), str(trajectory))
 
 
 def print_stability(res, scene: str, trajectory: str) -> None:
