@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test test-slow bench-quality bench-speed clean
+.PHONY: demo test test-slow bench-quality bench-stability bench-speed clean
 
 $(BIN)/.fadiv-installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -25,6 +25,9 @@ test-slow: $(BIN)/.fadiv-installed
 
 bench-quality: $(BIN)/.fadiv-installed
 	$(BIN)/fadiv bench quality --out docs/quality.md --readme README.md
+
+bench-stability: $(BIN)/.fadiv-installed
+	$(BIN)/fadiv bench stability skimage:motorcycle -t trajectories/demo.yaml --out docs/stability.md --readme README.md
 
 bench-speed: $(BIN)/.fadiv-installed
 	$(BIN)/fadiv bench speed

@@ -44,15 +44,6 @@ def check_save_dir(save: str | None) -> Path | None:
     return p
 
 
-def comparison_image(pred, gt):
-    """prediction | ground truth | error (|difference| x 4, gray) side by side, (3, H, 3 W)."""
-    import torch
-
-    from fadiv_cli.metrics import error_image
-
-    return torch.cat([pred.clamp(0, 1), gt, error_image(pred, gt)], dim=2)  # (3, H, 3 W)
-
-
 def fmt_psnr(v) -> str:
     return "inf" if v is not None and math.isinf(v) else f"{v:.2f}"
 
@@ -85,8 +76,8 @@ def eval_cmd(scene, inputs_spec, targets_spec, crop, save_dir, near, far, batch_
     mean; LPIPS too when local VGG16 and LPIPS weight files are given. `--model nearest` evaluates the
     closest input view, unwarped.
     """
-    from fadiv_cli.errors import BadOptionError, OutputError
-    from fadiv_cli.evaluation.targets import evaluate_views, find_views
+    from fadiv_cli.errors import BadOptionError
+    from fadiv_cli.evaluation.targets import ComparisonSaver, evaluate_views, find_views
     from fadiv_cli.scenes import load_scene
 
     # 1. options, before anything is read
@@ -117,24 +108,12 @@ def eval_cmd(scene, inputs_spec, targets_spec, crop, save_dir, near, far, batch_
     # 3. model, then the work
     console = stderr_console()
     model = resolve_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device)
-    saved: list[str] = []
-
-    def on_prediction(i, view, pred):
-        if save is None:
-            return
-        from fadiv_cli.writers import atomic_write_image, to_uint8
-
-        path = save / f"{view.name}.png"
-        try:
-            atomic_write_image(path, to_uint8(comparison_image(pred, view.image())))
-        except OSError as e:
-            raise OutputError(f"could not write {path}: {e}") from None
-        saved.append(str(path))
-
+    saver = ComparisonSaver(save) if save is not None else None
     with console.status(f"evaluating {len(targets)} target(s) with {getattr(model, 'name', model)}"):
         result = evaluate_views(inputs, targets, model, near=near, far=far, scene_range=sc.depth_range,
                                 crop=crop, lpips=lpips, batch_size=batch_size, device=device,
-                                on_prediction=on_prediction)
+                                on_prediction=saver)
+    saved = saver.saved if saver is not None else []
     if as_json:
         out = {"scene": str(scene), **result.to_dict(), "saved": saved}
         click.echo(json.dumps(out, indent=2))

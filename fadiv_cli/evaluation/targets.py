@@ -17,12 +17,13 @@ import torch
 import torch.nn.functional as F
 
 from fadiv_cli import metrics
-from fadiv_cli.errors import BadOptionError, SceneError
+from fadiv_cli.errors import BadOptionError, OutputError, SceneError
 from fadiv_cli.evaluation.cameras import nearest_input
 from fadiv_cli.geometry import Camera
 from fadiv_cli.render import render_views
 from fadiv_cli.scenes.base import Scene, View
 from fadiv_cli.scenes.validate import short_list
+from fadiv_cli.writers import atomic_write_image, to_uint8
 
 NEAREST = "nearest"
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".ppm", ".pgm", ".tif", ".tiff", ".bmp", ".exr")
@@ -167,6 +168,28 @@ def check_held_out(inputs: list[View], targets: list[View]) -> None:
             raise BadOptionError(
                 f"view {t.name!r} is both an input and a target: a target must be held out, pick another"
             )
+
+
+def comparison_image(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
+    """prediction | ground truth | error (|difference| x 4, gray) side by side, (3, H, 3 W)."""
+    return torch.cat([pred.clamp(0, 1), gt, metrics.error_image(pred, gt)], dim=2)  # (3, H, 3 W)
+
+
+class ComparisonSaver:
+    """An `on_prediction` callback that writes <folder>/<target name>.png: `comparison_image` of the
+    prediction and the photo, each file written whole or not at all. `saved` lists the paths."""
+
+    def __init__(self, folder: Path):
+        self.folder = Path(folder)
+        self.saved: list[str] = []
+
+    def __call__(self, i: int, view: View, pred: torch.Tensor) -> None:
+        path = self.folder / f"{view.name}.png"
+        try:
+            atomic_write_image(path, to_uint8(comparison_image(pred, view.image())))
+        except OSError as e:
+            raise OutputError(f"could not write {path}: {e}") from None
+        self.saved.append(str(path))
 
 
 def evaluate_views(
