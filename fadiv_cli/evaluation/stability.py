@@ -6,8 +6,9 @@ Per frame i >= 1 (frames as rendered, RGB on [0, 1], figures in grey levels of 0
 - `motion_px`: the camera step's image motion, in pixels: the mean displacement of a grid of
   pixels of frame i-1, placed on the fronto-parallel plane at the scene's middle depth (harmonic
   mean of near and far: the middle plane in disparity) and projected into frame i.
-- `second_diff` (frames 1 .. n-2): mean |f_{i+1} - 2 f_i + f_{i-1}|: near 0 where the image changes
-  steadily, large where a frame jumps and comes back (flicker).
+- `second_diff` (frames 1 .. n-2): mean |f_{i+1} - 2 f_i + f_{i-1}|: large where a frame jumps and
+  comes back (flicker); near 0 for a steady change, but on a textured scene that moves a pixel or
+  more per frame steady motion raises it too, so it is read against its neighbours.
 Each frame is an interpolation or an extrapolation frame (`cameras.classify` against the inputs);
 a segment is a run of frames of one kind. Where the render follows the camera, `change_per_px`
 (mean change / mean motion) is the same in every segment; flicker where the path leaves the span
