@@ -101,3 +101,9 @@ def test_bench_stability_markdown_into_the_readme_block(tmp_path):
     r = run("bench", "stability", scene, "-t", "swing", "-n", "8", "--readme", readme)
     assert r.exit_code == 1
     assert f"Error: {readme} has no <!-- stability:begin --> ... <!-- stability:end --> block" in r.stderr
+
+
+def test_bench_stability_refuses_a_bad_range_before_rendering(tmp_path):
+    scene = write_tiny_scene(tmp_path / "s", views=2)
+    r = run("bench", "stability", scene, "-t", "swing", "--near", "5", "--far", "2")
+    assert r.exit_code == 2 and "Error: --near/--far: near (5) must be less than far (2)" in r.stderr

@@ -296,17 +296,14 @@ def stability_cmd(scene, trajectory, views, num_frames, near, far, batch_size, o
     (interpolation between the input cameras, extrapolation beyond them) the mean change between
     consecutive frames (grey levels), the image motion the camera step alone predicts (px), their
     ratio, and the second difference over time (flicker)."""
+    from fadiv_cli.depth_range import DepthRange
     from fadiv_cli.errors import BadOptionError
     from fadiv_cli.evaluation.report import stability_markdown
     from fadiv_cli.evaluation.stability import measure_stability
-    from fadiv_cli.render import check_range
     from fadiv_cli.scenes import load_scene, select_views
     from fadiv_cli.trajectories import load_trajectory
 
-    if (near is None) != (far is None):
-        raise BadOptionError("give both --near and --far, or neither")
-    if near is not None:
-        check_range(near, far, "--near/--far")
+    DepthRange.from_options(near, far)  # the --near/--far rule, before any work
     check_outputs(out_path, readme_path, "stability")
     need_views, _ = variant_facts(model_name, checkpoint)
     sc = load_scene(scene if str(scene).startswith("skimage:") else Path(scene))
