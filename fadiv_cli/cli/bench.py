@@ -349,5 +349,3 @@ def print_stability(res, scene: str, trajectory: str) -> None:
                   _f(m["second_diff"], 2), "", style="bold")
     out.print(t)
 
-
-COMMANDS = [bench_group]

@@ -160,5 +160,3 @@ def print_table(result, scene: str) -> None:
         notes.append(result.depth)
     out.print("; ".join(notes), markup=False, highlight=False)
 
-
-COMMANDS = [eval_cmd]
