@@ -45,6 +45,7 @@ import torch
 from fadiv_cli.errors import TrajectoryError
 from fadiv_cli.geometry import Camera
 from fadiv_cli.geometry.rotations import look_at, mean_rotation, slerp
+from fadiv_cli.scenes.validate import check_baseline
 
 BUILTIN_KINDS = ("interpolate", "extrapolate", "spiral", "swing")
 KINDS = BUILTIN_KINDS + ("poses",)
@@ -103,20 +104,15 @@ def pose_along(A: Camera, B: Camera, s: float) -> Camera:
 
 
 def baseline(views) -> float:
-    b = float((views[1].camera.center - views[0].camera.center).norm())
-    if b <= 0:
-        raise TrajectoryError(f"views {views[0].name!r} and {views[1].name!r} are at the same position "
-                              "(zero baseline): pick views taken from different places")
-    return b
+    """The baseline unit b = |C_B - C_A| of the first two views (checked non-zero by `load_trajectory`)."""
+    return float((views[1].camera.center - views[0].camera.center).norm())
 
 
 def interpolate(views, frames: int) -> list[Camera]:
     """Frames evenly spaced along the polyline of the input centres (first = view 0, last = last view)."""
     cams = [v.camera for v in views]
     seg = [float((cams[i + 1].center - cams[i].center).norm()) for i in range(len(cams) - 1)]
-    total = sum(seg)
-    if total <= 0:
-        raise TrajectoryError("the input views are all at the same position (zero baseline): nothing to interpolate")
+    total = sum(seg)  # > 0: the first two views are apart
     if frames == 1:
         return [cams[0]]
     out = []
@@ -135,7 +131,6 @@ def interpolate(views, frames: int) -> list[Camera]:
 
 def extrapolate(views, frames: int, s0: float, s1: float) -> list[Camera]:
     """Frames at s = linspace(s0, s1, frames) along A -> B (baseline units)."""
-    baseline(views)
     A, B = views[0].camera, views[1].camera
     if frames == 1:
         return [pose_along(A, B, s0)]
@@ -144,7 +139,6 @@ def extrapolate(views, frames: int, s0: float, s1: float) -> list[Camera]:
 
 def swing(views, frames: int, s0: float, s1: float) -> list[Camera]:
     """s0 -> s1 -> s0 with a cosine ease, a loop of `frames` frames (the last does not repeat the first)."""
-    baseline(views)
     A, B = views[0].camera, views[1].camera
     return [pose_along(A, B, s0 + (s1 - s0) * (1 - math.cos(2 * math.pi * k / frames)) / 2) for k in range(frames)]
 
@@ -317,6 +311,7 @@ def _from_params(data: dict, views, frames, fps, depth_range, where: str) -> Tra
     n = frames if frames is not None else _frames(p["frames"], where)
     if len(views) < 2:
         raise TrajectoryError(f"{where}: {kind} needs at least two input views")
+    check_baseline(views[:2], where, error=TrajectoryError)
     if kind == "interpolate":
         cams = interpolate(views, n)
     elif kind in ("extrapolate", "swing"):

@@ -481,3 +481,24 @@ def test_select_views_zero_baseline(tmp_path):
         select_views(sc, "a,b", 2)
     assert str(e.value) == ("--views a,b: views 'a' and 'b' are at the same position (zero baseline), so depth "
                             "cannot be seen: pick views taken from different places")
+
+
+def test_one_view_rule_names_files_stems_and_indices(tmp_path):
+    """`resolve_view`, the rule of --views, --inputs and --targets: name, image file, name without its
+    image extension (either side), then 0-based index."""
+    from fadiv_cli.scenes import resolve_view
+
+    sc = load_scene(write_scene_json(tmp_path / "s", known_cameras(3), names=["im0.png", "im1.png", "2"]))
+    assert resolve_view(sc, "im1.png", "target").name == "im1.png"  # the name
+    assert resolve_view(sc, "im1.png.png", "target").name == "im1.png"  # its image file
+    assert resolve_view(sc, " im0 ", "target").name == "im0.png"  # without the extension
+    assert resolve_view(sc, "2", "target").name == "2"  # a name wins over an index
+    assert resolve_view(sc, "1", "target").name == "im1.png"
+    assert [v.name for v in select_views(sc, "im0,1", 2)] == ["im0.png", "im1.png"]
+    with pytest.raises(SceneError) as e:
+        resolve_view(sc, "9", "--views 0,9:")
+    assert str(e.value) == f"--views 0,9: view index 9 is out of range: scene {sc.source} has 3 views (indices 0-2)"
+    with pytest.raises(SceneError) as e:
+        resolve_view(sc, "im7", "target")
+    assert str(e.value) == (f"target view 'im7' is not in scene {sc.source}: the views are im0.png, im1.png, 2 "
+                            "(or 0-based indices 0-2)")

@@ -332,5 +332,6 @@ def test_bad_camera_path(tmp_path):
 def test_zero_baseline():
     views = make_views(2)
     views[1].camera = views[1].camera.with_pose(views[0].camera.R, views[0].camera.t)
-    assert err("extrapolate", views) == ("views 'v0' and 'v1' are at the same position (zero baseline): pick views "
-                                         "taken from different places")
+    for kind in ("extrapolate", "interpolate", "swing", "spiral"):
+        assert err(kind, views) == (f"trajectory {kind}: views 'v0' and 'v1' are at the same position (zero baseline), "
+                                    "so depth cannot be seen: pick views taken from different places")

@@ -23,14 +23,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import torch
-
 from fadiv_cli.errors import BadOptionError, SceneError
 from fadiv_cli.scenes.base import Scene, View, image_size, load_image
-from fadiv_cli.scenes.validate import check_camera, check_depth_range, short_list
+from fadiv_cli.scenes.validate import check_baseline, check_camera, check_depth_range, short_list
 
-__all__ = ["Scene", "View", "load_scene", "select_views", "load_image", "image_size", "check_camera",
-           "check_depth_range", "detect_format", "FORMATS"]
+__all__ = ["Scene", "View", "load_scene", "select_views", "resolve_view", "load_image", "image_size", "check_camera",
+           "check_baseline", "check_depth_range", "detect_format", "FORMATS"]
 
 FORMATS = ("scene.json", "middlebury", "middlebury2014", "llff", "colmap", "realestate10k", "nerfstudio", "blender",
            "skimage")
@@ -197,21 +195,40 @@ def _load(fmt: str, target: Path, frames: Path | None, undistort: bool) -> Scene
     return load_realestate(target, frames=frames)
 
 
-def _resolve(scene: Scene, token: str, source: str) -> View:
-    for v in scene.views:
-        if v.name == token:
-            return v
-    for v in scene.views:
-        if v.image_path.name == token:
-            return v
+IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".ppm", ".pgm", ".tif", ".tiff", ".bmp", ".exr")
+
+
+def _strip_image_ext(name: str) -> str:
+    """'image000.png' -> 'image000'; names without an image extension stay as they are."""
+    suffix = Path(name).suffix
+    return name[: -len(suffix)] if suffix.lower() in IMAGE_EXTENSIONS else name
+
+
+def resolve_view(scene: Scene, token: str, label: str) -> View:
+    """The view of `scene` that `token` names: the one rule of --views, --inputs and --targets.
+
+    A token is, in this order of precedence, a view name, an image file name, a view name without
+    its image extension (either side), or a 0-based index. `label` starts each error message
+    ("--views 0,7:", "target").
+
+    Raises:
+        SceneError naming the scene and its views for an unknown name or an index out of range.
+    """
+    token = token.strip()
+    stem = _strip_image_ext(token)
+    for match in (lambda v: v.name == token, lambda v: v.image_path.name == token,
+                  lambda v: _strip_image_ext(v.name) == stem):
+        for v in scene.views:
+            if match(v):
+                return v
     n = len(scene.views)
     if token.isdigit():
         i = int(token)
         if i < n:
             return scene.views[i]
-        raise SceneError(f"{source}: view index {i} is out of range: scene {scene.source} has {n} views "
+        raise SceneError(f"{label} view index {i} is out of range: scene {scene.source} has {n} views "
                          f"(indices 0-{n - 1})")
-    raise SceneError(f"{source}: view {token!r} is not in scene {scene.source}: the views are "
+    raise SceneError(f"{label} view {token!r} is not in scene {scene.source}: the views are "
                      f"{short_list(scene.names)} (or 0-based indices 0-{n - 1})")
 
 
@@ -237,14 +254,14 @@ def select_views(scene: Scene, spec: str | None, count: int) -> list[View]:
             if len(scene.views) < want:
                 raise SceneError(f"scene {scene.source} has {len(scene.views)} view(s) but {want} inputs are needed: "
                                  "add views to the scene")
-            return _check_baseline(scene.views[:want], f"scene {scene.source}")
+            return check_baseline(scene.views[:want], f"scene {scene.source}")
     else:
         source = f"--views {spec}"
         tokens = [s.strip() for s in spec.split(",")]
         if any(not s for s in tokens):
             raise BadOptionError(f"--views {spec!r} has an empty entry: give view names or 0-based indices "
                                  "separated by commas, e.g. --views 0,1")
-    views = [_resolve(scene, tok, source) for tok in tokens]
+    views = [resolve_view(scene, tok, f"{source}:") for tok in tokens]
     seen: dict[str, str] = {}
     for tok, v in zip(tokens, views):
         if v.name in seen:
@@ -256,16 +273,4 @@ def select_views(scene: Scene, spec: str | None, count: int) -> list[View]:
                              f"give exactly {count}, e.g. --views {','.join(str(i) for i in range(count))}")
     if not count and len(views) < 2:
         raise BadOptionError(f"{source}: {len(views)} view given, at least 2 are needed: e.g. --views 0,1")
-    return _check_baseline(views, source)
-
-
-def _check_baseline(views: list[View], source: str) -> list[View]:
-    """Refuse two inputs at the same position: with zero baseline there is no parallax to use."""
-    for i in range(len(views)):
-        for j in range(i + 1, len(views)):
-            ci, cj = views[i].camera.center, views[j].camera.center
-            scale = max(1.0, float(ci.norm()), float(cj.norm()))
-            if float(torch.linalg.norm(ci - cj)) <= 1e-9 * scale:
-                raise SceneError(f"{source}: views {views[i].name!r} and {views[j].name!r} are at the same position "
-                                 "(zero baseline), so depth cannot be seen: pick views taken from different places")
-    return list(views)
+    return check_baseline(views, source)

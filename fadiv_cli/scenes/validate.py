@@ -13,7 +13,7 @@ from pathlib import Path
 
 import torch
 
-from fadiv_cli.errors import SceneError
+from fadiv_cli.errors import FadivError, SceneError
 from fadiv_cli.geometry import Camera
 
 ROTATION_TOLERANCE = 1e-3  # max |R^T R - I| accepted; R is then projected onto the nearest rotation
@@ -59,6 +59,27 @@ def check_camera(cam: Camera, where: str, error=SceneError) -> Camera:
         U, _, Vh = torch.linalg.svd(R)
         R = U @ Vh
     return Camera(K=K.clone(), R=R.clone(), t=t.clone(), width=int(cam.width), height=int(cam.height))
+
+
+def check_baseline(views: list, where: str = "", error: type[FadivError] = SceneError) -> list:
+    """Refuse two views at the same position: with zero baseline there is no parallax to use.
+
+    Args:
+        views: objects with `.name` and `.camera` (`View`).
+        where: what chose the views ("--views a,b"), the start of the message; "" for none.
+        error: the error class to raise (a FadivError).
+    Returns:
+        The views, as a list.
+    """
+    for i in range(len(views)):
+        for j in range(i + 1, len(views)):
+            ci, cj = views[i].camera.center, views[j].camera.center
+            scale = max(1.0, float(ci.norm()), float(cj.norm()))
+            if float(torch.linalg.norm(ci - cj)) <= 1e-9 * scale:
+                raise error(f"{where + ': ' if where else ''}views {views[i].name!r} and {views[j].name!r} are at the "
+                            "same position (zero baseline), so depth cannot be seen: pick views taken from "
+                            "different places")
+    return list(views)
 
 
 def check_depth_range(near, far, where: str, error=SceneError) -> tuple[float, float]:
