@@ -53,14 +53,6 @@ def opengl_c2w_to_opencv(c2w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return R, -R @ c2w[:3, 3]
 
 
-def opencv_to_opengl_c2w(R: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Inverse of `opengl_c2w_to_opencv`: (R, t) world-to-camera -> 4x4 OpenGL camera-to-world."""
-    T = np.eye(4)
-    T[:3, :3] = R.T @ GL_TO_CV
-    T[:3, 3] = -R.T @ t
-    return T
-
-
 def read_c2w(value, where: str, error=SceneError) -> np.ndarray:
     """A 4x4 or 3x4 matrix (nested or flat row-major list) -> (3, 4) float64, finite."""
     try:
