@@ -392,11 +392,7 @@ def _explicit_poses(poses, views, where: str) -> list[Camera]:
 
 
 def _from_nerfstudio(path: Path, data: dict, views, frames, fps, dp=None, scene_source=None) -> Trajectory:
-    import numpy as np
-
-    from fadiv_cli.scenes.nerfstudio import (SCALE_TOLERANCE, find_dataparser_transforms, opengl_c2w_to_opencv,
-                                             read_c2w, read_dataparser_transforms, remove_scale)
-    from fadiv_cli.scenes.validate import check_camera
+    from fadiv_cli.scenes.nerfstudio import find_dataparser_transforms, read_dataparser_transforms
 
     where = f"camera path {path}"
     if data.get("camera_type", "perspective") != "perspective":
@@ -423,27 +419,7 @@ def _from_nerfstudio(path: Path, data: dict, views, frames, fps, dp=None, scene_
         T, scale = read_dataparser_transforms(dp, error=TrajectoryError)
         if dp.parent != path.parent:
             warnings.append(f"{where}: in nerfstudio's viewer frame, undone with {dp} (scale {scale:.4g})")
-    cams = []
-    for i, c in enumerate(path_list):
-        w = f"{where}, camera {i}"
-        if not isinstance(c, dict) or "camera_to_world" not in c or "fov" not in c:
-            raise TrajectoryError(f"{w}: each camera needs camera_to_world (4x4) and fov (vertical, degrees)")
-        c2w = read_c2w(c["camera_to_world"], w, error=TrajectoryError)  # (3, 4) OpenGL camera-to-world
-        c2w, s = remove_scale(c2w, w, error=TrajectoryError)
-        if abs(s - 1.0) > SCALE_TOLERANCE and not any("uniform scale" in x for x in warnings):
-            warnings.append(f"{where}: camera_to_world matrices carry a uniform scale ({s:.4g} at camera {i}): "
-                            "their rotation is used with the scale divided out")
-        if T is not None:
-            # viewer frame = scale * (T @ world): undo it
-            Rt, tt = T[:, :3], T[:, 3]
-            c2w = np.concatenate([Rt.T @ c2w[:, :3], (Rt.T @ (c2w[:, 3] / scale - tt))[:, None]], axis=1)
-        fov = _number(c["fov"], "fov", w, positive=True)
-        if fov >= 180:
-            raise TrajectoryError(f"{w}: fov {fov:g} must be below 180 degrees")
-        f = H / 2 / math.tan(math.radians(fov) / 2)
-        R, t = opengl_c2w_to_opencv(c2w)
-        K = [[f, 0.0, W / 2 - 0.5], [0.0, f, H / 2 - 0.5], [0.0, 0.0, 1.0]]  # nerfstudio: cx = W / 2, origin (0.5, 0.5)
-        cams.append(check_camera(Camera.from_lists(K, R, t, W, H), w, error=TrajectoryError))
+    cams = [_nerfstudio_camera(c, i, where, W, H, T, scale, warnings) for i, c in enumerate(path_list)]
     if fps is None:  # as ns-render: every path camera is a frame, shown over `seconds`
         if data.get("seconds"):
             fps = len(cams) / _number(data["seconds"], "seconds", where, positive=True)
@@ -452,6 +428,35 @@ def _from_nerfstudio(path: Path, data: dict, views, frames, fps, dp=None, scene_
         else:
             fps = DEFAULT_FPS
     return Trajectory(_subsample(cams, frames, where), fps, "nerfstudio", warnings)
+
+
+def _nerfstudio_camera(c, i: int, where: str, W: int, H: int, T, scale: float, warnings: list[str]) -> Camera:
+    """Camera i of the nerfstudio camera path `where`, taken out of the dataparser frame (T (3, 4),
+    scale) when T is given; a uniform scale in its matrix is divided out, with one warning per path."""
+    import numpy as np
+
+    from fadiv_cli.scenes.nerfstudio import SCALE_TOLERANCE, opengl_c2w_to_opencv, read_c2w, remove_scale
+    from fadiv_cli.scenes.validate import check_camera
+
+    w = f"{where}, camera {i}"
+    if not isinstance(c, dict) or "camera_to_world" not in c or "fov" not in c:
+        raise TrajectoryError(f"{w}: each camera needs camera_to_world (4x4) and fov (vertical, degrees)")
+    c2w = read_c2w(c["camera_to_world"], w, error=TrajectoryError)  # (3, 4) OpenGL camera-to-world
+    c2w, s = remove_scale(c2w, w, error=TrajectoryError)
+    if abs(s - 1.0) > SCALE_TOLERANCE and not any("uniform scale" in x for x in warnings):
+        warnings.append(f"{where}: camera_to_world matrices carry a uniform scale ({s:.4g} at camera {i}): "
+                        "their rotation is used with the scale divided out")
+    if T is not None:
+        # viewer frame = scale * (T @ world): undo it
+        Rt, tt = T[:, :3], T[:, 3]
+        c2w = np.concatenate([Rt.T @ c2w[:, :3], (Rt.T @ (c2w[:, 3] / scale - tt))[:, None]], axis=1)
+    fov = _number(c["fov"], "fov", w, positive=True)
+    if fov >= 180:
+        raise TrajectoryError(f"{w}: fov {fov:g} must be below 180 degrees")
+    f = H / 2 / math.tan(math.radians(fov) / 2)
+    R, t = opengl_c2w_to_opencv(c2w)
+    K = [[f, 0.0, W / 2 - 0.5], [0.0, f, H / 2 - 0.5], [0.0, 0.0, 1.0]]  # nerfstudio: cx = W / 2, origin (0.5, 0.5)
+    return check_camera(Camera.from_lists(K, R, t, W, H), w, error=TrajectoryError)
 
 
 def _from_realestate(path: Path, views, frames, fps) -> Trajectory:
