@@ -112,10 +112,19 @@ def test_config_validation_and_yaml(tmp_path):
     assert r.exit_code == 2 and "unknown keys ['widht']" in r.output
 
 
+def free_port() -> int:
+    """A TCP port nobody listens on now (a fixed one collides with other test runs on the machine)."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
 def test_torchrun_two_gloo_processes_run_two_steps(tmp_path):
     out = tmp_path / "ddp"
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29517",
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", str(free_port()),
            "-m", "fadiv_cli", "train", "-o", str(out), "--variant", "fadiv-default-tiny", "--width", "32",
            "--height", "24", "--batch-size", "1", "--iterations", "2", "--val-scenes", "1", "--threads", "1",
            "--precision", "fp32", "--device", "cpu"]
