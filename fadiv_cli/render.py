@@ -19,10 +19,12 @@ from typing import Callable
 
 import torch
 
-from fadiv_cli.errors import BadOptionError, ModelError, ResourceError, SceneError
+from fadiv_cli.depth_range import DepthRange, estimate_depth_range
+from fadiv_cli.errors import BadOptionError, ModelError, ResourceError
 from fadiv_cli.geometry import Camera
 from fadiv_cli.psv import plane_depths, plane_sweep
 from fadiv_cli.scenes.base import View
+from fadiv_cli.scenes.validate import check_baseline
 
 FrameCallback = Callable[[int, torch.Tensor, "torch.Tensor | None"], None]
 
@@ -75,18 +77,13 @@ def plan_depth(
     scene_range: tuple[float, float] | None = None,
 ) -> DepthPlan:
     """Decide the plane range and scene scale (see the module docstring)."""
-    if (near is None) != (far is None):
-        raise BadOptionError("give both --near and --far, or neither")
-    if near is not None:
-        check_range(near, far, "--near/--far")
-        return DepthPlan(near, far, "--near/--far", 1.0, near, far)
+    given = DepthRange.from_options(near, far)
+    if given is not None:
+        return DepthPlan(given.near, given.far, given.where, 1.0, given.near, given.far)
     if scene_range is not None:
-        s_near, s_far = scene_range
-        check_range(s_near, s_far, "the scene's depth_range")
+        s_near, s_far = DepthRange(*scene_range, "the scene's depth_range")
         source = "scene file"
     else:
-        from fadiv_cli.depth_range import estimate_depth_range
-
         s_near, s_far, info = estimate_depth_range(views)
         source = f"estimated: {info}"
     model_range = getattr(model, "depth_range", None)
@@ -97,15 +94,6 @@ def plan_depth(
     return DepthPlan(s_near, s_far, source, scale, m_near, m_far)
 
 
-def check_range(near: float, far: float, what: str) -> None:
-    if not (math.isfinite(near) and math.isfinite(far)):
-        raise SceneError(f"{what} must be finite numbers, got near={near}, far={far}")
-    if near <= 0:
-        raise SceneError(f"{what}: near must be > 0, got {near}: planes need a positive depth")
-    if near >= far:
-        raise SceneError(f"{what}: near ({near}) must be smaller than far ({far})")
-
-
 def rescale_camera(cam: Camera, scale: float) -> Camera:
     """The camera in a world scaled by `scale` (translations scale, rotations and K stay)."""
     if scale == 1.0:
@@ -114,7 +102,7 @@ def rescale_camera(cam: Camera, scale: float) -> Camera:
 
 
 def check_views(views: list[View], model) -> None:
-    """Refuse view counts the model cannot take."""
+    """Refuse view counts the model cannot take, and inputs at one position (`check_baseline`)."""
     need = getattr(model, "num_views", 0)
     if need and len(views) != need:
         raise ModelError(
@@ -123,17 +111,7 @@ def check_views(views: list[View], model) -> None:
         )
     if len(views) < 2:
         raise BadOptionError(f"need at least 2 input views, got {len(views)}")
-    centers = [v.camera.center for v in views]
-    for i in range(len(views)):
-        for j in range(i + 1, len(views)):
-            same_pose = torch.allclose(centers[i], centers[j], atol=1e-9) and torch.allclose(
-                views[i].camera.R, views[j].camera.R, atol=1e-9
-            )
-            if same_pose:
-                raise SceneError(
-                    f"input views {views[i].name!r} and {views[j].name!r} have identical poses (zero baseline): "
-                    "there is no parallax to synthesise from; pick two different views with --views"
-                )
+    check_baseline(views)
 
 
 def estimate_memory_bytes(num_views: int, num_planes: int, width: int, height: int, batch: int, model) -> int:

@@ -190,3 +190,24 @@ def test_tsukuba_range_against_ground_truth_disparity():
     lo, hi = _gt_depth_percentiles("tsukuba_row3/truedisp.row3.col3.pgm", 16.0, 384.0)
     near, far, _ = estimate_depth_range([v["scene1.row3.col1"], v["scene1.row3.col3"]])
     assert 0.6 * lo < near < 1.1 * lo and hi < far < 4 * hi
+
+
+@pytest.mark.parametrize("command", [
+    ["render", "{tmp}/nope", "-o", "{tmp}/out.mp4"],
+    ["eval", "{tmp}/nope", "--inputs", "a,b", "--targets", "c"],
+    ["batch", "{tmp}/nope", "-o", "{tmp}/outdir"],
+    ["preview", "{tmp}/nope", "-o", "{tmp}/preview.png"],
+])
+def test_every_command_checks_near_far_alike_before_reading_anything(tmp_path, command):
+    from click.testing import CliRunner
+
+    from fadiv_cli.cli import cli
+
+    argv = [a.replace("{tmp}", str(tmp_path)) for a in command]
+    for extra, message in ((["--near", "5", "--far", "2"], "--near/--far: near (5) must be less than far (2): give 0 < near < far"),
+                           (["--near", "0", "--far", "2"], "--near/--far: near must be positive, got near=0: give 0 < near < far"),
+                           (["--near", "1"], "give both --near and --far, or neither")):
+        r = CliRunner().invoke(cli, argv + extra)
+        assert r.exit_code == 2, r.output
+        assert r.stderr.strip() == f"Error: {message}"
+    assert list(tmp_path.iterdir()) == []

@@ -156,7 +156,7 @@ def test_eval_table_on_stdout_and_save(scene4, tmp_path):
         (["--inputs", "v0,v2", "--targets", ","], 2, "Error: --targets needs at least 1 view"),
         (["--inputs", "v0,v2", "--targets", "v1", "--near", "1"], 2, "Error: give both --near and --far, or neither"),
         (["--inputs", "v0,v2", "--targets", "v1", "--near", "5", "--far", "2"], 2,
-         "Error: --near/--far need 0 < near < far, got near=5.0, far=2.0"),
+         "Error: --near/--far: near (5) must be less than far (2): give 0 < near < far"),
         (["--inputs", "v0,v2", "--targets", "v1", "--lpips-weights", "x.pth"], 2,
          "Error: LPIPS needs both --lpips-weights (VGG16) and --lpips-lin (linear layers), or neither"),
         (["--inputs", "v0,v2", "--targets", "v1", "--checkpoint", "x.ckpt"], 2,

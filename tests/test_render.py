@@ -38,9 +38,9 @@ def test_plan_depth_sources(tiny_scene):
     assert "rescaled by 0.5" in p.describe()
     p = plan_depth(views, MeanOfPlanes(depth_range=(1.0, 100.0)), near=3.0, far=9.0)
     assert (p.scale, p.plane_near, p.plane_far) == (1.0, 3.0, 9.0)
-    with pytest.raises(SceneError, match=r"near \(9.0\) must be smaller than far \(3.0\)"):
+    with pytest.raises(SceneError, match=r"^--near/--far: near \(9\) must be less than far \(3\): give 0 < near < far$"):
         plan_depth(views, MeanOfPlanes(), near=9.0, far=3.0)
-    with pytest.raises(SceneError, match="near must be > 0"):
+    with pytest.raises(SceneError, match="^--near/--far: near must be positive, got near=0: give 0 < near < far$"):
         plan_depth(views, MeanOfPlanes(), near=0.0, far=3.0)
     with pytest.raises(BadOptionError, match="give both --near and --far"):
         plan_depth(views, MeanOfPlanes(), near=1.0)
@@ -76,7 +76,7 @@ def test_view_checks(tiny_scene):
     sc = load_scene(tiny_scene)
     with pytest.raises(ModelError, match="takes exactly 3 input views, got 2"):
         render_views(sc.views[:2], [sc.views[1].camera], MeanOfPlanes(views=3), scene_range=(2, 20))
-    with pytest.raises(SceneError, match="identical poses"):
+    with pytest.raises(SceneError, match=r"^views 'v0' and 'v0' are at the same position \(zero baseline\)"):
         render_views([sc.views[0], sc.views[0]], [sc.views[1].camera], MeanOfPlanes(), scene_range=(2, 20))
     with pytest.raises(BadOptionError, match="no frames"):
         render_views(sc.views[:2], [], MeanOfPlanes(), scene_range=(2, 20))

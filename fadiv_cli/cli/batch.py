@@ -44,11 +44,11 @@ def batch_cmd(root, trajectory, outdir, views, num_frames, fps, crf, frame_forma
     from fadiv_cli.batch import SceneResult, discover_scenes, parse_shard, scene_key, write_report
     from fadiv_cli.batch import shard as take_shard
     from fadiv_cli.cli.render import prepare_render_job, run_render_job
+    from fadiv_cli.depth_range import DepthRange
     from fadiv_cli.errors import BadOptionError, FadivError, OutputError
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-    if (near is None) != (far is None):
-        raise BadOptionError("give both --near and --far, or neither")
+    DepthRange.from_options(near, far)
     k, n = parse_shard(shard)
     rootp, outp = Path(root), Path(outdir)
     if not outp.parent.exists():

@@ -76,15 +76,13 @@ def eval_cmd(scene, inputs_spec, targets_spec, crop, save_dir, near, far, batch_
     mean; LPIPS too when local VGG16 and LPIPS weight files are given. `--model nearest` evaluates the
     closest input view, unwarped.
     """
+    from fadiv_cli.depth_range import DepthRange
     from fadiv_cli.errors import BadOptionError
     from fadiv_cli.evaluation.targets import ComparisonSaver, evaluate_views, find_views
     from fadiv_cli.scenes import load_scene
 
     # 1. options, before anything is read
-    if (near is None) != (far is None):
-        raise BadOptionError("give both --near and --far, or neither")
-    if near is not None and not 0 < near < far:
-        raise BadOptionError(f"--near/--far need 0 < near < far, got near={near}, far={far}")
+    DepthRange.from_options(near, far)
     in_specs, tg_specs = parse_list(inputs_spec), parse_list(targets_spec)
     if len(in_specs) < 2:
         raise BadOptionError(f"--inputs needs at least 2 views, got {len(in_specs)}: e.g. --inputs A,B")

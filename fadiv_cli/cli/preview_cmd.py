@@ -37,11 +37,11 @@ def preview_cmd(scene, trajectory, output, views, frames_dir, num_frames, near, 
     the trajectory numbered by frame, the depth range the render would sweep, and a few frames
     rendered small with the classic renderer.
     """
+    from fadiv_cli.depth_range import DepthRange
     from fadiv_cli.errors import BadOptionError, OutputError
     from fadiv_cli.preview import FIGURE_FORMATS, build_preview, require_matplotlib, write_preview
 
-    if (near is None) != (far is None):
-        raise BadOptionError("give both --near and --far, or neither")
+    DepthRange.from_options(near, far)
     out = Path(output)
     if out.suffix.lower() not in FIGURE_FORMATS:
         raise OutputError(f"preview {out} has unsupported extension {out.suffix or '(none)'!r}: use .png "
@@ -51,10 +51,6 @@ def preview_cmd(scene, trajectory, output, views, frames_dir, num_frames, near, 
     if out.exists() and not overwrite:
         raise OutputError(f"output {out} already exists: pass --overwrite to replace it")
     require_matplotlib()  # before any work
-    if near is not None:
-        from fadiv_cli.render import check_range
-
-        check_range(near, far, "--near/--far")
     sc, chosen, traj = load_inputs(scene, trajectory, views, frames_dir, num_frames)
     pv = build_preview(chosen, traj.cameras, near=near, far=far, scene_range=sc.depth_range, frames=strip_frames,
                        long_side=strip_size)

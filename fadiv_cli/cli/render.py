@@ -64,15 +64,11 @@ def render_cmd(scene, trajectory, output, views, frames_dir, num_frames, fps, cr
                batch_size, masks_dir, mask_video, resume, overwrite, as_json, model_name, checkpoint,
                allow_untrained, precision, mixed_scale, device):
     """Render a fly-through of SCENE (a scene folder or pose file, or skimage:motorcycle)."""
+    from fadiv_cli.depth_range import DepthRange
     from fadiv_cli.errors import BadOptionError
 
     # 1. options that conflict, before anything is read
-    if (near is None) != (far is None):
-        raise BadOptionError("give both --near and --far, or neither")
-    if near is not None:
-        from fadiv_cli.render import check_range
-
-        check_range(near, far, "--near/--far")
+    DepthRange.from_options(near, far)
     if resume and overwrite:
         raise BadOptionError("--resume and --overwrite contradict each other: choose one")
     n_views_asked = parse_views_count(views)

@@ -82,19 +82,11 @@ def check_baseline(views: list, where: str = "", error: type[FadivError] = Scene
     return list(views)
 
 
-def check_depth_range(near, far, where: str, error=SceneError) -> tuple[float, float]:
-    """Validate (near, far): finite, 0 < near < far. Returns them as floats."""
-    try:
-        near, far = float(near), float(far)
-    except (TypeError, ValueError):
-        raise error(f"{where}: depth range must be two numbers [near, far], got {near!r}, {far!r}") from None
-    if not (torch.isfinite(torch.tensor([near, far])).all()):
-        raise error(f"{where}: depth range must be finite, got near={near:g}, far={far:g}: give 0 < near < far")
-    if near <= 0:
-        raise error(f"{where}: near must be positive, got near={near:g}: give 0 < near < far")
-    if near >= far:
-        raise error(f"{where}: near ({near:g}) must be less than far ({far:g}): give 0 < near < far")
-    return near, far
+def check_depth_range(near, far, where: str) -> tuple[float, float]:
+    """(near, far) as floats, checked by `fadiv_cli.depth_range.DepthRange` (DepthRangeError naming `where`)."""
+    from fadiv_cli.depth_range import DepthRange
+
+    return tuple(DepthRange(near, far, where))
 
 
 def fit_to_image(cam: Camera, size: tuple[int, int], where: str, image: Path) -> Camera:
