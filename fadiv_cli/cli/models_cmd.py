@@ -92,6 +92,3 @@ def models_cmd(as_json: bool):
     if any(r["weights"] is None and r["name"] != "classic" for r in rows):
         console.print("Variants without weights run with --checkpoint PATH, or with random weights "
                       "under --allow-untrained. depth: plane range in scene units (scene: the scene's own).")
-
-
-COMMANDS = [models_cmd]

@@ -331,6 +331,3 @@ def print_summary(console, s, job):
         v = s[k]
         t.add_row(k, ", ".join(v) if isinstance(v, list) else str(v))
     console.print(t)
-
-
-COMMANDS = [render_cmd]
