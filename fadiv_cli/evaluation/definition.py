@@ -13,6 +13,7 @@ from pathlib import Path
 
 import yaml
 
+from fadiv_cli.depth_range import DepthRange
 from fadiv_cli.errors import FadivError
 from fadiv_cli.evaluation.cameras import KINDS, classify
 from fadiv_cli.evaluation.targets import find_views
@@ -116,10 +117,9 @@ def _scene(where: str, key: str, spec, data: Path) -> SceneSpec:
         raise BenchmarkDefinitionError(f"{where}: needs `path:` and a non-empty `tasks:` list")
     dr = spec.get("depth_range")
     if dr is not None:
-        ok = isinstance(dr, list) and len(dr) == 2 and all(isinstance(x, (int, float)) for x in dr)
-        if not ok or not 0 < dr[0] < dr[1]:
-            raise BenchmarkDefinitionError(f"{where}: depth_range must be [near, far] with 0 < near < far, got {dr!r}")
-        dr = (float(dr[0]), float(dr[1]))
+        if not isinstance(dr, list) or len(dr) != 2:
+            raise BenchmarkDefinitionError(f"{where}: depth_range must be [near, far], got {dr!r}")
+        dr = tuple(DepthRange(dr[0], dr[1], f"{where}, depth_range"))
     tasks = [_task(f"{where}, task {j + 1}", key, t) for j, t in enumerate(spec["tasks"])]
     return SceneSpec(key=key, path=data / str(spec["path"]), depth_range=dr, tasks=tasks)
 

@@ -17,16 +17,15 @@ import torch
 import torch.nn.functional as F
 
 from fadiv_cli import metrics
-from fadiv_cli.errors import BadOptionError, OutputError, SceneError
+from fadiv_cli.errors import BadOptionError, OutputError
 from fadiv_cli.evaluation.cameras import nearest_input
 from fadiv_cli.geometry import Camera
 from fadiv_cli.render import render_views
+from fadiv_cli.scenes import resolve_view
 from fadiv_cli.scenes.base import Scene, View
-from fadiv_cli.scenes.validate import short_list
 from fadiv_cli.writers import atomic_write_image, to_uint8
 
 NEAREST = "nearest"
-IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".ppm", ".pgm", ".tif", ".tiff", ".bmp", ".exr")
 
 PredictionCallback = Callable[[int, View, torch.Tensor], None]
 
@@ -105,44 +104,19 @@ class EvalResult:
 
 
 def find_views(scene: Scene, specs: list[str], what: str) -> list[View]:
-    """Views by name (exact, or the name without its file extension) or 0-based index.
+    """Views by the rule of `fadiv_cli.scenes.resolve_view` (name, image file, name without its image
+    extension, 0-based index); `what` ("input", "target") starts the messages.
 
     Raises SceneError naming the scene file and listing its views for an unknown name, and
     BadOptionError for a view named twice.
     """
     out: list[View] = []
     for spec in specs:
-        v = _find_view(scene, spec.strip(), what)
+        v = resolve_view(scene, spec, what)
         if any(o is v for o in out):
             raise BadOptionError(f"{what} view {v.name!r} is named twice: name each view once")
         out.append(v)
     return out
-
-
-def _find_view(scene: Scene, s: str, what: str) -> View:
-    by_name = {v.name: v for v in scene.views}
-    by_stem = {_strip_image_ext(v.name): v for v in scene.views}
-    v = by_name.get(s) or by_stem.get(_strip_image_ext(s))
-    n = len(scene.views)
-    if v is None and s.isdigit():
-        i = int(s)
-        if i >= n:
-            raise SceneError(
-                f"{what} view index {i} is out of range: scene {scene.source} has {n} views (indices 0-{n - 1})"
-            )
-        v = scene.views[i]
-    if v is None:
-        raise SceneError(
-            f"{what} view {s!r} is not in scene {scene.source}: the views are {short_list(scene.names)} "
-            f"(or 0-based indices 0-{n - 1})"
-        )
-    return v
-
-
-def _strip_image_ext(name: str) -> str:
-    """'image000.png' -> 'image000'; names without an image extension stay as they are."""
-    p = Path(name)
-    return name[: -len(p.suffix)] if p.suffix.lower() in IMAGE_EXTENSIONS else name
 
 
 # ---------------------------------------------------------------------------------------------
