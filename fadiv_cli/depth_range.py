@@ -23,11 +23,14 @@ from fadiv_cli.errors import BadOptionError, DepthRangeError, SceneError
 from fadiv_cli.geometry import Camera
 
 OPTIONS = "--near/--far"
+DEPTH_LIMITS = (1e-12, 1e12)  # scene units: beyond them a range is a unit mistake, not a scene
+MAX_DEPTH_RATIO = 1e6  # far / near: planes spread over more than this cannot sample any of it usefully
 
 
 @dataclass(frozen=True)
 class DepthRange:
-    """A depth range in scene units, checked on construction: two finite numbers, 0 < near < far.
+    """A depth range in scene units, checked on construction: two finite numbers, 0 < near < far,
+    within DEPTH_LIMITS and with far / near at most MAX_DEPTH_RATIO.
 
     Attributes:
         near, far: the nearest and farthest plane depths, floats.
@@ -59,6 +62,13 @@ class DepthRange:
             fail(f"near must be positive, got near={near:g}: give 0 < near < far")
         if near >= far:
             fail(f"near ({near:g}) must be less than far ({far:g}): give 0 < near < far")
+        lo, hi = DEPTH_LIMITS
+        if near < lo or far > hi:
+            fail(f"depth range [{near:g}, {far:g}] is outside [{lo:g}, {hi:g}]: give the depths in the scene's units "
+                 "(e.g. metres)")
+        if far / near > MAX_DEPTH_RATIO:
+            fail(f"far ({far:g}) is {far / near:.3g} times near ({near:g}): planes cannot cover such a range; give "
+                 f"far/near of at most {MAX_DEPTH_RATIO:g}")
         object.__setattr__(self, "near", near)
         object.__setattr__(self, "far", far)
 

@@ -37,6 +37,10 @@ class FakeView:
     (float("nan"), 2, "depth range must be finite, got near=nan, far=2: give 0 < near < far"),
     ("a", 2, "depth range must be two numbers [near, far], got 'a', 2"),
     ([1], 2, "depth range must be two numbers [near, far], got [1], 2"),
+    (1e-300, 1e308, "depth range [1e-300, 1e+308] is outside [1e-12, 1e+12]: give the depths in the scene's units "
+                    "(e.g. metres)"),
+    (1e-4, 1e5, "far (100000) is 1e+09 times near (0.0001): planes cannot cover such a range; give far/near of at "
+                "most 1e+06"),
 ])
 def test_depth_range_check_names_the_source_and_the_fix(near, far, problem):
     with pytest.raises(DepthRangeError) as e:
@@ -49,6 +53,7 @@ def test_depth_range_check_names_the_source_and_the_fix(near, far, problem):
 
 
 def test_depth_range_value_and_options():
+    assert DepthRange(1e-3, 999.0).far == 999.0  # a ratio just below the limit
     r = DepthRange(2, 20)
     assert (r.near, r.far) == (2.0, 20.0) and isinstance(r.near, float)
     near, far = r
