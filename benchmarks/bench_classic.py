@@ -4,7 +4,7 @@ For each task of the benchmark definition the inputs are swept into the target c
 estimated from the inputs by `fadiv_cli.depth_range`, or with --known-range the definition's
 range), rendered with `ClassicRenderer` (its options below), and compared with the real photo by
 `fadiv_cli.metrics.psnr` over the full frame and with a 16 px border cropped. "nearest" is the
-input view nearest to the target (`fadiv_cli.evaluation.cameras.nearest_input`), shown unchanged.
+input view nearest to the target (`nearest_input`, the `nearest` renderer's choice), shown unchanged.
 
     .venv/bin/python benchmarks/bench_classic.py [--known-range] [--quick] [--planes 96 --window 21 ...]
 """
@@ -19,7 +19,8 @@ import torch
 
 from fadiv_cli.depth_range import estimate_depth_range
 from fadiv_cli.evaluation.definition import load_definition, quick_tasks
-from fadiv_cli.evaluation.targets import find_views, nearest_prediction
+from fadiv_cli.evaluation.cameras import nearest_input
+from fadiv_cli.evaluation.targets import find_views
 from fadiv_cli.metrics import psnr
 from fadiv_cli.models.classic import ClassicRenderer
 from fadiv_cli.psv import plane_depths, plane_sweep
@@ -78,7 +79,7 @@ def main() -> None:
                 cpu_ms = (time.process_time() - c0) * 1e3
                 del psv
                 gt = tv.image()
-                nearest = nearest_prediction(views, tv.camera)[1]
+                nearest = views[nearest_input([v.camera for v in views], tv.camera)].image()
                 r = (spec.key, task.kind[:6], psnr(out, gt)[0], psnr(out, gt, 16)[0], psnr(nearest, gt)[0],
                      psnr(nearest, gt, 16)[0], ms, cpu_ms)
                 rows.append(r)
