@@ -209,6 +209,16 @@ class MaskWriter:
         atomic_save_npy(p, masks.float().numpy().astype(np.float16))
         self.written.append(p)
 
+    def write_info(self, info: dict) -> Path:
+        """`masks.json` beside the masks: what they are (`fadiv_cli.models.masks.masks_info`)."""
+        import json
+
+        p = self.folder / "masks.json"
+        tmp = p.with_name(f".{p.name}.tmp")
+        tmp.write_text(json.dumps(info, indent=1) + "\n")
+        os.replace(tmp, p)
+        return p
+
     def close(self) -> None:
         pass
 

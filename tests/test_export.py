@@ -197,3 +197,27 @@ def test_masks_info_tells_soft_masks_from_plane_softmax():
     pinfo = masks_info(plane, [1.0, 2.0])
     assert "softmax over the D planes" in pinfo["meaning"] and "fixed" in pinfo["polarity"]
     assert json.loads(json.dumps(info)) == info
+
+
+@pytest.mark.parametrize("model,kind", [("fadiv-test-tiny", "soft-mask"), ("fadiv-default-tiny", "plane-softmax")])
+def test_render_writes_the_masks_companion_json(tmp_path, model, kind):
+    import numpy as np
+
+    from conftest import write_tiny_scene
+
+    scene = write_tiny_scene(tmp_path / "scene", depth_range=(2.0, 20.0))
+    r = _run("render", scene, "-t", "interpolate", "-n", "2", "-o", f"{tmp_path}/out/", "--model", model,
+             "--allow-untrained", "--masks", tmp_path / "masks")
+    assert r.exit_code == 0, r.output
+    info = json.loads((tmp_path / "masks" / "masks.json").read_text())
+    masks = np.load(tmp_path / "masks" / "000000.npy")
+    assert info["model"] == model and info["kind"] == kind and info["weights"].startswith("untrained")
+    assert info["num_planes"] == masks.shape[0] == len(info["plane_depths"])
+    scene_depths = info["plane_depths_scene_units"]
+    assert scene_depths[0] == pytest.approx(2.0) and scene_depths == sorted(scene_depths)  # near to far, scene units
+    assert scene_depths == pytest.approx([d / info["scene_scale"] for d in info["plane_depths"]])
+    if kind == "soft-mask":
+        assert "before the learned gating" in info["meaning"] and info["polarity"].startswith("learned")
+    else:
+        assert "softmax over the D planes" in info["meaning"]
+        assert np.allclose(masks.astype(np.float32).sum(0), 1.0, atol=1e-2)  # what the JSON says

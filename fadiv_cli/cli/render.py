@@ -292,6 +292,13 @@ def run_render_job(job, model, *, crf, near, far, batch_size, device, console, q
         if status == "interrupted":
             raise KeyboardInterrupt
         raise error
+    if mwriter is not None and info.depth is not None:  # what the masks are, their plane depths
+        from fadiv_cli.models.masks import masks_info
+        from fadiv_cli.psv import plane_depths
+
+        plan = info.depth
+        depths = plane_depths(plan.plane_near, plan.plane_far, int(model.num_planes)).tolist()
+        mwriter.write_info(masks_info(model, depths, scene_scale=plan.scale))
     summary = {
         "scene": job["scene_arg"],
         "model": getattr(model, "name", "?"),
