@@ -49,6 +49,17 @@ class SyntheticDataset(Dataset):
         return make_sample(self.seed + i, self.config, task=self.task)
 
 
+def is_held_out(name: str, fraction: float) -> bool:
+    """Whether sequence `name` belongs to the held-out (validation) share `fraction` of a split.
+
+    Decided by the name alone (CRC-32), so the split is the same on every machine and does not
+    change when sequences are added or removed.
+    """
+    import zlib
+
+    return fraction > 0 and zlib.crc32(name.encode()) / 2**32 < fraction
+
+
 def min_frames(mode: str, num_sources: int = 2) -> int:
     """Shortest sequence `sample_triplet` can always draw from for `mode` and `num_sources`."""
     if mode == "interpolation":
@@ -120,11 +131,13 @@ class RealEstate10k(Dataset):
         extrapolation_prob: share of extrapolation samples drawn by `__getitem__`.
         depth_range: the (near, far) every sample carries.
         length: nominal dataset length for samplers (each index draws a fresh sample).
+        holdout: share of the sequences held out for validation (`is_held_out`); 0: none.
+        part: "train" (the sequences not held out) or "val" (the held-out ones).
     """
 
     def __init__(self, root: Path, width: int, height: int, frames_root: Path | None = None, num_views: int = 2,
                  extrapolation_prob: float = 0.8, depth_range: tuple[float, float] = (1.0, 100.0),
-                 length: int | None = None):
+                 length: int | None = None, holdout: float = 0.0, part: str = "train"):
         from fadiv_cli.scenes.realestate import find_frame, read_realestate
 
         root = Path(root)
@@ -135,7 +148,11 @@ class RealEstate10k(Dataset):
         need = max(min_frames(m, num_views) for m in ("interpolation", "extrapolation"))
         self.sequences: list[_Sequence] = []
         skipped = 0
+        if part not in ("train", "val"):
+            raise ValueError(f"part must be 'train' or 'val', got {part!r}")
         for txt in sorted(root.rglob("*.txt")):
+            if is_held_out(txt.stem, holdout) != (part == "val"):
+                continue
             try:
                 _, frames = read_realestate(txt)
             except SceneError:
@@ -155,6 +172,11 @@ class RealEstate10k(Dataset):
                 self.sequences.append(_Sequence(txt.stem, kept, imgs))
             else:
                 skipped += 1
+        if not self.sequences and holdout > 0:
+            raise SceneError(f"no usable RealEstate10k {'validation' if part == 'val' else 'training'} sequence "
+                             f"under {root} when {holdout:.0%} of the sequences (chosen by name) are held out for "
+                             f"validation: give more sequences (at least {need} frames each) or change "
+                             "re10k_val_fraction")
         if not self.sequences:
             raise SceneError(f"no usable RealEstate10k sequence under {root}: expected <seq>.txt camera files with "
                              f"frames in <seq>/<timestamp>.png|jpg, at least {need} frames each")

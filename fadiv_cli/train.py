@@ -65,6 +65,14 @@ class TrainConfig:
         workers: data-loader processes that render samples and build the PSVs ahead of the
             training step (0: in the training process). Batches stay in step order, so the run is
             the same whatever the number of workers.
+        global_batch_size: samples per step across all processes (batch_size per process is this
+            divided by the number of processes); 0: batch_size is per process.
+        init_from: checkpoint whose weights start a new run (optimizer and step fresh), or None.
+        re10k_val_fraction: share of the RealEstate10k sequences held out (chosen by name) for
+            validation; above 0, validation draws `val_scenes` triplets from them instead of
+            synthetic scenes.
+        best_from_step: validations from this step on compete for checkpoints/best.safetensors.
+        preset: the preset the settings started from (recorded only).
     """
 
     variant: str = "fadiv-default"
@@ -96,6 +104,11 @@ class TrainConfig:
     max_hours: float = 0.0
     keep_every_checkpoint: bool = False
     workers: int = 0
+    global_batch_size: int = 0
+    init_from: str | None = None
+    re10k_val_fraction: float = 0.0
+    best_from_step: int = 0
+    preset: str | None = None
 
     def __post_init__(self):
         set_ = object.__setattr__
@@ -123,6 +136,10 @@ class TrainConfig:
             bad.append("checkpoint_every, val_every and log_every must be >= 1")
         if self.workers < 0:
             bad.append(f"workers must be >= 0, got {self.workers}")
+        if self.global_batch_size < 0:
+            bad.append(f"global_batch_size must be >= 0, got {self.global_batch_size}")
+        if not (0.0 <= self.re10k_val_fraction < 1.0):
+            bad.append(f"re10k_val_fraction must be in [0, 1), got {self.re10k_val_fraction}")
         if self.num_inputs not in (0, 2, 3):
             bad.append(f"num_inputs must be 0 (the variant's), 2 or 3, got {self.num_inputs}")
         if bad:
@@ -158,33 +175,114 @@ def load_config_file(path: Path) -> dict[str, Any]:
     return data
 
 
+def resolve_settings(out_dir: Path, *, preset: str | None = None, config_file: Path | None = None,
+                     resume: str | Path | None = None, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The TrainConfig fields of a run, in layers: the preset's settings; `config_file` if given,
+    else, when resuming, the run's own config.yaml or the settings stored in the checkpoint;
+    `overrides` (explicit options) on top. Unvalidated (see `TrainConfig.from_dict`)."""
+    out_dir = Path(out_dir)
+    data: dict[str, Any] = {}
+    if preset:
+        from fadiv_cli.presets import load_preset
+
+        data.update(load_preset(preset).settings, preset=preset)
+    if resume not in (None, "auto") and not Path(resume).is_file():
+        raise BadOptionError(f"--resume {resume}: no such checkpoint file")
+    if config_file:
+        data.update(load_config_file(Path(config_file)))
+    elif resume is not None and (out_dir / "config.yaml").is_file():
+        data.update(load_config_file(out_dir / "config.yaml"))  # continue with the run's own settings
+    elif resume not in (None, "auto"):
+        data.update(load_state(Path(resume))["extra"].get("train_config") or {})  # the settings it was trained with
+    data.update(overrides or {})
+    return data
+
+
+def per_process_batch(config: TrainConfig, world_size: int) -> TrainConfig:
+    """`config` with batch_size = global_batch_size / world_size when a global batch is set."""
+    if not config.global_batch_size:
+        return config
+    if config.global_batch_size % world_size:
+        raise BadOptionError(f"a batch of {config.global_batch_size} in total cannot be split over {world_size} "
+                             "processes: give a --global-batch-size divisible by the number of processes")
+    return dataclasses.replace(config, batch_size=config.global_batch_size // world_size)
+
+
+_NEEDS = {
+    "re10k_root": "trains on RealEstate10k only (no synthetic scenes): give --re10k ROOT (the folder of the "
+                  "camera .txt files)",
+    "vgg_weights": "trains with the L1 + VGG-19 perceptual loss: give --vgg-weights FILE (a torchvision vgg19 "
+                   "state dict), or --allow-ssim-loss to train with L1 + SSIM instead",
+    "init_from": "starts from an interpolation network: give --init-from CKPT (e.g. a paper-interp run's "
+                 "checkpoints/best.safetensors)",
+}
+
+
+def preset_problems(data: dict[str, Any], allow_ssim_loss: bool = False, resuming: bool = False) -> list[str]:
+    """What the resolved settings `data` still lack for their preset (one message each; [] when ready).
+
+    A resumed run was checked when it started: nothing is asked again.
+    """
+    preset = data.get("preset")
+    if not preset or resuming:
+        return []
+    from fadiv_cli.presets import load_preset
+
+    out = []
+    for key in load_preset(preset).requires:
+        if data.get(key) or (key == "vgg_weights" and allow_ssim_loss):
+            continue
+        out.append(f"preset {preset} {_NEEDS[key]}")
+    return out
+
+
+def resolved_config(out_dir: Path, *, preset: str | None = None, config_file: Path | None = None,
+                    resume: str | Path | None = None, overrides: dict[str, Any] | None = None,
+                    world_size: int = 1) -> tuple[dict[str, Any], list[str]]:
+    """(the resolved settings as a dict, what they still lack) for `fadiv train --print-config`.
+
+    Every value is validated as for training; a missing RealEstate10k root that the preset
+    requires is reported in the list rather than raised. Nothing is written.
+    """
+    data = resolve_settings(out_dir, preset=preset, config_file=config_file, resume=resume, overrides=overrides)
+    problems = preset_problems(data, resuming=resume is not None)
+    check = dict(data)
+    if not check.get("re10k_root") and any("--re10k" in p for p in problems):
+        check["re10k_root"] = "-"  # checked by the list above, not by TrainConfig
+    config = per_process_batch(TrainConfig.from_dict(check, _source(config_file)), world_size)
+    out = config.to_dict()
+    out["re10k_root"] = data.get("re10k_root")
+    return out, problems
+
+
+def _source(config_file) -> str:
+    return f"training configuration {config_file}" if config_file else "the options"
+
+
 def prepare_run(out_dir: Path, *, config_file: Path | None = None, resume: str | Path | None = None,
-                overrides: dict[str, Any] | None = None) -> tuple[TrainConfig, Path | None]:
+                overrides: dict[str, Any] | None = None, preset: str | None = None,
+                allow_ssim_loss: bool = False, world_size: int = 1) -> tuple[TrainConfig, Path | None]:
     """The configuration of a run in `out_dir` and the checkpoint it resumes from (`fadiv train`).
 
-    Settings: `config_file` if given; else, when resuming, the run's own config.yaml, or the
-    settings stored in the checkpoint; `overrides` (TrainConfig field -> value) go on top.
+    Settings: see `resolve_settings` (preset, then `config_file` or the resumed run's, then
+    `overrides`); a preset's requirements (`preset_problems`) must be met; a global batch is
+    split over `world_size` processes.
 
     Args:
         resume: None (a new run), "auto" (out_dir/checkpoints/last.safetensors if there is one) or a
             checkpoint file.
+        allow_ssim_loss: let a preset that asks for VGG-19 weights train with L1 + SSIM without them.
     Raises:
-        BadOptionError for a missing --resume file or VGG weights file, or bad settings;
-        OutputError when out_dir holds a run and no resume was asked, or cannot be created.
+        BadOptionError for a missing --resume, --init-from or VGG weights file, what a preset lacks,
+        or bad settings; OutputError when out_dir holds a run and no resume was asked, or cannot be
+        created.
     """
     out_dir = Path(out_dir)
-    if resume not in (None, "auto") and not Path(resume).is_file():
-        raise BadOptionError(f"--resume {resume}: no such checkpoint file")
-    if config_file:
-        data = load_config_file(Path(config_file))
-    elif resume is not None and (out_dir / "config.yaml").is_file():
-        data = load_config_file(out_dir / "config.yaml")  # continue with the run's own settings
-    elif resume not in (None, "auto"):
-        data = dict(load_state(Path(resume))["extra"].get("train_config") or {})  # the settings it was trained with
-    else:
-        data = {}
-    data.update(overrides or {})
-    config = TrainConfig.from_dict(data, f"training configuration {config_file}" if config_file else "the options")
+    data = resolve_settings(out_dir, preset=preset, config_file=config_file, resume=resume, overrides=overrides)
+    problems = preset_problems(data, allow_ssim_loss=allow_ssim_loss, resuming=resume is not None)
+    if problems:
+        raise BadOptionError("; ".join(problems))
+    config = per_process_batch(TrainConfig.from_dict(data, _source(config_file)), world_size)
     last = out_dir / "checkpoints" / "last.safetensors"
     if resume == "auto":
         resume_path = last if last.is_file() else None
@@ -197,6 +295,8 @@ def prepare_run(out_dir: Path, *, config_file: Path | None = None, resume: str |
         resume_path = None
     if config.vgg_weights and not Path(config.vgg_weights).is_file():
         raise BadOptionError(f"--vgg-weights {config.vgg_weights}: no such file")
+    if config.init_from and resume_path is None and not Path(config.init_from).is_file():
+        raise BadOptionError(f"--init-from {config.init_from}: no such checkpoint file")
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as e:
@@ -256,9 +356,7 @@ class SampleSource:
         if config.re10k_root:
             from fadiv_cli.data import RealEstate10k
 
-            self.re10k = RealEstate10k(Path(config.re10k_root), width=config.width, height=config.height,
-                                       frames_root=Path(config.re10k_frames) if config.re10k_frames else None,
-                                       num_views=num_views)
+            self.re10k = re10k_dataset(config, num_views, "train")
 
     def task_for(self, step: int) -> str | None:
         """"interpolation" during pre-training, else None (the configured mix)."""
@@ -308,10 +406,29 @@ class StepBatches(torch.utils.data.IterableDataset):
 VAL_SEED_OFFSET = 1_500_000_000
 
 
+def re10k_dataset(config: TrainConfig, num_views: int, part: str):
+    """The RealEstate10k training or held-out validation sequences of `config` (see `re10k_val_fraction`)."""
+    from fadiv_cli.data import RealEstate10k
+
+    return RealEstate10k(Path(config.re10k_root), width=config.width, height=config.height,
+                         frames_root=Path(config.re10k_frames) if config.re10k_frames else None,
+                         num_views=num_views, holdout=config.re10k_val_fraction, part=part)
+
+
 def validation_samples(config: TrainConfig, num_views: int) -> list:
-    """Held-out synthetic scenes (seeds disjoint from training), in the 20/80 task mix."""
+    """The validation samples: with a RealEstate10k hold-out (`re10k_val_fraction` > 0), `val_scenes`
+    triplets of the held-out sequences in the training task mix (`extrapolation_prob`); else
+    held-out synthetic scenes (seeds disjoint from training) in the 20/80 task mix."""
     from fadiv_cli.synthetic import SynthConfig, make_sample
 
+    if config.re10k_root and config.re10k_val_fraction > 0:
+        val = re10k_dataset(config, num_views, "val")
+        out = []
+        for i in range(config.val_scenes):
+            seed = VAL_SEED_OFFSET + i
+            mode = "extrapolation" if (seed * 40503 % 2**16) / 2**16 < config.extrapolation_prob else "interpolation"
+            out.append(val.sample(seed, mode=mode))
+        return out
     synth = SynthConfig(width=config.width, height=config.height, num_inputs=num_views, extrapolation_prob=0.8)
     return [make_sample(VAL_SEED_OFFSET + i, synth) for i in range(config.val_scenes)]
 
@@ -431,6 +548,7 @@ class Trainer:
         self.log_path = self.out_dir / "log.jsonl"
         self.ckpt_dir = self.out_dir / "checkpoints"
         self._setup_process()
+        self.config = config = per_process_batch(config, self.world_size)
         self._setup_model(resume)
         self._setup_loss()
         self._setup_data()
@@ -474,6 +592,8 @@ class Trainer:
             model = build_model(self.state["model_config"], name=config.variant)
             model.load_state_dict(self.state["model"])
             self.model = model.to(self.device)
+        elif config.init_from:
+            self.model = self._initial_weights(Path(config.init_from)).to(self.device)
         else:
             self.model = spec.build().to(self.device)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.lr, betas=config.betas)
@@ -485,6 +605,16 @@ class Trainer:
             from torch.nn.parallel import DistributedDataParallel as DDP
 
             self.train_model = DDP(self.model, device_ids=[self.device.index] if self.device.type == "cuda" else None)
+
+    def _initial_weights(self, path: Path):
+        """The network of checkpoint `path` (weights only: a fresh run starts from them)."""
+        from fadiv_cli.checkpoint import build_from_checkpoint
+
+        model = build_from_checkpoint(path, expect_variant=self.config.variant).train()
+        if self.is_main:
+            self.emit({"event": "note", "message": f"weights from {path} (its step {model.checkpoint_meta.get('step', '?')}); "
+                       "optimizer and step start fresh"})
+        return model
 
     def _setup_loss(self) -> None:
         """L1 + perceptual (with VGG-19 weights) or L1 + SSIM; autocast and the fp16 grad scaler."""
@@ -516,6 +646,7 @@ class Trainer:
         extra = self.state["extra"] if self.state is not None else {}
         self.elapsed_before = float(extra.get("train_seconds", 0.0))
         self.samples_before = int(extra.get("samples_seen", 0))
+        self.best_val = extra.get("best_val_psnr")  # best validation PSNR so far (best.safetensors)
 
     # ------------------------------------------------------------------------------------- parts
 
@@ -529,7 +660,8 @@ class Trainer:
         """Totals over the whole run, resumed parts included: train_seconds, samples_seen."""
         return {"train_seconds": self.elapsed_before + time.time() - self.t_start,
                 "samples_seen": self.samples_before
-                + (self.step_count - self.start_step) * self.config.batch_size * self.world_size}
+                + (self.step_count - self.start_step) * self.config.batch_size * self.world_size,
+                "best_val_psnr": self.best_val}
 
     def checkpoint(self, tag: str | None = None) -> None:
         """Save checkpoints/last.safetensors (and <tag>.safetensors with keep_every_checkpoint); rank 0."""
@@ -560,6 +692,13 @@ class Trainer:
         v = sum(vals) / len(vals)
         self.log({"event": "val", "step": self.step_count, "val_psnr": v, "time": time.time()})
         self.emit({"event": "val", "step": self.step_count, "val_psnr": v})
+        if self.step_count >= self.config.best_from_step and (self.best_val is None or v > self.best_val):
+            self.best_val = v
+            self.ckpt_dir.mkdir(parents=True, exist_ok=True)
+            path = save_state(self.ckpt_dir / "best.safetensors", self.model, self.optimizer, self.step_count,
+                              self.config, self.extra())
+            self.log({"event": "best", "step": self.step_count, "val_psnr": v, "time": time.time()})
+            self.emit({"event": "checkpoint", "step": self.step_count, "path": str(path)})
         try:
             write_plot(self.log_path, self.out_dir / "curve.png")
         except Exception as e:  # a plot must never stop a run

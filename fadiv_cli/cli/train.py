@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import click
 
+from fadiv_cli.presets import PRESETS
+
 # option name -> TrainConfig field, for flags that override the config file
 _FIELDS = {
     "variant": "variant", "synthetic": "synthetic", "re10k": "re10k_root", "re10k_frames": "re10k_frames",
@@ -14,14 +16,22 @@ _FIELDS = {
     "extrapolation_prob": "extrapolation_prob", "checkpoint_every": "checkpoint_every",
     "val_every": "val_every", "val_scenes": "val_scenes", "seed": "seed", "threads": "threads",
     "precision": "precision", "device": "device", "max_hours": "max_hours", "workers": "workers",
+    "global_batch_size": "global_batch_size", "init_from": "init_from", "re10k_val_fraction": "re10k_val_fraction",
+    "best_from_step": "best_from_step",
 }
 
 
 @click.command("train")
+@click.option("--preset", type=click.Choice(PRESETS), default=None,
+              help="Start from the paper's settings for a task (fadiv_cli/presets/<name>.yaml); --config and "
+                   "explicit options go on top. Needs --re10k and --vgg-weights (paper-extrap: --init-from too).")
 @click.option("-c", "--config", "config_file", type=click.Path(dir_okay=False), default=None,
               help="YAML file of training settings (keys: the option names with underscores); flags override it.")
-@click.option("-o", "--out", required=True, type=click.Path(file_okay=False),
-              help="Run folder: config.yaml, log.jsonl, curve.png, checkpoints/.")
+@click.option("--print-config", is_flag=True,
+              help="Print the resolved settings as YAML on stdout and exit without training.")
+@click.option("-o", "--out", default=None, type=click.Path(file_okay=False),
+              help="Run folder: config.yaml, log.jsonl, curve.png, checkpoints/ (last and best.safetensors). "
+                   "Required unless --print-config.")
 @click.option("--resume", "resume", default=None, metavar="CKPT|auto",
               help="Continue from a training checkpoint ('auto': OUT/checkpoints/last.safetensors), with "
                    "OUT/config.yaml as the settings unless --config is given.")
@@ -35,7 +45,10 @@ _FIELDS = {
               help="Share of synthetic samples when RealEstate10k is used too. [default: 0.5]")
 @click.option("--width", type=click.IntRange(16), default=None, help="Training width. [default: 160]")
 @click.option("--height", type=click.IntRange(16), default=None, help="Training height. [default: 120]")
-@click.option("--batch-size", type=click.IntRange(1), default=None, help="Samples per step and process. [default: 4]")
+@click.option("--batch-size", type=click.IntRange(1), default=None,
+              help="Samples per step and process (replaces a preset's --global-batch-size). [default: 4]")
+@click.option("--global-batch-size", type=click.IntRange(0), default=None,
+              help="Samples per step across all processes (split evenly; 0: --batch-size per process). [default: 0]")
 @click.option("--iterations", type=click.IntRange(0), default=None, help="Total steps. [default: 100000]")
 @click.option("--lr", type=click.FloatRange(min=0, min_open=True), default=None, help="Adam learning rate. [default: 1e-4]")
 @click.option("--betas", type=(float, float), default=None, help="Adam betas. [default: 0.4 0.9]")
@@ -44,6 +57,16 @@ _FIELDS = {
 @click.option("--loss-ssim", type=float, default=None, help="Weight of 1 - SSIM (used without VGG weights). [default: 0.2]")
 @click.option("--vgg-weights", type=click.Path(dir_okay=False), default=None,
               help="torchvision-format VGG-19 state dict for the perceptual loss (without it: L1 + SSIM).")
+@click.option("--allow-ssim-loss", is_flag=True,
+              help="Let a preset train with L1 + SSIM when no --vgg-weights are given.")
+@click.option("--init-from", type=click.Path(dir_okay=False), default=None,
+              help="Checkpoint whose weights start the run (optimizer and step fresh), e.g. an interpolation "
+                   "network for extrapolation training.")
+@click.option("--re10k-val-fraction", type=click.FloatRange(0, 1, max_open=True), default=None,
+              help="Share of RealEstate10k sequences held out (by name) for validation instead of synthetic "
+                   "scenes. [default: 0]")
+@click.option("--best-from-step", type=click.IntRange(0), default=None,
+              help="Validations from this step on compete for checkpoints/best.safetensors. [default: 0]")
 @click.option("--interpolation-steps", type=click.IntRange(0), default=None,
               help="Interpolation-only pre-training steps before the 20/80 mix. [default: 0]")
 @click.option("--extrapolation-prob", type=click.FloatRange(0, 1), default=None,
@@ -59,7 +82,7 @@ _FIELDS = {
 @click.option("--workers", type=click.IntRange(0), default=None,
               help="Data-loader processes rendering samples ahead of the GPU/CPU step (0: none). [default: 0]")
 @click.option("--max-hours", type=click.FloatRange(0), default=None, help="Stop with a checkpoint after this long (0: no limit).")
-def train_cmd(config_file, out, resume, **flags):
+def train_cmd(preset, config_file, print_config, out, resume, allow_ssim_loss, **flags):
     """Train a model; checkpoints every N steps and at exit (Ctrl-C included).
 
     Multi-GPU / multi-node: `torchrun --nproc_per_node N -m fadiv_cli train ...` (DDP; rank 0
@@ -71,8 +94,17 @@ def train_cmd(config_file, out, resume, **flags):
     from fadiv_cli.train import prepare_run, train
 
     overrides = {_FIELDS[opt]: str(v) if opt in _PATH_OPTIONS else v for opt, v in flags.items() if v is not None}
+    if "batch_size" in overrides and "global_batch_size" not in overrides:
+        overrides["global_batch_size"] = 0  # an explicit per-process batch replaces a preset's total
+    world_size = int(os.environ.get("WORLD_SIZE", "1"))
+    if print_config:
+        _print_config(out, preset, config_file, resume, overrides, world_size)
+        return
+    if out is None:
+        raise click.UsageError("Missing option '-o' / '--out' (the run folder).")
     out = Path(out)
-    config, resume_path = prepare_run(out, config_file=config_file, resume=resume, overrides=overrides)
+    config, resume_path = prepare_run(out, config_file=config_file, resume=resume, overrides=overrides,
+                                      preset=preset, allow_ssim_loss=allow_ssim_loss, world_size=world_size)
     _stop_cleanly_on_signals()
     report = _Report(config, is_main=int(os.environ.get("RANK", "0")) == 0)
     last = out / "checkpoints" / "last.safetensors"
@@ -87,7 +119,22 @@ def train_cmd(config_file, out, resume, **flags):
                f"curve {out / 'curve.png'}")
 
 
-_PATH_OPTIONS = ("re10k", "re10k_frames", "vgg_weights")
+_PATH_OPTIONS = ("re10k", "re10k_frames", "vgg_weights", "init_from")
+
+
+def _print_config(out, preset, config_file, resume, overrides, world_size) -> None:
+    """The resolved settings as YAML on stdout; what a preset still needs, on stderr."""
+    from pathlib import Path
+
+    import yaml
+
+    from fadiv_cli.train import resolved_config
+
+    data, problems = resolved_config(Path(out) if out else Path("."), preset=preset, config_file=config_file,
+                                     resume=resume, overrides=overrides, world_size=world_size)
+    click.echo(yaml.safe_dump(data, sort_keys=False), nl=False)
+    for p in problems:
+        click.echo(f"note: to train, {p}", err=True)
 
 
 def _stop_cleanly_on_signals() -> None:
