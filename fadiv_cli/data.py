@@ -13,7 +13,9 @@ frames ... with at least four frames distance to the other frames"): 4-13 frames
 source (the interpolation gap range; the paper gives the minimum only), on either side for
 interpolation, on the side away from the target for extrapolation (the target side has no room:
 the target is 5-7 frames from the second source). RealEstate10k gives no depth range; the sample carries the range
-the caller chooses (`depth_range`, default (1, 100) as the paper's 19/32-plane models).
+the caller chooses (`depth_range`, default the dataset's, `DATASET_RANGES["realestate10k"]` = (1, 100) as
+the paper's 19/32-plane models); the planes are decided by `fadiv_cli.render.dataset_plan`, as for a
+RealEstate10k scene rendered or evaluated.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ import torch
 from torch.utils.data import Dataset
 
 from fadiv_cli.errors import SceneError
+from fadiv_cli.scenes.base import DATASET_RANGES
 from fadiv_cli.synthetic import Sample, SynthConfig, make_sample
 
 INTERP_GAP = (4, 13)
@@ -136,7 +139,7 @@ class RealEstate10k(Dataset):
     """
 
     def __init__(self, root: Path, width: int, height: int, frames_root: Path | None = None, num_views: int = 2,
-                 extrapolation_prob: float = 0.8, depth_range: tuple[float, float] = (1.0, 100.0),
+                 extrapolation_prob: float = 0.8, depth_range: tuple[float, float] = DATASET_RANGES["realestate10k"],
                  length: int | None = None, holdout: float = 0.0, part: str = "train"):
         from fadiv_cli.scenes.realestate import find_frame, read_realestate
 

@@ -8,6 +8,9 @@ Depth range and scene scale:
     other units is rescaled (all camera translations multiplied by `scale`) so that the scene's near
     maps to the model's near. The classic renderer has no fixed range and sweeps the scene's own range.
     Explicit `near`/`far` place the planes at exactly those scene depths for every model (no rescale).
+    A scene in a dataset's own units (`Scene.units`, e.g. RealEstate10k) is swept as training sweeps
+    that dataset (`dataset_plan`, shared with `fadiv_cli.train.psv_batch`): the model's planes at its
+    own range, or the dataset's range for a model without one, and no rescale.
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ from fadiv_cli.depth_range import DepthRange, estimate_depth_range
 from fadiv_cli.errors import BadOptionError, ModelError, ResourceError
 from fadiv_cli.geometry import Camera
 from fadiv_cli.psv import plane_depths, plane_sweep
-from fadiv_cli.scenes.base import View
+from fadiv_cli.scenes.base import DATASET_RANGES, View
 from fadiv_cli.scenes.validate import check_baseline
 
 FrameCallback = Callable[[int, torch.Tensor, "torch.Tensor | None"], None]
@@ -56,6 +59,17 @@ class DepthPlan:
             )
         return txt
 
+    def depths(self, num_planes: int) -> torch.Tensor:
+        """(num_planes,) plane depths in the sweep units, near to far (`fadiv_cli.psv.plane_depths`)."""
+        return plane_depths(self.plane_near, self.plane_far, int(num_planes))
+
+
+def dataset_plan(model_range: tuple[float, float] | None, data_range: tuple[float, float], source: str) -> DepthPlan:
+    """The planes for data in the units a model is trained in (training samples, and scenes that
+    declare a dataset's units): the model's fixed range if it has one, else the data's; no rescale."""
+    near, far = DepthRange(*(model_range if model_range is not None else data_range), source)
+    return DepthPlan(near, far, source, 1.0, near, far)
+
 
 @dataclass
 class RenderInfo:
@@ -75,11 +89,16 @@ def plan_depth(
     near: float | None = None,
     far: float | None = None,
     scene_range: tuple[float, float] | None = None,
+    units: str | None = None,
 ) -> DepthPlan:
-    """Decide the plane range and scene scale (see the module docstring)."""
+    """Decide the plane range and scene scale (see the module docstring); `units` is the scene's
+    `Scene.units` (a dataset's name, or None)."""
     given = DepthRange.from_options(near, far)
     if given is not None:
         return DepthPlan(given.near, given.far, given.where, 1.0, given.near, given.far)
+    if units is not None:
+        return dataset_plan(getattr(model, "depth_range", None), scene_range or DATASET_RANGES[units],
+                            f"{units} units, as in training: no rescale")
     if scene_range is not None:
         s_near, s_far = DepthRange(*scene_range, "the scene's depth_range")
         source = "scene file"
@@ -133,6 +152,7 @@ def render_views(
     near: float | None = None,
     far: float | None = None,
     scene_range: tuple[float, float] | None = None,
+    units: str | None = None,
     batch_size: int = 1,
     skip: set[int] | None = None,
     on_frame: FrameCallback | None = None,
@@ -147,6 +167,7 @@ def render_views(
             forward(volume (B, V, D, 3, H, W), valid (B, V, D, 1, H, W)) -> {"rgb": (B, 3, H, W), "masks": ...}.
         near, far: explicit plane range in scene units (overrides everything).
         scene_range: the scene file's depth range, if it has one.
+        units: the scene's `Scene.units` (a dataset whose units it is in), or None.
         batch_size: target poses per forward pass.
         skip: frame indices not to render (already complete on disk).
         on_frame: called as on_frame(i, rgb (3, H, W) float32 [0, 1], masks (D, H, W) or None) in frame order.
@@ -160,8 +181,8 @@ def render_views(
         raise BadOptionError(f"all target cameras must share one image size, got {sorted(sizes)}")
     check_views(views, model)
     skip = skip or set()
-    plan = plan_depth(views, model, near, far, scene_range)
-    depths = plane_depths(plan.plane_near, plan.plane_far, int(model.num_planes))
+    plan = plan_depth(views, model, near, far, scene_range, units)
+    depths = plan.depths(model.num_planes)
     sources = [rescale_camera(v.camera, plan.scale) for v in views]
     images = torch.stack([v.image() for v in views]).to(device)  # (V, 3, H_in, W_in)
     info = RenderInfo(depth=plan, batch_size=max(1, int(batch_size)), num_planes=int(model.num_planes))

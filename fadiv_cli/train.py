@@ -327,14 +327,16 @@ def psv_batch(samples: list, num_planes: int, depth_range: tuple[float, float] |
     """Plane sweep every sample (images, sources, target camera, its depth range) and stack.
 
     Each sample has `.images (V, 3, H, W)`, `.sources`, `.target`, `.target_image (3, H, W)`,
-    `.depth_range`; the model's fixed `depth_range` overrides the sample's when given.
+    `.depth_range`; the model's fixed `depth_range` overrides the sample's when given
+    (`fadiv_cli.render.dataset_plan`, as for a scene in a dataset's units rendered or evaluated).
     """
-    from fadiv_cli.psv import plane_depths, plane_sweep
+    from fadiv_cli.psv import plane_sweep
+    from fadiv_cli.render import dataset_plan
 
     vols, valids, targets = [], [], []
     for s in samples:
-        near, far = depth_range if depth_range is not None else s.depth_range
-        psv = plane_sweep(s.images, s.sources, [s.target], plane_depths(float(near), float(far), num_planes))
+        plan = dataset_plan(depth_range, s.depth_range, "training sample")
+        psv = plane_sweep(s.images, s.sources, [s.target], plan.depths(num_planes))
         vols.append(psv.volume)
         valids.append(psv.valid)
         targets.append(s.target_image)

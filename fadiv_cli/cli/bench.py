@@ -317,7 +317,7 @@ def stability_cmd(scene, trajectory, views, num_frames, near, far, batch_size, o
     console = stderr_console()
     with console.status(f"rendering {len(traj.cameras)} frames with {model.name}"):
         res = measure_stability(chosen, traj.cameras, model, near=near, far=far, scene_range=sc.depth_range,
-                                batch_size=batch_size, device=device)
+                                units=sc.units, batch_size=batch_size, device=device)
     command = command_line("stability", [("", scene), ("-t", trajectory), ("--views", views), ("-n", num_frames),
                                          ("--near", near), ("--far", far), ("-m", model_name),
                                          ("--checkpoint", checkpoint), ("--out", out_path)])

@@ -108,7 +108,7 @@ def eval_cmd(scene, inputs_spec, targets_spec, crop, save_dir, near, far, batch_
     model = resolve_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device)
     saver = ComparisonSaver(save) if save is not None else None
     with console.status(f"evaluating {len(targets)} target(s) with {getattr(model, 'name', model)}"):
-        result = evaluate_views(inputs, targets, model, near=near, far=far, scene_range=sc.depth_range,
+        result = evaluate_views(inputs, targets, model, near=near, far=far, scene_range=sc.depth_range, units=sc.units,
                                 crop=crop, lpips=lpips, batch_size=batch_size, device=device,
                                 on_prediction=saver)
     saved = saver.saved if saver is not None else []

@@ -259,7 +259,8 @@ def run_render_job(job, model, *, crf, near, far, batch_size, device, console, q
         if own_progress:
             progress.start()
         info = render_views(job["views"], targets, model, near=near, far=far,
-                            scene_range=job["scene"].depth_range, batch_size=bsz, skip=job["skip"],
+                            scene_range=job["scene"].depth_range, units=job["scene"].units, batch_size=bsz,
+                            skip=job["skip"],
                             on_frame=on_frame, device=device)
     except KeyboardInterrupt:
         status = "interrupted"

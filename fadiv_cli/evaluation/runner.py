@@ -148,7 +148,8 @@ def _run_model(definition: Definition, loaded: dict[str, Scene], label: str, mod
                 run.tasks.append(TaskResult(task, None, f"takes {need} views, task has {task.views}"))
                 continue
             res = evaluate_views(find_views(sc, task.inputs, "input"), find_views(sc, task.targets, "target"), model,
-                                 scene_range=setting.apply(s.depth_range or sc.depth_range), crop=definition.crop,
+                                 scene_range=setting.apply(s.depth_range or sc.depth_range), units=sc.units,
+                                 crop=definition.crop,
                                  **options)
             run.tasks.append(TaskResult(task, res))
     run.seconds = time.perf_counter() - t0

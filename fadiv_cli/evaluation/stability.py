@@ -105,14 +105,14 @@ class _FrameStats:
 
 def measure_stability(views: list[View], cameras: list[Camera], model, *, near: float | None = None,
                       far: float | None = None, scene_range: tuple[float, float] | None = None,
-                      batch_size: int = 1, device: str = "cpu") -> StabilityResult:
+                      units: str | None = None, batch_size: int = 1, device: str = "cpu") -> StabilityResult:
     """Render `cameras` (the trajectory, in frame order) from `views` with `model` and return the
     figures of the module doc per frame and per segment. Frames are not kept."""
     inputs = [v.camera for v in views]
     kinds = [classify(inputs, c) for c in cameras]
     stats = _FrameStats()
-    info = render_views(views, cameras, model, near=near, far=far, scene_range=scene_range, batch_size=batch_size,
-                        on_frame=lambda i, rgb, masks: stats.add(i, rgb), device=device)
+    info = render_views(views, cameras, model, near=near, far=far, scene_range=scene_range, units=units,
+                        batch_size=batch_size, on_frame=lambda i, rgb, masks: stats.add(i, rgb), device=device)
     d = info.depth
     middle = 2.0 / (1.0 / d.scene_near + 1.0 / d.scene_far)
     frames = []

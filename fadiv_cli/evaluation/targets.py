@@ -174,6 +174,7 @@ def evaluate_views(
     near: float | None = None,
     far: float | None = None,
     scene_range: tuple[float, float] | None = None,
+    units: str | None = None,
     crop: int = 0,
     lpips: metrics.LpipsVGG | None = None,
     batch_size: int = 1,
@@ -188,6 +189,7 @@ def evaluate_views(
         model: a renderer (see `fadiv_cli.render.render_views`) or the string `NEAREST`.
         near, far: explicit plane range (scene units), as `fadiv render --near/--far`.
         scene_range: the scene's depth range (a scene file's, or the benchmark's), or None.
+        units: the scene's `Scene.units` (a dataset whose units it is in: no rescale), or None.
         crop: border (px) excluded from the metrics.
         lpips: an LPIPS-VGG metric to add, or None.
         on_prediction: called as on_prediction(i, target_view, pred (3, H, W)) for each target.
@@ -213,7 +215,7 @@ def evaluate_views(
         name = getattr(model, "name", type(model).__name__)
         planes = int(getattr(model, "num_planes", 0)) or None
         depth = _score_rendered(inputs, targets, model, score, near=near, far=far, scene_range=scene_range,
-                                batch_size=batch_size, device=device)
+                                units=units, batch_size=batch_size, device=device)
     seconds = time.perf_counter() - t0
     missing = [targets[i].name for i in range(len(targets)) if i not in results]
     if missing:

@@ -44,6 +44,12 @@ class View:
         return self._image
 
 
+# Datasets whose poses come in units of their own, the ones training on them uses, and the plane
+# range (near, far) their samples carry in those units: RealEstate10k is scaled so that the near
+# geometry lies at about 1.25 (the paper's 19/32-plane models sweep [1, 100] there).
+DATASET_RANGES = {"realestate10k": (1.0, 100.0)}
+
+
 @dataclass
 class Scene:
     """A set of posed views.
@@ -56,6 +62,9 @@ class Scene:
         inputs: view names the source suggests as inputs (scene.json `inputs`), or None.
         warnings: things the loader could not honour exactly (ignored lens distortion, resized
             views, skipped frames), one sentence each; the loader never prints them itself.
+        units: the dataset whose units the poses are in (a key of DATASET_RANGES, e.g.
+            "realestate10k"), or None for arbitrary units. A model trained on that dataset sweeps
+            its own plane range there without rescaling the world (`fadiv_cli.render.plan_depth`).
     """
 
     views: list[View]
@@ -64,6 +73,7 @@ class Scene:
     format: str
     inputs: list[str] | None = None
     warnings: list[str] = field(default_factory=list)
+    units: str | None = None
 
     @property
     def names(self) -> list[str]:

@@ -15,6 +15,9 @@ size would make pixels non-square), the focal length in pixels becomes max(fx W,
 axes: square pixels, and a field of view no wider than the file's in either direction (the target
 shows the middle of what the file's camera saw); the principal point keeps its relative position.
 
+Units: the file's, which are the dataset's (`Scene.units` = "realestate10k"): a model sweeps the
+planes it was trained with and the world is not rescaled, as in training (`fadiv_cli.data`).
+
 Views are named by their timestamp (as written in the file). A frame whose image is missing is
 skipped with a warning (RealEstate10k users often extract only some frames); no frame at all is an
 error.
@@ -149,7 +152,9 @@ def load_realestate(path: Path, frames: Path | None = None) -> Scene:
     if missing:
         warnings.append(f"camera file {path}: {len(missing)} of {len(entries)} frames have no image in {folder} "
                         f"and were skipped (first: {missing[0]})")
-    return finish_scene(views, None, path, "realestate10k", warnings=warnings, where=f"camera file {path}")
+    scene = finish_scene(views, None, path, "realestate10k", warnings=warnings, where=f"camera file {path}")
+    scene.units = "realestate10k"  # the dataset's units: swept as training sweeps it (no rescale)
+    return scene
 
 
 def is_realestate(path: Path) -> bool:
