@@ -23,6 +23,7 @@ from fadiv_cli.cli.preview_cmd import preview_cmd
 from fadiv_cli.cli.render import render_cmd
 from fadiv_cli.cli.synth import synth
 from fadiv_cli.cli.train import train_cmd
+from fadiv_cli.cli.triplets_cmd import triplets_cmd
 from fadiv_cli.cli.views_cmd import views_cmd
 
 
@@ -62,7 +63,7 @@ def cli():
 
 
 for _command in (render_cmd, models_cmd, eval_cmd, bench_group, train_cmd, synth, batch_cmd, preview_cmd,
-                 views_cmd, export_cmd):
+                 views_cmd, export_cmd, triplets_cmd):
     cli.add_command(_command)
 
 

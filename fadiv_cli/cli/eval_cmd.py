@@ -50,10 +50,13 @@ def fmt_psnr(v) -> str:
 
 @click.command("eval")
 @click.argument("scene", metavar="SCENE")
-@click.option("--inputs", "--views", "inputs_spec", required=True, metavar="A,B[,C]",
-              help="Input views by name or 0-based index.")
-@click.option("--targets", "targets_spec", required=True, metavar="T1[,T2...]",
-              help="Held-out views to render and compare, by name or 0-based index.")
+@click.option("--inputs", "--views", "inputs_spec", default=None, metavar="A,B[,C]",
+              help="Input views by name or 0-based index (required unless --triplets).")
+@click.option("--targets", "targets_spec", default=None, metavar="T1[,T2...]",
+              help="Held-out views to render and compare, by name or 0-based index (required unless --triplets).")
+@click.option("--triplets", "triplets_file", type=click.Path(dir_okay=False), default=None, metavar="FILE",
+              help="RealEstate10k protocol: SCENE is the split folder, FILE the triplet list (`fadiv triplets`); "
+                   "prints the metrics per task.")
 @click.option("--crop", type=click.IntRange(min=0), default=0, show_default=True, metavar="PX",
               help="Exclude this many pixels at every border from the metrics.")
 @click.option("--save", "save_dir", type=click.Path(file_okay=False), default=None, metavar="DIR",
@@ -68,7 +71,7 @@ def fmt_psnr(v) -> str:
                    "corners by more than 1 px).")
 @lpips_options
 @model_options
-def eval_cmd(scene, inputs_spec, targets_spec, crop, save_dir, near, far, batch_size, as_json, no_undistort, lpips_weights,
+def eval_cmd(scene, inputs_spec, targets_spec, triplets_file, crop, save_dir, near, far, batch_size, as_json, no_undistort, lpips_weights,
              lpips_lin, model_name, checkpoint, allow_untrained, precision, mixed_scale, device):
     """Render the --targets views of SCENE from the --inputs views and compare them with the photos.
 
@@ -83,6 +86,15 @@ def eval_cmd(scene, inputs_spec, targets_spec, crop, save_dir, near, far, batch_
 
     # 1. options, before anything is read
     DepthRange.from_options(near, far)
+    if triplets_file is not None:
+        if inputs_spec or targets_spec or near is not None or save_dir:
+            raise BadOptionError("--triplets names the views and the scale itself: drop --inputs, --targets, "
+                                 "--near/--far and --save")
+        _eval_triplets(scene, triplets_file, crop, as_json, lpips_weights, lpips_lin, model_name, checkpoint,
+                       allow_untrained, precision, mixed_scale, device)
+        return
+    if inputs_spec is None or targets_spec is None:
+        raise click.UsageError("give --inputs and --targets (or --triplets FILE)")
     in_specs, tg_specs = parse_list(inputs_spec), parse_list(targets_spec)
     if len(in_specs) < 2:
         raise BadOptionError(f"--inputs needs at least 2 views, got {len(in_specs)}: e.g. --inputs A,B")
@@ -119,6 +131,33 @@ def eval_cmd(scene, inputs_spec, targets_spec, crop, save_dir, near, far, batch_
     print_table(result, str(scene))
     for p in saved:
         console.print(f"wrote {p}")
+
+
+def _eval_triplets(split, triplets_file, crop, as_json, lpips_weights, lpips_lin, model_name, checkpoint,
+                   allow_untrained, precision, mixed_scale, device) -> None:
+    """`fadiv eval SPLIT --triplets FILE`: every triplet, then the mean metrics per task."""
+    from fadiv_cli.evaluation.triplets import evaluate_triplets, read_triplets
+
+    triplets = read_triplets(Path(triplets_file))
+    if not Path(split).is_dir():
+        from fadiv_cli.errors import SceneError
+
+        raise SceneError(f"RealEstate10k split {split} is not a folder: give the folder of the camera .txt files")
+    lpips = load_lpips(lpips_weights, lpips_lin)
+    model = resolve_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device)
+    console = stderr_console()
+    with console.status(f"evaluating {len(triplets)} triplet(s) with {getattr(model, 'name', model)}") as status:
+        tasks = evaluate_triplets(Path(split), triplets, model, crop=crop, lpips=lpips, device=device,
+                                  on_triplet=lambda i, t, r: status.update(f"triplet {i + 1}/{len(triplets)}"))
+    name = getattr(model, "name", model)
+    if as_json:
+        click.echo(json.dumps({"split": str(split), "triplets": str(triplets_file), "model": name, "crop": crop,
+                               "tasks": tasks}, indent=2))
+        return
+    click.echo(f"split {split}; triplets {triplets_file}; model {name}; crop {crop} px")
+    for task, m in tasks.items():
+        lp = f", LPIPS {m['lpips']:.4f}" if m["lpips"] is not None else ""
+        click.echo(f"{task}: {m['count']} triplets, PSNR {fmt_psnr(m['psnr'])} dB, SSIM {m['ssim']:.4f}{lp}")
 
 
 def print_table(result, scene: str) -> None:

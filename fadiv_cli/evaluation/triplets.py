@@ -1,0 +1,169 @@
+"""The RealEstate10k evaluation protocol: a list of triplets (sequence, two source timestamps, a
+target timestamp, task), drawn once from a test split with a fixed seed, and read by `fadiv eval
+--triplets`, so that everyone evaluates the same triplets.
+
+File format (text, UTF-8): one triplet per line, five fields separated by white space:
+
+    # comments and blank lines are ignored
+    <sequence> <task> <source timestamp> <source timestamp> <target timestamp>
+
+`sequence` is the camera file's name without `.txt`; `task` is "interpolation" or "extrapolation";
+timestamps are as written in the camera file. Sources are listed in path order.
+
+Drawing (`draw_triplets`): the sequences of the split (every `<seq>.txt` with its frames) in name
+order; for each triplet a sequence is drawn, then the frames with the paper's gaps
+(`fadiv_cli.data.sample_triplet`): interpolation with the target 4-13 frames from each source (or
+exactly `interp_gap` frames, as the paper's Delta t = 5 and 10 tables), extrapolation with sources
+3-5 frames apart and the target 5-7 frames beyond the second. The same split, count, seed and gaps
+give the same list on every machine.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+from fadiv_cli import metrics
+from fadiv_cli.errors import OutputError, SceneError
+
+TASKS = ("interpolation", "extrapolation")
+
+
+@dataclass(frozen=True)
+class Triplet:
+    """One evaluation triplet: `sources` (two timestamps, path order) and `target` of `sequence`."""
+
+    sequence: str
+    task: str
+    sources: tuple[str, str]
+    target: str
+
+    def line(self) -> str:
+        return " ".join([self.sequence, self.task, *self.sources, self.target])
+
+
+def read_triplets(path: Path) -> list[Triplet]:
+    """The triplets of a list file (format: module docstring). SceneError naming the file and line."""
+    path = Path(path)
+    if not path.is_file():
+        raise SceneError(f"triplet list {path} does not exist: draw one with `fadiv triplets`")
+    out = []
+    for i, ln in enumerate(path.read_text(errors="replace").splitlines(), start=1):
+        tok = ln.split("#", 1)[0].split()
+        if not tok:
+            continue
+        if len(tok) != 5:
+            raise SceneError(f"triplet list {path}, line {i}: expected 5 fields (sequence task source source "
+                             f"target), got {len(tok)}")
+        if tok[1] not in TASKS:
+            raise SceneError(f"triplet list {path}, line {i}: task must be interpolation or extrapolation, "
+                             f"got {tok[1]!r}")
+        out.append(Triplet(tok[0], tok[1], (tok[2], tok[3]), tok[4]))
+    if not out:
+        raise SceneError(f"triplet list {path} holds no triplet: one line per triplet, "
+                         "'<sequence> <task> <source> <source> <target>'")
+    return out
+
+
+def write_triplets(path: Path, triplets: list[Triplet], header: str = "") -> Path:
+    """Write the list file whole or not at all (temporary name, then rename)."""
+    path = Path(path)
+    text = "".join(f"# {h}\n" for h in header.splitlines()) + "".join(t.line() + "\n" for t in triplets)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except OSError as e:
+        raise OutputError(f"could not write the triplet list {path}: {e.strerror or e}") from None
+    return path
+
+
+def _sequences(root: Path) -> list[tuple[str, list[str]]]:
+    """(name, timestamps with a frame) of every RealEstate10k sequence under `root`, by name."""
+    from fadiv_cli.scenes.realestate import find_frame, read_realestate
+
+    out = []
+    for txt in sorted(Path(root).rglob("*.txt"), key=lambda p: p.stem):
+        try:
+            _, frames = read_realestate(txt)
+        except SceneError:
+            continue
+        folder = txt.with_suffix("")
+        if folder.is_dir():
+            out.append((txt.stem, [f.timestamp for f in frames if find_frame(folder, f.timestamp) is not None]))
+    return out
+
+
+def draw_triplets(root: Path, count: int, seed: int = 0, tasks: tuple[str, ...] = TASKS,
+                  interp_gap: int | None = None) -> list[Triplet]:
+    """`count` triplets per task from the RealEstate10k split under `root` (see the module docstring)."""
+    from fadiv_cli.data import min_frames, sample_triplet
+
+    root = Path(root)
+    if not root.is_dir():
+        raise SceneError(f"RealEstate10k split {root} is not a folder: give the folder of the camera .txt files")
+    seqs = _sequences(root)
+    out = []
+    for task in tasks:
+        need = 2 * interp_gap + 1 if task == "interpolation" and interp_gap else min_frames(task)
+        usable = [s for s in seqs if len(s[1]) >= need]
+        if not usable:
+            raise SceneError(f"no RealEstate10k sequence under {root} has the {need} frames {task} needs")
+        rng = random.Random(f"{seed}:{task}:{interp_gap}")
+        for _ in range(count):
+            name, stamps = usable[rng.randrange(len(usable))]
+            if task == "interpolation" and interp_gap:
+                start = rng.randrange(len(stamps) - 2 * interp_gap)
+                src, tgt = [start, start + 2 * interp_gap], start + interp_gap
+            else:
+                src, tgt = sample_triplet(rng, len(stamps), task)
+            out.append(Triplet(name, task, (stamps[src[0]], stamps[src[1]]), stamps[tgt]))
+    return out
+
+
+def evaluate_triplets(root: Path, triplets: list[Triplet], model, *, crop: int = 0, lpips=None,
+                      device: str = "cpu", on_triplet=None) -> dict:
+    """Evaluate `model` on every triplet (its sequence loaded from `root`/<sequence>.txt, in the
+    dataset's units) and return per-task means: {task: {"count", "psnr", "ssim", "lpips"}}.
+
+    `on_triplet(i, triplet, EvalResult)` is called after each one.
+    """
+    from fadiv_cli.evaluation.targets import evaluate_views
+    from fadiv_cli.scenes.realestate import load_realestate
+
+    root = Path(root)
+    scenes: dict[str, object] = {}
+    per_task: dict[str, list] = {}
+    for i, t in enumerate(triplets):
+        if t.sequence not in scenes:
+            txt = root / f"{t.sequence}.txt"
+            if not txt.is_file():
+                found = sorted(root.rglob(f"{t.sequence}.txt"))
+                if not found:
+                    raise SceneError(f"sequence {t.sequence} of the triplet list has no camera file under {root}")
+                txt = found[0]
+            scenes = {t.sequence: load_realestate(txt)}  # one sequence held at a time (its frames stay cached)
+        sc = scenes[t.sequence]
+        try:
+            views = [sc.view(n) for n in (*t.sources, t.target)]
+        except KeyError as e:
+            raise SceneError(f"sequence {t.sequence} has no frame {e.args[0]} (triplet {i + 1}): extract its "
+                             "frames or draw the list from the frames you have") from None
+        res = evaluate_views(views[:2], views[2:], model, scene_range=sc.depth_range, units=sc.units, crop=crop,
+                             lpips=lpips, device=device)
+        per_task.setdefault(t.task, []).append(res.targets[0])
+        if on_triplet is not None:
+            on_triplet(i, t, res)
+    out = {}
+    for task in TASKS:
+        rs = per_task.get(task)
+        if rs:
+            lp = [r.lpips for r in rs if r.lpips is not None]
+            out[task] = {"count": len(rs), "psnr": metrics.mean([r.psnr for r in rs]),
+                         "ssim": metrics.mean([r.ssim for r in rs]),
+                         "lpips": metrics.mean(lp) if len(lp) == len(rs) else None}
+    return out
