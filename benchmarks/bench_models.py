@@ -78,7 +78,7 @@ def main(argv=None) -> int:
     if args.quick:
         args.variants, args.sizes, args.runs = "fadiv-19", "512x288", 3
 
-    from fadiv_cli.precision import cpu_bf16_speedup
+    from fadiv_cli.models.inference import cpu_bf16_speedup
 
     variants = args.variants.split(",")
     sizes = [tuple(int(x) for x in s.split("x")) for s in args.sizes.split(",")]

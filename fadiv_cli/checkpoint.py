@@ -23,10 +23,15 @@ every tensor, so loading the main file loads and checks them all.
 Training state therefore lives in the same file as the weights; a bundled inference checkpoint
 simply has no optimizer entries. Files are written to a temporary name in the same folder and
 renamed into place, so a crash never leaves a half-written checkpoint under the final name.
+
+This module is file I/O only: it knows no model. The stored config comes back as the JSON dict
+unless the caller passes `parse_config`; the models build themselves from a checkpoint
+(`fadiv_cli.models.loading.load_checkpoint` / `build_from_checkpoint`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as _dt
 import hashlib
 import json
@@ -34,11 +39,11 @@ import os
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import torch
 
-from fadiv_cli.errors import CheckpointError, ModelError
+from fadiv_cli.errors import CheckpointError, FadivError
 
 FORMAT = "fadiv-checkpoint"
 FORMAT_VERSION = 1
@@ -54,8 +59,8 @@ class Checkpoint:
     """A loaded checkpoint.
 
     Attributes:
-        variant: variant name the weights belong to.
-        config: the stored config, rebuilt as its architecture's config class.
+        variant: variant name the weights belong to (as stored: possibly a former name).
+        config: the stored config: its JSON dict, or what `parse_config` made of it.
         step: training step at which it was saved.
         state_dict: model weights as stored (dtype `meta["weights_dtype"]`).
         optimizer_state: an `optimizer.state_dict()`-shaped dict, or None.
@@ -83,6 +88,13 @@ def read_state_dict_file(path: str | os.PathLike) -> Any:
     return torch.load(path, map_location="cpu", weights_only=True)
 
 
+def config_to_dict(config: Any) -> dict[str, Any]:
+    """JSON-ready dict of a config dataclass (its `to_dict()` when it has one)."""
+    if hasattr(config, "to_dict"):
+        return config.to_dict()
+    return json.loads(json.dumps(dataclasses.asdict(config)))
+
+
 def _digest(tensors: dict[str, torch.Tensor]) -> str:
     h = hashlib.sha256()
     for name in sorted(tensors):
@@ -103,7 +115,7 @@ def save_checkpoint(
     path: str | os.PathLike,
     model: torch.nn.Module,
     variant: str,
-    config: Any = None,
+    config: Any,
     step: int = 0,
     optimizer: torch.optim.Optimizer | None = None,
     extra: dict[str, Any] | None = None,
@@ -118,7 +130,7 @@ def save_checkpoint(
         path: target file (conventionally `*.safetensors`); its folder must exist.
         model: the network; its `state_dict()` is stored.
         variant: variant name recorded in the file (checked by `build_from_checkpoint`).
-        config: the model's config; defaults to `model.config`.
+        config: the model's config dataclass (stored as JSON; see `config_to_dict`).
         step: training step.
         optimizer: its `state_dict()` is stored when given.
         extra: any JSON-serialisable dict (training options, metrics, ...).
@@ -130,44 +142,56 @@ def save_checkpoint(
     Returns:
         The path written (the main file; `checkpoint_files(path)` lists the parts too).
     """
-    from fadiv_cli import __version__
-    from fadiv_cli.models.registry import config_to_dict
-
     path = Path(path)
-    if config is None:
-        config = getattr(model, "config", None)
-        if config is None:
-            raise TypeError("save_checkpoint needs a config (the model has no .config)")
-    config_dict = config_to_dict(config)
+    tensors = _model_tensors(model, weights_dtype)
+    optim_meta = _add_optimizer(tensors, optimizer) if optimizer is not None else None
+    if save_rng:
+        tensors[_RNG] = torch.get_rng_state().clone()
+    meta = _header(variant, config_to_dict(config), step, weights_dtype, optim_meta, extra, tensors)
+    groups = _split(tensors, max_file_bytes)
+    if len(groups) > 1:
+        meta["parts"] = [_part_name(path, i) for i in range(1, len(groups))]
+        for i, group in enumerate(groups[1:], 1):  # parts first: the main file refers to them
+            _write_file(path.parent / meta["parts"][i - 1], group,
+                        {META_KEY + "-part": json.dumps({"of": path.name, "index": i})})
+    _write_file(path, groups[0], {META_KEY: json.dumps(meta)})
+    return path
 
+
+def _model_tensors(model: torch.nn.Module, weights_dtype: torch.dtype | None) -> dict[str, torch.Tensor]:
     tensors: dict[str, torch.Tensor] = {}
     for k, v in model.state_dict().items():
         t = v.detach().cpu()
         if weights_dtype is not None and t.is_floating_point():
             t = t.to(weights_dtype)
         tensors[_MODEL + k] = t.contiguous().clone()
+    return tensors
 
-    optim_meta = None
-    if optimizer is not None:
-        sd = optimizer.state_dict()
-        scalars: dict[str, dict[str, Any]] = {}
-        for pid, entries in sd["state"].items():
-            for key, value in entries.items():
-                if torch.is_tensor(value):
-                    tensors[f"{_OPTIM}{pid}/{key}"] = value.detach().cpu().contiguous().clone()
-                else:
-                    scalars.setdefault(str(pid), {})[key] = value
-        optim_meta = {
-            "class": type(optimizer).__name__,
-            "param_groups": _jsonable(sd["param_groups"], "optimizer param_groups"),
-            "scalars": _jsonable(scalars, "optimizer state"),
-            "param_ids": [str(p) for p in sd["state"]],
-        }
-    if save_rng:
-        tensors[_RNG] = torch.get_rng_state().clone()
+
+def _add_optimizer(tensors: dict[str, torch.Tensor], optimizer: torch.optim.Optimizer) -> dict[str, Any]:
+    """Put the optimizer's tensor state into `tensors`; return the rest as the header's entry."""
+    sd = optimizer.state_dict()
+    scalars: dict[str, dict[str, Any]] = {}
+    for pid, entries in sd["state"].items():
+        for key, value in entries.items():
+            if torch.is_tensor(value):
+                tensors[f"{_OPTIM}{pid}/{key}"] = value.detach().cpu().contiguous().clone()
+            else:
+                scalars.setdefault(str(pid), {})[key] = value
+    return {
+        "class": type(optimizer).__name__,
+        "param_groups": _jsonable(sd["param_groups"], "optimizer param_groups"),
+        "scalars": _jsonable(scalars, "optimizer state"),
+        "param_ids": [str(p) for p in sd["state"]],
+    }
+
+
+def _header(variant, config_dict, step, weights_dtype, optim_meta, extra, tensors) -> dict[str, Any]:
+    """The JSON header (see the module doc)."""
+    from fadiv_cli import __version__
 
     weights_dt = str(weights_dtype).removeprefix("torch.") if weights_dtype is not None else "as-trained"
-    meta = {
+    return {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
         "variant": variant,
@@ -186,15 +210,6 @@ def save_checkpoint(
         "extra": _jsonable(extra or {}, "extra"),
         "content_sha256": _digest(tensors),
     }
-
-    groups = _split(tensors, max_file_bytes)
-    if len(groups) > 1:
-        meta["parts"] = [_part_name(path, i) for i in range(1, len(groups))]
-        for i, group in enumerate(groups[1:], 1):  # parts first: the main file refers to them
-            _write_file(path.parent / meta["parts"][i - 1], group,
-                        {META_KEY + "-part": json.dumps({"of": path.name, "index": i})})
-    _write_file(path, groups[0], {META_KEY: json.dumps(meta)})
-    return path
 
 
 def _part_name(path: Path, i: int) -> str:
@@ -220,6 +235,7 @@ def _split(tensors: dict[str, torch.Tensor], max_bytes: int | None) -> list[dict
 
 
 def _write_file(path: Path, tensors: dict[str, torch.Tensor], metadata: dict[str, str]) -> None:
+    """A safetensors file under a temporary name in the same folder, synced, then renamed."""
     from safetensors.torch import save_file
 
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -244,16 +260,39 @@ def checkpoint_files(path: str | os.PathLike) -> list[Path]:
     return [path] + [path.parent / p for p in meta.get("parts", [])]
 
 
-def load_checkpoint(path: str | os.PathLike) -> Checkpoint:
+def read_checkpoint(path: str | os.PathLike, parse_config: Callable[[dict], Any] | None = None) -> Checkpoint:
     """Read a checkpoint written by `save_checkpoint`.
 
+    Args:
+        parse_config: turns the stored config dict into the config object (a FadivError,
+            ValueError or TypeError from it means the config is unusable); None keeps the dict.
     Raises:
         CheckpointError: missing file, not a fadiv checkpoint, corrupt or truncated file, a format
             version newer than this program, or a config that does not validate.
     """
+    path = Path(path)
+    meta, tensors = _read_verified(path)
+    config = meta.get("config")
+    if parse_config is not None:
+        try:
+            config = parse_config(config)
+        except (FadivError, ValueError, TypeError) as e:
+            raise CheckpointError(f"checkpoint {path} has an unusable config: {e}") from None
+    return Checkpoint(
+        variant=str(meta.get("variant")),
+        config=config,
+        step=int(meta.get("step", 0)),
+        state_dict={k[len(_MODEL):]: v for k, v in tensors.items() if k.startswith(_MODEL)},
+        optimizer_state=_optimizer_state(meta.get("optimizer"), tensors),
+        meta=meta,
+        rng_state=tensors.get(_RNG),
+    )
+
+
+def _read_verified(path: Path) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
+    """(JSON header, tensors) of a fadiv checkpoint file whose format and checksum are right."""
     from safetensors import safe_open
 
-    path = Path(path)
     if not path.exists():
         raise CheckpointError(f"checkpoint {path} does not exist: check the path")
     if not path.is_file():
@@ -282,6 +321,17 @@ def load_checkpoint(path: str | os.PathLike) -> Checkpoint:
             f"checkpoint {path} has format version {version!r}; this fadiv reads up to "
             f"{FORMAT_VERSION}: update fadiv"
         )
+    tensors.update(_read_parts(path, meta))
+    if meta.get("content_sha256") != _digest(tensors):
+        raise CheckpointError(f"{corrupt}: its tensors do not match the stored checksum")
+    return meta, tensors
+
+
+def _read_parts(path: Path, meta: dict[str, Any]) -> dict[str, torch.Tensor]:
+    """The tensors of a split checkpoint's part files (none for a single file)."""
+    from safetensors import safe_open
+
+    tensors: dict[str, torch.Tensor] = {}
     for name in meta.get("parts", []) if isinstance(meta.get("parts"), list) else []:
         part = path.parent / str(name)
         if not part.is_file():
@@ -292,70 +342,18 @@ def load_checkpoint(path: str | os.PathLike) -> Checkpoint:
                 tensors.update({k: f.get_tensor(k) for k in f.keys()})
         except Exception as e:
             raise CheckpointError(f"checkpoint part {part} is corrupt or truncated ({type(e).__name__}: {e})") from None
-    if meta.get("content_sha256") != _digest(tensors):
-        raise CheckpointError(f"{corrupt}: its tensors do not match the stored checksum")
-
-    from fadiv_cli.models.registry import config_from_dict
-
-    try:
-        config = config_from_dict(meta.get("config"))
-    except ModelError as e:
-        raise CheckpointError(f"checkpoint {path} has an unusable config: {e}") from None
-
-    state = {k[len(_MODEL):]: v for k, v in tensors.items() if k.startswith(_MODEL)}
-    optim_state = None
-    om = meta.get("optimizer")
-    if om:
-        st: dict[int, dict[str, Any]] = {int(p): {} for p in om.get("param_ids", [])}
-        for k, v in tensors.items():
-            if k.startswith(_OPTIM):
-                pid, key = k[len(_OPTIM):].split("/", 1)
-                st.setdefault(int(pid), {})[key] = v
-        for pid, entries in om.get("scalars", {}).items():
-            st.setdefault(int(pid), {}).update(entries)
-        optim_state = {"state": st, "param_groups": om["param_groups"]}
-    return Checkpoint(
-        variant=str(meta.get("variant")),
-        config=config,
-        step=int(meta.get("step", 0)),
-        state_dict=state,
-        optimizer_state=optim_state,
-        meta=meta,
-        rng_state=tensors.get(_RNG),
-    )
+    return tensors
 
 
-def build_from_checkpoint(
-    path: str | os.PathLike, expect_variant: str | None = None, device: str | torch.device = "cpu"
-) -> torch.nn.Module:
-    """Rebuild the network from the config stored in `path` and load its weights.
-
-    The model is returned in eval mode on `device`, in float32 (weights stored in float16 are
-    converted), with `model.checkpoint_meta` set to the file's JSON header.
-
-    Raises:
-        CheckpointError: see `load_checkpoint`; also when `expect_variant` is given and the file
-            holds another variant, or when the weights do not fit the stored config.
-    """
-    from fadiv_cli.models.registry import build_model
-
-    ckpt = load_checkpoint(path)
-    if expect_variant is not None and ckpt.variant != expect_variant:
-        raise CheckpointError(
-            f"checkpoint {path} holds variant {ckpt.variant!r}, not the asked {expect_variant!r}: "
-            f"ask for --model {ckpt.variant} or pass a checkpoint of {expect_variant}"
-        )
-    try:
-        model = build_model(ckpt.config, name=ckpt.variant)
-    except ModelError as e:
-        raise CheckpointError(f"checkpoint {path}: cannot build its network: {e}") from None
-    try:
-        model.load_state_dict(ckpt.state_dict, strict=True)
-    except RuntimeError as e:
-        first = str(e).strip().splitlines()
-        raise CheckpointError(
-            f"checkpoint {path}: the weights do not fit the stored {ckpt.variant!r} config "
-            f"({' '.join(first[:3])})"
-        ) from None
-    model.checkpoint_meta = ckpt.meta
-    return model.to(device).eval()
+def _optimizer_state(om: dict[str, Any] | None, tensors: dict[str, torch.Tensor]) -> dict[str, Any] | None:
+    """An `optimizer.state_dict()`-shaped dict from the header's entry and the stored tensors."""
+    if not om:
+        return None
+    st: dict[int, dict[str, Any]] = {int(p): {} for p in om.get("param_ids", [])}
+    for k, v in tensors.items():
+        if k.startswith(_OPTIM):
+            pid, key = k[len(_OPTIM):].split("/", 1)
+            st.setdefault(int(pid), {})[key] = v
+    for pid, entries in om.get("scalars", {}).items():
+        st.setdefault(int(pid), {}).update(entries)
+    return {"state": st, "param_groups": om["param_groups"]}

@@ -1,12 +1,14 @@
 """Batched target poses -> plane sweep volume -> model -> frames.
 
 The library side of `fadiv render`, `fadiv eval` and `fadiv batch`. Nothing here prints: progress is
-reported through the `on_frame` callback and the result through `RenderInfo`.
+reported through the `on_frame` callback and the result through `RenderInfo`. The model is any
+renderer (`fadiv_cli.models.renderer.Renderer`); what it can do is read from its attributes.
 
 Depth range and scene scale:
     The planes of a learned model sit at fixed depths (its training range, e.g. [1, 100]). A scene in
     other units is rescaled (all camera translations multiplied by `scale`) so that the scene's near
-    maps to the model's near. The classic renderer has no fixed range and sweeps the scene's own range.
+    maps to the model's near. A renderer without a fixed range (classic) sweeps the scene's own range;
+    one without planes (nearest) gets no depth plan at all.
     Explicit `near`/`far` place the planes at exactly those scene depths for every model (no rescale).
     A scene in a dataset's own units (`Scene.units`, e.g. RealEstate10k) is swept as training sweeps
     that dataset (`dataset_plan`, shared with `fadiv_cli.train.psv_batch`): the model's planes at its
@@ -17,6 +19,7 @@ from __future__ import annotations
 
 import math
 import time
+import weakref
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -25,7 +28,8 @@ import torch
 from fadiv_cli.depth_range import DepthRange, estimate_depth_range
 from fadiv_cli.errors import BadOptionError, ModelError, ResourceError
 from fadiv_cli.geometry import Camera
-from fadiv_cli.psv import plane_depths, plane_sweep
+from fadiv_cli.models.renderer import Renderer
+from fadiv_cli.psv import plane_depths
 from fadiv_cli.scenes.base import DATASET_RANGES, View
 from fadiv_cli.scenes.validate import check_baseline
 
@@ -73,7 +77,8 @@ def dataset_plan(model_range: tuple[float, float] | None, data_range: tuple[floa
 
 @dataclass
 class RenderInfo:
-    """What a render did: frames rendered, skipped, time, and the depth plan."""
+    """What a render did: frames rendered, skipped, time, and the depth plan (None for a renderer
+    without planes). `sources` maps a frame to the input it copies, for renderers that copy one."""
 
     rendered: list[int] = field(default_factory=list)
     skipped: list[int] = field(default_factory=list)
@@ -81,11 +86,12 @@ class RenderInfo:
     depth: DepthPlan | None = None
     batch_size: int = 1
     num_planes: int = 0
+    sources: dict[int, int] = field(default_factory=dict)
 
 
 def plan_depth(
     views: list[View],
-    model,
+    model: Renderer,
     near: float | None = None,
     far: float | None = None,
     scene_range: tuple[float, float] | None = None,
@@ -97,7 +103,7 @@ def plan_depth(
     if given is not None:
         return DepthPlan(given.near, given.far, given.where, 1.0, given.near, given.far)
     if units is not None:
-        return dataset_plan(getattr(model, "depth_range", None), scene_range or DATASET_RANGES[units],
+        return dataset_plan(model.depth_range if model is not None else None, scene_range or DATASET_RANGES[units],
                             f"{units} units, as in training: no rescale")
     if scene_range is not None:
         s_near, s_far = DepthRange(*scene_range, "the scene's depth_range")
@@ -105,7 +111,7 @@ def plan_depth(
     else:
         s_near, s_far, info = estimate_depth_range(views)
         source = f"estimated: {info}"
-    model_range = getattr(model, "depth_range", None)
+    model_range = model.depth_range
     if model_range is None:
         return DepthPlan(s_near, s_far, source, 1.0, s_near, s_far)
     m_near, m_far = model_range
@@ -120,12 +126,12 @@ def rescale_camera(cam: Camera, scale: float) -> Camera:
     return cam.with_pose(cam.R, cam.t * scale)
 
 
-def check_views(views: list[View], model) -> None:
+def check_views(views: list[View], model: Renderer) -> None:
     """Refuse view counts the model cannot take, and inputs at one position (`check_baseline`)."""
-    need = getattr(model, "num_views", 0)
-    if need and len(views) != need:
+    need = model.num_views
+    if need is not None and len(views) != need:
         raise ModelError(
-            f"model {getattr(model, 'name', '?')} takes exactly {need} input views, got {len(views)}: "
+            f"model {model.name} takes exactly {need} input views, got {len(views)}: "
             f"pass --views with {need} names"
         )
     if len(views) < 2:
@@ -133,21 +139,10 @@ def check_views(views: list[View], model) -> None:
     check_baseline(views)
 
 
-def estimate_memory_bytes(num_views: int, num_planes: int, width: int, height: int, batch: int, model) -> int:
-    """Rough peak memory of one batch: PSV (volume + validity + sampling grid) and network activations."""
-    pixels = width * height
-    psv = batch * num_views * num_planes * pixels * (3 + 1 + 2) * 4
-    per_pixel = getattr(model, "activation_bytes_per_pixel", None)
-    if per_pixel is None:
-        per_pixel = 0 if getattr(model, "name", "") == "classic" else 2048
-    classic_work = batch * num_planes * pixels * 4 * 6 if getattr(model, "name", "") == "classic" else 0
-    return int(psv + batch * pixels * per_pixel + classic_work)
-
-
 def render_views(
     views: list[View],
     targets: list[Camera],
-    model,
+    model: Renderer,
     *,
     near: float | None = None,
     far: float | None = None,
@@ -163,8 +158,7 @@ def render_views(
     Args:
         views: 2 or 3 posed input views (images read lazily).
         targets: target cameras, all of one size (W, H).
-        model: a renderer with `num_planes`, `depth_range`, `num_views` and
-            forward(volume (B, V, D, 3, H, W), valid (B, V, D, 1, H, W)) -> {"rgb": (B, 3, H, W), "masks": ...}.
+        model: a renderer (`fadiv_cli.models.renderer.Renderer`).
         near, far: explicit plane range in scene units (overrides everything).
         scene_range: the scene file's depth range, if it has one.
         units: the scene's `Scene.units` (a dataset whose units it is in), or None.
@@ -181,24 +175,25 @@ def render_views(
         raise BadOptionError(f"all target cameras must share one image size, got {sorted(sizes)}")
     check_views(views, model)
     skip = skip or set()
-    plan = plan_depth(views, model, near, far, scene_range, units)
-    depths = plan.depths(model.num_planes)
-    sources = [rescale_camera(v.camera, plan.scale) for v in views]
+    D = int(model.num_planes)
+    plan = plan_depth(views, model, near, far, scene_range, units) if D else None
+    scale = plan.scale if plan is not None else 1.0
+    depths = plan.depths(D).to(device) if plan is not None else None
+    sources = [rescale_camera(v.camera, scale) for v in views]
     images = torch.stack([v.image() for v in views]).to(device)  # (V, 3, H_in, W_in)
-    info = RenderInfo(depth=plan, batch_size=max(1, int(batch_size)), num_planes=int(model.num_planes))
+    info = RenderInfo(depth=plan, batch_size=max(1, int(batch_size)), num_planes=D)
     todo = [i for i in range(len(targets)) if i not in skip]
     info.skipped = [i for i in range(len(targets)) if i in skip]
     t0 = time.perf_counter()
     for start in range(0, len(todo), info.batch_size):
         idx = todo[start : start + info.batch_size]
-        cams = [rescale_camera(targets[i], plan.scale) for i in idx]
-        psv = plane_sweep(images, sources, cams, depths.to(device))
-        with torch.inference_mode():
-            out = model(psv.volume, psv.valid)
+        out = model.render(images, sources, [rescale_camera(targets[i], scale) for i in idx], depths)
         rgb = out["rgb"].float().clamp(0, 1).cpu()  # (B, 3, H, W)
         masks = out.get("masks")
         masks = masks.float().cpu() if masks is not None else None  # (B, D, H, W)
         for k, i in enumerate(idx):
+            if "sources" in out:
+                info.sources[i] = int(out["sources"][k])
             if on_frame is not None:
                 on_frame(i, rgb[k], masks[k] if masks is not None else None)
             info.rendered.append(i)
@@ -227,25 +222,89 @@ def format_bytes(n: float) -> str:
     return f"{n:.1f} GiB"
 
 
-def choose_batch_size(
-    num_views: int, num_planes: int, width: int, height: int, model, requested: int | None, limit_bytes: int | None
-) -> int:
-    """The largest batch (up to `requested`, default 1 on CPU) whose estimate fits in `limit_bytes`.
+def choose_batch_size(model: Renderer, width: int, height: int, num_views: int, requested: int | None,
+                      limit_bytes: int | None) -> int:
+    """The largest batch (up to `requested`, default 1) whose memory fits in `limit_bytes`.
 
     Raises ResourceError with the numbers when even batch 1 does not fit, naming a --scale that would.
     """
     want = max(1, requested or 1)
     if limit_bytes is None:
         return want
-    need1 = estimate_memory_bytes(num_views, num_planes, width, height, 1, model)
+    need1 = model.frame_bytes(width, height, num_views)
     if need1 > limit_bytes:
         s = math.sqrt(limit_bytes / need1) * 0.9
         s = math.floor(s * 100) / 100
         raise ResourceError(
-            f"rendering {width}x{height} with {num_planes} planes needs about {format_bytes(need1)} per frame, "
+            f"rendering {width}x{height} with {model.num_planes} planes needs about {format_bytes(need1)} per frame, "
             f"but only {format_bytes(limit_bytes)} is available: pass --scale {max(s, 0.01):.2f} (or smaller)"
         )
-    b = want
-    while b > 1 and estimate_memory_bytes(num_views, num_planes, width, height, b, model) > limit_bytes:
-        b -= 1
-    return b
+    return max(1, min(want, limit_bytes // need1))
+
+
+_BATCH_CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def recommended_batch_size(
+    model: Renderer,
+    height: int,
+    width: int,
+    device: str | torch.device = "cpu",
+    frames: int | None = None,
+    candidates: tuple[int, ...] = (1, 2, 4),
+    memory_limit: int | None = None,
+) -> int:
+    """Target poses per forward pass that render fastest per frame, found by measurement.
+
+    Times one call of each candidate batch (after a warm-up call) on random input of the render
+    size and returns the fastest per frame; a larger batch must be at least 5 % faster per frame
+    to be chosen, so that batching is never slower than batch 1. Cached per (model, size,
+    device) for the process. The measurement costs about 2 * sum(candidates) frames, so for
+    renders of fewer than 8 * max(candidates) frames, and for renderers that are not
+    `batchable`, it returns 1 without measuring.
+
+    Args:
+        model: a PSV renderer (called as model(volume, valid); num_views None: 2 are assumed).
+        height, width: frame size.
+        device: where the model runs.
+        frames: frames the render will produce, or None if unknown.
+        candidates: batch sizes to try, ascending.
+        memory_limit: bytes; candidates whose PSV (B, V, D, 3, H, W) float32 plus a rough 4x
+            working set exceed it are skipped.
+    """
+    if not model.batchable or (frames is not None and frames < 8 * max(candidates)):
+        return 1
+    key = (height, width, str(device), tuple(candidates))
+    cache = _BATCH_CACHE.setdefault(model, {})
+    if key not in cache:
+        per_frame = _time_batches(model, height, width, device, candidates, memory_limit)
+        best = candidates[0]
+        for b in candidates[1:]:
+            if b in per_frame and per_frame[b] < 0.95 * per_frame[best]:
+                best = b
+        cache[key] = best
+    return cache[key]
+
+
+def _time_batches(model, height, width, device, candidates, memory_limit) -> dict[int, float]:
+    """Seconds per frame of one call (after a warm-up call) for each candidate batch that fits."""
+    V = model.num_views or 2
+    D = int(model.num_planes)
+    per_frame: dict[int, float] = {}
+    cuda = torch.device(device).type == "cuda"
+    for b in candidates:
+        psv_bytes = b * V * D * 4 * height * width * 4  # volume + valid, float32
+        if memory_limit is not None and 4 * psv_bytes > memory_limit:
+            break
+        volume = torch.rand(b, V, D, 3, height, width, device=device)
+        valid = torch.ones(b, V, D, 1, height, width, device=device)
+        with torch.inference_mode():
+            model(volume, valid)  # warm-up: kernel selection for this shape
+            if cuda:
+                torch.cuda.synchronize()
+            t = time.perf_counter()
+            model(volume, valid)
+            if cuda:
+                torch.cuda.synchronize()
+            per_frame[b] = (time.perf_counter() - t) / b
+    return per_frame

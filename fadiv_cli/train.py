@@ -454,7 +454,7 @@ def load_state(path: Path) -> dict:
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint {path} does not exist: check --resume")
-    from fadiv_cli.checkpoint import load_checkpoint
+    from fadiv_cli.models.loading import load_checkpoint
 
     ck = load_checkpoint(path)
     if ck.optimizer_state is None:

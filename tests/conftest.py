@@ -1,4 +1,5 @@
-"""Fixtures shared by the CLI, render and batch tests: tiny posed scenes written on the fly."""
+"""Fixtures shared by the CLI, render and batch tests: tiny posed scenes written on the fly, and the
+one stand-in renderer of the tests."""
 
 from __future__ import annotations
 
@@ -8,7 +9,43 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fadiv_cli.models.renderer import PlaneSweepRenderer
+
 SHARED_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+
+
+class StandIn(PlaneSweepRenderer):
+    """The stand-in renderer of the tests: the valid-weighted mean of the PSV over views and planes.
+
+    Args:
+        planes, views, depth_range, name: its renderer facts (views None: any number).
+        stop_at: raise `exc` on forward call number `stop_at` (0-based); None: never.
+        cost: seconds to sleep per call, as a function of the batch size; None: no sleep.
+    Attributes:
+        batches: the batch size of every completed call; `calls` is their number.
+    """
+
+    def __init__(self, planes=4, views=None, depth_range=None, name="stand-in", stop_at=None, exc=None,
+                 cost=None):
+        super().__init__()
+        self.num_planes, self.num_views, self.depth_range, self.name = planes, views, depth_range, name
+        self.stop_at, self.exc, self.cost = stop_at, exc, cost
+        self.batches: list[int] = []
+
+    @property
+    def calls(self) -> int:
+        return len(self.batches)
+
+    def forward(self, volume, valid):  # (B, V, D, 3, H, W), (B, V, D, 1, H, W)
+        if self.calls == self.stop_at:
+            raise self.exc
+        if self.cost is not None:
+            import time
+
+            time.sleep(self.cost(volume.shape[0]))
+        self.batches.append(volume.shape[0])
+        rgb = (volume * valid).sum((1, 2)) / valid.sum((1, 2)).clamp(min=1)  # (B, 3, H, W)
+        return {"rgb": rgb, "masks": None}
 
 
 def write_tiny_scene(folder: Path, width: int = 48, height: int = 32, views: int = 3, seed: int = 0,

@@ -10,21 +10,10 @@ from click.testing import CliRunner
 from torch import nn
 
 import fadiv_cli.cli.batch as batch_cli
-from conftest import write_tiny_scene
+from conftest import StandIn, write_tiny_scene
 from fadiv_cli.batch import discover_scenes, parse_shard, shard
 from fadiv_cli.cli import cli
 from fadiv_cli.errors import BadOptionError
-
-
-class Mean(nn.Module):
-    name = "mean"
-    has_masks = False
-    num_planes, num_views, depth_range = 4, 0, None
-    calls = 0
-
-    def forward(self, volume, valid):  # (B, V, D, 3, H, W)
-        Mean.calls += volume.shape[0]
-        return {"rgb": (volume * valid).sum((1, 2)) / valid.sum((1, 2)).clamp(min=1), "masks": None}
 
 
 @pytest.fixture
@@ -42,8 +31,9 @@ def root(tmp_path):
 
 @pytest.fixture(autouse=True)
 def stand_in_model(monkeypatch):
-    Mean.calls = 0
-    monkeypatch.setattr(batch_cli, "load_model", lambda *a, **k: Mean())
+    model = StandIn(name="mean")
+    monkeypatch.setattr(batch_cli, "load_model", lambda *a, **k: model)
+    return model
 
 
 def test_discovery_and_shards(root):
@@ -57,7 +47,7 @@ def test_discovery_and_shards(root):
             parse_shard(bad)
 
 
-def test_batch_isolates_failures_reports_and_resumes(root, tmp_path):
+def test_batch_isolates_failures_reports_and_resumes(root, tmp_path, stand_in_model):
     out = tmp_path / "out"
     r = CliRunner().invoke(cli, ["batch", str(root), "-o", str(out), "-n", "3", "--json"])
     assert r.exit_code == 1, r.output  # one scene failed
@@ -67,18 +57,18 @@ def test_batch_isolates_failures_reports_and_resumes(root, tmp_path):
     bad = next(s for s in rep["scenes"] if s["scene"] == "c")
     assert "v1.png" in bad["error"]
     assert sorted(p.name for p in (out / "a" / "frames").iterdir()) == ["000000.png", "000001.png", "000002.png"]
-    assert Mean.calls == 6
+    assert sum(stand_in_model.batches) == 6
     # re-run: complete scenes are skipped, the broken one is tried again
     r = CliRunner().invoke(cli, ["batch", str(root), "-o", str(out), "-n", "3"])
     assert r.exit_code == 1
     rep = json.loads((out / "batch_report.json").read_text())
     assert {s["scene"]: s["status"] for s in rep["scenes"]} == {"a": "skipped", "b/nested": "skipped", "c": "failed"}
-    assert Mean.calls == 6
+    assert sum(stand_in_model.batches) == 6
     # a scene whose frames are half done resumes at the frame level
     (out / "a" / "done.json").unlink()
     (out / "a" / "frames" / "000002.png").unlink()
     CliRunner().invoke(cli, ["batch", str(root), "-o", str(out), "-n", "3"])
-    assert Mean.calls == 7
+    assert sum(stand_in_model.batches) == 7
 
 
 def test_batch_shard_and_video(root, tmp_path):

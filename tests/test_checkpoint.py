@@ -8,8 +8,9 @@ import struct
 import pytest
 import torch
 
-from fadiv_cli.checkpoint import FORMAT_VERSION, build_from_checkpoint, load_checkpoint, save_checkpoint
+from fadiv_cli.checkpoint import FORMAT_VERSION, save_checkpoint
 from fadiv_cli.errors import CheckpointError
+from fadiv_cli.models.loading import build_from_checkpoint, load_checkpoint
 from fadiv_cli.models.registry import get_variant
 
 TINY = "fadiv-test-tiny"

@@ -1,5 +1,5 @@
 """Every kind of renderer goes through the commands that take `--model`: render (with masks), eval, batch.
-(A regression: a variant whose config has no `soft_masks` field, like fadiv-default, once crashed them.)"""
+(A regression: a variant whose config has no `soft_masks` field, like plane-select, once crashed them.)"""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from click.testing import CliRunner
 from fadiv_cli.cli import cli
 from conftest import write_tiny_scene
 
-LEARNED = ["fadiv-test-tiny", "fadiv-default-tiny"]  # paper architecture, plane-select architecture
+LEARNED = ["fadiv-test-tiny", "plane-select-tiny"]  # paper architecture, plane-select architecture
 
 
 def run(*args):
@@ -52,8 +52,18 @@ def test_batch(tmp_path, model):
     assert [s["status"] for s in rep["scenes"]] == ["done"]
 
 
+def test_former_name_works_with_a_note(tmp_path):
+    scene = write_tiny_scene(tmp_path / "scene")
+    r = run("eval", scene, "--inputs", "v0,v2", "--targets", "v1", "--model", "fadiv-default-tiny", "--allow-untrained",
+            "--json")
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.stdout)["model"] == "plane-select-tiny"
+    assert r.stderr.splitlines()[0] == (
+        "Note: model 'fadiv-default-tiny' is now called 'plane-select-tiny'; the old name still works")
+
+
 def test_bench_speed_skips_mixed_scale_where_a_model_has_none():
-    r = run("bench", "speed", "--variants", "fadiv-default-tiny,fadiv-test-tiny", "--e2e", "", "--resolution", "64x48",
+    r = run("bench", "speed", "--variants", "plane-select-tiny,fadiv-test-tiny", "--e2e", "", "--resolution", "64x48",
             "--frames", "2", "--repeats", "1", "--batches", "1", "--planes", "8", "--matmul-size", "128", "--json")
     assert r.exit_code == 0, r.output
     res = json.loads(r.stdout)

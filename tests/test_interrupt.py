@@ -6,26 +6,14 @@ import pytest
 import torch
 from torch import nn
 
+from conftest import StandIn
 from fadiv_cli.cli.common import stderr_console
 from fadiv_cli.cli.render import prepare_render_job, run_render_job
 
 
-class StopAt(nn.Module):
-    """Mean-over-planes renderer that raises `exc` on forward call number `at` (0-based)."""
-
-    name = "stopper"
-    has_masks = False
-    num_planes, num_views, depth_range = 4, 0, None
-
-    def __init__(self, at, exc):
-        super().__init__()
-        self.at, self.exc, self.calls = at, exc, 0
-
-    def forward(self, volume, valid):  # (B, V, D, 3, H, W)
-        if self.calls == self.at:
-            raise self.exc
-        self.calls += 1
-        return {"rgb": (volume * valid).sum((1, 2)) / valid.sum((1, 2)).clamp(min=1), "masks": None}
+def StopAt(at, exc):
+    """The stand-in renderer, raising `exc` on forward call number `at` (0-based)."""
+    return StandIn(name="stopper", stop_at=at, exc=exc)
 
 
 def job_for(scene, out, resume=False, frames=6):

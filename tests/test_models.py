@@ -9,6 +9,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+from conftest import StandIn
 from fadiv_cli.errors import BadOptionError, CheckpointError, ModelError
 from fadiv_cli.models import get_model
 from fadiv_cli.models.blocks import fuse_for_inference
@@ -391,7 +392,7 @@ def test_fused_inference_matches_eager(name):
 
 @pytest.mark.parametrize("precision", ["fp32", "bf16"])
 def test_get_model_precisions_close_to_eager(precision):
-    from fadiv_cli.precision import cpu_bf16_speedup
+    from fadiv_cli.models.inference import cpu_bf16_speedup
 
     if precision == "bf16" and cpu_bf16_speedup() == 0.0:
         pytest.skip("CPU without bf16")
@@ -462,7 +463,58 @@ def test_classic_with_checkpoint_refused(tmp_path):
 def test_classic_resolves_when_present():
     pytest.importorskip("fadiv_cli.models.classic")
     model = get_model("classic")
-    assert model.name == "classic" and model.num_views == 0 and not model.has_masks
+    assert model.name == "classic" and model.num_views is None and not model.has_masks
+
+
+def test_bundled_plane_select_weights_load_under_both_names():
+    """The bundled file stores the former name `fadiv-default`: it loads as `plane-select`."""
+    from fadiv_cli.models.loading import load_checkpoint
+    from fadiv_cli.models.registry import get_renderer_spec
+
+    spec = get_renderer_spec("plane-select")
+    assert load_checkpoint(spec.weights_path).variant == "fadiv-default"
+    for name in ("plane-select", "fadiv-default"):
+        model = get_model(name, precision="fp32")
+        assert model.name == "plane-select" and model.weights_source == "bundled plane-select.safetensors"
+        assert model.has_masks and not model.supports_mixed_scale
+    assert get_renderer_spec("fadiv-default-tiny") is get_renderer_spec("plane-select-tiny")
+
+
+def test_mixed_scale_on_plane_select_refused():
+    with pytest.raises(BadOptionError, match="plane-select does not support --mixed-scale: drop it"):
+        get_model("plane-select", mixed_scale=True)
+
+
+def test_nearest_renderer_copies_the_closest_input(tiny_scene):
+    from fadiv_cli.render import render_views
+    from fadiv_cli.scenes import load_scene
+
+    sc = load_scene(tiny_scene)
+    model = get_model("nearest")
+    assert (model.num_planes, model.num_views, model.depth_range, model.has_masks) == (0, None, None, False)
+    inputs = [sc.views[0], sc.views[2]]
+    frames = {}
+    info = render_views(inputs, [sc.views[0].camera, sc.views[1].camera, sc.views[2].camera], model,
+                        on_frame=lambda i, rgb, m: frames.setdefault(i, rgb))
+    assert info.depth is None and info.sources == {0: 0, 1: 0, 2: 1}  # v1 is as far from both: first wins
+    assert torch.equal(frames[2], sc.views[2].image())
+    with pytest.raises(BadOptionError, match="nearest renderer has no weights"):
+        get_model("nearest", checkpoint="x.safetensors")
+
+
+def test_every_registered_renderer_has_the_interface():
+    from fadiv_cli.models.registry import list_renderers
+    from fadiv_cli.models.renderer import MEMBERS, Renderer, missing_members
+
+    for spec in list_renderers():
+        with torch.device("meta"):  # shapes only
+            model = spec.build()
+        assert isinstance(model, Renderer) and missing_members(model) == [], spec.name
+        assert (model.num_views, model.num_planes, model.has_masks, model.supports_mixed_scale) == (
+            spec.num_views, spec.num_planes, spec.has_masks, spec.supports_mixed_scale), spec.name
+    wrapped = get_model("fadiv-test-tiny", allow_untrained=True, precision="fp32")
+    assert missing_members(wrapped) == [] and wrapped.frame_bytes(48, 32, 2) == wrapped.net.frame_bytes(48, 32, 2)
+    assert missing_members(object()) == list(MEMBERS)
 
 
 def test_mixed_scale_sets_the_model_attribute():
@@ -538,30 +590,6 @@ def test_derived_variants_share_their_base():
     assert get_variant("fadiv-19-3view").config == dataclasses.replace(get_variant("fadiv-19").config, num_views=3)
 
 
-def test_plugin_hook(monkeypatch, tmp_path):
-    import sys
-
-    from fadiv_cli.models import registry
-
-    (tmp_path / "fadiv_plugin_ok.py").write_text(
-        "from fadiv_cli.models import registry\n"
-        "registry.register_variant(registry.VariantSpec('plugin-variant', 'from a plugin', "
-        "registry.get_variant('fadiv-test-tiny').config))\n"
-    )
-    (tmp_path / "fadiv_plugin_broken.py").write_text("import a_module_that_does_not_exist_anywhere\n")
-    monkeypatch.syspath_prepend(str(tmp_path))
-    monkeypatch.setattr(registry, "_VARIANTS", dict(registry._VARIANTS))
-    monkeypatch.setattr(registry, "_PLUGIN_MODULES", ["fadiv_plugin_missing", "fadiv_plugin_ok"])
-    monkeypatch.setattr(registry, "_plugins_loaded", False)
-    assert "plugin-variant" in [s.name for s in registry.list_variants()]  # missing module ignored
-    monkeypatch.setattr(registry, "_PLUGIN_MODULES", ["fadiv_plugin_broken"])
-    monkeypatch.setattr(registry, "_plugins_loaded", False)
-    with pytest.raises(ModuleNotFoundError, match="a_module_that_does_not_exist_anywhere"):
-        registry.list_variants()
-    for mod in ("fadiv_plugin_ok", "fadiv_plugin_broken"):
-        sys.modules.pop(mod, None)
-
-
 def test_duplicate_variant_refused():
     from fadiv_cli.models import registry
 
@@ -576,7 +604,7 @@ def test_duplicate_variant_refused():
 
 
 def test_auto_precision_follows_the_measurement(monkeypatch):
-    from fadiv_cli import precision
+    from fadiv_cli.models import inference as precision
 
     monkeypatch.setattr(precision, "cpu_bf16_speedup", lambda: 3.0)
     assert precision.resolve_precision("auto", "cpu") == "bf16"
@@ -596,42 +624,29 @@ def test_inference_outputs_carry_no_graph():
     assert not out["rgb"].requires_grad and out["rgb"].dtype == torch.float32
 
 
-class _FakeRenderer(torch.nn.Module):
-    """Sleeps `cost(batch)` seconds per call; counts calls."""
-
-    num_views, num_planes, name = 2, 2, "fake"
-
-    def __init__(self, cost):
-        super().__init__()
-        self.cost, self.calls = cost, []
-
-    def forward(self, volume, valid):
-        import time
-
-        b = volume.shape[0]
-        self.calls.append(b)
-        time.sleep(self.cost(b))
-        return {"rgb": volume[:, 0, 0], "masks": None}
+def _FakeRenderer(cost):
+    """The stand-in renderer, sleeping `cost(batch)` seconds per call."""
+    return StandIn(planes=2, views=2, name="fake", cost=cost)
 
 
 def test_batch_size_choice_by_measurement():
-    from fadiv_cli.precision import recommended_batch_size
+    from fadiv_cli.render import recommended_batch_size
 
     faster = _FakeRenderer(lambda b: 0.04 * b ** 0.25)  # per frame 0.04, 0.024, 0.014 s
     assert recommended_batch_size(faster, 8, 8, candidates=(1, 2, 4)) == 4
     slower = _FakeRenderer(lambda b: 0.04 * b * 2 if b > 1 else 0.04)  # batching doubles the cost
     slower.name = "slower"
     assert recommended_batch_size(slower, 8, 8, candidates=(1, 2, 4)) == 1
-    assert slower.calls == [1, 1, 2, 2, 4, 4]  # one warm-up and one timed call each
+    assert slower.batches == [1, 1, 2, 2, 4, 4]  # one warm-up and one timed call each
 
 
 def test_batch_size_not_measured_for_short_renders():
-    from fadiv_cli.precision import recommended_batch_size
+    from fadiv_cli.render import recommended_batch_size
 
     fake = _FakeRenderer(lambda b: 0.0)
     fake.name = "short"
     assert recommended_batch_size(fake, 8, 8, frames=10, candidates=(1, 2, 4)) == 1
-    assert fake.calls == []
+    assert fake.batches == []
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])

@@ -19,9 +19,9 @@ def _json():
     return json.loads(result.stdout)
 
 
-def test_json_lists_every_variant_and_classic():
+def test_json_lists_every_variant_classic_and_nearest():
     rows = _json()
-    assert [r["name"] for r in rows] == ["classic"] + [s.name for s in list_variants()]
+    assert [r["name"] for r in rows] == ["classic", "nearest"] + [s.name for s in list_variants()]
     for r in rows:
         assert REQUIRED <= set(r), r
     classic = rows[0]

@@ -6,26 +6,14 @@ import pytest
 import torch
 from torch import nn
 
+from conftest import StandIn
 from fadiv_cli.errors import BadOptionError, ModelError, SceneError
 from fadiv_cli.render import choose_batch_size, plan_depth, render_views
 from fadiv_cli.scenes import load_scene
 
 
-class MeanOfPlanes(nn.Module):
-    """A stand-in renderer: the valid-weighted mean over views and planes."""
-
-    name = "mean"
-    has_masks = False
-
-    def __init__(self, planes=4, views=0, depth_range=None):
-        super().__init__()
-        self.num_planes, self.num_views, self.depth_range = planes, views, depth_range
-        self.batches = []
-
-    def forward(self, volume, valid):  # (B, V, D, 3, H, W), (B, V, D, 1, H, W)
-        self.batches.append(volume.shape[0])
-        rgb = (volume * valid).sum((1, 2)) / valid.sum((1, 2)).clamp(min=1)
-        return {"rgb": rgb, "masks": None}
+def MeanOfPlanes(planes=4, views=None, depth_range=None):
+    return StandIn(planes=planes, views=views, depth_range=depth_range, name="mean")
 
 
 def test_plan_depth_sources(tiny_scene):
@@ -86,6 +74,6 @@ def test_choose_batch_size_refuses_with_scale():
     from fadiv_cli.errors import ResourceError
 
     m = MeanOfPlanes(planes=32)
-    assert choose_batch_size(2, 32, 64, 64, m, 4, 10 * 2**30) == 4
+    assert choose_batch_size(m, 64, 64, 2, 4, 10 * 2**30) == 4
     with pytest.raises(ResourceError, match=r"pass --scale 0\.\d\d"):
-        choose_batch_size(2, 32, 20000, 20000, m, 1, 2 * 2**30)
+        choose_batch_size(m, 20000, 20000, 2, 1, 2 * 2**30)

@@ -166,7 +166,7 @@ def test_ssim_of_identical_images_is_one_and_drops_with_noise():
 def test_untrained_default_net_reproduces_the_classic_renderer():
     """The learned layers start at zero: the output is the classical renderer's (holes aside)."""
     from fadiv_cli.models.classic import ClassicRenderer
-    from fadiv_cli.models.default_net import PlaneSelectConfig, PlaneSelectNet
+    from fadiv_cli.models.plane_select import PlaneSelectConfig, PlaneSelectNet
 
     cfg = PlaneSelectConfig(num_planes=24, plane_group=3, widths=(8, 8, 8), cost_windows=(3, 7), shift=3)
     net = PlaneSelectNet(cfg).eval()

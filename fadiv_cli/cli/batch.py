@@ -62,7 +62,7 @@ def batch_cmd(root, trajectory, outdir, views, num_frames, fps, crf, frame_forma
     view_count = need_views or parse_views_count(views)
     console = stderr_console()
     model = load_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device)
-    meta = {"root": str(rootp), "output": str(outp), "trajectory": trajectory, "model": getattr(model, "name", "?"),
+    meta = {"root": str(rootp), "output": str(outp), "trajectory": trajectory, "model": model.name,
             "shard": f"{k}/{n}"}
     results: list[SceneResult] = []
     interrupted = False

@@ -4,13 +4,34 @@ from __future__ import annotations
 
 import click
 
-DEFAULT_MODEL = "classic"
+DEFAULT_MODEL = "classic"  # = fadiv_cli.models.registry.DEFAULT_RENDERER (not imported: --help stays fast)
+
+
+def current_model_name(name: str | None) -> str | None:
+    """The current name of a renderer; a former name is accepted with a one-line note on stderr."""
+    if name is None:
+        return None
+    from fadiv_cli.models.registry import resolve_alias
+
+    new, note = resolve_alias(name)
+    if note:
+        click.echo(f"Note: {note}", err=True)
+    return new
+
+
+def current_model_names(names: list[str]) -> list[str]:
+    """`current_model_name` of each."""
+    return [current_model_name(n) for n in names]
+
+
+def _model_option_callback(ctx, param, value):
+    return current_model_name(value)
 
 
 def model_options(f):
     """--model, --checkpoint, --allow-untrained, --precision, --mixed-scale, --device."""
     opts = [
-        click.option("-m", "--model", "model_name", default=None, metavar="NAME",
+        click.option("-m", "--model", "model_name", default=None, metavar="NAME", callback=_model_option_callback,
                      help=f"Model variant (see `fadiv models`), or 'classic'. Default: {DEFAULT_MODEL}."),
         click.option("--checkpoint", type=click.Path(dir_okay=False), default=None,
                      help="Load weights from this fadiv checkpoint (its stored config rebuilds the model)."),
@@ -45,17 +66,15 @@ def load_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, 
 
 
 def variant_facts(model_name, checkpoint):
-    """(num_views, has_masks) known before loading any weights, or (None, None) if unknown."""
+    """(num_views, has_masks) known before loading any weights, or (None, None) with only a
+    checkpoint. num_views is None for a renderer that takes any number of views."""
     name = model_name or (None if checkpoint else DEFAULT_MODEL)
     if name is None:
         return None, None
-    if name == "classic":
-        return 0, False
-    from fadiv_cli.models.registry import get_variant
+    from fadiv_cli.models.registry import get_renderer_spec
 
-    cfg = get_variant(name).config
-    masks = getattr(cfg, "soft_masks", None)  # architectures without the field decide once loaded
-    return getattr(cfg, "num_views", None), None if masks is None else bool(masks)
+    spec = get_renderer_spec(name)
+    return spec.num_views, spec.has_masks
 
 
 def parse_views_count(spec: str | None) -> int | None:

@@ -8,47 +8,41 @@ import click
 
 
 def model_rows() -> list[dict]:
-    """One dict per renderer: "classic" first, then every registered variant."""
+    """One dict per registered renderer, in registry order (the built-ins first)."""
+    return [_row(spec) for spec in _specs()]
+
+
+def _specs():
+    from fadiv_cli.models.registry import list_renderers
+
+    return list_renderers()
+
+
+def _row(spec) -> dict:
+    from fadiv_cli.models.registry import WEIGHTS_DIR
+
+    weights = spec.weights_path
+    return {
+        "name": spec.name,
+        "description": spec.description,
+        "params": _param_count(spec),
+        "planes": spec.num_planes or None,
+        "views": spec.num_views if spec.num_views is not None else "2+",
+        "soft_masks": spec.has_masks,
+        "depth_range": list(spec.depth_range) if spec.depth_range else None,
+        "weights": str(weights.relative_to(WEIGHTS_DIR.parent)) if weights else None,
+    }
+
+
+def _param_count(spec) -> int:
+    """Learned parameters of a renderer (counted on a shapes-only build: no memory, no init cost)."""
+    if not spec.learned:
+        return 0
     import torch
 
-    from fadiv_cli.models.registry import WEIGHTS_DIR, list_variants
-
-    rows = [{
-        "name": "classic",
-        "description": "classical plane sweep: colour agreement across views, no learning",
-        "params": 0,
-        "planes": _classic_planes(),
-        "views": "2+",
-        "soft_masks": False,
-        "depth_range": None,
-        "weights": None,
-    }]
-    for spec in list_variants():
-        with torch.device("meta"):  # shapes only: no memory, no initialisation cost
-            net = spec.build()
-        weights = spec.weights_path
-        rows.append({
-            "name": spec.name,
-            "description": spec.description,
-            "params": sum(p.numel() for p in net.parameters()),
-            "planes": spec.num_planes,
-            "views": spec.num_views,
-            "soft_masks": spec.soft_masks,
-            "depth_range": list(spec.depth_range) if spec.depth_range else None,
-            "weights": str(weights.relative_to(WEIGHTS_DIR.parent)) if weights else None,
-        })
-    return rows
-
-
-def _classic_planes() -> int | None:
-    try:
-        import inspect
-
-        from fadiv_cli.models.classic import ClassicRenderer
-    except ModuleNotFoundError:
-        return None
-    default = inspect.signature(ClassicRenderer).parameters.get("num_planes")
-    return default.default if default is not None and isinstance(default.default, int) else None
+    with torch.device("meta"):
+        net = spec.build()
+    return sum(p.numel() for p in net.parameters())
 
 
 def _params(n: int) -> str:
@@ -61,7 +55,8 @@ def _params(n: int) -> str:
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON list on stdout instead of a table.")
 def models_cmd(as_json: bool):
     """List the renderers: name, parameters, planes, views, soft masks, depth range, weights."""
-    rows = model_rows()
+    specs = _specs()
+    rows = [_row(spec) for spec in specs]
     if as_json:
         click.echo(json.dumps(rows, indent=2))
         return
@@ -79,16 +74,16 @@ def models_cmd(as_json: bool):
     table.add_column("masks", justify="center", no_wrap=True)
     table.add_column("depth", justify="right", no_wrap=True)
     table.add_column("weights", no_wrap=True)
-    for r in rows:
+    for spec, r in zip(specs, rows):
         dr = r["depth_range"]
         table.add_row(
             r["name"], *([r["description"]] if wide else []), _params(r["params"]),
             "-" if r["planes"] is None else str(r["planes"]), str(r["views"]),
             "yes" if r["soft_masks"] else "no",
             "scene" if dr is None else f"{dr[0]:g}-{dr[1]:g}",
-            "bundled" if r["weights"] else ("-" if r["name"] == "classic" else "none"),
+            "bundled" if r["weights"] else ("none" if spec.learned else "-"),
         )
     console.print(table)
-    if any(r["weights"] is None and r["name"] != "classic" for r in rows):
+    if any(r["weights"] is None and spec.learned for spec, r in zip(specs, rows)):
         console.print("Variants without weights run with --checkpoint PATH, or with random weights "
                       "under --allow-untrained. depth: plane range in scene units (scene: the scene's own).")

@@ -9,6 +9,7 @@ from pathlib import Path
 import click
 
 from fadiv_cli.cli.common import (
+    DEFAULT_MODEL,
     load_model,
     memory_limit,
     model_options,
@@ -75,7 +76,7 @@ def render_cmd(scene, trajectory, output, views, frames_dir, num_frames, fps, cr
     need_views, has_masks = variant_facts(model_name, checkpoint)
     if (masks_dir or mask_video) and has_masks is False:
         raise BadOptionError(
-            f"model {model_name or 'classic'} has no soft masks to export: drop --masks/--mask-video, "
+            f"model {model_name or DEFAULT_MODEL} has no soft masks to export: drop --masks/--mask-video, "
             "or use a soft-mask variant such as fadiv-19"
         )
     if need_views and n_views_asked is not None and n_views_asked != need_views:
@@ -88,7 +89,7 @@ def render_cmd(scene, trajectory, output, views, frames_dir, num_frames, fps, cr
     )
     console = stderr_console()
     model = load_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device)
-    if (masks_dir or mask_video) and not getattr(model, "has_masks", False):
+    if (masks_dir or mask_video) and not model.has_masks:
         raise BadOptionError(f"model {model.name} has no soft masks to export: drop --masks/--mask-video")
     summary = run_render_job(job, model, crf=crf, near=near, far=far, batch_size=batch_size, device=device,
                              console=console, quiet=False)
@@ -208,15 +209,13 @@ def run_render_job(job, model, *, crf, near, far, batch_size, device, console, q
     targets = job["targets"]
     w, h = targets[0].width, targets[0].height
     limit = memory_limit()
-    if batch_size is None and getattr(model, "name", "") == "classic":
-        batch_size = 1  # the classic renderer works frame by frame: nothing to gain from measuring batches
     if batch_size is None:
-        from fadiv_cli.precision import recommended_batch_size
+        from fadiv_cli.render import recommended_batch_size
 
         # measured per device and size; batch 1 unless a larger batch is faster per frame
         batch_size = recommended_batch_size(model, h, w, device, frames=len(targets) - len(job["skip"]),
                                             memory_limit=limit)
-    bsz = choose_batch_size(len(job["views"]), int(model.num_planes), w, h, model, batch_size, limit)
+    bsz = choose_batch_size(model, w, h, len(job["views"]), batch_size, limit)
     if job["kind"] == "video":
         writer = VideoWriter(job["out"], fps=job["fps"], crf=crf).open()
     else:
@@ -302,8 +301,8 @@ def run_render_job(job, model, *, crf, near, far, batch_size, device, console, q
         mwriter.write_info(masks_info(model, depths, scene_scale=plan.scale))
     summary = {
         "scene": job["scene_arg"],
-        "model": getattr(model, "name", "?"),
-        "weights": getattr(model, "weights_source", None),
+        "model": model.name,
+        "weights": model.weights_source,
         "trajectory": job["traj_arg"],
         "frames": total,
         "rendered": n,

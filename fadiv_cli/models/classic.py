@@ -30,7 +30,8 @@ from itertools import combinations
 
 import numpy as np
 import torch
-from torch import nn
+
+from fadiv_cli.models.renderer import PlaneSweepRenderer
 
 
 def _box(x: torch.Tensor, k: int, out: torch.Tensor | None = None) -> torch.Tensor:
@@ -48,21 +49,26 @@ def _box(x: torch.Tensor, k: int, out: torch.Tensor | None = None) -> torch.Tens
     return out
 
 
-class ClassicRenderer(nn.Module):
+class ClassicRenderer(PlaneSweepRenderer):
     """Eq. (1) without learning: windowed colour agreement across the PSV, soft-argmin, blend.
 
     Attributes (the renderer interface):
         name: "classic".
         num_planes: planes it wants in the PSV.
-        num_views: 0, i.e. any number of input views >= 2.
+        num_views: None, i.e. any number of input views >= 2.
         depth_range: None: it sweeps the scene's own range.
         has_masks: False.
+        batchable: False: it renders frame by frame, a batch gains nothing.
     """
 
     name = "classic"
-    num_views = 0
+    num_views = None
     depth_range = None
     has_masks = False
+    batchable = False
+    weights_source = "none (classical renderer)"
+    activation_bytes_per_pixel = 0
+    plane_work_bytes_per_pixel = 4 * 6  # per-plane cost, logits and colour buffers, float32
 
     def __init__(
         self,
@@ -349,3 +355,8 @@ def _inpaint(rgb: torch.Tensor, holes: torch.Tensor) -> torch.Tensor:
     out = rgb.clone()
     out[:, holes] = torch.from_numpy(filled).permute(2, 0, 1)[:, holes]
     return out
+
+
+def build(device: str = "cpu") -> ClassicRenderer:
+    """The registry's factory: the renderer with its defaults, on `device`."""
+    return ClassicRenderer().to(device).eval()

@@ -30,25 +30,20 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from fadiv_cli.errors import BadOptionError, ModelError
+from fadiv_cli.errors import ModelError
 from fadiv_cli.models.blocks import (
     LUMA, ConvAct, DownBlock, PackedPlaneGating, PlaneGating, SoftMaskNet, UpBlock, upsample2x, upsample_to,
 )
 from fadiv_cli.models.config import ModelConfig
+from fadiv_cli.models.renderer import PlaneSweepRenderer, mixed_scale_error
 
 
-def mixed_scale_error(name: str) -> BadOptionError:
-    return BadOptionError(
-        f"--mixed-scale computes the soft masks at half resolution, and {name} has no soft masks: "
-        "drop --mixed-scale or pick a soft-mask variant (e.g. fadiv-19)"
-    )
-
-
-class FadivNet(nn.Module):
+class FadivNet(PlaneSweepRenderer):
     """FaDIV-Syn network for a `ModelConfig` (architecture "fadiv").
 
     Attributes:
-        name, num_planes, num_views, depth_range, has_masks: the renderer interface.
+        name, num_planes, num_views, depth_range, has_masks, supports_mixed_scale: the renderer
+            interface (`fadiv_cli.models.renderer`).
         mixed_scale: default of `forward(mixed_scale=...)`: soft masks at half resolution,
             upsampled, fusion at full resolution (paper Sec. 4.3). Only with soft masks.
     """
@@ -97,6 +92,10 @@ class FadivNet(nn.Module):
         self.head = ConvAct(c, 3, kernel=1, act="tanh")
 
     # -- mixed scale -----------------------------------------------------------------------------
+    @property
+    def supports_mixed_scale(self) -> bool:
+        return self.has_masks
+
     @property
     def mixed_scale(self) -> bool:
         return self._mixed_scale

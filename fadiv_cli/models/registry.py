@@ -1,12 +1,15 @@
-"""Variant registry: every network variant declared once (name, description, config), created by name.
+"""The one renderer registry: every renderer declared once (name, description, how to build it).
 
-No torch.nn here: building a network goes through an *architecture builder*, looked up by
-`config.architecture` and imported only when a model is built. The FaDIV-Syn network of this
-package is the architecture "fadiv"; other modules add their own with `register_architecture`
-and their variants with `register_variant`.
+Two kinds of entries, with the same facts (`num_views`, `num_planes`, `depth_range`, `has_masks`,
+`supports_mixed_scale`, `learned`, `weights_path`):
+- `VariantSpec`: a network variant, built from its config by the *architecture builder* looked up
+  by `config.architecture` (imported only when a network is built). The FaDIV-Syn network of this
+  package is the architecture "fadiv", the plane-selection network "plane-select".
+- `BuiltinSpec`: a renderer without a config or weights (the classical renderer, the
+  nearest-input baseline), made by a factory `(device) -> renderer`.
 
-Extension hook: the modules named in `_PLUGIN_MODULES` are imported (once, on the first lookup) if
-they exist; they call `register_variant` / `register_architecture` at import time.
+Old names stay usable as aliases (`register_alias`): every lookup accepts them, and
+`resolve_alias` tells the CLI which note to print.
 
 Bundled weights: a variant's `weights` names a file in `fadiv_cli/weights/`; when it is None, the
 file `fadiv_cli/weights/<name>.safetensors` is used if present (a checkpoint written by
@@ -16,17 +19,27 @@ file `fadiv_cli/weights/<name>.safetensors` is used if present (a checkpoint wri
 from __future__ import annotations
 
 import dataclasses
+import functools
 import importlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
+from fadiv_cli.checkpoint import config_to_dict
 from fadiv_cli.errors import ModelError
 from fadiv_cli.models.config import ModelConfig, paper_config
+from fadiv_cli.models.plane_select import PlaneSelectConfig
 
 WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "weights"
+DEFAULT_RENDERER = "classic"
 
-_PLUGIN_MODULES = ["fadiv_cli.models.default_net"]
+
+def _resolve(target: str | Callable) -> Callable:
+    """A callable, or "module:attribute" imported now."""
+    if callable(target):
+        return target
+    module, _, attr = target.partition(":")
+    return getattr(importlib.import_module(module), attr)
 
 
 @dataclass(frozen=True)
@@ -37,22 +50,23 @@ class Architecture:
         name: the value of `config.architecture` this builder handles.
         builder: "module:attribute" (imported lazily) or a callable `(config) -> nn.Module`.
         config_cls: dataclass the stored config dict is turned into (with `from_dict` if it has one).
+        has_masks: whether a network of this config returns soft masks.
+        supports_mixed_scale: whether it has the half-resolution mask mode.
     """
 
     name: str
     builder: str | Callable[[Any], Any]
     config_cls: type = ModelConfig
+    has_masks: Callable[[Any], bool] = lambda config: bool(config.soft_masks)
+    supports_mixed_scale: Callable[[Any], bool] = lambda config: False
 
     def resolve(self) -> Callable[[Any], Any]:
-        if callable(self.builder):
-            return self.builder
-        module, _, attr = self.builder.partition(":")
-        return getattr(importlib.import_module(module), attr)
+        return _resolve(self.builder)
 
 
 @dataclass(frozen=True)
 class VariantSpec:
-    """One registered variant.
+    """One network variant.
 
     Attributes:
         name: what users type (`fadiv render --model NAME`).
@@ -65,13 +79,17 @@ class VariantSpec:
     description: str
     config: Any
     weights: str | None = None
+    learned = True
 
     @property
     def weights_path(self) -> Path | None:
         """Bundled weights file if it exists, else None."""
-        file = self.weights or f"{self.name}.safetensors"
-        path = WEIGHTS_DIR / file
+        path = WEIGHTS_DIR / (self.weights or f"{self.name}.safetensors")
         return path if path.is_file() else None
+
+    @property
+    def architecture(self) -> Architecture:
+        return get_architecture(self.config.architecture)
 
     @property
     def num_planes(self) -> int:
@@ -82,12 +100,21 @@ class VariantSpec:
         return self.config.num_views
 
     @property
+    def has_masks(self) -> bool:
+        return self.architecture.has_masks(self.config)
+
+    @property
     def soft_masks(self) -> bool:
-        return bool(getattr(self.config, "soft_masks", False))
+        """Same as has_masks (the name of the config field of the paper's variants)."""
+        return self.has_masks
+
+    @property
+    def supports_mixed_scale(self) -> bool:
+        return self.architecture.supports_mixed_scale(self.config)
 
     @property
     def depth_range(self) -> tuple[float, float] | None:
-        dr = getattr(self.config, "depth_range", None)
+        dr = self.config.depth_range
         return tuple(dr) if dr is not None else None
 
     def build(self):
@@ -95,9 +122,46 @@ class VariantSpec:
         return build_model(self.config, name=self.name)
 
 
+@dataclass(frozen=True)
+class BuiltinSpec:
+    """A renderer without config or weights.
+
+    Attributes:
+        name, description: as for a variant.
+        factory: "module:attribute" or a callable `(device) -> renderer`.
+    """
+
+    name: str
+    description: str
+    factory: str | Callable[[str], Any]
+    learned = False
+    weights_path = None
+
+    def build(self, device: str = "cpu"):
+        """The renderer on `device`, its `weights_source` set."""
+        return _resolve(self.factory)(device)
+
+    @property
+    def _sample(self):
+        return _builtin_sample(self)
+
+    num_views = property(lambda self: self._sample.num_views)
+    num_planes = property(lambda self: self._sample.num_planes)
+    depth_range = property(lambda self: self._sample.depth_range)
+    has_masks = property(lambda self: self._sample.has_masks)
+    supports_mixed_scale = property(lambda self: self._sample.supports_mixed_scale)
+
+
+@functools.lru_cache(maxsize=None)
+def _builtin_sample(spec: BuiltinSpec):
+    return spec.build()
+
+
+RendererSpec = VariantSpec | BuiltinSpec
+
 _ARCHITECTURES: dict[str, Architecture] = {}
-_VARIANTS: dict[str, VariantSpec] = {}
-_plugins_loaded = False
+_RENDERERS: dict[str, RendererSpec] = {}
+_ALIASES: dict[str, str] = {}
 
 
 def register_architecture(arch: Architecture) -> Architecture:
@@ -108,48 +172,69 @@ def register_architecture(arch: Architecture) -> Architecture:
     return arch
 
 
-def register_variant(spec: VariantSpec) -> VariantSpec:
-    """Add a variant. Names are unique; the architecture must be registered (or registered later,
-    before the variant is built)."""
-    if spec.name in _VARIANTS and _VARIANTS[spec.name] != spec:
-        raise ValueError(f"variant {spec.name!r} is already registered")
-    if spec.name == "classic":
-        raise ValueError("'classic' is reserved for the classical renderer")
-    _VARIANTS[spec.name] = spec
+def register(spec: RendererSpec) -> RendererSpec:
+    """Add a renderer (a variant or a built-in). Names are unique, aliases included."""
+    if (spec.name in _RENDERERS and _RENDERERS[spec.name] != spec) or spec.name in _ALIASES:
+        raise ValueError(f"renderer {spec.name!r} is already registered")
+    _RENDERERS[spec.name] = spec
     return spec
 
 
-def _load_plugins() -> None:
-    global _plugins_loaded
-    if _plugins_loaded:
-        return
-    _plugins_loaded = True
-    for mod in _PLUGIN_MODULES:
-        try:
-            importlib.import_module(mod)
-        except ModuleNotFoundError as e:
-            if e.name != mod:
-                raise
+register_variant = register
+
+
+def register_alias(old: str, new: str) -> None:
+    """Let `old` (a former name) stand for the registered renderer `new`."""
+    if old in _RENDERERS or new not in _RENDERERS:
+        raise ValueError(f"alias {old!r} -> {new!r}: the old name is taken or the new one unknown")
+    _ALIASES[old] = new
+
+
+def resolve_alias(name: str) -> tuple[str, str | None]:
+    """(current name, the note to show when `name` is a former name, else None)."""
+    new = _ALIASES.get(name)
+    if new is None:
+        return name, None
+    return new, f"model {name!r} is now called {new!r}; the old name still works"
+
+
+def canonical_name(name: str) -> str:
+    return _ALIASES.get(name, name)
+
+
+def list_renderers() -> list[RendererSpec]:
+    """Every renderer in registration order (built-ins first)."""
+    return list(_RENDERERS.values())
 
 
 def list_variants() -> list[VariantSpec]:
-    """Every registered variant, in registration order."""
-    _load_plugins()
-    return list(_VARIANTS.values())
+    """Every network variant, in registration order."""
+    return [s for s in _RENDERERS.values() if isinstance(s, VariantSpec)]
+
+
+def _unknown(name: str) -> ModelError:
+    known = ", ".join(_RENDERERS)
+    return ModelError(f"unknown model {name!r}; known models: {known} (see `fadiv models`)")
+
+
+def get_renderer_spec(name: str) -> RendererSpec:
+    """The renderer called `name` (or a former name of it); ModelError listing the known names."""
+    try:
+        return _RENDERERS[canonical_name(name)]
+    except KeyError:
+        raise _unknown(name) from None
 
 
 def get_variant(name: str) -> VariantSpec:
-    """The variant called `name`; ModelError (listing the known names) if there is none."""
-    _load_plugins()
-    try:
-        return _VARIANTS[name]
-    except KeyError:
-        known = ", ".join(["classic", *_VARIANTS])
-        raise ModelError(f"unknown model {name!r}; known models: {known} (see `fadiv models`)") from None
+    """The network variant called `name`; ModelError for an unknown name or a built-in renderer."""
+    spec = get_renderer_spec(name)
+    if not isinstance(spec, VariantSpec):
+        raise ModelError(f"{name} is not a network (it has no config or weights): pick a network variant "
+                         "(see `fadiv models`)")
+    return spec
 
 
 def get_architecture(name: str) -> Architecture:
-    _load_plugins()
     try:
         return _ARCHITECTURES[name]
     except KeyError:
@@ -171,39 +256,42 @@ def config_from_dict(data: dict[str, Any]) -> Any:
         raise ModelError(f"invalid model configuration for architecture {arch.name!r}: {e}") from None
 
 
-def config_to_dict(config: Any) -> dict[str, Any]:
-    """JSON-ready dict of a config dataclass (inverse of `config_from_dict`)."""
-    if hasattr(config, "to_dict"):
-        return config.to_dict()
-    import json
-
-    return json.loads(json.dumps(dataclasses.asdict(config)))
-
-
-REQUIRED_ATTRIBUTES = ("num_planes", "num_views", "depth_range", "has_masks")
-
-
 def build_model(config: Any, name: str | None = None):
-    """Build the network for `config` with its architecture's builder; sets `model.name`.
+    """Build the network for `config` with its architecture's builder, named `name` (default: the
+    architecture's name). The result is checked to be a renderer (`fadiv_cli.models.renderer`),
+    so that a foreign builder that forgets an attribute fails loudly."""
+    from fadiv_cli.models.renderer import missing_members
 
-    The result has the attributes every renderer has: name, num_planes, num_views, depth_range,
-    has_masks (checked here, so a foreign builder that forgets one fails loudly)."""
-    arch = get_architecture(getattr(config, "architecture", "fadiv"))
+    arch = get_architecture(config.architecture)
     model = arch.resolve()(config)
-    missing = [a for a in REQUIRED_ATTRIBUTES if not hasattr(model, a)]
+    missing = missing_members(model)
     if missing:
-        raise ModelError(f"architecture {arch.name!r} built a model without attributes {missing}")
-    if name is not None:
-        model.name = name
-    elif not hasattr(model, "name"):
-        model.name = arch.name
+        raise ModelError(f"architecture {arch.name!r} built a model that is not a renderer (it lacks {missing})")
+    model.name = canonical_name(name) if name is not None else arch.name
     return model
 
+
+__all__ = [
+    "Architecture", "BuiltinSpec", "VariantSpec", "RendererSpec", "WEIGHTS_DIR", "DEFAULT_RENDERER",
+    "register", "register_architecture", "register_variant", "register_alias", "resolve_alias",
+    "canonical_name", "list_renderers", "list_variants", "get_renderer_spec", "get_variant",
+    "get_architecture", "config_from_dict", "config_to_dict", "build_model",
+]
+
+
+# ---------------------------------------------------------------------------------------------
+# Built-in renderers: the default (classic) and the baseline of `fadiv eval` / `fadiv bench`.
+
+register(BuiltinSpec("classic", "classical plane sweep: colour agreement across views, no learning",
+                     "fadiv_cli.models.classic:build"))
+register(BuiltinSpec("nearest", "baseline: the input view nearest the target, unwarped",
+                     "fadiv_cli.models.nearest:build"))
 
 # ---------------------------------------------------------------------------------------------
 # The FaDIV-Syn variants of the paper (Tables of Sec. 4 and the appendix).
 
-register_architecture(Architecture("fadiv", "fadiv_cli.models.fadiv:FadivNet", ModelConfig))
+register_architecture(Architecture("fadiv", "fadiv_cli.models.fadiv:FadivNet", ModelConfig,
+                                   supports_mixed_scale=lambda config: bool(config.soft_masks)))
 
 _NEAR_FAR_WIDE = (1.0, 100.0)  # RealEstate10k planes of F-19 / F-32 (Tab. 2)
 _NEAR_FAR_CLOSE = (0.3, 16.0)  # F-13 / F-17 (caption of the interpolation table)
@@ -242,4 +330,19 @@ for _spec in (
     VariantSpec("fadiv-test-tiny-nosm", "tiny NoSM network for tests (not for real use)",
                 dataclasses.replace(_TINY, soft_masks=False, sm_widths=(), gate_every_block=True)),
 ):
-    register_variant(_spec)
+    register(_spec)
+
+# ---------------------------------------------------------------------------------------------
+# The plane-selection network (not in the paper; `fadiv_cli.models.plane_select`).
+
+register_architecture(Architecture("plane-select", "fadiv_cli.models.plane_select:build", PlaneSelectConfig,
+                                   has_masks=lambda config: True))
+register(VariantSpec(
+    "plane-select",
+    "not in the paper: learned plane/view selection on the classic renderer's cost (starts as classic)",
+    PlaneSelectConfig(),
+))
+register(VariantSpec("plane-select-tiny", "tiny plane-select for tests (not for real use)",
+                     PlaneSelectConfig(num_planes=8, plane_group=2, widths=(8, 8, 8), cost_windows=(3, 5), shift=3)))
+register_alias("fadiv-default", "plane-select")  # its name until the renderer registry
+register_alias("fadiv-default-tiny", "plane-select-tiny")

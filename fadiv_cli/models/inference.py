@@ -1,4 +1,4 @@
-"""Inference precision and memory layout: how a network runs for rendering.
+"""The inference wrapper: how a network runs for rendering (precision, memory layout, fusion).
 
 `InferenceModel` wraps a network for rendering: eval mode, `torch.inference_mode`, fused
 kernels (BN folded, conv + activation in one oneDNN call: `fadiv_cli.models.blocks`),
@@ -27,6 +27,7 @@ import torch
 from torch import nn
 
 from fadiv_cli.errors import BadOptionError
+from fadiv_cli.models.renderer import PlaneSweepRenderer
 
 PRECISIONS = ("auto", "fp32", "bf16", "fp16")
 _DTYPES = {"fp32": torch.float32, "bf16": torch.bfloat16, "fp16": torch.float16}
@@ -88,9 +89,9 @@ class PrecisionPlan:
         return _DTYPES[self.precision]
 
 
-class InferenceModel(nn.Module):
-    """A network prepared for rendering (see the module doc). Attribute reads that the wrapper
-    does not define go to the wrapped network (`name`, `num_planes`, `has_masks`, ...)."""
+class InferenceModel(PlaneSweepRenderer):
+    """A network prepared for rendering (see the module doc): a renderer whose facts are those of
+    the wrapped network `net` (`fadiv_cli.models.renderer`)."""
 
     def __init__(self, net: nn.Module, plan: PrecisionPlan):
         super().__init__()
@@ -102,7 +103,7 @@ class InferenceModel(nn.Module):
         net = net.to(plan.device)
         # bf16: convert the weights once when the network supports it (the FaDIV-Syn net casts
         # its own input and keeps the mask softmax in float32); other networks get autocast
-        self.cast_weights = plan.precision == "bf16" and bool(getattr(net, "supports_bf16_weights", False))
+        self.cast_weights = plan.precision == "bf16" and net.supports_bf16_weights
         self.use_autocast = plan.precision == "fp16" or (plan.precision == "bf16" and not self.cast_weights)
         if self.cast_weights:
             net = net.to(plan.dtype)
@@ -119,15 +120,26 @@ class InferenceModel(nn.Module):
             self._forward = net
         super().train(False)
 
-    def __getattr__(self, name: str):
-        try:
-            return super().__getattr__(name)
-        except AttributeError:
-            return getattr(super().__getattr__("net"), name)
+    name = property(lambda self: self.net.name)
+    num_views = property(lambda self: self.net.num_views)
+    num_planes = property(lambda self: self.net.num_planes)
+    depth_range = property(lambda self: self.net.depth_range)
+    has_masks = property(lambda self: self.net.has_masks)
+    supports_mixed_scale = property(lambda self: self.net.supports_mixed_scale)
+    batchable = property(lambda self: self.net.batchable)
+    config = property(lambda self: self.net.config)
+
+    def frame_bytes(self, width: int, height: int, num_views: int) -> int:
+        return self.net.frame_bytes(width, height, num_views)
+
+    @property
+    def precision(self) -> str:
+        """The precision it runs in: fp32, bf16 or fp16."""
+        return self.plan.precision
 
     @property
     def mixed_scale(self) -> bool:
-        return bool(getattr(self.net, "mixed_scale", False))
+        return self.net.mixed_scale
 
     @mixed_scale.setter
     def mixed_scale(self, value: bool) -> None:
@@ -162,64 +174,3 @@ def prepare(
         raise BadOptionError("--device cuda asked, but this torch build sees no CUDA device: use --device cpu")
     plan = PrecisionPlan(resolve_precision(precision, dev), dev, channels_last, compile)
     return InferenceModel(net, plan)
-
-
-_BATCH_CACHE: dict[tuple, int] = {}
-
-
-def recommended_batch_size(
-    model: nn.Module,
-    height: int,
-    width: int,
-    device: str | torch.device = "cpu",
-    frames: int | None = None,
-    candidates: tuple[int, ...] = (1, 2, 4),
-    memory_limit: int | None = None,
-) -> int:
-    """Target poses per forward pass that render fastest per frame, found by measurement.
-
-    Times one call of each candidate batch (after a warm-up call) on random input of the render
-    size and returns the fastest per frame; a larger batch must be at least 5 % faster per frame
-    to be chosen, so that batching is never slower than batch 1. Cached per (model, size,
-    device, precision) for the process. The measurement costs about 2 * sum(candidates) frames,
-    so for renders of fewer than 8 * max(candidates) frames it returns 1 without measuring.
-
-    Args:
-        model: a renderer (num_views, num_planes; classic: num_views 0 means 2 are assumed).
-        height, width: frame size.
-        device: where the model runs.
-        frames: frames the render will produce, or None if unknown.
-        candidates: batch sizes to try, ascending.
-        memory_limit: bytes; candidates whose PSV (B, V, D, 3, H, W) float32 plus a rough 4x
-            working set exceed it are skipped.
-    """
-    if frames is not None and frames < 8 * max(candidates):
-        return 1
-    precision = getattr(getattr(model, "plan", None), "precision", "fp32")
-    key = (getattr(model, "name", type(model).__name__), height, width, str(device), precision, tuple(candidates))
-    if key in _BATCH_CACHE:
-        return _BATCH_CACHE[key]
-    V = max(2, int(getattr(model, "num_views", 2) or 2))
-    D = int(model.num_planes)
-    per_frame: dict[int, float] = {}
-    for b in candidates:
-        psv_bytes = b * V * D * 4 * height * width * 4  # volume + valid, float32
-        if memory_limit is not None and 4 * psv_bytes > memory_limit:
-            break
-        volume = torch.rand(b, V, D, 3, height, width, device=device)
-        valid = torch.ones(b, V, D, 1, height, width, device=device)
-        with torch.inference_mode():
-            model(volume, valid)  # warm-up: kernel selection for this shape
-            if torch.device(device).type == "cuda":
-                torch.cuda.synchronize()
-            t = time.perf_counter()
-            model(volume, valid)
-            if torch.device(device).type == "cuda":
-                torch.cuda.synchronize()
-            per_frame[b] = (time.perf_counter() - t) / b
-    best = candidates[0]
-    for b in candidates[1:]:
-        if b in per_frame and per_frame[b] < 0.95 * per_frame[best]:
-            best = b
-    _BATCH_CACHE[key] = best
-    return best

@@ -1,4 +1,5 @@
-"""The bundled default model `fadiv-default`: learned plane selection on top of a classical cost volume.
+"""The plane-selection model `plane-select` (formerly `fadiv-default`): learned plane selection on top of
+a classical cost volume.
 
 How it differs from the paper's FaDIV-Syn variants (which regress RGB with a gated U-Net):
 
@@ -28,6 +29,8 @@ from itertools import combinations
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
+
+from fadiv_cli.models.renderer import PlaneSweepRenderer
 
 
 @dataclass(frozen=True)
@@ -179,7 +182,7 @@ class _Block(nn.Module):
         return F.leaky_relu(self.conv2(x), 0.1)
 
 
-class PlaneSelectNet(nn.Module):
+class PlaneSelectNet(PlaneSweepRenderer):
     """Plane- and view-selection network over a PSV (see the module docstring).
 
     forward(volume (B, V, D, 3, H, W) in [0, 1], valid (B, V, D, 1, H, W)) ->
@@ -188,7 +191,7 @@ class PlaneSelectNet(nn.Module):
 
     has_masks = True
 
-    def __init__(self, config: PlaneSelectConfig, name: str = "fadiv-default"):
+    def __init__(self, config: PlaneSelectConfig, name: str = "plane-select"):
         super().__init__()
         self.config = config
         self.name = name
@@ -311,30 +314,6 @@ class PlaneSelectNet(nn.Module):
         return {"rgb": rgb.clamp(0.0, 1.0), "masks": plane_w}
 
 
-DEFAULT_CONFIG = PlaneSelectConfig()
-TINY_CONFIG = PlaneSelectConfig(num_planes=8, plane_group=2, widths=(8, 8, 8), cost_windows=(3, 5), shift=3)
-
-VARIANTS = {
-    "fadiv-default": (
-        "not in the paper: learned plane/view selection on the classic renderer's cost (starts as classic)",
-        DEFAULT_CONFIG,
-    ),
-    "fadiv-default-tiny": ("tiny fadiv-default for tests (not for real use)", TINY_CONFIG),
-}
-
-
 def build(config: PlaneSelectConfig) -> PlaneSelectNet:
     """Build the network for a configuration (the registry's architecture builder)."""
     return PlaneSelectNet(config)
-
-
-def _register() -> None:
-    """Declare the architecture and the variants in the model registry."""
-    from fadiv_cli.models import registry
-
-    registry.register_architecture(registry.Architecture("plane-select", build, PlaneSelectConfig))
-    for name, (description, config) in VARIANTS.items():
-        registry.register_variant(registry.VariantSpec(name, description, config))
-
-
-_register()
