@@ -1,13 +1,17 @@
-"""Scene discovery, sharding and the report of `fadiv batch` (no printing here)."""
+"""`fadiv batch` as a library: scene discovery, sharding, one scene's render (skipped when done,
+resumed when half done, its failure recorded rather than raised) and the report. No printing here.
+"""
 
 from __future__ import annotations
 
 import json
 import os
+import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Callable
 
-from fadiv_cli.errors import BadOptionError, SceneError
+from fadiv_cli.errors import BadOptionError, FadivError, OutputError, SceneError
 
 def discover_scenes(root: Path) -> list[Path]:
     """Every scene under `root`, sorted: each folder that `detect_format` recognises (not searched
@@ -33,6 +37,17 @@ def discover_scenes(root: Path) -> list[Path]:
         found.append(d)
         dirnames[:] = []
     return sorted(found)
+
+
+def batch_scenes(root: Path, out: Path, k: int, n: int) -> list[Path]:
+    """The scenes of shard k of n under `root`; the output folder `out` is made (its parent must exist)."""
+    if not out.parent.exists():
+        raise OutputError(f"output folder {out.parent} does not exist: create it first")
+    scenes = shard(discover_scenes(root), k, n)
+    if not scenes:
+        raise BadOptionError(f"no scene found under {root}" + (f" in shard {k}/{n}" if n > 1 else ""))
+    out.mkdir(exist_ok=True)
+    return scenes
 
 
 def scene_key(root: Path, scene: Path) -> str:
@@ -76,12 +91,101 @@ class SceneResult:
 
 def write_report(path: Path, results: list[SceneResult], meta: dict) -> None:
     """Write the JSON report atomically."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
     data = dict(meta)
     data["scenes"] = [asdict(r) for r in results]
     data["failed"] = sum(r.status == "failed" for r in results)
     data["done"] = sum(r.status == "done" for r in results)
     data["skipped"] = sum(r.status == "skipped" for r in results)
+    _write_json(Path(path), data)
+
+
+@dataclass(frozen=True)
+class BatchSettings:
+    """The render options every scene of a batch shares (as `fadiv render` takes them)."""
+
+    trajectory: str = "interpolate"
+    views: str | None = None
+    view_count: int | None = None
+    num_frames: int | None = None
+    fps: float | None = None
+    crf: int = 18
+    frame_format: str = "png"
+    video: bool = False
+    near: float | None = None
+    far: float | None = None
+    scale: float = 1.0
+    batch_size: int | None = None
+    device: str = "cpu"
+
+
+def render_scene(scene: Path, key: str, sdir: Path, settings: BatchSettings, model_name: str,
+                 run_job: Callable) -> SceneResult:
+    """One scene into `sdir` (frames/, video.mp4 with settings.video, done.json when complete).
+
+    Skipped when its done.json matches these settings; otherwise rendered with `run_job(job)`
+    (a `fadiv_cli.render_job.RenderJob` -> `RenderSummary`), resuming frames already there.
+    A failure is recorded in the result (error "interrupted" after Ctrl-C), never raised.
+    """
+    from fadiv_cli.render_job import prepare_render_job
+
+    marker = sdir / "done.json"
+    res = SceneResult(scene=key, path=str(scene), status="failed")
+    t0 = time.perf_counter()
+    try:
+        if marker.is_file() and _same_job(marker, settings.trajectory, model_name, settings.num_frames):
+            prev = json.loads(marker.read_text())
+            res.status, res.frames, res.outputs = "skipped", prev.get("frames", 0), prev.get("outputs", [])
+        else:
+            sdir.mkdir(parents=True, exist_ok=True)
+            frames_dir = sdir / "frames"
+            job = prepare_render_job(scene=str(scene), trajectory=settings.trajectory, output=f"{frames_dir}/",
+                                     views=settings.views, num_frames=settings.num_frames, fps=settings.fps,
+                                     frame_format=settings.frame_format, scale=settings.scale, resume=True,
+                                     view_count=settings.view_count)
+            summary = run_job(job)
+            outputs = [str(frames_dir)]
+            if settings.video:
+                vpath = sdir / "video.mp4"
+                encode_frames(frames_dir, settings.frame_format, summary.frames, vpath, job.fps, settings.crf)
+                outputs.append(str(vpath))
+            res.status, res.frames, res.rendered, res.outputs = "done", summary.frames, summary.rendered, outputs
+            _write_json(marker, {"trajectory": settings.trajectory, "model": model_name,
+                                 "num_frames": settings.num_frames, "frames": summary.frames, "outputs": outputs})
+    except KeyboardInterrupt:
+        res.error = "interrupted"
+    except FadivError as e:
+        res.error = str(e)
+    except Exception as e:  # one broken scene must not end the night: report it and go on
+        res.error = f"{type(e).__name__}: {e}"
+    res.seconds = round(time.perf_counter() - t0, 3)
+    return res
+
+
+def _same_job(marker: Path, trajectory: str, model: str, num_frames) -> bool:
+    try:
+        m = json.loads(marker.read_text())
+    except (OSError, ValueError):
+        return False
+    return m.get("trajectory") == trajectory and m.get("model") == model and m.get("num_frames") == num_frames
+
+
+def _write_json(path: Path, data: dict) -> None:
+    """Write JSON atomically (temporary name, then rename)."""
+    tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_text(json.dumps(data, indent=2))
     os.replace(tmp, path)
+
+
+def encode_frames(frames_dir: Path, fmt: str, count: int, out: Path, fps: float, crf: int) -> None:
+    """Encode frames 000000.<fmt> ... of a folder into a video (nothing left under `out` on failure)."""
+    from fadiv_cli.scenes.base import load_image
+    from fadiv_cli.writers import VideoWriter
+
+    w = VideoWriter(out, fps=fps, crf=crf).open()
+    try:
+        for i in range(count):
+            w.write(i, load_image(frames_dir / f"{i:06d}.{fmt}"))
+    except BaseException:
+        w.abort()
+        raise
+    w.close()

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
@@ -41,78 +40,23 @@ def batch_cmd(root, trajectory, outdir, views, num_frames, fps, crf, frame_forma
     A failing scene is reported and skipped; a re-run skips complete scenes and frames. The exit code
     is the number of scenes that failed (0: all fine; capped at 100).
     """
-    from fadiv_cli.batch import SceneResult, discover_scenes, parse_shard, scene_key, write_report
-    from fadiv_cli.batch import shard as take_shard
-    from fadiv_cli.cli.render import prepare_render_job, run_render_job
+    from fadiv_cli.batch import BatchSettings, batch_scenes, parse_shard
     from fadiv_cli.depth_range import DepthRange
-    from fadiv_cli.errors import BadOptionError, FadivError, OutputError
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
     DepthRange.from_options(near, far)
     k, n = parse_shard(shard)
     rootp, outp = Path(root), Path(outdir)
-    if not outp.parent.exists():
-        raise OutputError(f"output folder {outp.parent} does not exist: create it first")
-    scenes = take_shard(discover_scenes(rootp), k, n)
-    if not scenes:
-        raise BadOptionError(f"no scene found under {rootp}" + (f" in shard {k}/{n}" if n > 1 else ""))
-    outp.mkdir(exist_ok=True)
+    scenes = batch_scenes(rootp, outp, k, n)
     report_path = Path(report) if report else outp / ("batch_report.json" if n == 1 else f"batch_report_{k}_of_{n}.json")
     need_views, _ = variant_facts(model_name, checkpoint)
-    view_count = need_views or parse_views_count(views)
     console = stderr_console()
     model = load_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device)
+    settings = BatchSettings(trajectory=trajectory, views=views, view_count=need_views or parse_views_count(views),
+                             num_frames=num_frames, fps=fps, crf=crf, frame_format=frame_format, video=video,
+                             near=near, far=far, scale=scale, batch_size=batch_size, device=device)
     meta = {"root": str(rootp), "output": str(outp), "trajectory": trajectory, "model": model.name,
             "shard": f"{k}/{n}"}
-    results: list[SceneResult] = []
-    interrupted = False
-    progress = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                        TextColumn("{task.fields[fps]:.2f}/s"), TimeRemainingColumn(), console=console)
-    with progress:
-        scenes_task = progress.add_task("scenes", total=len(scenes), fps=0.0)
-        t_batch = time.perf_counter()
-        for scene in scenes:
-            key = scene_key(rootp, scene)
-            sdir = outp / key
-            done_marker = sdir / "done.json"
-            res = SceneResult(scene=key, path=str(scene), status="failed")
-            t0 = time.perf_counter()
-            try:
-                if done_marker.is_file() and _same_job(done_marker, trajectory, meta["model"], num_frames):
-                    prev = json.loads(done_marker.read_text())
-                    res.status, res.frames, res.outputs = "skipped", prev.get("frames", 0), prev.get("outputs", [])
-                else:
-                    sdir.mkdir(parents=True, exist_ok=True)
-                    frames_dir = sdir / "frames"
-                    job = prepare_render_job(str(scene), trajectory, str(frames_dir) + "/", views, None, num_frames,
-                                             fps, frame_format, scale, None, False, True, False, view_count)
-                    summary = run_render_job(job, model, crf=crf, near=near, far=far, batch_size=batch_size,
-                                             device=device, console=console, quiet=True, progress=progress)
-                    outputs = [str(frames_dir)]
-                    if video:
-                        vpath = sdir / "video.mp4"
-                        _encode(frames_dir, frame_format, summary["frames"], vpath, job["fps"], crf)
-                        outputs.append(str(vpath))
-                    res.status, res.frames, res.rendered, res.outputs = "done", summary["frames"], summary["rendered"], outputs
-                    _write_marker(done_marker, {"trajectory": trajectory, "model": meta["model"],
-                                                "num_frames": num_frames, "frames": summary["frames"],
-                                                "outputs": outputs})
-            except KeyboardInterrupt:
-                res.error = "interrupted"
-                interrupted = True
-            except FadivError as e:
-                res.error = str(e)
-            except Exception as e:  # one broken scene must not end the night: report it and go on
-                res.error = f"{type(e).__name__}: {e}"
-            res.seconds = round(time.perf_counter() - t0, 3)
-            results.append(res)
-            if res.status == "failed":
-                console.print(f"[red]failed[/red] {key} ({scene}): {res.error}")
-            el = time.perf_counter() - t_batch
-            progress.update(scenes_task, advance=1, fps=len(results) / el if el > 0 else 0.0)
-            write_report(report_path, results, meta)
-            if interrupted:
-                break
+    results, interrupted = _render_all(scenes, rootp, outp, model, settings, meta, report_path, console)
     failed = sum(r.status == "failed" for r in results)
     _print_table(console, results, report_path)
     if as_json:
@@ -123,34 +67,40 @@ def batch_cmd(root, trajectory, outdir, views, num_frames, fps, crf, frame_forma
     raise click.exceptions.Exit(min(failed, 100))
 
 
-def _same_job(marker: Path, trajectory: str, model: str, num_frames) -> bool:
-    try:
-        m = json.loads(marker.read_text())
-    except (OSError, ValueError):
-        return False
-    return m.get("trajectory") == trajectory and m.get("model") == model and m.get("num_frames") == num_frames
+def _render_all(scenes, rootp, outp, model, settings, meta, report_path, console):
+    """Render every scene with one progress bar; the report is rewritten after each scene.
+    Returns (results, interrupted)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
+    from fadiv_cli.batch import render_scene, scene_key, write_report
+    from fadiv_cli.cli.render import render_with_progress
 
-def _write_marker(path: Path, data: dict) -> None:
-    import os
+    results = []
+    interrupted = False
+    progress = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                        TextColumn("{task.fields[fps]:.2f}/s"), TimeRemainingColumn(), console=console)
 
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(data, indent=2))
-    os.replace(tmp, path)
+    def run_job(job):
+        return render_with_progress(job, model, console=console, crf=settings.crf, near=settings.near,
+                                    far=settings.far, batch_size=settings.batch_size, device=settings.device,
+                                    progress=progress)
 
-
-def _encode(frames_dir: Path, fmt: str, count: int, out: Path, fps: float, crf: int) -> None:
-    from fadiv_cli.scenes.base import load_image
-    from fadiv_cli.writers import VideoWriter
-
-    w = VideoWriter(out, fps=fps, crf=crf).open()
-    try:
-        for i in range(count):
-            w.write(i, load_image(frames_dir / f"{i:06d}.{fmt}"))
-    except BaseException:
-        w.abort()
-        raise
-    w.close()
+    with progress:
+        scenes_task = progress.add_task("scenes", total=len(scenes), fps=0.0)
+        t_batch = time.perf_counter()
+        for scene in scenes:
+            key = scene_key(rootp, scene)
+            res = render_scene(scene, key, outp / key, settings, model.name, run_job)
+            results.append(res)
+            interrupted = res.error == "interrupted"
+            if res.status == "failed":
+                console.print(f"[red]failed[/red] {key} ({scene}): {res.error}")
+            el = time.perf_counter() - t_batch
+            progress.update(scenes_task, advance=1, fps=len(results) / el if el > 0 else 0.0)
+            write_report(report_path, results, meta)
+            if interrupted:
+                break
+    return results, interrupted
 
 
 def _print_table(console, results, report_path):
@@ -163,3 +113,6 @@ def _print_table(console, results, report_path):
         t.add_row(r.scene, r.status, str(r.frames), f"{r.seconds:.1f}", (r.error or "")[:80])
     console.print(t)
     console.print(f"report: {report_path}")
+
+
+COMMANDS = [batch_cmd]

@@ -1,0 +1,374 @@
+"""A render job: one scene, one trajectory, one output, as `fadiv render` and `fadiv batch` run it.
+
+`prepare_render_job` checks everything that can be checked before a model is loaded (output,
+scene, views, trajectory, that the trajectory's cameras see the inputs, frames already on disk)
+and returns a `RenderJob`; `run_render_job`
+renders it with a renderer into its writers: batch size choice, resume (frames already complete
+are skipped), and on Ctrl-C or a failure every finished frame kept (a video is finalised
+shorter). Nothing here prints: progress goes to `on_progress`, the note on a stopped render to
+`on_stop`, and the result comes back as a `RenderSummary`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from fadiv_cli.errors import BadOptionError, OutputError
+from fadiv_cli.geometry import Camera
+from fadiv_cli.models.renderer import Renderer
+from fadiv_cli.scenes.base import Scene, View
+from fadiv_cli.trajectories import Trajectory
+
+ProgressCallback = Callable[[int, float], None]  # (frames done so far, frames per second)
+
+
+@dataclass
+class RenderJob:
+    """Everything a render needs but the model, checked.
+
+    Attributes:
+        scene: the loaded scene; views: the chosen input views (scaled, images decoded).
+        trajectory: the loaded trajectory; targets: its cameras at the render size.
+        kind: "video" or "frames"; out: the video file or the frames folder.
+        fps: video frame rate; frame_format: "png" or "jpg" (frames output).
+        masks_dir: folder for per-plane soft masks, or None; mask_video: also a tiled mask video.
+        skip: frame indices already complete on disk (with resume).
+        scene_arg, trajectory_arg: what the user passed (for the summary).
+        warnings: what the scene and trajectory could not honour exactly, one sentence each.
+        notes: how the input views were chosen when none were named (empty otherwise).
+        jpeg_quality: quality of jpg frames.
+    """
+
+    scene: Scene
+    views: list[View]
+    trajectory: Trajectory
+    targets: list[Camera]
+    kind: str
+    out: Path
+    fps: float
+    frame_format: str = "png"
+    masks_dir: Path | None = None
+    mask_video: bool = False
+    skip: set[int] = field(default_factory=set)
+    scene_arg: str = ""
+    trajectory_arg: str = ""
+    warnings: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+    jpeg_quality: int = 95
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(width, height) of the frames."""
+        return self.targets[0].width, self.targets[0].height
+
+    @property
+    def mask_video_path(self) -> Path:
+        return self.out.with_name(f"{self.out.stem}_masks{self.out.suffix}")
+
+
+@dataclass
+class RenderSummary:
+    """What a finished render did (`to_dict()`: the `fadiv render --json` object)."""
+
+    scene: str
+    views: list[str]
+    model: str
+    weights: str
+    trajectory: str
+    frames: int
+    rendered: int
+    skipped: int
+    width: int
+    height: int
+    planes: int
+    batch_size: int
+    seconds: float
+    frames_per_second: float | None
+    depth: str | None
+    output: str
+    outputs: list[str]
+    views_chosen: str | None
+    fps: float
+    warnings: list[str]
+
+    KEYS = ("scene", "model", "weights", "trajectory", "frames", "rendered", "skipped", "width", "height",
+            "planes", "batch_size", "seconds", "frames_per_second", "depth", "output", "outputs", "views",
+            "views_chosen", "fps", "warnings")
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        return {k: d[k] for k in self.KEYS}
+
+
+def prepare_render_job(
+    *,
+    scene: str | Path,
+    output: str | Path,
+    trajectory: str = "interpolate",
+    views: str | None = None,
+    frames_dir: str | Path | None = None,
+    num_frames: int | None = None,
+    fps: float | None = None,
+    frame_format: str = "png",
+    jpeg_quality: int = 95,
+    scale: float = 1.0,
+    masks_dir: str | Path | None = None,
+    mask_video: bool = False,
+    resume: bool = False,
+    overwrite: bool = False,
+    view_count: int | None = None,
+    near: float | None = None,
+    far: float | None = None,
+    dataparser: str | Path | None = None,
+    undistort: bool = True,
+    background: tuple[float, float, float] | None = None,
+) -> RenderJob:
+    """Check the output, load the scene, views and trajectory (see the module doc).
+
+    Args:
+        scene: a scene folder or pose file, or "skimage:NAME".
+        output: OUT.mp4 or DIR/ (see `fadiv_cli.writers.check_output`).
+        views: "A,B[,C]" by name or index; None: the scene's `inputs`, else a set chosen to fit the
+            trajectory (`fadiv_cli.scenes.choose`), else the first views.
+        frames_dir: frames of a RealEstate10k sequence; num_frames: overrides the trajectory's.
+        scale: resize inputs and output by this factor.
+        view_count: how many views to choose when `views` is None.
+        near, far: the plane range the render will use (for the visibility check).
+        dataparser: a nerfstudio run's dataparser_transforms.json for its camera paths.
+        undistort, background: as `fadiv_cli.scenes.load_scene` takes them.
+    """
+    from fadiv_cli.scenes import load_scene
+    from fadiv_cli.trajectories import load_trajectory
+
+    kind, out_path = _check_outputs(output, overwrite, resume, masks_dir, mask_video)
+    sc = load_scene(Path(scene) if not str(scene).startswith("skimage:") else scene,
+                    frames=Path(frames_dir) if frames_dir else None, undistort=undistort, background=background)
+    traj_opts = dict(frames=num_frames, depth_range=sc.depth_range, scene_source=sc.source,
+                     dataparser_transforms=Path(dataparser) if dataparser else None)
+    chosen, notes = _choose_views(sc, views, view_count, scale, lambda vs: load_trajectory(trajectory, vs, **traj_opts))
+    traj = load_trajectory(trajectory, chosen, **traj_opts)
+    if not traj.cameras:
+        raise BadOptionError(f"trajectory {trajectory} has 0 frames: give it at least 1 (-n/--num-frames)")
+    targets = _scaled_targets(traj.cameras, chosen[0].camera, scale)
+    warnings = list(sc.warnings) + list(traj.warnings) + _visibility_warnings(chosen, targets, near, far, sc,
+                                                                               trajectory)
+    skip = _complete_frames(out_path, frame_format, len(targets), resume, overwrite) if kind == "frames" else set()
+    return RenderJob(scene=sc, views=chosen, trajectory=traj, targets=targets, kind=kind, out=out_path,
+                     fps=fps or traj.fps or 30.0, frame_format=frame_format,
+                     masks_dir=Path(masks_dir) if masks_dir else None, mask_video=mask_video, skip=skip,
+                     scene_arg=str(scene), trajectory_arg=trajectory, warnings=warnings, notes=notes,
+                     jpeg_quality=jpeg_quality)
+
+
+def _check_outputs(output, overwrite: bool, resume: bool, masks_dir, mask_video: bool) -> tuple[str, Path]:
+    from fadiv_cli.writers import check_output, ffmpeg_exe
+
+    kind, out_path = check_output(str(output), overwrite=overwrite)
+    if kind == "video":
+        if resume:
+            raise BadOptionError("--resume works with a frames folder (-o DIR/), not with a video file")
+        ffmpeg_exe()
+    if mask_video and kind != "video":
+        raise BadOptionError("--mask-video needs a video output (-o OUT.mp4); use --masks DIR with frames")
+    if masks_dir:
+        mp = Path(masks_dir)
+        if not (mp if mp.exists() else mp.parent).exists():
+            raise OutputError(f"masks folder {mp.parent} does not exist: create it first")
+    return kind, out_path
+
+
+def _choose_views(sc: Scene, views: str | None, view_count: int | None, scale: float,
+                  trajectory_for: Callable) -> tuple[list[View], list[str]]:
+    """(input views, notes): scaled, every image decoded now (a bad image fails before a model
+    loads). With many views and none named, the set that fits the trajectory (`trajectory_for(views)`
+    gives it for a provisional choice), with a note saying why."""
+    from fadiv_cli.scenes import select_views
+    from fadiv_cli.scenes.choose import FEW_VIEWS, WORLD_KINDS, choose_views
+
+    count = view_count or (len(sc.inputs) if sc.inputs else 2)
+    spec = views if views is not None else (",".join(sc.inputs[:count]) if sc.inputs else None)
+    chosen = select_views(sc, spec, count)
+    notes = []
+    if spec is None and len(sc.views) > FEW_VIEWS:  # many views, none named: the set that fits the path
+        provisional = trajectory_for(chosen)
+        idx, why = choose_views(sc.views, count, provisional.cameras if provisional.kind in WORLD_KINDS else None)
+        chosen = select_views(sc, ",".join(str(i) for i in idx), count)
+        notes.append(why)
+    if scale != 1.0:  # new views: the image is read again at the new size
+        chosen = [View(name=v.name, image_path=v.image_path,
+                       camera=v.camera.scaled(max(1, round(v.camera.width * scale)),
+                                              max(1, round(v.camera.height * scale)))) for v in chosen]
+    for v in chosen:
+        v.image()
+    return chosen, notes
+
+
+def _visibility_warnings(chosen: list[View], targets: list[Camera], near, far, sc: Scene, trajectory: str) -> list[str]:
+    """Warnings for targets that do not see the inputs over the depth range the render will use
+    (`fadiv_cli.scenes.visibility`); none when that range cannot be known yet."""
+    from fadiv_cli.depth_range import estimate_depth_range
+    from fadiv_cli.errors import FadivError
+    from fadiv_cli.scenes.visibility import check_targets_see_inputs
+
+    view_range = (near, far) if near is not None else sc.depth_range
+    if view_range is None:
+        try:
+            view_range = estimate_depth_range(chosen)[:2]
+        except FadivError:
+            return []  # the render itself says what to do about the depth range
+    return check_targets_see_inputs([v.camera for v in chosen], targets, view_range, trajectory)
+
+
+def _scaled_targets(cameras: list[Camera], first_input: Camera, scale: float) -> list[Camera]:
+    """Trajectory cameras at the render size (those not already at the inputs' size are scaled)."""
+    if scale == 1.0:
+        return cameras
+    size = (first_input.width, first_input.height)
+    return [c if (c.width, c.height) == size else
+            c.scaled(max(1, round(c.width * scale)), max(1, round(c.height * scale))) for c in cameras]
+
+
+def _complete_frames(out_path: Path, frame_format: str, total: int, resume: bool, overwrite: bool) -> set[int]:
+    """Frames already in the output folder that a resumed render skips; refuses to mix otherwise."""
+    from fadiv_cli.writers import FrameWriter
+
+    done = FrameWriter(out_path, frame_format).existing(total) if out_path.exists() else set()
+    if done and not (resume or overwrite):
+        raise OutputError(
+            f"output folder {out_path} already holds {len(done)} of {total} frames: "
+            "pass --resume to keep them and render the rest, or --overwrite to render all again"
+        )
+    return done if resume else set()
+
+
+class _Outputs:
+    """The writers of a job: frames or video, soft masks, mask video."""
+
+    def __init__(self, job: RenderJob, crf: int):
+        from fadiv_cli.writers import FrameWriter, MaskWriter, VideoWriter
+
+        if job.kind == "video":
+            self.main = VideoWriter(job.out, fps=job.fps, crf=crf).open()
+        else:
+            self.main = FrameWriter(job.out, job.frame_format, quality=job.jpeg_quality).open()
+        self.masks = MaskWriter(job.masks_dir).open() if job.masks_dir else None
+        self.mask_video = VideoWriter(job.mask_video_path, fps=job.fps, crf=crf).open() if job.mask_video else None
+
+    def write(self, i: int, rgb, masks) -> None:
+        from fadiv_cli.writers import tile_masks
+
+        self.main.write(i, rgb)
+        if self.masks is not None and masks is not None:
+            self.masks.write(i, masks)
+        if self.mask_video is not None and masks is not None:
+            self.mask_video.write(i, tile_masks(masks))
+
+    def close(self) -> None:
+        self.main.close()
+        if self.mask_video is not None:
+            self.mask_video.close()
+
+    def paths(self) -> list[str]:
+        return [p for w in (self.main, self.mask_video, self.masks) if w is not None for p in w.outputs()]
+
+
+def choose_job_batch_size(job: RenderJob, model: Renderer, requested: int | None, device: str,
+                          memory_limit: int | None) -> int:
+    """Target poses per pass: `requested`, else measured (`recommended_batch_size`), capped by memory."""
+    from fadiv_cli.render import choose_batch_size, recommended_batch_size
+
+    w, h = job.size
+    if requested is None:  # measured per device and size; batch 1 unless a larger batch is faster per frame
+        requested = recommended_batch_size(model, h, w, device, frames=len(job.targets) - len(job.skip),
+                                           memory_limit=memory_limit)
+    return choose_batch_size(model, w, h, len(job.views), requested, memory_limit)
+
+
+def run_render_job(
+    job: RenderJob,
+    model: Renderer,
+    *,
+    crf: int = 18,
+    near: float | None = None,
+    far: float | None = None,
+    batch_size: int | None = None,
+    device: str = "cpu",
+    memory_limit: int | None = None,
+    on_progress: ProgressCallback | None = None,
+    on_stop: Callable[[str], None] | None = None,
+) -> RenderSummary:
+    """Render a prepared job into its outputs.
+
+    Args:
+        crf: H.264 quality of video outputs.
+        near, far: explicit plane range in scene units.
+        batch_size: target poses per pass; None: chosen by measurement.
+        memory_limit: bytes the render may use (None: no limit); caps the batch size.
+        on_progress: called after every frame with (frames done, frames per second).
+        on_stop: called with one line saying what is kept when the render stops early.
+    Raises:
+        KeyboardInterrupt, or whatever stopped the render, after every finished frame is kept.
+    """
+    from fadiv_cli.render import render_views
+
+    bsz = choose_job_batch_size(job, model, batch_size, device, memory_limit)
+    outputs = _Outputs(job, crf)
+    t_start = time.perf_counter()
+    done = [0]
+
+    def on_frame(i, rgb, masks):
+        outputs.write(i, rgb, masks)
+        done[0] += 1
+        if on_progress is not None:
+            el = time.perf_counter() - t_start
+            on_progress(done[0], done[0] / el if el > 0 else 0.0)
+
+    try:
+        info = render_views(job.views, job.targets, model, near=near, far=far, scene_range=job.scene.depth_range,
+                            units=job.scene.units, batch_size=bsz, skip=job.skip, on_frame=on_frame, device=device)
+    except BaseException as e:
+        outputs.close()
+        interrupted = isinstance(e, KeyboardInterrupt)
+        nothing_written = done[0] + len(job.skip) == 0
+        if on_stop is not None and (interrupted or not nothing_written):  # else the error alone says what to do
+            on_stop(stop_note(job, "interrupted" if interrupted else "failed", done[0]))
+        raise
+    outputs.close()
+    if outputs.masks is not None and info.depth is not None:  # what the masks are, their plane depths
+        _write_masks_info(outputs.masks, model, info.depth)
+    seconds = time.perf_counter() - t_start
+    w, h = job.size
+    return RenderSummary(
+        scene=job.scene_arg, views=[v.name for v in job.views], model=model.name, weights=model.weights_source,
+        trajectory=job.trajectory_arg, frames=len(job.targets), rendered=done[0], skipped=len(job.skip),
+        width=w, height=h, planes=int(model.num_planes), batch_size=bsz, seconds=round(seconds, 3),
+        frames_per_second=round(done[0] / seconds, 3) if seconds > 0 else None,
+        depth=info.depth.describe() if info.depth else None, output=str(job.out), outputs=outputs.paths(),
+        views_chosen=job.notes[0] if job.notes else None, fps=job.fps, warnings=list(job.warnings),
+    )
+
+
+def _write_masks_info(writer, model: Renderer, plan) -> None:
+    """masks.json beside the masks: the renderer, what its masks mean, the plane depths."""
+    from fadiv_cli.models.masks import masks_info
+    from fadiv_cli.psv import plane_depths
+
+    depths = plane_depths(plan.plane_near, plan.plane_far, int(model.num_planes)).tolist()
+    writer.write_info(masks_info(model, depths, scene_scale=plan.scale))
+
+
+def stop_note(job: RenderJob, status: str, n: int) -> str:
+    """The line that says what a render stopped after `n` new frames left behind."""
+    total = len(job.targets)
+    if job.kind == "video":
+        where = (f"{job.out} was finalised as a valid video of {n} of {total} frames; "
+                 "re-run with --overwrite to render it whole, or write frames (-o DIR/) to resume later"
+                 if n else "no frame was finished, so no video was written")
+    else:
+        where = (f"{n + len(job.skip)} of {total} frames are complete in {job.out}; "
+                 "re-run the same command with --resume to render the rest")
+    return f"Stopped ({status}) after {n} frame(s): {where}"
