@@ -91,14 +91,14 @@ class RenderInfo:
 
 def plan_depth(
     views: list[View],
-    model: Renderer,
+    model: Renderer | None,
     near: float | None = None,
     far: float | None = None,
     scene_range: tuple[float, float] | None = None,
     units: str | None = None,
 ) -> DepthPlan:
     """Decide the plane range and scene scale (see the module docstring); `units` is the scene's
-    `Scene.units` (a dataset's name, or None)."""
+    `Scene.units` (a dataset's name, or None); without a model, the scene's own range, unscaled."""
     given = DepthRange.from_options(near, far)
     if given is not None:
         return DepthPlan(given.near, given.far, given.where, 1.0, given.near, given.far)
@@ -111,7 +111,7 @@ def plan_depth(
     else:
         s_near, s_far, info = estimate_depth_range(views)
         source = f"estimated: {info}"
-    model_range = model.depth_range
+    model_range = model.depth_range if model is not None else None
     if model_range is None:
         return DepthPlan(s_near, s_far, source, 1.0, s_near, s_far)
     m_near, m_far = model_range

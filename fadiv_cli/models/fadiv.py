@@ -175,21 +175,35 @@ class FadivNet(PlaneSweepRenderer):
         mixed = self._mixed_scale if mixed_scale is None else bool(mixed_scale)
         if mixed and not self.has_masks:
             raise mixed_scale_error(self.name)
-        B, V, D, _, H, W = volume.shape
+        H, W = volume.shape[-2:]
         mult = 32 if mixed else 16
         Hp, Wp = -(-H // mult) * mult, -(-W // mult) * mult
         dtype = self.head.conv.weight.dtype
         if torch.is_autocast_enabled(volume.device.type):
             dtype = torch.get_autocast_dtype(volume.device.type)
+        inplace = isinstance(self.gating, PackedPlaneGating) or not torch.is_grad_enabled()
+        buf = self._plane_buffer(volume, Hp, Wp, dtype, inplace)
+        masks_full = None  # (B, D, Hp, Wp), any strides
+        if self.has_masks:
+            buf, masks_full = self._add_soft_masks(buf, mixed, inplace)
+        rgb = self._fuse(buf)[:, :, :H, :W]  # (B, 3, H, W)
+        masks = None
+        if masks_full is not None:
+            masks = masks_full[:, :, :H, :W]  # (B, D, H, W), a view (strided when read from the slot)
+        return {"rgb": rgb, "masks": masks}
 
-        # Per-pixel plane-major buffer (B, Hp, Wp, Dp, width): plane j holds [P_1^j .. P_V^j, m^j]
-        # (then zeros up to `width` when the gating is packed, and Dp - D zero planes). Seen as
-        # (B, Dp*width, Hp, Wp) it is a channels-last image, the layout every conv below runs in.
-        # Built with one strided copy; only the padding is zeroed. Without autograd (or packed)
-        # the mask slot is written in place; with autograd the masks are concatenated.
+    def _plane_buffer(self, volume: torch.Tensor, Hp: int, Wp: int, dtype: torch.dtype, inplace: bool) -> torch.Tensor:
+        """Per-pixel plane-major buffer (B, Hp, Wp, Dp, width) of the PSV (B, V, D, 3, H, W).
+
+        Plane j holds [P_1^j .. P_V^j, m^j] (then zeros up to `width` when the gating is packed,
+        and Dp - D zero planes). Seen as (B, Dp*width, Hp, Wp) it is a channels-last image, the
+        layout every conv below runs in. Built with one strided copy; only the padding is zeroed.
+        With `inplace` (no autograd, or packed) the mask slot is part of it; otherwise the masks are
+        concatenated later.
+        """
+        B, V, D, _, H, W = volume.shape
         cin = 3 * V + (1 if self.has_masks else 0)
         packed = isinstance(self.gating, PackedPlaneGating)
-        inplace = packed or not torch.is_grad_enabled()
         Dp = self.gating.padded_planes if packed else D
         width = self.gating.cpad if packed else (cin if inplace else 3 * V)  # channels per plane of the buffer
         buf = torch.empty((B, Hp, Wp, Dp, width), dtype=dtype, device=volume.device)
@@ -207,29 +221,39 @@ class FadivNet(PlaneSweepRenderer):
             buf[:, :, :, :D, 3 * V :] = 0  # the mask slot (read with weight 0 by the gray conv) and pads
         if Dp > D:
             buf[:, :, :, D:] = 0
+        return buf
 
-        masks_full = None  # (B, D, Hp, Wp), any strides
-        if self.has_masks:
-            planes = buf.reshape(B, Hp, Wp, Dp * width).permute(0, 3, 1, 2)  # (B, Dp*width, Hp, Wp)
-            slot = buf[:, :, :, :D, 3 * V].permute(0, 3, 1, 2) if inplace else None  # (B, D, Hp, Wp) view of the mask slot
-            if mixed:
-                # gray and 2x2 average pooling in one stride-2 conv (both are linear)
-                w = self._gray_weight(width, Dp, dtype, volume.device).expand(-1, -1, 2, 2) / 4
-                small = F.conv2d(planes, w.contiguous(memory_format=torch.channels_last), stride=2)  # (B, D*V, Hp/2, Wp/2)
-                small_masks = self.soft_mask(small)  # (B, D, Hp/2, Wp/2)
-                if slot is not None and self.soft_mask.final_up is not None:  # fused: upsample into the slot
-                    masks_full = upsample2x(small_masks, out=slot)
-                else:
-                    masks_full = upsample_to(small_masks, (Hp, Wp), fast=False)
+    def _add_soft_masks(self, buf: torch.Tensor, mixed: bool, inplace: bool) -> tuple[torch.Tensor, torch.Tensor]:
+        """Run the Soft-Masking net on the buffer's gray planes (at half resolution when `mixed`)
+        and put the masks into the buffer's mask slot (or concatenate them). Returns (buffer,
+        masks (B, D, Hp, Wp))."""
+        B, Hp, Wp, Dp, width = buf.shape
+        D, V = self.num_planes, self.num_views
+        dtype, device = buf.dtype, buf.device
+        planes = buf.reshape(B, Hp, Wp, Dp * width).permute(0, 3, 1, 2)  # (B, Dp*width, Hp, Wp)
+        slot = buf[:, :, :, :D, 3 * V].permute(0, 3, 1, 2) if inplace else None  # (B, D, Hp, Wp) view of the mask slot
+        if mixed:
+            # gray and 2x2 average pooling in one stride-2 conv (both are linear)
+            w = self._gray_weight(width, Dp, dtype, device).expand(-1, -1, 2, 2) / 4
+            small = F.conv2d(planes, w.contiguous(memory_format=torch.channels_last), stride=2)  # (B, D*V, Hp/2, Wp/2)
+            small_masks = self.soft_mask(small)  # (B, D, Hp/2, Wp/2)
+            if slot is not None and self.soft_mask.final_up is not None:  # fused: upsample into the slot
+                masks_full = upsample2x(small_masks, out=slot)
             else:
-                gray = F.conv2d(planes, self._gray_weight(width, Dp, dtype, volume.device))  # (B, D*V, Hp, Wp)
-                masks_full = self.soft_mask(gray)  # (B, D, Hp, Wp)
-            if slot is not None:
-                if masks_full.data_ptr() != slot.data_ptr():
-                    slot.copy_(masks_full)
-            else:
-                buf = torch.cat([buf, masks_full.permute(0, 2, 3, 1)[..., None].to(dtype)], dim=-1)  # (B, Hp, Wp, D, 3V+1)
+                masks_full = upsample_to(small_masks, (Hp, Wp), fast=False)
+        else:
+            gray = F.conv2d(planes, self._gray_weight(width, Dp, dtype, device))  # (B, D*V, Hp, Wp)
+            masks_full = self.soft_mask(gray)  # (B, D, Hp, Wp)
+        if slot is not None:
+            if masks_full.data_ptr() != slot.data_ptr():
+                slot.copy_(masks_full)
+        else:
+            buf = torch.cat([buf, masks_full.permute(0, 2, 3, 1)[..., None].to(dtype)], dim=-1)  # (B, Hp, Wp, D, 3V+1)
+        return buf, masks_full
 
+    def _fuse(self, buf: torch.Tensor) -> torch.Tensor:
+        """Gating, bottleneck and U-Net on the buffer (B, Hp, Wp, Dp, width): rgb (B, 3, Hp, Wp) in [0, 1]."""
+        B, Hp, Wp = buf.shape[:3]
         x = buf.reshape(B, Hp, Wp, -1).permute(0, 3, 1, 2)  # (B, Dp*width, Hp, Wp) channels-last
         y = self.gating(x)  # (B, Dp*f, Hp, Wp)
         skips = [self.bottleneck(y)]  # (B, b2, Hp, Wp)
@@ -238,9 +262,4 @@ class FadivNet(PlaneSweepRenderer):
         y = self.middle(skips[-1])  # (B, m2, Hp/16, Wp/16)
         for up, skip in zip(self.ups, reversed(skips[:-1])):
             y = up(y, skip)  # up_1 + down_3, up_2 + down_2, up_3 + down_1, up_4 + bottleneck
-        rgb = (self.head(y) + 1) * 0.5  # (B, 3, Hp, Wp): tanh output mapped to [0, 1]
-        rgb = rgb[:, :, :H, :W]
-        masks = None
-        if masks_full is not None:
-            masks = masks_full[:, :, :H, :W]  # (B, D, H, W), a view (strided when read from the slot)
-        return {"rgb": rgb, "masks": masks}
+        return (self.head(y) + 1) * 0.5  # tanh output mapped to [0, 1]

@@ -171,6 +171,15 @@ def push_pull(rgb: torch.Tensor, known: torch.Tensor, levels: int = 12) -> torch
     return known * rgb + (1 - known) * up
 
 
+def _blend(volume: torch.Tensor, plane_w: torch.Tensor, view_w: torch.Tensor):
+    """Colour (B, 3, H, W) and coverage (B, 1, H, W) of the PSV (B, V, D, 3, H, W) mixed with plane
+    weights (B, D, H, W) and view weights (B, V, D, H, W)."""
+    wts = plane_w[:, None] * view_w  # (B, V, D, H, W)
+    cov = wts.sum((1, 2))[:, None]  # (B, 1, H, W)
+    col = torch.stack([(wts * volume[:, :, :, c]).sum((1, 2)) for c in range(3)], 1)  # (B, 3, H, W)
+    return col / cov.clamp(min=1e-6), cov
+
+
 class _Block(nn.Module):
     def __init__(self, cin: int, cout: int, stride: int = 1):
         super().__init__()
@@ -244,6 +253,35 @@ class PlaneSelectNet(PlaneSweepRenderer):
         w = par.pow(-p)
         return w * V / w.sum(1, keepdim=True)
 
+    def _features(self, volume, valid, costs, support, base_logits):
+        """The learned part's input (B, S*G + G + 4 + 3V, H, W) and the classical view weights
+        (B, V, D, H, W): group costs and support, the classical colour and its holes, and per view
+        its validity and deviation at the selected planes and its parallax."""
+        B, V, D, _, H, W = volume.shape
+        g = self.config.plane_group
+        G = D // g
+        vmask = valid[:, :, :, 0]  # (B, V, D, H, W)
+        prior = self.view_prior(volume, valid)  # (B, V)
+        classic_views = prior[:, :, None, None, None] * vmask  # (B, V, D, H, W)
+        base_w = torch.softmax(base_logits, 1)
+        base_rgb, base_cov = _blend(volume, base_w, classic_views)
+        base_hole = (base_cov < 1e-4).to(volume.dtype)
+        base_rgb = push_pull(base_rgb * (1 - base_hole), 1 - base_hole)
+        view_valid = (vmask * base_w[:, None]).sum(2)  # (B, V, H, W)
+        dev = (volume - base_rgb[:, None, None]).abs_().sum(3)  # (B, V, D, H, W)
+        view_dev = (base_w[:, None] * dev * vmask).sum(2) / 3.0  # (B, V, H, W)
+        # parallax: how much a view's warp changes from plane to plane (small for a view near the target)
+        step = (volume[:, :, 1:] - volume[:, :, :-1]).abs_().sum(3)  # (B, V, D-1, H, W)
+        parallax = (step * (vmask[:, :, 1:] * vmask[:, :, :-1])).mean(2) / 3.0  # (B, V, H, W)
+        parallax = parallax / parallax.flatten(1).mean(1).clamp(min=1e-3)[:, None, None, None]
+        scale = costs.clamp(max=1.0).flatten(2).mean(2).clamp(min=1e-3)[:, :, None, None, None]
+        gcost = (costs.clamp(max=1.0) / scale).reshape(B, -1, G, g, H, W).amin(3)  # (B, S, G, H, W)
+        gsupp = support[:, -1].reshape(B, G, g, H, W).mean(2)  # (B, G, H, W)
+        feats = torch.cat(
+            [gcost.flatten(1, 2), gsupp, base_rgb, base_hole, view_valid, view_dev * 10.0, parallax], 1
+        )  # (B, S*G + G + 4 + 3V, H, W)
+        return feats, classic_views
+
     def forward(self, volume: torch.Tensor, valid: torch.Tensor) -> dict:
         B, V, D, _, H, W = volume.shape
         if D != self.num_planes or V != self.num_views:
@@ -254,42 +292,13 @@ class PlaneSelectNet(PlaneSweepRenderer):
                 "build the PSV with the model's num_planes and num_views"
             )
         cfg = self.config
-        g = cfg.plane_group
-        G = D // g
         volume = volume.float()
         valid = valid.float()
         with torch.no_grad():  # the classical cost has no parameters
             costs, support = matching_cost(volume, valid, cfg.cost_windows, cfg.brightness_floor)
-        vmask = valid[:, :, :, 0]  # (B, V, D, H, W)
         base_logits = self.classical_logits(costs, support)  # (B, D, H, W)
-
-        def blend(plane_w, view_w):
-            """Colour (B, 3, H, W), coverage (B, 1, H, W) of plane weights (B, D, H, W) and view weights."""
-            wts = plane_w[:, None] * view_w  # (B, V, D, H, W)
-            cov = wts.sum((1, 2))[:, None]  # (B, 1, H, W)
-            col = torch.stack([(wts * volume[:, :, :, c]).sum((1, 2)) for c in range(3)], 1)  # (B, 3, H, W)
-            return col / cov.clamp(min=1e-6), cov
-
         with torch.no_grad():
-            prior = self.view_prior(volume, valid)  # (B, V)
-            classic_views = prior[:, :, None, None, None] * vmask  # (B, V, D, H, W)
-            base_w = torch.softmax(base_logits, 1)
-            base_rgb, base_cov = blend(base_w, classic_views)
-            base_hole = (base_cov < 1e-4).to(volume.dtype)
-            base_rgb = push_pull(base_rgb * (1 - base_hole), 1 - base_hole)
-            view_valid = (vmask * base_w[:, None]).sum(2)  # (B, V, H, W)
-            dev = (volume - base_rgb[:, None, None]).abs_().sum(3)  # (B, V, D, H, W)
-            view_dev = (base_w[:, None] * dev * vmask).sum(2) / 3.0  # (B, V, H, W)
-            # parallax: how much a view's warp changes from plane to plane (small for a view near the target)
-            step = (volume[:, :, 1:] - volume[:, :, :-1]).abs_().sum(3)  # (B, V, D-1, H, W)
-            parallax = (step * (vmask[:, :, 1:] * vmask[:, :, :-1])).mean(2) / 3.0  # (B, V, H, W)
-            parallax = parallax / parallax.flatten(1).mean(1).clamp(min=1e-3)[:, None, None, None]
-            scale = costs.clamp(max=1.0).flatten(2).mean(2).clamp(min=1e-3)[:, :, None, None, None]
-            gcost = (costs.clamp(max=1.0) / scale).reshape(B, -1, G, g, H, W).amin(3)  # (B, S, G, H, W)
-            gsupp = support[:, -1].reshape(B, G, g, H, W).mean(2)  # (B, G, H, W)
-            feats = torch.cat(
-                [gcost.flatten(1, 2), gsupp, base_rgb, base_hole, view_valid, view_dev * 10.0, parallax], 1
-            )  # (B, S*G + G + 4 + 3V, H, W)
+            feats, classic_views = self._features(volume, valid, costs, support, base_logits)
         mult = 2 ** (len(cfg.widths) - 1)
         x = F.pad(feats, (0, (-W) % mult, 0, (-H) % mult), mode="replicate")
         x = self.stem(x)
@@ -303,10 +312,10 @@ class PlaneSelectNet(PlaneSweepRenderer):
             x = F.interpolate(x, size=s.shape[-2:], mode="bilinear", align_corners=False)
             x = blk(torch.cat([x, s], 1))
         x = x[..., :H, :W].float()
-        corr = self.head_plane(x).repeat_interleave(g, dim=1)  # (B, D, H, W), one value per group
+        corr = self.head_plane(x).repeat_interleave(cfg.plane_group, dim=1)  # (B, D, H, W), one value per group
         plane_w = torch.softmax(base_logits + corr, 1)  # (B, D, H, W)
         learned = V * torch.softmax(self.head_view(x), 1)  # (B, V, H, W), 1 at the start
-        rgb, cov = blend(plane_w, classic_views * learned[:, :, None])
+        rgb, cov = _blend(volume, plane_w, classic_views * learned[:, :, None])
         hole = (cov < 1e-4).to(rgb.dtype)
         fill = push_pull(rgb.detach() * (1 - hole), 1 - hole) + 0.5 * torch.tanh(self.head_fill(x))
         rgb = hole * fill + (1 - hole) * rgb
