@@ -19,11 +19,6 @@ def current_model_name(name: str | None) -> str | None:
     return new
 
 
-def current_model_names(names: list[str]) -> list[str]:
-    """`current_model_name` of each."""
-    return [current_model_name(n) for n in names]
-
-
 def _model_option_callback(ctx, param, value):
     return current_model_name(value)
 

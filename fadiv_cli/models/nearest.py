@@ -11,7 +11,7 @@ import torch
 import torch.nn.functional as F
 
 from fadiv_cli.geometry import Camera
-from fadiv_cli.models.renderer import mixed_scale_error
+from fadiv_cli.models.renderer import WITHOUT_MIXED_SCALE
 
 
 def viewing_direction(cam: Camera) -> torch.Tensor:
@@ -47,15 +47,7 @@ class NearestRenderer:
     supports_mixed_scale = False
     batchable = False
     weights_source = "none (copies the nearest input view)"
-
-    @property
-    def mixed_scale(self) -> bool:
-        return False
-
-    @mixed_scale.setter
-    def mixed_scale(self, value: bool) -> None:
-        if value:
-            raise mixed_scale_error(self.name)
+    mixed_scale = WITHOUT_MIXED_SCALE
 
     def frame_bytes(self, width: int, height: int, num_views: int) -> int:
         return 2 * 3 * 4 * width * height  # the resized copy and the output

@@ -80,6 +80,18 @@ def missing_members(obj) -> list[str]:
     return [m for m in MEMBERS if not hasattr(obj, m)]
 
 
+def _off(self) -> bool:
+    return False
+
+
+def _refuse(self, value: bool) -> None:
+    if value:
+        raise mixed_scale_error(self.name, self.has_masks)
+
+
+WITHOUT_MIXED_SCALE = property(_off, _refuse, doc="Always False; setting it True is refused (BadOptionError).")
+
+
 class PlaneSweepRenderer(nn.Module):
     """Base of the renderers that read a PSV: subclasses set the facts and implement
     forward(volume (B, V, D, 3, H, W), valid (B, V, D, 1, H, W)) -> dict(rgb, masks).
@@ -101,14 +113,7 @@ class PlaneSweepRenderer(nn.Module):
     plane_work_bytes_per_pixel = 0
     supports_bf16_weights = False  # a network that runs with bf16 weights (see models.inference)
 
-    @property
-    def mixed_scale(self) -> bool:
-        return False
-
-    @mixed_scale.setter
-    def mixed_scale(self, value: bool) -> None:
-        if value:
-            raise mixed_scale_error(self.name, self.has_masks)
+    mixed_scale = WITHOUT_MIXED_SCALE  # a subclass with the mode overrides it
 
     def frame_bytes(self, width: int, height: int, num_views: int) -> int:
         pixels = width * height
