@@ -80,7 +80,7 @@ def models_cmd(as_json: bool):
             r["name"], *([r["description"]] if wide else []), _params(r["params"]),
             "-" if r["planes"] is None else str(r["planes"]), str(r["views"]),
             "yes" if r["soft_masks"] else "no",
-            "scene" if dr is None else f"{dr[0]:g}-{dr[1]:g}",
+            "-" if r["planes"] is None else "scene" if dr is None else f"{dr[0]:g}-{dr[1]:g}",
             "bundled" if r["weights"] else ("none" if spec.learned else "-"),
         )
     console.print(table)
