@@ -231,7 +231,8 @@ def _val_psnr(log: Path) -> list[tuple[int, float]]:
 def train_stage(run: Run, cfg: dict, train_s: float, tail_s: float) -> None:
     import torch
 
-    from fadiv_cli.checkpoint import build_from_checkpoint, checkpoint_files, save_checkpoint
+    from fadiv_cli.checkpoint import checkpoint_files, save_checkpoint
+    from fadiv_cli.models.loading import build_from_checkpoint
 
     name = cfg["train_variant"]
     W, H = cfg["train_size"]

@@ -188,13 +188,13 @@ def test_wrong_variant(saved):
 
 
 def test_split_checkpoint_files_stay_under_the_limit_and_load_as_one(tmp_path):
-    from fadiv_cli.checkpoint import build_from_checkpoint, checkpoint_files, load_checkpoint, save_checkpoint
+    from fadiv_cli.checkpoint import checkpoint_files, save_checkpoint
     from fadiv_cli.models.registry import get_variant
 
     torch.manual_seed(0)
     net = get_variant("fadiv-test-tiny").build().eval()
     path = tmp_path / "w.safetensors"
-    save_checkpoint(path, net, "fadiv-test-tiny", weights_dtype=torch.float16, max_file_bytes=30_000)
+    save_checkpoint(path, net, "fadiv-test-tiny", net.config, weights_dtype=torch.float16, max_file_bytes=30_000)
     files = checkpoint_files(path)
     assert len(files) >= 3 and all(f.stat().st_size < 30_000 + 16_384 for f in files)
     assert sorted(f.name for f in tmp_path.iterdir()) == sorted(f.name for f in files)  # no temporaries
@@ -216,10 +216,10 @@ def test_split_checkpoint_files_stay_under_the_limit_and_load_as_one(tmp_path):
 
 
 def test_unsplit_checkpoints_have_no_parts(tmp_path):
-    from fadiv_cli.checkpoint import checkpoint_files, load_checkpoint, save_checkpoint
+    from fadiv_cli.checkpoint import checkpoint_files, save_checkpoint
     from fadiv_cli.models.registry import get_variant
 
     net = get_variant("fadiv-test-tiny").build()
-    path = save_checkpoint(tmp_path / "w.safetensors", net, "fadiv-test-tiny", max_file_bytes=10**9)
+    path = save_checkpoint(tmp_path / "w.safetensors", net, "fadiv-test-tiny", net.config, max_file_bytes=10**9)
     assert checkpoint_files(path) == [path]
     assert "parts" not in load_checkpoint(path).meta

@@ -108,13 +108,13 @@ def load_network(name: str | None, checkpoint: str | os.PathLike | None = None,
 
     Raises ModelError for "classic" (no network), for architectures other than "fadiv", for a
     variant without weights unless `allow_untrained`; CheckpointError for a bad checkpoint."""
-    from fadiv_cli.checkpoint import build_from_checkpoint
-    from fadiv_cli.models.registry import get_variant
+    from fadiv_cli.models.loading import build_from_checkpoint
+    from fadiv_cli.models.registry import get_renderer_spec, get_variant
 
     if name is None and checkpoint is None:
         raise ModelError("no model given: pass --model NAME (see `fadiv models`) or --checkpoint PATH")
-    if name == "classic":
-        raise ModelError("the classic renderer has no network to export: pick a learned variant such as fadiv-19")
+    if name is not None and not get_renderer_spec(name).learned:
+        raise ModelError(f"the {name} renderer has no network to export: pick a learned variant such as fadiv-19")
     if checkpoint is not None:
         if name is not None:
             get_variant(name)  # unknown names fail as such, before the file is read
@@ -206,7 +206,7 @@ def export_onnx(net: nn.Module, path: str | os.PathLike, mixed_scale: bool = Fal
     """Write `net` (an unfused FadivNet) as ONNX to `path`, atomically (temp file + rename).
 
     Args:
-        net: the network (e.g. `VariantSpec.build()` or `checkpoint.build_from_checkpoint`).
+        net: the network (e.g. `VariantSpec.build()` or `models.loading.build_from_checkpoint`).
         path: output `.onnx` file.
         mixed_scale: soft masks at half resolution in the graph (soft-mask variants only).
         opset: ONNX opset version.
