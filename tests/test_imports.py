@@ -18,14 +18,15 @@ PACKAGE = Path(__file__).resolve().parents[1] / "fadiv_cli"
 # (layer, modules: a name stands for the module and everything under it; `fadiv_cli` is the
 # package's __init__ only)
 LAYERS = [
-    ("base", ["fadiv_cli", "fadiv_cli.errors", "fadiv_cli.runtime"]),
+    ("base", ["fadiv_cli", "fadiv_cli.errors", "fadiv_cli.runtime", "fadiv_cli.atomic", "fadiv_cli.textio"]),
     ("geometry", ["fadiv_cli.geometry"]),
     ("data", ["fadiv_cli.scenes", "fadiv_cli.trajectories", "fadiv_cli.writers", "fadiv_cli.checkpoint",
               "fadiv_cli.psv", "fadiv_cli.depth_range", "fadiv_cli.metrics", "fadiv_cli.losses",
-              "fadiv_cli.synthetic", "fadiv_cli.report"]),
+              "fadiv_cli.synthetic", "fadiv_cli.report", "fadiv_cli.timing"]),
     ("models", ["fadiv_cli.models"]),
     ("pipeline", ["fadiv_cli.render", "fadiv_cli.render_job", "fadiv_cli.batch", "fadiv_cli.evaluate",
-                  "fadiv_cli.data", "fadiv_cli.train", "fadiv_cli.preview"]),
+                  "fadiv_cli.data", "fadiv_cli.train", "fadiv_cli.preview", "fadiv_cli.evaluation",
+                  "fadiv_cli.speed"]),
     ("cli", ["fadiv_cli.cli", "fadiv_cli.__main__"]),
 ]
 
