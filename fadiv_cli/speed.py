@@ -22,7 +22,7 @@ from skimage.data import astronaut
 from fadiv_cli import timing
 from fadiv_cli.geometry import Camera
 from fadiv_cli.models import get_model
-from fadiv_cli.models.registry import get_variant
+from fadiv_cli.models.registry import get_renderer_spec, get_variant
 from fadiv_cli.psv import plane_depths, plane_sweep
 from fadiv_cli.render import render_views
 from fadiv_cli.scenes.base import View
@@ -65,7 +65,7 @@ def model_precision(model, requested: str) -> str:
 
 def forward_inputs(model, width: int, height: int, batch: int) -> tuple[torch.Tensor, torch.Tensor]:
     """Random PSV for `model`: volume (B, V, D, 3, H, W) and validity (B, V, D, 1, H, W) of ones."""
-    V = int(getattr(model, "num_views", 0) or 2)
+    V = model.num_views or 2
     D = int(model.num_planes)
     g = torch.Generator().manual_seed(0)
     vol = torch.rand(batch, V, D, 3, height, width, generator=g)  # (B, V, D, 3, H, W)
@@ -75,8 +75,8 @@ def forward_inputs(model, width: int, height: int, batch: int) -> tuple[torch.Te
 
 def variant_flops(name: str, width: int, height: int, mixed_scale: bool = False) -> float | None:
     """FLOPs of one forward (batch 1) of a freshly built fp32 copy of the variant (see
-    `timing.count_flops`); None for `classic`."""
-    if name == "classic":
+    `timing.count_flops`); None for a renderer without a network (classic)."""
+    if not get_renderer_spec(name).learned:
         return None
     model = get_variant(name).build().eval()
     if mixed_scale:
@@ -113,7 +113,7 @@ def measure_video(width: int, height: int, frames: int, repeats: int) -> float:
 
 def measure_end_to_end(model, width: int, height: int, frames: int) -> dict:
     """One render of `frames` target poses between two views into an MP4: frames/s, all stages."""
-    views_needed = int(getattr(model, "num_views", 0) or 2)
+    views_needed = model.num_views or 2
     cams = rig(width, height, views_needed)
     imgs = rig_images(width, height, views_needed)
     views = [View(name=f"v{i}", image_path=Path(f"v{i}.png"), camera=c, _image=imgs[i]) for i, c in enumerate(cams)]
@@ -146,8 +146,7 @@ def forward_figures(name: str, width: int, height: int, batches: list[int], repe
         row["gflop_per_frame"] = flops / 1e9
         row["gflops"] = flops / 1e9 / (per_batch[best_b] / 1e3)
         row["peak_fraction"] = row["gflops"] / (peaks.get(prec) or peaks["fp32"])
-    net = getattr(model, "net", model)  # the wrapped network: only some have a mixed-scale mode
-    if not (getattr(model, "has_masks", False) and hasattr(net, "mixed_scale")):
+    if not model.supports_mixed_scale:
         return row, None
     log(f"mixed scale {name} {width}x{height}")
     mixed = get_model(name, allow_untrained=True, precision=precision, device=device, mixed_scale=True)

@@ -113,6 +113,3 @@ def _print_table(console, results, report_path):
         t.add_row(r.scene, r.status, str(r.frames), f"{r.seconds:.1f}", (r.error or "")[:80])
     console.print(t)
     console.print(f"report: {report_path}")
-
-
-COMMANDS = [batch_cmd]

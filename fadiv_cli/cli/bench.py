@@ -241,7 +241,7 @@ def speed_cmd(resolutions, variants_spec, planes_spec, batches_spec, repeats, fr
     against a matmul peak measured in the same run), mixed scale, video encoding, end-to-end render."""
     from rich.console import Console
 
-    from fadiv_cli.models.registry import get_variant, list_variants
+    from fadiv_cli.models.registry import get_renderer_spec, list_variants
     from fadiv_cli.speed import run_speed
 
     res = [parse_resolution(r) for r in resolutions]
@@ -253,8 +253,7 @@ def speed_cmd(resolutions, variants_spec, planes_spec, batches_spec, repeats, fr
         variants = parse_list(variants_spec)
     e2e = parse_list(e2e_spec)
     for name in set(variants) | set(e2e):
-        if name != "classic":
-            get_variant(name)  # unknown names fail here, before any timing
+        get_renderer_spec(name)  # unknown names fail here, before any timing
     console = stderr_console()
     console.print("[dim]timings are medians; on a shared machine they are noisy[/dim]")
     out = run_speed(res, variants, planes, batches, repeats, frames, e2e, precision, device,

@@ -14,15 +14,13 @@ from fadiv_cli.cli.eval_options import load_lpips, lpips_options, parse_list
 
 
 def resolve_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device):
-    """'nearest' -> the baseline; anything else through the shared model loader."""
+    """Through the shared model loader; a built-in renderer (no weights) refuses --checkpoint."""
     from fadiv_cli.cli.common import load_model
     from fadiv_cli.errors import BadOptionError
-    from fadiv_cli.evaluation.targets import NEAREST
+    from fadiv_cli.models.registry import get_renderer_spec
 
-    if model_name == NEAREST:
-        if checkpoint:
-            raise BadOptionError("--model nearest takes no --checkpoint: drop one of them")
-        return NEAREST
+    if checkpoint and model_name is not None and not get_renderer_spec(model_name).learned:
+        raise BadOptionError(f"--model {model_name} takes no --checkpoint: drop one of them")
     return load_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device)
 
 
@@ -100,10 +98,9 @@ def eval_cmd(scene, inputs_spec, targets_spec, triplets_file, crop, save_dir, ne
         raise BadOptionError(f"--inputs needs at least 2 views, got {len(in_specs)}: e.g. --inputs A,B")
     if not tg_specs:
         raise BadOptionError("--targets needs at least 1 view: e.g. --targets C")
-    if model_name != "nearest":
-        need, _ = variant_facts(model_name, checkpoint)
-        if need and len(in_specs) != need:
-            raise BadOptionError(f"model {model_name} takes {need} input views, but --inputs names {len(in_specs)}")
+    need, _ = variant_facts(model_name, checkpoint)
+    if need and len(in_specs) != need:
+        raise BadOptionError(f"model {model_name} takes {need} input views, but --inputs names {len(in_specs)}")
     save = check_save_dir(save_dir)
     # 2. scene and views
     sc = load_scene(Path(scene), undistort=not no_undistort)
@@ -119,7 +116,7 @@ def eval_cmd(scene, inputs_spec, targets_spec, triplets_file, crop, save_dir, ne
     console = stderr_console()
     model = resolve_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device)
     saver = ComparisonSaver(save) if save is not None else None
-    with console.status(f"evaluating {len(targets)} target(s) with {getattr(model, 'name', model)}"):
+    with console.status(f"evaluating {len(targets)} target(s) with {model.name}"):
         result = evaluate_views(inputs, targets, model, near=near, far=far, scene_range=sc.depth_range, units=sc.units,
                                 crop=crop, lpips=lpips, batch_size=batch_size, device=device,
                                 on_prediction=saver)
@@ -162,6 +159,7 @@ def _eval_triplets(split, triplets_file, crop, as_json, lpips_weights, lpips_lin
 
 def print_table(result, scene: str) -> None:
     """The results table, on stdout (it is the command's result)."""
+    copies = any(r.source for r in result.targets)  # a renderer that copies an input: name it
     from rich.console import Console
     from rich.table import Table
 
@@ -176,19 +174,19 @@ def print_table(result, scene: str) -> None:
     t.add_column("SSIM", justify="right")
     if has_lpips:
         t.add_column("LPIPS", justify="right")
-    if result.model == "nearest":
+    if copies:
         t.add_column("nearest input")
     for r in result.targets:
         row = [r.target, fmt_psnr(r.psnr), f"{r.ssim:.4f}"]
         if has_lpips:
             row.append(f"{r.lpips:.4f}")
-        if result.model == "nearest":
+        if copies:
             row.append(r.source or "")
         t.add_row(*row)
     mean = ["mean", fmt_psnr(result.mean_psnr), f"{result.mean_ssim:.4f}"]
     if has_lpips:
         mean.append(f"{result.mean_lpips:.4f}")
-    if result.model == "nearest":
+    if copies:
         mean.append("")
     t.add_row(*mean, style="bold")
     out.print(t)

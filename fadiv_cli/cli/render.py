@@ -167,6 +167,3 @@ def print_summary(console, s):
         v = d[k]
         t.add_row(k, ", ".join(v) if isinstance(v, list) else str(v))
     console.print(t)
-
-
-COMMANDS = [render_cmd]

@@ -13,24 +13,9 @@ from __future__ import annotations
 import torch
 
 from fadiv_cli.geometry import Camera
+from fadiv_cli.models.nearest import nearest_input, viewing_direction  # noqa: F401 (the baseline's choice)
 
 KINDS = ("interpolation", "extrapolation")
-
-
-def viewing_direction(cam: Camera) -> torch.Tensor:
-    """Unit optical axis in world coordinates, (3,): the third row of R."""
-    return cam.R[2] / cam.R[2].norm()
-
-
-def nearest_input(inputs: list[Camera], target: Camera) -> int:
-    """Index of the input camera whose centre is closest to the target's; ties (within 1e-9 of the
-    largest distance) go to the smallest angle between optical axes, then to input order."""
-    dists = [float((c.center - target.center).norm()) for c in inputs]
-    tol = 1e-9 * max(max(dists), 1.0)
-    best = min(dists)
-    tied = [i for i, d in enumerate(dists) if d - best <= tol]
-    z = viewing_direction(target)
-    return min(tied, key=lambda i: (-float(viewing_direction(inputs[i]) @ z), i))
 
 
 def baseline_position(inputs: list[Camera], target: Camera) -> tuple[list[float], float]:

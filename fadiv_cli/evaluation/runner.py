@@ -11,7 +11,7 @@ from typing import Callable
 from fadiv_cli import metrics
 from fadiv_cli.errors import FadivError
 from fadiv_cli.models import get_model
-from fadiv_cli.models.registry import get_variant, list_variants
+from fadiv_cli.models.registry import get_renderer_spec, list_variants
 from fadiv_cli.evaluation.definition import TIGHT, BenchmarkDefinitionError, Definition, RangeSetting, Task, check_task_kinds
 from fadiv_cli.evaluation.targets import NEAREST, EvalResult, TargetResult, evaluate_views, find_views
 from fadiv_cli.scenes import load_scene
@@ -64,9 +64,8 @@ def benchmark_models(names: list[str] | None, checkpoints: list[Path], precision
         names = [NEAREST, "classic"] + [v.name for v in list_variants()]
     chosen, skipped = [], {}
     for name in names:
-        if name == NEAREST:
-            chosen.append((NEAREST, NEAREST))
-        elif not explicit and name != "classic" and get_variant(name).weights_path is None:
+        spec = get_renderer_spec(name)
+        if not explicit and spec.learned and spec.weights_path is None:
             skipped[name] = f"variant {name} has no trained weights"
         else:
             try:
@@ -77,18 +76,18 @@ def benchmark_models(names: list[str] | None, checkpoints: list[Path], precision
                 skipped[name] = str(e)
     for ck in checkpoints:
         model = get_model(None, checkpoint=Path(ck), precision=precision, device=device)
-        chosen.append((f"{getattr(model, 'name', 'checkpoint')} ({Path(ck).name})", model))
+        chosen.append((f"{model.name} ({Path(ck).name})", model))
     return chosen, skipped
 
 
 def model_views(model) -> int:
     """Input views a model takes: 0 = any number >= 2 (classic, nearest)."""
-    return 0 if isinstance(model, str) else int(getattr(model, "num_views", 0) or 0)
+    return model.num_views or 0
 
 
 def uses_depth_range(model) -> bool:
     """Whether the depth range changes what the model renders (not for the nearest baseline)."""
-    return not isinstance(model, str)
+    return model.num_planes > 0
 
 
 def run_benchmark(

@@ -119,7 +119,7 @@ def measure_stability(views: list[View], cameras: list[Camera], model, *, near: 
     for i, cam in enumerate(cameras):
         motion = camera_motion_px(cameras[i - 1], cam, middle) if i else None
         frames.append(FrameFigures(i, kinds[i], stats.change.get(i), motion, stats.second.get(i)))
-    return StabilityResult(model=getattr(model, "name", type(model).__name__), frames=frames,
+    return StabilityResult(model=model.name, frames=frames,
                            segments=segments(frames), depth=d.describe(), middle_depth=middle)
 
 

@@ -2,7 +2,7 @@
 
 A target view is rendered from the input views (`fadiv_cli.render.render_views`) and compared
 with its real image (`fadiv_cli.metrics`). The `nearest` baseline instead returns the input view
-closest to the target (`cameras.nearest_input`), unwarped, resized to the target's size.
+closest to the target (`fadiv_cli.models.nearest`), unwarped, resized to the target's size.
 """
 
 from __future__ import annotations
@@ -14,12 +14,9 @@ from pathlib import Path
 from typing import Callable
 
 import torch
-import torch.nn.functional as F
 
 from fadiv_cli import metrics
 from fadiv_cli.errors import BadOptionError, OutputError
-from fadiv_cli.evaluation.cameras import nearest_input
-from fadiv_cli.geometry import Camera
 from fadiv_cli.render import render_views
 from fadiv_cli.scenes import resolve_view
 from fadiv_cli.scenes.base import Scene, View
@@ -123,15 +120,6 @@ def find_views(scene: Scene, specs: list[str], what: str) -> list[View]:
 # Predictions
 
 
-def nearest_prediction(inputs: list[View], target: Camera) -> tuple[int, torch.Tensor]:
-    """The `nearest` baseline: (index, image (3, H, W)) of the nearest input, resized to the target size."""
-    i = nearest_input([v.camera for v in inputs], target)
-    img = inputs[i].image()
-    if img.shape[-2:] != (target.height, target.width):
-        img = F.interpolate(img[None], size=(target.height, target.width), mode="bilinear", align_corners=False)[0]
-    return i, img
-
-
 def check_held_out(inputs: list[View], targets: list[View]) -> None:
     """Refuse an empty target list and a target that is also an input (BadOptionError)."""
     if not targets:
@@ -186,7 +174,8 @@ def evaluate_views(
     Args:
         inputs: the input views (2 or 3, as the model takes).
         targets: held-out views; their cameras are rendered, their images are the ground truth.
-        model: a renderer (see `fadiv_cli.render.render_views`) or the string `NEAREST`.
+        model: a renderer (`fadiv_cli.models.renderer.Renderer`; the `nearest` baseline is one), or
+            a registered renderer's name.
         near, far: explicit plane range (scene units), as `fadiv render --near/--far`.
         scene_range: the scene's depth range (a scene file's, or the benchmark's), or None.
         units: the scene's `Scene.units` (a dataset whose units it is in: no rescale), or None.
@@ -207,15 +196,14 @@ def evaluate_views(
         if on_prediction is not None:
             on_prediction(i, targets[i], pred)
 
-    t0 = time.perf_counter()
-    depth, planes = None, None
     if isinstance(model, str):
-        name = _score_nearest(inputs, targets, model, score)
-    else:
-        name = getattr(model, "name", type(model).__name__)
-        planes = int(getattr(model, "num_planes", 0)) or None
-        depth = _score_rendered(inputs, targets, model, score, near=near, far=far, scene_range=scene_range,
-                                units=units, batch_size=batch_size, device=device)
+        from fadiv_cli.models import get_model
+
+        model = get_model(model, device=device)
+    t0 = time.perf_counter()
+    depth = _score_rendered(inputs, targets, model, score, near=near, far=far, scene_range=scene_range,
+                            units=units, batch_size=batch_size, device=device)
+    name, planes = model.name, int(model.num_planes) or None
     seconds = time.perf_counter() - t0
     missing = [targets[i].name for i in range(len(targets)) if i not in results]
     if missing:
@@ -224,25 +212,18 @@ def evaluate_views(
                       crop=crop, seconds=seconds, depth=depth, planes=planes)
 
 
-def _score_nearest(inputs: list[View], targets: list[View], model: str, score) -> str:
-    if model != NEAREST:
-        raise BadOptionError(f"unknown baseline {model!r}: the only built-in baseline is {NEAREST!r}")
-    if len(inputs) < 1:
-        raise BadOptionError("the nearest baseline needs at least one input view")
-    for i, t in enumerate(targets):
-        k, img = nearest_prediction(inputs, t.camera)
-        score(i, img, inputs[k].name)
-    return NEAREST
-
-
 def _score_rendered(inputs: list[View], targets: list[View], model, score, **render) -> str | None:
     """Render the targets grouped by image size (render_views takes one size per call), in their
-    order within each group; returns the depth plan's description."""
+    order within each group; returns the depth plan's description. A renderer that copies an
+    input (nearest) has its input's name recorded as the target's source."""
     depth = None
     for size in sorted({(t.camera.width, t.camera.height) for t in targets}):
         idx = [i for i, t in enumerate(targets) if (t.camera.width, t.camera.height) == size]
+        picks: dict[int, torch.Tensor] = {}
         info = render_views(inputs, [targets[i].camera for i in idx], model,
-                            on_frame=lambda k, rgb, masks, idx=idx: score(idx[k], rgb), **render)
+                            on_frame=lambda k, rgb, masks: picks.__setitem__(k, rgb), **render)
+        for k, rgb in sorted(picks.items()):
+            score(idx[k], rgb, inputs[info.sources[k]].name if k in info.sources else None)
         if info.depth is not None:
             depth = info.depth.describe()
     return depth
