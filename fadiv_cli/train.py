@@ -610,7 +610,7 @@ class Trainer:
 
     def _initial_weights(self, path: Path):
         """The network of checkpoint `path` (weights only: a fresh run starts from them)."""
-        from fadiv_cli.checkpoint import build_from_checkpoint
+        from fadiv_cli.models.loading import build_from_checkpoint
 
         model = build_from_checkpoint(path, expect_variant=self.config.variant).train()
         if self.is_main:

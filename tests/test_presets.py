@@ -11,7 +11,7 @@ import torch
 import yaml
 from click.testing import CliRunner
 
-from fadiv_cli.checkpoint import load_checkpoint
+from fadiv_cli.models.loading import load_checkpoint
 from fadiv_cli.cli import cli
 from fadiv_cli.data import RealEstate10k, is_held_out
 from fadiv_cli.train import TrainConfig, Trainer, per_process_batch, resolved_config, validation_samples
