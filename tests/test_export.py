@@ -199,7 +199,7 @@ def test_masks_info_tells_soft_masks_from_plane_softmax():
     assert json.loads(json.dumps(info)) == info
 
 
-@pytest.mark.parametrize("model,kind", [("fadiv-test-tiny", "soft-mask"), ("fadiv-default-tiny", "plane-softmax")])
+@pytest.mark.parametrize("model,kind", [("fadiv-test-tiny", "soft-mask"), ("plane-select-tiny", "plane-softmax")])
 def test_render_writes_the_masks_companion_json(tmp_path, model, kind):
     import numpy as np
 

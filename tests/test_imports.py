@@ -26,7 +26,7 @@ LAYERS = [
     ("models", ["fadiv_cli.models"]),
     ("pipeline", ["fadiv_cli.render", "fadiv_cli.render_job", "fadiv_cli.batch", "fadiv_cli.evaluate",
                   "fadiv_cli.data", "fadiv_cli.train", "fadiv_cli.preview", "fadiv_cli.evaluation",
-                  "fadiv_cli.speed"]),
+                  "fadiv_cli.speed", "fadiv_cli.presets"]),
     ("cli", ["fadiv_cli.cli", "fadiv_cli.__main__"]),
 ]
 
