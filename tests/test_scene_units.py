@@ -8,6 +8,7 @@ import pytest
 import torch
 from click.testing import CliRunner
 
+from conftest import StandIn
 from fadiv_cli.cli import cli
 from fadiv_cli.data import RealEstate10k
 from fadiv_cli.evaluation.targets import evaluate_views
@@ -17,19 +18,16 @@ from fadiv_cli.train import psv_batch
 from tests.test_presets import write_re10k
 
 
-class Probe:
-    """A renderer that keeps the plane sweep volumes it is given and returns the first plane."""
-
-    name = "probe"
-    num_views = 2
+class Probe(StandIn):
+    """The stand-in renderer, keeping the plane sweep volumes it is given and returning the first plane."""
 
     def __init__(self, num_planes, depth_range):
-        self.num_planes, self.depth_range = num_planes, depth_range
+        super().__init__(planes=num_planes, views=2, depth_range=depth_range, name="probe")
         self.volumes = []
 
-    def __call__(self, volume, valid):
+    def forward(self, volume, valid):
         self.volumes.append(volume.clone())
-        return {"rgb": volume[:, 0, 0]}
+        return {"rgb": volume[:, 0, 0], "masks": None}
 
 
 @pytest.mark.parametrize("model_range", [(1.0, 100.0), (0.3, 16.0), None])
