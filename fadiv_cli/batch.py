@@ -116,32 +116,66 @@ class BatchSettings:
     scale: float = 1.0
     batch_size: int | None = None
     device: str = "cpu"
+    model_settings: dict = field(default_factory=dict, hash=False)
+
+    def options(self, model_name: str) -> dict:
+        """Every option that changes a scene's outputs (its done.json must match them to skip the scene)."""
+        d = asdict(self)
+        for k in ("batch_size", "device"):
+            d.pop(k)
+        d["model"] = model_name
+        d["trajectory_file"] = _file_hash(self.trajectory)
+        return d
+
+
+def _file_hash(spec: str) -> str | None:
+    """sha256 of a trajectory file (None for a built-in name)."""
+    from fadiv_cli.jobstate import file_sha256
+
+    try:
+        return file_sha256(spec) if Path(spec).is_file() else None
+    except OSError:
+        return None
 
 
 def render_scene(scene: Path, key: str, sdir: Path, settings: BatchSettings, model_name: str,
                  run_job: Callable) -> SceneResult:
     """One scene into `sdir` (frames/, video.mp4 with settings.video, done.json when complete).
 
-    Skipped when its done.json matches these settings; otherwise rendered with `run_job(job)`
-    (a `fadiv_cli.render_job.RenderJob` -> `RenderSummary`), resuming frames already there.
-    A failure is recorded in the result (error "interrupted" after Ctrl-C), never raised.
+    Skipped when its done.json records the same options (`BatchSettings.options`) and every output
+    it lists is still there; otherwise rendered with `run_job(job)` (a `fadiv_cli.render_job.RenderJob`
+    -> `RenderSummary`), resuming frames already there (rendered again when they were made with other
+    settings). A failure is recorded in the result (error "interrupted" after Ctrl-C, "terminated"
+    after SIGTERM), never raised.
     """
+    from fadiv_cli.jobstate import SettingsMismatchError
     from fadiv_cli.render_job import prepare_render_job
 
     marker = sdir / "done.json"
     res = SceneResult(scene=key, path=str(scene), status="failed")
     t0 = time.perf_counter()
+    options = settings.options(model_name)
     try:
-        if marker.is_file() and _same_job(marker, settings.trajectory, model_name, settings.num_frames):
-            prev = json.loads(marker.read_text())
+        prev = _done_marker(marker, options, settings)
+        if prev is not None:
             res.status, res.frames, res.outputs = "skipped", prev.get("frames", 0), prev.get("outputs", [])
         else:
             sdir.mkdir(parents=True, exist_ok=True)
             frames_dir = sdir / "frames"
-            job = prepare_render_job(scene=str(scene), trajectory=settings.trajectory, output=f"{frames_dir}/",
-                                     views=settings.views, num_frames=settings.num_frames, fps=settings.fps,
-                                     frame_format=settings.frame_format, scale=settings.scale, resume=True,
-                                     view_count=settings.view_count)
+            marker.unlink(missing_ok=True)
+
+            def prepare(resume: bool):
+                return prepare_render_job(scene=str(scene), trajectory=settings.trajectory, output=f"{frames_dir}/",
+                                          views=settings.views, num_frames=settings.num_frames, fps=settings.fps,
+                                          frame_format=settings.frame_format, scale=settings.scale, resume=resume,
+                                          overwrite=not resume, view_count=settings.view_count,
+                                          near=settings.near, far=settings.far,
+                                          settings={**settings.model_settings, "model": model_name})
+
+            try:
+                job = prepare(resume=True)
+            except SettingsMismatchError:  # the options changed: the scene's frames are rendered again
+                job = prepare(resume=False)
             summary = run_job(job)
             outputs = [str(frames_dir)]
             if settings.video:
@@ -150,9 +184,10 @@ def render_scene(scene: Path, key: str, sdir: Path, settings: BatchSettings, mod
                 outputs.append(str(vpath))
             res.status, res.frames, res.rendered, res.outputs = "done", summary.frames, summary.rendered, outputs
             _write_json(marker, {"trajectory": settings.trajectory, "model": model_name,
-                                 "num_frames": settings.num_frames, "frames": summary.frames, "outputs": outputs})
-    except KeyboardInterrupt:
-        res.error = "interrupted"
+                                 "num_frames": settings.num_frames, "frames": summary.frames, "outputs": outputs,
+                                 "options": options})
+    except KeyboardInterrupt as e:
+        res.error = "terminated" if getattr(e, "exit_code", 130) == 143 else "interrupted"
     except FadivError as e:
         res.error = str(e)
     except Exception as e:  # one broken scene must not end the night: report it and go on
@@ -161,12 +196,21 @@ def render_scene(scene: Path, key: str, sdir: Path, settings: BatchSettings, mod
     return res
 
 
-def _same_job(marker: Path, trajectory: str, model: str, num_frames) -> bool:
+def _done_marker(marker: Path, options: dict, settings: BatchSettings) -> dict | None:
+    """The scene's done.json when it records these options and its outputs are all there, else None."""
     try:
         m = json.loads(marker.read_text())
     except (OSError, ValueError):
-        return False
-    return m.get("trajectory") == trajectory and m.get("model") == model and m.get("num_frames") == num_frames
+        return None
+    if not isinstance(m, dict) or m.get("options") != json.loads(json.dumps(options)):
+        return None
+    frames_dir = marker.parent / "frames"
+    n = m.get("frames", 0)
+    if not all((frames_dir / f"{i:06d}.{settings.frame_format}").is_file() for i in range(n)):
+        return None
+    if settings.video and not (marker.parent / "video.mp4").is_file():
+        return None
+    return m
 
 
 def _write_json(path: Path, data: dict) -> None:

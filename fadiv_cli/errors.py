@@ -55,3 +55,10 @@ class OutputError(FadivError):
 
 class ResourceError(FadivError):
     """Not enough memory for the job, or a missing external tool (ffmpeg)."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where Ctrl-C would be so that a render stops the same way (whole frames kept,
+    a video finalised); the CLI exits 143 (128 + SIGTERM) instead of 130."""
+
+    exit_code = 143

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from fadiv_cli.errors import BadOptionError, OutputError
+from fadiv_cli.errors import BadOptionError, OutputError, Terminated
 from fadiv_cli.geometry import Camera
 from fadiv_cli.models.renderer import Renderer
 from fadiv_cli.scenes.base import Scene, View
@@ -41,6 +41,10 @@ class RenderJob:
         warnings: what the scene and trajectory could not honour exactly, one sentence each.
         notes: how the input views were chosen when none were named (empty otherwise).
         jpeg_quality: quality of jpg frames.
+        output_notes: what was found at the output and done about it (a dead run's lock or
+            temporaries removed, damaged frames rendered again, old frames an --overwrite removes).
+        settings: every option that changes the pixels (recorded beside a frames folder).
+        overwrite: replace what is at the output; lock: the output's `fadiv_cli.jobstate.OutputLock`.
     """
 
     scene: Scene
@@ -59,6 +63,15 @@ class RenderJob:
     warnings: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     jpeg_quality: int = 95
+    output_notes: list[str] = field(default_factory=list)
+    settings: dict = field(default_factory=dict)
+    overwrite: bool = False
+    lock: object | None = None
+
+    def release(self) -> None:
+        """Give up the output's lock (`run_render_job` does it when it ends)."""
+        if self.lock is not None:
+            self.lock.release()
 
     @property
     def size(self) -> tuple[int, int]:
@@ -126,6 +139,7 @@ def prepare_render_job(
     dataparser: str | Path | None = None,
     undistort: bool = True,
     background: tuple[float, float, float] | None = None,
+    settings: dict | None = None,
 ) -> RenderJob:
     """Check the output, load the scene, views and trajectory (see the module doc).
 
@@ -140,11 +154,35 @@ def prepare_render_job(
         near, far: the plane range the render will use (for the visibility check).
         dataparser: a nerfstudio run's dataparser_transforms.json for its camera paths.
         undistort, background: as `fadiv_cli.scenes.load_scene` takes them.
+        settings: what else changes the pixels and only the caller knows (model, checkpoint hash,
+            precision, mixed scale); recorded with the frames and compared on --resume.
+
+    The output is locked for this process until `run_render_job` ends (or `job.release()`).
     """
+    from fadiv_cli.jobstate import acquire_lock, clean_dead_temporaries
+
+    kind, out_path = _check_outputs(output, overwrite, resume, masks_dir, mask_video)
+    check_frame_count(num_frames)
+    lock = acquire_lock(out_path)
+    try:
+        output_notes = [lock.note] if lock.note else []
+        output_notes += clean_dead_temporaries(out_path, kind)
+        job = _prepare(scene, out_path, kind, trajectory, views, frames_dir, num_frames, fps, frame_format,
+                       jpeg_quality, scale, masks_dir, mask_video, resume, overwrite, view_count, near, far,
+                       dataparser, undistort, background, settings or {}, output_notes)
+    except BaseException:
+        lock.release()
+        raise
+    job.lock = lock
+    return job
+
+
+def _prepare(scene, out_path, kind, trajectory, views, frames_dir, num_frames, fps, frame_format, jpeg_quality,
+             scale, masks_dir, mask_video, resume, overwrite, view_count, near, far, dataparser, undistort,
+             background, extra_settings, output_notes) -> RenderJob:
     from fadiv_cli.scenes import load_scene
     from fadiv_cli.trajectories import load_trajectory
 
-    kind, out_path = _check_outputs(output, overwrite, resume, masks_dir, mask_video)
     sc = load_scene(Path(scene) if not str(scene).startswith("skimage:") else scene,
                     frames=Path(frames_dir) if frames_dir else None, undistort=undistort, background=background)
     traj_opts = dict(frames=num_frames, depth_range=sc.depth_range, scene_source=sc.source,
@@ -156,12 +194,19 @@ def prepare_render_job(
     targets = _scaled_targets(traj.cameras, chosen[0].camera, scale)
     warnings = list(sc.warnings) + list(traj.warnings) + _visibility_warnings(chosen, targets, near, far, sc,
                                                                                trajectory)
-    skip = _complete_frames(out_path, frame_format, len(targets), resume, overwrite) if kind == "frames" else set()
+    check_disk_space(out_path, kind, targets)
+    job_settings = {}
+    skip: set[int] = set()
+    if kind == "frames":
+        job_settings = frame_settings(scene, chosen, targets, scale, near, far, frame_format, jpeg_quality,
+                                      undistort, background, extra_settings)
+        skip = _complete_frames(out_path, frame_format, targets, resume, overwrite, job_settings, output_notes)
     return RenderJob(scene=sc, views=chosen, trajectory=traj, targets=targets, kind=kind, out=out_path,
                      fps=fps or traj.fps or 30.0, frame_format=frame_format,
                      masks_dir=Path(masks_dir) if masks_dir else None, mask_video=mask_video, skip=skip,
                      scene_arg=str(scene), trajectory_arg=trajectory, warnings=warnings, notes=notes,
-                     jpeg_quality=jpeg_quality)
+                     jpeg_quality=jpeg_quality, output_notes=output_notes, settings=job_settings,
+                     overwrite=overwrite)
 
 
 def _check_outputs(output, overwrite: bool, resume: bool, masks_dir, mask_video: bool) -> tuple[str, Path]:
@@ -178,7 +223,75 @@ def _check_outputs(output, overwrite: bool, resume: bool, masks_dir, mask_video:
         mp = Path(masks_dir)
         if not (mp if mp.exists() else mp.parent).exists():
             raise OutputError(f"masks folder {mp.parent} does not exist: create it first")
+        check_no_collision(mp, "--masks", out_path, kind)
     return kind, out_path
+
+
+def check_no_collision(path: Path, option: str, out: Path, kind: str) -> None:
+    """Refuse a folder option (e.g. --masks) that is the output, inside it, or holds it."""
+    a, b = Path(path).resolve(), Path(out).resolve()
+    mask_video = b.with_name(f"{b.stem}_masks{b.suffix}")
+    what = "video" if kind == "video" else "frames folder"
+    if a == b or (kind == "video" and a == mask_video):
+        why = f"it is the output {what} itself"
+    elif b in a.parents:
+        why = f"it is inside the output {what}"
+    elif a in b.parents:
+        why = f"the output {what} is inside it"
+    else:
+        return
+    raise BadOptionError(f"{option} {path} collides with the output {out} ({why}): give {option} a folder of "
+                         "its own, beside the output")
+
+
+MAX_FRAMES = 100_000
+
+
+def check_frame_count(num_frames: int | None) -> None:
+    """Refuse a frame count no render can finish, before the trajectory is built (with the estimate)."""
+    if num_frames is None or num_frames <= MAX_FRAMES:
+        return
+    hours = num_frames / 30 / 3600
+    span = f"{hours:,.0f} hours" if hours >= 2 else f"{num_frames / 30 / 60:,.0f} minutes"
+    raise BadOptionError(
+        f"-n {num_frames} asks for {num_frames:,} frames ({span} of video at 30 fps; at 1 frame per second "
+        f"{num_frames / 86400:,.1f} days of rendering): fadiv renders at most {MAX_FRAMES:,} frames in one run: "
+        "give a smaller -n, or render it in parts")
+
+
+def check_disk_space(out: Path, kind: str, targets: list[Camera]) -> None:
+    """Refuse frames that cannot fit the output's disk (estimate: half the raw RGB size per frame)."""
+    import shutil
+
+    if kind != "frames":
+        return
+    w, h = targets[0].width, targets[0].height
+    need = len(targets) * w * h * 3 // 2
+    try:
+        free = shutil.disk_usage(out if out.exists() else out.parent).free
+    except OSError:
+        return
+    if need > free:
+        from fadiv_cli.render import format_bytes
+
+        raise OutputError(
+            f"{len(targets):,} frames of {w}x{h} need about {format_bytes(need)} in {out}, but only "
+            f"{format_bytes(free)} is free there: give a smaller -n or --scale, or write to another disk")
+
+
+def frame_settings(scene, views: list[View], targets: list[Camera], scale, near, far, frame_format, jpeg_quality,
+                   undistort, background, extra: dict) -> dict:
+    """Every option that changes the pixels of a frames render (`fadiv_cli.jobstate`)."""
+    from fadiv_cli.jobstate import cameras_hash
+
+    scene_id = str(scene) if str(scene).startswith("skimage:") else str(Path(scene).resolve())
+    s = {"scene": scene_id, "views": [v.name for v in views], "trajectory": cameras_hash(targets),
+         "frames": len(targets), "size": [targets[0].width, targets[0].height], "scale": float(scale),
+         "near": near, "far": far, "format": frame_format,
+         "jpeg_quality": int(jpeg_quality) if frame_format == "jpg" else None,
+         "undistort": bool(undistort), "background": list(background) if background else None}
+    s.update(extra)
+    return s
 
 
 def _choose_views(sc: Scene, views: str | None, view_count: int | None, scale: float,
@@ -232,17 +345,44 @@ def _scaled_targets(cameras: list[Camera], first_input: Camera, scale: float) ->
             c.scaled(max(1, round(c.width * scale)), max(1, round(c.height * scale))) for c in cameras]
 
 
-def _complete_frames(out_path: Path, frame_format: str, total: int, resume: bool, overwrite: bool) -> set[int]:
-    """Frames already in the output folder that a resumed render skips; refuses to mix otherwise."""
+def _complete_frames(out_path: Path, frame_format: str, targets: list[Camera], resume: bool, overwrite: bool,
+                     settings: dict, notes: list[str]) -> set[int]:
+    """Frames already in the output folder that a resumed render skips; refuses to mix otherwise.
+
+    A resume checks the folder's recorded settings (`fadiv_cli.jobstate.check_resume_settings`) and
+    each kept frame (it decodes, at the render's size); a damaged one is rendered again (noted).
+    An overwrite notes the frames of the previous render that `run_render_job` removes."""
+    from fadiv_cli.jobstate import check_resume_settings, frame_files, frame_problem
     from fadiv_cli.writers import FrameWriter
 
+    total = len(targets)
     done = FrameWriter(out_path, frame_format).existing(total) if out_path.exists() else set()
     if done and not (resume or overwrite):
         raise OutputError(
             f"output folder {out_path} already holds {len(done)} of {total} frames: "
             "pass --resume to keep them and render the rest, or --overwrite to render all again"
         )
-    return done if resume else set()
+    if overwrite:
+        old = frame_files(out_path)
+        if old:
+            notes.append(f"--overwrite: the {len(old)} frame(s) of the previous render in {out_path} are removed "
+                         "before the first new frame is written")
+        return set()
+    if not resume or not done:
+        return set()
+    check_resume_settings(out_path, settings)
+    size = (targets[0].width, targets[0].height)
+    writer = FrameWriter(out_path, frame_format)
+    bad = {}
+    for i in sorted(done):
+        problem = frame_problem(writer.path(i), size)
+        if problem:
+            bad[i] = problem
+    if bad:
+        shown = ", ".join(f"{writer.path(i).name} ({why})" for i, why in list(bad.items())[:5])
+        more = f" and {len(bad) - 5} more" if len(bad) > 5 else ""
+        notes.append(f"{len(bad)} kept frame(s) are damaged and are rendered again: {shown}{more}")
+    return done - set(bad)
 
 
 class _Outputs:
@@ -313,9 +453,33 @@ def run_render_job(
     Raises:
         KeyboardInterrupt, or whatever stopped the render, after every finished frame is kept.
     """
+    try:
+        return _run(job, model, crf, near, far, batch_size, device, memory_limit, on_progress, on_stop)
+    finally:
+        job.release()
+
+
+def _start_frames(job: RenderJob) -> None:
+    """Before the first frame of a frames render: remove the previous render's frames on --overwrite,
+    and record this render's settings beside the folder."""
+    from fadiv_cli.jobstate import frame_files, write_settings
+
+    if job.overwrite:
+        for p in frame_files(job.out):
+            try:
+                p.unlink()
+            except OSError as e:
+                raise OutputError(f"could not remove the old frame {p} for --overwrite: {e.strerror or e}") from None
+    job.out.mkdir(parents=True, exist_ok=True)
+    write_settings(job.out, job.settings)
+
+
+def _run(job, model, crf, near, far, batch_size, device, memory_limit, on_progress, on_stop) -> RenderSummary:
     from fadiv_cli.render import render_views
 
     bsz = choose_job_batch_size(job, model, batch_size, device, memory_limit)
+    if job.kind == "frames":
+        _start_frames(job)
     outputs = _Outputs(job, crf)
     t_start = time.perf_counter()
     done = [0]
@@ -335,7 +499,8 @@ def run_render_job(
         interrupted = isinstance(e, KeyboardInterrupt)
         nothing_written = done[0] + len(job.skip) == 0
         if on_stop is not None and (interrupted or not nothing_written):  # else the error alone says what to do
-            on_stop(stop_note(job, "interrupted" if interrupted else "failed", done[0]))
+            status = ("terminated" if isinstance(e, Terminated) else "interrupted") if interrupted else "failed"
+            on_stop(stop_note(job, status, done[0]))
         raise
     outputs.close()
     if outputs.masks is not None and info.depth is not None:  # what the masks are, their plane depths

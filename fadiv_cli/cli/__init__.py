@@ -38,9 +38,10 @@ class FadivGroup(click.Group):
         except FadivError as e:
             click.echo(f"Error: {e}", err=True)
             ctx.exit(e.exit_code)
-        except KeyboardInterrupt:
-            click.echo("Interrupted.", err=True)
-            ctx.exit(130)
+        except KeyboardInterrupt as e:
+            code = getattr(e, "exit_code", 130)
+            click.echo("Terminated." if code == 143 else "Interrupted.", err=True)
+            ctx.exit(code)
         except (click.exceptions.Exit, click.exceptions.Abort, click.ClickException):
             raise
         except Exception:

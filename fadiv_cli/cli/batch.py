@@ -7,7 +7,15 @@ from pathlib import Path
 
 import click
 
-from fadiv_cli.cli.common import load_model, model_options, parse_views_count, stderr_console, variant_facts
+from fadiv_cli.cli.common import (
+    load_model,
+    model_options,
+    model_settings,
+    parse_views_count,
+    stderr_console,
+    stop_on_signals,
+    variant_facts,
+)
 
 
 @click.command("batch")
@@ -43,6 +51,7 @@ def batch_cmd(root, trajectory, outdir, views, num_frames, fps, crf, frame_forma
     from fadiv_cli.batch import BatchSettings, batch_scenes, parse_shard
     from fadiv_cli.depth_range import DepthRange
 
+    stop_on_signals()
     DepthRange.from_options(near, far)
     k, n = parse_shard(shard)
     rootp, outp = Path(root), Path(outdir)
@@ -53,7 +62,8 @@ def batch_cmd(root, trajectory, outdir, views, num_frames, fps, crf, frame_forma
     model = load_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device)
     settings = BatchSettings(trajectory=trajectory, views=views, view_count=need_views or parse_views_count(views),
                              num_frames=num_frames, fps=fps, crf=crf, frame_format=frame_format, video=video,
-                             near=near, far=far, scale=scale, batch_size=batch_size, device=device)
+                             near=near, far=far, scale=scale, batch_size=batch_size, device=device,
+                             model_settings=model_settings(model_name, checkpoint, precision, mixed_scale))
     meta = {"root": str(rootp), "output": str(outp), "trajectory": trajectory, "model": model.name,
             "shard": f"{k}/{n}"}
     results, interrupted = _render_all(scenes, rootp, outp, model, settings, meta, report_path, console)
@@ -62,8 +72,9 @@ def batch_cmd(root, trajectory, outdir, views, num_frames, fps, crf, frame_forma
     if as_json:
         click.echo(report_path.read_text())
     if interrupted:
-        console.print("Interrupted: complete scenes and frames are kept; re-run the same command to continue.")
-        raise click.exceptions.Exit(130)
+        how = "Terminated" if results[-1].error == "terminated" else "Interrupted"
+        console.print(f"{how}: complete scenes and frames are kept; re-run the same command to continue.")
+        raise click.exceptions.Exit(143 if how == "Terminated" else 130)
     raise click.exceptions.Exit(min(failed, 100))
 
 
@@ -92,7 +103,7 @@ def _render_all(scenes, rootp, outp, model, settings, meta, report_path, console
             key = scene_key(rootp, scene)
             res = render_scene(scene, key, outp / key, settings, model.name, run_job)
             results.append(res)
-            interrupted = res.error == "interrupted"
+            interrupted = res.error in ("interrupted", "terminated")
             if res.status == "failed":
                 console.print(f"[red]failed[/red] {key} ({scene}): {res.error}")
             el = time.perf_counter() - t_batch

@@ -100,3 +100,36 @@ def memory_limit():
             raise BadOptionError(f"FADIV_MEMORY_LIMIT={env!r} is not a size: use e.g. 8G or 512M") from None
     avail = available_memory_bytes()
     return None if avail is None else int(avail * 0.8)
+
+
+def stop_on_signals() -> None:
+    """Ctrl-C and `kill -INT` raise KeyboardInterrupt, SIGTERM raises `Terminated` (a KeyboardInterrupt):
+    a render stops as after Ctrl-C. SIGINT is reset to Python's handler because a shell that starts a
+    command in the background (`fadiv render ... &` in a script) makes it ignore SIGINT."""
+    import signal
+    import threading
+
+    from fadiv_cli.errors import Terminated
+
+    if threading.current_thread() is not threading.main_thread():
+        return
+
+    def _term(signum, frame):
+        raise Terminated()
+
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, _term)
+
+
+def model_settings(model_name, checkpoint, precision, mixed_scale) -> dict:
+    """The model options that change a render's pixels, as a frames folder records them."""
+    from fadiv_cli.jobstate import file_sha256
+
+    ckpt = None
+    if checkpoint:
+        try:
+            ckpt = file_sha256(checkpoint)
+        except OSError:
+            ckpt = str(checkpoint)  # the model loader says what is wrong with it
+    return {"model": model_name or (None if checkpoint else DEFAULT_MODEL), "checkpoint": ckpt,
+            "precision": precision, "mixed_scale": bool(mixed_scale)}

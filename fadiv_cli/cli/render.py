@@ -12,7 +12,9 @@ from fadiv_cli.cli.common import (
     memory_limit,
     model_options,
     parse_views_count,
+    model_settings,
     stderr_console,
+    stop_on_signals,
     variant_facts,
 )
 
@@ -65,6 +67,7 @@ def render_cmd(scene, trajectory, output, views, frames_dir, num_frames, fps, cr
     """Render a fly-through of SCENE (a scene folder or pose file, or skimage:motorcycle)."""
     from fadiv_cli.render_job import prepare_render_job
 
+    stop_on_signals()
     view_count = check_render_options(near, far, resume, overwrite, views, model_name, checkpoint,
                                       bool(masks_dir or mask_video))
     job = prepare_render_job(
@@ -72,14 +75,20 @@ def render_cmd(scene, trajectory, output, views, frames_dir, num_frames, fps, cr
         fps=fps, frame_format=frame_format, jpeg_quality=jpeg_quality, scale=scale, masks_dir=masks_dir,
         mask_video=mask_video, resume=resume, overwrite=overwrite, view_count=view_count, near=near, far=far,
         dataparser=dataparser, undistort=not no_undistort, background=parse_background(background),
+        settings=model_settings(model_name, checkpoint, precision, mixed_scale),
     )
     console = stderr_console()
-    model = load_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device)
+    try:
+        model = load_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device)
+    except BaseException:
+        job.release()
+        raise
     if (masks_dir or mask_video) and not model.has_masks:
         from fadiv_cli.errors import BadOptionError
 
+        job.release()
         raise BadOptionError(f"model {model.name} has no soft masks to export: drop --masks/--mask-video")
-    for note in job.notes:  # before the first frame: which views were chosen, and what was adapted
+    for note in job.output_notes + job.notes:  # before the first frame: which views were chosen, and what was adapted
         console.print(f"Note: {note}", markup=False, highlight=False)
     for warn in job.warnings:
         console.print(f"[yellow]Warning:[/yellow] {warn}", highlight=False)
