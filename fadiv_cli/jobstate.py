@@ -226,13 +226,17 @@ def check_resume_settings(folder: Path, settings: dict) -> None:
     if old is None:
         return  # frames from before settings were recorded: nothing to compare
     stored = old.get("settings", {}) if isinstance(old.get("settings"), dict) else {}
-    for key, value in settings.items():
-        if key in stored and stored[key] != _jsonable(value):
-            was, now = _show(stored[key]), _show(_jsonable(value))
+    keys = sorted(settings, key=lambda k: k == "trajectory")  # the hash last: a named option says more
+    for key in keys:
+        value = _jsonable(settings[key])
+        if key in stored and stored[key] != value:
+            if key == "trajectory":
+                what = "the trajectory (-t, -n) gives other cameras than before"
+            else:
+                what = f"{SETTING_NAMES.get(key, key)} was {_show(stored[key])}, now {_show(value)}"
             raise SettingsMismatchError(
-                f"the frames in {folder} were rendered with other settings: {SETTING_NAMES.get(key, key)} was "
-                f"{was}, now {now}: re-run with the same options to resume, --overwrite to render them all again, "
-                "or choose another -o")
+                f"the frames in {folder} were rendered with other settings: {what}: re-run with the same options "
+                "to resume, --overwrite to render them all again, or choose another -o")
 
 
 def _show(v) -> str:

@@ -221,9 +221,9 @@ def _check_outputs(output, overwrite: bool, resume: bool, masks_dir, mask_video:
         raise BadOptionError("--mask-video needs a video output (-o OUT.mp4); use --masks DIR with frames")
     if masks_dir:
         mp = Path(masks_dir)
+        check_no_collision(mp, "--masks", out_path, kind)
         if not (mp if mp.exists() else mp.parent).exists():
             raise OutputError(f"masks folder {mp.parent} does not exist: create it first")
-        check_no_collision(mp, "--masks", out_path, kind)
     return kind, out_path
 
 
