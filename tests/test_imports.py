@@ -22,7 +22,7 @@ LAYERS = [
     ("geometry", ["fadiv_cli.geometry"]),
     ("data", ["fadiv_cli.scenes", "fadiv_cli.trajectories", "fadiv_cli.writers", "fadiv_cli.checkpoint",
               "fadiv_cli.psv", "fadiv_cli.depth_range", "fadiv_cli.metrics", "fadiv_cli.losses",
-              "fadiv_cli.synthetic", "fadiv_cli.report", "fadiv_cli.timing"]),
+              "fadiv_cli.synthetic", "fadiv_cli.report", "fadiv_cli.timing", "fadiv_cli.jobstate"]),
     ("models", ["fadiv_cli.models"]),
     ("pipeline", ["fadiv_cli.render", "fadiv_cli.render_job", "fadiv_cli.batch", "fadiv_cli.evaluate",
                   "fadiv_cli.data", "fadiv_cli.train", "fadiv_cli.preview", "fadiv_cli.evaluation",
