@@ -341,3 +341,22 @@ def test_batch_rerun_renders_again_when_an_output_changing_option_changes(batch_
     assert (res["status"], res["rendered"]) == ("done", 3)
     assert cv2.imread(str(out / "a" / "frames" / "000000.png")).shape == (16, 24, 3)
     assert batch(batch_root, out, "--video", "--scale", "0.5")["status"] == "skipped"
+
+
+def test_batch_reports_what_a_killed_run_left(batch_root, tmp_path):
+    out = tmp_path / "out"
+    batch(batch_root, out)
+    frames = out / "a" / "frames"
+    (frames / "000002.png").unlink()
+    (frames / ".000002.tmp.png").write_bytes(b"half")
+    pid = dead_pid()
+    lock_path(frames).write_text(json.dumps({"pid": pid}))
+    (out / "a" / "done.json").unlink()
+    r = CliRunner().invoke(cli, ["batch", str(batch_root), "-o", str(out), "-n", "3"])
+    assert r.exit_code == 0, r.output
+    text = "".join(r.output.split())  # rich wraps long lines anywhere
+    for line in (f"Note: {frames}: took over the lock .frames.lock of a fadiv render that is gone (process {pid})",
+                 f"Note: {frames}: removed {frames / '.000002.tmp.png'} (4 bytes), a half-written frame"):
+        assert "".join(line.split()) in text
+    assert frames_in(frames) == ["000000.png", "000001.png", "000002.png"]
+    assert not lock_path(frames).exists()

@@ -92,6 +92,8 @@ def _render_all(scenes, rootp, outp, model, settings, meta, report_path, console
                         TextColumn("{task.fields[fps]:.2f}/s"), TimeRemainingColumn(), console=console)
 
     def run_job(job):
+        for note in job.output_notes:  # what was found at the scene's output (a dead run's leftovers, ...)
+            console.print(f"Note: {job.out}: {note}", markup=False, highlight=False)
         return render_with_progress(job, model, console=console, crf=settings.crf, near=settings.near,
                                     far=settings.far, batch_size=settings.batch_size, device=settings.device,
                                     progress=progress)
