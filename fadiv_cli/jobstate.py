@@ -35,8 +35,8 @@ class SettingsMismatchError(OutputError):
 
 
 def lock_path(out: Path) -> Path:
-    """`.<name>.lock` beside the output (a video file or a frames folder)."""
-    out = Path(out)
+    """`.<name>.lock` beside the output (a video file or a frames folder; `-o ./` names the folder)."""
+    out = Path(os.path.abspath(out))
     return out.parent / f".{out.name}.lock"
 
 
@@ -176,7 +176,8 @@ def clean_dead_temporaries(out: Path, kind: str) -> list[str]:
 
 
 def settings_path(folder: Path) -> Path:
-    folder = Path(folder)
+    """`.<name>.settings.json` beside a frames folder."""
+    folder = Path(os.path.abspath(folder))
     return folder.parent / f".{folder.name}.settings.json"
 
 
