@@ -44,7 +44,8 @@ class RenderJob:
         output_notes: what was found at the output and done about it (a dead run's lock or
             temporaries removed, damaged frames rendered again, old frames an --overwrite removes).
         settings: every option that changes the pixels (recorded beside a frames folder).
-        overwrite: replace what is at the output; lock: the output's `fadiv_cli.jobstate.OutputLock`.
+        overwrite: replace what is at the output; locks: the `fadiv_cli.jobstate.OutputLock`s of the
+            output and of the masks folder.
     """
 
     scene: Scene
@@ -66,12 +67,12 @@ class RenderJob:
     output_notes: list[str] = field(default_factory=list)
     settings: dict = field(default_factory=dict)
     overwrite: bool = False
-    lock: object | None = None
+    locks: list = field(default_factory=list)
 
     def release(self) -> None:
-        """Give up the output's lock (`run_render_job` does it when it ends)."""
-        if self.lock is not None:
-            self.lock.release()
+        """Give up the output's locks (`run_render_job` does it when it ends)."""
+        for lock in self.locks:
+            lock.release()
 
     @property
     def size(self) -> tuple[int, int]:
@@ -163,17 +164,20 @@ def prepare_render_job(
 
     kind, out_path = _check_outputs(output, overwrite, resume, masks_dir, mask_video)
     check_frame_count(num_frames)
-    lock = acquire_lock(out_path)
+    locks = [acquire_lock(out_path)]
     try:
-        output_notes = [lock.note] if lock.note else []
+        if masks_dir:  # two renders must not share a masks folder either
+            locks.append(acquire_lock(Path(masks_dir)))
+        output_notes = [lock.note for lock in locks if lock.note]
         output_notes += clean_dead_temporaries(out_path, kind)
         job = _prepare(scene, out_path, kind, trajectory, views, frames_dir, num_frames, fps, frame_format,
                        jpeg_quality, scale, masks_dir, mask_video, resume, overwrite, view_count, near, far,
                        dataparser, undistort, background, settings or {}, output_notes)
     except BaseException:
-        lock.release()
+        for lock in locks:
+            lock.release()
         raise
-    job.lock = lock
+    job.locks = locks
     return job
 
 

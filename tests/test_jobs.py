@@ -53,6 +53,15 @@ def test_a_second_render_into_a_held_output_is_refused(tiny_scene, tmp_path, out
     job_for(tiny_scene, out, overwrite=True).release()
 
 
+def test_two_renders_into_one_masks_folder(tiny_scene, tmp_path):
+    first = job_for(tiny_scene, tmp_path / "a.mp4", masks_dir=tmp_path / "m")
+    with pytest.raises(OutputError, match=f"output {tmp_path / 'm'} is being written by another fadiv render"):
+        job_for(tiny_scene, tmp_path / "b.mp4", masks_dir=tmp_path / "m")
+    assert not lock_path(tmp_path / "b.mp4").exists()  # the output's lock given back
+    first.release()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["scene"]
+
+
 def test_a_lock_of_a_live_process_refuses_and_of_a_dead_one_is_taken_over(tiny_scene, tmp_path):
     out = tmp_path / "v.mp4"
     live = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
