@@ -11,6 +11,7 @@ shorter). Nothing here prints: progress goes to `on_progress`, the note on a sto
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import time
 from dataclasses import dataclass, field
@@ -489,8 +490,9 @@ def _run(job, model, crf, near, far, batch_size, device, memory_limit, on_progre
     done = [0]
 
     def on_frame(i, rgb, masks):
-        outputs.write(i, rgb, masks)
-        done[0] += 1
+        with _signals_held():  # a frame on disk is a frame counted: Ctrl-C / SIGTERM wait for both
+            outputs.write(i, rgb, masks)
+            done[0] += 1
         if on_progress is not None:
             el = time.perf_counter() - t_start
             on_progress(done[0], done[0] / el if el > 0 else 0.0)
@@ -528,6 +530,22 @@ def _write_masks_info(writer, model: Renderer, plan) -> None:
 
     depths = plane_depths(plan.plane_near, plan.plane_far, int(model.num_planes)).tolist()
     writer.write_info(masks_info(model, depths, scene_scale=plan.scale))
+
+
+@contextlib.contextmanager
+def _signals_held():
+    """Hold SIGINT and SIGTERM back for the block (they are delivered when it ends); main thread only."""
+    import signal
+    import threading
+
+    if not hasattr(signal, "pthread_sigmask") or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 def stop_note(job: RenderJob, status: str, n: int) -> str:
