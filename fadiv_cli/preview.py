@@ -97,7 +97,8 @@ def _small(cam: Camera, long_side: int) -> Camera:
 
 
 def build_preview(views: list[View], targets: list[Camera], *, near: float | None = None, far: float | None = None,
-                  scene_range: tuple[float, float] | None = None, frames: int = STRIP_FRAMES,
+                  scene_range: tuple[float, float] | None = None, units: str | None = None,
+                  frames: int = STRIP_FRAMES,
                   long_side: int = STRIP_LONG_SIDE, device: str = "cpu") -> Preview:
     """Camera layout, depth range and a strip of `frames` low-resolution classic renders.
 
@@ -105,6 +106,7 @@ def build_preview(views: list[View], targets: list[Camera], *, near: float | Non
         views: the input views of the render (2 or 3).
         targets: the trajectory's cameras.
         near, far: explicit depth range (as `--near/--far`), else `scene_range`, else estimated.
+        units: the scene's `Scene.units` (a dataset's units: its range, as a render would sweep).
         frames: strip length (0: no strip, no render).
         long_side: the strip frames' longer side in pixels.
     Raises:
@@ -118,7 +120,7 @@ def build_preview(views: list[View], targets: list[Camera], *, near: float | Non
     if not targets:
         raise BadOptionError("the trajectory has no frames: give it at least 1")
     t0 = time.perf_counter()
-    plan = plan_depth(views, None, near, far, scene_range)  # no model: the scene's own range, unscaled
+    plan = plan_depth(views, None, near, far, scene_range, units)  # no model: the scene's own range, unscaled
     R0, c0 = preview_frame([v.camera for v in views])
     out = Preview(
         input_names=[str(v.name) for v in views],

@@ -64,3 +64,14 @@ def test_fadiv_eval_of_a_realestate10k_scene_does_not_rescale(tmp_path):
     assert r.exit_code == 0, r.output
     depth = json.loads(r.stdout[r.stdout.index("{"):])["depth"]
     assert "realestate10k units" in depth and "rescaled" not in depth and "[1, 100]" in depth
+
+
+def test_preview_of_a_realestate10k_scene_shows_the_range_a_render_sweeps(tmp_path):
+    from fadiv_cli.preview import build_preview
+
+    root = write_re10k(tmp_path, ["seq"], n=24, w=40, h=30)
+    sc = load_scene(root / "seq.txt")
+    views = [sc.views[2], sc.views[12]]
+    pv = build_preview(views, [sc.views[7].camera], scene_range=sc.depth_range, units=sc.units, frames=0)
+    assert (pv.near, pv.far) == (1.0, 100.0)
+    assert "realestate10k units" in pv.depth_source

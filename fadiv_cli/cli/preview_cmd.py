@@ -52,8 +52,8 @@ def preview_cmd(scene, trajectory, output, views, frames_dir, num_frames, near, 
         raise OutputError(f"output {out} already exists: pass --overwrite to replace it")
     require_matplotlib()  # before any work
     sc, chosen, traj = load_inputs(scene, trajectory, views, frames_dir, num_frames)
-    pv = build_preview(chosen, traj.cameras, near=near, far=far, scene_range=sc.depth_range, frames=strip_frames,
-                       long_side=strip_size)
+    pv = build_preview(chosen, traj.cameras, near=near, far=far, scene_range=sc.depth_range, units=sc.units,
+                       frames=strip_frames, long_side=strip_size)
     write_preview(out, pv, title=preview_title(scene, trajectory, traj, chosen))
     console = stderr_console()
     for warn in getattr(sc, "warnings", []) or []:
@@ -120,7 +120,7 @@ def write_job_preview(job, path, *, near=None, far=None, strip_files=None, strip
     from fadiv_cli.preview import build_preview, strip_from_files, write_preview
 
     pv = build_preview(job.views, job.targets, near=near, far=far, scene_range=job.scene.depth_range,
-                       frames=0 if strip_files is not None else strip_frames)
+                       units=job.scene.units, frames=0 if strip_files is not None else strip_frames)
     if strip_files is not None:
         pv.strip = strip_from_files(strip_files)
     write_preview(Path(path), pv, title=preview_title(job.scene_arg, job.trajectory_arg, job.trajectory, job.views))
