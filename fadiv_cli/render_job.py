@@ -534,18 +534,28 @@ def _write_masks_info(writer, model: Renderer, plan) -> None:
 
 @contextlib.contextmanager
 def _signals_held():
-    """Hold SIGINT and SIGTERM back for the block (they are delivered when it ends); main thread only."""
+    """SIGINT and SIGTERM that arrive during the block are answered when it ends (by the handler that
+    was in place), so a frame is never cut or left uncounted. A signal mask would not do: the signal
+    may be delivered to another thread (torch's), and Python runs the handler in the main thread at once."""
     import signal
     import threading
 
-    if not hasattr(signal, "pthread_sigmask") or threading.current_thread() is not threading.main_thread():
+    if threading.current_thread() is not threading.main_thread():
         yield
         return
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+    pending: list[int] = []
+    old = {s: signal.signal(s, lambda signum, frame: pending.append(signum)) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        for s, handler in old.items():
+            signal.signal(s, handler)
+        if pending:
+            handler = old[pending[0]]
+            if callable(handler):
+                handler(pending[0], None)
+            elif handler == signal.SIG_DFL:
+                signal.raise_signal(pending[0])
 
 
 def stop_note(job: RenderJob, status: str, n: int) -> str:

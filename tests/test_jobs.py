@@ -369,3 +369,22 @@ def test_batch_reports_what_a_killed_run_left(batch_root, tmp_path):
         assert "".join(line.split()) in text
     assert frames_in(frames) == ["000000.png", "000001.png", "000002.png"]
     assert not lock_path(frames).exists()
+
+
+def test_a_signal_during_a_frame_write_waits_for_the_frame(tiny_scene, tmp_path, monkeypatch):
+    from fadiv_cli.writers import FrameWriter
+
+    write = FrameWriter.write
+
+    def write_and_signal(self, i, rgb):  # the signal arrives while frame 1 is being written
+        if i == 1:
+            os.kill(os.getpid(), signal.SIGINT)
+        write(self, i, rgb)
+
+    monkeypatch.setattr(FrameWriter, "write", write_and_signal)
+    notes = []
+    with pytest.raises(KeyboardInterrupt):
+        run_render_job(job_for(tiny_scene, f"{tmp_path / 'f'}/"), StandIn(), batch_size=1, on_stop=notes.append)
+    assert frames_in(tmp_path / "f") == ["000000.png", "000001.png"]
+    assert notes[0].startswith("Stopped (interrupted) after 2 frame(s): 2 of 4 frames are complete")
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
