@@ -1,6 +1,9 @@
 """Classic renderer at its defaults on a real 504x378 frame (llff_fern): PSV + render, ms per frame.
 
-    .venv/bin/python benchmarks/bench_classic_speed.py [--runs 7]
+The plane placement (`ClassicRenderer.plan_planes`, a coarse sweep once per render) is timed on its
+own: a video pays it once, a single frame once per frame ("total, 1-frame render").
+
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_classic_speed.py [--runs 7]
 """
 
 from __future__ import annotations
@@ -34,8 +37,11 @@ def main() -> None:
     model = get_model("classic")
     depths = plane_depths(*scene.depth_range, model.num_planes)
     images = torch.stack([a.image(), b.image()])
-    psv_ms, model_ms, total_ms = [], [], []
+    psv_ms, model_ms, total_ms, plan_ms = [], [], [], []
     for i in range(args.runs + 1):
+        tp = time.perf_counter()
+        if hasattr(model, "plan_planes"):
+            depths = model.plan_planes(images, [a.camera, b.camera], [t.camera], plane_depths(*scene.depth_range, model.num_planes))
         t0 = time.perf_counter()
         psv = plane_sweep(images, [a.camera, b.camera], [t.camera], depths)
         t1 = time.perf_counter()
@@ -46,11 +52,15 @@ def main() -> None:
             psv_ms.append((t1 - t0) * 1e3)
             model_ms.append((t2 - t1) * 1e3)
             total_ms.append((t2 - t0) * 1e3)
+            plan_ms.append((t0 - tp) * 1e3)
     w, h = t.camera.width, t.camera.height
     print(f"classic, {model.num_planes} planes, {w}x{h}, {torch.get_num_threads()} threads, median of {args.runs}:")
     print(f"  PSV     {statistics.median(psv_ms):7.1f} ms")
     print(f"  render  {statistics.median(model_ms):7.1f} ms")
     print(f"  total   {statistics.median(total_ms):7.1f} ms per frame (min {min(total_ms):.1f})")
+    print(f"  plan    {statistics.median(plan_ms):7.1f} ms once per render")
+    one = [p + q for p, q in zip(plan_ms, total_ms)]
+    print(f"  total, 1-frame render {statistics.median(one):7.1f} ms (min {min(one):.1f})")
 
 
 if __name__ == "__main__":

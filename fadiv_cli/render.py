@@ -181,6 +181,8 @@ def render_views(
     depths = plan.depths(D).to(device) if plan is not None else None
     sources = [rescale_camera(v.camera, scale) for v in views]
     images = torch.stack([v.image() for v in views]).to(device)  # (V, 3, H_in, W_in)
+    if depths is not None and hasattr(model, "plan_planes"):  # a renderer that places its planes where the scene is
+        depths = model.plan_planes(images, sources, [rescale_camera(c, scale) for c in targets], depths.cpu()).to(device)
     info = RenderInfo(depth=plan, batch_size=max(1, int(batch_size)), num_planes=D)
     todo = [i for i in range(len(targets)) if i not in skip]
     info.skipped = [i for i in range(len(targets)) if i in skip]

@@ -185,3 +185,83 @@ def test_worker_threads_under_inference_mode_match_one_thread():
     with torch.inference_mode():
         two = ClassicRenderer(num_planes=16, threads=2)(vol, val)["rgb"]
     assert torch.allclose(one, two, atol=1e-6)
+
+
+def render_columns(cam: Camera, z: float = 3.0, period: float = 0.5, width: float = 0.3) -> torch.Tensor:
+    """Exact image (3, H, W) of bright textured vertical bars (`width` wide every `period` world
+    units on the plane z = `z`) in front of a black background, seen by an R = I camera."""
+    import cv2
+
+    W, H = cam.width, cam.height
+    K = cam.K.numpy()
+    xs, ys = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
+    X = float(cam.center[0]) + (xs - K[0, 2]) / K[0, 0] * z
+    Y = (ys - K[1, 2]) / K[1, 1] * z
+    on = np.mod(X, period) < width
+    tex = texture(1)
+    scale = 256 / (1.6 * z)
+    mx, my = (X * scale + 128).astype(np.float32), (Y * scale + 128).astype(np.float32)
+    out = np.zeros((3, H, W), np.float32)
+    for c in range(3):
+        out[c][on] = 0.4 + 0.6 * cv2.remap(tex[c], mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)[on]
+    return torch.from_numpy(out)
+
+
+def test_black_background_is_not_painted_over_textured_bars_with_a_loose_range():
+    """Black seen through the gaps matches black on planes in front of the bars; a flat match counts
+    little, so the bars stay. Measured: tight range [2.5, 12] 24.7 dB; loose [1, 12] 21.2 dB with the
+    texture term and 14.1 dB without it."""
+    inputs = [two_plane_camera(0.0), two_plane_camera(0.4)]
+    imgs = torch.stack([render_columns(c) for c in inputs])
+    tgt = two_plane_camera(0.2)
+    gt = render_columns(tgt)
+    psv = plane_sweep(imgs, inputs, [tgt], plane_depths(1.0, 12.0, 48))
+    ours = psnr(ClassicRenderer(num_planes=48, window=11)(psv.volume, psv.valid)["rgb"][0], gt)
+    flat = psnr(ClassicRenderer(num_planes=48, window=11, texture=0.0)(psv.volume, psv.valid)["rgb"][0], gt)
+    assert ours > 19.0 and ours > flat + 4.0, (ours, flat)
+
+
+def test_planes_go_where_the_scene_is_with_a_loose_range():
+    """Two planes at z = 3 and 8 swept with the range [0.5, 100]: the coarse pass puts most planes
+    between them, and the render (an extrapolated view) gains from it. Measured with 32 planes:
+    26 of them in [2.7, 9] (4 when spread over the given range), 27.7 dB against 22.6 dB."""
+    inputs = [two_plane_camera(0.0), two_plane_camera(0.4)]
+    imgs = torch.stack([render_two_planes(c) for c in inputs])
+    tgt = two_plane_camera(0.6)
+    gt = render_two_planes(tgt)
+    model = ClassicRenderer(num_planes=32, window=11)
+    given = plane_depths(0.5, 100.0, 32)
+    planned = model.plan_planes(imgs, inputs, [tgt], given)
+    assert planned.shape == given.shape and planned.dtype == torch.float64
+    assert bool((planned[1:] > planned[:-1]).all()) and planned[0] >= given[0] and planned[-1] <= given[-1]
+    assert int(((planned > 2.7) & (planned < 9.0)).sum()) >= 20
+    assert int(((given > 2.7) & (given < 9.0)).sum()) < 10
+    scores = []
+    for depths in (given, planned):
+        psv = plane_sweep(imgs, inputs, [tgt], depths)
+        scores.append(psnr(model(psv.volume, psv.valid)["rgb"][0], gt))
+    assert scores[1] > scores[0] + 3.0, scores
+    # a tight range is left about as it is, and no planning at all returns the given planes
+    tight = plane_depths(2.5, 12.0, 32)
+    assert torch.equal(ClassicRenderer(num_planes=32, plan=False).plan_planes(imgs, inputs, [tgt], tight), tight)
+
+
+def test_unseen_border_fill_is_steady_along_a_path():
+    """Targets stepping beyond input 0 see a border strip that no input sees. The default fill (the
+    nearest seen colour, lightly smoothed) changes less from frame to frame there than cv2
+    inpainting: measured second difference over the strip 0.0003 against 0.0011, same PSNR."""
+    inputs = [two_plane_camera(0.0), two_plane_camera(0.4)]
+    imgs = torch.stack([render_two_planes(c) for c in inputs])
+    depths = plane_depths(2.5, 12.0, 32)
+    psvs = [plane_sweep(imgs, inputs, [two_plane_camera(cx)], depths) for cx in (-0.3, -0.31, -0.32, -0.33)]
+    holes = [p.valid[0, :, :, 0].amax(dim=(0, 1)) == 0 for p in psvs]  # (H, W): no view, no plane
+    strip = holes[0] | holes[-1]
+    assert int(strip.sum()) > 100
+
+    def second_difference(model):
+        outs = [model(p.volume, p.valid)["rgb"][0] for p in psvs]
+        return max(float((outs[i + 2] - 2 * outs[i + 1] + outs[i]).abs()[:, strip].mean()) for i in range(2))
+
+    steady = second_difference(ClassicRenderer(num_planes=32, window=11))
+    inpainted = second_difference(ClassicRenderer(num_planes=32, window=11, fill="telea"))
+    assert steady < 0.6 * inpainted, (steady, inpainted)

@@ -172,7 +172,7 @@ def test_untrained_default_net_reproduces_the_classic_renderer():
     net = PlaneSelectNet(cfg).eval()
     classic = ClassicRenderer(num_planes=24, window=7, temperature=cfg.init_temperature,
                               brightness_floor=cfg.brightness_floor, min_support=cfg.min_support,
-                              shift=cfg.shift, view_power=cfg.view_power)
+                              shift=cfg.shift, view_power=cfg.view_power, texture=0.0)
     samples = [make_sample(s, SynthConfig(width=64, height=48), task="interpolation") for s in (1, 2)]
     batch = psv_batch(samples, 24, None)
     with torch.no_grad():

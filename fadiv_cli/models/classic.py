@@ -3,23 +3,34 @@
 Per target pixel p and plane j the warped inputs P_v^(j) are compared; the planes where they agree
 best give the colour. Concretely, for a batch element:
 
+0. plane placement (once per render, `plan_planes`, called by `fadiv_cli.render.render_views`): a
+   coarse sweep between the input views finds where the scene is, and the D planes are spread
+   over the given range with a density that follows it, so that a loose range (a guess, LLFF
+   bounds) does not leave the scene with a few coarse planes;
+
 1. matching error per plane: the mean absolute colour difference of every pair of views that
    both see the pixel, divided by the pair's mean brightness plus a floor (a normalised cost, so
    dark regions are not matched for free: black matches black perfectly in absolute terms);
 2. windowed cost: a k x k box filter (running sums: cost independent of k) of the error and of the
    pair-validity mask, their ratio (a normalised convolution, so partially seen windows and image
-   borders are handled), then the best of the windows that contain the pixel (a max filter of the
-   logits: "shiftable windows", which keeps wide windows from fattening foreground edges);
+   borders are handled), plus a texture term (a window of flat colour agrees on many planes, so
+   its agreement counts little: black background seen through a gap agrees with itself on every
+   plane in front of the scene, and without the term is painted over the foreground), then the
+   best of the windows that contain the pixel (a max filter of the logits: "shiftable windows",
+   which keeps wide windows from fattening foreground edges);
 3. soft-argmin over planes: weights softmax(-cost / temperature) over planes with enough support;
 4. colour: the validity-weighted mean of the views at each plane (views nearer the target weigh
    more, nearness read from the PSV itself), mixed with those weights; where only one view sees the
    pixel it is that view's colour; pixels no plane supports take the plane of their neighbourhood;
-   holes no view sees are inpainted.
+   holes no view sees (borders beyond the inputs' field of view) take the nearest rendered colour,
+   lightly smoothed, which stays steady from frame to frame (inpainting is kept as an option).
 
 Defaults were chosen on held-out real views (benchmarks/bench_classic.py --quick, 8 tasks over the
 four scenes): 64 planes matched 96 and 128 within 0.05 dB; a 31 px window beat 21 by 0.3 dB and 15
 by 0.7 dB; the normalised cost beat plain absolute difference by 0.27 dB, the shiftable windows
-added 0.14 dB, the soft mix beat the colour at the soft-argmin plane by 0.5 dB.
+added 0.14 dB, the soft mix beat the colour at the soft-argmin plane by 0.5 dB. The texture term,
+the plane placement and the border fill were measured on every task of benchmarks/quality.yaml
+with its ranges and with loosened ones (benchmarks/classic_experiments.py).
 Not differentiable (cv2 box filters, inpainting); it has no parameters.
 """
 
@@ -83,6 +94,17 @@ class ClassicRenderer(PlaneSweepRenderer):
         view_power: float = 2.0,
         shift: int = 9,
         threads: int | None = None,
+        texture: float = 0.2,
+        texture_scale: float = 1e-3,
+        plan: bool = True,
+        plan_size: int = 160,
+        plan_coarse_planes: int = 48,
+        plan_share: float = 0.8,
+        plan_margin: float = 0.15,
+        plan_var: float = 4e-4,
+        plan_ratio: float = 0.5,
+        plan_quantile: float = 0.01,
+        fill: str = "nearest",
     ):
         """
         Args:
@@ -98,6 +120,21 @@ class ClassicRenderer(PlaneSweepRenderer):
             view_power: views are weighted by 1 / parallax^view_power (0: equally).
             shift: side of the shiftable-window neighbourhood (0 or 1: off).
             threads: worker threads over plane chunks (default: torch.get_num_threads()).
+            texture: weight of the texture term added to the windowed cost,
+                texture * exp(-variance / texture_scale), the variance being that of the pairs' mean
+                brightness over the window (0: off).
+            texture_scale: variance at which a window counts as textured.
+            plan: place the planes where the scene is (`plan_planes`); False keeps the given ones.
+            plan_size: long side, in pixels, of the images of the coarse sweep.
+            plan_coarse_planes: planes of the coarse sweep, over the given range.
+            plan_share: share of the planes placed by the density of the coarse matches (the rest
+                is spread evenly over the range they span).
+            plan_margin: the found range is widened by this fraction of it on each side.
+            plan_var: a coarse match counts where the window's brightness variance exceeds this,
+            plan_ratio: ... and its cost is below this fraction of the pixel's mean over planes.
+            plan_quantile: the found range spans these quantiles of the matches' disparity.
+            fill: "nearest" fills pixels no view sees with the nearest rendered colour (smoothed);
+                "telea" inpaints them (cv2).
         """
         super().__init__()
         if mode not in ("soft", "hard"):
@@ -113,12 +150,27 @@ class ClassicRenderer(PlaneSweepRenderer):
         self.view_power = float(view_power)
         self.shift = int(shift)
         self.threads = threads
+        self.texture = float(texture)
+        self.texture_scale = float(texture_scale)
+        self.plan = bool(plan)
+        self.plan_size = int(plan_size)
+        self.plan_coarse_planes = int(plan_coarse_planes)
+        self.plan_share = float(plan_share)
+        self.plan_margin = float(plan_margin)
+        if fill not in ("telea", "nearest"):
+            raise ValueError(f"fill must be 'telea' or 'nearest', got {fill!r}")
+        self.fill = fill
+        self.plan_var = float(plan_var)
+        self.plan_ratio = float(plan_ratio)
+        self.plan_quantile = float(plan_quantile)
 
     def extra_repr(self) -> str:
         return (
             f"num_planes={self.num_planes}, window={self.window}, shift={self.shift}, "
             f"temperature={self.temperature}, normalised={self.normalised}, "
-            f"brightness_floor={self.brightness_floor}, view_power={self.view_power}, mode={self.mode}"
+            f"brightness_floor={self.brightness_floor}, view_power={self.view_power}, mode={self.mode}, "
+            f"texture={self.texture}, texture_scale={self.texture_scale}, plan={self.plan}, "
+            f"plan_share={self.plan_share}, fill={self.fill}"
         )
 
     @torch.no_grad()
@@ -205,7 +257,7 @@ class ClassicRenderer(PlaneSweepRenderer):
             rgb[:, use], filled[use] = _colour_at(vol, val, index, use)
         holes = ~filled
         if bool(holes.any()):
-            rgb = _inpaint(rgb, holes)
+            rgb = _inpaint(rgb, holes) if self.fill == "telea" else _fill_nearest(rgb, holes)
         return rgb.clamp(0, 1)
 
 
@@ -219,27 +271,45 @@ class ClassicRenderer(PlaneSweepRenderer):
         n_max = max(d1 - d0 for d0, d1 in chunks)
         diff_b = torch.empty(n_max, 3, H, W)
         err_b, pairs_b, m_b, e_b, br_b, den_b = (torch.empty(n_max, H, W) for _ in range(6))
+        tex = self.texture > 0
+        if tex:
+            g_b, g2_b, bg_b, bg2_b = (torch.empty(n_max, H, W) for _ in range(4))
         for d0, d1 in chunks:
             n, sl = d1 - d0, slice(d0, d1)
             diff, err, pairs, m, e, bright = diff_b[:n], err_b[:n], pairs_b[:n], m_b[:n], e_b[:n], br_b[:n]
-            # 1. pairwise matching error (mean absolute colour difference) and pair validity, (n, H, W)
+            # 1. pairwise matching error (mean absolute colour difference) and pair validity, (n, H, W);
+            #    with the texture term also the pairs' mean brightness and its square, (n, H, W)
             err.zero_()
             pairs.zero_()
+            if tex:
+                g, g2 = g_b[:n].zero_(), g2_b[:n].zero_()
             for i, j in combinations(range(V), 2):
                 torch.mul(val[i, sl, 0], val[j, sl, 0], out=m)
                 torch.sub(vol[i, sl], vol[j, sl], out=diff).abs_()
                 torch.add(diff[:, 0], diff[:, 1], out=e).add_(diff[:, 2])  # 3 x the mean
-                if self.normalised:
+                if self.normalised or tex:
                     pair_sum = torch.add(vol[i, sl], vol[j, sl], out=diff)  # (n, 3, H, W)
-                    torch.add(pair_sum[:, 0], pair_sum[:, 1], out=bright).add_(pair_sum[:, 2])  # 6 x mean
-                    e.div_(bright.mul_(1.0 / 6.0).add_(self.brightness_floor))  # over the mean brightness
+                    torch.add(pair_sum[:, 0], pair_sum[:, 1], out=bright).add_(pair_sum[:, 2]).mul_(1.0 / 6.0)
+                    if tex:
+                        g.addcmul_(bright, m)
+                        g2.addcmul_(bright, bright * m)
+                    if self.normalised:
+                        e.div_(bright.add_(self.brightness_floor))  # over the mean brightness
                 err.addcmul_(e, m)
                 pairs.add_(m)
             err.mul_(1.0 / 3.0)
             # 2. windowed cost by normalised box filtering, stored as logits -cost / temperature
             num = _box(err, k, out=logits[sl])
-            den = _box(pairs, k, out=den_b[:n])
-            num.div_(den.clamp(min=1e-6)).mul_(-inv_t)
+            den = _box(pairs, k, out=den_b[:n]).clamp_(min=1e-6)
+            num.div_(den)
+            if tex:
+                # texture term: a window of flat colour (variance << texture_scale) matches on many
+                # planes (black agrees with black on every plane in front of the scene), so its
+                # agreement counts little: cost + texture * exp(-variance / texture_scale)
+                mg = _box(g, k, out=bg_b[:n]).div_(den)
+                var = _box(g2, k, out=bg2_b[:n]).div_(den).addcmul_(mg, mg, value=-1.0)
+                num.add_(var.mul_(-1.0 / self.texture_scale).exp_(), alpha=self.texture)
+            num.mul_(-inv_t)
             num.masked_fill_(den < min_den, -torch.inf)
             if self.shift > 1:  # shiftable windows: the best window that contains the pixel
                 _max_filter(num, self.shift)
@@ -270,6 +340,130 @@ class ClassicRenderer(PlaneSweepRenderer):
                 run_cnt.addcmul_(w[d], count[d])
                 run_rgb.addcmul_(csum[d], w[d])
         return run_sum, run_idx, run_cnt, run_rgb
+
+    def plan_planes(self, images: torch.Tensor, sources: list, targets: list, depths: torch.Tensor) -> torch.Tensor:
+        """Plane depths where the scene is, for rendering `targets` from `images` seen by `sources`.
+
+        A coarse sweep (images at most `plan_size` px on their long side, `plan_coarse_planes` planes over
+        the given range) into every input camera matches the other inputs; confident matches (a
+        textured window whose cost is well below the pixel's median over planes, not at the first or
+        last plane) are lifted to 3-D and their depths in the target cameras collected. The D planes
+        are then spread in disparity with a density that follows the histogram of those depths
+        (a `plan_share` of them) plus a uniform share over the range they span (widened by
+        `plan_margin` of it on each side), all within the given range: a loose range spends its
+        planes where the scene is. Called once per render, so every frame of a video gets the same
+        planes.
+
+        Args:
+            images: (V, 3, H, W) input images in [0, 1]; sources: their V cameras;
+            targets: the target cameras (a few, spread over the list, are used); depths: (D,) the
+                planes over the given range, near first.
+        Returns:
+            (D,) float64 depths, near first, within [depths[0], depths[-1]]; `depths` itself when
+            too few confident matches are found.
+        """
+        import cv2
+
+        from fadiv_cli.psv import plane_depths, plane_sweep
+
+        D = int(depths.shape[0])
+        if not self.plan or D < 4 or len(sources) < 2:
+            return depths
+        near, far = float(depths[0]), float(depths[-1])
+        V, _, H, W = images.shape
+        s = min(1.0, self.plan_size / max(H, W))
+        w, h = max(8, round(W * s)), max(8, round(H * s))
+        small = torch.from_numpy(np.stack([
+            cv2.resize(np.ascontiguousarray(im.permute(1, 2, 0).float().cpu().numpy()), (w, h), interpolation=cv2.INTER_AREA)
+            for im in images
+        ])).permute(0, 3, 1, 2).contiguous()  # (V, 3, h, w)
+        cams = [c.scaled(w, h) for c in sources]
+        Dc = self.plan_coarse_planes
+        cdep = plane_depths(near, far, Dc)  # (Dc,)
+        k = 5
+        points = []
+        prev = torch.get_num_threads()
+        torch.set_num_threads(1)  # small tensors: threads only contend
+        try:
+            for i in range(V):
+                P = self._plan_points(small, cams, i, cdep, k)
+                if P is not None:
+                    points.append(P)
+        finally:
+            torch.set_num_threads(prev)
+        if not points:
+            return depths
+        P = torch.cat(points)
+        step = max(1, len(targets) // 8)
+        disp = []
+        for cam in list(targets)[::step] + [targets[-1]]:
+            Xc = cam.R @ P.T + cam.t[:, None]  # (3, N)
+            zc = Xc[2]
+            front = zc > 1e-9
+            uv = (cam.K @ Xc[:, front]) / zc[front]
+            inside = (uv[0] > -0.5) & (uv[0] < cam.width - 0.5) & (uv[1] > -0.5) & (uv[1] < cam.height - 0.5)
+            disp.append(1.0 / zc[front][inside])
+        u = torch.cat(disp)
+        if u.numel() < 50:
+            return depths
+        u_near, u_far = 1.0 / near, 1.0 / far
+        lo, hi = (float(q) for q in torch.quantile(u.float(), torch.tensor([self.plan_quantile, 1 - self.plan_quantile])))
+        pad = self.plan_margin * (hi - lo) + (u_near - u_far) / (Dc - 1)
+        lo, hi = max(u_far, lo - pad), min(u_near, hi + pad)
+        if hi <= lo:
+            return depths
+        # density over disparity bins: the matches' histogram (smoothed) and a uniform share
+        bins = 256
+        edges = torch.linspace(lo, hi, bins + 1, dtype=torch.float64)
+        hist = torch.histc(u.clamp(lo, hi), bins=bins, min=lo, max=hi).double()
+        kern = torch.tensor([1, 4, 6, 4, 1], dtype=torch.float64) / 16
+        hist = torch.nn.functional.conv1d(hist[None, None], kern[None, None], padding=2)[0, 0]
+        dens = self.plan_share * hist / hist.sum() + (1 - self.plan_share) / bins
+        cdf = torch.cat([torch.zeros(1, dtype=torch.float64), dens.cumsum(0)])
+        cdf = cdf / cdf[-1]
+        q = torch.linspace(0, 1, D, dtype=torch.float64)
+        u_planes = torch.from_numpy(np.interp(q.numpy(), cdf.numpy(), edges.numpy()))
+        return 1.0 / u_planes.flip(0)  # near (largest disparity) first
+
+    def _plan_points(self, small, cams, i, cdep, k):
+        """World points (N, 3) of the confident coarse matches seen from input camera i, or None."""
+        import cv2
+
+        from fadiv_cli.psv import plane_sweep
+
+        V, _, h, w = small.shape
+        Dc = cdep.shape[0]
+        psv = plane_sweep(small, cams, [cams[i]], cdep)
+        vol, val = psv.volume[0], psv.valid[0]  # (V, Dc, 3, h, w), (V, Dc, 1, h, w)
+        ref = small[i]  # (3, h, w)
+        ref_sum = ref.sum(0)  # (h, w)
+        err = torch.zeros(Dc, h, w)
+        cnt = torch.zeros(Dc, h, w)
+        for j in range(V):
+            if j == i:
+                continue
+            m = val[j, :, 0]
+            e = (vol[j] - ref).abs_().sum(1)  # 3 x mean abs difference
+            e.div_((vol[j].sum(1) + ref_sum).mul_(0.5).add_(3 * self.brightness_floor))
+            err.addcmul_(e, m)
+            cnt.add_(m)
+        num, den = _box(err, k), _box(cnt, k)
+        cost = num.div_(den.clamp(min=1e-6))
+        seen = den >= 0.5 * k * k  # (Dc, h, w)
+        n_seen = seen.sum(0)
+        mean = (cost * seen).sum(0) / n_seen.clamp(min=1)
+        best, idx = cost.masked_fill_(~seen, torch.inf).min(dim=0)  # (h, w)
+        gray = ref.mean(0).numpy()
+        mu = cv2.blur(gray, (k, k))
+        var = torch.from_numpy(np.maximum(cv2.blur(gray * gray, (k, k)) - mu * mu, 0))
+        ok = (n_seen > Dc // 4) & (best < self.plan_ratio * mean) & (idx > 0) & (idx < Dc - 1) & (var > self.plan_var)
+        ys, xs = ok.nonzero(as_tuple=True)
+        if ys.numel() == 0:
+            return None
+        z = cdep[idx[ys, xs]]  # (N,) depth in camera i
+        pix = torch.stack([xs.double(), ys.double(), torch.ones_like(z)])  # (3, N)
+        X = torch.linalg.solve(cams[i].K, pix) * z  # camera i coordinates
+        return (cams[i].R.T @ (X - cams[i].t[:, None])).T  # (N, 3) world
 
     def _view_weights(self, vol: torch.Tensor, val: torch.Tensor) -> list[float]:
         """Blend weight per view: views nearer the target pose weigh more.
@@ -340,6 +534,36 @@ def _fill_index(index: torch.Tensor, known: torch.Tensor, D: int) -> torch.Tenso
     filled = cv2.inpaint(img, mask, 5, cv2.INPAINT_TELEA).astype(np.float32) / scale
     out = index.clone()
     out[~known] = torch.from_numpy(filled)[~known]
+    return out
+
+
+def _fill_nearest(rgb: torch.Tensor, holes: torch.Tensor) -> torch.Tensor:
+    """Fill hole pixels (H, W) of rgb (3, H, W) with the colour of the nearest seen pixel, then
+    smooth the filled area a little (a 9 x 9 box over the filled pixels and their neighbours only).
+
+    Beyond the inputs' field of view this extends the rendered edge outwards, as a replicated input
+    border would appear at the plane chosen there: a frame-to-frame steadier fill than inpainting,
+    whose result depends on the exact shape of each frame's hole.
+    """
+    import cv2
+
+    if bool(holes.all()):
+        return torch.zeros_like(rgb)
+    mask = (~holes).numpy().astype(np.uint8)  # 1 = seen
+    _, labels = cv2.distanceTransformWithLabels(1 - mask, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)
+    ys, xs = np.nonzero(mask)
+    lut_y = np.zeros(labels.max() + 1, np.int64)
+    lut_x = np.zeros(labels.max() + 1, np.int64)
+    # labels of the seen pixels, in the order distanceTransformWithLabels numbers them (row-major)
+    lab_seen = labels[ys, xs]
+    lut_y[lab_seen], lut_x[lab_seen] = ys, xs
+    hy, hx = np.nonzero(~mask.astype(bool))
+    src = labels[hy, hx]
+    out = rgb.clone()
+    arr = out.numpy()
+    arr[:, hy, hx] = arr[:, lut_y[src], lut_x[src]]
+    blurred = np.stack([cv2.blur(arr[c], (9, 9), borderType=cv2.BORDER_REPLICATE) for c in range(3)])
+    arr[:, hy, hx] = blurred[:, hy, hx]
     return out
 
 
