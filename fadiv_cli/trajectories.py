@@ -87,8 +87,10 @@ class Trajectory:
 # ----------------------------------------------------------------------------- paths
 
 def pose_along(A: Camera, B: Camera, s: float) -> Camera:
-    """The camera at s along A -> B: centre A + s (B - A), rotation by SLERP (extended beyond
-    [0, 1]), K linear in s clamped to [0, 1]; exactly A at s = 0 and B at s = 1."""
+    """The camera at s along A -> B: centre A + s (B - A), rotation by SLERP and K linear in s,
+    both extended beyond [0, 1] (focal lengths kept at least half the inputs'); exactly A at s = 0
+    and B at s = 1. A K that stopped changing at an input would make the image motion jump where
+    the path crosses it (rectified pairs differ in their principal point)."""
     if s == 0:
         return A
     if s == 1:
@@ -96,8 +98,9 @@ def pose_along(A: Camera, B: Camera, s: float) -> Camera:
     C = A.center + s * (B.center - A.center)
     R = slerp(A.R, B.R, s)
     if (A.width, A.height) == (B.width, B.height):
-        u = min(1.0, max(0.0, s))
-        K = (1 - u) * A.K + u * B.K
+        K = (1 - s) * A.K + s * B.K
+        for i in (0, 1):
+            K[i, i] = max(float(K[i, i]), 0.5 * min(float(A.K[i, i]), float(B.K[i, i])))
     else:
         K = A.K
     return Camera(K=K, R=R, t=-R @ C, width=A.width, height=A.height)

@@ -335,3 +335,19 @@ def test_zero_baseline():
     for kind in ("extrapolate", "interpolate", "swing", "spiral"):
         assert err(kind, views) == (f"trajectory {kind}: views 'v0' and 'v1' are at the same position (zero baseline), "
                                     "so depth cannot be seen: pick views taken from different places")
+
+
+def test_intrinsics_continue_linearly_beyond_the_inputs():
+    """A principal point that stopped at an input made the image motion of a swing jump where the
+    path crossed it (skimage:motorcycle: 2.5 -> 1.5 px per frame at frames 9 and 27 of the demo)."""
+    from fadiv_cli.trajectories import pose_along
+
+    views = make_views(2)
+    A, B = views[0].camera, views[1].camera
+    B = Camera(K=B.K.clone(), R=B.R, t=B.t, width=B.width, height=B.height)
+    B.K[0, 2] += 30.0
+    a, b = A.K[0, 2].item(), B.K[0, 2].item()
+    assert abs(b - a) > 20
+    for s in (-0.2, 0.5, 1.3):
+        np.testing.assert_allclose(pose_along(A, B, s).K[0, 2].item(), a + (b - a) * s, atol=1e-9)
+    assert pose_along(A, B, -5.0).K[0, 0] > 0

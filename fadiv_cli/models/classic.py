@@ -101,9 +101,9 @@ class ClassicRenderer(PlaneSweepRenderer):
         plan_coarse_planes: int = 48,
         plan_share: float = 0.8,
         plan_margin: float = 0.15,
-        plan_var: float = 4e-4,
-        plan_ratio: float = 0.5,
-        plan_quantile: float = 0.01,
+        plan_var: float = 2e-3,
+        plan_ratio: float = 0.3,
+        plan_quantile: float = 0.02,
         fill: str = "nearest",
     ):
         """
@@ -344,15 +344,16 @@ class ClassicRenderer(PlaneSweepRenderer):
     def plan_planes(self, images: torch.Tensor, sources: list, targets: list, depths: torch.Tensor) -> torch.Tensor:
         """Plane depths where the scene is, for rendering `targets` from `images` seen by `sources`.
 
-        A coarse sweep (images at most `plan_size` px on their long side, `plan_coarse_planes` planes over
-        the given range) into every input camera matches the other inputs; confident matches (a
-        textured window whose cost is well below the pixel's median over planes, not at the first or
-        last plane) are lifted to 3-D and their depths in the target cameras collected. The D planes
-        are then spread in disparity with a density that follows the histogram of those depths
-        (a `plan_share` of them) plus a uniform share over the range they span (widened by
-        `plan_margin` of it on each side), all within the given range: a loose range spends its
-        planes where the scene is. Called once per render, so every frame of a video gets the same
-        planes.
+        A coarse sweep (images at most `plan_size` px on their long side, `plan_coarse_planes`
+        planes over the given range) into every input camera matches the other inputs; confident
+        matches (a textured window whose cost is well below the pixel's mean over planes, not at
+        the first or last plane) are lifted to 3-D and their depths in the target cameras
+        collected. The D planes are then spread in disparity over the range those depths span
+        (`plan_quantile` to 1 - `plan_quantile`, widened by `plan_margin` of it on each side, within
+        the given range), a `plan_share` of them with a density that follows the histogram of the
+        depths and the rest evenly; the histogram's share shrinks to 0 where even planes already
+        step less than half a pixel between the inputs. A loose range thus spends its planes where
+        the scene is. Called once per render, so every frame of a video gets the same planes.
 
         Args:
             images: (V, 3, H, W) input images in [0, 1]; sources: their V cameras;
@@ -412,13 +413,20 @@ class ClassicRenderer(PlaneSweepRenderer):
         lo, hi = max(u_far, lo - pad), min(u_near, hi + pad)
         if hi <= lo:
             return depths
-        # density over disparity bins: the matches' histogram (smoothed) and a uniform share
+        # density over disparity bins: the matches' histogram (smoothed) and a uniform share. The
+        # histogram's share grows with the image shift between the widest pair of inputs from one
+        # plane to the next (uniform over [lo, hi]): below half a pixel the planes are dense
+        # enough everywhere, and taking them from sparse depths would only coarsen those
+        f = float(sum(float(c.K[0, 0]) for c in sources)) / len(sources)
+        base = max(float((a.center - b.center).norm()) for a, b in combinations(sources, 2))
+        step_px = f * base * (hi - lo) / max(D - 1, 1)
+        share = self.plan_share * min(1.0, max(0.0, step_px - 0.5))
         bins = 256
         edges = torch.linspace(lo, hi, bins + 1, dtype=torch.float64)
         hist = torch.histc(u.clamp(lo, hi), bins=bins, min=lo, max=hi).double()
         kern = torch.tensor([1, 4, 6, 4, 1], dtype=torch.float64) / 16
         hist = torch.nn.functional.conv1d(hist[None, None], kern[None, None], padding=2)[0, 0]
-        dens = self.plan_share * hist / hist.sum() + (1 - self.plan_share) / bins
+        dens = share * hist / hist.sum() + (1 - share) / bins
         cdf = torch.cat([torch.zeros(1, dtype=torch.float64), dens.cumsum(0)])
         cdf = cdf / cdf[-1]
         q = torch.linspace(0, 1, D, dtype=torch.float64)
