@@ -262,7 +262,7 @@ def scene_assets(report: Path, key: str, views=None, *, masks_dir: Path | None =
     folder = files_dir(report) / safe_name(key)
     out = {"inputs": [], "mask_tiles": [], "depth_tiles": []}
     for i, v in enumerate(views or []):
-        out["inputs"].append((str(v.name), write_thumbnail(v.image(), folder / f"input_{i}.jpg")))
+        out["inputs"].append((str(v.name), write_thumbnail(v.image(), folder / f"input_{i}_{safe_name(v.name)}.jpg")))
     picks = _picks(frame_count, tiles)
     if masks_dir is not None and Path(masks_dir).is_dir():
         for i in picks:
@@ -319,4 +319,39 @@ def job_scene(report: Path, name: str, job, summary: dict | None = None, *, prev
     elif job.kind == "frames":
         frames = [Path(job.out) / f"{i:06d}.{job.frame_format}" for i in _picks(len(job.targets), tiles)]
         sc.frames = [f for f in frames if f.is_file()]
+    return sc
+
+
+def batch_scene(report: Path, result, sdir: Path, *, job=None, summary: dict | None = None,
+                preview: Path | None = None, frame_format: str = "png", warnings=(), tiles: int = 3) -> ReportScene:
+    """The report entry of one `fadiv batch` scene (`fadiv_cli.batch.SceneResult`) rendered into `sdir`.
+
+    With the scene's job (rendered in this run) its inputs get thumbnails; a scene skipped as
+    complete shows what an earlier run left: sdir/video.mp4 or frames, sdir/preview.png and the
+    thumbnails already in the report's files folder.
+    """
+    status = "interrupted" if result.error == "interrupted" else result.status
+    sdir = Path(sdir)
+    video = sdir / "video.mp4"
+    if job is not None:
+        sc = job_scene(report, result.scene, job, summary, preview=preview,
+                       video=video if video.is_file() else None, status=status, error=result.error, tiles=tiles)
+    else:
+        sc = ReportScene(name=result.scene, status=status, error=result.error)
+        if video.is_file():
+            sc.video = video
+        else:
+            frames = [sdir / "frames" / f"{i:06d}.{frame_format}" for i in _picks(result.frames, tiles)]
+            sc.frames = [f for f in frames if f.is_file()]
+        old = sorted((files_dir(report) / safe_name(result.scene)).glob("input_*.jpg"))
+        sc.inputs = [(p.stem.split("_", 2)[-1], p) for p in old]  # input_<i>_<name>.jpg
+        if preview is None and (sdir / "preview.png").is_file():
+            preview = sdir / "preview.png"
+        sc.preview = preview
+        if result.frames:
+            sc.figures["frames"] = str(result.frames)
+    if result.seconds:
+        sc.figures.setdefault("seconds", f"{result.seconds:g}")
+    sc.figures["scene path"] = result.path
+    sc.warnings += [w for w in warnings if w not in sc.warnings]
     return sc

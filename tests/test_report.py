@@ -135,8 +135,8 @@ def test_scene_assets_thumbnails_mask_and_depth_tiles(tmp_path, tiny_scene):
     a = scene_assets(report, "sc/one", views, masks_dir=masks, depth_dir=depth, frame_count=5, tiles=3)
     folder = tmp_path / "report_files" / "sc_one"
     assert [n for n, _ in a["inputs"]] == ["v0", "v1"]
-    assert [p for _, p in a["inputs"]] == [folder / "input_0.jpg", folder / "input_1.jpg"]
-    assert cv2.imread(str(folder / "input_0.jpg")).shape == (32, 48, 3)  # small images are not enlarged
+    assert [p for _, p in a["inputs"]] == [folder / "input_0_v0.jpg", folder / "input_1_v1.jpg"]
+    assert cv2.imread(str(folder / "input_0_v0.jpg")).shape == (32, 48, 3)  # small images are not enlarged
     assert [c for c, _ in a["mask_tiles"]] == [f"frame {i}: planes near to far" for i in (0, 2, 4)]
     tile = cv2.imread(str(a["mask_tiles"][0][1]))
     assert tile.shape == (16, 20, 3)  # 4 planes in a 2x2 mosaic

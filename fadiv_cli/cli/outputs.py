@@ -1,0 +1,81 @@
+"""The optional outputs of `fadiv render` and `fadiv batch`: the preview figure and the HTML report."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+MATPLOTLIB_MISSING = "no preview: matplotlib is not installed (pip install 'fadiv-cli[plot]')"
+
+
+def check_report_path(report) -> Path | None:
+    """--report FILE: an .html file in a folder that exists (checked before any work)."""
+    from fadiv_cli.errors import OutputError
+
+    if report is None:
+        return None
+    path = Path(report)
+    if path.suffix.lower() not in (".html", ".htm"):
+        raise OutputError(f"report {path} must be an .html file: e.g. --report {path.with_suffix('.html')}")
+    if not path.parent.is_dir():
+        raise OutputError(f"report folder {path.parent} does not exist: create it first")
+    return path
+
+
+def matplotlib_ok() -> bool:
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def write_render_preview(job, *, near, far, console) -> Path:
+    """`render --preview`: the preview figure beside the output, before the render starts."""
+    from fadiv_cli.cli.preview_cmd import preview_path, write_job_preview
+
+    path = preview_path(job.out, job.kind)
+    pv = write_job_preview(job, path, near=near, far=far)
+    console.print(f"preview: {path} ({pv.seconds:.1f} s)", highlight=False)
+    return path
+
+
+def write_render_report(report: Path, job, summary: dict | None, *, model: str, preview: Path | None, near, far,
+                        status: str = "done", error: str | None = None, console=None) -> Path:
+    """`render --report FILE`: one scene's report; without --preview a preview is drawn into the
+    report's files folder (a missing matplotlib or a failing preview becomes a warning in the report)."""
+    from fadiv_cli.errors import FadivError
+    from fadiv_cli.report import files_dir, job_scene, safe_name, write_report
+
+    notes = []
+    if preview is None:
+        if not matplotlib_ok():
+            notes.append(MATPLOTLIB_MISSING)
+        else:
+            from fadiv_cli.cli.preview_cmd import write_job_preview
+
+            target = files_dir(report) / safe_name(job.scene_arg) / "preview.png"
+            target.parent.mkdir(parents=True, exist_ok=True)
+            try:
+                write_job_preview(job, target, near=near, far=far)
+                preview = target
+            except FadivError as e:
+                notes.append(f"no preview: {e}")
+    sc = job_scene(report, job.scene_arg, job, summary, preview=preview, status=status, error=error)
+    sc.warnings += notes
+    meta = {"scene": job.scene_arg, "trajectory": job.trajectory_arg, "model": model, "output": str(job.out)}
+    write_report(report, "fadiv render", [sc], meta)
+    if console is not None:
+        console.print(f"report: {report}", highlight=False)
+    return report
+
+
+def batch_preview(job, sdir: Path, *, near, far, frame_format: str) -> Path:
+    """A batch scene's preview, sdir/preview.png, its strip taken from the frames just rendered."""
+    from fadiv_cli.cli.preview_cmd import write_job_preview
+    from fadiv_cli.preview import strip_indices
+
+    frames = sdir / "frames"
+    files = [(i, frames / f"{i:06d}.{frame_format}") for i in strip_indices(len(job.targets))]
+    path = sdir / "preview.png"
+    write_job_preview(job, path, near=near, far=far, strip_files=files)
+    return path
