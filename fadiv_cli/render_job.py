@@ -185,6 +185,56 @@ def prepare_render_job(
 def _prepare(scene, out_path, kind, trajectory, views, frames_dir, num_frames, fps, frame_format, jpeg_quality,
              scale, masks_dir, mask_video, resume, overwrite, view_count, near, far, dataparser, undistort,
              background, extra_settings, output_notes) -> RenderJob:
+    inp = prepare_inputs(scene=scene, trajectory=trajectory, views=views, frames_dir=frames_dir,
+                         num_frames=num_frames, scale=scale, view_count=view_count, near=near, far=far,
+                         dataparser=dataparser, undistort=undistort, background=background)
+    sc, chosen, traj, targets, warnings, notes = (inp.scene, inp.views, inp.trajectory, inp.targets, inp.warnings,
+                                                  inp.notes)
+    check_disk_space(out_path, kind, targets)
+    job_settings = {}
+    skip: set[int] = set()
+    if kind == "frames":
+        job_settings = frame_settings(scene, chosen, targets, scale, near, far, frame_format, jpeg_quality,
+                                      undistort, background, extra_settings)
+        skip = _complete_frames(out_path, frame_format, targets, resume, overwrite, job_settings, output_notes)
+    return RenderJob(scene=sc, views=chosen, trajectory=traj, targets=targets, kind=kind, out=out_path,
+                     fps=fps or traj.fps or 30.0, frame_format=frame_format,
+                     masks_dir=Path(masks_dir) if masks_dir else None, mask_video=mask_video, skip=skip,
+                     scene_arg=str(scene), trajectory_arg=trajectory, warnings=warnings, notes=notes,
+                     jpeg_quality=jpeg_quality, output_notes=output_notes, settings=job_settings,
+                     overwrite=overwrite)
+
+
+@dataclass
+class RenderInputs:
+    """What a render reads, without its output: scene, input views, trajectory, target cameras,
+    and the warnings and notes of `RenderJob`."""
+
+    scene: Scene
+    views: list[View]
+    trajectory: Trajectory
+    targets: list[Camera]
+    warnings: list[str]
+    notes: list[str]
+
+
+def prepare_inputs(
+    *,
+    scene: str | Path,
+    trajectory: str = "interpolate",
+    views: str | None = None,
+    frames_dir: str | Path | None = None,
+    num_frames: int | None = None,
+    scale: float = 1.0,
+    view_count: int | None = None,
+    near: float | None = None,
+    far: float | None = None,
+    dataparser: str | Path | None = None,
+    undistort: bool = True,
+    background: tuple[float, float, float] | None = None,
+) -> RenderInputs:
+    """The scene, views and trajectory exactly as `prepare_render_job` reads them (its arguments),
+    for what needs no output (`fadiv preview`)."""
     from fadiv_cli.scenes import load_scene
     from fadiv_cli.trajectories import load_trajectory
 
@@ -199,19 +249,7 @@ def _prepare(scene, out_path, kind, trajectory, views, frames_dir, num_frames, f
     targets = _scaled_targets(traj.cameras, chosen[0].camera, scale)
     warnings = list(sc.warnings) + list(traj.warnings) + _visibility_warnings(chosen, targets, near, far, sc,
                                                                                trajectory)
-    check_disk_space(out_path, kind, targets)
-    job_settings = {}
-    skip: set[int] = set()
-    if kind == "frames":
-        job_settings = frame_settings(scene, chosen, targets, scale, near, far, frame_format, jpeg_quality,
-                                      undistort, background, extra_settings)
-        skip = _complete_frames(out_path, frame_format, targets, resume, overwrite, job_settings, output_notes)
-    return RenderJob(scene=sc, views=chosen, trajectory=traj, targets=targets, kind=kind, out=out_path,
-                     fps=fps or traj.fps or 30.0, frame_format=frame_format,
-                     masks_dir=Path(masks_dir) if masks_dir else None, mask_video=mask_video, skip=skip,
-                     scene_arg=str(scene), trajectory_arg=trajectory, warnings=warnings, notes=notes,
-                     jpeg_quality=jpeg_quality, output_notes=output_notes, settings=job_settings,
-                     overwrite=overwrite)
+    return RenderInputs(sc, chosen, traj, targets, warnings, notes)
 
 
 def _check_outputs(output, overwrite: bool, resume: bool, masks_dir, mask_video: bool) -> tuple[str, Path]:

@@ -330,7 +330,7 @@ def batch_scene(report: Path, result, sdir: Path, *, job=None, summary: dict | N
     complete shows what an earlier run left: sdir/video.mp4 or frames, sdir/preview.png and the
     thumbnails already in the report's files folder.
     """
-    status = "interrupted" if result.error == "interrupted" else result.status
+    status = "interrupted" if result.error in ("interrupted", "terminated") else result.status
     sdir = Path(sdir)
     video = sdir / "video.mp4"
     if job is not None:

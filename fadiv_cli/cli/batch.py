@@ -39,9 +39,12 @@ from fadiv_cli.cli.common import (
 @click.option("--report", type=click.Path(dir_okay=False), default=None,
               help="JSON report path (default: OUTDIR/batch_report.json, or batch_report_K_of_N.json with --shard).")
 @click.option("--json", "as_json", is_flag=True, help="Print the report on stdout.")
+@click.option("--preview/--no-preview", default=True, show_default=True,
+              help="Draw OUTDIR/<scene>/preview.png (cameras, trajectory, frames) for the HTML report "
+                   "OUTDIR/report.html (needs matplotlib; without it the report says so).")
 @model_options
 def batch_cmd(root, trajectory, outdir, views, num_frames, fps, crf, frame_format, video, near, far, scale,
-              batch_size, shard, report, as_json, model_name, checkpoint, allow_untrained, precision,
+              batch_size, shard, report, as_json, preview, model_name, checkpoint, allow_untrained, precision,
               mixed_scale, device):
     """Render every scene found under ROOT into OUTDIR/<scene>/.
 
@@ -66,9 +69,13 @@ def batch_cmd(root, trajectory, outdir, views, num_frames, fps, crf, frame_forma
                              model_settings=model_settings(model_name, checkpoint, precision, mixed_scale))
     meta = {"root": str(rootp), "output": str(outp), "trajectory": trajectory, "model": model.name,
             "shard": f"{k}/{n}"}
-    results, interrupted = _render_all(scenes, rootp, outp, model, settings, meta, report_path, console)
+    from fadiv_cli.cli.outputs import BatchHtmlReport
+
+    html = BatchHtmlReport(outp / ("report.html" if n == 1 else f"report_{k}_of_{n}.html"), meta, preview=preview,
+                           near=near, far=far, frame_format=frame_format)
+    results, interrupted = _render_all(scenes, rootp, outp, model, settings, meta, report_path, console, html)
     failed = sum(r.status == "failed" for r in results)
-    _print_table(console, results, report_path)
+    _print_table(console, results, report_path, html.path)
     if as_json:
         click.echo(report_path.read_text())
     if interrupted:
@@ -78,9 +85,9 @@ def batch_cmd(root, trajectory, outdir, views, num_frames, fps, crf, frame_forma
     raise click.exceptions.Exit(min(failed, 100))
 
 
-def _render_all(scenes, rootp, outp, model, settings, meta, report_path, console):
-    """Render every scene with one progress bar; the report is rewritten after each scene.
-    Returns (results, interrupted)."""
+def _render_all(scenes, rootp, outp, model, settings, meta, report_path, console, html):
+    """Render every scene with one progress bar; the reports (JSON, and HTML through `html`) are
+    rewritten after each scene. Returns (results, interrupted)."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
     from fadiv_cli.batch import render_scene, scene_key, write_report
@@ -103,9 +110,10 @@ def _render_all(scenes, rootp, outp, model, settings, meta, report_path, console
         t_batch = time.perf_counter()
         for scene in scenes:
             key = scene_key(rootp, scene)
-            res = render_scene(scene, key, outp / key, settings, model.name, run_job)
+            res = render_scene(scene, key, outp / key, settings, model.name, html.wrap(run_job))
             results.append(res)
             interrupted = res.error in ("interrupted", "terminated")
+            html.add(res, outp / key)
             if res.status == "failed":
                 console.print(f"[red]failed[/red] {key} ({scene}): {res.error}")
             el = time.perf_counter() - t_batch
@@ -116,7 +124,7 @@ def _render_all(scenes, rootp, outp, model, settings, meta, report_path, console
     return results, interrupted
 
 
-def _print_table(console, results, report_path):
+def _print_table(console, results, report_path, html_path):
     from rich.table import Table
 
     t = Table(title="fadiv batch")
@@ -126,3 +134,4 @@ def _print_table(console, results, report_path):
         t.add_row(r.scene, r.status, str(r.frames), f"{r.seconds:.1f}", (r.error or "")[:80])
     console.print(t)
     console.print(f"report: {report_path}")
+    console.print(f"HTML report: {html_path}")

@@ -79,3 +79,52 @@ def batch_preview(job, sdir: Path, *, near, far, frame_format: str) -> Path:
     path = sdir / "preview.png"
     write_job_preview(job, path, near=near, far=far, strip_files=files)
     return path
+
+
+class BatchHtmlReport:
+    """`fadiv batch`'s HTML report, rewritten after every scene (like the JSON report).
+
+    `wrap(run_job)` keeps each scene's job and summary as the batch renders it; `add(result, sdir)`
+    draws the scene's preview (sdir/preview.png, strip from its frames) when asked and matplotlib
+    is there, adds the scene's entry and rewrites the page.
+    """
+
+    def __init__(self, path: Path, meta: dict, *, preview: bool, near=None, far=None, frame_format: str = "png"):
+        self.path = Path(path)
+        self.meta = {k: str(v) for k, v in meta.items()}
+        self.preview = preview
+        self.near, self.far, self.frame_format = near, far, frame_format
+        self.entries = []
+        self._last = None
+
+    def wrap(self, run_job):
+        def run(job):
+            self._last = (job, None)
+            summary = run_job(job)
+            self._last = (job, summary)
+            return summary
+
+        return run
+
+    def add(self, result, sdir: Path) -> None:
+        from fadiv_cli.errors import FadivError
+        from fadiv_cli.report import batch_scene, write_report
+
+        job, summary = self._last or (None, None)
+        self._last = None
+        notes, preview = [], None
+        if self.preview and job is not None and result.status == "done":
+            if not matplotlib_ok():
+                notes.append(MATPLOTLIB_MISSING)
+            else:
+                try:
+                    preview = batch_preview(job, Path(sdir), near=self.near, far=self.far,
+                                            frame_format=self.frame_format)
+                except FadivError as e:
+                    notes.append(f"no preview: {e}")
+        if job is not None:
+            notes = list(job.notes) + list(job.warnings) + notes
+        self.entries.append(batch_scene(self.path, result, Path(sdir), job=job,
+                                        summary=summary.to_dict() if summary is not None else None,
+                                        preview=preview, frame_format=self.frame_format, warnings=notes))
+        write_report(self.path, "fadiv batch", self.entries, self.meta)

@@ -21,6 +21,11 @@ from fadiv_cli.cli.common import parse_views_count, stderr_console
               help="Folder of a RealEstate10k sequence's frames (default: beside the .txt, named like it).")
 @click.option("-n", "--num-frames", type=click.IntRange(min=0), default=None,
               help="Override the trajectory's number of frames.")
+@click.option("--dataparser-transforms", "dataparser", type=click.Path(dir_okay=False), default=None, metavar="FILE",
+              help="nerfstudio run's dataparser_transforms.json for a camera path in the viewer's frame.")
+@click.option("--no-undistort", is_flag=True, help="Use COLMAP images with lens distortion as they are.")
+@click.option("--background", default=None, metavar="white|black|R,G,B",
+              help="Colour behind transparent (RGBA) input images.")
 @click.option("--near", type=float, default=None, help="Nearest plane depth in scene units (with --far).")
 @click.option("--far", type=float, default=None, help="Farthest plane depth in scene units (with --near).")
 @click.option("--strip", "strip_frames", type=click.IntRange(0, 12), default=6, show_default=True,
@@ -29,8 +34,8 @@ from fadiv_cli.cli.common import parse_views_count, stderr_console
               help="Longer side of the strip's frames in pixels.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing figure.")
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON summary on stdout.")
-def preview_cmd(scene, trajectory, output, views, frames_dir, num_frames, near, far, strip_frames, strip_size,
-                overwrite, as_json):
+def preview_cmd(scene, trajectory, output, views, frames_dir, num_frames, dataparser, no_undistort, background, near,
+                far, strip_frames, strip_size, overwrite, as_json):
     """Draw where SCENE's input cameras and the trajectory are (top-down and side), with a strip of frames.
 
     A check of a camera path before a long render: the input cameras with their frusta and names,
@@ -38,7 +43,7 @@ def preview_cmd(scene, trajectory, output, views, frames_dir, num_frames, near, 
     rendered small with the classic renderer.
     """
     from fadiv_cli.depth_range import DepthRange
-    from fadiv_cli.errors import BadOptionError, OutputError
+    from fadiv_cli.errors import OutputError
     from fadiv_cli.preview import FIGURE_FORMATS, build_preview, require_matplotlib, write_preview
 
     DepthRange.from_options(near, far)
@@ -51,38 +56,27 @@ def preview_cmd(scene, trajectory, output, views, frames_dir, num_frames, near, 
     if out.exists() and not overwrite:
         raise OutputError(f"output {out} already exists: pass --overwrite to replace it")
     require_matplotlib()  # before any work
-    sc, chosen, traj = load_inputs(scene, trajectory, views, frames_dir, num_frames)
-    pv = build_preview(chosen, traj.cameras, near=near, far=far, scene_range=sc.depth_range, units=sc.units,
-                       frames=strip_frames, long_side=strip_size)
-    write_preview(out, pv, title=preview_title(scene, trajectory, traj, chosen))
+    from fadiv_cli.cli.render import parse_background
+    from fadiv_cli.render_job import prepare_inputs
+
+    inp = prepare_inputs(scene=scene, trajectory=trajectory, views=views, frames_dir=frames_dir,
+                         num_frames=num_frames, view_count=parse_views_count(views), near=near, far=far,
+                         dataparser=dataparser, undistort=not no_undistort, background=parse_background(background))
     console = stderr_console()
-    for warn in getattr(sc, "warnings", []) or []:
-        console.print(f"[yellow]Warning:[/yellow] {warn}")
+    for note in inp.notes:
+        console.print(f"Note: {note}", markup=False, highlight=False)
+    for warn in inp.warnings:
+        console.print(f"[yellow]Warning:[/yellow] {warn}", highlight=False)
+    traj, chosen = inp.trajectory, inp.views
+    pv = build_preview(chosen, inp.targets, near=near, far=far, scene_range=inp.scene.depth_range,
+                       units=inp.scene.units, frames=strip_frames, long_side=strip_size)
+    write_preview(out, pv, title=preview_title(scene, trajectory, traj, chosen))
     summary = preview_summary(pv, scene, trajectory, traj, out)
     if as_json:
         click.echo(json.dumps(summary, indent=2))
     else:
         console.print(f"preview: {out} ({summary['frames']} frames, views {', '.join(summary['views'])}, "
                       f"depth range [{pv.near:.4g}, {pv.far:.4g}] ({pv.depth_source}); {pv.seconds:.1f} s)")
-
-
-def load_inputs(scene, trajectory, views, frames_dir, num_frames, view_count=None):
-    """(scene, chosen views, trajectory) as `fadiv render` reads them, images decoded."""
-    from fadiv_cli.errors import BadOptionError
-    from fadiv_cli.scenes import load_scene, select_views
-    from fadiv_cli.trajectories import load_trajectory
-
-    sc = load_scene(Path(scene) if not str(scene).startswith("skimage:") else scene,
-                    frames=Path(frames_dir) if frames_dir else None)
-    count = view_count or parse_views_count(views) or (len(sc.inputs) if sc.inputs else 2)
-    spec = views if views is not None else (",".join(sc.inputs[:count]) if sc.inputs else None)
-    chosen = select_views(sc, spec, count)
-    for v in chosen:
-        v.image()
-    traj = load_trajectory(trajectory, chosen, frames=num_frames, depth_range=sc.depth_range)
-    if not traj.cameras:
-        raise BadOptionError(f"trajectory {trajectory} has 0 frames: give it at least 1 (-n/--num-frames)")
-    return sc, chosen, traj
 
 
 def preview_title(scene, trajectory, traj, views) -> str:

@@ -59,17 +59,28 @@ from fadiv_cli.cli.common import (
 @click.option("--resume", is_flag=True, help="Skip frames that already exist in the output folder.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing output.")
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON summary on stdout (and nothing else there).")
+@click.option("--preview", is_flag=True,
+              help="Before rendering, write OUT_preview.png beside the output: the cameras, the trajectory and "
+                   "6 small frames (needs matplotlib).")
+@click.option("--report", type=click.Path(dir_okay=False), default=None, metavar="FILE.html",
+              help="Write an HTML report of the render (video or frames, inputs, preview, masks, figures).")
 @model_options
 def render_cmd(scene, trajectory, output, views, frames_dir, num_frames, fps, crf, frame_format, jpeg_quality,
                dataparser, no_undistort, background, near, far, scale,
-               batch_size, masks_dir, mask_video, resume, overwrite, as_json, model_name, checkpoint,
+               batch_size, masks_dir, mask_video, resume, overwrite, as_json, preview, report, model_name, checkpoint,
                allow_untrained, precision, mixed_scale, device):
     """Render a fly-through of SCENE (a scene folder or pose file, or skimage:motorcycle)."""
+    from fadiv_cli.cli import outputs
     from fadiv_cli.render_job import prepare_render_job
 
     stop_on_signals()
     view_count = check_render_options(near, far, resume, overwrite, views, model_name, checkpoint,
                                       bool(masks_dir or mask_video))
+    report_path = outputs.check_report_path(report)
+    if preview:
+        from fadiv_cli.preview import require_matplotlib
+
+        require_matplotlib()
     job = prepare_render_job(
         scene=scene, trajectory=trajectory, output=output, views=views, frames_dir=frames_dir, num_frames=num_frames,
         fps=fps, frame_format=frame_format, jpeg_quality=jpeg_quality, scale=scale, masks_dir=masks_dir,
@@ -78,7 +89,10 @@ def render_cmd(scene, trajectory, output, views, frames_dir, num_frames, fps, cr
         settings=model_settings(model_name, checkpoint, precision, mixed_scale),
     )
     console = stderr_console()
+    preview_file = None
     try:
+        if preview:
+            preview_file = outputs.write_render_preview(job, near=near, far=far, console=console)
         model = load_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device)
     except BaseException:
         job.release()
@@ -92,9 +106,21 @@ def render_cmd(scene, trajectory, output, views, frames_dir, num_frames, fps, cr
         console.print(f"Note: {note}", markup=False, highlight=False)
     for warn in job.warnings:
         console.print(f"[yellow]Warning:[/yellow] {warn}", highlight=False)
-    summary = render_with_progress(job, model, console=console, crf=crf, near=near, far=far, batch_size=batch_size,
-                                   device=device)
+    report_args = dict(model=model.name, preview=preview_file, near=near, far=far, console=console)
+    try:
+        summary = render_with_progress(job, model, console=console, crf=crf, near=near, far=far,
+                                       batch_size=batch_size, device=device)
+    except BaseException as e:
+        if report_path is not None:  # the report says what stopped it, beside what was kept
+            from fadiv_cli.errors import Terminated
+
+            stopped = "interrupted" if isinstance(e, (KeyboardInterrupt, Terminated)) else "failed"
+            outputs.write_render_report(report_path, job, None, status=stopped, error=str(e) or stopped,
+                                        **report_args)
+        raise
     print_summary(console, summary)
+    if report_path is not None:
+        outputs.write_render_report(report_path, job, summary.to_dict(), **report_args)
     if as_json:
         click.echo(json.dumps(summary.to_dict(), indent=2))
 
