@@ -42,6 +42,7 @@ class ReportScene:
         mask_tiles, depth_tiles: (caption, image file) of exported soft masks and depth.
         figures: the summary figures, label -> text, in order.
         warnings: what the loaders or the render could not honour exactly.
+        notes: how the render decided what the user left open (e.g. which input views).
     """
 
     name: str
@@ -55,6 +56,7 @@ class ReportScene:
     depth_tiles: list[tuple[str, Path]] = field(default_factory=list)
     figures: dict[str, str] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
 
 
 def files_dir(report: Path) -> Path:
@@ -128,7 +130,7 @@ section.scene { border: 1px solid #ddd; border-radius: 6px; padding: 1em; margin
 .done { background: #dff3df; color: #1d6b1d; } .skipped { background: #e8eefa; color: #2b4f8c; }
 .failed, .interrupted { background: #fbe0e0; color: #9b1c1c; }
 pre.error { background: #fff4f4; border-left: 4px solid #d33; padding: 0.6em; white-space: pre-wrap; }
-ul.warnings { color: #8a5a00; }
+ul.warnings { color: #8a5a00; } ul.notes { color: #555; }
 .row { display: flex; flex-wrap: wrap; gap: 0.8em; align-items: flex-start; }
 figure { margin: 0; } figcaption { font-size: 0.85em; color: #555; text-align: center; }
 img.thumb { max-height: 180px; border: 1px solid #ccc; }
@@ -196,6 +198,8 @@ def render_html(title: str, scenes: list[ReportScene], meta: dict[str, str], bas
                    f'<span class="status {_e(sc.status)}">{_e(sc.status)}</span></h2>')
         if sc.error:
             out.append(f'<pre class="error">{_e(sc.error)}</pre>')
+        if sc.notes:
+            out.append('<ul class="notes">' + "".join(f"<li>Note: {_e(w)}</li>" for w in sc.notes) + "</ul>")
         if sc.warnings:
             out.append('<ul class="warnings">' + "".join(f"<li>Warning: {_e(w)}</li>" for w in sc.warnings) + "</ul>")
         if sc.figures:
@@ -311,7 +315,8 @@ def job_scene(report: Path, name: str, job, summary: dict | None = None, *, prev
     sc = ReportScene(name=name, status=status, error=error, inputs=a["inputs"], preview=preview,
                      mask_tiles=a["mask_tiles"], depth_tiles=a["depth_tiles"],
                      figures=figures_from_summary({**(summary or {}), "fps": job.fps}),
-                     warnings=list(getattr(job.scene, "warnings", []) or []))
+                     warnings=list(getattr(job, "warnings", None) or getattr(job.scene, "warnings", []) or []),
+                     notes=list(getattr(job, "notes", []) or []))
     if video is None and job.kind == "video" and Path(job.out).is_file():
         video = Path(job.out)
     if video is not None and Path(video).is_file():

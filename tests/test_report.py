@@ -214,3 +214,11 @@ def test_long_messages_are_cut_in_the_table_but_whole_in_the_section(tmp_path):
     report = write_report(tmp_path / "r.html", "t", [ReportScene(name="a"), ReportScene(name="b", status="failed", error=msg)])
     page = report.read_text(encoding="utf-8")
     assert "x" * 159 + "\u2026" in page and f'<pre class="error">{msg}</pre>' in page
+
+
+def test_notes_are_not_warnings(tmp_path):
+    report = write_report(tmp_path / "r.html", "t", [ReportScene(name="a", notes=["views 1, 2 chosen"],
+                                                                 warnings=["distortion <k1>"])])
+    text = "".join(parse(report).text)
+    assert "Note: views 1, 2 chosen" in text and "Warning: distortion <k1>" in text
+    assert "Warning: views" not in text

@@ -122,8 +122,6 @@ class BatchHtmlReport:
                                             frame_format=self.frame_format)
                 except FadivError as e:
                     notes.append(f"no preview: {e}")
-        if job is not None:
-            notes = list(job.notes) + list(job.warnings) + notes
         self.entries.append(batch_scene(self.path, result, Path(sdir), job=job,
                                         summary=summary.to_dict() if summary is not None else None,
                                         preview=preview, frame_format=self.frame_format, warnings=notes))
