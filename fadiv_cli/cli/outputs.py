@@ -31,8 +31,6 @@ def matplotlib_ok() -> bool:
 
 def write_render_preview(job, *, near, far, console) -> Path:
     """`render --preview`: the preview figure beside the output, before the render starts."""
-    from fadiv_cli.cli.preview_cmd import preview_path, write_job_preview
-
     path = preview_path(job.out, job.kind)
     pv = write_job_preview(job, path, near=near, far=far)
     console.print(f"preview: {path} ({pv.seconds:.1f} s)", highlight=False)
@@ -51,8 +49,6 @@ def write_render_report(report: Path, job, summary: dict | None, *, model: str, 
         if not matplotlib_ok():
             notes.append(MATPLOTLIB_MISSING)
         else:
-            from fadiv_cli.cli.preview_cmd import write_job_preview
-
             target = files_dir(report) / safe_name(job.scene_arg) / "preview.png"
             target.parent.mkdir(parents=True, exist_ok=True)
             try:
@@ -71,7 +67,6 @@ def write_render_report(report: Path, job, summary: dict | None, *, model: str, 
 
 def batch_preview(job, sdir: Path, *, near, far, frame_format: str) -> Path:
     """A batch scene's preview, sdir/preview.png, its strip taken from the frames just rendered."""
-    from fadiv_cli.cli.preview_cmd import write_job_preview
     from fadiv_cli.preview import strip_indices
 
     frames = sdir / "frames"
@@ -126,3 +121,30 @@ class BatchHtmlReport:
                                         summary=summary.to_dict() if summary is not None else None,
                                         preview=preview, frame_format=self.frame_format, warnings=notes))
         write_report(self.path, "fadiv batch", self.entries, self.meta)
+
+
+def preview_title(scene, trajectory, traj, views) -> str:
+    return (f"{scene}  |  trajectory {trajectory} ({traj.kind}, {len(traj.cameras)} frames at {traj.fps:g} fps)  |  "
+            f"views {', '.join(str(v.name) for v in views)}")
+
+
+def preview_path(out, kind: str) -> Path:
+    """Where `render --preview` puts the figure: OUT_preview.png beside a video, DIR_preview.png beside a folder."""
+    out = Path(out)
+    return out.with_name(f"{out.stem}_preview.png") if kind == "video" else out.parent / f"{out.name}_preview.png"
+
+
+def write_job_preview(job, path, *, near=None, far=None, strip_files=None, strip_frames: int = 6):
+    """The preview of a render job (`fadiv_cli.render_job.RenderJob`) written to `path`; returns the Preview.
+
+    With `strip_files` ((frame index, file) of frames already rendered) the strip shows those frames
+    and nothing is rendered; otherwise `strip_frames` frames are rendered small with the classic renderer.
+    """
+    from fadiv_cli.preview import build_preview, strip_from_files, write_preview
+
+    pv = build_preview(job.views, job.targets, near=near, far=far, scene_range=job.scene.depth_range,
+                       units=job.scene.units, frames=0 if strip_files is not None else strip_frames)
+    if strip_files is not None:
+        pv.strip = strip_from_files(strip_files)
+    write_preview(Path(path), pv, title=preview_title(job.scene_arg, job.trajectory_arg, job.trajectory, job.views))
+    return pv

@@ -42,6 +42,7 @@ def preview_cmd(scene, trajectory, output, views, frames_dir, num_frames, datapa
     the trajectory numbered by frame, the depth range the render would sweep, and a few frames
     rendered small with the classic renderer.
     """
+    from fadiv_cli.cli.outputs import preview_title
     from fadiv_cli.depth_range import DepthRange
     from fadiv_cli.errors import OutputError
     from fadiv_cli.preview import FIGURE_FORMATS, build_preview, require_matplotlib, write_preview
@@ -79,11 +80,6 @@ def preview_cmd(scene, trajectory, output, views, frames_dir, num_frames, datapa
                       f"depth range [{pv.near:.4g}, {pv.far:.4g}] ({pv.depth_source}); {pv.seconds:.1f} s)")
 
 
-def preview_title(scene, trajectory, traj, views) -> str:
-    return (f"{scene}  |  trajectory {trajectory} ({traj.kind}, {len(traj.cameras)} frames at {traj.fps:g} fps)  |  "
-            f"views {', '.join(str(v.name) for v in views)}")
-
-
 def preview_summary(pv, scene, trajectory, traj, out) -> dict:
     return {
         "scene": str(scene),
@@ -97,25 +93,3 @@ def preview_summary(pv, scene, trajectory, traj, out) -> dict:
         "output": str(out),
         "seconds": round(pv.seconds, 3),
     }
-
-
-def preview_path(out, kind: str) -> Path:
-    """Where `render --preview` puts the figure: OUT_preview.png beside a video, DIR_preview.png beside a folder."""
-    out = Path(out)
-    return out.with_name(f"{out.stem}_preview.png") if kind == "video" else out.parent / f"{out.name}_preview.png"
-
-
-def write_job_preview(job, path, *, near=None, far=None, strip_files=None, strip_frames: int = 6):
-    """The preview of a render job (`fadiv_cli.render_job.RenderJob`) written to `path`; returns the Preview.
-
-    With `strip_files` ((frame index, file) of frames already rendered) the strip shows those frames
-    and nothing is rendered; otherwise `strip_frames` frames are rendered small with the classic renderer.
-    """
-    from fadiv_cli.preview import build_preview, strip_from_files, write_preview
-
-    pv = build_preview(job.views, job.targets, near=near, far=far, scene_range=job.scene.depth_range,
-                       units=job.scene.units, frames=0 if strip_files is not None else strip_frames)
-    if strip_files is not None:
-        pv.strip = strip_from_files(strip_files)
-    write_preview(Path(path), pv, title=preview_title(job.scene_arg, job.trajectory_arg, job.trajectory, job.views))
-    return pv
