@@ -215,9 +215,9 @@ def _done_marker(marker: Path, options: dict, settings: BatchSettings) -> dict |
 
 def _write_json(path: Path, data: dict) -> None:
     """Write JSON atomically (temporary name, then rename)."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(data, indent=2))
-    os.replace(tmp, path)
+    from fadiv_cli.atomic import atomic_write_text
+
+    atomic_write_text(path, json.dumps(data, indent=2))
 
 
 def encode_frames(frames_dir: Path, fmt: str, count: int, out: Path, fps: float, crf: int) -> None:

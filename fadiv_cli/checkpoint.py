@@ -36,7 +36,6 @@ import datetime as _dt
 import hashlib
 import json
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -238,16 +237,12 @@ def _write_file(path: Path, tensors: dict[str, torch.Tensor], metadata: dict[str
     """A safetensors file under a temporary name in the same folder, synced, then renamed."""
     from safetensors.torch import save_file
 
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        save_file(tensors, tmp, metadata=metadata)
+    from fadiv_cli.atomic import atomic_write
+
+    with atomic_write(path, what="checkpoint") as tmp:
+        save_file(tensors, str(tmp), metadata=metadata)
         with open(tmp, "rb+") as f:
             os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def checkpoint_files(path: str | os.PathLike) -> list[Path]:

@@ -250,14 +250,10 @@ def _jsonable(v):
 
 
 def write_settings(folder: Path, settings: dict) -> None:
-    p = settings_path(folder)
-    tmp = p.with_name(f"{p.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_text(json.dumps({"version": SETTINGS_VERSION, "settings": settings}, indent=2))
-        os.replace(tmp, p)
-    except OSError as e:
-        tmp.unlink(missing_ok=True)
-        raise OutputError(f"could not write the render settings {p}: {e.strerror or e}") from None
+    from fadiv_cli.atomic import atomic_write_text
+
+    atomic_write_text(settings_path(folder), json.dumps({"version": SETTINGS_VERSION, "settings": settings},
+                                                         indent=2), what="the render settings")
 
 
 # ------------------------------------------------------------------------------------- kept frames

@@ -450,10 +450,11 @@ class _Outputs:
         if self.mask_video is not None and masks is not None:
             self.mask_video.write(i, tile_masks(masks))
 
-    def close(self) -> None:
-        self.main.close()
+    def close(self, complete: bool = True) -> None:
+        """Finalise the writers; after a stop (`complete=False`) a video never replaces an existing one."""
+        self.main.close(complete)
         if self.mask_video is not None:
-            self.mask_video.close()
+            self.mask_video.close(complete)
 
     def paths(self) -> list[str]:
         return [p for w in (self.main, self.mask_video, self.masks) if w is not None for p in w.outputs()]
@@ -539,12 +540,12 @@ def _run(job, model, crf, near, far, batch_size, device, memory_limit, on_progre
         info = render_views(job.views, job.targets, model, near=near, far=far, scene_range=job.scene.depth_range,
                             units=job.scene.units, batch_size=bsz, skip=job.skip, on_frame=on_frame, device=device)
     except BaseException as e:
-        outputs.close()
+        outputs.close(complete=False)
         interrupted = isinstance(e, KeyboardInterrupt)
         nothing_written = done[0] + len(job.skip) == 0
         if on_stop is not None and (interrupted or not nothing_written):  # else the error alone says what to do
             status = ("terminated" if isinstance(e, Terminated) else "interrupted") if interrupted else "failed"
-            on_stop(stop_note(job, status, done[0]))
+            on_stop(stop_note(job, status, done[0], outputs.main))
         raise
     outputs.close()
     if outputs.masks is not None and info.depth is not None:  # what the masks are, their plane depths
@@ -596,13 +597,18 @@ def _signals_held():
                 signal.raise_signal(pending[0])
 
 
-def stop_note(job: RenderJob, status: str, n: int) -> str:
-    """The line that says what a render stopped after `n` new frames left behind."""
+def stop_note(job: RenderJob, status: str, n: int, writer=None) -> str:
+    """The line that says what a render stopped after `n` new frames left behind (`writer`: the video
+    writer, which knows whether it finalised the shorter video or left an existing one in place)."""
     total = len(job.targets)
     if job.kind == "video":
-        where = (f"{job.out} was finalised as a valid video of {n} of {total} frames; "
-                 "re-run with --overwrite to render it whole, or write frames (-o DIR/) to resume later"
-                 if n else "no frame was finished, so no video was written")
+        if n and getattr(writer, "finalised", True):
+            where = (f"{job.out} was finalised as a valid video of {n} of {total} frames; "
+                     "re-run with --overwrite to render it whole, or write frames (-o DIR/) to resume later")
+        elif n and getattr(writer, "kept_old", False):
+            where = f"the existing {job.out} was left as it was (not replaced by a shorter video)"
+        else:
+            where = "no frame was finished, so no video was written" if not n else "no video was written"
     else:
         where = (f"{n + len(job.skip)} of {total} frames are complete in {job.out}; "
                  "re-run the same command with --resume to render the rest")

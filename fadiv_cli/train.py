@@ -161,15 +161,13 @@ class TrainConfig:
 
 def load_config_file(path: Path) -> dict[str, Any]:
     """Read a YAML training configuration into a dict (validated by `TrainConfig.from_dict`)."""
-    import yaml
-
     path = Path(path)
     if not path.is_file():
         raise BadOptionError(f"training configuration {path} does not exist")
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as e:
-        raise BadOptionError(f"training configuration {path} is not valid YAML: {e}") from None
+    from fadiv_cli.textio import parse_yaml, read_text
+
+    text = read_text(path, "training configuration", BadOptionError, expect="a YAML file")
+    data = parse_yaml(text, path, "training configuration", BadOptionError) or {}
     if not isinstance(data, dict):
         raise BadOptionError(f"training configuration {path} must be a mapping of keys to values")
     return data
@@ -527,10 +525,13 @@ def write_plot(log_path: Path, out_path: Path) -> None:
     b.set_xlabel("step")
     b.set_ylabel("validation PSNR (dB), synthetic")
     fig.tight_layout()
-    tmp = out_path.with_name(out_path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    os.replace(tmp, out_path)
+    from fadiv_cli.atomic import atomic_write
+
+    try:
+        with atomic_write(out_path, what="plot") as tmp:
+            fig.savefig(tmp, dpi=110)
+    finally:
+        plt.close(fig)
 
 
 class Trainer:

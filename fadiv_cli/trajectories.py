@@ -195,27 +195,14 @@ def _frames(value, where: str) -> int:
 
 def read_trajectory_file(path: Path):
     """Parse a YAML or JSON trajectory file; TrajectoryError for an empty or malformed file."""
-    try:
-        text = path.read_text()
-    except UnicodeDecodeError:
-        raise TrajectoryError(f"trajectory file {path} is not a text file: give a YAML or JSON file") from None
+    from fadiv_cli.textio import parse_json, parse_yaml, read_text
+
+    text = read_text(path, "trajectory file", TrajectoryError, expect="a YAML or JSON file")
     if not text.strip():
         raise TrajectoryError(f"trajectory file {path} is empty: give at least `kind: interpolate`")
     if path.suffix.lower() == ".json":
-        try:
-            return json.loads(text)
-        except json.JSONDecodeError as e:
-            raise TrajectoryError(f"trajectory file {path} is not valid JSON (line {e.lineno}, column {e.colno}: "
-                                  f"{e.msg}): fix the file") from None
-    import yaml
-
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        mark = getattr(e, "problem_mark", None)
-        at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
-        raise TrajectoryError(f"trajectory file {path} is not valid YAML ({getattr(e, 'problem', None) or e}{at}): "
-                              "fix the file") from None
+        return parse_json(text, path, "trajectory file", TrajectoryError)
+    return parse_yaml(text, path, "trajectory file", TrajectoryError)
 
 
 def builtin_trajectory_files() -> dict[str, Path]:

@@ -14,7 +14,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from fadiv_cli.errors import OutputError, ResourceError
+from fadiv_cli.atomic import atomic_write, atomic_write_bytes, remove_stale_temporaries, temp_path, write_error
+from fadiv_cli.errors import BadOptionError, OutputError, ResourceError
 
 VIDEO_EXTENSIONS = (".mp4", ".mkv", ".mov", ".avi")
 FRAME_FORMATS = ("png", "jpg")
@@ -27,23 +28,28 @@ def to_uint8(img: torch.Tensor) -> np.ndarray:
 
 
 def atomic_write_image(path: Path, rgb: np.ndarray, quality: int = 95) -> None:
-    """Write an (H, W, 3) or (H, W) uint8 image to `path` via a temporary name and rename."""
+    """Write an (H, W, 3) or (H, W) uint8 image to `path` via a temporary name and rename.
+
+    The image is encoded in memory and written by Python (any file name works, whatever the locale);
+    a full disk or a permission problem is an OutputError naming the file.
+    """
     import cv2
 
     path = Path(path)
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
     bgr = rgb[..., ::-1] if rgb.ndim == 3 else rgb
-    params = [cv2.IMWRITE_JPEG_QUALITY, quality] if path.suffix.lower() in (".jpg", ".jpeg") else []
-    if not cv2.imwrite(str(tmp), np.ascontiguousarray(bgr), params):
-        raise OutputError(f"could not write {path}: check the folder is writable and the disk is not full")
-    os.replace(tmp, path)
+    ext = path.suffix.lower() or ".png"
+    params = [cv2.IMWRITE_JPEG_QUALITY, quality] if ext in (".jpg", ".jpeg") else []
+    ok, buf = cv2.imencode(ext, np.ascontiguousarray(bgr), params)
+    if not ok:
+        raise OutputError(f"could not encode {path} as {ext}: choose a .png or .jpg name")
+    atomic_write_bytes(path, buf.tobytes())
 
 
 def atomic_save_npy(path: Path, arr: np.ndarray) -> None:
-    path = Path(path)
-    tmp = path.with_name(f".{path.stem}.tmp.npy")
-    np.save(tmp, arr)
-    os.replace(tmp, path)
+    """np.save to `path` via a temporary name and rename."""
+    with atomic_write(path) as tmp:
+        with open(tmp, "wb") as f:
+            np.save(f, arr)
 
 
 def ffmpeg_exe() -> str:
@@ -64,6 +70,22 @@ def ffmpeg_exe() -> str:
     return exe
 
 
+MIN_FPS, MAX_FPS = 0.01, 1000.0
+
+
+def check_fps(fps, source: str = "--fps") -> float:
+    """A video frame rate as float, or BadOptionError when it is not a number in [0.01, 1000]."""
+    try:
+        value = float(fps)
+    except (TypeError, ValueError, OverflowError):
+        value = float("nan")
+    if not (MIN_FPS <= value <= MAX_FPS):  # also false for NaN
+        shown = f"{value:g}" if value == value else repr(str(fps)[:40])
+        raise BadOptionError(f"frame rate {shown} (from {source}) is out of range: give a frame rate between "
+                             f"{MIN_FPS:g} and {MAX_FPS:g} frames per second")
+    return value
+
+
 class FrameWriter:
     """Writes frames `000000.png`, `000001.png`, ... into a folder."""
 
@@ -81,7 +103,7 @@ class FrameWriter:
         return {i for i in range(n) if self.path(i).is_file() and self.path(i).stat().st_size > 0}
 
     def open(self) -> "FrameWriter":
-        self.folder.mkdir(parents=True, exist_ok=True)
+        make_folder(self.folder, "output folder")
         return self
 
     def write(self, i: int, rgb: torch.Tensor) -> None:
@@ -89,79 +111,204 @@ class FrameWriter:
         atomic_write_image(p, to_uint8(rgb), quality=self.quality)
         self.written.append(p)
 
-    def close(self) -> None:
+    def close(self, complete: bool = True) -> None:
         pass
 
     def outputs(self) -> list[str]:
         return [str(p) for p in self.written]
 
 
+FRAMES_ADVICE = "or write frames instead (-o DIR/), which keeps every finished frame and can --resume"
+
+
 class VideoWriter:
-    """H.264 MP4 through imageio-ffmpeg; frames must arrive in order."""
+    """H.264 video through ffmpeg (frames piped in order), written to a temporary file and renamed when complete.
+
+    ffmpeg's exit status and messages are checked, and an MP4/MOV is checked to be whole (its boxes
+    cover the file and it has a `moov` index) before it is renamed: a full disk or a failed encoder is
+    an OutputError, the temporary is removed, and a file already at `path` stays as it was. After an
+    interruption (`close(complete=False)`) the shorter video is kept only when it replaces nothing:
+    an existing video is never replaced by an incomplete one.
+
+    Attributes after `close`: `finalised` (the file at `path` is this writer's video), `kept_old`
+    (an existing file was left in place), `cleaned` (temporaries of dead runs removed by `open`).
+    """
 
     def __init__(self, path: Path, fps: float = 30.0, crf: int = 18):
         self.path = Path(path)
-        self.fps = float(fps)
+        self.fps = check_fps(fps)
         self.crf = int(crf)
-        self.tmp = self.path.with_name(f".{self.path.stem}.partial{self.path.suffix}")
-        self._gen = None
+        self.tmp = temp_path(self.path, "partial")
+        self._proc = None
+        self._log = None
         self.count = 0
         self.size: tuple[int, int] | None = None
+        self.finalised = False
+        self.kept_old = False
+        self.cleaned: list[Path] = []
 
     def open(self) -> "VideoWriter":
         ffmpeg_exe()
+        self.cleaned = remove_stale_temporaries(self.path.parent, self.path.name)
         return self
+
+    def _start(self, w: int, h: int) -> None:
+        import subprocess
+        import tempfile
+        from fractions import Fraction
+
+        rate = Fraction(self.fps).limit_denominator(100000)
+        cmd = [ffmpeg_exe(), "-y", "-hide_banner", "-f", "rawvideo", "-vcodec", "rawvideo", "-s", f"{w}x{h}",
+               "-pix_fmt", "rgb24", "-r", str(rate), "-i", "-", "-an", "-vcodec", "libx264", "-pix_fmt", "yuv420p",
+               "-crf", str(self.crf), "-preset", "medium"]
+        if self.path.suffix.lower() in (".mp4", ".mov"):
+            cmd += ["-movflags", "+faststart"]
+        cmd += ["-v", "error", str(self.tmp)]
+        self._log = tempfile.TemporaryFile()
+        try:
+            # its own session: a Ctrl-C in the terminal reaches fadiv, which then finalises the video
+            self._proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
+                                          stderr=self._log, start_new_session=True)
+        except OSError as e:
+            self._log.close()
+            self._log = None
+            raise ResourceError(f"ffmpeg could not be started ({e.strerror or e}): reinstall imageio-ffmpeg, "
+                                f"{FRAMES_ADVICE}") from None
 
     def write(self, i: int, rgb: torch.Tensor) -> None:
         frame = to_uint8(rgb)
         h, w = frame.shape[:2]
-        if self._gen is None:
-            import imageio_ffmpeg
-
+        if self._proc is None:
+            if self.finalised or self.kept_old:
+                raise OutputError(f"video {self.path} is already closed")
             # H.264 with yuv420p needs even sizes: pad by one pixel (edge) where needed.
             self.size = (w + (w % 2), h + (h % 2))
-            self._gen = imageio_ffmpeg.write_frames(
-                str(self.tmp),
-                self.size,
-                fps=self.fps,
-                codec="libx264",
-                pix_fmt_out="yuv420p",
-                output_params=["-crf", str(self.crf), "-preset", "medium", "-movflags", "+faststart"],
-                macro_block_size=1,
-                ffmpeg_log_level="error",
-            )
-            self._gen.send(None)
+            self._start(*self.size)
         if (w + w % 2, h + h % 2) != self.size:
             raise OutputError(f"frame {i} is {w}x{h}, but the video {self.path} is {self.size[0]}x{self.size[1]}")
         if (w, h) != self.size:
             frame = np.pad(frame, ((0, self.size[1] - h), (0, self.size[0] - w), (0, 0)), mode="edge")
-        self._gen.send(np.ascontiguousarray(frame))
+        try:
+            self._proc.stdin.write(np.ascontiguousarray(frame).tobytes())
+        except OSError:  # ffmpeg stopped (full disk, encoder error): say why and drop the temporary
+            raise self._failure(self._finish()) from None
         self.count += 1
 
-    def close(self) -> None:
-        """Finalise the file (also after an interruption) and move it to its final name."""
-        if self._gen is None:
-            return
-        gen, self._gen = self._gen, None
-        gen.close()
-        if self.count > 0 and self.tmp.is_file():
-            os.replace(self.tmp, self.path)
-        elif self.tmp.exists():
+    def _finish(self) -> tuple[int, str]:
+        """Close ffmpeg's input, wait for it; (exit status, its messages)."""
+        proc, self._proc = self._proc, None
+        try:
+            proc.stdin.close()
+        except OSError:
+            pass
+        rc = proc.wait()
+        text = ""
+        if self._log is not None:
+            try:
+                self._log.seek(0)
+                text = self._log.read()[-4000:].decode("utf-8", "replace")
+            finally:
+                self._log.close()
+                self._log = None
+        return rc, text
+
+    def _failure(self, finished: tuple[int, str], reason: str | None = None) -> OutputError:
+        rc, text = finished
+        if self.tmp.exists():
             self.tmp.unlink()
+        old = f"; the existing {self.path.name} was left as it was" if self.path.exists() else ""
+        lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+        if reason is None:
+            if any("No space left" in ln or "Disk quota" in ln or "File too large" in ln for ln in lines):
+                reason = "the disk is full (ffmpeg: No space left on device)"
+            elif rc != 0:
+                last = lines[-1][:160] if lines else "no message"
+                reason = f"ffmpeg failed (exit status {rc}: {last})"
+            else:
+                reason = f"ffmpeg reported an error ({lines[-1][:160]})"
+        return OutputError(f"could not write video {self.path}: {reason}{old}: free some space or choose "
+                           f"another output, {FRAMES_ADVICE}")
+
+    def close(self, complete: bool = True) -> None:
+        """Finalise the file and move it to its final name (after an interruption: see the class docstring).
+
+        Raises OutputError (the temporary removed, an existing file untouched) when ffmpeg failed or
+        the file it wrote is not whole.
+        """
+        if self._proc is None:
+            return
+        rc, text = self._finish()
+        if self.count == 0:
+            if self.tmp.exists():
+                self.tmp.unlink()
+            return
+        errors = [ln for ln in text.splitlines() if ln.strip()]
+        if rc != 0 or errors:
+            raise self._failure((rc, text))
+        problem = video_file_problem(self.tmp)
+        if problem:
+            raise self._failure((rc, text), f"the file ffmpeg wrote is not whole ({problem})")
+        if not complete and self.path.exists():
+            self.tmp.unlink()
+            self.kept_old = True
+            return
+        try:
+            os.replace(self.tmp, self.path)
+        except OSError as e:
+            self.tmp.unlink(missing_ok=True)
+            raise write_error(self.path, e, "video") from None
+        self.finalised = True
 
     def abort(self) -> None:
-        """Drop the partial file."""
-        if self._gen is not None:
+        """Stop ffmpeg and drop the temporary file."""
+        if self._proc is not None:
             try:
-                self._gen.close()
-            except Exception:
+                self._proc.kill()
+            except OSError:
                 pass
-            self._gen = None
+            self._finish()
         if self.tmp.exists():
             self.tmp.unlink()
 
     def outputs(self) -> list[str]:
-        return [str(self.path)] if self.path.is_file() else []
+        return [str(self.path)] if self.finalised else []
+
+
+def video_file_problem(path: Path) -> str | None:
+    """Why an MP4/MOV file is not whole (a box runs past the end, no `moov` index), or None.
+
+    Other containers are not inspected (None).
+    """
+    path = Path(path)
+    if path.suffix.lower() not in (".mp4", ".mov"):
+        return None
+    try:
+        size = path.stat().st_size
+        seen = set()
+        with open(path, "rb") as f:
+            pos = 0
+            while pos < size:
+                f.seek(pos)
+                head = f.read(16)
+                if len(head) < 8:
+                    return f"{size - pos} stray bytes at the end"
+                box = int.from_bytes(head[:4], "big")
+                kind = head[4:8].decode("latin-1")
+                if box == 1:
+                    if len(head) < 16:
+                        return "a box header is cut"
+                    box = int.from_bytes(head[8:16], "big")
+                elif box == 0:
+                    box = size - pos
+                if box < 8 or pos + box > size:
+                    return f"the {kind!r} box runs past the end of the file (cut at {size} bytes)"
+                seen.add(kind)
+                pos += box
+    except OSError as e:
+        return f"it cannot be read back: {e.strerror or e}"
+    if "moov" not in seen:
+        return "it has no 'moov' index"
+    return None
 
 
 def normalise_masks(masks: torch.Tensor) -> torch.Tensor:
@@ -197,7 +344,7 @@ class MaskWriter:
         self.written: list[Path] = []
 
     def open(self) -> "MaskWriter":
-        self.folder.mkdir(parents=True, exist_ok=True)
+        make_folder(self.folder, "masks folder")
         return self
 
     def write(self, i: int, masks: torch.Tensor) -> None:
@@ -213,13 +360,11 @@ class MaskWriter:
         """`masks.json` beside the masks: what they are (`fadiv_cli.models.masks.masks_info`)."""
         import json
 
-        p = self.folder / "masks.json"
-        tmp = p.with_name(f".{p.name}.tmp")
-        tmp.write_text(json.dumps(info, indent=1) + "\n")
-        os.replace(tmp, p)
-        return p
+        from fadiv_cli.atomic import atomic_write_text
 
-    def close(self) -> None:
+        return atomic_write_text(self.folder / "masks.json", json.dumps(info, indent=1) + "\n")
+
+    def close(self, complete: bool = True) -> None:
         pass
 
     def outputs(self) -> list[str]:
@@ -237,19 +382,79 @@ def folder_writable(folder: Path) -> bool:
         return False
 
 
+def _blocking_ancestor(folder: Path) -> tuple[Path, str]:
+    """The nearest existing ancestor of `folder` (itself included) and 'dir', 'file' or 'none'."""
+    p = Path(folder)
+    while True:
+        try:
+            if p.is_dir():
+                return p, "dir"
+            if p.exists() or p.is_symlink():
+                return p, "file"
+        except OSError:
+            return p, "none"
+        if p.parent == p:
+            return p, "none"
+        p = p.parent
+
+
+def check_parent_folder(folder: Path, what: str = "output folder", hint: str = "create it first") -> None:
+    """Refuse an output whose folder is missing, is (under) a file, or is not writable; one clear line each."""
+    folder = Path(folder)
+    if folder.is_dir():
+        if not folder_writable(folder):
+            raise OutputError(f"{what} {folder} is not writable: choose another folder")
+        return
+    found, kind = _blocking_ancestor(folder)
+    if kind == "file":
+        raise OutputError(f"{what} {folder} cannot be made: {found} is a file, not a folder: choose another path")
+    raise OutputError(f"{what} {folder} does not exist: {hint}")
+
+
+def check_output_folder(folder: Path, what: str = "output folder") -> Path:
+    """Check a folder an output will be written into (created if missing, its parent existing) before any work."""
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise OutputError(f"{what} {folder} is a file, not a folder: choose another path")
+    if folder.is_dir():
+        check_parent_folder(folder, what)
+    else:
+        check_parent_folder(folder.parent, f"{what} {folder.name!r}: folder", "create it first")
+    return folder
+
+
+def make_folder(folder: Path, what: str = "output folder") -> Path:
+    """mkdir -p with one clear OutputError (a file in the way, no permission, a full disk)."""
+    folder = Path(folder)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise OutputError(f"{what} {folder} is a file, not a folder: choose another path") from None
+    except OSError as e:
+        raise write_error(folder, e, what) from None
+    return folder
+
+
 def check_output(path: str | Path, overwrite: bool) -> tuple[str, Path]:
     """Classify and check an output path before any work.
 
     Returns ("video", path) or ("frames", folder; a trailing slash or an existing folder). Raises
-    OutputError for a missing or read-only parent folder, an existing video without --overwrite,
-    or an unsupported extension. Existing frames are checked by the caller, which knows the count.
+    OutputError for a missing or read-only parent folder (or a file where a folder should be), an
+    existing video without --overwrite, or an unsupported extension. Existing frames are checked by
+    the caller, which knows the count.
     """
     raw = str(path)
     path = Path(path)
     is_dir = raw.endswith(("/", os.sep)) or path.is_dir()
     if is_dir:
+        if path.exists() and not path.is_dir():
+            raise OutputError(f"output folder {path} is a file, not a folder: choose another -o")
         parent = path if path.exists() else path.parent
-        if not parent.exists():
+        if not parent.is_dir():
+            found, kind = _blocking_ancestor(parent)
+            if kind == "file":
+                raise OutputError(f"output folder {parent} cannot be made: {found} is a file, not a folder: "
+                                  "choose another -o")
             raise OutputError(f"output folder {path.parent} does not exist: create it first")
         if not folder_writable(parent):
             raise OutputError(f"output folder {parent} is not writable: choose another -o")
@@ -260,7 +465,11 @@ def check_output(path: str | Path, overwrite: bool) -> tuple[str, Path]:
             f"output {path} has unsupported extension {ext or '(none)'!r}: use .mp4 for a video, "
             "or end the path with / to write frames"
         )
-    if not path.parent.exists():
+    if not path.parent.is_dir():
+        found, kind = _blocking_ancestor(path.parent)
+        if kind == "file":
+            raise OutputError(f"output folder {path.parent} cannot be made: {found} is a file, not a folder: "
+                              "choose another -o")
         raise OutputError(f"output folder {path.parent} does not exist: create it first")
     if not folder_writable(path.parent):
         raise OutputError(f"output folder {path.parent} is not writable: choose another -o")

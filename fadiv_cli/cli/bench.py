@@ -32,12 +32,9 @@ def atomic_write_text(path: Path, text: str) -> None:
     path = Path(path)
     if not path.parent.exists():
         raise OutputError(f"output folder {path.parent} does not exist: create it first (or change --out)")
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        tmp.write_text(text)
-        os.replace(tmp, path)
-    except OSError as e:
-        raise OutputError(f"could not write {path}: {e}") from None
+    from fadiv_cli.atomic import atomic_write_text as write
+
+    write(path, text)
 
 
 def definition_file(definition_path: str | None) -> Path:

@@ -87,29 +87,132 @@ class Scene:
         raise KeyError(name)
 
 
+MAX_IMAGE_PIXELS = 150_000_000  # larger inputs are refused (a header-only check, before any decoding)
+MAX_IMAGE_BYTES = 1 << 30
+
+
+def read_image_bytes(path: Path) -> bytes:
+    """The bytes of an image file, read by Python (any file name works, whatever the locale).
+
+    Raises ImageError naming the real cause: missing, a folder, permission denied, too large.
+    """
+    path = Path(path)
+    try:
+        if path.is_dir():
+            raise ImageError(f"image {path} is a folder, not an image file: give the path of the image itself")
+        with open(path, "rb") as f:
+            data = f.read(MAX_IMAGE_BYTES + 1)
+    except FileNotFoundError:
+        raise ImageError(f"image {path} does not exist: check the path in the pose file") from None
+    except PermissionError:
+        raise ImageError(f"image {path} cannot be read: permission denied: make it readable "
+                         "(chmod a+r) or copy it somewhere you can read") from None
+    except IsADirectoryError:
+        raise ImageError(f"image {path} is a folder, not an image file: give the path of the image itself") from None
+    except OSError as e:
+        raise ImageError(f"image {path} cannot be read ({e.strerror or type(e).__name__}): "
+                         "check the file and the disk") from None
+    if len(data) > MAX_IMAGE_BYTES:
+        raise ImageError(f"image {path} is larger than {MAX_IMAGE_BYTES >> 20} MiB: downscale it first")
+    return data
+
+
+def _header(path: Path, data: bytes | None = None) -> tuple[int, int, int] | None:
+    """(width, height, EXIF orientation 1-8) from the file header, the size as displayed (orientation
+    applied), or None if the header cannot be read."""
+    import io
+
+    from PIL import Image
+
+    try:
+        src = io.BytesIO(data) if data is not None else open(path, "rb")
+    except OSError:
+        return None
+    try:
+        with src, Image.open(src) as im:
+            w, h = im.size
+            try:
+                orientation = im.getexif().get(0x0112)
+            except Exception:
+                orientation = None
+    except Image.DecompressionBombError:
+        raise ImageError(f"image {path} has more than {MAX_IMAGE_PIXELS // 1_000_000} megapixels: "
+                         "downscale it first") from None
+    except Exception:
+        return None
+    if orientation not in range(1, 9):
+        orientation = 1
+    if orientation in (5, 6, 7, 8):  # rotated by 90 degrees: shown (and decoded) as h x w
+        w, h = h, w
+    return int(w), int(h), int(orientation)
+
+
+def _header_size(path: Path, data: bytes | None = None) -> tuple[int, int] | None:
+    head = _header(path, data)
+    return None if head is None else head[:2]
+
+
+def apply_orientation(arr: np.ndarray, orientation: int) -> np.ndarray:
+    """An (H, W[, C]) image as stored -> as displayed, for EXIF orientation 1-8 (as PIL's exif_transpose)."""
+    if orientation == 2:
+        return arr[:, ::-1]
+    if orientation == 3:
+        return arr[::-1, ::-1]
+    if orientation == 4:
+        return arr[::-1]
+    if orientation == 5:
+        return arr.swapaxes(0, 1)
+    if orientation == 6:
+        return np.rot90(arr, -1)
+    if orientation == 7:
+        return arr[::-1, ::-1].swapaxes(0, 1)
+    if orientation == 8:
+        return np.rot90(arr, 1)
+    return arr
+
+
+def _check_pixels(path: Path, size: tuple[int, int] | None) -> None:
+    if size is not None and size[0] * size[1] > MAX_IMAGE_PIXELS:
+        raise ImageError(f"image {path} is {size[0]}x{size[1]}, more than {MAX_IMAGE_PIXELS // 1_000_000} "
+                         "megapixels: downscale it first")
+
+
+def decode_image(path: Path, data: bytes) -> np.ndarray:
+    """Decode image bytes as cv2.imread with IMREAD_UNCHANGED does (BGR(A) order, depth kept), with the
+    EXIF orientation applied; or ImageError."""
+    import cv2
+
+    check_complete(path, data)
+    head = _header(path, data)
+    _check_pixels(path, None if head is None else head[:2])
+    buf = np.frombuffer(data, np.uint8)
+    arr = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED) if buf.size else None  # alpha and depth kept, as stored
+    if arr is not None and arr.size and head is not None and head[2] != 1:
+        arr = np.ascontiguousarray(apply_orientation(arr, head[2]))
+    if arr is None or arr.size == 0:
+        try:
+            import imageio.v3 as iio
+
+            arr = np.asarray(iio.imread(data, extension=path.suffix.lower() or None))
+            if arr.ndim == 3 and arr.shape[2] >= 3:
+                arr = arr[..., [2, 1, 0] + list(range(3, arr.shape[2]))]  # to BGR like cv2
+        except Exception:
+            raise ImageError(f"image {path} cannot be decoded (corrupt or truncated?): replace the file") from None
+    return arr
+
+
 def load_image(path: Path, size: tuple[int, int] | None = None, background=None) -> torch.Tensor:
     """Read an image file as float32 RGB in [0, 1], shape (3, H, W).
 
     Grayscale is replicated to RGB, alpha is dropped (or, with `background` (r, g, b) in [0, 1],
-    the image is composited over it), 16-bit and float images are scaled to [0, 1].
+    the image is composited over it), 16-bit and float images are scaled to [0, 1], the EXIF
+    orientation is applied. The file is read by Python and decoded from memory (any file name works).
     With `size=(W, H)` the image is resized to that size (area filter when shrinking).
     """
     import cv2
 
     path = Path(path)
-    if not path.is_file():
-        raise ImageError(f"image {path} does not exist: check the path in the pose file")
-    check_complete(path)
-    arr = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if arr is None or arr.size == 0:
-        try:
-            import imageio.v3 as iio
-
-            arr = np.asarray(iio.imread(path))
-            if arr.ndim == 3 and arr.shape[2] >= 3:
-                arr = arr[..., [2, 1, 0] + list(range(3, arr.shape[2]))]  # to BGR like cv2
-        except Exception:
-            raise ImageError(f"image {path} cannot be decoded (corrupt or truncated?): replace the file") from None
+    arr = decode_image(path, read_image_bytes(path))
     if arr.dtype == np.uint8:
         scale = 255.0
     elif arr.dtype == np.uint16:
@@ -139,17 +242,14 @@ def load_image(path: Path, size: tuple[int, int] | None = None, background=None)
     return torch.from_numpy(np.ascontiguousarray(img)).permute(2, 0, 1).contiguous()
 
 
-def check_complete(path: Path) -> None:
+def check_complete(path: Path, data: bytes | None = None) -> None:
     """Refuse PNG and JPEG files that stop before their end marker (decoders would pad them silently)."""
-    suffix = path.suffix.lower()
+    suffix = Path(path).suffix.lower()
     if suffix not in (".png", ".jpg", ".jpeg"):
         return
-    with open(path, "rb") as f:
-        head = f.read(8)
-        f.seek(0, 2)
-        size = f.tell()
-        f.seek(max(0, size - 4096))
-        tail = f.read()
+    if data is None:
+        data = read_image_bytes(path)
+    head, tail = data[:8], data[-4096:]
     if suffix == ".png" and head.startswith(b"\x89PNG") and b"IEND" not in tail[-64:]:
         raise ImageError(f"image {path} is truncated (the PNG has no IEND chunk): copy or export the file again")
     if suffix != ".png" and head.startswith(b"\xff\xd8") and b"\xff\xd9" not in tail:
@@ -157,20 +257,24 @@ def check_complete(path: Path) -> None:
 
 
 def image_size(path: Path) -> tuple[int, int]:
-    """(width, height) of an image file, read from its header when possible."""
-    import cv2
-
+    """(width, height) of an image file as displayed (EXIF orientation applied), read from its header when possible."""
     path = Path(path)
-    if not path.is_file():
-        raise ImageError(f"image {path} does not exist: check the path in the pose file")
     try:
-        import imageio.v3 as iio
-
-        props = iio.improps(path, plugin="pillow")
-        h, w = props.shape[:2]
-        return int(w), int(h)
-    except Exception:
-        arr = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-        if arr is None:
-            raise ImageError(f"image {path} cannot be decoded (corrupt or truncated?): replace the file") from None
-        return int(arr.shape[1]), int(arr.shape[0])
+        if path.is_dir():
+            raise ImageError(f"image {path} is a folder, not an image file: give the path of the image itself")
+        with open(path, "rb"):
+            pass
+    except FileNotFoundError:
+        raise ImageError(f"image {path} does not exist: check the path in the pose file") from None
+    except PermissionError:
+        raise ImageError(f"image {path} cannot be read: permission denied: make it readable "
+                         "(chmod a+r) or copy it somewhere you can read") from None
+    except OSError as e:
+        raise ImageError(f"image {path} cannot be read ({e.strerror or type(e).__name__}): "
+                         "check the file and the disk") from None
+    size = _header_size(path)
+    if size is None:
+        arr = decode_image(path, read_image_bytes(path))
+        size = int(arr.shape[1]), int(arr.shape[0])
+    _check_pixels(path, size)
+    return size

@@ -43,10 +43,9 @@ def find_image(folder: Path, name: str, where: str | None = None) -> Path:
 
 
 def read_text(path: Path) -> str:
-    try:
-        return Path(path).read_text()
-    except UnicodeDecodeError:
-        raise SceneError(f"pose file {path} is not a text file: give a camera text file") from None
+    from fadiv_cli.textio import read_text as read
+
+    return read(path, "pose file", SceneError, expect="a camera text file")
 
 
 def load_middlebury(path: Path) -> Scene:

@@ -16,7 +16,6 @@ aspect ratio matches.
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
@@ -33,17 +32,12 @@ TOP_KEYS = {"depth_range", "inputs", "views", "name", "description"}
 
 def read_json(path: Path):
     """Parse a JSON file; a clear SceneError for an empty, truncated or malformed file."""
-    try:
-        text = Path(path).read_text()
-    except UnicodeDecodeError:
-        raise SceneError(f"pose file {path} is not a text file: give a JSON file") from None
+    from fadiv_cli.textio import parse_json, read_text
+
+    text = read_text(path, "pose file", SceneError, expect="a JSON file")
     if not text.strip():
         raise SceneError(f"pose file {path} is empty: write the scene as JSON (see the scene.json format)")
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as e:
-        raise SceneError(f"pose file {path} is not valid JSON (line {e.lineno}, column {e.colno}: {e.msg}): "
-                         "fix the file (a truncated file ends early)") from None
+    return parse_json(text, path, "pose file", SceneError, fix="fix the file (a truncated file ends early)")
 
 
 def as_tensor(value, shape: tuple[int, ...], where: str, what: str) -> torch.Tensor:
