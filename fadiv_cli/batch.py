@@ -41,12 +41,15 @@ def discover_scenes(root: Path) -> list[Path]:
 
 def batch_scenes(root: Path, out: Path, k: int, n: int) -> list[Path]:
     """The scenes of shard k of n under `root`; the output folder `out` is made (its parent must exist)."""
-    if not out.parent.exists():
-        raise OutputError(f"output folder {out.parent} does not exist: create it first")
+    from fadiv_cli.writers import check_parent_folder, make_folder
+
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"output folder {out} is a file, not a folder: choose another OUTDIR")
+    check_parent_folder(out if out.exists() else out.parent, "output folder")
     scenes = shard(discover_scenes(root), k, n)
     if not scenes:
         raise BadOptionError(f"no scene found under {root}" + (f" in shard {k}/{n}" if n > 1 else ""))
-    out.mkdir(exist_ok=True)
+    make_folder(out)
     return scenes
 
 

@@ -55,7 +55,9 @@ class DepthRange:
         try:
             near, far = float(self.near), float(self.far)
         except (TypeError, ValueError):
-            fail(f"depth range must be two numbers [near, far], got {self.near!r}, {self.far!r}")
+            from fadiv_cli.textio import shorten
+
+            fail(f"depth range must be two numbers [near, far], got {shorten(self.near, 40)}, {shorten(self.far, 40)}")
         if not (math.isfinite(near) and math.isfinite(far)):
             fail(f"depth range must be finite, got near={near:g}, far={far:g}: give 0 < near < far")
         if near <= 0:

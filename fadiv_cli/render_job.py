@@ -190,6 +190,10 @@ def _prepare(scene, out_path, kind, trajectory, views, frames_dir, num_frames, f
                          dataparser=dataparser, undistort=undistort, background=background)
     sc, chosen, traj, targets, warnings, notes = (inp.scene, inp.views, inp.trajectory, inp.targets, inp.warnings,
                                                   inp.notes)
+    if kind == "video":
+        from fadiv_cli.writers import check_fps
+
+        check_fps(fps or traj.fps or 30.0, "--fps" if fps else f"trajectory {trajectory}")
     check_disk_space(out_path, kind, targets)
     job_settings = {}
     skip: set[int] = set()
@@ -265,8 +269,11 @@ def _check_outputs(output, overwrite: bool, resume: bool, masks_dir, mask_video:
     if masks_dir:
         mp = Path(masks_dir)
         check_no_collision(mp, "--masks", out_path, kind)
-        if not (mp if mp.exists() else mp.parent).exists():
-            raise OutputError(f"masks folder {mp.parent} does not exist: create it first")
+        from fadiv_cli.writers import check_parent_folder
+
+        if mp.exists() and not mp.is_dir():
+            raise OutputError(f"masks folder {mp} is a file, not a folder: choose another --masks")
+        check_parent_folder(mp if mp.exists() else mp.parent, "masks folder")
     return kind, out_path
 
 

@@ -45,6 +45,12 @@ def shorten(value: Any, limit: int = 80) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
+def clip(text: str, limit: int = 160) -> str:
+    """A message fragment cut to `limit` characters (with ...)."""
+    text = str(text)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 def reprlib_repr(value: Any) -> str:
     import reprlib
 
@@ -185,13 +191,13 @@ def parse_yaml(text: str, path: str | Path, what: str = "file", error: type[Fadi
         at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
         if "could not determine a constructor for the tag" in problem:
             tag = problem.split("tag", 1)[1].strip().strip("'")
-            problem = f"tag {shorten(tag, 60)} is not allowed (plain YAML only: no Python objects)"
-        raise error(f"{what} {path} is not valid YAML ({shorten(problem, 160)}{at}): {fix}") from None
+            problem = f"tag {clip(tag, 60)} is not allowed (plain YAML only: no Python objects)"
+        raise error(f"{what} {path} is not valid YAML ({clip(problem, 160)}{at}): {fix}") from None
     except yaml.YAMLError as e:
         problem = " ".join(str(getattr(e, "problem", None) or e).split())
         mark = getattr(e, "problem_mark", None)
         at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
-        raise error(f"{what} {path} is not valid YAML ({shorten(problem, 160)}{at}): {fix}") from None
+        raise error(f"{what} {path} is not valid YAML ({clip(problem, 160)}{at}): {fix}") from None
     except RecursionError:
         raise error(f"{what} {path} is refused as YAML (nested too deeply): {fix}") from None
     except ValueError as e:  # e.g. an integer of more than 4300 digits

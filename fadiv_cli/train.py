@@ -34,6 +34,7 @@ from typing import Any, Callable
 import torch
 
 from fadiv_cli.errors import BadOptionError, CheckpointError, FadivError, OutputError
+from fadiv_cli.textio import shorten
 
 @dataclass(frozen=True)
 class TrainConfig:
@@ -112,6 +113,9 @@ class TrainConfig:
 
     def __post_init__(self):
         set_ = object.__setattr__
+        bad = _check_types(self)
+        if bad:
+            raise BadOptionError("invalid training configuration: " + "; ".join(bad))
         set_(self, "betas", tuple(float(b) for b in self.betas))
         bad = []
         if self.width < 16 or self.height < 16:
@@ -157,6 +161,43 @@ class TrainConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return json.loads(json.dumps(dataclasses.asdict(self)))
+
+
+_INT_LIMIT = 10**9
+
+
+def _check_types(config) -> list[str]:
+    """Each field's value of the declared type (whole numbers for int, finite numbers for float); ints
+    given as integral floats (1e5) are converted in place. Returns the problems found."""
+    bad = []
+    for f in dataclasses.fields(config):
+        v = getattr(config, f.name)
+        kind = str(f.type)
+        if kind == "bool":
+            if not isinstance(v, bool):
+                bad.append(f"{f.name} must be true or false, got {shorten(v, 40)}")
+        elif kind == "int":
+            ok = isinstance(v, int) and not isinstance(v, bool) or (
+                isinstance(v, float) and math.isfinite(v) and v.is_integer())
+            if not ok or abs(v) > _INT_LIMIT:
+                bad.append(f"{f.name} must be a whole number up to {_INT_LIMIT:g}, got {shorten(v, 40)}")
+            else:
+                object.__setattr__(config, f.name, int(v))
+        elif kind == "float":
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            if not ok:
+                bad.append(f"{f.name} must be a finite number, got {shorten(v, 40)}")
+            else:
+                object.__setattr__(config, f.name, float(v))
+        elif kind.startswith("tuple[float"):
+            ok = isinstance(v, (list, tuple)) and all(
+                isinstance(b, (int, float)) and not isinstance(b, bool) and math.isfinite(b) for b in v)
+            if not ok:
+                bad.append(f"{f.name} must be a list of finite numbers, got {shorten(v, 40)}")
+        elif kind.startswith("str"):
+            if not (isinstance(v, str) or (v is None and "None" in kind)):
+                bad.append(f"{f.name} must be a string, got {shorten(v, 40)}")
+    return bad
 
 
 def load_config_file(path: Path) -> dict[str, Any]:

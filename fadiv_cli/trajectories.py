@@ -320,6 +320,11 @@ def _from_params(data: dict, views, frames, fps, depth_range, where: str) -> Tra
         turns = _number(p["turns"], "turns", where, positive=True)
         if p["focus"] is not None:
             focus = _number(p["focus"], "focus", where, positive=True)
+            b = baseline(views)
+            if not (0.1 * b <= focus <= 1e6 * b):
+                raise TrajectoryError(f"{where}: focus {focus:g} is {focus / b:.3g} baselines in front of the cameras "
+                                      f"(the inputs are {b:g} apart): give a focus between 0.1 and 1e6 baselines, "
+                                      "e.g. the depth of the main subject")
         elif depth_range is not None:
             focus = 2.0 / (1.0 / depth_range[0] + 1.0 / depth_range[1])
         else:

@@ -407,7 +407,7 @@ def check_parent_folder(folder: Path, what: str = "output folder", hint: str = "
         return
     found, kind = _blocking_ancestor(folder)
     if kind == "file":
-        raise OutputError(f"{what} {folder} cannot be made: {found} is a file, not a folder: choose another path")
+        raise OutputError(f"{what} {folder} is not a folder ({found} is a file): choose another path")
     raise OutputError(f"{what} {folder} does not exist: {hint}")
 
 

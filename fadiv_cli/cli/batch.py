@@ -58,6 +58,10 @@ def batch_cmd(root, trajectory, outdir, views, num_frames, fps, crf, frame_forma
     DepthRange.from_options(near, far)
     k, n = parse_shard(shard)
     rootp, outp = Path(root), Path(outdir)
+    if report:
+        from fadiv_cli.writers import check_parent_folder
+
+        check_parent_folder(Path(report).parent, "--report folder")
     scenes = batch_scenes(rootp, outp, k, n)
     report_path = Path(report) if report else outp / ("batch_report.json" if n == 1 else f"batch_report_{k}_of_{n}.json")
     need_views, _ = variant_facts(model_name, checkpoint)

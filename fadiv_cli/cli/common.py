@@ -91,13 +91,20 @@ def memory_limit():
 
     env = os.environ.get("FADIV_MEMORY_LIMIT")
     if env:
+        import math
+
         units = {"K": 2**10, "M": 2**20, "G": 2**30, "T": 2**40}
         txt = env.strip().upper().rstrip("B")
+        shown = env if len(env) <= 40 else env[:37] + "..."
         try:
             mult = units.get(txt[-1:], 1)
-            return int(float(txt[:-1] if txt[-1:] in units else txt) * mult)
+            value = float(txt[:-1] if txt[-1:] in units else txt) * mult
         except ValueError:
-            raise BadOptionError(f"FADIV_MEMORY_LIMIT={env!r} is not a size: use e.g. 8G or 512M") from None
+            raise BadOptionError(f"FADIV_MEMORY_LIMIT={shown!r} is not a size: use e.g. 8G or 512M") from None
+        if not math.isfinite(value) or value < 2**20 or value > 2**60:
+            raise BadOptionError(f"FADIV_MEMORY_LIMIT={shown!r} is not a usable memory limit: give a size from 1M "
+                                 "up, e.g. 8G or 512M, or unset it to use 80 % of the available memory")
+        return int(value)
     avail = available_memory_bytes()
     return None if avail is None else int(avail * 0.8)
 

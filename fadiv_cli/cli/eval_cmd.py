@@ -34,12 +34,34 @@ def check_save_dir(save: str | None) -> Path | None:
     if p.exists() and not p.is_dir():
         raise OutputError(f"--save {p} is a file, not a folder: give a folder for the comparison images")
     if not p.exists():
+        if p.parent.exists() and not p.parent.is_dir():
+            raise OutputError(f"--save folder {p} cannot be made: {p.parent} is a file, not a folder: "
+                              "choose another folder")
         if not p.parent.exists():
             raise OutputError(f"--save folder's parent {p.parent} does not exist: create it first")
-        p.mkdir()
+        if not os.access(p.parent, os.W_OK):
+            raise OutputError(f"--save folder {p} cannot be made: {p.parent} is not writable: choose another folder")
+        return p  # made at the first comparison image, so that a failure before leaves nothing
     if not os.access(p, os.W_OK):
         raise OutputError(f"--save folder {p} is not writable: choose another folder")
     return p
+
+
+def check_crop(crop: int, targets) -> None:
+    """Refuse a --crop that leaves nothing, or too little for SSIM's 11x11 window, of the target images."""
+    from fadiv_cli.errors import BadOptionError
+
+    w = min(t.camera.width for t in targets)
+    h = min(t.camera.height for t in targets)
+    left = min(w, h) - 2 * crop
+    if left <= 0:
+        raise BadOptionError(f"--crop {crop} leaves nothing of the {w}x{h} target images: give a crop below "
+                             f"{(min(w, h) + 1) // 2}")
+    if left < 11:
+        fix = f"give --crop {max(0, (min(w, h) - 11) // 2)} or less" if min(w, h) >= 11 else \
+            "use larger images"
+        raise BadOptionError(f"the {w}x{h} target images{' after --crop ' + str(crop) if crop else ''} are smaller "
+                             f"than SSIM's 11x11 window: {fix}")
 
 
 def fmt_psnr(v) -> str:
@@ -111,6 +133,7 @@ def eval_cmd(scene, inputs_spec, targets_spec, triplets_file, crop, save_dir, ne
     both = [t.name for t in targets if any(t is v for v in inputs)]
     if both:
         raise BadOptionError(f"view {both[0]!r} is both an input and a target: a target must be held out")
+    check_crop(crop, targets)
     lpips = load_lpips(lpips_weights, lpips_lin)
     # 3. model, then the work
     console = stderr_console()

@@ -10,9 +10,9 @@ import click
 @click.option("--scenes", "num_scenes", type=click.IntRange(1), default=1, show_default=True,
               help="Number of scenes to write (OUT/scene_0000, ...).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the first scene (scene i uses seed + i).")
-@click.option("--width", type=click.IntRange(16), default=640, show_default=True, help="Image width in pixels.")
-@click.option("--height", type=click.IntRange(16), default=480, show_default=True, help="Image height in pixels.")
-@click.option("--views", type=click.IntRange(2), default=5, show_default=True,
+@click.option("--width", type=click.IntRange(16, 8192), default=640, show_default=True, help="Image width in pixels.")
+@click.option("--height", type=click.IntRange(16, 8192), default=480, show_default=True, help="Image height in pixels.")
+@click.option("--views", type=click.IntRange(2, 1000), default=5, show_default=True,
               help="Views per scene along the camera path; the first and last are the suggested inputs.")
 @click.option("--motion", type=click.Choice(["re10k", "stereo", "orbit"]), default=None,
               help="Camera motion (default: drawn per scene).")
@@ -42,12 +42,14 @@ def synth(out, num_scenes, seed, width, height, views, motion, sweep, overwrite)
     if existing and not overwrite:
         raise OutputError(f"{existing[0]} exists ({len(existing)} of the scene folders do): pass --overwrite "
                           "or choose another OUT")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise OutputError(f"cannot create {out}: {e.strerror}") from None
+    from fadiv_cli.atomic import atomic_write_text
+    from fadiv_cli.writers import atomic_write_image, check_parent_folder, make_folder
 
-    import imageio.v3 as iio
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"output folder {out} is a file, not a folder: choose another OUT")
+    check_parent_folder(out if out.exists() else out.parent, "output folder")
+    make_folder(out)
+
     import numpy as np
 
     from fadiv_cli.synthetic import SynthConfig, scene_json, synth_scene
@@ -59,12 +61,12 @@ def synth(out, num_scenes, seed, width, height, views, motion, sweep, overwrite)
         task = prog.add_task("scenes", total=num_scenes)
         for i, folder in enumerate(folders):
             scene = synth_scene(seed + i, config, num_views=views, motion=motion)
-            folder.mkdir(parents=True, exist_ok=True)
+            make_folder(folder)
             names = [f"view_{k:02d}.png" for k in range(views)]
             for k, name in enumerate(names):
                 img = (scene.image(k).permute(1, 2, 0).numpy() * 255.0 + 0.5).astype(np.uint8)
-                iio.imwrite(folder / name, img)
-            (folder / "scene.json").write_text(json.dumps(scene_json(scene, names), indent=1))
+                atomic_write_image(folder / name, img)
+            atomic_write_text(folder / "scene.json", json.dumps(scene_json(scene, names), indent=1))
             prog.advance(task)
     console.print(f"wrote {num_scenes} scene(s) of {views} views at {width}x{height} to {out}")
 

@@ -147,6 +147,7 @@ class ComparisonSaver:
 
     def __call__(self, i: int, view: View, pred: torch.Tensor) -> None:
         path = self.folder / f"{view.name}.png"
+        self.folder.mkdir(exist_ok=True)  # made at the first image: a failure before leaves nothing
         try:
             atomic_write_image(path, to_uint8(comparison_image(pred, view.image())))
         except OSError as e:

@@ -109,6 +109,17 @@ def detect_format(path: Path) -> tuple[str, Path]:
 
 def load_scene(path: Path | str, frames: Path | None = None, *, undistort: bool = True,
                background: tuple[float, float, float] | None = None) -> Scene:
+    """Load a posed scene (see `_load_scene`); a file or folder that cannot be read is a SceneError."""
+    try:
+        return _load_scene(path, frames, undistort=undistort, background=background)
+    except PermissionError as e:
+        what = f"scene {path}" if str(e.filename or path) == str(path) else f"scene {path}: {e.filename}"
+        raise SceneError(f"{what} cannot be read: permission denied: "
+                         "make the scene folder and its files readable (chmod -R a+rX)") from None
+
+
+def _load_scene(path: Path | str, frames: Path | None = None, *, undistort: bool = True,
+                background: tuple[float, float, float] | None = None) -> Scene:
     """Load a posed scene from a folder, a pose file, or a built-in name, auto-detecting the format.
 
     Args:

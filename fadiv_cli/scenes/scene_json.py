@@ -25,6 +25,7 @@ from fadiv_cli.errors import SceneError
 from fadiv_cli.geometry import Camera
 from fadiv_cli.scenes.base import Scene, View, image_size
 from fadiv_cli.scenes.validate import check_camera, finish_scene, fit_to_image
+from fadiv_cli.textio import shorten
 
 VIEW_KEYS = {"name", "image", "K", "R", "t", "width", "height"}
 TOP_KEYS = {"depth_range", "inputs", "views", "name", "description"}
@@ -83,6 +84,8 @@ def load_scene_json(path: Path) -> Scene:
             raise SceneError(f"{where}: 'name' must be a non-empty string")
         where = f"pose file {path}, view {name!r}"
         img = path.parent / v["image"]
+        if img.is_dir():
+            raise SceneError(f"{where}: image {img} is a folder, not an image file: fix the 'image' path")
         if not img.is_file():
             raise SceneError(f"{where}: image {img} does not exist: fix the 'image' path (relative to {path.name})")
         w, h = image_size(img)
@@ -94,8 +97,11 @@ def load_scene_json(path: Path) -> Scene:
         if "width" in v:
             try:
                 W, H = int(v["width"]), int(v["height"])
-            except (TypeError, ValueError):
+            except (TypeError, ValueError, OverflowError):
                 raise SceneError(f"{where}: 'width' and 'height' must be integers") from None
+            if not (0 < W <= 1_000_000 and 0 < H <= 1_000_000):
+                raise SceneError(f"{where}: 'width' and 'height' must be image sizes in pixels (1 to 1000000), "
+                                 f"got {shorten(v['width'], 40)} x {shorten(v['height'], 40)}")
         else:
             W, H = w, h
         cam = check_camera(Camera(K=K, R=R, t=t, width=W, height=H), where)

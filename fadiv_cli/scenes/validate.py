@@ -8,6 +8,7 @@ of different sizes to one size.
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from pathlib import Path
 
@@ -17,6 +18,8 @@ from fadiv_cli.errors import FadivError, SceneError
 from fadiv_cli.geometry import Camera
 
 ROTATION_TOLERANCE = 1e-3  # max |R^T R - I| accepted; R is then projected onto the nearest rotation
+# focal length in units of the image size: 0.005 = a 179.4 degree field of view, 1e4 = 0.006 degrees
+MIN_FOCAL, MAX_FOCAL = 0.005, 1e4
 
 
 def check_camera(cam: Camera, where: str, error=SceneError) -> Camera:
@@ -43,6 +46,12 @@ def check_camera(cam: Camera, where: str, error=SceneError) -> Camera:
     if fx <= 0 or fy <= 0:
         raise error(f"{where}: focal length must be positive, got fx={fx:g}, fy={fy:g}: "
                     "fix K (fx = K[0][0] and fy = K[1][1], in pixels)")
+    for name, f, size in (("fx", fx, cam.width), ("fy", fy, cam.height)):
+        if not (MIN_FOCAL * size <= f <= MAX_FOCAL * size):
+            fov = 2 * math.degrees(math.atan(size / (2 * f)))
+            raise error(f"{where}: focal length {name}={f:.4g} pixels for an image {size} pixels across "
+                        f"(a field of view of {fov:.3g} degrees) is not a camera: give {name} in pixels of the "
+                        f"image as used, between {MIN_FOCAL:g} and {MAX_FOCAL:g} times its size")
     det_k = float(torch.linalg.det(K))
     if abs(det_k) <= 1e-9 * fx * fy:
         raise error(f"{where}: K is singular (det K = {det_k:.3g}): "
@@ -89,6 +98,22 @@ def check_depth_range(near, far, where: str) -> tuple[float, float]:
     return tuple(DepthRange(near, far, where))
 
 
+MAX_DEPTH_RATIO = 1e6
+DEPTH_LIMITS = (1e-12, 1e12)
+
+
+def absurd_range(near: float, far: float) -> str | None:
+    """Why a valid-looking depth range (0 < near < far) cannot be rendered meaningfully, or None."""
+    lo, hi = DEPTH_LIMITS
+    if near < lo or far > hi:
+        return (f"depth range [{near:g}, {far:g}] is outside [{lo:g}, {hi:g}]: "
+                "give the depths in the scene's units (e.g. metres)")
+    if far / near > MAX_DEPTH_RATIO:
+        return (f"far ({far:g}) is {far / near:.3g} times near ({near:g}): planes cannot cover such a range; "
+                f"give far/near of at most {MAX_DEPTH_RATIO:g}")
+    return None
+
+
 def fit_to_image(cam: Camera, size: tuple[int, int], where: str, image: Path) -> Camera:
     """A camera whose K is stated for one image size, made to fit the image actually found.
 
@@ -100,7 +125,7 @@ def fit_to_image(cam: Camera, size: tuple[int, int], where: str, image: Path) ->
     if (w, h) == (W, H):
         return cam
     if abs(w - W * h / H) <= 1.0 or abs(h - H * w / W) <= 1.0:
-        return cam.scaled(w, h)
+        return check_camera(cam.scaled(w, h), f"{where} (K rescaled from {W}x{H} to the image's {w}x{h})")
     raise SceneError(f"{where}: image {image} is {w}x{h} but the pose file gives its camera for {W}x{H}, "
                      "a different aspect ratio: use the images the poses were made for, or fix the stated size")
 
