@@ -180,8 +180,9 @@ def parse_yaml(text: str, path: str | Path, what: str = "file", error: type[Fadi
         _LOADER = _safe_loader()
     if len(text) > limit:
         raise error(f"{what} {path} is larger than {limit >> 20} MiB of YAML: {fix}")
-    loader = _LOADER(text)
+    loader = None
     try:
+        loader = _LOADER(text)
         return loader.get_single_data()
     except _Refused as e:
         raise error(f"{what} {path} is refused as YAML ({e}): {fix}") from None
@@ -203,4 +204,5 @@ def parse_yaml(text: str, path: str | Path, what: str = "file", error: type[Fadi
     except ValueError as e:  # e.g. an integer of more than 4300 digits
         raise error(f"{what} {path} is not usable YAML ({str(e).split(';')[0][:120]}): {fix}") from None
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()

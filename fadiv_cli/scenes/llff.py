@@ -66,8 +66,11 @@ def load_llff(path: Path, images: Path | None = None) -> Scene:
     path = Path(path)
     try:
         arr = np.load(path, allow_pickle=False)
-    except (ValueError, OSError, EOFError) as e:
-        raise SceneError(f"pose file {path} cannot be read as a .npy array ({e}): "
+    except PermissionError:
+        raise SceneError(f"pose file {path} cannot be read: permission denied: make it readable (chmod a+r)") from None
+    except Exception as e:  # numpy's header parser raises ValueError, SyntaxError, tokenize errors, ...
+        reason = " ".join(str(e).split())[:160] or type(e).__name__
+        raise SceneError(f"pose file {path} cannot be read as a .npy array ({reason}): "
                          "it may be truncated; copy poses_bounds.npy again") from None
     if arr.ndim != 2 or arr.shape[1] not in (15, 17) or arr.shape[0] == 0:
         raise SceneError(f"pose file {path} has shape {tuple(arr.shape)}: LLFF poses_bounds.npy is (N, 17) "

@@ -36,6 +36,7 @@ from fadiv_cli.geometry import Camera
 from fadiv_cli.scenes.base import Scene, View, image_size
 from fadiv_cli.scenes.scene_json import read_json
 from fadiv_cli.scenes.validate import check_camera, finish_scene, fit_to_image, unique_names
+from fadiv_cli.textio import clip, shorten
 
 INTRINSIC_KEYS = ("fl_x", "fl_y", "cx", "cy", "w", "h", "camera_angle_x", "camera_angle_y", "camera_model")
 DISTORTION_KEYS = ("k1", "k2", "k3", "k4", "p1", "p2")
@@ -118,12 +119,15 @@ def load_nerfstudio(path: Path, data=None) -> Scene:
     for i, fr in enumerate(frames):
         if not isinstance(fr, dict) or "file_path" not in fr or "transform_matrix" not in fr:
             raise SceneError(f"pose file {path}, frame {i}: each frame needs file_path and transform_matrix")
-        paths.append(str(fr["file_path"]))
+        if not isinstance(fr["file_path"], str) or not fr["file_path"]:
+            raise SceneError(f"pose file {path}, frame {i}: file_path must be an image path (a string), got "
+                             f"{shorten(fr['file_path'], 60)}")
+        paths.append(fr["file_path"])
     names = unique_names(paths)
     views = []
     warned = scaled = False
     for i, (fr, name) in enumerate(zip(frames, names)):
-        where = f"pose file {path}, frame {i} ({fr['file_path']})"
+        where = f"pose file {path}, frame {i} ({clip(fr['file_path'], 100)})"
         img = find_frame_image(path.parent, str(fr["file_path"]))
         if img is None:
             raise SceneError(f"{where}: image {path.parent / fr['file_path']} does not exist: fix file_path "
@@ -152,8 +156,9 @@ def load_nerfstudio(path: Path, data=None) -> Scene:
             cx = float(p["cx"]) if p["cx"] is not None else W / 2
             cy = float(p["cy"]) if p["cy"] is not None else H / 2
             dist = [float(p[k]) for k in DISTORTION_KEYS if p[k] is not None]
-        except (TypeError, ValueError):
-            raise SceneError(f"{where}: an intrinsic (fl_x, fl_y, cx, cy, w, h) is not a number") from None
+        except (TypeError, ValueError, OverflowError, ZeroDivisionError):
+            raise SceneError(f"{where}: an intrinsic (fl_x, fl_y, cx, cy, w, h, camera_angle_x/y) is not a usable "
+                             "number") from None
         if any(d != 0 for d in dist) and not warned:
             warnings.append(f"pose file {path}: lens distortion ({', '.join(f'{d:.3g}' for d in dist)}) is ignored: "
                             "expect errors of a few pixels near the image borders (undistort the images for exact geometry)")

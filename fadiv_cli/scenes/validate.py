@@ -16,10 +16,12 @@ import torch
 
 from fadiv_cli.errors import FadivError, SceneError
 from fadiv_cli.geometry import Camera
+from fadiv_cli.textio import shorten
 
 ROTATION_TOLERANCE = 1e-3  # max |R^T R - I| accepted; R is then projected onto the nearest rotation
 # focal length in units of the image size: 0.005 = a 179.4 degree field of view, 1e4 = 0.006 degrees
 MIN_FOCAL, MAX_FOCAL = 0.005, 1e4
+MAX_SIZE = 1_000_000  # pixels, per side
 
 
 def check_camera(cam: Camera, where: str, error=SceneError) -> Camera:
@@ -39,6 +41,9 @@ def check_camera(cam: Camera, where: str, error=SceneError) -> Camera:
             raise error(f"{where}: {name} contains NaN or inf: fix the pose or remove the view")
     if cam.width <= 0 or cam.height <= 0:
         raise error(f"{where}: image size {cam.width}x{cam.height} is not positive: fix the width and height")
+    if cam.width > MAX_SIZE or cam.height > MAX_SIZE:
+        raise error(f"{where}: image size {shorten(cam.width, 30)}x{shorten(cam.height, 30)} is larger than "
+                    f"{MAX_SIZE} pixels: fix the width and height")
     if not torch.allclose(K[2], torch.tensor([0.0, 0.0, 1.0], dtype=K.dtype), atol=1e-9, rtol=0):
         raise error(f"{where}: the last row of K must be [0, 0, 1], got {fmt_list(K[2])}: "
                     "write K as [[fx, s, cx], [0, fy, cy], [0, 0, 1]] in pixels")
