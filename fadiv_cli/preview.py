@@ -14,7 +14,6 @@ pyplot state. Nothing here prints.
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -413,13 +412,8 @@ def write_preview(path: Path, preview: Preview, title: str = "") -> Path:
     if not path.parent.is_dir():
         raise OutputError(f"output folder {path.parent} does not exist: create it first")
     fig = draw_preview(preview, title)
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    try:
+    from fadiv_cli.atomic import atomic_write
+
+    with atomic_write(path, what="preview") as tmp:
         fig.savefig(tmp, format=ext.lstrip(".").replace("jpg", "jpeg"))
-        os.replace(tmp, path)
-    except OSError as e:
-        raise OutputError(f"could not write {path} ({e.strerror}): check the folder is writable") from None
-    finally:
-        if tmp.exists():
-            tmp.unlink()
     return path

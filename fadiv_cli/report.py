@@ -239,15 +239,9 @@ def write_report(path: Path, title: str, scenes: list[ReportScene], meta: dict[s
     if not path.parent.is_dir():
         raise OutputError(f"report folder {path.parent} does not exist: create it first")
     text = render_html(title, scenes, dict(meta or {}), path.parent)
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, path)
-    except OSError as e:
-        if tmp.exists():
-            tmp.unlink()
-        raise OutputError(f"could not write the report {path} ({e.strerror}): check the folder is writable") from None
-    return path
+    from fadiv_cli.atomic import atomic_write_text
+
+    return atomic_write_text(path, text, what="the report")
 
 
 def scene_assets(report: Path, key: str, views=None, *, masks_dir: Path | None = None,
@@ -296,7 +290,10 @@ def _depth_preview(folder: Path, i: int) -> Path | None:
 
     cands = sorted(p for p in folder.glob(f"{i:06d}*") if p.suffix.lower() in (".png", ".jpg", ".jpeg"))
     for p in cands:
-        img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+        try:
+            img = cv2.imdecode(np.fromfile(p, np.uint8), cv2.IMREAD_UNCHANGED)  # Python reads: any file name
+        except (OSError, ValueError):
+            img = None
         if img is not None and img.dtype == np.uint8 and img.ndim == 3:
             return p
     return None

@@ -36,6 +36,7 @@ import torch
 from fadiv_cli.errors import BadOptionError, CheckpointError, FadivError, OutputError
 from fadiv_cli.textio import shorten
 
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Everything a training run needs (a YAML file's keys are these field names).
@@ -685,8 +686,10 @@ class Trainer:
         if self.is_main:
             import yaml
 
+            from fadiv_cli.atomic import atomic_write_text
+
             self.out_dir.mkdir(parents=True, exist_ok=True)
-            (self.out_dir / "config.yaml").write_text(yaml.safe_dump(config.to_dict(), sort_keys=False))
+            atomic_write_text(self.out_dir / "config.yaml", yaml.safe_dump(config.to_dict(), sort_keys=False))
         extra = self.state["extra"] if self.state is not None else {}
         self.elapsed_before = float(extra.get("train_seconds", 0.0))
         self.samples_before = int(extra.get("samples_seen", 0))
