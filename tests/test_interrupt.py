@@ -52,3 +52,20 @@ def test_interrupted_video_is_a_valid_shorter_video(tiny_scene, tmp_path):
                      "frames; re-run with --overwrite to render it whole, or write frames (-o DIR/) to resume later"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["scene", "v.mp4"]  # no partial file left
     assert len(list(iio.imiter(out))) == 4
+
+
+def test_ctrl_c_during_overwrite_keeps_the_complete_video(tiny_scene, tmp_path):
+    import imageio.v3 as iio
+
+    out = tmp_path / "v.mp4"
+    run_render_job(job_for(tiny_scene, out), StopAt(-1, None), crf=18, near=None, far=None, batch_size=1,
+                   device="cpu", console=stderr_console(), quiet=True)
+    complete = out.read_bytes()
+    assert len(list(iio.imiter(out))) == 6
+    job = prepare_render_job(str(tiny_scene), "interpolate", str(out), "v0,v2", None, 6, None, "png", 1.0,
+                             None, False, False, True, 2)
+    with pytest.raises(KeyboardInterrupt):
+        run_render_job(job, StopAt(2, KeyboardInterrupt()), crf=18, near=None, far=None, batch_size=1,
+                       device="cpu", console=stderr_console(), quiet=True)
+    assert out.read_bytes() == complete  # not replaced by the 2-frame video
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["scene", "v.mp4"]

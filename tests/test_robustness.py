@@ -215,3 +215,121 @@ def test_bad_input(tmp_path, monkeypatch, case):
 
 def test_corpus_is_large_enough():
     assert len(CASES) >= 25
+
+
+# ---------------------------------------------------------------- inputs that used to crash or mislead, now read
+
+
+def test_exif_orientation_is_applied_like_a_viewer(tmp_path):
+    """Every EXIF orientation: load_image and image_size give the image as displayed (as cv2.imread shows it)."""
+    import cv2
+    import numpy as np
+    from PIL import Image
+
+    from fadiv_cli.scenes.base import image_size, load_image
+
+    rng = np.random.default_rng(0)
+    stored = (rng.random((20, 40, 3)) * 255).astype(np.uint8)
+    stored[:5, :8] = 255  # an asymmetric mark
+    for orientation in range(1, 9):
+        p = tmp_path / f"o{orientation}.jpg"
+        im = Image.fromarray(stored)
+        exif = im.getexif()
+        exif[0x0112] = orientation
+        im.save(p, exif=exif.tobytes(), quality=95)
+        shown = cv2.imread(str(p), cv2.IMREAD_COLOR)[..., ::-1]  # cv2 applies the orientation
+        img = load_image(p)
+        assert tuple(img.shape[1:]) == shown.shape[:2], orientation
+        assert image_size(p) == (shown.shape[1], shown.shape[0]), orientation
+        got = (img.permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
+        assert np.abs(got.astype(int) - shown.astype(int)).max() <= 1, orientation
+
+
+def test_exif_rotated_photo_refused_against_a_landscape_camera(tmp_path):
+    """A portrait-tagged JPEG whose K was stated for the stored (landscape) size: a clear aspect-ratio error."""
+    from PIL import Image
+
+    sc = tmp_path / "scene"
+    write_tiny_scene(sc)
+    im = Image.open(sc / "v0.png").convert("RGB")
+    exif = im.getexif()
+    exif[0x0112] = 6
+    im.save(sc / "v0.jpg", exif=exif.tobytes())
+    d = scene_json(sc)
+    d["views"][0].update(image="v0.jpg", width=48, height=32)  # K stated for the stored size
+    put_scene(sc, d)
+    r = CliRunner().invoke(cli, ["render", str(sc / "scene.json"), "--views", "v0,v2", "-n", "2",
+                                 "-o", str(tmp_path / "o.mp4")])
+    assert r.exit_code == 1
+    assert f"image {sc}/v0.jpg is 32x48 but the pose file gives its camera for 48x32, a different aspect ratio" \
+        in r.output
+
+
+def test_text_encodings_accepted(tmp_path):
+    """A BOM (UTF-8 or UTF-16) in a Middlebury file, a scene.json and a trajectory is read as text."""
+    import codecs
+
+    from fadiv_cli.scenes import load_scene
+    from fadiv_cli.trajectories import load_trajectory
+    from scene_writers import known_cameras, write_middlebury
+
+    p = write_middlebury(tmp_path / "mb", known_cameras(2))
+    p.write_bytes(codecs.BOM_UTF8 + p.read_bytes())
+    assert len(load_scene(p).views) == 2
+    sc = write_tiny_scene(tmp_path / "s")
+    sc.write_bytes(codecs.BOM_UTF8 + sc.read_bytes())
+    scene = load_scene(sc)
+    t = tmp_path / "t.yaml"
+    t.write_bytes("kind: interpolate\nframes: 3\n".encode("utf-16"))
+    assert len(load_trajectory(str(t), scene.views[:2]).cameras) == 3
+
+
+def test_yaml_numbers_without_a_dot_are_numbers():
+    from fadiv_cli.errors import FadivError
+    from fadiv_cli.textio import parse_yaml
+
+    doc = parse_yaml("a: 1e-300\nb: 1E5\nc: -2e3\nd: 12\ne: 1.5\nf: 1e\ng: .inf\nh: 1_000\ni: 1.2.3\n", "t.yaml")
+    assert doc == {"a": 1e-300, "b": 1e5, "c": -2000.0, "d": 12, "e": 1.5, "f": "1e", "g": float("inf"),
+                   "h": 1000, "i": "1.2.3"}
+    assert isinstance(doc["a"], float) and isinstance(doc["d"], int)
+    with pytest.raises(FadivError, match=r"^file f\.yaml is refused as YAML \(lists or mappings nested more than 64"):
+        parse_yaml("[" * 100 + "]" * 100, "f.yaml", what="file")
+
+
+def test_bounded_messages():
+    from fadiv_cli.textio import shorten
+
+    assert shorten(10**5000) == "an integer of about 5000 digits"
+    assert len(shorten(list(range(10**6)))) <= 80
+    assert shorten("x" * 10**6).endswith("...") and len(shorten("x" * 10**6)) == 80
+
+
+_RUN_ALL = """
+import json, sys
+from click.testing import CliRunner
+from fadiv_cli.cli import cli
+print(json.dumps([[r.exit_code, r.output] for r in (CliRunner().invoke(cli, a) for a in json.loads(sys.argv[1]))]))
+"""
+
+
+def test_any_file_name_renders_whatever_the_locale(tmp_path):
+    """Non-UTF-8 bytes in the scene's path, and UTF-8 names under LC_ALL=C (cv2.imread used to crash on both)."""
+    import shutil
+    import subprocess
+    import sys
+
+    write_tiny_scene(tmp_path / "s")
+    weird = os.fsencode(tmp_path) + b"/\xff\xfe"
+    shutil.copytree(os.fsencode(tmp_path / "s"), weird)
+    shutil.copytree(tmp_path / "s", tmp_path / "\u00e9t\u00e9")
+    runs = []
+    for folder in (os.fsdecode(weird), str(tmp_path / "\u00e9t\u00e9")):
+        runs.append(["render", f"{folder}/scene.json", "--views", "v0,v2", "-n", "2", "-o", f"{folder}/out.mp4"])
+    repo = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "LC_ALL": "C", "LANG": "C", "PYTHONPATH": str(repo)}
+    proc = subprocess.run([sys.executable, "-c", _RUN_ALL, json.dumps(runs)], cwd=repo, env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    for (code, output), argv in zip(json.loads(proc.stdout.strip().splitlines()[-1]), runs):
+        assert code == 0, output
+        assert os.path.getsize(os.fsencode(argv[-1])) > 0
