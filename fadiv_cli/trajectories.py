@@ -46,6 +46,7 @@ from fadiv_cli.errors import TrajectoryError
 from fadiv_cli.geometry import Camera
 from fadiv_cli.geometry.rotations import look_at, mean_rotation, slerp
 from fadiv_cli.scenes.validate import check_baseline
+from fadiv_cli.textio import shorten
 
 BUILTIN_KINDS = ("interpolate", "extrapolate", "spiral", "swing")
 KINDS = BUILTIN_KINDS + ("poses",)
@@ -183,7 +184,7 @@ def _number(value, what: str, where: str, positive=False, integer=False):
     if not ok:
         kind = "a positive " if positive else "a "
         kind += "whole number" if integer else "number"
-        raise TrajectoryError(f"{where}: {what} must be {kind}, got {value!r}")
+        raise TrajectoryError(f"{where}: {what} must be {kind}, got {shorten(value)}")
     return int(value) if integer else float(value)
 
 
@@ -285,11 +286,11 @@ def _from_params(data: dict, views, frames, fps, depth_range, where: str) -> Tra
     if kind is None:
         raise TrajectoryError(f"{where} has no 'kind': give one of {', '.join(KINDS)}")
     if kind not in KINDS:
-        raise TrajectoryError(f"{where}: unknown kind {kind!r}: the known kinds are {', '.join(KINDS)}")
+        raise TrajectoryError(f"{where}: unknown kind {shorten(kind, 60)}: the known kinds are {', '.join(KINDS)}")
     allowed = COMMON_KEYS | KIND_KEYS[kind]
     extra = sorted(set(data) - allowed)
     if extra:
-        raise TrajectoryError(f"{where}: unknown key {extra[0]!r} for kind {kind}: the known keys are "
+        raise TrajectoryError(f"{where}: unknown key {shorten(extra[0], 60)} for kind {kind}: the known keys are "
                               f"{', '.join(sorted(allowed))}")
     p = dict(DEFAULTS.get(kind, {}))
     p.update(data)
@@ -363,7 +364,7 @@ def _explicit_poses(poses, views, where: str) -> list[Camera]:
             raise TrajectoryError(f"{w}: each pose must be a mapping with R and t (K, width, height optional)")
         extra = sorted(set(p) - {"K", "R", "t", "width", "height"})
         if extra:
-            raise TrajectoryError(f"{w}: unknown key {extra[0]!r}: the known keys are K, R, t, width, height")
+            raise TrajectoryError(f"{w}: unknown key {shorten(extra[0], 60)}: the known keys are K, R, t, width, height")
         for key in ("R", "t"):
             if key not in p:
                 raise TrajectoryError(f"{w} has no {key!r}: every pose needs R and t (world-to-camera)")
@@ -391,7 +392,7 @@ def _from_nerfstudio(path: Path, data: dict, views, frames, fps, dp=None, scene_
 
     where = f"camera path {path}"
     if data.get("camera_type", "perspective") != "perspective":
-        raise TrajectoryError(f"{where}: camera_type {data['camera_type']!r} is not supported: use a perspective camera path")
+        raise TrajectoryError(f"{where}: camera_type {shorten(data['camera_type'], 60)} is not supported: use a perspective camera path")
     path_list = data["camera_path"]
     if not isinstance(path_list, list):
         raise TrajectoryError(f"{where}: camera_path must be a list of cameras")

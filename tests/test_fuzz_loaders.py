@@ -11,6 +11,7 @@ fixed seed (derandomized, so the suite is reproducible); `-m slow` runs SLOW exa
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import shutil
@@ -40,7 +41,7 @@ SPECIAL_VALUES = [float("nan"), float("inf"), -float("inf"), 0, -1, 1e308, 1e-30
 # ------------------------------------------------------------------------------------ strategies
 
 def json_values(max_leaves: int = 6):
-    leaf = st.one_of(st.sampled_from(SPECIAL_VALUES), st.none(), st.booleans(), st.integers(-10**6, 10**6),
+    leaf = st.one_of(st.sampled_from(SPECIAL_VALUES).map(copy.deepcopy), st.none(), st.booleans(), st.integers(-10**6, 10**6),
                      st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=12))
     return st.recursive(leaf, lambda inner: st.one_of(st.lists(inner, max_size=4),
                                                       st.dictionaries(st.text(max_size=8), inner, max_size=4)),

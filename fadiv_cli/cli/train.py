@@ -115,8 +115,9 @@ def train_cmd(preset, config_file, print_config, out, resume, allow_ssim_loss, *
             report.say(f"interrupted at step {report.last.get('step', '?')}; checkpoint saved to {last}; "
                        "continue with --resume auto")
             raise
-    report.say(f"done: step {report.last.get('step')}; checkpoint {last}; log {out / 'log.jsonl'}; "
-               f"curve {out / 'curve.png'}")
+    wrote = [f"{what} {p}" for what, p in (("checkpoint", last), ("log", out / "log.jsonl"),
+                                            ("curve", out / "curve.png")) if p.is_file()]  # name only what exists
+    report.say(f"done: step {report.last.get('step')}; " + ("; ".join(wrote) or "no file written"))
 
 
 _PATH_OPTIONS = ("re10k", "re10k_frames", "vgg_weights", "init_from")

@@ -44,6 +44,7 @@ from fadiv_cli.scenes.base import Scene, View, image_size
 from fadiv_cli.scenes.distortion import UNDISTORT_ABOVE_PX, corner_displacement
 from fadiv_cli.scenes.middlebury import read_text
 from fadiv_cli.scenes.validate import check_camera, finish_scene, fit_to_image, unique_names
+from fadiv_cli.textio import shorten
 
 # model -> (number of parameters, index of fx, fy (None: = fx), cx, cy)
 MODELS = {
@@ -101,7 +102,7 @@ def make_camera(model: str, W: int, H: int, params: list[float], where: str) -> 
         raise SceneError(f"{where}: camera model {model} is a fisheye model, which fadiv cannot use: "
                          "undistort the images with `colmap image_undistorter` and load its output")
     if model not in MODELS:
-        raise SceneError(f"{where}: unknown camera model {model!r}: supported are {', '.join(MODELS)}")
+        raise SceneError(f"{where}: unknown camera model {shorten(model, 60)}: supported are {', '.join(MODELS)}")
     n, ifx, ify, icx, icy = MODELS[model]
     if len(params) != n:
         raise SceneError(f"{where}: {model} takes {n} parameters, got {len(params)} (a truncated line?)")

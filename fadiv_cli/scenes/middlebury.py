@@ -23,6 +23,7 @@ from fadiv_cli.errors import SceneError
 from fadiv_cli.geometry import Camera
 from fadiv_cli.scenes.base import Scene, View, image_size
 from fadiv_cli.scenes.validate import check_camera, finish_scene, fit_to_image
+from fadiv_cli.textio import clip, shorten
 
 IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".ppm", ".pgm", ".tif", ".tiff", ".bmp", ".JPG", ".PNG", ".JPEG")
 
@@ -57,7 +58,7 @@ def load_middlebury(path: Path) -> Scene:
     try:
         n = int(lines[0][0])
     except ValueError:
-        raise SceneError(f"pose file {path}: first line must be the number of views, got {lines[0][0]!r}") from None
+        raise SceneError(f"pose file {path}: first line must be the number of views, got {shorten(lines[0][0], 40)}") from None
     if n <= 0:
         raise SceneError(f"pose file {path} announces {n} views: it needs at least one view line")
     rows = lines[1:]
@@ -98,7 +99,7 @@ def parse_calib(path: Path) -> dict:
             try:
                 out[key] = float(val)
             except ValueError:
-                raise SceneError(f"calibration file {path}: {key}={val!r} is not a number") from None
+                raise SceneError(f"calibration file {path}: {clip(key, 40)}={shorten(val, 40)} is not a number") from None
     return out
 
 

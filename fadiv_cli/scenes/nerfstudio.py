@@ -58,10 +58,10 @@ def read_c2w(value, where: str, error=SceneError) -> np.ndarray:
     """A 4x4 or 3x4 matrix (nested or flat row-major list) -> (3, 4) float64, finite."""
     try:
         M = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError, RecursionError):
         M = None
     if M is None or M.size not in (12, 16):
-        raise error(f"{where}: the camera-to-world matrix must be 4x4 (or 3x4) numbers, got {value!r:.80}")
+        raise error(f"{where}: the camera-to-world matrix must be 4x4 (or 3x4) numbers, got {shorten(value)}")
     c2w = M.reshape(-1, 4)[:3]  # (3, 4) camera-to-world, OpenGL axes
     if not np.isfinite(c2w).all():
         raise error(f"{where}: the camera-to-world matrix contains NaN or inf: fix the pose or remove the frame")

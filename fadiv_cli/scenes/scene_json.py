@@ -49,7 +49,7 @@ def as_tensor(value, shape: tuple[int, ...], where: str, what: str) -> torch.Ten
         x = None
     if x is None or x.numel() != math.prod(shape):
         dims = "x".join(str(s) for s in shape)
-        raise SceneError(f"{where}: {what} must be a {dims} list of numbers, got {value!r:.80}")
+        raise SceneError(f"{where}: {what} must be a {dims} list of numbers, got {shorten(value)}")
     return x.reshape(shape)
 
 
@@ -62,7 +62,7 @@ def load_scene_json(path: Path) -> Scene:
                          '({"views": [{"name", "image", "K", "R", "t"}, ...]})')
     extra = sorted(set(data) - TOP_KEYS)
     if extra:
-        raise SceneError(f"pose file {path}: unknown key {extra[0]!r}: the known keys are {', '.join(sorted(TOP_KEYS))}")
+        raise SceneError(f"pose file {path}: unknown key {shorten(extra[0], 60)}: the known keys are {', '.join(sorted(TOP_KEYS))}")
     entries = data["views"]
     if not isinstance(entries, list) or not entries:
         raise SceneError(f"pose file {path}: \"views\" must be a non-empty list of views")
@@ -73,7 +73,7 @@ def load_scene_json(path: Path) -> Scene:
             raise SceneError(f"{where}: each view must be an object with image, K, R, t")
         extra = sorted(set(v) - VIEW_KEYS)
         if extra:
-            raise SceneError(f"{where}: unknown key {extra[0]!r}: the known keys are {', '.join(sorted(VIEW_KEYS))}")
+            raise SceneError(f"{where}: unknown key {shorten(extra[0], 60)}: the known keys are {', '.join(sorted(VIEW_KEYS))}")
         for key in ("image", "K", "R", "t"):
             if key not in v:
                 raise SceneError(f"{where} has no {key!r}: every view needs image, K, R and t")
@@ -110,7 +110,7 @@ def load_scene_json(path: Path) -> Scene:
     depth_range = data.get("depth_range")
     if depth_range is not None:
         if not isinstance(depth_range, (list, tuple)) or len(depth_range) != 2:
-            raise SceneError(f"pose file {path}: depth_range must be [near, far], got {depth_range!r:.80}")
+            raise SceneError(f"pose file {path}: depth_range must be [near, far], got {shorten(depth_range)}")
     inputs = data.get("inputs")
     if inputs is not None:
         if not isinstance(inputs, list) or not all(isinstance(n, str) for n in inputs):
