@@ -51,6 +51,7 @@ from fadiv_cli.textio import shorten
 BUILTIN_KINDS = ("interpolate", "extrapolate", "spiral", "swing")
 KINDS = BUILTIN_KINDS + ("poses",)
 DEFAULT_FPS = 30.0
+MAX_FRAMES = 100_000
 
 COMMON_KEYS = {"kind", "frames", "fps", "name", "description"}
 KIND_KEYS = {
@@ -191,7 +192,11 @@ def _number(value, what: str, where: str, positive=False, integer=False):
 def _frames(value, where: str) -> int:
     if isinstance(value, (int, float)) and not isinstance(value, bool) and value == 0:
         raise TrajectoryError(f"{where} has 0 frames: give at least 1 (frames: N in the file, or -n/--num-frames)")
-    return _number(value, "frames", where, positive=True, integer=True)
+    n = _number(value, "frames", where, positive=True, integer=True)
+    if n > MAX_FRAMES:
+        raise TrajectoryError(f"{where}: {n} frames is more than fadiv renders in one run ({MAX_FRAMES}, "
+                              f"{MAX_FRAMES / 30 / 60:.0f} minutes at 30 fps): render it in parts")
+    return n
 
 
 def read_trajectory_file(path: Path):

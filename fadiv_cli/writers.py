@@ -168,7 +168,7 @@ class VideoWriter:
         try:
             # its own session: a Ctrl-C in the terminal reaches fadiv, which then finalises the video
             self._proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
-                                          stderr=self._log, start_new_session=True)
+                                          stderr=self._log, start_new_session=True, bufsize=0)
         except OSError as e:
             self._log.close()
             self._log = None
@@ -189,10 +189,26 @@ class VideoWriter:
         if (w, h) != self.size:
             frame = np.pad(frame, ((0, self.size[1] - h), (0, self.size[0] - w), (0, 0)), mode="edge")
         try:
-            self._proc.stdin.write(np.ascontiguousarray(frame).tobytes())
+            self._send(np.ascontiguousarray(frame).tobytes())
         except OSError:  # ffmpeg stopped (full disk, encoder error): say why and drop the temporary
             raise self._failure(self._finish()) from None
         self.count += 1
+
+    def _send(self, data: bytes) -> None:
+        """Write one whole frame to ffmpeg; Ctrl-C / SIGTERM wait until it is written (no cut frame)."""
+        import signal
+        import threading
+
+        main = threading.current_thread() is threading.main_thread() and hasattr(signal, "pthread_sigmask")
+        old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM}) if main else None
+        try:
+            view = memoryview(data)
+            while view:
+                n = self._proc.stdin.write(view)
+                view = view[n or 0:]
+        finally:
+            if old is not None:
+                signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
     def _finish(self) -> tuple[int, str]:
         """Close ffmpeg's input, wait for it; (exit status, its messages)."""
@@ -243,7 +259,8 @@ class VideoWriter:
                 self.tmp.unlink()
             return
         errors = [ln for ln in text.splitlines() if ln.strip()]
-        if rc != 0 or errors:
+        full = any("No space left" in ln or "Disk quota" in ln or "File too large" in ln for ln in errors)
+        if rc != 0 or full or (errors and complete):
             raise self._failure((rc, text))
         problem = video_file_problem(self.tmp)
         if problem:
