@@ -159,7 +159,10 @@ def strip_from_files(files: list[tuple[int, Path]], long_side: int = STRIP_LONG_
 
     out = []
     for i, path in files:
-        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        try:  # read by Python, decoded from memory: any file name works
+            img = cv2.imdecode(np.fromfile(path, np.uint8), cv2.IMREAD_COLOR)
+        except (OSError, ValueError):
+            img = None
         if img is None:
             continue
         h, w = img.shape[:2]

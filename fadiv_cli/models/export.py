@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 import warnings
 from pathlib import Path
 from typing import Any
@@ -232,9 +231,10 @@ def export_onnx(net: nn.Module, path: str | os.PathLike, mixed_scale: bool = Fal
     dynamic = {INPUT_NAME: {0: "batch", 4: "height", 5: "width"}}
     dynamic.update({n: {0: "batch", 2: "height", 3: "width"} for n in names})
     meta = export_metadata(net, mixed_scale, opset)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
+    from fadiv_cli.atomic import atomic_write
+
+    with atomic_write(path, what="ONNX model") as tmp:
+        tmp = str(tmp)
         with torch.no_grad(), warnings.catch_warnings():
             warnings.simplefilter("ignore")  # the TorchScript exporter announces its successor
             try:
@@ -247,8 +247,4 @@ def export_onnx(net: nn.Module, path: str | os.PathLike, mixed_scale: bool = Fal
             entry = model.metadata_props.add()
             entry.key, entry.value = k, json.dumps(v)
         onnx.save(model, tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
     return meta
