@@ -155,10 +155,10 @@ CASES = [
     ("spiral-focus-1e-300", write("t.yaml", "kind: spiral\nfocus: 1e-300\n"), R(traj="t.yaml"), {}, 1,
      "trajectory file {sc}/t.yaml: focus 1e-300 is 2.5e-300 baselines in front of the cameras (the inputs are 0.4 "
      "apart): give a focus between 0.1 and 1e6 baselines, e.g. the depth of the main subject", ""),
-    ("near-far-absurd", lambda sc: None, R("--near", "1e-300", "--far", "1e308"), {}, 1,
+    ("near-far-absurd", lambda sc: None, R("--near", "1e-300", "--far", "1e308"), {}, 2,
      "--near/--far: depth range [1e-300, 1e+308] is outside [1e-12, 1e+12]: give the depths in the scene's units "
      "(e.g. metres)", ""),
-    ("near-far-ratio", lambda sc: None, R("--near", "1e-4", "--far", "1e5"), {}, 1,
+    ("near-far-ratio", lambda sc: None, R("--near", "1e-4", "--far", "1e5"), {}, 2,
      "--near/--far: far (100000) is 1e+09 times near (0.0001): planes cannot cover such a range; give far/near of at "
      "most 1e+06", ""),
     ("scene-depth-range-absurd", edit_scene(lambda d: d.update(depth_range=[1e-300, 1e308])), RENDER, {}, 1,
