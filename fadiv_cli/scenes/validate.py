@@ -103,22 +103,6 @@ def check_depth_range(near, far, where: str) -> tuple[float, float]:
     return tuple(DepthRange(near, far, where))
 
 
-MAX_DEPTH_RATIO = 1e6
-DEPTH_LIMITS = (1e-12, 1e12)
-
-
-def absurd_range(near: float, far: float) -> str | None:
-    """Why a valid-looking depth range (0 < near < far) cannot be rendered meaningfully, or None."""
-    lo, hi = DEPTH_LIMITS
-    if near < lo or far > hi:
-        return (f"depth range [{near:g}, {far:g}] is outside [{lo:g}, {hi:g}]: "
-                "give the depths in the scene's units (e.g. metres)")
-    if far / near > MAX_DEPTH_RATIO:
-        return (f"far ({far:g}) is {far / near:.3g} times near ({near:g}): planes cannot cover such a range; "
-                f"give far/near of at most {MAX_DEPTH_RATIO:g}")
-    return None
-
-
 def fit_to_image(cam: Camera, size: tuple[int, int], where: str, image: Path) -> Camera:
     """A camera whose K is stated for one image size, made to fit the image actually found.
 
