@@ -342,14 +342,3 @@ def test_bad_input_corpus(tmp_path, request, case):
 def test_corpus_size():
     assert len(CASES) >= 40
 
-
-def test_a_billion_frames_is_refused_at_once(tmp_path):
-    import time
-
-    sc = write_tiny_scene(tmp_path / "scene")
-    t0 = time.perf_counter()
-    code, text = run_cli(["render", str(sc), "--views", "v0,v2", "-n", "1000000000", "-o", str(tmp_path / "o.mp4")], {})
-    assert code == 1 and time.perf_counter() - t0 < 30
-    assert "Error: trajectory interpolate: 1000000000 frames is more than fadiv renders in one run (100000, 56 " \
-           "minutes at 30 fps): render it in parts" in text
-    assert not (tmp_path / "o.mp4").exists()

@@ -92,7 +92,7 @@ def test_full_disk_keeps_the_old_video_with_overwrite(tiny_disk, scene):
 def test_full_disk_frames_keep_only_whole_frames(small_disk, scene):
     from fadiv_cli.scenes.base import load_image
 
-    out = small_disk("64k") / "frames"
+    out = small_disk("300k") / "frames"  # enough for the up-front estimate, too little for the frames
     code, text = render(scene, str(out) + "/")
     assert code == 1, text
     msg = error_line(text)

@@ -58,14 +58,15 @@ def test_ctrl_c_during_overwrite_keeps_the_complete_video(tiny_scene, tmp_path):
     import imageio.v3 as iio
 
     out = tmp_path / "v.mp4"
-    run_render_job(job_for(tiny_scene, out), StopAt(-1, None), crf=18, near=None, far=None, batch_size=1,
-                   device="cpu", console=stderr_console(), quiet=True)
+    run_render_job(job_for(tiny_scene, out), StopAt(-1, None), batch_size=1)
     complete = out.read_bytes()
     assert len(list(iio.imiter(out))) == 6
-    job = prepare_render_job(str(tiny_scene), "interpolate", str(out), "v0,v2", None, 6, None, "png", 1.0,
-                             None, False, False, True, 2)
+    job = prepare_render_job(scene=str(tiny_scene), trajectory="interpolate", output=str(out), views="v0,v2",
+                             num_frames=6, overwrite=True, view_count=2)
+    notes = []
     with pytest.raises(KeyboardInterrupt):
-        run_render_job(job, StopAt(2, KeyboardInterrupt()), crf=18, near=None, far=None, batch_size=1,
-                       device="cpu", console=stderr_console(), quiet=True)
+        run_render_job(job, StopAt(2, KeyboardInterrupt()), batch_size=1, on_stop=notes.append)
     assert out.read_bytes() == complete  # not replaced by the 2-frame video
+    assert notes == [f"Stopped (interrupted) after 2 frame(s): the existing {out} was left as it was (not replaced "
+                     "by a shorter video)"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["scene", "v.mp4"]

@@ -177,13 +177,18 @@ def render_with_progress(job, model, *, console, crf, near, far, batch_size, dev
             TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
             TextColumn("{task.fields[fps]:.2f} frames/s"), TimeRemainingColumn(), console=console, transient=False,
         )
+    try:
+        limit = memory_limit()  # FADIV_MEMORY_LIMIT checked before the first frame; the job's locks released if bad
+    except BaseException:
+        job.release()
+        raise
     task = progress.add_task("rendering", total=len(job.targets) - len(job.skip), fps=0.0)
     if own:
         progress.start()
     try:
         return run_render_job(
             job, model, crf=crf, near=near, far=far, batch_size=batch_size, device=device,
-            memory_limit=memory_limit(),
+            memory_limit=limit,
             on_progress=lambda n, fps: progress.update(task, completed=n, fps=fps),
             on_stop=lambda note: console.print(f"[yellow]{note}[/yellow]"),
         )

@@ -20,14 +20,12 @@ give the same list on every machine.
 
 from __future__ import annotations
 
-import os
 import random
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 from fadiv_cli import metrics
-from fadiv_cli.errors import OutputError, SceneError
+from fadiv_cli.errors import SceneError
 
 TASKS = ("interpolation", "extrapolation")
 
@@ -72,14 +70,9 @@ def write_triplets(path: Path, triplets: list[Triplet], header: str = "") -> Pat
     """Write the list file whole or not at all (temporary name, then rename)."""
     path = Path(path)
     text = "".join(f"# {h}\n" for h in header.splitlines()) + "".join(t.line() + "\n" for t in triplets)
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except OSError as e:
-        raise OutputError(f"could not write the triplet list {path}: {e.strerror or e}") from None
-    return path
+    from fadiv_cli.atomic import atomic_write_text
+
+    return atomic_write_text(path, text, what="the triplet list")
 
 
 def _sequences(root: Path) -> list[tuple[str, list[str]]]:
