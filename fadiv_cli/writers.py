@@ -195,20 +195,11 @@ class VideoWriter:
         self.count += 1
 
     def _send(self, data: bytes) -> None:
-        """Write one whole frame to ffmpeg; Ctrl-C / SIGTERM wait until it is written (no cut frame)."""
-        import signal
-        import threading
-
-        main = threading.current_thread() is threading.main_thread() and hasattr(signal, "pthread_sigmask")
-        old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM}) if main else None
-        try:
-            view = memoryview(data)
-            while view:
-                n = self._proc.stdin.write(view)
-                view = view[n or 0:]
-        finally:
-            if old is not None:
-                signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        """Write one whole frame to ffmpeg (the render job holds Ctrl-C / SIGTERM back meanwhile)."""
+        view = memoryview(data)
+        while view:
+            n = self._proc.stdin.write(view)
+            view = view[n or 0:]
 
     def _finish(self) -> tuple[int, str]:
         """Close ffmpeg's input, wait for it; (exit status, its messages)."""
