@@ -22,6 +22,7 @@ import socket
 import time
 from pathlib import Path
 
+from fadiv_cli.atomic import pid_alive
 from fadiv_cli.errors import OutputError
 
 SETTINGS_VERSION = 1
@@ -51,15 +52,7 @@ def _process_start(pid: int) -> str | None:
 
 def _alive(pid: int, start: str | None) -> bool:
     """Whether the process that wrote a lock still runs (the same PID and, where known, start time)."""
-    if pid <= 0:
-        return False
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        pass
-    except OSError:
+    if not pid_alive(pid):
         return False
     now = _process_start(pid)
     return start is None or now is None or now == start
