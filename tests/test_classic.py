@@ -98,6 +98,21 @@ def test_picks_the_plane_where_the_views_agree():
     assert torch.allclose(out3, vol3[0, 0, 3], atol=1e-4)
 
 
+def test_plane_index_is_the_plane_where_the_views_agree():
+    """The output's plane_index (B, H, W) is the soft-argmin plane: 2 where the views agree on plane 2;
+    NaN in holes no view sees."""
+    vol, val = rand_psv(B=2, V=2, D=5, seed=1)
+    vol[0, 1, 2] = vol[0, 0, 2]
+    vol[1, 1, 4] = vol[1, 0, 4]
+    val[1, :, :, :, :, 20:] = 0
+    vol[1, :, :, :, :, 20:] = 0
+    index = ClassicRenderer(num_planes=5, window=5, temperature=0.01)(vol, val)["plane_index"]
+    assert index.shape == (2, 20, 24) and index.dtype == torch.float32
+    assert torch.allclose(index[0], torch.full((20, 24), 2.0), atol=1e-3)
+    assert torch.allclose(index[1, :, :16], torch.full((20, 16), 4.0), atol=1e-3)
+    assert bool(torch.isnan(index[1, :, 20:]).all())
+
+
 def test_single_valid_view_and_holes():
     vol, val = rand_psv(V=2, D=3, H=16, W=40, seed=3)
     vol[0, 1] = vol[0, 0]  # agree everywhere they overlap, on every plane

@@ -177,10 +177,15 @@ def test_untrained_default_net_reproduces_the_classic_renderer():
     batch = psv_batch(samples, 24, None)
     with torch.no_grad():
         a = net(batch.volume, batch.valid)
-        b = classic(batch.volume, batch.valid)["rgb"]
+        c = classic(batch.volume, batch.valid)
+    b = c["rgb"]
     seen = (batch.valid.amax(dim=(1, 2)) > 0).expand_as(b)  # pixels some view sees on some plane
     diff = (a["rgb"] - b).abs()[seen]
     assert float(diff.median()) < 1e-4 and float(diff.mean()) < 5e-3
+    # the plane each pixel comes from (the source of depth export) agrees too
+    both = torch.isfinite(a["plane_index"]) & torch.isfinite(c["plane_index"])
+    assert float(both.float().mean()) > 0.9
+    assert float((a["plane_index"] - c["plane_index"])[both].abs().median()) < 0.05
     assert a["masks"].shape == (2, 24, 48, 64)
     torch.testing.assert_close(a["masks"].sum(1), torch.ones(2, 48, 64))
 

@@ -181,18 +181,21 @@ class ClassicRenderer(PlaneSweepRenderer):
             volume: (B, V, D, 3, H, W) warped inputs in [0, 1], zero where invalid.
             valid: (B, V, D, 1, H, W) validity masks.
         Returns:
-            dict(rgb=(B, 3, H, W) float32 in [0, 1], masks=None).
+            dict(rgb=(B, 3, H, W) float32 in [0, 1], masks=None, plane_index=(B, H, W) float32: the
+            soft-argmin plane index of each pixel, NaN where no view sees it).
         """
         if volume.ndim != 6 or volume.shape[3] != 3:
             raise ValueError(f"volume must be (B, V, D, 3, H, W), got {tuple(volume.shape)}")
         if valid.shape[:3] != volume.shape[:3] or valid.shape[3] != 1 or valid.shape[4:] != volume.shape[4:]:
             raise ValueError(f"valid must be (B, V, D, 1, H, W) matching {tuple(volume.shape)}, got {tuple(valid.shape)}")
         device = volume.device
-        rgb = torch.stack([self._render_one(volume[b].float().cpu(), valid[b].float().cpu()) for b in range(volume.shape[0])])
-        return {"rgb": rgb.to(device), "masks": None}
+        outs = [self._render_one(volume[b].float().cpu(), valid[b].float().cpu()) for b in range(volume.shape[0])]
+        rgb = torch.stack([o[0] for o in outs])
+        index = torch.stack([o[1] for o in outs])
+        return {"rgb": rgb.to(device), "masks": None, "plane_index": index.to(device)}
 
-    def _render_one(self, vol: torch.Tensor, val: torch.Tensor) -> torch.Tensor:
-        """vol (V, D, 3, H, W), val (V, D, 1, H, W) -> rgb (3, H, W).
+    def _render_one(self, vol: torch.Tensor, val: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """vol (V, D, 3, H, W), val (V, D, 1, H, W) -> rgb (3, H, W), plane index (H, W).
 
         Two passes over the planes in chunks: the first stores the windowed cost of every plane as
         softmax logits (D, H, W), the second mixes the colours with the normalised weights. The
@@ -242,23 +245,26 @@ class ClassicRenderer(PlaneSweepRenderer):
             torch.set_num_threads(prev)
             cv2.setNumThreads(prev_cv)
         run_sum, run_idx, run_cnt, run_rgb = (sum(p[i] for p in parts) for i in range(4))
+        plane_index = run_idx / run_sum.clamp(min=1e-30)
         if self.mode == "soft":
             rgb = run_rgb / run_cnt.clamp(min=1e-12)
             filled = supported & (run_cnt > 1e-6 * run_sum.clamp(min=1e-30))
         else:  # colour at the soft-argmin plane
-            index = run_idx / run_sum.clamp(min=1e-30)
+            index = plane_index
             rgb = torch.zeros(3, H, W)
             filled = torch.zeros(H, W, dtype=torch.bool)
             rgb[:, supported], filled[supported] = _colour_at(vol, val, index, supported)
         if not bool(supported.all()):
             # no plane had enough support (views barely overlap here): the plane of the neighbours
             use = ~supported
-            index = _fill_index(run_idx / run_sum.clamp(min=1e-30), supported, D)
+            index = _fill_index(plane_index, supported, D)
             rgb[:, use], filled[use] = _colour_at(vol, val, index, use)
+            plane_index = torch.where(use, index, plane_index)
         holes = ~filled
+        plane_index = plane_index.masked_fill(holes, float("nan"))
         if bool(holes.any()):
             rgb = _inpaint(rgb, holes) if self.fill == "telea" else _fill_nearest(rgb, holes)
-        return rgb.clamp(0, 1)
+        return rgb.clamp(0, 1), plane_index
 
 
     def _cost_pass(self, vol, val, logits, chunks) -> None:

@@ -195,7 +195,8 @@ class PlaneSelectNet(PlaneSweepRenderer):
     """Plane- and view-selection network over a PSV (see the module docstring).
 
     forward(volume (B, V, D, 3, H, W) in [0, 1], valid (B, V, D, 1, H, W)) ->
-    dict(rgb (B, 3, H, W) in [0, 1], masks (B, D, H, W) plane weights).
+    dict(rgb (B, 3, H, W) in [0, 1], masks (B, D, H, W) plane weights, plane_index (B, H, W) the
+    weights' expected plane index, NaN in holes no view sees).
     """
 
     has_masks = True
@@ -320,7 +321,9 @@ class PlaneSelectNet(PlaneSweepRenderer):
         fill = push_pull(rgb.detach() * (1 - hole), 1 - hole) + 0.5 * torch.tanh(self.head_fill(x))
         rgb = hole * fill + (1 - hole) * rgb
         rgb = rgb + cfg.residual_scale * torch.tanh(self.head_rgb(x))
-        return {"rgb": rgb.clamp(0.0, 1.0), "masks": plane_w}
+        planes = torch.arange(D, dtype=plane_w.dtype, device=plane_w.device)
+        index = torch.einsum("bdhw,d->bhw", plane_w, planes).masked_fill(hole[:, 0] > 0, float("nan"))
+        return {"rgb": rgb.clamp(0.0, 1.0), "masks": plane_w, "plane_index": index}
 
 
 def build(config: PlaneSelectConfig) -> PlaneSelectNet:

@@ -66,7 +66,10 @@ class Renderer(Protocol):
             depths: (D,) plane depths (D = num_planes), or None when num_planes is 0.
         Returns:
             dict(rgb=(B, 3, H, W), masks=(B, D, H, W) or None); a renderer that copies one input
-            per target also gives sources=[input index] * B.
+            per target also gives sources=[input index] * B; a renderer that knows which plane each
+            pixel comes from also gives plane_index=(B, H, W) float32, the expected (fractional)
+            plane index in 0..D-1 (the soft-argmin over `depths`; NaN where no plane is known), the
+            source of `fadiv render --depth`.
         """
         ...
 
