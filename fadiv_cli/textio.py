@@ -63,24 +63,35 @@ def reprlib_repr(value: Any) -> str:
 
 
 def read_bytes(path: str | Path, what: str = "file", error: type[FadivError] = FadivError,
-               limit: int = MAX_TEXT_BYTES) -> bytes:
-    """A file's bytes, or `error` saying it is missing, a folder, unreadable or too large."""
+               limit: int = MAX_TEXT_BYTES, *, advice: dict[str, str] | None = None) -> bytes:
+    """A file's bytes, or `error` saying it is missing, a folder, unreadable or too large.
+
+    `advice` replaces the text after the cause for any of the keys "folder", "missing",
+    "permission", "os" and "large" (what the user should do, in the caller's words).
+    """
     path = Path(path)
+    say = {"folder": "is a folder, not a file: give the file itself",
+           "missing": "does not exist: check the path",
+           "permission": "cannot be read: permission denied: make it readable (chmod a+r)",
+           "os": "",
+           "large": f"is larger than {limit >> 20} MiB: this is not a {what} fadiv can read"}
+    say.update(advice or {})
     try:
         if path.is_dir():
-            raise error(f"{what} {path} is a folder, not a file: give the file itself")
+            raise error(f"{what} {path} {say['folder']}")
         with open(path, "rb") as f:
             data = f.read(limit + 1)
     except FileNotFoundError:
-        raise error(f"{what} {path} does not exist: check the path") from None
+        raise error(f"{what} {path} {say['missing']}") from None
     except PermissionError:
-        raise error(f"{what} {path} cannot be read: permission denied: make it readable (chmod a+r)") from None
+        raise error(f"{what} {path} {say['permission']}") from None
     except IsADirectoryError:
-        raise error(f"{what} {path} is a folder, not a file: give the file itself") from None
+        raise error(f"{what} {path} {say['folder']}") from None
     except OSError as e:
-        raise error(f"{what} {path} cannot be read ({e.strerror or type(e).__name__})") from None
+        tail = f": {say['os']}" if say["os"] else ""
+        raise error(f"{what} {path} cannot be read ({e.strerror or type(e).__name__}){tail}") from None
     if len(data) > limit:
-        raise error(f"{what} {path} is larger than {limit >> 20} MiB: this is not a {what} fadiv can read")
+        raise error(f"{what} {path} {say['large']}")
     return data
 
 

@@ -492,3 +492,19 @@ def test_choose_three_views(tmp_path):
     targets = [sc.views[i].camera for i in (0, 1)]
     idx, why = choose_views(sc.views, 3, targets)
     assert idx[:2] == [0, 1] and "nearest to the trajectory" in why
+
+
+def test_image_read_errors_say_what_to_do(tmp_path, monkeypatch):
+    """Reading an image file: a folder, a missing file and an oversized one each get their own advice."""
+    from fadiv_cli.errors import ImageError
+    from fadiv_cli.scenes import base
+
+    with pytest.raises(ImageError, match=r"is a folder, not an image file: give the path of the image itself$"):
+        base.read_image_bytes(tmp_path)
+    with pytest.raises(ImageError, match=r"nope.png does not exist: check the path in the pose file$"):
+        base.read_image_bytes(tmp_path / "nope.png")
+    big = tmp_path / "big.png"
+    big.write_bytes(b"\0" * (3 << 20))
+    monkeypatch.setattr(base, "MAX_IMAGE_BYTES", 2 << 20)
+    with pytest.raises(ImageError, match=r"big.png is larger than 2 MiB: downscale it first$"):
+        base.read_image_bytes(big)

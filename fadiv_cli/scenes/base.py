@@ -10,6 +10,7 @@ import torch
 
 from fadiv_cli.errors import ImageError
 from fadiv_cli.geometry import Camera
+from fadiv_cli.textio import read_bytes
 
 
 @dataclass
@@ -96,25 +97,12 @@ def read_image_bytes(path: Path) -> bytes:
 
     Raises ImageError naming the real cause: missing, a folder, permission denied, too large.
     """
-    path = Path(path)
-    try:
-        if path.is_dir():
-            raise ImageError(f"image {path} is a folder, not an image file: give the path of the image itself")
-        with open(path, "rb") as f:
-            data = f.read(MAX_IMAGE_BYTES + 1)
-    except FileNotFoundError:
-        raise ImageError(f"image {path} does not exist: check the path in the pose file") from None
-    except PermissionError:
-        raise ImageError(f"image {path} cannot be read: permission denied: make it readable "
-                         "(chmod a+r) or copy it somewhere you can read") from None
-    except IsADirectoryError:
-        raise ImageError(f"image {path} is a folder, not an image file: give the path of the image itself") from None
-    except OSError as e:
-        raise ImageError(f"image {path} cannot be read ({e.strerror or type(e).__name__}): "
-                         "check the file and the disk") from None
-    if len(data) > MAX_IMAGE_BYTES:
-        raise ImageError(f"image {path} is larger than {MAX_IMAGE_BYTES >> 20} MiB: downscale it first")
-    return data
+    return read_bytes(path, "image", ImageError, MAX_IMAGE_BYTES, advice={
+        "folder": "is a folder, not an image file: give the path of the image itself",
+        "missing": "does not exist: check the path in the pose file",
+        "permission": "cannot be read: permission denied: make it readable (chmod a+r) or copy it somewhere you can read",
+        "os": "check the file and the disk",
+        "large": f"is larger than {MAX_IMAGE_BYTES >> 20} MiB: downscale it first"})
 
 
 def _header(path: Path, data: bytes | None = None) -> tuple[int, int, int] | None:
