@@ -53,16 +53,6 @@ def measure_psv(width: int, height: int, planes: int, views: int, repeats: int) 
     return 1e3 * timing.time_call(lambda: plane_sweep(images, cams[:views], [cams[-1]], depths), repeats).wall
 
 
-def model_precision(model, requested: str) -> str:
-    """The precision a model runs in, as it reports it (fp32 when it says nothing)."""
-    plan = getattr(model, "plan", None)
-    p = getattr(plan, "precision", None) or getattr(model, "precision", None)
-    if isinstance(p, str) and p in PRECISIONS:
-        return p
-    dt = getattr(model, "dtype", None)
-    return {"torch.bfloat16": "bf16", "torch.float16": "fp16"}.get(str(dt), "fp32" if requested == "auto" else requested)
-
-
 def forward_inputs(model, width: int, height: int, batch: int) -> tuple[torch.Tensor, torch.Tensor]:
     """Random PSV for `model`: volume (B, V, D, 3, H, W) and validity (B, V, D, 1, H, W) of ones."""
     V = model.num_views or 2
@@ -134,7 +124,7 @@ def forward_figures(name: str, width: int, height: int, batches: list[int], repe
     """The forward row of one model at one size (ms at each batch, GFLOP/s and share of the peak
     of its precision), and its mixed-scale row (None for models without that mode)."""
     model = get_model(name, allow_untrained=True, precision=precision, device=device)
-    prec = model_precision(model, precision)
+    prec = model.precision  # what it runs in (auto resolved)
     flops = variant_flops(name, width, height)
     per_batch = {b: measure_forward(model, width, height, b, repeats) for b in batches}
     best_b = min(per_batch, key=per_batch.get)

@@ -515,6 +515,13 @@ def test_every_registered_renderer_has_the_interface():
     wrapped = get_model("fadiv-test-tiny", allow_untrained=True, precision="fp32")
     assert missing_members(wrapped) == [] and wrapped.frame_bytes(48, 32, 2) == wrapped.net.frame_bytes(48, 32, 2)
     assert missing_members(object()) == list(MEMBERS)
+    # the precision each reports: the wrapper's choice for a network, fp32 for the others
+    assert wrapped.precision == "fp32" and get_model("classic").precision == "fp32"
+    assert get_model("nearest").precision == "fp32"
+    from fadiv_cli.models.inference import cpu_bf16_speedup
+
+    if cpu_bf16_speedup() > 0:
+        assert get_model("fadiv-test-tiny", allow_untrained=True, precision="bf16").precision == "bf16"
 
 
 def test_mixed_scale_sets_the_model_attribute():

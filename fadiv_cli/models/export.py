@@ -52,8 +52,8 @@ class ExportGraph(nn.Module):
         from fadiv_cli.models.fadiv import FadivNet, mixed_scale_error
 
         if not isinstance(net, FadivNet):
-            raise ModelError(f"{getattr(net, 'name', net)}: ONNX export supports the FaDIV-Syn networks only")
-        if isinstance(net.gating, PackedPlaneGating) or getattr(net.head, "fused", False):
+            raise ModelError(f"{type(net).__name__}: ONNX export supports the FaDIV-Syn networks only")
+        if isinstance(net.gating, PackedPlaneGating) or net.head.fused:
             raise ModelError("ExportGraph needs an unfused network (build it, do not prepare it for inference)")
         if mixed_scale and not net.has_masks:
             raise mixed_scale_error(net.name)
@@ -128,16 +128,16 @@ def load_network(name: str | None, checkpoint: str | os.PathLike | None = None,
         else:
             raise ModelError(f"variant {name} has no trained weights: pass --checkpoint PATH or --allow-untrained "
                              "to export it with random weights")
-    _check_architecture(net.name, getattr(net, "config", None))
+    _check_architecture(net.name, net.config)
     return net.float().eval()
 
 
 def _check_architecture(name: str, config: Any) -> None:
-    arch = getattr(config, "architecture", None)
+    arch = config.architecture
     if arch != "fadiv":
         from fadiv_cli.models.registry import list_variants
 
-        ok = ", ".join(s.name for s in list_variants() if getattr(s.config, "architecture", None) == "fadiv")
+        ok = ", ".join(s.name for s in list_variants() if s.config.architecture == "fadiv")
         raise ModelError(f"{name} (architecture {arch!r}) cannot be exported to ONNX: export supports the "
                          f"FaDIV-Syn networks ({ok})")
 

@@ -47,6 +47,7 @@ class NearestRenderer:
     supports_mixed_scale = False
     batchable = False
     weights_source = "none (copies the nearest input view)"
+    precision = "fp32"
     mixed_scale = WITHOUT_MIXED_SCALE
 
     def frame_bytes(self, width: int, height: int, num_views: int) -> int:

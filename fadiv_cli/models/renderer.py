@@ -39,6 +39,8 @@ class Renderer(Protocol):
         batchable: several target poses in one pass can be faster than one at a time (when False,
             the render never measures batch sizes and renders frame by frame).
         weights_source: one line for summaries: bundled file, checkpoint, untrained, or none.
+        precision: what it computes in: "fp32", "bf16" or "fp16" (the inference wrapper's choice for
+            a network; fp32 for the others).
     """
 
     name: str
@@ -50,6 +52,7 @@ class Renderer(Protocol):
     mixed_scale: bool
     batchable: bool
     weights_source: str
+    precision: str
 
     def frame_bytes(self, width: int, height: int, num_views: int) -> int:
         """Rough peak memory (bytes) that one target frame of this size costs, PSV included."""
@@ -75,7 +78,7 @@ class Renderer(Protocol):
 
 
 MEMBERS = ("name", "num_views", "num_planes", "depth_range", "has_masks", "supports_mixed_scale", "mixed_scale",
-           "batchable", "weights_source", "frame_bytes", "render")
+           "batchable", "weights_source", "precision", "frame_bytes", "render")
 
 
 def missing_members(obj) -> list[str]:
@@ -112,6 +115,7 @@ class PlaneSweepRenderer(nn.Module):
     supports_mixed_scale = False
     batchable = True
     weights_source = "none"
+    precision = "fp32"
     activation_bytes_per_pixel = 2048
     plane_work_bytes_per_pixel = 0
     supports_bf16_weights = False  # a network that runs with bf16 weights (see models.inference)
