@@ -194,15 +194,15 @@ def _xy(points: np.ndarray, view: str) -> tuple[np.ndarray, np.ndarray]:
     return sa * points[..., a], sb * points[..., b]
 
 
+IN_COLORS = ["#d62728", "#1f77b4", "#2ca02c", "#9467bd"]  # input cameras, in order
+
+
 def draw_preview(p: Preview, title: str = ""):
     """The preview as a matplotlib Figure (Agg canvas): top-down and side plots over the strip."""
     require_matplotlib()
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
-    from matplotlib.lines import Line2D
-    from matplotlib.patches import Patch
 
-    n = len(p.targets)
     centres_in = np.stack([c.center.numpy() for c in p.inputs])
     centres_t = np.stack([c.center.numpy() for c in p.targets])
     every = np.concatenate([centres_in, centres_t])
@@ -210,8 +210,6 @@ def draw_preview(p: Preview, title: str = ""):
     base = float(np.linalg.norm(centres_in[1] - centres_in[0])) if len(centres_in) > 1 else 0.0
     scale = max(span, base, 1e-6)
     fdepth = 0.25 * scale  # frustum length in the plots
-    strip = {i for i, _ in p.strip}
-    cols = max(1, len(p.strip))
 
     fig = Figure(figsize=(13, 7.4), dpi=100, layout="constrained")
     FigureCanvasAgg(fig)
@@ -223,58 +221,77 @@ def draw_preview(p: Preview, title: str = ""):
     if title:
         fig.suptitle(title, fontsize=12)
     cmap = _colormap()
-    in_colors = ["#d62728", "#1f77b4", "#2ca02c", "#9467bd"]
     # the mean input camera's field of view, for the depth-range band
     ref = p.inputs[0]
-    fx, fy = float(ref.K[0, 0]), float(ref.K[1, 1])
-    half = {"top": (ref.width / 2) / fx, "side": (ref.height / 2) / fy}
+    half = {"top": (ref.width / 2) / float(ref.K[0, 0]), "side": (ref.height / 2) / float(ref.K[1, 1])}
     for name, ax in axes.items():
-        a = half[name]
-        _depth_band(ax, p, name, a, far_limit=p.near + 50 * scale + 10 * p.near)
-        # trajectory: a line through the centres, coloured by frame index
-        x, y = _xy(centres_t, name)
-        ax.plot(x, y, "-", color="0.6", lw=1, zorder=1)
-        ax.scatter(x, y, c=np.arange(n), cmap=cmap, s=14, zorder=3, vmin=0, vmax=max(n - 1, 1))
-        _number_frames(ax, x, y, scale)
-        for i in strip:  # the strip's frames: their frusta and a marker
-            fr = _frustum(p.targets[i], 0.6 * fdepth)
-            _draw_frustum(ax, fr, name, color=cmap(i / max(n - 1, 1)), lw=1.0)
-            ax.plot(x[i], y[i], "o", ms=9, mfc="none", mec="#ff7f0e", mew=1.6, zorder=4)
-        # input cameras: frusta, centres, names
-        for k, cam in enumerate(p.inputs):
-            color = in_colors[k % len(in_colors)]
-            _draw_frustum(ax, _frustum(cam, fdepth), name, color=color, lw=2.0)
-            cx, cy = _xy(cam.center.numpy(), name)
-            ax.plot(cx, cy, "s", color=color, ms=8, zorder=5)
-        # limits: the cameras and their frusta, and the depth range when it is not far beyond them
-        pts = [_xy(_frustum(c, fdepth), name) for c in p.inputs] + [(x, y)]
-        pts += [_xy(_frustum(p.targets[i], 0.6 * fdepth), name) for i in strip]
-        xs = np.concatenate([np.ravel(q[0]) for q in pts])
-        ys = np.concatenate([np.ravel(q[1]) for q in pts])
-        reach = (ys if name == "top" else xs).max() + 3 * scale
-        shown = [d for d in (p.near, p.far) if d <= reach]
-        if shown:
-            extra = np.array(shown)
-            if name == "top":
-                ys = np.concatenate([ys, extra])
-                xs = np.concatenate([xs, a * extra, -a * extra])
-            else:
-                xs = np.concatenate([xs, extra])
-                ys = np.concatenate([ys, a * extra, -a * extra])
-        _set_equal_limits(ax, xs, ys, BOX_ASPECT)
-        _name_inputs(ax, p, name, in_colors)
-        ax.grid(True, color="0.9", lw=0.6)
-        ax.set_axisbelow(True)
+        _draw_cameras(ax, p, name, half[name], centres_t, scale, fdepth, cmap)
     if overview:
-        _depth_overview(fig.add_subplot(top[2]), p, half["top"], centres_in, centres_t, in_colors, cmap)
+        _depth_overview(fig.add_subplot(top[2]), p, half["top"], centres_in, centres_t, IN_COLORS, cmap)
     axes["top"].set_title("top-down (seen from above)", fontsize=10)
     axes["top"].set_xlabel("x: right of the mean input view (scene units)")
     axes["top"].set_ylabel("z: forward (scene units)")
     axes["side"].set_title("side (seen from the right)", fontsize=10)
     axes["side"].set_xlabel("z: forward (scene units)")
     axes["side"].set_ylabel("up (scene units)")
+    _legend(fig, p, cmap)
+    _draw_strip(fig, gs[1], p, cmap)
+    return fig
+
+
+def _draw_cameras(ax, p: Preview, name: str, a: float, centres_t: np.ndarray, scale: float, fdepth: float,
+                  cmap) -> None:
+    """One plot ("top" or "side"): depth band, trajectory, the strip's frusta, the input cameras.
+
+    `a` is the tangent of the half field of view of the mean input camera in that plot's plane;
+    centres_t (N, 3) are the trajectory's camera centres.
+    """
+    n = len(p.targets)
+    strip = {i for i, _ in p.strip}
+    _depth_band(ax, p, name, a, far_limit=p.near + 50 * scale + 10 * p.near)
+    # trajectory: a line through the centres, coloured by frame index
+    x, y = _xy(centres_t, name)
+    ax.plot(x, y, "-", color="0.6", lw=1, zorder=1)
+    ax.scatter(x, y, c=np.arange(n), cmap=cmap, s=14, zorder=3, vmin=0, vmax=max(n - 1, 1))
+    _number_frames(ax, x, y, scale)
+    for i in strip:  # the strip's frames: their frusta and a marker
+        fr = _frustum(p.targets[i], 0.6 * fdepth)
+        _draw_frustum(ax, fr, name, color=cmap(i / max(n - 1, 1)), lw=1.0)
+        ax.plot(x[i], y[i], "o", ms=9, mfc="none", mec="#ff7f0e", mew=1.6, zorder=4)
+    # input cameras: frusta, centres, names
+    for k, cam in enumerate(p.inputs):
+        color = IN_COLORS[k % len(IN_COLORS)]
+        _draw_frustum(ax, _frustum(cam, fdepth), name, color=color, lw=2.0)
+        cx, cy = _xy(cam.center.numpy(), name)
+        ax.plot(cx, cy, "s", color=color, ms=8, zorder=5)
+    # limits: the cameras and their frusta, and the depth range when it is not far beyond them
+    pts = [_xy(_frustum(c, fdepth), name) for c in p.inputs] + [(x, y)]
+    pts += [_xy(_frustum(p.targets[i], 0.6 * fdepth), name) for i in strip]
+    xs = np.concatenate([np.ravel(q[0]) for q in pts])
+    ys = np.concatenate([np.ravel(q[1]) for q in pts])
+    reach = (ys if name == "top" else xs).max() + 3 * scale
+    shown = [d for d in (p.near, p.far) if d <= reach]
+    if shown:
+        extra = np.array(shown)
+        if name == "top":
+            ys = np.concatenate([ys, extra])
+            xs = np.concatenate([xs, a * extra, -a * extra])
+        else:
+            xs = np.concatenate([xs, extra])
+            ys = np.concatenate([ys, a * extra, -a * extra])
+    _set_equal_limits(ax, xs, ys, BOX_ASPECT)
+    _name_inputs(ax, p, name, IN_COLORS)
+    ax.grid(True, color="0.9", lw=0.6)
+    ax.set_axisbelow(True)
+
+
+def _legend(fig, p: Preview, cmap) -> None:
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    n = len(p.targets)
     legend = [
-        Line2D([], [], marker="s", color=in_colors[0], lw=2, label="input cameras (frusta)"),
+        Line2D([], [], marker="s", color=IN_COLORS[0], lw=2, label="input cameras (frusta)"),
         Line2D([], [], marker="o", color="0.6", mfc=cmap(0.5), mec=cmap(0.5), lw=1,
                label=f"trajectory: frames 0 to {n - 1}, colour = frame"),
         Line2D([], [], marker="o", ls="none", mfc="none", mec="#ff7f0e", mew=1.6, ms=9, label="frames shown in the strip"),
@@ -282,18 +299,23 @@ def draw_preview(p: Preview, title: str = ""):
               label=f"depth range [{p.near:.3g}, {p.far:.3g}] ({_short_source(p.depth_source)})"),
     ]
     fig.legend(handles=legend, loc="outside lower center", ncols=len(legend), fontsize=9, frameon=False)
-    if p.strip:
-        bottom = gs[1].subgridspec(1, cols)
-        for k, (i, img) in enumerate(p.strip):
-            ax = fig.add_subplot(bottom[k])
-            ax.imshow(img, interpolation="bilinear")
-            ax.set_title(f"frame {i}", fontsize=9)
-            ax.set_xticks([])
-            ax.set_yticks([])
-            for s in ax.spines.values():
-                s.set_edgecolor(cmap(i / max(n - 1, 1)))
-                s.set_linewidth(2.5)
-    return fig
+
+
+def _draw_strip(fig, spec, p: Preview, cmap) -> None:
+    """The strip of low-resolution frames in the grid cell `spec`, framed in their trajectory colour."""
+    if not p.strip:
+        return
+    n = len(p.targets)
+    bottom = spec.subgridspec(1, len(p.strip))
+    for k, (i, img) in enumerate(p.strip):
+        ax = fig.add_subplot(bottom[k])
+        ax.imshow(img, interpolation="bilinear")
+        ax.set_title(f"frame {i}", fontsize=9)
+        ax.set_xticks([])
+        ax.set_yticks([])
+        for sp in ax.spines.values():
+            sp.set_edgecolor(cmap(i / max(n - 1, 1)))
+            sp.set_linewidth(2.5)
 
 
 def _short_source(source: str) -> str:
