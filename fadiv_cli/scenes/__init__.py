@@ -47,38 +47,50 @@ def detect_format(path: Path) -> tuple[str, Path]:
     Raises:
         SceneError when the path does not exist or holds no scene this package can read.
     """
+    path = Path(path)
+    if not path.exists():
+        raise SceneError(f"scene {path} does not exist: give a scene folder or pose file ({FOLDER_HINT})")
+    return _detect_in_folder(path) if path.is_dir() else _detect_file(path)
+
+
+def _detect_in_folder(path: Path) -> tuple[str, Path]:
+    """detect_format for a folder: the pose file or model it holds."""
+    from fadiv_cli.scenes.colmap import is_colmap_model
+    from fadiv_cli.scenes.nerfstudio import BLENDER_SPLITS
+    from fadiv_cli.scenes.realestate import is_realestate
+
+    for name, fmt in (("scene.json", "scene.json"), ("transforms.json", "nerfstudio"),
+                      ("poses_bounds.npy", "llff")):
+        if (path / name).is_file():
+            return fmt, path / name
+    if any((path / f"transforms_{split}.json").is_file() for split in BLENDER_SPLITS):
+        return "blender", path
+    for model in (path, path / "sparse" / "0", path / "sparse"):
+        if is_colmap_model(model):
+            return "colmap", model
+    for name in ("cameras.txt", "cameras_pseudo.txt"):
+        if (path / name).is_file():
+            return "middlebury", path / name
+    par = sorted(path.glob("*_par.txt"))
+    if par:
+        return "middlebury", par[0]
+    if (path / "calib.txt").is_file():
+        return "middlebury2014", path / "calib.txt"
+    re10k = [p for p in sorted(path.glob("*.txt")) if is_realestate(p)]
+    if len(re10k) == 1:
+        return "realestate10k", re10k[0]
+    if len(re10k) > 1:
+        raise SceneError(f"folder {path} holds {len(re10k)} RealEstate10k camera files: give one of them "
+                         f"({short_list([p.name for p in re10k], 5)})")
+    raise SceneError(f"no scene found in folder {path}: expected {FORMAT_HINT}")
+
+
+def _detect_file(path: Path) -> tuple[str, Path]:
+    """detect_format for a file: by its name, suffix and (for .txt and cameras files) its first lines."""
     from fadiv_cli.scenes.colmap import is_colmap_cameras, is_colmap_model
     from fadiv_cli.scenes.nerfstudio import BLENDER_SPLITS
     from fadiv_cli.scenes.realestate import is_realestate
 
-    path = Path(path)
-    if not path.exists():
-        raise SceneError(f"scene {path} does not exist: give a scene folder or pose file ({FOLDER_HINT})")
-    if path.is_dir():
-        for name, fmt in (("scene.json", "scene.json"), ("transforms.json", "nerfstudio"),
-                          ("poses_bounds.npy", "llff")):
-            if (path / name).is_file():
-                return fmt, path / name
-        if any((path / f"transforms_{split}.json").is_file() for split in BLENDER_SPLITS):
-            return "blender", path
-        for model in (path, path / "sparse" / "0", path / "sparse"):
-            if is_colmap_model(model):
-                return "colmap", model
-        for name in ("cameras.txt", "cameras_pseudo.txt"):
-            if (path / name).is_file():
-                return "middlebury", path / name
-        par = sorted(path.glob("*_par.txt"))
-        if par:
-            return "middlebury", par[0]
-        if (path / "calib.txt").is_file():
-            return "middlebury2014", path / "calib.txt"
-        re10k = [p for p in sorted(path.glob("*.txt")) if is_realestate(p)]
-        if len(re10k) == 1:
-            return "realestate10k", re10k[0]
-        if len(re10k) > 1:
-            raise SceneError(f"folder {path} holds {len(re10k)} RealEstate10k camera files: give one of them "
-                             f"({short_list([p.name for p in re10k], 5)})")
-        raise SceneError(f"no scene found in folder {path}: expected {FORMAT_HINT}")
     name, suffix = path.name, path.suffix.lower()
     if suffix == ".json" and name.startswith("transforms_") and name[11:-5] in BLENDER_SPLITS:
         return "blender", path.parent

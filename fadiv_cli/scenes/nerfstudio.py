@@ -104,6 +104,37 @@ def find_frame_image(folder: Path, file_path: str) -> Path | None:
     return None
 
 
+def _intrinsics(p: dict, iw: int, ih: int, where: str) -> tuple[int, int, float, float, float, float, list[float]]:
+    """(W, H, fx, fy, cx, cy, distortion) of a frame from its intrinsic keys `p` (frame values over
+    the file's); (iw, ih) is the image's own size, the default for w and h."""
+    model = p["camera_model"] or "OPENCV"
+    if model not in SUPPORTED_MODELS:
+        raise SceneError(f"{where}: camera_model {model} is not a pinhole model fadiv can use "
+                         f"(supported: {', '.join(SUPPORTED_MODELS)}): undistort the images first")
+    try:
+        W = int(p["w"]) if p["w"] is not None else iw
+        H = int(p["h"]) if p["h"] is not None else ih
+        if p["fl_x"] is not None:
+            fx = float(p["fl_x"])
+        elif p["camera_angle_x"] is not None:
+            fx = 0.5 * W / math.tan(0.5 * float(p["camera_angle_x"]))
+        else:
+            raise SceneError(f"{where}: no focal length: give fl_x (pixels) or camera_angle_x (radians)")
+        if p["fl_y"] is not None:
+            fy = float(p["fl_y"])
+        elif p["camera_angle_y"] is not None:
+            fy = 0.5 * H / math.tan(0.5 * float(p["camera_angle_y"]))
+        else:
+            fy = fx
+        cx = float(p["cx"]) if p["cx"] is not None else W / 2
+        cy = float(p["cy"]) if p["cy"] is not None else H / 2
+        dist = [float(p[k]) for k in DISTORTION_KEYS if p[k] is not None]
+    except (TypeError, ValueError, OverflowError, ZeroDivisionError):
+        raise SceneError(f"{where}: an intrinsic (fl_x, fl_y, cx, cy, w, h, camera_angle_x/y) is not a usable "
+                         "number") from None
+    return W, H, fx, fy, cx, cy, dist
+
+
 def load_nerfstudio(path: Path, data=None) -> Scene:
     """Load a `transforms.json` (already parsed JSON may be passed as `data`)."""
     path = Path(path)
@@ -133,32 +164,8 @@ def load_nerfstudio(path: Path, data=None) -> Scene:
             raise SceneError(f"{where}: image {path.parent / fr['file_path']} does not exist: fix file_path "
                              f"(relative to {path.name})")
         iw, ih = image_size(img)
-        p = {k: fr.get(k, data.get(k)) for k in INTRINSIC_KEYS + DISTORTION_KEYS}
-        model = p["camera_model"] or "OPENCV"
-        if model not in SUPPORTED_MODELS:
-            raise SceneError(f"{where}: camera_model {model} is not a pinhole model fadiv can use "
-                             f"(supported: {', '.join(SUPPORTED_MODELS)}): undistort the images first")
-        try:
-            W = int(p["w"]) if p["w"] is not None else iw
-            H = int(p["h"]) if p["h"] is not None else ih
-            if p["fl_x"] is not None:
-                fx = float(p["fl_x"])
-            elif p["camera_angle_x"] is not None:
-                fx = 0.5 * W / math.tan(0.5 * float(p["camera_angle_x"]))
-            else:
-                raise SceneError(f"{where}: no focal length: give fl_x (pixels) or camera_angle_x (radians)")
-            if p["fl_y"] is not None:
-                fy = float(p["fl_y"])
-            elif p["camera_angle_y"] is not None:
-                fy = 0.5 * H / math.tan(0.5 * float(p["camera_angle_y"]))
-            else:
-                fy = fx
-            cx = float(p["cx"]) if p["cx"] is not None else W / 2
-            cy = float(p["cy"]) if p["cy"] is not None else H / 2
-            dist = [float(p[k]) for k in DISTORTION_KEYS if p[k] is not None]
-        except (TypeError, ValueError, OverflowError, ZeroDivisionError):
-            raise SceneError(f"{where}: an intrinsic (fl_x, fl_y, cx, cy, w, h, camera_angle_x/y) is not a usable "
-                             "number") from None
+        W, H, fx, fy, cx, cy, dist = _intrinsics({k: fr.get(k, data.get(k)) for k in INTRINSIC_KEYS + DISTORTION_KEYS},
+                                                 iw, ih, where)
         if any(d != 0 for d in dist) and not warned:
             warnings.append(f"pose file {path}: lens distortion ({', '.join(f'{d:.3g}' for d in dist)}) is ignored: "
                             "expect errors of a few pixels near the image borders (undistort the images for exact geometry)")

@@ -53,6 +53,49 @@ def as_tensor(value, shape: tuple[int, ...], where: str, what: str) -> torch.Ten
     return x.reshape(shape)
 
 
+def _load_view(v, i: int, path: Path) -> View:
+    """View i of a scene.json's "views" list, checked."""
+    where = f"pose file {path}, view {i}"
+    if not isinstance(v, dict):
+        raise SceneError(f"{where}: each view must be an object with image, K, R, t")
+    extra = sorted(set(v) - VIEW_KEYS)
+    if extra:
+        raise SceneError(f"{where}: unknown key {shorten(extra[0], 60)}: the known keys are {', '.join(sorted(VIEW_KEYS))}")
+    for key in ("image", "K", "R", "t"):
+        if key not in v:
+            raise SceneError(f"{where} has no {key!r}: every view needs image, K, R and t")
+    if not isinstance(v["image"], str) or not v["image"]:
+        raise SceneError(f"{where}: 'image' must be a file name")
+    name = v.get("name", Path(v["image"]).stem)
+    if not isinstance(name, str) or not name:
+        raise SceneError(f"{where}: 'name' must be a non-empty string")
+    where = f"pose file {path}, view {name!r}"
+    img = path.parent / v["image"]
+    if img.is_dir():
+        raise SceneError(f"{where}: image {img} is a folder, not an image file: fix the 'image' path")
+    if not img.is_file():
+        raise SceneError(f"{where}: image {img} does not exist: fix the 'image' path (relative to {path.name})")
+    w, h = image_size(img)
+    K = as_tensor(v["K"], (3, 3), where, "K")
+    R = as_tensor(v["R"], (3, 3), where, "R")
+    t = as_tensor(v["t"], (3,), where, "t")
+    if ("width" in v) != ("height" in v):
+        raise SceneError(f"{where}: give both 'width' and 'height' (the size K is for) or neither")
+    if "width" in v:
+        try:
+            W, H = int(v["width"]), int(v["height"])
+        except (TypeError, ValueError, OverflowError):
+            raise SceneError(f"{where}: 'width' and 'height' must be integers") from None
+        if not (0 < W <= 1_000_000 and 0 < H <= 1_000_000):
+            raise SceneError(f"{where}: 'width' and 'height' must be image sizes in pixels (1 to 1000000), "
+                             f"got {shorten(v['width'], 40)} x {shorten(v['height'], 40)}")
+    else:
+        W, H = w, h
+    cam = check_camera(Camera(K=K, R=R, t=t, width=W, height=H), where)
+    cam = fit_to_image(cam, (w, h), where, img)
+    return View(name=name, image_path=img, camera=cam)
+
+
 def load_scene_json(path: Path) -> Scene:
     """Load a fadiv `scene.json`."""
     path = Path(path)
@@ -66,47 +109,7 @@ def load_scene_json(path: Path) -> Scene:
     entries = data["views"]
     if not isinstance(entries, list) or not entries:
         raise SceneError(f"pose file {path}: \"views\" must be a non-empty list of views")
-    views = []
-    for i, v in enumerate(entries):
-        where = f"pose file {path}, view {i}"
-        if not isinstance(v, dict):
-            raise SceneError(f"{where}: each view must be an object with image, K, R, t")
-        extra = sorted(set(v) - VIEW_KEYS)
-        if extra:
-            raise SceneError(f"{where}: unknown key {shorten(extra[0], 60)}: the known keys are {', '.join(sorted(VIEW_KEYS))}")
-        for key in ("image", "K", "R", "t"):
-            if key not in v:
-                raise SceneError(f"{where} has no {key!r}: every view needs image, K, R and t")
-        if not isinstance(v["image"], str) or not v["image"]:
-            raise SceneError(f"{where}: 'image' must be a file name")
-        name = v.get("name", Path(v["image"]).stem)
-        if not isinstance(name, str) or not name:
-            raise SceneError(f"{where}: 'name' must be a non-empty string")
-        where = f"pose file {path}, view {name!r}"
-        img = path.parent / v["image"]
-        if img.is_dir():
-            raise SceneError(f"{where}: image {img} is a folder, not an image file: fix the 'image' path")
-        if not img.is_file():
-            raise SceneError(f"{where}: image {img} does not exist: fix the 'image' path (relative to {path.name})")
-        w, h = image_size(img)
-        K = as_tensor(v["K"], (3, 3), where, "K")
-        R = as_tensor(v["R"], (3, 3), where, "R")
-        t = as_tensor(v["t"], (3,), where, "t")
-        if ("width" in v) != ("height" in v):
-            raise SceneError(f"{where}: give both 'width' and 'height' (the size K is for) or neither")
-        if "width" in v:
-            try:
-                W, H = int(v["width"]), int(v["height"])
-            except (TypeError, ValueError, OverflowError):
-                raise SceneError(f"{where}: 'width' and 'height' must be integers") from None
-            if not (0 < W <= 1_000_000 and 0 < H <= 1_000_000):
-                raise SceneError(f"{where}: 'width' and 'height' must be image sizes in pixels (1 to 1000000), "
-                                 f"got {shorten(v['width'], 40)} x {shorten(v['height'], 40)}")
-        else:
-            W, H = w, h
-        cam = check_camera(Camera(K=K, R=R, t=t, width=W, height=H), where)
-        cam = fit_to_image(cam, (w, h), where, img)
-        views.append(View(name=name, image_path=img, camera=cam))
+    views = [_load_view(v, i, path) for i, v in enumerate(entries)]
     depth_range = data.get("depth_range")
     if depth_range is not None:
         if not isinstance(depth_range, (list, tuple)) or len(depth_range) != 2:
