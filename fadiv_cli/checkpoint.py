@@ -36,6 +36,7 @@ import datetime as _dt
 import hashlib
 import json
 import os
+import pickle
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -85,6 +86,31 @@ def read_state_dict_file(path: str | os.PathLike) -> Any:
 
         return load_file(str(path))
     return torch.load(path, map_location="cpu", weights_only=True)
+
+
+def read_weights(path: str | os.PathLike, error: type[Exception], missing: str,
+                 unreadable: Callable[[Exception], str]) -> Any:
+    """`read_state_dict_file` for a user's weights file, every failure as `error`.
+
+    `missing` is the message when the file does not exist; `unreadable(cause)` the message when
+    the reader fails, given a one-line cause (torch's multi-page unpickler text is cut to what
+    it means for a user).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise error(missing)
+    try:
+        return read_state_dict_file(path)
+    except Exception as e:
+        raise error(unreadable(_short_cause(e))) from None
+
+
+def _short_cause(e: Exception) -> str:
+    text = str(e)
+    if "Weights only load failed" in text or isinstance(e, pickle.UnpicklingError):
+        return "not a PyTorch weights file, or one holding objects other than tensors"
+    first = text.strip().splitlines()[0] if text.strip() else type(e).__name__
+    return first if len(first) <= 200 else first[:197] + "..."
 
 
 def config_to_dict(config: Any) -> dict[str, Any]:

@@ -56,15 +56,11 @@ class VGG19Features(nn.Module):
 
 def load_vgg19(path: Path) -> VGG19Features:
     """VGG-19 features from a torchvision-format state dict file (.pth or .safetensors), frozen."""
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"VGG-19 weights {path} do not exist: pass a torchvision vgg19 state dict file")
-    from fadiv_cli.checkpoint import read_state_dict_file
+    from fadiv_cli.checkpoint import read_weights
 
-    try:
-        state = read_state_dict_file(path)
-    except Exception as e:
-        raise CheckpointError(f"VGG-19 weights {path} cannot be read ({e}): pass a torchvision vgg19 state dict") from None
+    state = read_weights(path, CheckpointError,
+                         f"VGG-19 weights {path} do not exist: pass a torchvision vgg19 state dict file",
+                         lambda cause: f"VGG-19 weights {path} cannot be read ({cause}): pass a torchvision vgg19 state dict")
     net = VGG19Features()
     wanted = {k for k in net.state_dict()}
     feats = {k: v for k, v in state.items() if k in wanted}

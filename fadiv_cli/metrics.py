@@ -216,14 +216,10 @@ def _find(sd: dict, keys: list[str], shape: tuple[int, ...], what: str) -> torch
 
 
 def _load_state(path: Path) -> dict[str, torch.Tensor]:
-    if not path.is_file():
-        raise LpipsWeightError(f"weight file {path} does not exist")
-    from fadiv_cli.checkpoint import read_state_dict_file
+    from fadiv_cli.checkpoint import read_weights
 
-    try:
-        sd = read_state_dict_file(path)
-    except Exception as e:
-        raise LpipsWeightError(f"weight file {path} cannot be read as a state dict ({type(e).__name__}: {e})") from None
+    sd = read_weights(path, LpipsWeightError, f"weight file {path} does not exist",
+                      lambda cause: f"weight file {path} cannot be read as a state dict ({cause})")
     if isinstance(sd, dict) and "state_dict" in sd and isinstance(sd["state_dict"], dict):
         sd = sd["state_dict"]
     if not isinstance(sd, dict):

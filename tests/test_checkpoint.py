@@ -223,3 +223,26 @@ def test_unsplit_checkpoints_have_no_parts(tmp_path):
     path = save_checkpoint(tmp_path / "w.safetensors", net, "fadiv-test-tiny", net.config, max_file_bytes=10**9)
     assert checkpoint_files(path) == [path]
     assert "parts" not in load_checkpoint(path).meta
+
+
+def test_user_weight_files_that_are_missing_or_not_state_dicts_get_their_callers_message(tmp_path):
+    """VGG-19 (training) and LPIPS (evaluation) weights are read by one reader, each with its own advice."""
+    from fadiv_cli.errors import CheckpointError
+    from fadiv_cli.losses import load_vgg19
+    from fadiv_cli.metrics import LpipsWeightError, _load_state
+
+    with pytest.raises(CheckpointError, match=r"VGG-19 weights .*none.pth do not exist: pass a torchvision vgg19"):
+        load_vgg19(tmp_path / "none.pth")
+    junk = tmp_path / "{odd}.pth"  # braces in a path stay as they are in the message
+    junk.write_bytes(b"not a torch file")
+    with pytest.raises(CheckpointError, match=r"VGG-19 weights .*\{odd\}.pth cannot be read \(not a PyTorch weights "
+                       r"file, or one holding objects other than tensors\): pass a torchvision vgg19 state dict$"):
+        load_vgg19(junk)
+    with pytest.raises(LpipsWeightError, match=r"weight file .*none.pth does not exist$"):
+        _load_state(tmp_path / "none.pth")
+    with pytest.raises(LpipsWeightError, match=r"\{odd\}.pth cannot be read as a state dict \(not a PyTorch weights file"):
+        _load_state(junk)
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(b"\x08" + b"\0" * 7 + b"{}")  # a header that says 8 bytes, then too few
+    with pytest.raises(LpipsWeightError, match=r"bad.safetensors cannot be read as a state dict \([^\n]+\)$"):
+        _load_state(bad)
