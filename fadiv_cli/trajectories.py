@@ -177,7 +177,11 @@ def spiral(views, frames: int, radius, turns: float, focus: float) -> list[Camer
 # ----------------------------------------------------------------------------- files
 
 def _number(value, what: str, where: str, positive=False, integer=False):
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+    try:
+        ok = ok and math.isfinite(value)
+    except OverflowError:  # an integer beyond any float
+        raise TrajectoryError(f"{where}: {what} is far too large, got {shorten(value)}") from None
     if ok and integer:
         ok = float(value).is_integer()
     if ok and positive:

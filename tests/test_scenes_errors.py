@@ -233,6 +233,43 @@ def test_middlebury_missing_image(tmp_path):
                           "images/ folder: put the image there or remove its line")
 
 
+def test_middlebury_image_name_too_long_for_the_file_system(tmp_path):
+    p = write_middlebury(tmp_path, known_cameras(2))
+    lines = p.read_text().splitlines()
+    name = "9" * 5000
+    lines[2] = " ".join([name] + lines[2].split()[1:])
+    p.write_text("\n".join(lines))
+    msg = message(p)
+    assert msg.startswith(f"pose file {p}, view '999") and len(msg) < 400
+    assert msg.endswith("... cannot be a file here (File name too long): fix the view's name")
+
+
+def test_middlebury2014_calib_entries_of_the_wrong_kind(tmp_path):
+    for i in (0, 1):
+        write_image(tmp_path / f"im{i}.png", 40, 30)
+    calib = tmp_path / "calib.txt"
+    good = "cam0=[52 0 19.5; 0 52 14.5; 0 0 1]\ncam1=[52 0 21.5; 0 52 14.5; 0 0 1]\ndoffs=2\nbaseline=100\n"
+    calib.write_text(good.replace("cam0=[52 0 19.5; 0 52 14.5; 0 0 1]", "cam0=52"))
+    assert message(calib) == (f"calibration file {calib}: cam0 must be a 3x3 matrix [fx 0 cx; 0 fy cy; 0 0 1], "
+                              "got 52.0")
+    calib.write_text(good.replace("baseline=100", "baseline=[1 2 3]"))
+    assert message(calib) == f"calibration file {calib}: baseline must be a number (millimetres), not a matrix"
+
+
+def test_numbers_beyond_any_float_are_refused_with_a_message(sj, tmp_path):
+    path, data = sj
+    data["views"][0]["K"][0][0] = 10 ** 400
+    assert message(rewrite(path, data)).startswith(f"pose file {path}, view 'a': K must be a 3x3 list of numbers, got ")
+    from fadiv_cli.errors import TrajectoryError
+    from fadiv_cli.trajectories import load_trajectory
+
+    scene = load_scene(write_scene_json(tmp_path / "s", known_cameras(2), names=["a", "b"]))
+    traj = tmp_path / "t.json"
+    traj.write_text('{"kind": "interpolate", "frames": 4, "fps": 1' + "0" * 400 + "}")
+    with pytest.raises(TrajectoryError, match=r"t.json: fps is far too large, got an integer of about 400 digits$"):
+        load_trajectory(str(traj), scene.views)
+
+
 def test_middlebury_bad_count(tmp_path):
     p = tmp_path / "cameras.txt"
     p.write_text("two\n")

@@ -31,14 +31,15 @@ IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".ppm", ".pgm", ".tif", ".tiff", ".bmp", 
 def find_image(folder: Path, name: str, where: str | None = None) -> Path:
     """The image file for a view name, looked up beside the pose file, in `images/`, then in `images_*/`."""
     bases = [folder, folder / "images"] + sorted(d for d in folder.glob("images_*") if d.is_dir())
-    for base in bases:
-        p = base / name
-        if p.is_file():
-            return p
-        for ext in IMAGE_EXTS:
-            if (base / (name + ext)).is_file():
-                return base / (name + ext)
     where = where or "the pose file"
+    for base in bases:
+        for p in [base / name] + [base / (name + ext) for ext in IMAGE_EXTS]:
+            try:
+                if p.is_file():
+                    return p
+            except OSError as e:  # a name longer than the file system allows, say
+                raise SceneError(f"{where}: image name {shorten(name, 60)} cannot be a file here "
+                                 f"({e.strerror or type(e).__name__}): fix the view's name") from None
     raise SceneError(f"{where}: image {name!r} was not found in {folder} or its images/ folder: "
                      "put the image there or remove its line")
 
@@ -75,7 +76,7 @@ def load_middlebury(path: Path) -> Scene:
         except ValueError:
             raise SceneError(f"pose file {path}, view line {i + 1}: a field is not a number") from None
         name = Path(row[0]).stem if Path(row[0]).suffix else row[0]
-        where = f"pose file {path}, view {name!r}"
+        where = f"pose file {path}, view {clip(name, 100)!r}"
         img = find_image(path.parent, row[0], where)
         w, h = image_size(img)
         cam = check_camera(Camera.from_lists(nums[0:9], nums[9:18], nums[18:21], w, h), where)
@@ -111,6 +112,12 @@ def load_middlebury2014(path: Path) -> Scene:
         if key not in c:
             raise SceneError(f"calibration file {path} has no {key}: expected the Middlebury 2014 calib.txt "
                              "(cam0, cam1, doffs, baseline, width, height)")
+    for key in ("cam0", "cam1"):
+        if not isinstance(c[key], list):
+            raise SceneError(f"calibration file {path}: {key} must be a 3x3 matrix [fx 0 cx; 0 fy cy; 0 0 1], "
+                             f"got {shorten(c[key], 40)}")
+    if not isinstance(c["baseline"], float):
+        raise SceneError(f"calibration file {path}: baseline must be a number (millimetres), not a matrix")
     b = c["baseline"] / 1000.0  # mm -> m
     if not b > 0:
         raise SceneError(f"calibration file {path}: baseline must be positive, got {c['baseline']:g}")

@@ -45,7 +45,7 @@ def as_tensor(value, shape: tuple[int, ...], where: str, what: str) -> torch.Ten
     """A nested list of numbers as a float64 tensor of `shape`, or a SceneError naming `what`."""
     try:
         x = torch.tensor(value, dtype=torch.float64)
-    except (TypeError, ValueError, RuntimeError):
+    except (TypeError, ValueError, RuntimeError, OverflowError):
         x = None
     if x is None or x.numel() != math.prod(shape):
         dims = "x".join(str(s) for s in shape)
