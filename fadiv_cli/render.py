@@ -25,6 +25,7 @@ from typing import Callable
 
 import torch
 
+from fadiv_cli.depth_export import index_to_depth
 from fadiv_cli.depth_range import DepthRange, estimate_depth_range
 from fadiv_cli.errors import BadOptionError, ModelError, ResourceError
 from fadiv_cli.geometry import Camera
@@ -33,7 +34,8 @@ from fadiv_cli.psv import plane_depths
 from fadiv_cli.scenes.base import DATASET_RANGES, View
 from fadiv_cli.scenes.validate import check_baseline
 
-FrameCallback = Callable[[int, torch.Tensor, "torch.Tensor | None"], None]
+FrameCallback = Callable[..., None]  # (i, rgb, masks) or, with depth=True, (i, rgb, masks, depth)
+PlanesCallback = Callable[["DepthPlan", list], None]  # (plan, plane depths as swept, near first)
 
 
 @dataclass
@@ -78,7 +80,9 @@ def dataset_plan(model_range: tuple[float, float] | None, data_range: tuple[floa
 @dataclass
 class RenderInfo:
     """What a render did: frames rendered, skipped, time, and the depth plan (None for a renderer
-    without planes). `sources` maps a frame to the input it copies, for renderers that copy one."""
+    without planes). `sources` maps a frame to the input it copies, for renderers that copy one.
+    `plane_depths`: the (D,) depths the planes were swept at (sweep units, near first; a renderer
+    with `plan_planes` moves them from the plan's even spread), empty without planes."""
 
     rendered: list[int] = field(default_factory=list)
     skipped: list[int] = field(default_factory=list)
@@ -87,6 +91,7 @@ class RenderInfo:
     batch_size: int = 1
     num_planes: int = 0
     sources: dict[int, int] = field(default_factory=dict)
+    plane_depths: list[float] = field(default_factory=list)
 
 
 def plan_depth(
@@ -152,6 +157,8 @@ def render_views(
     skip: set[int] | None = None,
     on_frame: FrameCallback | None = None,
     device: str = "cpu",
+    depth: bool = False,
+    on_planes: PlanesCallback | None = None,
 ) -> RenderInfo:
     """Render every target camera from the input views.
 
@@ -164,7 +171,13 @@ def render_views(
         units: the scene's `Scene.units` (a dataset whose units it is in), or None.
         batch_size: target poses per forward pass.
         skip: frame indices not to render (already complete on disk).
-        on_frame: called as on_frame(i, rgb (3, H, W) float32 [0, 1], masks (D, H, W) or None) in frame order.
+        on_frame: called as on_frame(i, rgb (3, H, W) float32 [0, 1], masks (D, H, W) or None) in frame order;
+            with `depth`, as on_frame(i, rgb, masks, depth (H, W) float32 in scene units, NaN where
+            no input view sees the pixel; `fadiv_cli.depth_export.index_to_depth`).
+        depth: also compute each frame's depth from the renderer's `plane_index` (ModelError for a
+            renderer without it).
+        on_planes: called once before the first frame with (the depth plan, the plane depths as
+            swept), for a renderer with planes.
     Returns:
         RenderInfo.
     """
@@ -183,7 +196,12 @@ def render_views(
     images = torch.stack([v.image() for v in views]).to(device)  # (V, 3, H_in, W_in)
     if depths is not None and hasattr(model, "plan_planes"):  # a renderer that places its planes where the scene is
         depths = model.plan_planes(images, sources, [rescale_camera(c, scale) for c in targets], depths.cpu()).to(device)
-    info = RenderInfo(depth=plan, batch_size=max(1, int(batch_size)), num_planes=D)
+    if depth and (depths is None or not getattr(model, "has_depth", False)):
+        raise ModelError(f"model {model.name} gives no plane index, so it has no depth to export: drop --depth")
+    info = RenderInfo(depth=plan, batch_size=max(1, int(batch_size)), num_planes=D,
+                      plane_depths=[float(d) for d in depths.cpu()] if depths is not None else [])
+    if on_planes is not None and plan is not None:
+        on_planes(plan, info.plane_depths)
     todo = [i for i in range(len(targets)) if i not in skip]
     info.skipped = [i for i in range(len(targets)) if i in skip]
     t0 = time.perf_counter()
@@ -193,11 +211,18 @@ def render_views(
         rgb = out["rgb"].float().clamp(0, 1).cpu()  # (B, 3, H, W)
         masks = out.get("masks")
         masks = masks.float().cpu() if masks is not None else None  # (B, D, H, W)
+        frame_depth = None
+        if depth:
+            if out.get("plane_index") is None:
+                raise ModelError(f"model {model.name} returned no plane index, so it has no depth to export: "
+                                 "drop --depth")
+            frame_depth = index_to_depth(out["plane_index"].float(), depths) / scale  # (B, H, W) scene units
         for k, i in enumerate(idx):
             if "sources" in out:
                 info.sources[i] = int(out["sources"][k])
             if on_frame is not None:
-                on_frame(i, rgb[k], masks[k] if masks is not None else None)
+                m = masks[k] if masks is not None else None
+                on_frame(i, rgb[k], m, frame_depth[k]) if depth else on_frame(i, rgb[k], m)
             info.rendered.append(i)
     info.seconds = time.perf_counter() - t0
     return info

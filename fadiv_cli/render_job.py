@@ -27,6 +27,37 @@ from fadiv_cli.trajectories import Trajectory
 ProgressCallback = Callable[[int, float], None]  # (frames done so far, frames per second)
 
 
+@dataclass(frozen=True)
+class InputOptions:
+    """What a render reads and how: the options `prepare_inputs` and `prepare_render_job` share.
+
+    Attributes:
+        scene: a scene folder or pose file, or "skimage:NAME".
+        trajectory: a trajectory file or built-in name.
+        views: "A,B[,C]" by name or index; None: the scene's `inputs`, else a set chosen to fit the
+            trajectory (`fadiv_cli.scenes.choose`), else the first views.
+        frames_dir: frames of a RealEstate10k sequence; num_frames: overrides the trajectory's.
+        scale: resize inputs and output by this factor.
+        view_count: how many views to choose when `views` is None.
+        near, far: the plane range the render will use (for the visibility check).
+        dataparser: a nerfstudio run's dataparser_transforms.json for its camera paths.
+        undistort, background: as `fadiv_cli.scenes.load_scene` takes them.
+    """
+
+    scene: str | Path
+    trajectory: str = "interpolate"
+    views: str | None = None
+    frames_dir: str | Path | None = None
+    num_frames: int | None = None
+    scale: float = 1.0
+    view_count: int | None = None
+    near: float | None = None
+    far: float | None = None
+    dataparser: str | Path | None = None
+    undistort: bool = True
+    background: tuple[float, float, float] | None = None
+
+
 @dataclass
 class RenderJob:
     """Everything a render needs but the model, checked.
@@ -37,16 +68,20 @@ class RenderJob:
         kind: "video" or "frames"; out: the video file or the frames folder.
         fps: video frame rate; frame_format: "png" or "jpg" (frames output).
         masks_dir: folder for per-plane soft masks, or None; mask_video: also a tiled mask video.
+        depth_dir: folder for per-frame depth (`fadiv_cli.depth_export`), or None; depth_video: also
+            a colour-mapped depth video.
         skip: frame indices already complete on disk (with resume).
         scene_arg, trajectory_arg: what the user passed (for the summary).
         warnings: what the scene and trajectory could not honour exactly, one sentence each.
         notes: how the input views were chosen when none were named (empty otherwise).
         jpeg_quality: quality of jpg frames.
         output_notes: what was found at the output and done about it (a dead run's lock or
-            temporaries removed, damaged frames rendered again, old frames an --overwrite removes).
+            temporaries removed, damaged frames rendered again, old frames an --overwrite removes,
+            odd sizes a video pads).
         settings: every option that changes the pixels (recorded beside a frames folder).
         overwrite: replace what is at the output; locks: the `fadiv_cli.jobstate.OutputLock`s of the
-            output and of the masks folder.
+            output and of the masks and depth folders.
+        scale: the --scale the inputs and output were resized by.
     """
 
     scene: Scene
@@ -69,6 +104,9 @@ class RenderJob:
     settings: dict = field(default_factory=dict)
     overwrite: bool = False
     locks: list = field(default_factory=list)
+    depth_dir: Path | None = None
+    depth_video: bool = False
+    scale: float = 1.0
 
     def release(self) -> None:
         """Give up the output's locks (`run_render_job` does it when it ends)."""
@@ -81,13 +119,33 @@ class RenderJob:
         return self.targets[0].width, self.targets[0].height
 
     @property
+    def written_size(self) -> tuple[int, int]:
+        """(width, height) of the files written: a video's is even (H.264 pads by one edge pixel)."""
+        w, h = self.size
+        return (w + w % 2, h + h % 2) if self.kind == "video" else (w, h)
+
+    @property
     def mask_video_path(self) -> Path:
         return self.out.with_name(f"{self.out.stem}_masks{self.out.suffix}")
+
+    @property
+    def depth_video_path(self) -> Path:
+        return depth_video_path(self.out)
+
+
+def depth_video_path(out: Path) -> Path:
+    """OUT_depth.mp4 beside OUT.mp4."""
+    out = Path(out)
+    return out.with_name(f"{out.stem}_depth{out.suffix}")
 
 
 @dataclass
 class RenderSummary:
-    """What a finished render did (`to_dict()`: the `fadiv render --json` object)."""
+    """What a finished render did (`to_dict()`: the `fadiv render --json` object).
+
+    `width`, `height`: the rendered frames; `written_width`, `written_height`: the files written
+    (a video of an odd size is padded to even by one edge pixel). `notes`: what was found at the
+    output and how the views were chosen; `report`: the HTML report, if one is written."""
 
     scene: str
     views: list[str]
@@ -109,10 +167,15 @@ class RenderSummary:
     views_chosen: str | None
     fps: float
     warnings: list[str]
+    written_width: int = 0
+    written_height: int = 0
+    scale: float = 1.0
+    notes: list[str] = field(default_factory=list)
+    report: str | None = None
 
     KEYS = ("scene", "model", "weights", "trajectory", "frames", "rendered", "skipped", "width", "height",
-            "planes", "batch_size", "seconds", "frames_per_second", "depth", "output", "outputs", "views",
-            "views_chosen", "fps", "warnings")
+            "written_width", "written_height", "planes", "batch_size", "seconds", "frames_per_second", "depth",
+            "output", "outputs", "views", "views_chosen", "fps", "scale", "warnings", "notes", "report")
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -121,59 +184,47 @@ class RenderSummary:
 
 def prepare_render_job(
     *,
-    scene: str | Path,
     output: str | Path,
-    trajectory: str = "interpolate",
-    views: str | None = None,
-    frames_dir: str | Path | None = None,
-    num_frames: int | None = None,
     fps: float | None = None,
     frame_format: str = "png",
     jpeg_quality: int = 95,
-    scale: float = 1.0,
     masks_dir: str | Path | None = None,
     mask_video: bool = False,
+    depth_dir: str | Path | None = None,
+    depth_video: bool = False,
     resume: bool = False,
     overwrite: bool = False,
-    view_count: int | None = None,
-    near: float | None = None,
-    far: float | None = None,
-    dataparser: str | Path | None = None,
-    undistort: bool = True,
-    background: tuple[float, float, float] | None = None,
     settings: dict | None = None,
+    inputs: InputOptions | None = None,
+    **input_options,
 ) -> RenderJob:
     """Check the output, load the scene, views and trajectory (see the module doc).
 
     Args:
-        scene: a scene folder or pose file, or "skimage:NAME".
         output: OUT.mp4 or DIR/ (see `fadiv_cli.writers.check_output`).
-        views: "A,B[,C]" by name or index; None: the scene's `inputs`, else a set chosen to fit the
-            trajectory (`fadiv_cli.scenes.choose`), else the first views.
-        frames_dir: frames of a RealEstate10k sequence; num_frames: overrides the trajectory's.
-        scale: resize inputs and output by this factor.
-        view_count: how many views to choose when `views` is None.
-        near, far: the plane range the render will use (for the visibility check).
-        dataparser: a nerfstudio run's dataparser_transforms.json for its camera paths.
-        undistort, background: as `fadiv_cli.scenes.load_scene` takes them.
+        fps: video frame rate (default: the trajectory's, else 30).
+        masks_dir, mask_video: soft masks per frame into a folder, and/or a tiled mask video.
+        depth_dir, depth_video: depth per frame into a folder, and/or a colour depth video.
         settings: what else changes the pixels and only the caller knows (model, checkpoint hash,
             precision, mixed scale); recorded with the frames and compared on --resume.
+        inputs: what to read (`InputOptions`); or its fields given as keywords (scene=..., ...).
 
     The output is locked for this process until `run_render_job` ends (or `job.release()`).
     """
     from fadiv_cli.jobstate import acquire_lock, clean_dead_temporaries
 
-    kind, out_path = _check_outputs(output, overwrite, resume, masks_dir, mask_video)
-    check_frame_count(num_frames)
+    opts = inputs if inputs is not None else InputOptions(**input_options)
+    kind, out_path = _check_outputs(output, overwrite, resume, masks_dir, mask_video, depth_dir, depth_video)
+    check_frame_count(opts.num_frames)
     locks = [acquire_lock(out_path)]
     try:
-        if masks_dir:  # two renders must not share a masks folder either
-            locks.append(acquire_lock(Path(masks_dir)))
+        for folder in (masks_dir, depth_dir):  # two renders must not share a masks or depth folder either
+            if folder:
+                locks.append(acquire_lock(Path(folder)))
         output_notes = [lock.note for lock in locks if lock.note]
         output_notes += clean_dead_temporaries(out_path, kind)
-        job = _prepare(scene, out_path, kind, trajectory, views, frames_dir, num_frames, fps, frame_format,
-                       jpeg_quality, scale, masks_dir, mask_video, resume, overwrite, view_count, near, far,
-                       dataparser, undistort, background, settings or {}, output_notes)
+        job = _prepare(opts, out_path, kind, fps, frame_format, jpeg_quality, masks_dir, mask_video, depth_dir,
+                       depth_video, resume, overwrite, settings or {}, output_notes)
     except BaseException:
         for lock in locks:
             lock.release()
@@ -182,31 +233,43 @@ def prepare_render_job(
     return job
 
 
-def _prepare(scene, out_path, kind, trajectory, views, frames_dir, num_frames, fps, frame_format, jpeg_quality,
-             scale, masks_dir, mask_video, resume, overwrite, view_count, near, far, dataparser, undistort,
-             background, extra_settings, output_notes) -> RenderJob:
-    inp = prepare_inputs(scene=scene, trajectory=trajectory, views=views, frames_dir=frames_dir,
-                         num_frames=num_frames, scale=scale, view_count=view_count, near=near, far=far,
-                         dataparser=dataparser, undistort=undistort, background=background)
-    sc, chosen, traj, targets, warnings, notes = (inp.scene, inp.views, inp.trajectory, inp.targets, inp.warnings,
-                                                  inp.notes)
+def _prepare(opts: InputOptions, out_path, kind, fps, frame_format, jpeg_quality, masks_dir, mask_video, depth_dir,
+             depth_video, resume, overwrite, extra_settings, output_notes) -> RenderJob:
+    inp = prepare_inputs(opts)
+    traj, targets = inp.trajectory, inp.targets
     if kind == "video":
         from fadiv_cli.writers import check_fps
 
-        check_fps(fps or traj.fps or 30.0, "--fps" if fps else f"trajectory {trajectory}")
+        check_fps(fps or traj.fps or 30.0, "--fps" if fps else f"trajectory {opts.trajectory}")
     check_disk_space(out_path, kind, targets)
     job_settings = {}
     skip: set[int] = set()
     if kind == "frames":
-        job_settings = frame_settings(scene, chosen, targets, scale, near, far, frame_format, jpeg_quality,
-                                      undistort, background, extra_settings)
+        job_settings = frame_settings(opts, inp.views, targets, frame_format, jpeg_quality, extra_settings)
         skip = _complete_frames(out_path, frame_format, targets, resume, overwrite, job_settings, output_notes)
-    return RenderJob(scene=sc, views=chosen, trajectory=traj, targets=targets, kind=kind, out=out_path,
-                     fps=fps or traj.fps or 30.0, frame_format=frame_format,
-                     masks_dir=Path(masks_dir) if masks_dir else None, mask_video=mask_video, skip=skip,
-                     scene_arg=str(scene), trajectory_arg=trajectory, warnings=warnings, notes=notes,
-                     jpeg_quality=jpeg_quality, output_notes=output_notes, settings=job_settings,
-                     overwrite=overwrite)
+        if depth_dir and skip:  # a kept frame whose depth is missing is rendered again, depth and all
+            from fadiv_cli.writers import DepthWriter
+
+            have = DepthWriter(Path(depth_dir)).existing(len(targets)) if Path(depth_dir).is_dir() else set()
+            if skip - have:
+                output_notes.append(f"{len(skip - have)} kept frame(s) have no depth in {depth_dir} and are "
+                                    "rendered again")
+            skip &= have
+    job = RenderJob(scene=inp.scene, views=inp.views, trajectory=traj, targets=targets, kind=kind, out=out_path,
+                    fps=fps or traj.fps or 30.0, frame_format=frame_format,
+                    masks_dir=Path(masks_dir) if masks_dir else None, mask_video=mask_video, skip=skip,
+                    scene_arg=str(opts.scene), trajectory_arg=opts.trajectory, warnings=inp.warnings,
+                    notes=inp.notes, jpeg_quality=jpeg_quality, output_notes=output_notes, settings=job_settings,
+                    overwrite=overwrite, depth_dir=Path(depth_dir) if depth_dir else None, depth_video=depth_video,
+                    scale=float(opts.scale))
+    if job.written_size != job.size:
+        w, h = job.size
+        ww, wh = job.written_size
+        output_notes.append(f"the frames are {w}x{h}, an odd size H.264 cannot hold: the video is written "
+                            f"{ww}x{wh}, padded by repeating the last {'column' if ww != w else ''}"
+                            f"{' and ' if ww != w and wh != h else ''}{'row' if wh != h else ''} of pixels "
+                            "(write frames with -o DIR/ to keep the exact size)")
+    return job
 
 
 @dataclass
@@ -222,42 +285,33 @@ class RenderInputs:
     notes: list[str]
 
 
-def prepare_inputs(
-    *,
-    scene: str | Path,
-    trajectory: str = "interpolate",
-    views: str | None = None,
-    frames_dir: str | Path | None = None,
-    num_frames: int | None = None,
-    scale: float = 1.0,
-    view_count: int | None = None,
-    near: float | None = None,
-    far: float | None = None,
-    dataparser: str | Path | None = None,
-    undistort: bool = True,
-    background: tuple[float, float, float] | None = None,
-) -> RenderInputs:
-    """The scene, views and trajectory exactly as `prepare_render_job` reads them (its arguments),
-    for what needs no output (`fadiv preview`)."""
+def prepare_inputs(opts: InputOptions | None = None, **input_options) -> RenderInputs:
+    """The scene, views and trajectory exactly as `prepare_render_job` reads them (an `InputOptions`,
+    or its fields as keywords), for what needs no output (`fadiv preview`)."""
     from fadiv_cli.scenes import load_scene
     from fadiv_cli.trajectories import load_trajectory
 
+    o = opts if opts is not None else InputOptions(**input_options)
+    scene, trajectory = o.scene, o.trajectory
     sc = load_scene(Path(scene) if not str(scene).startswith("skimage:") else scene,
-                    frames=Path(frames_dir) if frames_dir else None, undistort=undistort, background=background)
-    traj_opts = dict(frames=num_frames, depth_range=sc.depth_range, scene_source=sc.source,
-                     dataparser_transforms=Path(dataparser) if dataparser else None)
-    chosen, notes = _choose_views(sc, views, view_count, scale, lambda vs: load_trajectory(trajectory, vs, **traj_opts))
+                    frames=Path(o.frames_dir) if o.frames_dir else None, undistort=o.undistort,
+                    background=o.background)
+    traj_opts = dict(frames=o.num_frames, depth_range=sc.depth_range, scene_source=sc.source,
+                     dataparser_transforms=Path(o.dataparser) if o.dataparser else None)
+    chosen, notes = _choose_views(sc, o.views, o.view_count, o.scale,
+                                  lambda vs: load_trajectory(trajectory, vs, **traj_opts))
     traj = load_trajectory(trajectory, chosen, **traj_opts)
     if not traj.cameras:
         raise BadOptionError(f"trajectory {trajectory} has 0 frames: give it at least 1 (-n/--num-frames)")
-    targets = _scaled_targets(traj.cameras, chosen[0].camera, scale)
-    warnings = list(sc.warnings) + list(traj.warnings) + _visibility_warnings(chosen, targets, near, far, sc,
+    targets = _scaled_targets(traj.cameras, chosen[0].camera, o.scale)
+    warnings = list(sc.warnings) + list(traj.warnings) + _visibility_warnings(chosen, targets, o.near, o.far, sc,
                                                                                trajectory)
     return RenderInputs(sc, chosen, traj, targets, warnings, notes)
 
 
-def _check_outputs(output, overwrite: bool, resume: bool, masks_dir, mask_video: bool) -> tuple[str, Path]:
-    from fadiv_cli.writers import check_output, ffmpeg_exe
+def _check_outputs(output, overwrite: bool, resume: bool, masks_dir, mask_video: bool, depth_dir=None,
+                   depth_video: bool = False) -> tuple[str, Path]:
+    from fadiv_cli.writers import check_output, check_parent_folder, ffmpeg_exe
 
     kind, out_path = check_output(str(output), overwrite=overwrite)
     if kind == "video":
@@ -266,24 +320,33 @@ def _check_outputs(output, overwrite: bool, resume: bool, masks_dir, mask_video:
         ffmpeg_exe()
     if mask_video and kind != "video":
         raise BadOptionError("--mask-video needs a video output (-o OUT.mp4); use --masks DIR with frames")
-    if masks_dir:
-        mp = Path(masks_dir)
-        check_no_collision(mp, "--masks", out_path, kind)
-        from fadiv_cli.writers import check_parent_folder
-
+    if depth_video and kind != "video":
+        raise BadOptionError("--depth-video needs a video output (-o OUT.mp4); use --depth DIR with frames")
+    for wanted, side, what in ((mask_video, out_path.with_name(f"{out_path.stem}_masks{out_path.suffix}"), "mask"),
+                               (depth_video, depth_video_path(out_path), "depth")):
+        if wanted and side.exists() and not overwrite:
+            raise OutputError(f"{what} video {side} already exists: pass --overwrite to replace it")
+    for folder, option, what in ((masks_dir, "--masks", "masks"), (depth_dir, "--depth", "depth")):
+        if not folder:
+            continue
+        mp = Path(folder)
+        check_no_collision(mp, option, out_path, kind)
         if mp.exists() and not mp.is_dir():
-            raise OutputError(f"masks folder {mp} is a file, not a folder: choose another --masks")
-        check_parent_folder(mp if mp.exists() else mp.parent, "masks folder")
+            raise OutputError(f"{what} folder {mp} is a file, not a folder: choose another {option}")
+        check_parent_folder(mp if mp.exists() else mp.parent, f"{what} folder")
+    if masks_dir and depth_dir and Path(masks_dir).resolve() == Path(depth_dir).resolve():
+        raise BadOptionError(f"--depth {depth_dir} is the --masks folder: both write NNNNNN.npy, so give "
+                             "--depth a folder of its own")
     return kind, out_path
 
 
 def check_no_collision(path: Path, option: str, out: Path, kind: str) -> None:
-    """Refuse a folder option (e.g. --masks) that is the output, inside it, or holds it."""
+    """Refuse a folder option (e.g. --masks, --depth) that is the output, inside it, or holds it."""
     a, b = Path(path).resolve(), Path(out).resolve()
-    mask_video = b.with_name(f"{b.stem}_masks{b.suffix}")
+    side_videos = (b.with_name(f"{b.stem}_masks{b.suffix}"), depth_video_path(b))
     what = "video" if kind == "video" else "frames folder"
-    if a == b or (kind == "video" and a == mask_video):
-        why = f"it is the output {what} itself"
+    if a == b or (kind == "video" and a in side_videos):
+        why = f"it is the output {what} itself" if a == b else f"it is the {a.name} video written beside the output"
     elif b in a.parents:
         why = f"it is inside the output {what}"
     elif a in b.parents:
@@ -329,17 +392,18 @@ def check_disk_space(out: Path, kind: str, targets: list[Camera]) -> None:
             f"{format_bytes(free)} is free there: give a smaller -n or --scale, or write to another disk")
 
 
-def frame_settings(scene, views: list[View], targets: list[Camera], scale, near, far, frame_format, jpeg_quality,
-                   undistort, background, extra: dict) -> dict:
+def frame_settings(opts: InputOptions, views: list[View], targets: list[Camera], frame_format, jpeg_quality,
+                   extra: dict) -> dict:
     """Every option that changes the pixels of a frames render (`fadiv_cli.jobstate`)."""
     from fadiv_cli.jobstate import cameras_hash
 
+    scene = opts.scene
     scene_id = str(scene) if str(scene).startswith("skimage:") else str(Path(scene).resolve())
     s = {"scene": scene_id, "views": [v.name for v in views], "trajectory": cameras_hash(targets),
-         "frames": len(targets), "size": [targets[0].width, targets[0].height], "scale": float(scale),
-         "near": near, "far": far, "format": frame_format,
+         "frames": len(targets), "size": [targets[0].width, targets[0].height], "scale": float(opts.scale),
+         "near": opts.near, "far": opts.far, "format": frame_format,
          "jpeg_quality": int(jpeg_quality) if frame_format == "jpg" else None,
-         "undistort": bool(undistort), "background": list(background) if background else None}
+         "undistort": bool(opts.undistort), "background": list(opts.background) if opts.background else None}
     s.update(extra)
     return s
 
@@ -436,10 +500,10 @@ def _complete_frames(out_path: Path, frame_format: str, targets: list[Camera], r
 
 
 class _Outputs:
-    """The writers of a job: frames or video, soft masks, mask video."""
+    """The writers of a job: frames or video, soft masks, mask video, depth, depth video."""
 
     def __init__(self, job: RenderJob, crf: int):
-        from fadiv_cli.writers import FrameWriter, MaskWriter, VideoWriter
+        from fadiv_cli.writers import DepthWriter, FrameWriter, MaskWriter, VideoWriter
 
         if job.kind == "video":
             self.main = VideoWriter(job.out, fps=job.fps, crf=crf).open()
@@ -447,24 +511,47 @@ class _Outputs:
             self.main = FrameWriter(job.out, job.frame_format, quality=job.jpeg_quality).open()
         self.masks = MaskWriter(job.masks_dir).open() if job.masks_dir else None
         self.mask_video = VideoWriter(job.mask_video_path, fps=job.fps, crf=crf).open() if job.mask_video else None
+        self.depth = DepthWriter(job.depth_dir).open() if job.depth_dir else None
+        self.depth_info: dict | None = None  # depth.json's content (its range colours the depth video too)
+        self.depth_video = VideoWriter(job.depth_video_path, fps=job.fps, crf=crf).open() if job.depth_video else None
 
-    def write(self, i: int, rgb, masks) -> None:
-        from fadiv_cli.writers import tile_masks
+    def set_planes(self, info: dict) -> None:
+        """Before the first frame: the depth's description (written as depth.json with --depth)."""
+        self.depth_info = info
+        if self.depth is not None:
+            self.depth.write_info(info)
+
+    def write(self, i: int, rgb, masks, depth=None) -> None:
+        from fadiv_cli.depth_export import depth_color
+        from fadiv_cli.writers import color_to_tensor, tile_masks
 
         self.main.write(i, rgb)
         if self.masks is not None and masks is not None:
             self.masks.write(i, masks)
         if self.mask_video is not None and masks is not None:
             self.mask_video.write(i, tile_masks(masks))
+        if depth is not None:
+            color = self.depth.write(i, depth) if self.depth is not None else depth_color(depth, self.depth_info)
+            if self.depth_video is not None:
+                self.depth_video.write(i, color_to_tensor(color))
 
     def close(self, complete: bool = True) -> None:
-        """Finalise the writers; after a stop (`complete=False`) a video never replaces an existing one."""
-        self.main.close(complete)
-        if self.mask_video is not None:
-            self.mask_video.close(complete)
+        """Finalise the writers; after a stop (`complete=False`) a video never replaces an existing one.
+        Every video is closed even when one of them fails (the first failure is raised)."""
+        first = None
+        for w in (self.main, self.mask_video, self.depth_video):
+            if w is None:
+                continue
+            try:
+                w.close(complete)
+            except Exception as e:
+                first = first or e
+        if first is not None:
+            raise first
 
     def paths(self) -> list[str]:
-        return [p for w in (self.main, self.mask_video, self.masks) if w is not None for p in w.outputs()]
+        writers = (self.main, self.mask_video, self.depth_video, self.masks, self.depth)
+        return [p for w in writers if w is not None for p in w.outputs()]
 
 
 def choose_job_batch_size(job: RenderJob, model: Renderer, requested: int | None, device: str,
@@ -534,18 +621,28 @@ def _run(job, model, crf, near, far, batch_size, device, memory_limit, on_progre
     outputs = _Outputs(job, crf)
     t_start = time.perf_counter()
     done = [0]
+    wants_depth = job.depth_dir is not None or job.depth_video
 
-    def on_frame(i, rgb, masks):
+    def on_frame(i, rgb, masks, depth=None):
         with _signals_held():  # a frame on disk is a frame counted: Ctrl-C / SIGTERM wait for both
-            outputs.write(i, rgb, masks)
+            outputs.write(i, rgb, masks, depth)
             done[0] += 1
         if on_progress is not None:
             el = time.perf_counter() - t_start
             on_progress(done[0], done[0] / el if el > 0 else 0.0)
 
+    def on_planes(plan, depths):  # before the first frame: what the masks and the depth files are
+        if outputs.masks is not None:
+            _write_masks_info(outputs.masks, model, plan, depths)
+        if wants_depth:
+            from fadiv_cli.depth_export import depth_info
+
+            outputs.set_planes(depth_info(model, depths, scene_scale=plan.scale))
+
     try:
         info = render_views(job.views, job.targets, model, near=near, far=far, scene_range=job.scene.depth_range,
-                            units=job.scene.units, batch_size=bsz, skip=job.skip, on_frame=on_frame, device=device)
+                            units=job.scene.units, batch_size=bsz, skip=job.skip, on_frame=on_frame, device=device,
+                            depth=wants_depth, on_planes=on_planes)
     except BaseException as e:
         outputs.close(complete=False)
         interrupted = isinstance(e, KeyboardInterrupt)
@@ -555,10 +652,9 @@ def _run(job, model, crf, near, far, batch_size, device, memory_limit, on_progre
             on_stop(stop_note(job, status, done[0], outputs.main))
         raise
     outputs.close()
-    if outputs.masks is not None and info.depth is not None:  # what the masks are, their plane depths
-        _write_masks_info(outputs.masks, model, info.depth)
     seconds = time.perf_counter() - t_start
     w, h = job.size
+    ww, wh = job.written_size
     return RenderSummary(
         scene=job.scene_arg, views=[v.name for v in job.views], model=model.name, weights=model.weights_source,
         trajectory=job.trajectory_arg, frames=len(job.targets), rendered=done[0], skipped=len(job.skip),
@@ -566,15 +662,14 @@ def _run(job, model, crf, near, far, batch_size, device, memory_limit, on_progre
         frames_per_second=round(done[0] / seconds, 3) if seconds > 0 else None,
         depth=info.depth.describe() if info.depth else None, output=str(job.out), outputs=outputs.paths(),
         views_chosen=job.notes[0] if job.notes else None, fps=job.fps, warnings=list(job.warnings),
+        written_width=ww, written_height=wh, scale=job.scale, notes=list(job.output_notes) + list(job.notes),
     )
 
 
-def _write_masks_info(writer, model: Renderer, plan) -> None:
-    """masks.json beside the masks: the renderer, what its masks mean, the plane depths."""
+def _write_masks_info(writer, model: Renderer, plan, depths: list[float]) -> None:
+    """masks.json beside the masks: the renderer, what its masks mean, the plane depths (as swept)."""
     from fadiv_cli.models.masks import masks_info
-    from fadiv_cli.psv import plane_depths
 
-    depths = plane_depths(plan.plane_near, plan.plane_far, int(model.num_planes)).tolist()
     writer.write_info(masks_info(model, depths, scene_scale=plan.scale))
 
 

@@ -28,7 +28,8 @@ def to_uint8(img: torch.Tensor) -> np.ndarray:
 
 
 def atomic_write_image(path: Path, rgb: np.ndarray, quality: int = 95) -> None:
-    """Write an (H, W, 3) or (H, W) uint8 image to `path` via a temporary name and rename.
+    """Write an (H, W, 3) or (H, W) uint8 image (or an (H, W) uint16 PNG) to `path` via a temporary name
+    and rename.
 
     The image is encoded in memory and written by Python (any file name works, whatever the locale);
     a full disk or a permission problem is an OutputError naming the file.
@@ -377,6 +378,66 @@ class MaskWriter:
 
     def outputs(self) -> list[str]:
         return [str(self.folder)] if self.written else []
+
+
+class DepthWriter:
+    """Per frame the depth of the rendered view (`fadiv_cli.depth_export`): `000000.npy` (float32 (H, W),
+    scene units, NaN: no depth), `000000.png` (16-bit) and `000000_color.png` (colour preview), and
+    `depth.json` describing them (written by `write_info` before the first frame)."""
+
+    def __init__(self, folder: Path):
+        self.folder = Path(folder)
+        self.written: list[Path] = []
+        self.info: dict | None = None
+
+    def paths(self, i: int) -> tuple[Path, Path, Path]:
+        """(npy, 16-bit png, colour png) of frame i."""
+        return (self.folder / f"{i:06d}.npy", self.folder / f"{i:06d}.png", self.folder / f"{i:06d}_color.png")
+
+    def existing(self, n: int) -> set[int]:
+        """Indices among 0..n-1 whose three depth files are all on disk (non-empty)."""
+        return {i for i in range(n)
+                if all(p.is_file() and p.stat().st_size > 0 for p in self.paths(i))}
+
+    def open(self) -> "DepthWriter":
+        make_folder(self.folder, "depth folder")
+        return self
+
+    def write_info(self, info: dict) -> Path:
+        """`depth.json`: how to read the files (`fadiv_cli.depth_export.depth_info`); its range and
+        16-bit scale are used for every frame written after it."""
+        import json
+
+        from fadiv_cli.atomic import atomic_write_text
+
+        self.info = info
+        return atomic_write_text(self.folder / "depth.json", json.dumps(info, indent=1) + "\n")
+
+    def write(self, i: int, depth: torch.Tensor) -> np.ndarray:
+        """Write frame i's depth (H, W) float32 (scene units, NaN: no depth); returns its colour preview."""
+        from fadiv_cli.depth_export import depth_color, encode_png16
+
+        if self.info is None:
+            raise OutputError(f"depth folder {self.folder}: depth.json must be written before the first frame")
+        d = depth.detach().float().cpu()
+        npy, png, col = self.paths(i)
+        color = depth_color(d, self.info)
+        atomic_write_image(png, encode_png16(d.numpy(), self.info["png16_scale"]))
+        atomic_write_image(col, color)
+        atomic_save_npy(npy, d.numpy().astype(np.float32))  # last: the .npy on disk marks a whole frame
+        self.written.append(npy)
+        return color
+
+    def close(self, complete: bool = True) -> None:
+        pass
+
+    def outputs(self) -> list[str]:
+        return [str(self.folder)] if self.written else []
+
+
+def color_to_tensor(rgb: np.ndarray) -> torch.Tensor:
+    """(H, W, 3) uint8 -> (3, H, W) float32 in [0, 1] (what the video writer takes; exact round trip)."""
+    return torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1).float().div(255.0)
 
 
 def folder_writable(folder: Path) -> bool:

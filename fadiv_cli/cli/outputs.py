@@ -7,8 +7,10 @@ from pathlib import Path
 MATPLOTLIB_MISSING = "no preview: matplotlib is not installed (pip install 'fadiv-cli[plot]')"
 
 
-def check_report_path(report) -> Path | None:
-    """--report FILE: an .html file in a folder that exists (checked before any work)."""
+def check_report_path(report, overwrite: bool = False) -> Path | None:
+    """--report FILE: an .html file in a folder that exists, not an existing file unless `overwrite`
+    (the render's --overwrite, or --resume: the report of a resumed render replaces the old one);
+    checked before any work."""
     from fadiv_cli.errors import OutputError
 
     if report is None:
@@ -18,6 +20,10 @@ def check_report_path(report) -> Path | None:
         raise OutputError(f"report {path} must be an .html file: e.g. --report {path.with_suffix('.html')}")
     if not path.parent.is_dir():
         raise OutputError(f"report folder {path.parent} does not exist: create it first")
+    if path.is_dir():
+        raise OutputError(f"report {path} is a folder: give an .html file name")
+    if path.exists() and not overwrite:
+        raise OutputError(f"report {path} already exists: pass --overwrite to replace it")
     return path
 
 
@@ -56,7 +62,8 @@ def write_render_report(report: Path, job, summary: dict | None, *, model: str, 
                 preview = target
             except FadivError as e:
                 notes.append(f"no preview: {e}")
-    sc = job_scene(report, job.scene_arg, job, summary, preview=preview, status=status, error=error)
+    sc = job_scene(report, job.scene_arg, job, summary, preview=preview, status=status, error=error,
+                   depth_dir=job.depth_dir)
     sc.warnings += notes
     meta = {"scene": job.scene_arg, "trajectory": job.trajectory_arg, "model": model, "output": str(job.out)}
     write_report(report, "fadiv render", [sc], meta)

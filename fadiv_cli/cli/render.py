@@ -56,6 +56,12 @@ from fadiv_cli.cli.common import (
 @click.option("--masks", "masks_dir", type=click.Path(file_okay=False), default=None,
               help="Write per-plane soft masks per frame (PNG per plane + float16 .npy) into this folder.")
 @click.option("--mask-video", is_flag=True, help="Also write a tiled soft-mask video beside the RGB video.")
+@click.option("--depth", "depth_dir", type=click.Path(file_okay=False), default=None, metavar="DIR",
+              help="Write each frame's depth in scene units into this folder: NNNNNN.npy (float32, NaN: no view "
+                   "sees the pixel), NNNNNN.png (16-bit), NNNNNN_color.png (preview) and depth.json (how to read "
+                   "them). Models that know each pixel's plane: classic, plane-select.")
+@click.option("--depth-video", is_flag=True, help="Also write a colour-mapped depth video OUT_depth.mp4 beside the "
+              "RGB video.")
 @click.option("--resume", is_flag=True, help="Skip frames that already exist in the output folder.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing output.")
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON summary on stdout (and nothing else there).")
@@ -67,26 +73,27 @@ from fadiv_cli.cli.common import (
 @model_options
 def render_cmd(scene, trajectory, output, views, frames_dir, num_frames, fps, crf, frame_format, jpeg_quality,
                dataparser, no_undistort, background, near, far, scale,
-               batch_size, masks_dir, mask_video, resume, overwrite, as_json, preview, report, model_name, checkpoint,
-               allow_untrained, precision, mixed_scale, device):
+               batch_size, masks_dir, mask_video, depth_dir, depth_video, resume, overwrite, as_json, preview, report,
+               model_name, checkpoint, allow_untrained, precision, mixed_scale, device):
     """Render a fly-through of SCENE (a scene folder or pose file, or skimage:motorcycle)."""
     from fadiv_cli.cli import outputs
-    from fadiv_cli.render_job import prepare_render_job
+    from fadiv_cli.render_job import InputOptions, prepare_render_job
 
     stop_on_signals()
     view_count = check_render_options(near, far, resume, overwrite, views, model_name, checkpoint,
-                                      bool(masks_dir or mask_video))
-    report_path = outputs.check_report_path(report)
+                                      bool(masks_dir or mask_video), bool(depth_dir or depth_video))
+    report_path = outputs.check_report_path(report, overwrite=overwrite or resume)
     if preview:
         from fadiv_cli.preview import require_matplotlib
 
         require_matplotlib()
+    inputs = InputOptions(scene=scene, trajectory=trajectory, views=views, frames_dir=frames_dir,
+                          num_frames=num_frames, scale=scale, view_count=view_count, near=near, far=far,
+                          dataparser=dataparser, undistort=not no_undistort, background=parse_background(background))
     job = prepare_render_job(
-        scene=scene, trajectory=trajectory, output=output, views=views, frames_dir=frames_dir, num_frames=num_frames,
-        fps=fps, frame_format=frame_format, jpeg_quality=jpeg_quality, scale=scale, masks_dir=masks_dir,
-        mask_video=mask_video, resume=resume, overwrite=overwrite, view_count=view_count, near=near, far=far,
-        dataparser=dataparser, undistort=not no_undistort, background=parse_background(background),
-        settings=model_settings(model_name, checkpoint, precision, mixed_scale),
+        inputs=inputs, output=output, fps=fps, frame_format=frame_format, jpeg_quality=jpeg_quality,
+        masks_dir=masks_dir, mask_video=mask_video, depth_dir=depth_dir, depth_video=depth_video, resume=resume,
+        overwrite=overwrite, settings=model_settings(model_name, checkpoint, precision, mixed_scale),
     )
     console = stderr_console()
     preview_file = None
@@ -102,6 +109,9 @@ def render_cmd(scene, trajectory, output, views, frames_dir, num_frames, fps, cr
 
         job.release()
         raise BadOptionError(f"model {model.name} has no soft masks to export: drop --masks/--mask-video")
+    if (depth_dir or depth_video) and not getattr(model, "has_depth", False):
+        job.release()
+        raise no_depth_error(model.name)
     for note in job.output_notes + job.notes:  # before the first frame: which views were chosen, and what was adapted
         console.print(f"Note: {note}", markup=False, highlight=False)
     for warn in job.warnings:
@@ -118,6 +128,8 @@ def render_cmd(scene, trajectory, output, views, frames_dir, num_frames, fps, cr
             outputs.write_render_report(report_path, job, None, status=stopped, error=str(e) or stopped,
                                         **report_args)
         raise
+    if report_path is not None:
+        summary.report = str(report_path)
     print_summary(console, summary)
     if report_path is not None:
         outputs.write_render_report(report_path, job, summary.to_dict(), **report_args)
@@ -143,7 +155,18 @@ def parse_background(value):
     return tuple(c / 255.0 for c in rgb) if max(rgb) > 1 else tuple(rgb)
 
 
-def check_render_options(near, far, resume, overwrite, views, model_name, checkpoint, wants_masks) -> int | None:
+def no_depth_error(name: str):
+    """The refusal of --depth/--depth-video for a model without a plane index, naming those with one."""
+    from fadiv_cli.cli.models_cmd import models_with
+    from fadiv_cli.errors import BadOptionError
+
+    can = ", ".join(models_with("has_depth"))
+    return BadOptionError(f"model {name} does not know which plane each pixel comes from, so it has no depth to "
+                          f"export: drop --depth/--depth-video, or use a model that has one: {can}")
+
+
+def check_render_options(near, far, resume, overwrite, views, model_name, checkpoint, wants_masks,
+                         wants_depth: bool = False) -> int | None:
     """Refuse option combinations that cannot work, before anything is read; returns how many
     input views to choose (None: the scene's default)."""
     from fadiv_cli.depth_range import DepthRange
@@ -157,8 +180,15 @@ def check_render_options(near, far, resume, overwrite, views, model_name, checkp
     if wants_masks and has_masks is False:
         raise BadOptionError(
             f"model {model_name or DEFAULT_MODEL} has no soft masks to export: drop --masks/--mask-video, "
-            "or use a soft-mask variant such as fadiv-19"
+            "or use a soft-mask variant such as fadiv-19 with --checkpoint PATH (or plane-select, which runs as "
+            "is: its masks are per-plane weights)"
         )
+    if wants_depth and (model_name or not checkpoint):
+        from fadiv_cli.models.registry import get_renderer_spec
+
+        spec = get_renderer_spec(model_name or DEFAULT_MODEL)
+        if not spec.has_depth:
+            raise no_depth_error(spec.name)
     if need_views and n_views_asked is not None and n_views_asked != need_views:
         raise BadOptionError(f"model {model_name} takes {need_views} input views, but --views names {n_views_asked}")
     return need_views or n_views_asked or None
@@ -206,4 +236,7 @@ def print_summary(console, s):
               "planes", "batch_size", "seconds", "frames_per_second", "depth", "output"):
         v = d[k]
         t.add_row(k, ", ".join(v) if isinstance(v, list) else str(v))
+        if k == "height" and (d["written_width"], d["written_height"]) != (d["width"], d["height"]):
+            t.add_row("written", f"{d['written_width']}x{d['written_height']} (H.264 needs an even size: padded by "
+                                 "repeating the edge pixels)")
     console.print(t)

@@ -52,6 +52,8 @@ class Architecture:
         config_cls: dataclass the stored config dict is turned into (with `from_dict` if it has one).
         has_masks: whether a network of this config returns soft masks.
         supports_mixed_scale: whether it has the half-resolution mask mode.
+        has_depth: whether its output carries `plane_index` (depth export); set on the networks
+            `build_model` builds.
     """
 
     name: str
@@ -59,6 +61,7 @@ class Architecture:
     config_cls: type = ModelConfig
     has_masks: Callable[[Any], bool] = lambda config: bool(config.soft_masks)
     supports_mixed_scale: Callable[[Any], bool] = lambda config: False
+    has_depth: Callable[[Any], bool] = lambda config: False
 
     def resolve(self) -> Callable[[Any], Any]:
         return _resolve(self.builder)
@@ -113,6 +116,10 @@ class VariantSpec:
         return self.architecture.supports_mixed_scale(self.config)
 
     @property
+    def has_depth(self) -> bool:
+        return bool(self.architecture.has_depth(self.config))
+
+    @property
     def depth_range(self) -> tuple[float, float] | None:
         dr = self.config.depth_range
         return tuple(dr) if dr is not None else None
@@ -129,17 +136,21 @@ class BuiltinSpec:
     Attributes:
         name, description: as for a variant.
         factory: "module:attribute" or a callable `(device) -> renderer`.
+        has_depth: its output carries `plane_index` (depth export); set on the renderers it builds.
     """
 
     name: str
     description: str
     factory: str | Callable[[str], Any]
+    has_depth: bool = False
     learned = False
     weights_path = None
 
     def build(self, device: str = "cpu"):
-        """The renderer on `device`, its `weights_source` set."""
-        return _resolve(self.factory)(device)
+        """The renderer on `device`, its `weights_source` and `has_depth` set."""
+        renderer = _resolve(self.factory)(device)
+        renderer.has_depth = self.has_depth
+        return renderer
 
     @property
     def _sample(self):
@@ -268,6 +279,7 @@ def build_model(config: Any, name: str | None = None):
     if missing:
         raise ModelError(f"architecture {arch.name!r} built a model that is not a renderer (it lacks {missing})")
     model.name = canonical_name(name) if name is not None else arch.name
+    model.has_depth = bool(arch.has_depth(config))
     return model
 
 
@@ -283,7 +295,7 @@ __all__ = [
 # Built-in renderers: the default (classic) and the baseline of `fadiv eval` / `fadiv bench`.
 
 register(BuiltinSpec("classic", "classical plane sweep: colour agreement across views, no learning",
-                     "fadiv_cli.models.classic:build"))
+                     "fadiv_cli.models.classic:build", has_depth=True))
 register(BuiltinSpec("nearest", "baseline: the input view nearest the target, unwarped",
                      "fadiv_cli.models.nearest:build"))
 
@@ -336,7 +348,7 @@ for _spec in (
 # The plane-selection network (not in the paper; `fadiv_cli.models.plane_select`).
 
 register_architecture(Architecture("plane-select", "fadiv_cli.models.plane_select:build", PlaneSelectConfig,
-                                   has_masks=lambda config: True))
+                                   has_masks=lambda config: True, has_depth=lambda config: True))
 register(VariantSpec(
     "plane-select",
     "not in the paper: learned plane/view selection on the classic renderer's cost (starts as classic)",

@@ -34,6 +34,8 @@ class Renderer(Protocol):
         num_planes: PSV planes it wants; 0 when it works without a plane sweep (no depth plan).
         depth_range: fixed (near, far) of its planes, or None to sweep each scene's own range.
         has_masks: it returns per-plane soft masks (`fadiv render --masks`).
+        has_depth: its `render` output carries `plane_index` (`fadiv render --depth`); optional
+            (read with getattr(renderer, "has_depth", False)), declared in the registry.
         supports_mixed_scale: it can compute its masks at half resolution (`--mixed-scale`).
         mixed_scale: that mode is on.
         batchable: several target poses in one pass can be faster than one at a time (when False,
@@ -112,6 +114,7 @@ class PlaneSweepRenderer(nn.Module):
     num_planes = 0
     depth_range: tuple[float, float] | None = None
     has_masks = False
+    has_depth = False
     supports_mixed_scale = False
     batchable = True
     weights_source = "none"
@@ -140,5 +143,5 @@ def mixed_scale_error(name: str, has_masks: bool = False) -> BadOptionError:
         return BadOptionError(f"{name} does not support --mixed-scale: drop it")
     return BadOptionError(
         f"--mixed-scale computes the soft masks at half resolution, and {name} has no soft masks: "
-        "drop --mixed-scale or pick a soft-mask variant (e.g. fadiv-19)"
+        "drop --mixed-scale or pick a soft-mask variant (e.g. fadiv-19, with --checkpoint PATH)"
     )
