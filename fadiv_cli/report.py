@@ -40,6 +40,7 @@ class ReportScene:
         inputs: (view name, image file) of the input thumbnails.
         preview: the preview figure (`fadiv_cli.preview`).
         mask_tiles, depth_tiles: (caption, image file) of exported soft masks and depth.
+        depth_video: the colour-mapped depth video, if one was written.
         figures: the summary figures, label -> text, in order.
         warnings: what the loaders or the render could not honour exactly.
         notes: how the render decided what the user left open (e.g. which input views).
@@ -54,6 +55,7 @@ class ReportScene:
     preview: Path | None = None
     mask_tiles: list[tuple[str, Path]] = field(default_factory=list)
     depth_tiles: list[tuple[str, Path]] = field(default_factory=list)
+    depth_video: Path | None = None
     figures: dict[str, str] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
@@ -158,6 +160,11 @@ def figures_from_summary(s: dict) -> dict[str, str]:
         rows["frames"] = f"{s['frames']} ({s.get('rendered', s['frames'])} rendered{kept})"
     if s.get("width"):
         rows["size"] = f"{s['width']}x{s['height']}"
+        written = (s.get("written_width"), s.get("written_height"))
+        if written[0] and written != (s["width"], s["height"]):
+            rows["size"] += f" (the video is {written[0]}x{written[1]}: H.264 needs an even size, padded)"
+    if s.get("scale") not in (None, 1, 1.0):
+        rows["scale"] = f"{s['scale']:g}"
     if s.get("fps") is not None:
         rows["fps"] = f"{s['fps']:g}"
     for key, label in (("planes", "planes"), ("seconds", "seconds"), ("frames_per_second", "frames per second"),
@@ -225,8 +232,16 @@ def render_html(title: str, scenes: list[ReportScene], meta: dict[str, str], bas
         if sc.mask_tiles:
             out.append('<h3>Soft masks</h3><div class="row">'
                        + "".join(_figure(_link(p, base), cap, "tile") for cap, p in sc.mask_tiles) + "</div>")
+        if sc.depth_tiles or sc.depth_video is not None:
+            out.append("<h3>Depth</h3>")
+        if sc.depth_video is not None:
+            src = _link(sc.depth_video, base)
+            out.append(f'<video controls loop muted playsinline preload="metadata"><source src="{src}" '
+                       f'type="video/mp4">Your browser cannot play this video: <a href="{src}">download it</a>.'
+                       "</video>")
         if sc.depth_tiles:
-            out.append('<h3>Depth</h3><div class="row">'
+            out.append('<p class="meta">expected depth in scene units: red near, blue far, black where no input '
+                       'view sees the pixel</p><div class="row">'
                        + "".join(_figure(_link(p, base), cap, "tile") for cap, p in sc.depth_tiles) + "</div>")
         out.append("</section>")
     out.append("</body></html>")
@@ -305,8 +320,11 @@ def job_scene(report: Path, name: str, job, summary: dict | None = None, *, prev
     """The report entry of a render job (`fadiv_cli.render_job.RenderJob`) and its summary.
 
     Thumbnails of the inputs and mosaics of exported soft masks are written into the report's files
-    folder; the video (the job's own, or `video`) or a few of its frames, and `preview`, are linked.
+    folder; the video (the job's own, or `video`) or a few of its frames, `preview`, the depth
+    previews (of `depth_dir`, default the job's --depth folder) and depth video are linked.
     """
+    if depth_dir is None:
+        depth_dir = getattr(job, "depth_dir", None)
     a = scene_assets(report, name, job.views, masks_dir=job.masks_dir, depth_dir=depth_dir,
                      frame_count=len(job.targets), tiles=tiles)
     sc = ReportScene(name=name, status=status, error=error, inputs=a["inputs"], preview=preview,
@@ -316,6 +334,9 @@ def job_scene(report: Path, name: str, job, summary: dict | None = None, *, prev
                      notes=list(getattr(job, "notes", []) or []))
     if video is None and job.kind == "video" and Path(job.out).is_file():
         video = Path(job.out)
+    depth_video = Path(job.depth_video_path) if getattr(job, "depth_video", False) else None
+    if depth_video is not None and depth_video.is_file():
+        sc.depth_video = depth_video
     if video is not None and Path(video).is_file():
         sc.video = Path(video)
     elif job.kind == "frames":

@@ -68,3 +68,40 @@ def test_allocator_setting_follows_fadiv_malloc(monkeypatch, setting, expected):
     result = CliRunner().invoke(cli, ["models", "--json"])
     assert result.exit_code == 0
     assert len(calls) == expected
+
+
+def test_json_says_what_runs_as_is_and_what_needs_a_checkpoint():
+    rows = {r["name"]: r for r in _json()}
+    assert (rows["classic"]["runs_as_is"], rows["classic"]["runs"]) == (True, "no weights needed")
+    assert (rows["nearest"]["runs_as_is"], rows["nearest"]["runs"]) == (True, "no weights needed")
+    assert (rows["plane-select"]["runs_as_is"], rows["plane-select"]["runs"]) == (True, "bundled weights")
+    for name in ("fadiv-19", "fadiv-13-nosm", "plane-select-tiny"):
+        assert (rows[name]["runs_as_is"], rows[name]["runs"]) == (False, "needs --checkpoint")
+
+
+def test_json_masks_kind_depth_mapping_and_export():
+    rows = {r["name"]: r for r in _json()}
+    assert rows["plane-select"]["masks"] == "plane-softmax" and rows["fadiv-19"]["masks"] == "soft-mask"
+    assert rows["classic"]["masks"] is None and rows["fadiv-19-nosm"]["masks"] is None
+    assert rows["classic"]["depth_units"] == "planes over the scene's own depth range, in its units (no rescale)"
+    assert rows["fadiv-19"]["depth_units"].startswith("fixed planes 1-100: the scene is rescaled so its near "
+                                                      "depth lands on 1")
+    assert rows["nearest"]["depth_units"] == "no planes (no depth plan)"
+    assert [n for n, r in rows.items() if r["depth_export"]] == ["classic", "plane-select", "plane-select-tiny"]
+
+
+def test_table_has_the_runs_column_and_plane_weights_for_plane_select(monkeypatch):
+    monkeypatch.setenv("COLUMNS", "120")
+    result = CliRunner().invoke(cli, ["models"])
+    lines = {ln.split("│")[1].strip(): ln for ln in result.stderr.splitlines() if ln.count("│") > 5}
+    assert "planes" in lines["plane-select"] and "as is" in lines["plane-select"]
+    assert "soft" in lines["fadiv-19"] and "--checkpoint" in lines["fadiv-19"]
+    assert "as is" in lines["classic"] and "scaled" in lines["fadiv-19"]
+    assert "exports depth in scene units with: classic, plane-select." in " ".join(result.stderr.split())
+
+
+def test_advice_names_only_models_that_run():
+    from fadiv_cli.cli.models_cmd import models_with
+
+    assert models_with("has_depth") == ["classic", "plane-select"]  # not plane-select-tiny: it needs weights
+    assert models_with("has_masks") == ["plane-select"]
