@@ -152,7 +152,7 @@ def render_scene(scene: Path, key: str, sdir: Path, settings: BatchSettings, mod
     after SIGTERM), never raised.
     """
     from fadiv_cli.jobstate import SettingsMismatchError
-    from fadiv_cli.render_job import prepare_render_job
+    from fadiv_cli.render_job import InputOptions, prepare_render_job
 
     marker = sdir / "done.json"
     res = SceneResult(scene=key, path=str(scene), status="failed")
@@ -167,12 +167,13 @@ def render_scene(scene: Path, key: str, sdir: Path, settings: BatchSettings, mod
             frames_dir = sdir / "frames"
             marker.unlink(missing_ok=True)
 
+            inputs = InputOptions(scene=str(scene), trajectory=settings.trajectory, views=settings.views,
+                                  num_frames=settings.num_frames, scale=settings.scale,
+                                  view_count=settings.view_count, near=settings.near, far=settings.far)
+
             def prepare(resume: bool):
-                return prepare_render_job(scene=str(scene), trajectory=settings.trajectory, output=f"{frames_dir}/",
-                                          views=settings.views, num_frames=settings.num_frames, fps=settings.fps,
-                                          frame_format=settings.frame_format, scale=settings.scale, resume=resume,
-                                          overwrite=not resume, view_count=settings.view_count,
-                                          near=settings.near, far=settings.far,
+                return prepare_render_job(inputs=inputs, output=f"{frames_dir}/", fps=settings.fps,
+                                          frame_format=settings.frame_format, resume=resume, overwrite=not resume,
                                           settings={**settings.model_settings, "model": model_name})
 
             try:

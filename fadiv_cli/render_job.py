@@ -549,6 +549,17 @@ class _Outputs:
         if first is not None:
             raise first
 
+    def side_note(self) -> str:
+        """After a stop: which side outputs (mask and depth videos, depth folder) hold the finished frames too."""
+        videos = [w.path.name for w in (self.mask_video, self.depth_video) if w is not None and w.finalised]
+        parts = []
+        if videos:
+            parts.append(f"{' and '.join(videos)} {'was' if len(videos) == 1 else 'were'} finalised with the same "
+                         "frames")
+        if self.depth is not None and self.depth.written:
+            parts.append(f"the depth of every finished frame is in {self.depth.folder}")
+        return "".join(f"; {p}" for p in parts)
+
     def paths(self) -> list[str]:
         writers = (self.main, self.mask_video, self.depth_video, self.masks, self.depth)
         return [p for w in writers if w is not None for p in w.outputs()]
@@ -649,7 +660,7 @@ def _run(job, model, crf, near, far, batch_size, device, memory_limit, on_progre
         nothing_written = done[0] + len(job.skip) == 0
         if on_stop is not None and (interrupted or not nothing_written):  # else the error alone says what to do
             status = ("terminated" if isinstance(e, Terminated) else "interrupted") if interrupted else "failed"
-            on_stop(stop_note(job, status, done[0], outputs.main))
+            on_stop(stop_note(job, status, done[0], outputs.main) + outputs.side_note())
         raise
     outputs.close()
     seconds = time.perf_counter() - t_start

@@ -153,9 +153,12 @@ def test_interrupted_depth_video_is_finalised_shorter(tiny_scene, tmp_path):
     import imageio.v3 as iio
 
     out = tmp_path / "v.mp4"
+    notes = []
     with pytest.raises(KeyboardInterrupt):
         run_render_job(job_for(tiny_scene, out, frames=6, depth_video=True, depth_dir=tmp_path / "d"),
-                       DepthStandIn(stop_at=2, exc=KeyboardInterrupt()), batch_size=1)
+                       DepthStandIn(stop_at=2, exc=KeyboardInterrupt()), batch_size=1, on_stop=notes.append)
+    assert notes[0].endswith("; v_depth.mp4 was finalised with the same frames; the depth of every finished frame "
+                             f"is in {tmp_path / 'd'}")
     assert len(list(iio.imiter(tmp_path / "v_depth.mp4"))) == 2 and len(list(iio.imiter(out))) == 2
     assert not [p for p in tmp_path.rglob("*") if "partial" in p.name or p.name.startswith(".")]
 
