@@ -90,6 +90,10 @@ class SceneResult:
     seconds: float = 0.0
     outputs: list[str] = field(default_factory=list)
     error: str | None = None
+    views: list[str] = field(default_factory=list)  # the input views used
+    fps: float | None = None
+    scale: float | None = None
+    warnings: list[str] = field(default_factory=list)
 
 
 def write_report(path: Path, results: list[SceneResult], meta: dict) -> None:
@@ -162,6 +166,8 @@ def render_scene(scene: Path, key: str, sdir: Path, settings: BatchSettings, mod
         prev = _done_marker(marker, options, settings)
         if prev is not None:
             res.status, res.frames, res.outputs = "skipped", prev.get("frames", 0), prev.get("outputs", [])
+            res.views, res.fps = list(prev.get("views", [])), prev.get("fps")
+            res.scale, res.warnings = prev.get("scale"), list(prev.get("warnings", []))
         else:
             sdir.mkdir(parents=True, exist_ok=True)
             frames_dir = sdir / "frames"
@@ -187,9 +193,11 @@ def render_scene(scene: Path, key: str, sdir: Path, settings: BatchSettings, mod
                 encode_frames(frames_dir, settings.frame_format, summary.frames, vpath, job.fps, settings.crf)
                 outputs.append(str(vpath))
             res.status, res.frames, res.rendered, res.outputs = "done", summary.frames, summary.rendered, outputs
+            res.views, res.fps, res.scale, res.warnings = summary.views, summary.fps, summary.scale, summary.warnings
             _write_json(marker, {"trajectory": settings.trajectory, "model": model_name,
                                  "num_frames": settings.num_frames, "frames": summary.frames, "outputs": outputs,
-                                 "options": options})
+                                 "options": options, "views": res.views, "fps": res.fps, "scale": res.scale,
+                                 "warnings": res.warnings})
     except KeyboardInterrupt as e:
         res.error = "terminated" if getattr(e, "exit_code", 130) == 143 else "interrupted"
     except FadivError as e:

@@ -91,3 +91,17 @@ def test_batch_errors(tmp_path):
     assert r.exit_code == 2 and "no scene found under" in r.output
     r = CliRunner().invoke(cli, ["batch", str(tmp_path / "empty"), "-o", str(tmp_path / "o"), "--shard", "3/2"])
     assert r.exit_code == 2 and "--shard 3/2: need 1 <= K <= N" in r.output
+
+
+def test_report_carries_views_fps_scale_and_warnings_also_for_skipped_scenes(root, tmp_path):
+    out = tmp_path / "out"
+    args = ["batch", str(root), "-o", str(out), "-n", "2", "--fps", "12", "--scale", "0.5", "--no-preview"]
+    CliRunner().invoke(cli, args)
+    first = {s["scene"]: s for s in json.loads((out / "batch_report.json").read_text())["scenes"]}
+    assert first["a"]["views"] == ["v0", "v1"] and first["b/nested"]["views"] == ["v1", "v2"]
+    assert (first["a"]["fps"], first["a"]["scale"], first["a"]["warnings"]) == (12.0, 0.5, [])
+    CliRunner().invoke(cli, args)  # the complete scenes are skipped: their figures come from done.json
+    again = {s["scene"]: s for s in json.loads((out / "batch_report.json").read_text())["scenes"]}
+    assert again["a"]["status"] == "skipped"
+    assert {k: again["a"][k] for k in ("views", "fps", "scale", "warnings")} == \
+           {k: first["a"][k] for k in ("views", "fps", "scale", "warnings")}

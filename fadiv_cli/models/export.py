@@ -113,7 +113,8 @@ def load_network(name: str | None, checkpoint: str | os.PathLike | None = None,
     if name is None and checkpoint is None:
         raise ModelError("no model given: pass --model NAME (see `fadiv models`) or --checkpoint PATH")
     if name is not None and not get_renderer_spec(name).learned:
-        raise ModelError(f"the {name} renderer has no network to export: pick a learned variant such as fadiv-19")
+        raise ModelError(f"the {name} renderer has no network to export: pick a FaDIV-Syn network "
+                         "such as fadiv-19, with --checkpoint PATH (or --allow-untrained for random weights)")
     if checkpoint is not None:
         if name is not None:
             get_variant(name)  # unknown names fail as such, before the file is read
