@@ -118,6 +118,7 @@ class BatchSettings:
     crf: int = 18
     frame_format: str = "png"
     video: bool = False
+    depth: bool = False
     near: float | None = None
     far: float | None = None
     scale: float = 1.0
@@ -147,7 +148,8 @@ def _file_hash(spec: str) -> str | None:
 
 def render_scene(scene: Path, key: str, sdir: Path, settings: BatchSettings, model_name: str,
                  run_job: Callable) -> SceneResult:
-    """One scene into `sdir` (frames/, video.mp4 with settings.video, done.json when complete).
+    """One scene into `sdir` (frames/, video.mp4 with settings.video, depth/ with settings.depth,
+    done.json when complete).
 
     Skipped when its done.json records the same options (`BatchSettings.options`) and every output
     it lists is still there; otherwise rendered with `run_job(job)` (a `fadiv_cli.render_job.RenderJob`
@@ -180,6 +182,7 @@ def render_scene(scene: Path, key: str, sdir: Path, settings: BatchSettings, mod
             def prepare(resume: bool):
                 return prepare_render_job(inputs=inputs, output=f"{frames_dir}/", fps=settings.fps,
                                           frame_format=settings.frame_format, resume=resume, overwrite=not resume,
+                                          depth_dir=sdir / "depth" if settings.depth else None,
                                           settings={**settings.model_settings, "model": model_name})
 
             try:
@@ -187,7 +190,7 @@ def render_scene(scene: Path, key: str, sdir: Path, settings: BatchSettings, mod
             except SettingsMismatchError:  # the options changed: the scene's frames are rendered again
                 job = prepare(resume=False)
             summary = run_job(job)
-            outputs = [str(frames_dir)]
+            outputs = [str(frames_dir)] + ([str(sdir / "depth")] if settings.depth else [])
             if settings.video:
                 vpath = sdir / "video.mp4"
                 encode_frames(frames_dir, settings.frame_format, summary.frames, vpath, job.fps, settings.crf)
@@ -222,6 +225,11 @@ def _done_marker(marker: Path, options: dict, settings: BatchSettings) -> dict |
         return None
     if settings.video and not (marker.parent / "video.mp4").is_file():
         return None
+    if settings.depth:
+        from fadiv_cli.writers import DepthWriter
+
+        if len(DepthWriter(marker.parent / "depth").existing(n)) != n:
+            return None
     return m
 
 

@@ -350,8 +350,8 @@ def batch_scene(report: Path, result, sdir: Path, *, job=None, summary: dict | N
     """The report entry of one `fadiv batch` scene (`fadiv_cli.batch.SceneResult`) rendered into `sdir`.
 
     With the scene's job (rendered in this run) its inputs get thumbnails; a scene skipped as
-    complete shows what an earlier run left: sdir/video.mp4 or frames, sdir/preview.png and the
-    thumbnails already in the report's files folder.
+    complete shows what an earlier run left: sdir/video.mp4 or frames, sdir/preview.png, the depth
+    previews of sdir/depth/ and the thumbnails already in the report's files folder.
     """
     status = "interrupted" if result.error in ("interrupted", "terminated") else result.status
     sdir = Path(sdir)
@@ -360,7 +360,10 @@ def batch_scene(report: Path, result, sdir: Path, *, job=None, summary: dict | N
         sc = job_scene(report, result.scene, job, summary, preview=preview,
                        video=video if video.is_file() else None, status=status, error=result.error, tiles=tiles)
     else:
-        sc = ReportScene(name=result.scene, status=status, error=result.error)
+        depth = sdir / "depth"
+        sc = ReportScene(name=result.scene, status=status, error=result.error,
+                         depth_tiles=scene_assets(report, result.scene, depth_dir=depth if depth.is_dir() else None,
+                                                  frame_count=result.frames, tiles=tiles)["depth_tiles"])
         if video.is_file():
             sc.video = video
         else:

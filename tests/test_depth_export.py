@@ -270,3 +270,42 @@ def test_input_options_and_keywords_read_the_same(tiny_scene):
         assert torch.equal(ca.R, cb.R) and torch.equal(ca.t, cb.t)
     with pytest.raises(TypeError):
         prepare_inputs(scene=str(tiny_scene), no_such_option=1)
+
+
+# ------------------------------------------------------------------------------------------- fadiv batch --depth
+
+
+def test_batch_depth_per_scene_resume_and_report(tmp_path, monkeypatch):
+    import fadiv_cli.cli.batch as batch_cli
+
+    root = tmp_path / "scenes"
+    write_tiny_scene(root / "a", seed=1)
+    write_tiny_scene(root / "b", seed=2)
+    model = DepthStandIn(name="depthy")
+    monkeypatch.setattr(batch_cli, "load_model", lambda *a, **k: model)
+    out = tmp_path / "out"
+    args = ["batch", str(root), "-o", str(out), "-n", "3", "--depth", "--no-preview"]
+    r = CliRunner().invoke(cli, args)
+    assert r.exit_code == 0, r.output
+    for key in ("a", "b"):
+        assert len(list((out / key / "depth").glob("*_color.png"))) == 3
+        assert json.loads((out / key / "depth" / "depth.json").read_text())["model"] == "depthy"
+    page = (out / "report.html").read_text()
+    assert page.count("<h3>Depth</h3>") == 2 and "a/depth/000000_color.png" in page
+    calls = model.calls
+    (out / "a" / "depth" / "000001.npy").unlink()  # a lost depth file: scene a is rendered again, b is skipped
+    r = CliRunner().invoke(cli, args)
+    rep = {s["scene"]: s["status"] for s in json.loads((out / "batch_report.json").read_text())["scenes"]}
+    assert rep == {"a": "done", "b": "skipped"} and model.calls == calls + 1
+    assert (out / "a" / "depth" / "000001.npy").is_file()
+    page = (out / "report.html").read_text()
+    assert page.count("<h3>Depth</h3>") == 2 and "b/depth/000002_color.png" in page  # the skipped scene too
+
+
+def test_batch_depth_refused_for_a_model_without_it(tmp_path):
+    root = tmp_path / "scenes"
+    write_tiny_scene(root / "a", seed=1)
+    r = CliRunner().invoke(cli, ["batch", str(root), "-o", str(tmp_path / "out"), "--depth", "--model", "nearest"])
+    assert r.exit_code == 2
+    assert "Error: model nearest does not know which plane each pixel comes from" in r.output
+    assert not (tmp_path / "out").exists()

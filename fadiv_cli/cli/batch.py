@@ -31,6 +31,9 @@ from fadiv_cli.cli.common import (
 @click.option("--crf", type=click.IntRange(0, 51), default=18, show_default=True)
 @click.option("--format", "frame_format", type=click.Choice(["png", "jpg"]), default="png", show_default=True)
 @click.option("--video", is_flag=True, help="Also encode OUTDIR/<scene>/video.mp4 once a scene's frames are complete.")
+@click.option("--depth", is_flag=True,
+              help="Also write each frame's depth in scene units into OUTDIR/<scene>/depth/ (as fadiv render "
+                   "--depth DIR: .npy, 16-bit PNG, colour preview, depth.json).")
 @click.option("--near", type=float, default=None)
 @click.option("--far", type=float, default=None)
 @click.option("--scale", type=click.FloatRange(min=0, min_open=True, max=4), default=1.0, show_default=True)
@@ -43,7 +46,7 @@ from fadiv_cli.cli.common import (
               help="Draw OUTDIR/<scene>/preview.png (cameras, trajectory, frames) for the HTML report "
                    "OUTDIR/report.html (needs matplotlib; without it the report says so).")
 @model_options
-def batch_cmd(root, trajectory, outdir, views, num_frames, fps, crf, frame_format, video, near, far, scale,
+def batch_cmd(root, trajectory, outdir, views, num_frames, fps, crf, frame_format, video, depth, near, far, scale,
               batch_size, shard, report, as_json, preview, model_name, checkpoint, allow_untrained, precision,
               mixed_scale, device):
     """Render every scene found under ROOT into OUTDIR/<scene>/.
@@ -52,10 +55,13 @@ def batch_cmd(root, trajectory, outdir, views, num_frames, fps, crf, frame_forma
     is the number of scenes that failed (0: all fine; capped at 100).
     """
     from fadiv_cli.batch import BatchSettings, batch_scenes, parse_shard
+    from fadiv_cli.cli.render import check_render_options, no_depth_error
     from fadiv_cli.depth_range import DepthRange
 
     stop_on_signals()
     DepthRange.from_options(near, far)
+    if depth:  # a model without depth is refused before the output folder is made
+        check_render_options(near, far, False, False, views, model_name, checkpoint, False, True)
     k, n = parse_shard(shard)
     rootp, outp = Path(root), Path(outdir)
     if report:
@@ -67,8 +73,11 @@ def batch_cmd(root, trajectory, outdir, views, num_frames, fps, crf, frame_forma
     need_views, _ = variant_facts(model_name, checkpoint)
     console = stderr_console()
     model = load_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device)
+    if depth and not getattr(model, "has_depth", False):
+        raise no_depth_error(model.name)
     settings = BatchSettings(trajectory=trajectory, views=views, view_count=need_views or parse_views_count(views),
                              num_frames=num_frames, fps=fps, crf=crf, frame_format=frame_format, video=video,
+                             depth=depth,
                              near=near, far=far, scale=scale, batch_size=batch_size, device=device,
                              model_settings=model_settings(model_name, checkpoint, precision, mixed_scale))
     meta = {"root": str(rootp), "output": str(outp), "trajectory": trajectory, "model": model.name,
