@@ -222,7 +222,10 @@ def render_views(
                 info.sources[i] = int(out["sources"][k])
             if on_frame is not None:
                 m = masks[k] if masks is not None else None
-                on_frame(i, rgb[k], m, frame_depth[k]) if depth else on_frame(i, rgb[k], m)
+                if depth:
+                    on_frame(i, rgb[k], m, frame_depth[k])
+                else:
+                    on_frame(i, rgb[k], m)
             info.rendered.append(i)
     info.seconds = time.perf_counter() - t0
     return info

@@ -59,7 +59,7 @@ from fadiv_cli.cli.common import (
 @click.option("--depth", "depth_dir", type=click.Path(file_okay=False), default=None, metavar="DIR",
               help="Write each frame's depth in scene units into this folder: NNNNNN.npy (float32, NaN: no view "
                    "sees the pixel), NNNNNN.png (16-bit), NNNNNN_color.png (preview) and depth.json (how to read "
-                   "them). Models that know each pixel's plane: classic, plane-select.")
+                   "them). For models that know each pixel's plane (`fadiv models`, column --depth).")
 @click.option("--depth-video", is_flag=True, help="Also write a colour-mapped depth video OUT_depth.mp4 beside the "
               "RGB video.")
 @click.option("--resume", is_flag=True, help="Skip frames that already exist in the output folder.")
