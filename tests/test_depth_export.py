@@ -309,3 +309,35 @@ def test_batch_depth_refused_for_a_model_without_it(tmp_path):
     assert r.exit_code == 2
     assert "Error: model nearest does not know which plane each pixel comes from" in r.output
     assert not (tmp_path / "out").exists()
+
+
+# ------------------------------------------------------------------------------------------- which models have depth
+
+
+def test_has_depth_is_set_on_every_built_renderer(tmp_path):
+    from fadiv_cli.checkpoint import save_checkpoint
+    from fadiv_cli.models.loading import get_model
+    from fadiv_cli.models.registry import get_variant
+
+    assert get_model("classic").has_depth and not get_model("nearest").has_depth
+    assert get_model("plane-select-tiny", allow_untrained=True).has_depth
+    assert not get_model("fadiv-test-tiny", allow_untrained=True).has_depth
+    spec = get_variant("plane-select-tiny")
+    ckpt = tmp_path / "ps.safetensors"
+    save_checkpoint(ckpt, spec.build(), spec.name, spec.config)
+    assert get_model(None, checkpoint=ckpt).has_depth  # a checkpoint alone: its architecture decides
+
+
+def test_a_checkpoint_without_depth_is_refused_after_loading_and_nothing_is_written(tiny_scene, tmp_path):
+    from fadiv_cli.checkpoint import save_checkpoint
+    from fadiv_cli.models.registry import get_variant
+
+    spec = get_variant("fadiv-test-tiny")
+    ckpt = tiny_scene.parent / "tiny.safetensors"
+    save_checkpoint(ckpt, spec.build(), spec.name, spec.config)
+    out = tmp_path / "out"
+    out.mkdir()
+    r = render(tiny_scene, "-o", out / "v.mp4", "--checkpoint", ckpt, "--depth", out / "d")
+    assert r.exit_code == 2, r.output
+    assert "Error: model fadiv-test-tiny does not know which plane each pixel comes from" in r.output
+    assert list(out.iterdir()) == []
