@@ -197,6 +197,10 @@ def render_scene(scene: Path, key: str, sdir: Path, settings: BatchSettings, mod
                 outputs.append(str(vpath))
             res.status, res.frames, res.rendered, res.outputs = "done", summary.frames, summary.rendered, outputs
             res.views, res.fps, res.scale, res.warnings = summary.views, summary.fps, summary.scale, summary.warnings
+            w, h = job.size
+            if settings.video and (w % 2 or h % 2):  # H.264 pads an odd size: say what video.mp4 really is
+                res.warnings = res.warnings + [f"video.mp4 is {w + w % 2}x{h + h % 2}: the frames are {w}x{h}, an odd "
+                                               "size H.264 cannot hold, padded by repeating the edge pixels"]
             _write_json(marker, {"trajectory": settings.trajectory, "model": model_name,
                                  "num_frames": settings.num_frames, "frames": summary.frames, "outputs": outputs,
                                  "options": options, "views": res.views, "fps": res.fps, "scale": res.scale,

@@ -105,3 +105,17 @@ def test_report_carries_views_fps_scale_and_warnings_also_for_skipped_scenes(roo
     assert again["a"]["status"] == "skipped"
     assert {k: again["a"][k] for k in ("views", "fps", "scale", "warnings")} == \
            {k: first["a"][k] for k in ("views", "fps", "scale", "warnings")}
+
+
+def test_batch_video_of_an_odd_size_says_the_size_written(tmp_path):
+    import imageio.v3 as iio
+
+    root = tmp_path / "scenes"
+    write_tiny_scene(root / "odd", width=47, height=31)
+    out = tmp_path / "out"
+    CliRunner().invoke(cli, ["batch", str(root), "-o", str(out), "-n", "2", "--video", "--no-preview"])
+    scene = json.loads((out / "batch_report.json").read_text())["scenes"][0]
+    assert scene["status"] == "done"
+    assert ("video.mp4 is 48x32: the frames are 47x31, an odd size H.264 cannot hold, padded by repeating the "
+            "edge pixels") in scene["warnings"]
+    assert next(iter(iio.imiter(out / "odd" / "video.mp4"))).shape[:2] == (32, 48)
