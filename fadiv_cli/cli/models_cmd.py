@@ -105,7 +105,7 @@ def models_cmd(as_json: bool):
     console = Console(stderr=True)
     wide = console.width >= 150  # the description column only where it fits
     mid = console.width >= 100  # the depth-export column and the plain weights column
-    table = Table(title="fadiv models", title_justify="left")
+    table = Table(title="fadiv models", title_justify="left", show_edge=mid, pad_edge=mid)  # narrow: no outer frame
     table.add_column("name", no_wrap=True)
     if wide:
         table.add_column("description", overflow="fold", ratio=1)
