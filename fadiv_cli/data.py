@@ -196,8 +196,6 @@ class RealEstate10k(Dataset):
 
     def sample(self, seed: int, mode: str) -> Sample:
         """One sample drawn with `seed` in `mode` ("interpolation" or "extrapolation")."""
-        from fadiv_cli.scenes.base import image_size, load_image
-
         rng = random.Random(seed)
         for _ in range(20):
             seq = self.sequences[rng.randrange(len(self.sequences))]
@@ -208,6 +206,23 @@ class RealEstate10k(Dataset):
             break
         else:
             raise SceneError(f"no RealEstate10k sequence is long enough for {mode} with {self.num_views} sources")
+        return self._sample(seq, sources, target, mode)
+
+    def frames_sample(self, sequence: str, sources: list[str], target: str, task: str) -> Sample:
+        """The sample of given frames (timestamps as in the camera file) of `sequence`, made exactly as
+        the drawn ones (e.g. a triplet of an evaluation list, as training would have seen it)."""
+        seq = next((s for s in self.sequences if s.name == sequence), None)
+        if seq is None:
+            raise SceneError(f"no RealEstate10k sequence {sequence!r} in this dataset")
+        index = {f.timestamp: i for i, f in enumerate(seq.frames)}
+        missing = [t for t in [*sources, target] if t not in index]
+        if missing:
+            raise SceneError(f"sequence {sequence} has no frame {missing[0]}")
+        return self._sample(seq, [index[t] for t in sources], index[target], task)
+
+    def _sample(self, seq: _Sequence, sources: list[int], target: int, mode: str) -> Sample:
+        from fadiv_cli.scenes.base import image_size, load_image
+
         cams, imgs = [], []
         for i in sources + [target]:
             w, h = image_size(seq.images[i])

@@ -125,6 +125,7 @@ class SyntheticScene:
         task: "interpolation" or "extrapolation".
         motion: "re10k", "stereo" or "orbit".
         sweep_px: the near-to-far disparity between neighbouring sources the motion was scaled to.
+        content_range: (near, far) of the content itself (`depth_range` is it loosened).
     """
 
     layers: list[Layer]
@@ -135,6 +136,7 @@ class SyntheticScene:
     task: str
     motion: str
     sweep_px: float
+    content_range: tuple[float, float] | None = None
     _images: dict = field(default_factory=dict, repr=False)
 
     def image(self, i: int) -> torch.Tensor:
@@ -399,7 +401,7 @@ def _sweep(K: np.ndarray, pose_a, pose_b, near: float, far: float, w: int, h: in
 
 
 def sample_scene(seed: int, config: SynthConfig = SynthConfig(), task: str | None = None,
-                 motion: str | None = None, num_views: int | None = None) -> SyntheticScene:
+                 motion: str | None = None, num_views: int | None = None, span: float = 1.0) -> SyntheticScene:
     """Draw one scene with its source and target cameras, deterministically from `seed`.
 
     Args:
@@ -408,7 +410,10 @@ def sample_scene(seed: int, config: SynthConfig = SynthConfig(), task: str | Non
         task: force "interpolation" or "extrapolation" (default: drawn with config.extrapolation_prob).
         motion: force one of MOTIONS (default: drawn with config.motion_probs).
         num_views: if given, `num_views` evenly spaced views from the first to the last position
-            (one step apart, `sweep_px` of disparity) instead of a training triplet (`fadiv synth`).
+            (`span` steps apart; a step has `sweep_px` of disparity) instead of a training triplet
+            (`fadiv synth`).
+        span: with `num_views`, the path's length in steps (a longer path moves less per step, so
+            that the cameras never drive through the near content; see `_step_size`).
     """
     rng = np.random.default_rng(seed)
     W, H = config.width, config.height
@@ -425,10 +430,10 @@ def sample_scene(seed: int, config: SynthConfig = SynthConfig(), task: str | Non
     ratio = float(np.exp(rng.uniform(np.log(1.5), np.log(25.0))))
     far = near * ratio
 
-    positions, inputs, targets = _positions(rng, task, config.num_inputs, num_views)
+    positions, inputs, targets = _positions(rng, task, config.num_inputs, num_views, span)
     pose = _path(motion, rng, centre_depth=float(np.sqrt(near * far)))
     sweep = float(rng.uniform(*config.sweep_px))
-    mag = _step_size(motion, pose, K, near, far, sweep, config)
+    mag = _step_size(motion, pose, K, near, far, sweep, config, span if num_views is not None else 1.0)
     poses = [pose(s, mag) for s in positions]
     # small extra rotation jitter on every camera (users rarely move exactly along a path)
     jit = [(_rot(rng.normal(0, 1, 3), math.radians(float(rng.uniform(0, 0.5)))) if motion != "stereo" else np.eye(3))
@@ -444,17 +449,18 @@ def sample_scene(seed: int, config: SynthConfig = SynthConfig(), task: str | Non
     span = d_near - d_far
     depth_range = (1.0 / (d_near + s1 * span), 1.0 / max(d_far - s2 * span, 0.25 * d_far))
     return SyntheticScene(layers=layers, cameras=cams, inputs=inputs, targets=targets,
-                          depth_range=depth_range, task=task, motion=motion, sweep_px=actual_sweep)
+                          depth_range=depth_range, task=task, motion=motion, sweep_px=actual_sweep,
+                          content_range=(near, far))
 
 
-def _positions(rng: np.random.Generator, task: str, n_src: int, num_views: int | None):
+def _positions(rng: np.random.Generator, task: str, n_src: int, num_views: int | None, span: float = 1.0):
     """Camera positions along the path in steps (sources at 0, 1[, 2]), and the input and target indices.
 
-    With `num_views`, evenly spaced views from the first to the last position (one step) and no
+    With `num_views`, evenly spaced views from the first to the last position (`span` steps) and no
     targets; else the sources and one target between them (interpolation) or beyond (extrapolation).
     """
     if num_views is not None:
-        return [i / (num_views - 1) for i in range(num_views)], list(range(num_views)), []
+        return [span * i / (num_views - 1) for i in range(num_views)], list(range(num_views)), []
     positions = [0.0, 1.0] if n_src == 2 else [0.0, 1.0, 2.0]
     if task == "interpolation":
         positions.append(float(rng.uniform(0.15, 0.85)) + (float(rng.integers(0, n_src - 1))))
@@ -464,15 +470,16 @@ def _positions(rng: np.random.Generator, task: str, n_src: int, num_views: int |
     return positions, list(range(n_src)), [n_src]
 
 
-def _step_size(motion: str, pose, K: np.ndarray, near: float, far: float, sweep: float, config: SynthConfig) -> float:
+def _step_size(motion: str, pose, K: np.ndarray, near: float, far: float, sweep: float, config: SynthConfig,
+               span: float = 1.0) -> float:
     """The path magnitude whose step gives `sweep` px of near-to-far disparity (radians for an orbit,
-    at most `config.max_orbit_deg`; a length otherwise, at most 0.3 near so as not to drive through
-    the near content)."""
+    at most `config.max_orbit_deg` per step and 2 x that over a path of `span` steps; a length
+    otherwise, at most 0.3 near over the whole path so as not to drive through the near content)."""
     probe = 1e-3 if motion == "orbit" else 1.0
     unit = _sweep(K, pose(0.0, probe), pose(1.0, probe), near, far, config.width, config.height)
     if motion == "orbit":
-        return min(1e-3 * sweep / max(unit, 1e-9), math.radians(config.max_orbit_deg))
-    return min(sweep / max(unit, 1e-9), 0.3 * near)
+        return min(1e-3 * sweep / max(unit, 1e-9), math.radians(config.max_orbit_deg) * min(1.0, 2.0 / span))
+    return min(sweep / max(unit, 1e-9), 0.3 * near / max(1.0, span))
 
 
 def _fit_rect(cams: list[Camera], depth: float, margin: float = 1.3):
@@ -630,3 +637,36 @@ def synth_scene(seed: int, config: SynthConfig = SynthConfig(), num_views: int =
     scene.inputs = [0, num_views - 1] if num_views > 2 else [0, 1]
     scene.targets = [i for i in range(num_views) if i not in scene.inputs]
     return scene
+
+
+def synth_sequence(seed: int, config: SynthConfig = SynthConfig(), num_frames: int = 30, frames_per_step: float = 10.0,
+                   motion: str | None = None) -> SyntheticScene:
+    """A video-like sequence of `num_frames` cameras along one camera path (for `fadiv synth --format re10k`).
+
+    Neighbouring frames are 1 / `frames_per_step` of a step apart: frames `frames_per_step` apart
+    have `config.sweep_px` of near-to-far disparity (less on a long path, which is held to the
+    limits of `_step_size`). Every frame is a view; `inputs` and `targets` are empty (triplets are
+    drawn from the frames, as from RealEstate10k).
+    """
+    if num_frames < 2:
+        raise ValueError(f"num_frames must be >= 2, got {num_frames}")
+    if frames_per_step <= 0:
+        raise ValueError(f"frames_per_step must be > 0, got {frames_per_step}")
+    scene = sample_scene(seed, config, motion=motion, num_views=num_frames,
+                         span=(num_frames - 1) / float(frames_per_step))
+    scene.inputs, scene.targets = [], []
+    return scene
+
+
+def realestate_lines(scene: SyntheticScene, timestamps: list[str], url: str) -> list[str]:
+    """The lines of a RealEstate10k camera file for the scene's cameras (read by
+    `fadiv_cli.scenes.realestate`): `url`, then per frame its timestamp, the intrinsics normalised by
+    the image size with the corner origin (fx / W, fy / H, (cx + 0.5) / W, (cy + 0.5) / H), two zeros
+    and the world-to-camera [R | t] row-major."""
+    lines = [url]
+    for cam, ts in zip(scene.cameras, timestamps):
+        K, W, H = cam.K.tolist(), cam.width, cam.height
+        intr = [K[0][0] / W, K[1][1] / H, (K[0][2] + 0.5) / W, (K[1][2] + 0.5) / H]
+        pose = torch.cat([cam.R, cam.t.reshape(3, 1)], dim=1).reshape(-1).tolist()
+        lines.append(" ".join([ts] + [f"{v:.12g}" for v in intr] + ["0", "0"] + [f"{v:.12g}" for v in pose]))
+    return lines

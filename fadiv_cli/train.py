@@ -77,7 +77,7 @@ class TrainConfig:
         preset: the preset the settings started from (recorded only).
     """
 
-    variant: str = "fadiv-default"
+    variant: str = "plane-select"
     synthetic: bool = True
     re10k_root: str | None = None
     re10k_frames: str | None = None
@@ -512,6 +512,39 @@ def _unwrap(model):
 # ----------------------------------------------------------------------------------------- loop
 
 
+def check_batch_norm(model, batch_size: int, width: int, height: int, num_inputs: int = 0) -> None:
+    """Refuse a batch of one sample whose network has a batch-normalised layer of a single pixel.
+
+    Batch normalisation in training needs more than one value per channel; a batch of one at a
+    size the network reduces to 1x1 (e.g. 16x16 for the FaDIV-Syn nets) has one, and torch would
+    stop the first step with a traceback. Found by one forward of a blank batch at the size.
+    Raises BadOptionError saying what to change.
+    """
+    from torch import nn
+
+    norms = [m for m in model.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
+    if batch_size > 1 or not norms:
+        return
+    pixels: list[int] = []
+    hooks = [m.register_forward_pre_hook(lambda mod, inp: pixels.append(inp[0][0, 0].numel())) for m in norms]
+    was_training = model.training
+    V, D = num_inputs or model.num_views, model.num_planes
+    try:
+        model.eval()
+        with torch.no_grad():
+            p = next(model.parameters())
+            model(torch.zeros(1, V, D, 3, height, width, device=p.device),
+                  torch.ones(1, V, D, 1, height, width, device=p.device))
+    finally:
+        for h in hooks:
+            h.remove()
+        model.train(was_training)
+    if pixels and min(pixels) < 2:
+        raise BadOptionError(f"training {model.name} at {width}x{height} with a batch of 1 (per process) leaves its "
+                             "batch normalisation a single value per channel where the network is smallest (1x1): "
+                             "give --batch-size 2 or more, or train at a larger --width/--height")
+
+
 def _device(config: TrainConfig) -> torch.device:
     if config.device == "cuda" or (config.device == "auto" and torch.cuda.is_available()):
         if not torch.cuda.is_available():
@@ -622,12 +655,12 @@ class Trainer:
 
     def _setup_model(self, resume: Path | None) -> None:
         """The model and Adam, fresh (seeded) or restored from the training state `resume`."""
-        from fadiv_cli.models.registry import build_model, get_variant
+        from fadiv_cli.models.registry import build_model, canonical_name, get_variant
 
         config = self.config
         spec = get_variant(config.variant)
         self.state = load_state(resume) if resume is not None else None
-        if self.state is not None and self.state["variant"] != config.variant:
+        if self.state is not None and canonical_name(self.state["variant"]) != canonical_name(config.variant):
             raise CheckpointError(
                 f"checkpoint {resume} holds variant {self.state['variant']!r}, not {config.variant!r}: "
                 "train the same variant or start a new run"
@@ -641,6 +674,7 @@ class Trainer:
             self.model = self._initial_weights(Path(config.init_from)).to(self.device)
         else:
             self.model = spec.build().to(self.device)
+        check_batch_norm(self.model, config.batch_size, config.width, config.height, config.num_inputs)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.lr, betas=config.betas)
         if self.state is not None:
             self.optimizer.load_state_dict(self.state["optimizer"])

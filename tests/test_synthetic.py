@@ -156,3 +156,62 @@ def test_fadiv_synth_writes_scenes_that_load_and_render(tmp_path):
     assert mse < nearest  # the written poses are consistent with the written images
     r2 = CliRunner().invoke(cli, ["synth", str(out), "--scenes", "1"])
     assert r2.exit_code == 1 and "exists" in r2.output
+
+
+def test_synth_sequence_keeps_its_path_short_of_the_near_content():
+    from fadiv_cli.synthetic import synth_sequence
+
+    cfg = SynthConfig(width=48, height=36, max_layers=3, sweep_px=(20.0, 45.0))
+    for seed in range(6):
+        seq = synth_sequence(seed, cfg, num_frames=31, frames_per_step=10, motion="re10k")
+        assert len(seq.cameras) == 31 and seq.inputs == [] and seq.targets == []
+        travel = float((seq.cameras[-1].center - seq.cameras[0].center).norm())
+        assert travel <= 0.3 * seq.content_range[0] * 1.05  # 0.3 near over the whole path (+ its curve), not per step
+        step = float((seq.cameras[1].center - seq.cameras[0].center).norm())
+        assert step == pytest.approx(travel / 30, rel=0.2)  # evenly spaced frames
+    # 3 steps of at most 10 degrees each would be 30: the path as a whole is held to 20
+    orbit = synth_sequence(1, SynthConfig(width=48, height=36, max_orbit_deg=10.0, sweep_px=(45.0, 45.0)),
+                           num_frames=31, frames_per_step=10, motion="orbit")
+    R0, R1 = orbit.cameras[0].R, orbit.cameras[-1].R
+    assert math.degrees(math.acos(float(((torch.trace(R1 @ R0.T) - 1) / 2).clamp(-1, 1)))) <= 20.0 + 1.5
+
+
+def test_fadiv_synth_re10k_writes_sequences_the_realestate10k_readers_load(tmp_path):
+    from fadiv_cli.cli import cli
+    from fadiv_cli.data import RealEstate10k
+    from fadiv_cli.scenes import load_scene
+    from fadiv_cli.synthetic import synth_sequence
+
+    out = tmp_path / "re"
+    args = ["synth", str(out), "--format", "re10k", "--scenes", "3", "--test-scenes", "1", "--views", "12",
+            "--width", "40", "--height", "24", "--seed", "7", "--sweep", "2", "6"]
+    r = CliRunner().invoke(cli, args)
+    assert r.exit_code == 0, r.output
+    assert sorted(p.name for p in (out / "train").iterdir()) == ["synth_0000", "synth_0000.txt", "synth_0001",
+                                                                  "synth_0001.txt"]
+    assert sorted(p.name for p in (out / "test").iterdir()) == ["synth_0002", "synth_0002.txt"]
+    lines = (out / "test" / "synth_0002.txt").read_text().splitlines()
+    assert lines[0].startswith("fadiv-synth:seed=9,") and len(lines) == 13
+    assert all(len(ln.split()) == 19 for ln in lines[1:])
+    # the loader's cameras are the generator's (same seed, same settings), in the dataset's units
+    scene = load_scene(out / "test" / "synth_0002.txt")
+    assert scene.units == "realestate10k" and len(scene.views) == 12
+    ref = synth_sequence(9, SynthConfig(width=40, height=24, sweep_px=(2.0, 6.0)), num_frames=12)
+    for v, cam in zip(scene.views, ref.cameras):
+        assert torch.allclose(v.camera.K, cam.K, atol=1e-6) and torch.allclose(v.camera.R, cam.R, atol=1e-9)
+        assert torch.allclose(v.camera.t, cam.t, atol=1e-9) and (v.camera.width, v.camera.height) == (40, 24)
+    img = scene.views[5].image()
+    assert float((img - ref.image(5)).abs().max()) <= 1 / 255 + 1e-6  # the PNG is the 8-bit render
+    # the training loader reads the train split (and nothing of test)
+    ds = RealEstate10k(out / "train", 40, 24)
+    assert [s.name for s in ds.sequences] == ["synth_0000", "synth_0001"]
+    assert ds.sample(0, "interpolation").images.shape == (2, 3, 24, 40)
+    # refusals: existing sequences, --test-scenes without re10k or above --scenes
+    r = CliRunner().invoke(cli, args)
+    assert r.exit_code == 1 and "synth_0000 exists (3 of the scene folders do): pass --overwrite" in r.output
+    r = CliRunner().invoke(cli, ["synth", str(tmp_path / "x"), "--test-scenes", "1"])
+    assert r.exit_code == 2 and "--test-scenes is for --format re10k" in r.output
+    r = CliRunner().invoke(cli, ["synth", str(tmp_path / "x"), "--format", "re10k", "--scenes", "2",
+                                 "--test-scenes", "3"])
+    assert r.exit_code == 2 and "--test-scenes 3 is more than --scenes 2" in r.output
+    assert not (tmp_path / "x").exists()

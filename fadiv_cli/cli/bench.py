@@ -11,7 +11,7 @@ from pathlib import Path
 
 import click
 
-from fadiv_cli.cli.common import load_model, model_options, stderr_console, variant_facts
+from fadiv_cli.cli.common import current_model_name, load_model, model_options, stderr_console, variant_facts
 from fadiv_cli.cli.eval_options import load_lpips, lpips_options, parse_ints, parse_list
 
 DEFAULT_DEFINITION = "benchmarks/quality.yaml"
@@ -38,18 +38,49 @@ def atomic_write_text(path: Path, text: str) -> None:
 
 
 def definition_file(definition_path: str | None) -> Path:
-    """--definition, else benchmarks/quality.yaml in the current folder (the source tree's root)."""
+    """--definition, else benchmarks/quality.yaml in the current folder, else in the source tree this
+    package runs from (a checkout or an editable install)."""
     from fadiv_cli.evaluation.definition import BenchmarkDefinitionError
 
     if definition_path is not None:
         return Path(definition_path)
     here = Path(DEFAULT_DEFINITION)
-    if not here.is_file():
-        raise BenchmarkDefinitionError(
-            f"no benchmark definition: {DEFAULT_DEFINITION} is not in the current folder {Path.cwd()}; "
-            "run from the fadiv source folder or pass --definition FILE"
-        )
-    return here
+    if here.is_file():
+        return here
+    import fadiv_cli
+
+    tree = Path(fadiv_cli.__file__).resolve().parents[1] / DEFAULT_DEFINITION
+    if tree.is_file():
+        return tree
+    raise BenchmarkDefinitionError(
+        f"no benchmark definition: {DEFAULT_DEFINITION} is neither in the current folder {Path.cwd()} nor beside "
+        "the installed package; pass --definition FILE (the source tree's benchmarks/quality.yaml, or your own), "
+        "or --triplets FILE --split DIR for RealEstate10k triplets only"
+    )
+
+
+def quality_definition(definition_path: str | None, data_dir: str | None, triplets_file: str | None,
+                       split_dir: str | None):
+    """The benchmark to run: the definition (`definition_file`) with a --triplets/--split set added;
+    with --triplets and no --definition, that set alone."""
+    from fadiv_cli.errors import BadOptionError
+    from fadiv_cli.evaluation.definition import Definition, TripletSet, load_definition
+
+    if (triplets_file is None) != (split_dir is None):
+        raise BadOptionError("--triplets FILE and --split DIR go together (the triplet list and the RealEstate10k "
+                             "split folder it was drawn from): give both or neither")
+    extra = [TripletSet(key=Path(split_dir).name or str(split_dir), split=Path(split_dir),
+                        triplets=Path(triplets_file))] if triplets_file else []
+    if definition_path is None and extra:
+        return Definition(source=None, data=Path(split_dir), crop=0, scenes=[], triplet_sets=extra)
+    definition = load_definition(definition_file(definition_path), Path(data_dir) if data_dir else None)
+    definition.triplet_sets += extra
+    return definition
+
+
+def model_names(spec: str | None) -> list[str]:
+    """The names of a comma list, former names replaced by the current ones (with the one-line note)."""
+    return list(dict.fromkeys(current_model_name(n) for n in parse_list(spec)))
 
 
 def check_outputs(out_path: str | None, readme_path: str | None, block: str) -> None:
@@ -90,7 +121,13 @@ def command_line(name: str, options: list[tuple[str, object]]) -> str:
 
 @bench_group.command("quality")
 @click.option("--definition", "definition_path", type=click.Path(dir_okay=False), default=None,
-              help=f"Benchmark definition (YAML). Default: {DEFAULT_DEFINITION} in the current folder.")
+              help=f"Benchmark definition (YAML). Default: {DEFAULT_DEFINITION} in the current folder or the "
+                   "source tree (none with --triplets).")
+@click.option("--triplets", "triplets_file", type=click.Path(dir_okay=False), default=None, metavar="FILE",
+              help="Also run the RealEstate10k protocol: this triplet list (`fadiv triplets`) on the --split "
+                   "folder, metrics per task (alone when no --definition is given).")
+@click.option("--split", "split_dir", type=click.Path(file_okay=False), default=None, metavar="DIR",
+              help="The RealEstate10k split folder of --triplets (camera .txt files with their frames).")
 @click.option("--data", "data_dir", type=click.Path(file_okay=False), default=None,
               help="Folder holding the scenes (default: the definition's `data:`, relative to it).")
 @click.option("--out", "out_path", type=click.Path(dir_okay=False), default=None,
@@ -110,18 +147,22 @@ def command_line(name: str, options: list[tuple[str, object]]) -> str:
 @click.option("--batch-size", type=click.IntRange(min=1), default=1, show_default=True)
 @click.option("--json", "as_json", is_flag=True, help="Print all results as JSON on stdout (and nothing else there).")
 @lpips_options
-def quality_cmd(definition_path, data_dir, out_path, readme_path, models_spec, checkpoints, loose, precision, device,
-                batch_size, as_json, lpips_weights, lpips_lin):
-    """Run the quality benchmark for each model and write the README's Markdown table."""
-    from fadiv_cli.evaluation.definition import LOOSE, TIGHT, load_definition
+def quality_cmd(definition_path, triplets_file, split_dir, data_dir, out_path, readme_path, models_spec, checkpoints,
+                loose, precision, device, batch_size, as_json, lpips_weights, lpips_lin):
+    """Run the quality benchmark for each model and write the README's Markdown table.
+
+    The definition's scenes (held-out real views) and its RealEstate10k triplet sets (`triplets:`
+    entries, or --triplets/--split) each give a table: PSNR / SSIM per model and task.
+    """
+    from fadiv_cli.evaluation.definition import LOOSE, TIGHT
     from fadiv_cli.evaluation.report import markdown_table, runs_to_dict
     from fadiv_cli.evaluation.runner import benchmark_models, run_benchmark
 
-    definition = load_definition(definition_file(definition_path), Path(data_dir) if data_dir else None)
+    definition = quality_definition(definition_path, data_dir, triplets_file, split_dir)
     check_outputs(out_path, readme_path, "quality")
     lpips = load_lpips(lpips_weights, lpips_lin)
     console = stderr_console()
-    names = parse_list(models_spec) if models_spec else None
+    names = model_names(models_spec) if models_spec else None
     models, skipped = benchmark_models(names, [Path(c) for c in checkpoints], precision, device)
     for label, why in skipped.items():
         console.print(f"[yellow]skipping {label}[/yellow]: {why}")
@@ -130,12 +171,17 @@ def quality_cmd(definition_path, data_dir, out_path, readme_path, models_spec, c
         console.print(f"{label} {n}/{total} {task.scene}: {','.join(task.inputs)} -> {','.join(task.targets)}",
                       markup=False, highlight=False, soft_wrap=True)
 
+    def on_triplets(label, key, n):
+        console.print(f"{label} triplet set {key}: {n} triplets", markup=False, highlight=False, soft_wrap=True)
+
     runs = run_benchmark(definition, models, settings=(TIGHT, LOOSE) if loose else (TIGHT,), lpips=lpips,
-                         batch_size=batch_size, device=device, on_task=on_task)
-    command = command_line("quality", [("--definition", definition_path), ("--data", data_dir), ("--out", out_path),
+                         batch_size=batch_size, device=device, on_task=on_task, on_triplets=on_triplets)
+    command = command_line("quality", [("--definition", definition_path), ("--triplets", triplets_file),
+                                       ("--split", split_dir), ("--data", data_dir), ("--out", out_path),
                                        ("--models", models_spec)] + [("--checkpoint", c) for c in checkpoints]
                            + [("--no-loose", not loose)])
-    label = DEFAULT_DEFINITION if definition_path is None else str(definition_path)
+    label = str(definition_path) if definition_path is not None else (
+        DEFAULT_DEFINITION if definition.source is not None else None)
     md = markdown_table(definition, runs, skipped, command, source_label=label)
     write_outputs(md, out_path, readme_path, "quality", console)
     if as_json:
@@ -247,8 +293,8 @@ def speed_cmd(resolutions, variants_spec, planes_spec, batches_spec, repeats, fr
     if variants_spec.strip() == "all":
         variants = ["classic"] + [v.name for v in list_variants() if "test" not in v.name]
     else:
-        variants = parse_list(variants_spec)
-    e2e = parse_list(e2e_spec)
+        variants = model_names(variants_spec)
+    e2e = model_names(e2e_spec)
     for name in set(variants) | set(e2e):
         get_renderer_spec(name)  # unknown names fail here, before any timing
     console = stderr_console()

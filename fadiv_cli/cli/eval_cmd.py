@@ -166,15 +166,24 @@ def _eval_triplets(split, triplets_file, crop, as_json, lpips_weights, lpips_lin
     lpips = load_lpips(lpips_weights, lpips_lin)
     model = resolve_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device)
     console = stderr_console()
-    with console.status(f"evaluating {len(triplets)} triplet(s) with {getattr(model, 'name', model)}") as status:
+    depths: list[str] = []  # how each triplet's planes were placed (the same for all: the dataset's units)
+
+    def on_triplet(i, t, res):
+        status.update(f"triplet {i + 1}/{len(triplets)}")
+        if res.depth and res.depth not in depths:
+            depths.append(res.depth)
+
+    with console.status(f"evaluating {len(triplets)} triplet(s) with {model.name}") as status:
         tasks = evaluate_triplets(Path(split), triplets, model, crop=crop, lpips=lpips, device=device,
-                                  on_triplet=lambda i, t, r: status.update(f"triplet {i + 1}/{len(triplets)}"))
-    name = getattr(model, "name", model)
+                                  on_triplet=on_triplet)
+    name = model.name
     if as_json:
         click.echo(json.dumps({"split": str(split), "triplets": str(triplets_file), "model": name, "crop": crop,
-                               "tasks": tasks}, indent=2))
+                               "planes": int(model.num_planes) or None, "depth": depths, "tasks": tasks}, indent=2))
         return
     click.echo(f"split {split}; triplets {triplets_file}; model {name}; crop {crop} px")
+    for d in depths:
+        click.echo(f"planes: {d}")
     for task, m in tasks.items():
         lp = f", LPIPS {m['lpips']:.4f}" if m["lpips"] is not None else ""
         click.echo(f"{task}: {m['count']} triplets, PSNR {fmt_psnr(m['psnr'])} dB, SSIM {m['ssim']:.4f}{lp}")

@@ -1,4 +1,5 @@
-"""`fadiv synth`: write procedural posed scenes with exact ground truth as scene.json folders."""
+"""`fadiv synth`: write procedural posed scenes with exact ground truth, as scene.json folders or as
+RealEstate10k sequences (camera `.txt` files with their frame folders, in a train/test layout)."""
 
 from __future__ import annotations
 
@@ -12,19 +13,32 @@ import click
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the first scene (scene i uses seed + i).")
 @click.option("--width", type=click.IntRange(16, 8192), default=640, show_default=True, help="Image width in pixels.")
 @click.option("--height", type=click.IntRange(16, 8192), default=480, show_default=True, help="Image height in pixels.")
-@click.option("--views", type=click.IntRange(2, 1000), default=5, show_default=True,
-              help="Views per scene along the camera path; the first and last are the suggested inputs.")
+@click.option("--format", "fmt", type=click.Choice(["scene-json", "re10k"]), default="scene-json", show_default=True,
+              help="scene-json: OUT/scene_NNNN/scene.json + view PNGs. re10k: RealEstate10k sequences, "
+                   "OUT/train/<seq>.txt with frames in OUT/train/<seq>/<timestamp>.png (and OUT/test/ with "
+                   "--test-scenes), read by `fadiv train --re10k`, `fadiv triplets` and `fadiv eval --triplets`.")
+@click.option("--views", type=click.IntRange(2, 1000), default=None,
+              help="Views per scene along the camera path; the first and last are the suggested inputs "
+                   "(re10k: frames per sequence). [default: 5; re10k: 30]")
+@click.option("--test-scenes", type=click.IntRange(0), default=0, show_default=True,
+              help="re10k: the last N of the --scenes sequences go to OUT/test/ (held-out test split).")
+@click.option("--frames-per-step", type=click.FloatRange(min=0, min_open=True), default=10.0, show_default=True,
+              help="re10k: frames this far apart have the --sweep disparity (the paper's interpolation sources "
+                   "are 8-26 frames apart).")
 @click.option("--motion", type=click.Choice(["re10k", "stereo", "orbit"]), default=None,
               help="Camera motion (default: drawn per scene).")
 @click.option("--sweep", type=(float, float), default=(6.0, 45.0), show_default=True,
-              help="Range of the near-to-far disparity between the two input views, in pixels.")
+              help="Range of the near-to-far disparity between the two input views (re10k: between frames "
+                   "--frames-per-step apart), in pixels.")
 @click.option("--overwrite", is_flag=True, help="Replace scene folders that exist.")
-def synth(out, num_scenes, seed, width, height, views, motion, sweep, overwrite):
+def synth(out, num_scenes, seed, width, height, fmt, views, test_scenes, frames_per_step, motion, sweep, overwrite):
     """Write NUM synthetic scenes (textured planar layers, exact occlusions) to OUT.
 
     Each scene folder holds scene.json (K, R, t per view, the depth range, the inputs) and one PNG
     per view, and renders with `fadiv render OUT/scene_0000`; the views between the inputs are
-    ground truth for interpolation.
+    ground truth for interpolation. With --format re10k, each scene is a RealEstate10k sequence
+    (OUT/train/synth_NNNN.txt, frames in OUT/train/synth_NNNN/; the last --test-scenes in OUT/test/),
+    in the dataset's units as RealEstate10k is read (near content 1-3 units away, far up to 75).
     """
     import json
     from pathlib import Path
@@ -36,9 +50,18 @@ def synth(out, num_scenes, seed, width, height, views, motion, sweep, overwrite)
 
     if not (0 < sweep[0] <= sweep[1]):
         raise BadOptionError(f"--sweep must be two increasing positive numbers, got {sweep[0]} {sweep[1]}")
+    if fmt != "re10k" and test_scenes:
+        raise BadOptionError("--test-scenes is for --format re10k: drop it or add --format re10k")
+    if test_scenes > num_scenes:
+        raise BadOptionError(f"--test-scenes {test_scenes} is more than --scenes {num_scenes}")
+    views = views if views is not None else (30 if fmt == "re10k" else 5)
     out = Path(out)
-    folders = [out / f"scene_{i:04d}" for i in range(num_scenes)]
-    existing = [f for f in folders if f.exists()]
+    if fmt == "re10k":
+        folders = [out / ("test" if i >= num_scenes - test_scenes else "train") / f"synth_{i:04d}"
+                   for i in range(num_scenes)]
+    else:
+        folders = [out / f"scene_{i:04d}" for i in range(num_scenes)]
+    existing = [f for f in folders if f.exists() or f.with_suffix(".txt").exists()]
     if existing and not overwrite:
         raise OutputError(f"{existing[0]} exists ({len(existing)} of the scene folders do): pass --overwrite "
                           "or choose another OUT")
@@ -52,7 +75,7 @@ def synth(out, num_scenes, seed, width, height, views, motion, sweep, overwrite)
 
     import numpy as np
 
-    from fadiv_cli.synthetic import SynthConfig, scene_json, synth_scene
+    from fadiv_cli.synthetic import SynthConfig, realestate_lines, scene_json, synth_scene, synth_sequence
 
     config = SynthConfig(width=width, height=height, sweep_px=tuple(sweep))
     console = Console(stderr=True)
@@ -60,13 +83,28 @@ def synth(out, num_scenes, seed, width, height, views, motion, sweep, overwrite)
                   console=console) as prog:
         task = prog.add_task("scenes", total=num_scenes)
         for i, folder in enumerate(folders):
-            scene = synth_scene(seed + i, config, num_views=views, motion=motion)
+            if fmt == "re10k":
+                scene = synth_sequence(seed + i, config, num_frames=views, frames_per_step=frames_per_step,
+                                       motion=motion)
+                names = [str(1_000_000 + round(k * 1e6 / 30)) for k in range(views)]  # microseconds at 30 fps
+            else:
+                scene = synth_scene(seed + i, config, num_views=views, motion=motion)
+                names = [f"view_{k:02d}" for k in range(views)]
+            make_folder(folder.parent)
             make_folder(folder)
-            names = [f"view_{k:02d}.png" for k in range(views)]
             for k, name in enumerate(names):
                 img = (scene.image(k).permute(1, 2, 0).numpy() * 255.0 + 0.5).astype(np.uint8)
-                atomic_write_image(folder / name, img)
-            atomic_write_text(folder / "scene.json", json.dumps(scene_json(scene, names), indent=1))
+                atomic_write_image(folder / f"{name}.png", img)
+            if fmt == "re10k":  # the camera file last: a sequence interrupted before it is not one
+                url = f"fadiv-synth:seed={seed + i},motion={scene.motion},frames-per-step={frames_per_step:g}"
+                atomic_write_text(folder.with_suffix(".txt"), "\n".join(realestate_lines(scene, names, url)) + "\n")
+            else:
+                pngs = [f"{n}.png" for n in names]
+                atomic_write_text(folder / "scene.json", json.dumps(scene_json(scene, pngs), indent=1))
             prog.advance(task)
-    console.print(f"wrote {num_scenes} scene(s) of {views} views at {width}x{height} to {out}")
+    if fmt == "re10k":
+        console.print(f"wrote {num_scenes - test_scenes} training and {test_scenes} test sequence(s) of {views} "
+                      f"frames at {width}x{height} to {out}/train and {out}/test")
+    else:
+        console.print(f"wrote {num_scenes} scene(s) of {views} views at {width}x{height} to {out}")
 

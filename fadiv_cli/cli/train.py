@@ -35,7 +35,7 @@ _FIELDS = {
 @click.option("--resume", "resume", default=None, metavar="CKPT|auto",
               help="Continue from a training checkpoint ('auto': OUT/checkpoints/last.safetensors), with "
                    "OUT/config.yaml as the settings unless --config is given.")
-@click.option("--variant", default=None, help="Model variant to train (see `fadiv models`). [default: fadiv-default]")
+@click.option("--variant", default=None, help="Model variant to train (see `fadiv models`). [default: plane-select]")
 @click.option("--synthetic/--no-synthetic", default=None, help="Train on procedural synthetic scenes. [default: on]")
 @click.option("--re10k", type=click.Path(file_okay=False), default=None,
               help="RealEstate10k root: camera <seq>.txt files with frames in <seq>/<timestamp>.png|jpg.")
@@ -91,6 +91,8 @@ def train_cmd(preset, config_file, print_config, out, resume, allow_ssim_loss, *
     import os
     from pathlib import Path
 
+    from fadiv_cli.cli.common import current_model_name
+    from fadiv_cli.errors import FadivError
     from fadiv_cli.train import prepare_run, train
 
     overrides = {_FIELDS[opt]: str(v) if opt in _PATH_OPTIONS else v for opt, v in flags.items() if v is not None}
@@ -103,8 +105,10 @@ def train_cmd(preset, config_file, print_config, out, resume, allow_ssim_loss, *
     if out is None:
         raise click.UsageError("Missing option '-o' / '--out' (the run folder).")
     out = Path(out)
+    new_folder = not out.exists()
     config, resume_path = prepare_run(out, config_file=config_file, resume=resume, overrides=overrides,
                                       preset=preset, allow_ssim_loss=allow_ssim_loss, world_size=world_size)
+    current_model_name(config.variant)  # a former name (option, config file or checkpoint): the one-line note
     _stop_cleanly_on_signals()
     report = _Report(config, is_main=int(os.environ.get("RANK", "0")) == 0)
     last = out / "checkpoints" / "last.safetensors"
@@ -114,6 +118,10 @@ def train_cmd(preset, config_file, print_config, out, resume, allow_ssim_loss, *
         except KeyboardInterrupt:
             report.say(f"interrupted at step {report.last.get('step', '?')}; checkpoint saved to {last}; "
                        "continue with --resume auto")
+            raise
+        except FadivError:
+            if new_folder and out.is_dir() and not any(out.iterdir()):
+                out.rmdir()  # refused before anything was written: leave no empty run folder behind
             raise
     wrote = [f"{what} {p}" for what, p in (("checkpoint", last), ("log", out / "log.jsonl"),
                                             ("curve", out / "curve.png")) if p.is_file()]  # name only what exists
@@ -133,6 +141,9 @@ def _print_config(out, preset, config_file, resume, overrides, world_size) -> No
 
     data, problems = resolved_config(Path(out) if out else Path("."), preset=preset, config_file=config_file,
                                      resume=resume, overrides=overrides, world_size=world_size)
+    from fadiv_cli.cli.common import current_model_name
+
+    current_model_name(data.get("variant"))  # a former name: the one-line note on stderr
     click.echo(yaml.safe_dump(data, sort_keys=False), nl=False)
     for p in problems:
         click.echo(f"note: to train, {p}", err=True)

@@ -1,7 +1,9 @@
 """The quality benchmark's definition file (YAML, see benchmarks/quality.yaml).
 
 A definition names a data folder, a border crop and scenes, each with a pose file, a depth range
-and tasks {inputs, targets, kind}. `load_definition` reads and checks it; `check_task_kinds`
+and tasks {inputs, targets, kind}; and optionally RealEstate10k-protocol sets (`triplets:`), each
+a test split folder and a triplet list (`fadiv triplets`) evaluated as `fadiv eval SPLIT --triplets
+LIST` does. `load_definition` reads and checks it; `check_task_kinds`
 checks each task's declared kind against the cameras. `RangeSetting` says how a task's depth range
 is used: as given (`TIGHT`) or loosened (`LOOSE`: near x0.7, far x2), for the robustness column.
 """
@@ -10,8 +12,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-
-import yaml
 
 from fadiv_cli.depth_range import DepthRange
 from fadiv_cli.errors import FadivError
@@ -47,12 +47,22 @@ class SceneSpec:
 
 
 @dataclass
+class TripletSet:
+    """A RealEstate10k-protocol set: the triplets of list file `triplets` on the split folder `split`."""
+
+    key: str
+    split: Path
+    triplets: Path
+
+
+@dataclass
 class Definition:
-    source: Path
+    source: Path | None  # None: no definition file (triplet sets given on the command line only)
     data: Path
     crop: int
     scenes: list[SceneSpec]
     skipped: dict[str, str] = field(default_factory=dict)
+    triplet_sets: list[TripletSet] = field(default_factory=list)
 
     @property
     def tasks(self) -> list[Task]:
@@ -95,20 +105,35 @@ def load_definition(path: Path, data: Path | None = None) -> Definition:
     if not isinstance(crop, int) or crop < 0:
         raise BenchmarkDefinitionError(f"benchmark definition {path}: `crop` must be a whole number >= 0, got {crop!r}")
     scenes = [_scene(f"benchmark definition {path}, scene {key}", str(key), spec, data)
-              for key, spec in doc["scenes"].items()]
+              for key, spec in (doc.get("scenes") or {}).items()]
+    sets = [_triplet_set(f"benchmark definition {path}, triplets {key}", str(key), spec, data, path.parent)
+            for key, spec in (doc.get("triplets") or {}).items()]
     skipped = {str(k): str(v) for k, v in (doc.get("skipped") or {}).items()}
-    return Definition(source=path, data=data, crop=crop, scenes=scenes, skipped=skipped)
+    return Definition(source=path, data=data, crop=crop, scenes=scenes, skipped=skipped, triplet_sets=sets)
+
+
+def _triplet_set(where: str, key: str, spec, data: Path, here: Path) -> TripletSet:
+    """`triplets.<key>: {split: DIR relative to data, list: FILE relative to the definition}`."""
+    if not isinstance(spec, dict) or not isinstance(spec.get("split"), str) or not isinstance(spec.get("list"), str):
+        raise BenchmarkDefinitionError(f"{where}: needs `split:` (the test split folder, relative to `data`) and "
+                                       "`list:` (the triplet list of `fadiv triplets`, relative to the definition)")
+    return TripletSet(key=key, split=data / spec["split"], triplets=here / spec["list"])
 
 
 def _read_yaml(path: Path) -> dict:
+    """The definition's YAML document through the project's text reader (`fadiv_cli.textio`)."""
+    from fadiv_cli.textio import parse_yaml, read_text
+
     if not path.is_file():
         raise BenchmarkDefinitionError(f"benchmark definition {path} does not exist: pass --definition FILE")
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as e:
-        raise BenchmarkDefinitionError(f"benchmark definition {path} is not valid YAML: {e}") from None
-    if not isinstance(doc, dict) or not isinstance(doc.get("scenes"), dict) or not doc["scenes"]:
-        raise BenchmarkDefinitionError(f"benchmark definition {path} needs a non-empty `scenes:` mapping")
+    text = read_text(path, "benchmark definition", BenchmarkDefinitionError, expect="a YAML file")
+    doc = parse_yaml(text, path, "benchmark definition", BenchmarkDefinitionError)
+    if not isinstance(doc, dict) or not any(isinstance(doc.get(k), dict) and doc[k] for k in ("scenes", "triplets")):
+        raise BenchmarkDefinitionError(f"benchmark definition {path} needs a non-empty `scenes:` mapping "
+                                       "(or `triplets:`)")
+    for k in ("scenes", "triplets"):
+        if doc.get(k) is not None and not isinstance(doc[k], dict):
+            raise BenchmarkDefinitionError(f"benchmark definition {path}: `{k}:` must be a mapping of names to entries")
     return doc
 
 

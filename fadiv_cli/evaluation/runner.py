@@ -1,10 +1,12 @@
 """Run the quality benchmark: every task of a definition for each renderer, at the benchmark's
-depth range and optionally at a loosened one (`definition.LOOSE`)."""
+depth range and optionally at a loosened one (`definition.LOOSE`); and every RealEstate10k triplet
+set (`Definition.triplet_sets`), in the dataset's units (`fadiv_cli.evaluation.triplets`), once per
+renderer (the range setting does not apply: the planes are the model's own, as in training)."""
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
@@ -18,6 +20,7 @@ from fadiv_cli.scenes import load_scene
 from fadiv_cli.scenes.base import Scene
 
 TaskCallback = Callable[[str, Task, int, int], None]
+TripletCallback = Callable[[str, str, int], None]  # (model label, triplet set, number of triplets)
 
 
 @dataclass
@@ -28,6 +31,15 @@ class TaskResult:
 
 
 @dataclass
+class TripletSetResult:
+    """A triplet set's metrics per task ({task: {"count", "psnr", "ssim", "lpips"}}), or why not run."""
+
+    key: str
+    tasks: dict | None
+    skipped: str | None = None
+
+
+@dataclass
 class ModelRun:
     """One model (or baseline) over the whole definition at one range setting."""
 
@@ -35,6 +47,7 @@ class ModelRun:
     tasks: list[TaskResult]
     seconds: float = 0.0
     setting: RangeSetting = TIGHT
+    triplets: list[TripletSetResult] = field(default_factory=list)  # with the first range setting only
 
     @property
     def column(self) -> str:
@@ -100,23 +113,58 @@ def run_benchmark(
     batch_size: int = 1,
     device: str = "cpu",
     on_task: TaskCallback | None = None,
+    on_triplets: TripletCallback | None = None,
 ) -> list[ModelRun]:
     """Run every task of `definition` for each (label, model) pair and each range setting (only
     the first for models the range does not affect); a model that takes a fixed number of views
     skips the tasks with another number (recorded as skipped).
 
-    Scenes are loaded once (with `load`), their task kinds checked against the cameras before any
-    rendering. Runs come back model by model, settings in the given order.
+    Scenes are loaded once (with `load`), their task kinds checked against the cameras, and the
+    triplet lists read, before any rendering. Runs come back model by model, settings in the given
+    order; the triplet sets are run with each model's first setting (`ModelRun.triplets`).
     """
     loaded = _load_scenes(definition, load)
+    lists = _load_triplet_sets(definition)
     runs = []
     for label, model in models:
-        for setting in settings if uses_depth_range(model) else settings[:1]:
+        for k, setting in enumerate(settings if uses_depth_range(model) else settings[:1]):
             progress = None if on_task is None else (
                 lambda task, n, total, col=label + setting.suffix: on_task(col, task, n, total))
-            runs.append(_run_model(definition, loaded, label, model, setting, progress,
-                                   lpips=lpips, batch_size=batch_size, device=device))
+            run = _run_model(definition, loaded, label, model, setting, progress,
+                             lpips=lpips, batch_size=batch_size, device=device)
+            if k == 0:
+                t0 = time.perf_counter()
+                run.triplets = [_run_triplets(ts, lists[ts.key], label, model, definition.crop, lpips, device,
+                                              on_triplets) for ts in definition.triplet_sets]
+                run.seconds += time.perf_counter() - t0
+            runs.append(run)
     return runs
+
+
+def _load_triplet_sets(definition: Definition) -> dict[str, list]:
+    """Every triplet list read and its split folder checked, before any rendering."""
+    from fadiv_cli.evaluation.triplets import read_triplets
+
+    out = {}
+    for ts in definition.triplet_sets:
+        if not ts.split.is_dir():
+            raise BenchmarkDefinitionError(f"benchmark triplet set {ts.key}: split folder {ts.split} does not exist "
+                                           f"(data folder {definition.data}); pass --data DIR or fix its `split:`")
+        out[ts.key] = read_triplets(ts.triplets)
+    return out
+
+
+def _run_triplets(ts, triplets: list, label: str, model, crop: int, lpips, device: str,
+                  on_triplets: TripletCallback | None) -> TripletSetResult:
+    from fadiv_cli.evaluation.triplets import evaluate_triplets
+
+    need = model_views(model)
+    if need and need != 2:
+        return TripletSetResult(ts.key, None, f"takes {need} views, triplets have 2 sources")
+    if on_triplets is not None:
+        on_triplets(label, ts.key, len(triplets))
+    return TripletSetResult(ts.key, evaluate_triplets(ts.split, triplets, model, crop=crop, lpips=lpips,
+                                                      device=device))
 
 
 def _load_scenes(definition: Definition, load: Callable[[Path], Scene]) -> dict[str, Scene]:
