@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test test-slow bench-quality bench-stability bench-speed clean
+.PHONY: demo test test-slow bench-quality bench-stability bench-speed bench-e2e-cpu clean
 
 $(BIN)/.fadiv-installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -31,6 +31,12 @@ bench-stability: $(BIN)/.fadiv-installed
 
 bench-speed: $(BIN)/.fadiv-installed
 	$(BIN)/fadiv bench speed
+
+# The learning path on the CPU: synthetic RealEstate10k -> triplets -> paper-interp training -> eval
+# (MINUTES of training; see benchmarks/bench_e2e_cpu.py for the sizes and the other options).
+MINUTES ?= 14
+bench-e2e-cpu: $(BIN)/.fadiv-installed
+	$(BIN)/python benchmarks/bench_e2e_cpu.py --minutes $(MINUTES)
 
 clean:
 	rm -rf $(VENV) out *.egg-info

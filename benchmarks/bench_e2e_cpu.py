@@ -1,7 +1,7 @@
 """The learning path end to end on the CPU: synthetic RealEstate10k -> triplets -> preset training -> eval.
 
-    .venv/bin/python benchmarks/bench_e2e_cpu.py [--minutes 12] [--variant fadiv-19] [--out out/e2e_cpu]
-    make bench-e2e-cpu
+    .venv/bin/python benchmarks/bench_e2e_cpu.py [--minutes 14] [--variant fadiv-19] [--out out/e2e_cpu]
+    make bench-e2e-cpu [MINUTES=14]
 
 Every stage is a `fadiv` command (run as `python -m fadiv_cli`, the repository's package):
 1. `fadiv synth OUT/data --format re10k`: --train-scenes + --test-scenes sequences of --frames frames
@@ -9,11 +9,11 @@ Every stage is a `fadiv` command (run as `python -m fadiv_cli`, the repository's
 2. `fadiv triplets OUT/data/test`: --triplets triplets per task (interpolation and extrapolation,
    the paper's gaps, seed 0) into OUT/triplets.txt.
 3. `fadiv train --preset paper-interp --re10k OUT/data/train --allow-ssim-loss` with the variant,
-   size, batch and time overridden (everything else is the preset's: RealEstate10k only,
-   interpolation triplets, Adam (0.4, 0.9), 20 % of the training sequences held out for
-   validation, the best validation checkpoint kept, here from step 0 on), for --minutes of wall
-   time; and the same command with --iterations 0: the untrained network (the trained run's
-   initial weights, same seed).
+   size (64x36), batch (4), learning rate (1e-3: a few hundred steps, not the preset's 300k at 1e-4)
+   and time overridden; everything else is the preset's: RealEstate10k only, interpolation
+   triplets, Adam betas (0.4, 0.9), 20 % of the training sequences held out for validation, the
+   best validation checkpoint kept (here from step 0 on), for --minutes of wall time; and the same
+   command with --iterations 0: the untrained network (the trained run's initial weights, same seed).
 4. `fadiv eval OUT/data/test --triplets OUT/triplets.txt --json` for the trained network
    (checkpoints/best.safetensors), the untrained one, and `--model classic`.
 
@@ -58,20 +58,21 @@ def eval_json(out: Path, log: Path, model_args: list[str]) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "e2e_cpu")
-    ap.add_argument("--minutes", type=float, default=12.0, help="training wall time")
+    ap.add_argument("--minutes", type=float, default=14.0, help="training wall time")
     ap.add_argument("--variant", default="fadiv-19")
-    ap.add_argument("--width", type=int, default=96)
-    ap.add_argument("--height", type=int, default=54)
+    ap.add_argument("--width", type=int, default=64)
+    ap.add_argument("--height", type=int, default=36)
     ap.add_argument("--batch-size", type=int, default=4)
-    ap.add_argument("--lr", type=float, default=None, help="Adam learning rate (default: the preset's 1e-4)")
+    ap.add_argument("--lr", type=float, default=1e-3,
+                    help="Adam learning rate (the preset's 1e-4 is for 300k steps; 0: the preset's)")
     ap.add_argument("--train-scenes", type=int, default=40)
     ap.add_argument("--test-scenes", type=int, default=8)
     ap.add_argument("--frames", type=int, default=30)
-    ap.add_argument("--sweep", type=float, nargs=2, default=(3.0, 10.0),
+    ap.add_argument("--sweep", type=float, nargs=2, default=(2.0, 7.0),
                     help="near-far disparity (px at the training size) between frames 10 apart")
     ap.add_argument("--triplets", type=int, default=24, help="test triplets per task")
-    ap.add_argument("--val-scenes", type=int, default=16)
-    ap.add_argument("--val-every", type=int, default=50)
+    ap.add_argument("--val-scenes", type=int, default=8)
+    ap.add_argument("--val-every", type=int, default=25)
     ap.add_argument("--threads", type=int, default=0)
     ap.add_argument("--keep", action="store_true", help="reuse OUT/data and OUT/triplets.txt if present")
     args = ap.parse_args()

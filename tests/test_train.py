@@ -211,3 +211,43 @@ def test_resume_from_a_checkpoint_file_reuses_its_training_settings(tmp_path):
     assert st["extra"]["train_config"]["width"] == 32
     r = CliRunner().invoke(cli, ["train", "-o", str(tmp_path / "c"), "--resume", str(tmp_path / "nope.safetensors")])
     assert r.exit_code == 2 and "no such checkpoint file" in r.output
+
+
+def test_a_batch_of_one_that_batch_norm_cannot_train_is_refused_before_any_file(tmp_path):
+    from fadiv_cli.cli import cli
+
+    out = tmp_path / "run"
+    args = ["train", "-o", str(out), "--variant", "fadiv-test-tiny", "--width", "16", "--height", "16",
+            "--iterations", "1", "--val-scenes", "1", "--threads", "1"]
+    r = CliRunner().invoke(cli, args + ["--batch-size", "1"])
+    assert r.exit_code == 2, r.output
+    assert ("Error: training fadiv-test-tiny at 16x16 with a batch of 1 (per process) leaves its batch normalisation "
+            "a single value per channel") in r.output
+    assert "--batch-size 2 or more" in r.output and "Traceback" not in r.output
+    assert not out.exists()
+    r = CliRunner().invoke(cli, args + ["--batch-size", "2"])  # two samples: two values per channel
+    assert r.exit_code == 0, r.output
+    r = CliRunner().invoke(cli, ["train", "-o", str(tmp_path / "wide"), "--variant", "fadiv-test-tiny", "--width",
+                                 "32", "--height", "16", "--batch-size", "1", "--iterations", "1", "--val-scenes", "1",
+                                 "--threads", "1"])
+    assert r.exit_code == 0, r.output  # 2x1 at the coarsest level: trains
+
+
+def test_train_notes_a_former_variant_name_and_resumes_under_either(tmp_path):
+    from fadiv_cli.cli import cli
+
+    note = "Note: model 'fadiv-default-tiny' is now called 'plane-select-tiny'; the old name still works"
+    base = ["--width", "32", "--height", "24", "--batch-size", "2", "--val-scenes", "1", "--threads", "1"]
+    r = CliRunner().invoke(cli, ["train", "-o", str(tmp_path / "a"), "--variant", "fadiv-default-tiny",
+                                 "--iterations", "1", *base])
+    assert r.exit_code == 0, r.output
+    assert r.stderr.splitlines()[0] == note
+    r = CliRunner().invoke(cli, ["train", "--print-config", "--variant", "fadiv-default-tiny"])
+    assert r.exit_code == 0 and r.stderr.splitlines()[0] == note
+    r = CliRunner().invoke(cli, ["train", "-o", str(tmp_path / "a"), "--resume", "auto", "--variant",
+                                 "plane-select-tiny", "--iterations", "2", *base])
+    assert r.exit_code == 0, r.output  # the checkpoint's former name and the current one are the same variant
+    assert load_state(tmp_path / "a" / "checkpoints" / "last.safetensors")["step"] == 2
+    r = CliRunner().invoke(cli, ["train", "-o", str(tmp_path / "b"), "--variant", "plane-select-tiny",
+                                 "--iterations", "1", *base])
+    assert r.exit_code == 0 and "Note:" not in r.stderr
