@@ -188,17 +188,11 @@ def render_views(
         raise BadOptionError(f"all target cameras must share one image size, got {sorted(sizes)}")
     check_views(views, model)
     skip = skip or set()
-    D = int(model.num_planes)
-    plan = plan_depth(views, model, near, far, scene_range, units) if D else None
-    scale = plan.scale if plan is not None else 1.0
-    depths = plan.depths(D).to(device) if plan is not None else None
-    sources = [rescale_camera(v.camera, scale) for v in views]
-    images = torch.stack([v.image() for v in views]).to(device)  # (V, 3, H_in, W_in)
-    if depths is not None and hasattr(model, "plan_planes"):  # a renderer that places its planes where the scene is
-        depths = model.plan_planes(images, sources, [rescale_camera(c, scale) for c in targets], depths.cpu()).to(device)
-    if depth and (depths is None or not getattr(model, "has_depth", False)):
+    plan, images, sources, depths = _sweep_setup(views, targets, model, near, far, scene_range, units, device)
+    if depth and (depths is None or not model.has_depth):
         raise ModelError(f"model {model.name} gives no plane index, so it has no depth to export: drop --depth")
-    info = RenderInfo(depth=plan, batch_size=max(1, int(batch_size)), num_planes=D,
+    scale = plan.scale if plan is not None else 1.0
+    info = RenderInfo(depth=plan, batch_size=max(1, int(batch_size)), num_planes=int(model.num_planes),
                       plane_depths=[float(d) for d in depths.cpu()] if depths is not None else [])
     if on_planes is not None and plan is not None:
         on_planes(plan, info.plane_depths)
@@ -208,15 +202,7 @@ def render_views(
     for start in range(0, len(todo), info.batch_size):
         idx = todo[start : start + info.batch_size]
         out = model.render(images, sources, [rescale_camera(targets[i], scale) for i in idx], depths)
-        rgb = out["rgb"].float().clamp(0, 1).cpu()  # (B, 3, H, W)
-        masks = out.get("masks")
-        masks = masks.float().cpu() if masks is not None else None  # (B, D, H, W)
-        frame_depth = None
-        if depth:
-            if out.get("plane_index") is None:
-                raise ModelError(f"model {model.name} returned no plane index, so it has no depth to export: "
-                                 "drop --depth")
-            frame_depth = index_to_depth(out["plane_index"].float(), depths) / scale  # (B, H, W) scene units
+        rgb, masks, frame_depth = _frame_outputs(out, model.name, depths, scale, depth)
         for k, i in enumerate(idx):
             if "sources" in out:
                 info.sources[i] = int(out["sources"][k])
@@ -229,6 +215,34 @@ def render_views(
             info.rendered.append(i)
     info.seconds = time.perf_counter() - t0
     return info
+
+
+def _sweep_setup(views, targets, model, near, far, scene_range, units, device):
+    """(depth plan or None, images (V, 3, H_in, W_in), source cameras, plane depths (D,) or None) of a
+    render: the plan and the sources in the plan's scale; the depths placed by the renderer itself
+    when it places its planes where the scene is (`plan_planes`)."""
+    D = int(model.num_planes)
+    plan = plan_depth(views, model, near, far, scene_range, units) if D else None
+    scale = plan.scale if plan is not None else 1.0
+    depths = plan.depths(D).to(device) if plan is not None else None
+    sources = [rescale_camera(v.camera, scale) for v in views]
+    images = torch.stack([v.image() for v in views]).to(device)  # (V, 3, H_in, W_in)
+    if depths is not None and hasattr(model, "plan_planes"):  # an optional renderer member
+        depths = model.plan_planes(images, sources, [rescale_camera(c, scale) for c in targets], depths.cpu()).to(device)
+    return plan, images, sources, depths
+
+
+def _frame_outputs(out: dict, name: str, depths, scale: float, depth: bool):
+    """A render's output dict as (rgb (B, 3, H, W), masks (B, D, H, W) or None, depth (B, H, W) in
+    scene units or None), float32 on the CPU."""
+    rgb = out["rgb"].float().clamp(0, 1).cpu()
+    masks = out.get("masks")
+    masks = masks.float().cpu() if masks is not None else None
+    if not depth:
+        return rgb, masks, None
+    if out.get("plane_index") is None:
+        raise ModelError(f"model {name} returned no plane index, so it has no depth to export: drop --depth")
+    return rgb, masks, index_to_depth(out["plane_index"].float(), depths) / scale
 
 
 def available_memory_bytes() -> int | None:

@@ -510,8 +510,8 @@ def test_every_registered_renderer_has_the_interface():
         with torch.device("meta"):  # shapes only
             model = spec.build()
         assert isinstance(model, Renderer) and missing_members(model) == [], spec.name
-        assert (model.num_views, model.num_planes, model.has_masks, model.supports_mixed_scale) == (
-            spec.num_views, spec.num_planes, spec.has_masks, spec.supports_mixed_scale), spec.name
+        assert (model.num_views, model.num_planes, model.has_masks, model.supports_mixed_scale, model.has_depth) == (
+            spec.num_views, spec.num_planes, spec.has_masks, spec.supports_mixed_scale, spec.has_depth), spec.name
     wrapped = get_model("fadiv-test-tiny", allow_untrained=True, precision="fp32")
     assert missing_members(wrapped) == [] and wrapped.frame_bytes(48, 32, 2) == wrapped.net.frame_bytes(48, 32, 2)
     assert missing_members(object()) == list(MEMBERS)

@@ -73,7 +73,7 @@ def batch_cmd(root, trajectory, outdir, views, num_frames, fps, crf, frame_forma
     need_views, _ = variant_facts(model_name, checkpoint)
     console = stderr_console()
     model = load_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device)
-    if depth and not getattr(model, "has_depth", False):
+    if depth and not model.has_depth:
         raise no_depth_error(model.name)
     settings = BatchSettings(trajectory=trajectory, views=views, view_count=need_views or parse_views_count(views),
                              num_frames=num_frames, fps=fps, crf=crf, frame_format=frame_format, video=video,

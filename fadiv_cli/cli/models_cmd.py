@@ -65,7 +65,7 @@ def _row(spec) -> dict:
         "masks": masks_kind(spec),
         "depth_range": list(spec.depth_range) if spec.depth_range else None,
         "depth_units": depth_mapping(spec),
-        "depth_export": bool(getattr(spec, "has_depth", False)),
+        "depth_export": spec.has_depth,
         "weights": str(weights.relative_to(WEIGHTS_DIR.parent)) if weights else None,
         "runs_as_is": ok,
         "runs": ("bundled weights" if weights else "no weights needed") if ok else "needs --checkpoint",

@@ -109,7 +109,7 @@ def render_cmd(scene, trajectory, output, views, frames_dir, num_frames, fps, cr
 
         job.release()
         raise BadOptionError(f"model {model.name} has no soft masks to export: drop --masks/--mask-video")
-    if (depth_dir or depth_video) and not getattr(model, "has_depth", False):
+    if (depth_dir or depth_video) and not model.has_depth:
         job.release()
         raise no_depth_error(model.name)
     for note in job.output_notes + job.notes:  # before the first frame: which views were chosen, and what was adapted

@@ -76,6 +76,7 @@ class ClassicRenderer(PlaneSweepRenderer):
     num_views = None
     depth_range = None
     has_masks = False
+    has_depth = True
     batchable = False
     weights_source = "none (classical renderer)"
     activation_bytes_per_pixel = 0

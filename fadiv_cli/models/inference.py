@@ -125,7 +125,7 @@ class InferenceModel(PlaneSweepRenderer):
     num_planes = property(lambda self: self.net.num_planes)
     depth_range = property(lambda self: self.net.depth_range)
     has_masks = property(lambda self: self.net.has_masks)
-    has_depth = property(lambda self: bool(getattr(self.net, "has_depth", False)))
+    has_depth = property(lambda self: self.net.has_depth)
     supports_mixed_scale = property(lambda self: self.net.supports_mixed_scale)
     batchable = property(lambda self: self.net.batchable)
     config = property(lambda self: self.net.config)

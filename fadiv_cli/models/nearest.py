@@ -44,6 +44,7 @@ class NearestRenderer:
     num_planes = 0
     depth_range = None
     has_masks = False
+    has_depth = False
     supports_mixed_scale = False
     batchable = False
     weights_source = "none (copies the nearest input view)"

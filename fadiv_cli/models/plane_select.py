@@ -200,6 +200,7 @@ class PlaneSelectNet(PlaneSweepRenderer):
     """
 
     has_masks = True
+    has_depth = True
 
     def __init__(self, config: PlaneSelectConfig, name: str = "plane-select"):
         super().__init__()

@@ -52,8 +52,8 @@ class Architecture:
         config_cls: dataclass the stored config dict is turned into (with `from_dict` if it has one).
         has_masks: whether a network of this config returns soft masks.
         supports_mixed_scale: whether it has the half-resolution mask mode.
-        has_depth: whether its output carries `plane_index` (depth export); set on the networks
-            `build_model` builds.
+        has_depth: whether its output carries `plane_index` (depth export); what the network class
+            declares (a test checks they agree).
     """
 
     name: str
@@ -136,21 +136,17 @@ class BuiltinSpec:
     Attributes:
         name, description: as for a variant.
         factory: "module:attribute" or a callable `(device) -> renderer`.
-        has_depth: its output carries `plane_index` (depth export); set on the renderers it builds.
     """
 
     name: str
     description: str
     factory: str | Callable[[str], Any]
-    has_depth: bool = False
     learned = False
     weights_path = None
 
     def build(self, device: str = "cpu"):
-        """The renderer on `device`, its `weights_source` and `has_depth` set."""
-        renderer = _resolve(self.factory)(device)
-        renderer.has_depth = self.has_depth
-        return renderer
+        """The renderer on `device`."""
+        return _resolve(self.factory)(device)
 
     @property
     def _sample(self):
@@ -160,6 +156,7 @@ class BuiltinSpec:
     num_planes = property(lambda self: self._sample.num_planes)
     depth_range = property(lambda self: self._sample.depth_range)
     has_masks = property(lambda self: self._sample.has_masks)
+    has_depth = property(lambda self: self._sample.has_depth)
     supports_mixed_scale = property(lambda self: self._sample.supports_mixed_scale)
 
 
@@ -279,7 +276,6 @@ def build_model(config: Any, name: str | None = None):
     if missing:
         raise ModelError(f"architecture {arch.name!r} built a model that is not a renderer (it lacks {missing})")
     model.name = canonical_name(name) if name is not None else arch.name
-    model.has_depth = bool(arch.has_depth(config))
     return model
 
 
@@ -295,7 +291,7 @@ __all__ = [
 # Built-in renderers: the default (classic) and the baseline of `fadiv eval` / `fadiv bench`.
 
 register(BuiltinSpec("classic", "classical plane sweep: colour agreement across views, no learning",
-                     "fadiv_cli.models.classic:build", has_depth=True))
+                     "fadiv_cli.models.classic:build"))
 register(BuiltinSpec("nearest", "baseline: the input view nearest the target, unwarped",
                      "fadiv_cli.models.nearest:build"))
 

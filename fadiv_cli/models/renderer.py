@@ -34,8 +34,8 @@ class Renderer(Protocol):
         num_planes: PSV planes it wants; 0 when it works without a plane sweep (no depth plan).
         depth_range: fixed (near, far) of its planes, or None to sweep each scene's own range.
         has_masks: it returns per-plane soft masks (`fadiv render --masks`).
-        has_depth: its `render` output carries `plane_index` (`fadiv render --depth`); optional
-            (read with getattr(renderer, "has_depth", False)), declared in the registry.
+        has_depth: its `render` output carries `plane_index` (`fadiv render --depth`); the class
+            declares it, and the registry's declaration of each renderer agrees (a test checks).
         supports_mixed_scale: it can compute its masks at half resolution (`--mixed-scale`).
         mixed_scale: that mode is on.
         batchable: several target poses in one pass can be faster than one at a time (when False,
@@ -50,6 +50,7 @@ class Renderer(Protocol):
     num_planes: int
     depth_range: tuple[float, float] | None
     has_masks: bool
+    has_depth: bool
     supports_mixed_scale: bool
     mixed_scale: bool
     batchable: bool
@@ -79,7 +80,7 @@ class Renderer(Protocol):
         ...
 
 
-MEMBERS = ("name", "num_views", "num_planes", "depth_range", "has_masks", "supports_mixed_scale", "mixed_scale",
+MEMBERS = ("name", "num_views", "num_planes", "depth_range", "has_masks", "has_depth", "supports_mixed_scale", "mixed_scale",
            "batchable", "weights_source", "precision", "frame_bytes", "render")
 
 
