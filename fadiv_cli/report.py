@@ -184,6 +184,16 @@ def render_html(title: str, scenes: list[ReportScene], meta: dict[str, str], bas
     out.append(f'<p class="meta">{facts}{"; " if facts else ""}written {_e(now)}</p>')
     counts = {s: sum(sc.status == s for sc in scenes) for s in ("done", "skipped", "failed", "interrupted")}
     out.append("<p>" + ", ".join(f"{n} {s}" for s, n in counts.items() if n) + f" of {len(scenes)} scene(s)</p>")
+    out += _overview(scenes)
+    for k, sc in enumerate(scenes):
+        out += _scene_section(k, sc, base)
+    out.append("</body></html>")
+    return "\n".join(out) + "\n"
+
+
+def _overview(scenes: list[ReportScene]) -> list[str]:
+    """The scene table (for more than one scene) and the list of failures, as HTML lines."""
+    out = []
     if len(scenes) > 1:
         out.append("<table><tr><th>scene</th><th>status</th><th>frames</th><th>seconds</th><th>message</th></tr>")
         for k, sc in enumerate(scenes):
@@ -200,52 +210,53 @@ def render_html(title: str, scenes: list[ReportScene], meta: dict[str, str], bas
         for k, sc in failed:
             out.append(f'<li><a href="#scene-{k}">{_e(sc.name)}</a>: {_e(sc.error or sc.status)}</li>')
         out.append("</ul>")
-    for k, sc in enumerate(scenes):
-        out.append(f'<section class="scene" id="scene-{k}"><h2>{_e(sc.name)}'
-                   f'<span class="status {_e(sc.status)}">{_e(sc.status)}</span></h2>')
-        if sc.error:
-            out.append(f'<pre class="error">{_e(sc.error)}</pre>')
-        if sc.notes:
-            out.append('<ul class="notes">' + "".join(f"<li>Note: {_e(w)}</li>" for w in sc.notes) + "</ul>")
-        if sc.warnings:
-            out.append('<ul class="warnings">' + "".join(f"<li>Warning: {_e(w)}</li>" for w in sc.warnings) + "</ul>")
-        if sc.figures:
-            out.append("<table>" + "".join(f"<tr><th>{_e(a)}</th><td>{_e(b)}</td></tr>" for a, b in sc.figures.items())
-                       + "</table>")
-        if sc.video is not None:
-            src = _link(sc.video, base)
-            kind = "video/mp4" if sc.video.suffix.lower() in (".mp4", ".mov") else "video/webm" \
-                if sc.video.suffix.lower() == ".webm" else ""
-            type_attr = f' type="{kind}"' if kind else ""
-            out.append(f'<h3>Video</h3><video controls loop muted playsinline preload="metadata">'
-                       f'<source src="{src}"{type_attr}>Your browser cannot play this video: '
-                       f'<a href="{src}">download it</a>.</video>')
-        elif sc.frames:
-            out.append('<h3>Frames</h3><div class="row">'
-                       + "".join(_figure(_link(f, base), f.name, "thumb") for f in sc.frames) + "</div>")
-        if sc.inputs:
-            out.append('<h3>Input views</h3><div class="row">'
-                       + "".join(_figure(_link(p, base), name, "thumb") for name, p in sc.inputs) + "</div>")
-        if sc.preview is not None:
-            out.append(f'<h3>Preview</h3><a href="{_link(sc.preview, base)}">'
-                       f'<img class="preview" src="{_link(sc.preview, base)}" alt="preview of {_e(sc.name)}"></a>')
-        if sc.mask_tiles:
-            out.append('<h3>Soft masks</h3><div class="row">'
-                       + "".join(_figure(_link(p, base), cap, "tile") for cap, p in sc.mask_tiles) + "</div>")
-        if sc.depth_tiles or sc.depth_video is not None:
-            out.append("<h3>Depth</h3>")
-        if sc.depth_video is not None:
-            src = _link(sc.depth_video, base)
-            out.append(f'<video controls loop muted playsinline preload="metadata"><source src="{src}" '
-                       f'type="video/mp4">Your browser cannot play this video: <a href="{src}">download it</a>.'
-                       "</video>")
-        if sc.depth_tiles:
-            out.append('<p class="meta">expected depth in scene units: red near, blue far, black where no input '
-                       'view sees the pixel</p><div class="row">'
-                       + "".join(_figure(_link(p, base), cap, "tile") for cap, p in sc.depth_tiles) + "</div>")
-        out.append("</section>")
-    out.append("</body></html>")
-    return "\n".join(out) + "\n"
+    return out
+
+
+def _video(src: str, suffix: str) -> str:
+    kind = {".mp4": "video/mp4", ".mov": "video/mp4", ".webm": "video/webm"}.get(suffix.lower(), "")
+    type_attr = f' type="{kind}"' if kind else ""
+    return (f'<video controls loop muted playsinline preload="metadata"><source src="{src}"{type_attr}>'
+            f'Your browser cannot play this video: <a href="{src}">download it</a>.</video>')
+
+
+def _scene_section(k: int, sc: ReportScene, base: Path) -> list[str]:
+    """One scene's section: status, messages, figures, video or frames, inputs, preview, masks, depth."""
+    out = [f'<section class="scene" id="scene-{k}"><h2>{_e(sc.name)}'
+           f'<span class="status {_e(sc.status)}">{_e(sc.status)}</span></h2>']
+    if sc.error:
+        out.append(f'<pre class="error">{_e(sc.error)}</pre>')
+    if sc.notes:
+        out.append('<ul class="notes">' + "".join(f"<li>Note: {_e(w)}</li>" for w in sc.notes) + "</ul>")
+    if sc.warnings:
+        out.append('<ul class="warnings">' + "".join(f"<li>Warning: {_e(w)}</li>" for w in sc.warnings) + "</ul>")
+    if sc.figures:
+        out.append("<table>" + "".join(f"<tr><th>{_e(a)}</th><td>{_e(b)}</td></tr>" for a, b in sc.figures.items())
+                   + "</table>")
+    if sc.video is not None:
+        out.append("<h3>Video</h3>" + _video(_link(sc.video, base), sc.video.suffix))
+    elif sc.frames:
+        out.append('<h3>Frames</h3><div class="row">'
+                   + "".join(_figure(_link(f, base), f.name, "thumb") for f in sc.frames) + "</div>")
+    if sc.inputs:
+        out.append('<h3>Input views</h3><div class="row">'
+                   + "".join(_figure(_link(p, base), name, "thumb") for name, p in sc.inputs) + "</div>")
+    if sc.preview is not None:
+        out.append(f'<h3>Preview</h3><a href="{_link(sc.preview, base)}">'
+                   f'<img class="preview" src="{_link(sc.preview, base)}" alt="preview of {_e(sc.name)}"></a>')
+    if sc.mask_tiles:
+        out.append('<h3>Soft masks</h3><div class="row">'
+                   + "".join(_figure(_link(p, base), cap, "tile") for cap, p in sc.mask_tiles) + "</div>")
+    if sc.depth_tiles or sc.depth_video is not None:
+        out.append("<h3>Depth</h3>")
+    if sc.depth_video is not None:
+        out.append(_video(_link(sc.depth_video, base), ".mp4"))
+    if sc.depth_tiles:
+        out.append('<p class="meta">expected depth in scene units: red near, blue far, black where no input '
+                   'view sees the pixel</p><div class="row">'
+                   + "".join(_figure(_link(p, base), cap, "tile") for cap, p in sc.depth_tiles) + "</div>")
+    out.append("</section>")
+    return out
 
 
 def write_report(path: Path, title: str, scenes: list[ReportScene], meta: dict[str, str] | None = None) -> Path:
