@@ -157,9 +157,6 @@ def render_scene(scene: Path, key: str, sdir: Path, settings: BatchSettings, mod
     settings). A failure is recorded in the result (error "interrupted" after Ctrl-C, "terminated"
     after SIGTERM), never raised.
     """
-    from fadiv_cli.jobstate import SettingsMismatchError
-    from fadiv_cli.render_job import InputOptions, prepare_render_job
-
     marker = sdir / "done.json"
     res = SceneResult(scene=key, path=str(scene), status="failed")
     t0 = time.perf_counter()
@@ -171,40 +168,7 @@ def render_scene(scene: Path, key: str, sdir: Path, settings: BatchSettings, mod
             res.views, res.fps = list(prev.get("views", [])), prev.get("fps")
             res.scale, res.warnings = prev.get("scale"), list(prev.get("warnings", []))
         else:
-            sdir.mkdir(parents=True, exist_ok=True)
-            frames_dir = sdir / "frames"
-            marker.unlink(missing_ok=True)
-
-            inputs = InputOptions(scene=str(scene), trajectory=settings.trajectory, views=settings.views,
-                                  num_frames=settings.num_frames, scale=settings.scale,
-                                  view_count=settings.view_count, near=settings.near, far=settings.far)
-
-            def prepare(resume: bool):
-                return prepare_render_job(inputs=inputs, output=f"{frames_dir}/", fps=settings.fps,
-                                          frame_format=settings.frame_format, resume=resume, overwrite=not resume,
-                                          depth_dir=sdir / "depth" if settings.depth else None,
-                                          settings={**settings.model_settings, "model": model_name})
-
-            try:
-                job = prepare(resume=True)
-            except SettingsMismatchError:  # the options changed: the scene's frames are rendered again
-                job = prepare(resume=False)
-            summary = run_job(job)
-            outputs = [str(frames_dir)] + ([str(sdir / "depth")] if settings.depth else [])
-            if settings.video:
-                vpath = sdir / "video.mp4"
-                encode_frames(frames_dir, settings.frame_format, summary.frames, vpath, job.fps, settings.crf)
-                outputs.append(str(vpath))
-            res.status, res.frames, res.rendered, res.outputs = "done", summary.frames, summary.rendered, outputs
-            res.views, res.fps, res.scale, res.warnings = summary.views, summary.fps, summary.scale, summary.warnings
-            w, h = job.size
-            if settings.video and (w % 2 or h % 2):  # H.264 pads an odd size: say what video.mp4 really is
-                res.warnings = res.warnings + [f"video.mp4 is {w + w % 2}x{h + h % 2}: the frames are {w}x{h}, an odd "
-                                               "size H.264 cannot hold, padded by repeating the edge pixels"]
-            _write_json(marker, {"trajectory": settings.trajectory, "model": model_name,
-                                 "num_frames": settings.num_frames, "frames": summary.frames, "outputs": outputs,
-                                 "options": options, "views": res.views, "fps": res.fps, "scale": res.scale,
-                                 "warnings": res.warnings})
+            _render_into(scene, sdir, settings, model_name, run_job, options, res)
     except KeyboardInterrupt as e:
         res.error = "terminated" if getattr(e, "exit_code", 130) == 143 else "interrupted"
     except FadivError as e:
@@ -213,6 +177,48 @@ def render_scene(scene: Path, key: str, sdir: Path, settings: BatchSettings, mod
         res.error = f"{type(e).__name__}: {e}"
     res.seconds = round(time.perf_counter() - t0, 3)
     return res
+
+
+def _render_into(scene: Path, sdir: Path, settings: BatchSettings, model_name: str, run_job: Callable,
+                 options: dict, res: SceneResult) -> None:
+    """Render one scene into `sdir` (resuming its frames), encode its video, fill `res`, write done.json."""
+    from fadiv_cli.jobstate import SettingsMismatchError
+    from fadiv_cli.render_job import InputOptions, prepare_render_job
+
+    marker = sdir / "done.json"
+    sdir.mkdir(parents=True, exist_ok=True)
+    frames_dir = sdir / "frames"
+    marker.unlink(missing_ok=True)
+    inputs = InputOptions(scene=str(scene), trajectory=settings.trajectory, views=settings.views,
+                          num_frames=settings.num_frames, scale=settings.scale,
+                          view_count=settings.view_count, near=settings.near, far=settings.far)
+
+    def prepare(resume: bool):
+        return prepare_render_job(inputs=inputs, output=f"{frames_dir}/", fps=settings.fps,
+                                  frame_format=settings.frame_format, resume=resume, overwrite=not resume,
+                                  depth_dir=sdir / "depth" if settings.depth else None,
+                                  settings={**settings.model_settings, "model": model_name})
+
+    try:
+        job = prepare(resume=True)
+    except SettingsMismatchError:  # the options changed: the scene's frames are rendered again
+        job = prepare(resume=False)
+    summary = run_job(job)
+    outputs = [str(frames_dir)] + ([str(sdir / "depth")] if settings.depth else [])
+    if settings.video:
+        vpath = sdir / "video.mp4"
+        encode_frames(frames_dir, settings.frame_format, summary.frames, vpath, job.fps, settings.crf)
+        outputs.append(str(vpath))
+    res.status, res.frames, res.rendered, res.outputs = "done", summary.frames, summary.rendered, outputs
+    res.views, res.fps, res.scale, res.warnings = summary.views, summary.fps, summary.scale, summary.warnings
+    w, h = job.size
+    if settings.video and (w % 2 or h % 2):  # H.264 pads an odd size: say what video.mp4 really is
+        res.warnings = res.warnings + [f"video.mp4 is {w + w % 2}x{h + h % 2}: the frames are {w}x{h}, an odd "
+                                       "size H.264 cannot hold, padded by repeating the edge pixels"]
+    _write_json(marker, {"trajectory": settings.trajectory, "model": model_name,
+                         "num_frames": settings.num_frames, "frames": summary.frames, "outputs": outputs,
+                         "options": options, "views": res.views, "fps": res.fps, "scale": res.scale,
+                         "warnings": res.warnings})
 
 
 def _done_marker(marker: Path, options: dict, settings: BatchSettings) -> dict | None:
