@@ -281,7 +281,7 @@ def choose_batch_size(model: Renderer, width: int, height: int, num_views: int, 
         s = math.floor(s * 100) / 100
         if s < 0.01:
             raise ResourceError(
-                f"rendering {width}x{height} with {num_planes} planes needs about {format_bytes(need1)} per frame, "
+                f"rendering {width}x{height} with {model.num_planes} planes needs about {format_bytes(need1)} per frame, "
                 f"but only {format_bytes(limit_bytes)} is available, too little even for --scale 0.01: "
                 "free memory or raise FADIV_MEMORY_LIMIT"
             )

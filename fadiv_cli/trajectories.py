@@ -35,7 +35,6 @@ Baseline unit b = |C_B - C_A| for A, B the first two views.
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path

@@ -77,3 +77,6 @@ def test_choose_batch_size_refuses_with_scale():
     assert choose_batch_size(m, 64, 64, 2, 4, 10 * 2**30) == 4
     with pytest.raises(ResourceError, match=r"pass --scale 0\.\d\d"):
         choose_batch_size(m, 20000, 20000, 2, 1, 2 * 2**30)
+    with pytest.raises(ResourceError, match=r"^rendering 20000x20000 with 32 planes needs about .* too little even "
+                                            r"for --scale 0\.01: free memory or raise FADIV_MEMORY_LIMIT$"):
+        choose_batch_size(m, 20000, 20000, 2, 1, 2**20)

@@ -96,22 +96,9 @@ def render_cmd(scene, trajectory, output, views, frames_dir, num_frames, fps, cr
         overwrite=overwrite, settings=model_settings(model_name, checkpoint, precision, mixed_scale),
     )
     console = stderr_console()
-    preview_file = None
-    try:
-        if preview:
-            preview_file = outputs.write_render_preview(job, near=near, far=far, console=console)
-        model = load_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device)
-    except BaseException:
-        job.release()
-        raise
-    if (masks_dir or mask_video) and not model.has_masks:
-        from fadiv_cli.errors import BadOptionError
-
-        job.release()
-        raise BadOptionError(f"model {model.name} has no soft masks to export: drop --masks/--mask-video")
-    if (depth_dir or depth_video) and not model.has_depth:
-        job.release()
-        raise no_depth_error(model.name)
+    model, preview_file = _model_for(job, preview, near, far, console, model_name, checkpoint, allow_untrained,
+                                     precision, mixed_scale, device, masks=bool(masks_dir or mask_video),
+                                     depth=bool(depth_dir or depth_video))
     for note in job.output_notes + job.notes:  # before the first frame: which views were chosen, and what was adapted
         console.print(f"Note: {note}", markup=False, highlight=False)
     for warn in job.warnings:
@@ -135,6 +122,29 @@ def render_cmd(scene, trajectory, output, views, frames_dir, num_frames, fps, cr
         outputs.write_render_report(report_path, job, summary.to_dict(), **report_args)
     if as_json:
         click.echo(json.dumps(summary.to_dict(), indent=2))
+
+
+def _model_for(job, preview, near, far, console, model_name, checkpoint, allow_untrained, precision, mixed_scale,
+               device, *, masks: bool, depth: bool):
+    """(the model, the preview file or None): writes the preview first when asked, loads the model and
+    checks it can give the masks or depth asked for; the job's locks are released on any failure."""
+    from fadiv_cli.cli import outputs
+
+    preview_file = None
+    try:
+        if preview:
+            preview_file = outputs.write_render_preview(job, near=near, far=far, console=console)
+        model = load_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device)
+        if masks and not model.has_masks:
+            from fadiv_cli.errors import BadOptionError
+
+            raise BadOptionError(f"model {model.name} has no soft masks to export: drop --masks/--mask-video")
+        if depth and not model.has_depth:
+            raise no_depth_error(model.name)
+    except BaseException:
+        job.release()
+        raise
+    return model, preview_file
 
 
 def parse_background(value):
