@@ -31,7 +31,8 @@ PLANE_SOFTMAX_MEANING = (
 
 
 def masks_kind(model) -> str:
-    """"soft-mask", "plane-softmax" or "unknown" for a model (or an InferenceModel around one)."""
+    """"soft-mask", "plane-softmax" or "unknown" for a network, an InferenceModel around one, or a
+    registry spec (what they share is a config whose `architecture` names the kind)."""
     net = getattr(model, "net", model)
     arch = getattr(getattr(net, "config", None), "architecture", None)
     return {"fadiv": "soft-mask", "plane-select": "plane-softmax"}.get(arch, "unknown")
@@ -50,8 +51,8 @@ def masks_info(model, plane_depths: list[float], scene_scale: float = 1.0,
     """
     kind = masks_kind(model)
     info: dict[str, Any] = {
-        "model": str(getattr(model, "name", "unknown")),
-        "weights": weights_source if weights_source is not None else getattr(model, "weights_source", None),
+        "model": model.name,
+        "weights": weights_source if weights_source is not None else model.weights_source,
         "kind": kind,
         "files": "NNNNNN.npy: float16 (D, H, W), plane d = depth plane_depths[d]; "
                  "NNNNNN_planeDD.png: each plane divided by its own maximum",
