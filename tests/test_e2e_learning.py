@@ -105,3 +105,30 @@ def test_eval_scores_the_triplets_as_the_training_loader_sees_them(chain):
     for task in ("interpolation", "extrapolation"):
         mine = [p for t, p in zip(triplets, evaluated) if t.task == task]
         assert cli_means[task]["psnr"] == pytest.approx(sum(mine) / len(mine), abs=1e-4)
+
+
+def test_eval_sweeps_the_planes_the_training_sample_of_each_triplet_has(chain):
+    """A probe network that keeps its input: the plane sweep volume `fadiv eval --triplets` builds
+    for each listed triplet is the one the training loader builds for the same frames."""
+    from conftest import StandIn
+
+    class Probe(StandIn):
+        def __init__(self):
+            super().__init__(planes=5, views=2, depth_range=(1.0, 100.0), name="probe")
+            self.volumes = []
+
+        def forward(self, volume, valid):
+            self.volumes.append(volume.clone())
+            return super().forward(volume, valid)
+
+    split = chain / "data" / "test"
+    triplets = read_triplets(chain / "triplets.txt")
+    probe = Probe()
+    evaluate_triplets(split, triplets, probe)
+    ds = RealEstate10k(split, W, H)
+    assert len(probe.volumes) == len(triplets)
+    for t, seen in zip(triplets, probe.volumes):
+        s = ds.frames_sample(t.sequence, list(t.sources), t.target, t.task)
+        assert s.depth_range == (1.0, 100.0)
+        trained_on = psv_batch([s], probe.num_planes, probe.depth_range).volume
+        assert seen.shape == trained_on.shape and torch.allclose(seen, trained_on, atol=1e-5)
