@@ -214,4 +214,8 @@ def test_fadiv_synth_re10k_writes_sequences_the_realestate10k_readers_load(tmp_p
     r = CliRunner().invoke(cli, ["synth", str(tmp_path / "x"), "--format", "re10k", "--scenes", "2",
                                  "--test-scenes", "3"])
     assert r.exit_code == 2 and "--test-scenes 3 is more than --scenes 2" in r.output
+    r = CliRunner().invoke(cli, ["synth", str(tmp_path / "x"), "--frames-per-step", "4"])
+    assert r.exit_code == 2 and "--frames-per-step is for --format re10k" in r.output
+    r = CliRunner().invoke(cli, ["synth", str(tmp_path / "x"), "--format", "re10k", "--views", "8"])
+    assert r.exit_code == 2 and "--views 8: a RealEstate10k sequence needs at least 9 frames" in r.output
     assert not (tmp_path / "x").exists()

@@ -22,9 +22,9 @@ import click
                    "(re10k: frames per sequence). [default: 5; re10k: 30]")
 @click.option("--test-scenes", type=click.IntRange(0), default=0, show_default=True,
               help="re10k: the last N of the --scenes sequences go to OUT/test/ (held-out test split).")
-@click.option("--frames-per-step", type=click.FloatRange(min=0, min_open=True), default=10.0, show_default=True,
+@click.option("--frames-per-step", type=click.FloatRange(min=0, min_open=True), default=None,
               help="re10k: frames this far apart have the --sweep disparity (the paper's interpolation sources "
-                   "are 8-26 frames apart).")
+                   "are 8-26 frames apart). [default: 10]")
 @click.option("--motion", type=click.Choice(["re10k", "stereo", "orbit"]), default=None,
               help="Camera motion (default: drawn per scene).")
 @click.option("--sweep", type=(float, float), default=(6.0, 45.0), show_default=True,
@@ -50,11 +50,21 @@ def synth(out, num_scenes, seed, width, height, fmt, views, test_scenes, frames_
 
     if not (0 < sweep[0] <= sweep[1]):
         raise BadOptionError(f"--sweep must be two increasing positive numbers, got {sweep[0]} {sweep[1]}")
-    if fmt != "re10k" and test_scenes:
-        raise BadOptionError("--test-scenes is for --format re10k: drop it or add --format re10k")
+    for name, value in (("--test-scenes", test_scenes), ("--frames-per-step", frames_per_step)):
+        if fmt != "re10k" and value:
+            raise BadOptionError(f"{name} is for --format re10k: drop it or add --format re10k")
     if test_scenes > num_scenes:
         raise BadOptionError(f"--test-scenes {test_scenes} is more than --scenes {num_scenes}")
     views = views if views is not None else (30 if fmt == "re10k" else 5)
+    frames_per_step = frames_per_step or 10.0
+    if fmt == "re10k":
+        from fadiv_cli.data import min_frames
+
+        need = max(min_frames(m) for m in ("interpolation", "extrapolation"))
+        if views < need:
+            raise BadOptionError(f"--views {views}: a RealEstate10k sequence needs at least {need} frames for one "
+                                 "training or evaluation triplet with the paper's gaps; give --views "
+                                 f"{need} or more (27 or more hold every interpolation gap of 4-13 frames)")
     out = Path(out)
     if fmt == "re10k":
         folders = [out / ("test" if i >= num_scenes - test_scenes else "train") / f"synth_{i:04d}"
