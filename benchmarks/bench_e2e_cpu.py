@@ -15,9 +15,10 @@ Every stage is a `fadiv` command (run as `python -m fadiv_cli`, the repository's
    best validation checkpoint kept (here from step 0 on), for --minutes of wall time; and the same
    command with --iterations 0: the untrained network (the trained run's initial weights, same seed).
 4. `fadiv eval OUT/data/test --triplets OUT/triplets.txt --json` for the trained network
-   (checkpoints/best.safetensors), the untrained one, and `--model classic`.
+   (checkpoints/best.safetensors), the untrained one, `--model classic` and `--model nearest` (the
+   closest source frame, unwarped: what a network that only copies an input would score).
 
-Prints PSNR / SSIM per task for the three, the steps trained and the validation PSNR along the
+Prints PSNR / SSIM per task for the four, the steps trained and the validation PSNR along the
 run; writes OUT/results.json. The point is that training and evaluation agree end to end (the
 same data, units and planes), not that a few CPU minutes beat the classic renderer. Timings on a
 shared machine are noisy: say so when quoting them.
@@ -114,6 +115,7 @@ def main() -> None:
         "trained": eval_json(out, log, ["--checkpoint", str(out / "trained" / "checkpoints" / "best.safetensors")]),
         "untrained": eval_json(out, log, ["--checkpoint", str(out / "untrained" / "checkpoints" / "last.safetensors")]),
         "classic": eval_json(out, log, ["--model", "classic"]),
+        "nearest": eval_json(out, log, ["--model", "nearest"]),
     }
     summary = {"variant": args.variant, "size": f"{args.width}x{args.height}", "batch_size": args.batch_size,
                "lr": args.lr or 1e-4, "minutes": args.minutes, "train_seconds": round(t_train, 1),
@@ -129,11 +131,12 @@ def main() -> None:
           f"{t_train / 60:.1f} min wall: {steps} steps; validation PSNR "
           + ", ".join(f"{v:.2f} (step {s})" for s, v in vals) + f"; best at step {best['step']}")
     print(f"eval: fadiv eval {data / 'test'} --triplets {out / 'triplets.txt'}")
-    print("| task | triplets | trained PSNR / SSIM | untrained PSNR / SSIM | classic PSNR / SSIM |")
-    print("|---|---:|---:|---:|---:|")
+    print("| task | triplets | trained PSNR / SSIM | untrained PSNR / SSIM | classic PSNR / SSIM | "
+          "nearest PSNR / SSIM |")
+    print("|---|---:|---:|---:|---:|---:|")
     for task in ("interpolation", "extrapolation"):
         cells = []
-        for k in ("trained", "untrained", "classic"):
+        for k in ("trained", "untrained", "classic", "nearest"):
             m = results[k]["tasks"].get(task)
             cells.append("n/a" if m is None else f"{m['psnr']:.2f} / {m['ssim']:.3f}")
         n = results["classic"]["tasks"].get(task, {}).get("count", 0)

@@ -22,11 +22,12 @@ def test_bench_e2e_cpu_runs_the_chain_and_prints_the_table(tmp_path):
                         "--val-scenes", "2", "--val-every", "2", "--threads", "1"],
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout + r.stderr
-    assert "| task | triplets | trained PSNR / SSIM | untrained PSNR / SSIM | classic PSNR / SSIM |" in r.stdout
+    assert ("| task | triplets | trained PSNR / SSIM | untrained PSNR / SSIM | classic PSNR / SSIM | "
+            "nearest PSNR / SSIM |") in r.stdout
     assert "| interpolation | 2 |" in r.stdout and "| extrapolation | 2 |" in r.stdout
     res = json.loads((out / "results.json").read_text())
     assert res["variant"] == "fadiv-test-tiny" and res["steps"] >= 1 and res["validation"][0][0] == 0
-    for run in ("trained", "untrained", "classic"):
+    for run in ("trained", "untrained", "classic", "nearest"):
         for m in res["results"][run]["tasks"].values():
             assert m["count"] == 2 and math.isfinite(m["psnr"])
     assert (out / "trained" / "checkpoints" / "best.safetensors").is_file()
