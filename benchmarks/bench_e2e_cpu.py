@@ -76,10 +76,13 @@ def main() -> None:
     ap.add_argument("--val-every", type=int, default=25)
     ap.add_argument("--threads", type=int, default=0)
     ap.add_argument("--keep", action="store_true", help="reuse OUT/data and OUT/triplets.txt if present")
+    ap.add_argument("--resume", action="store_true",
+                    help="continue OUT/trained for --minutes more (`fadiv train --resume auto`; implies --keep)")
     args = ap.parse_args()
 
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
+    args.keep = args.keep or args.resume
     log = out / "log.txt"
     t0 = time.time()
     data = out / "data"
@@ -95,16 +98,18 @@ def main() -> None:
               "--variant", args.variant, "--width", str(args.width), "--height", str(args.height),
               "--batch-size", str(args.batch_size), "--val-scenes", str(args.val_scenes),
               "--threads", str(args.threads), "--seed", "0"] + (["--lr", str(args.lr)] if args.lr else [])
-    for run in ("untrained", "trained"):
-        if (out / run).exists():
-            import shutil
+    resume = args.resume and (out / "trained" / "checkpoints" / "last.safetensors").is_file()
+    if not resume:
+        for run in ("untrained", "trained"):
+            if (out / run).exists():
+                import shutil
 
-            shutil.rmtree(out / run)
-    fadiv(common + ["--iterations", "0", "-o", str(out / "untrained")], log)
+                shutil.rmtree(out / run)
+        fadiv(common + ["--iterations", "0", "-o", str(out / "untrained")], log)
     t1 = time.time()
     fadiv(common + ["--iterations", "1000000", "--max-hours", str(args.minutes / 60), "--best-from-step", "0",
                     "--val-every", str(args.val_every), "--checkpoint-every", str(args.val_every),
-                    "-o", str(out / "trained")], log)
+                    "-o", str(out / "trained")] + (["--resume", "auto"] if resume else []), log)
     t_train = time.time() - t1
     events = [json.loads(ln) for ln in (out / "trained" / "log.jsonl").read_text().splitlines()]
     vals = [(e["step"], e["val_psnr"]) for e in events if e["event"] == "val"]
@@ -117,7 +122,8 @@ def main() -> None:
         "classic": eval_json(out, log, ["--model", "classic"]),
         "nearest": eval_json(out, log, ["--model", "nearest"]),
     }
-    summary = {"variant": args.variant, "size": f"{args.width}x{args.height}", "batch_size": args.batch_size,
+    summary = {"variant": args.variant, "resumed": resume, "size": f"{args.width}x{args.height}",
+               "batch_size": args.batch_size,
                "lr": args.lr or 1e-4, "minutes": args.minutes, "train_seconds": round(t_train, 1),
                "synth_seconds": round(t_synth, 1), "steps": steps, "best_step": best["step"],
                "validation": vals, "train_sequences": args.train_scenes, "test_sequences": args.test_scenes,
@@ -128,7 +134,7 @@ def main() -> None:
     print(f"data: {args.train_scenes} training + {args.test_scenes} test synthetic RealEstate10k sequences of "
           f"{args.frames} frames at {args.width}x{args.height} ({t_synth:.0f} s)")
     print(f"train: fadiv train --preset paper-interp, {args.variant}, batch {args.batch_size}, lr {args.lr or 1e-4:g}, "
-          f"{t_train / 60:.1f} min wall: {steps} steps; validation PSNR "
+          f"{t_train / 60:.1f} min wall{' more (resumed)' if resume else ''}: {steps} steps in all; validation PSNR "
           + ", ".join(f"{v:.2f} (step {s})" for s, v in vals) + f"; best at step {best['step']}")
     print(f"eval: fadiv eval {data / 'test'} --triplets {out / 'triplets.txt'}")
     print("| task | triplets | trained PSNR / SSIM | untrained PSNR / SSIM | classic PSNR / SSIM | "

@@ -27,7 +27,7 @@ import json
 import math
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
@@ -396,8 +396,6 @@ class SampleSource:
                                  extrapolation_prob=config.extrapolation_prob)
         self.re10k = None
         if config.re10k_root:
-            from fadiv_cli.data import RealEstate10k
-
             self.re10k = re10k_dataset(config, num_views, "train")
 
     def task_for(self, step: int) -> str | None:
