@@ -7,7 +7,7 @@ as in the README table). Renderer options are set with --set NAME=VALUE (Classic
 arguments), so that variants can be compared without editing code.
 
     .venv/bin/python benchmarks/classic_experiments.py [--views 2] [--scenes temple,fern]
-        [--ranges tight,loose] [--set window=21 --set texture=0.5] [--save DIR] [--json OUT]
+        [--ranges tight,loose] [--loose 0.7,2.0] [--set window=21 --set texture=0.5] [--save DIR] [--json OUT]
 """
 
 from __future__ import annotations
@@ -48,6 +48,7 @@ def main() -> None:
     ap.add_argument("--scenes", default="", help="substrings of scene keys to keep (comma list)")
     ap.add_argument("--kinds", default="interpolation,extrapolation")
     ap.add_argument("--ranges", default="tight,loose")
+    ap.add_argument("--loose", default="0.7,2.0", help="near and far factors of the loosened range")
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
     ap.add_argument("--save", type=Path, help="write every rendered target as PNG here")
     ap.add_argument("--json", type=Path, help="write the per-target figures here")
@@ -60,6 +61,7 @@ def main() -> None:
     scene_keep = [s for s in args.scenes.split(",") if s]
     kinds = args.kinds.split(",")
     ranges = args.ranges.split(",")
+    loose = tuple(float(x) for x in args.loose.split(","))
     results = []  # (views, scene, kind, range, target, psnr)
     t_all = time.perf_counter()
     for key, spec in doc["scenes"].items():
@@ -75,7 +77,7 @@ def main() -> None:
             inputs = [by_name.get(n) or by_stem[n] for n in task["inputs"]]
             targets = [by_name.get(n) or by_stem[n] for n in task["targets"]]
             for rname in ranges:
-                n_, f_ = (near, far) if rname == "tight" else (near * LOOSE[0], far * LOOSE[1])
+                n_, f_ = (near, far) if rname == "tight" else (near * loose[0], far * loose[1])
                 preds = {}
                 render_views(inputs, [t.camera for t in targets], model, near=n_, far=f_,
                              on_frame=lambda i, rgb, masks: preds.__setitem__(i, rgb))

@@ -280,3 +280,62 @@ def test_unseen_border_fill_is_steady_along_a_path():
     steady = second_difference(ClassicRenderer(num_planes=32, window=11))
     inpainted = second_difference(ClassicRenderer(num_planes=32, window=11, fill="telea"))
     assert steady < 0.6 * inpainted, (steady, inpainted)
+
+
+def test_left_right_check_and_uniqueness_drop_false_coarse_matches():
+    """Bars repeating every 0.5 units at z = 3, swept over [0.5, 100]: many windows also match a
+    shifted bar. Measured share of coarse matches off z = 3: 0.51 unchecked, 0.06 with the
+    left-right check, 0.025 with the uniqueness test as well."""
+    inputs = [two_plane_camera(0.0), two_plane_camera(0.4)]
+    imgs = torch.stack([render_columns(c) for c in inputs])
+
+    def false_share(**kw):
+        model = ClassicRenderer(num_planes=32, window=11, **kw)
+        z = model._scene_points(imgs, inputs, 0.5, 100.0)[:, 2]
+        return float(((z - 3.0).abs() > 0.3).float().mean())
+
+    unchecked = false_share(plan_check=0.0, plan_unique=1.0)
+    checked = false_share(plan_check=1.5, plan_unique=1.0)
+    unique = false_share(plan_check=1.5, plan_unique=0.6)
+    assert unchecked > 0.3 and checked < 0.15 and unique < 0.6 * checked, (unchecked, checked, unique)
+
+
+def test_depth_prior_keeps_each_pixel_near_the_scene_points_around_it():
+    """Points on the plane z = 3 over the left half of the view: pixels there may use only the
+    planes around z = 3; pixels with no point near them take the points' overall range."""
+    cam = two_plane_camera(0.0)
+    W, H = cam.width, cam.height
+    ys, xs = torch.meshgrid(torch.arange(0, H, 2.0, dtype=f64), torch.arange(0, W // 2, 2.0, dtype=f64), indexing="ij")
+    pix = torch.stack([xs.flatten(), ys.flatten(), torch.ones(xs.numel(), dtype=f64)])
+    points = (torch.linalg.solve(cam.K, pix) * 3.0).T  # (N, 3), camera = world
+    depths = plane_depths(0.5, 100.0, 64)
+    model = ClassicRenderer(num_planes=64, prior_cell=8, prior_reach=1, prior_pad=2.0)
+    rng = model.depth_prior(points, cam, depths, H, W)
+    assert rng.shape == (2, H, W)
+    j3 = int((depths - 3.0).abs().argmin())
+    first, last = rng[0, H // 2, 10], rng[1, H // 2, 10]
+    assert first <= j3 <= last and last - first <= 6, (first, last, j3)
+    # far from every point: the overall range of the points (all at z = 3), not the given one
+    first, last = rng[0, H // 2, W - 5], rng[1, H // 2, W - 5]
+    assert first <= j3 <= last and last - first <= 6, (first, last, j3)
+    # no points at all: every plane
+    none = model.depth_prior(points[:10] + 1e3, cam, depths, H, W)
+    assert int(none[0].max()) == 0 and int(none[1].min()) == 63
+
+
+def test_loose_range_bars_render_as_with_a_tight_one():
+    """Bars before black, the range loosened to [0.5, 100]: the plan's checked scene points limit
+    each pixel's planes, so the flat black seen through the gaps no longer wins on planes in front of
+    the bars. Measured: 48.4 dB (65.9 with [2.5, 12]); 20.1 dB without the checks and the prior."""
+    inputs = [two_plane_camera(0.0), two_plane_camera(0.4)]
+    imgs = torch.stack([render_columns(c) for c in inputs])
+    tgt = two_plane_camera(0.2)
+    gt = render_columns(tgt)
+    scores = {}
+    for name, kw in (("ours", {}), ("plain", dict(prior=False, plan_check=0.0, plan_unique=1.0, plan_passes=1))):
+        model = ClassicRenderer(num_planes=32, window=11, **kw)
+        depths = model.plan_planes(imgs, inputs, [tgt], plane_depths(0.5, 100.0, 32))
+        out = model.render(imgs, inputs, [tgt], depths)
+        assert out["plane_index"].shape == (1, gt.shape[1], gt.shape[2])
+        scores[name] = psnr(out["rgb"][0], gt)
+    assert scores["ours"] > 40.0 and scores["plain"] < 30.0, scores

@@ -105,7 +105,17 @@ class ClassicRenderer(PlaneSweepRenderer):
         plan_var: float = 2e-3,
         plan_ratio: float = 0.3,
         plan_quantile: float = 0.02,
+        plan_check: float = 0.0,
+        plan_unique: float = 1.0,
+        plan_passes: int = 1,
         fill: str = "nearest",
+        prior: bool = False,
+        prior_cell: int = 8,
+        prior_reach: int = 3,
+        prior_pad: float = 2.0,
+        prior_min_points: int = 1,
+        prior_empty: str = "range",
+        prior_penalty: float = 0.0,
     ):
         """
         Args:
@@ -164,6 +174,16 @@ class ClassicRenderer(PlaneSweepRenderer):
         self.plan_var = float(plan_var)
         self.plan_ratio = float(plan_ratio)
         self.plan_quantile = float(plan_quantile)
+        self.plan_check = float(plan_check)
+        self.plan_unique = float(plan_unique)
+        self.plan_passes = int(plan_passes)
+        self.prior = bool(prior)
+        self.prior_cell = int(prior_cell)
+        self.prior_reach = int(prior_reach)
+        self.prior_pad = float(prior_pad)
+        self.prior_min_points = int(prior_min_points)
+        self.prior_empty = prior_empty
+        self.prior_penalty = float(prior_penalty)
 
     def extra_repr(self) -> str:
         return (
@@ -174,8 +194,75 @@ class ClassicRenderer(PlaneSweepRenderer):
             f"plan_share={self.plan_share}, fill={self.fill}"
         )
 
+    def render(self, images, sources, targets, depths) -> dict:
+        """PSV and forward; with the planes of the last `plan_planes`, each target pixel's planes
+        are limited to the depths of the scene points found near it (`depth_prior`)."""
+        from fadiv_cli.psv import plane_sweep
+
+        psv = plane_sweep(images, sources, targets, depths)
+        state = getattr(self, "_plan_state", None)
+        rng = None
+        if self.prior and state is not None and state[1].shape == depths.shape and torch.allclose(state[1], depths.double().cpu()):
+            H, W = psv.volume.shape[-2:]
+            rng = torch.stack([self.depth_prior(state[0], cam, depths.double().cpu(), H, W) for cam in targets])
+        with torch.inference_mode():
+            return self(psv.volume, psv.valid, plane_range=rng)
+
+    def depth_prior(self, points: torch.Tensor, cam, depths: torch.Tensor, H: int, W: int) -> torch.Tensor:
+        """Allowed planes per pixel, (2, H, W) int64 [first, last], from scene points (N, 3) world.
+
+        The points are projected into `cam`; per cell of `prior_cell` px the nearest and farthest
+        disparity among them, spread over `prior_reach` cells around, widened by `prior_pad` of the
+        plane spacing; cells with no point nearby take the range of the points' disparities
+        (`plan_quantile` quantiles). A plane far in front of or behind every surface point near a
+        pixel is not where that pixel's surface is, however well the views agree there.
+        """
+        import cv2
+
+        D = depths.shape[0]
+        Xc = cam.R @ points.T + cam.t[:, None]
+        z = Xc[2]
+        uv = (cam.K @ Xc) / z.clamp(min=1e-12)
+        c = self.prior_cell
+        gh, gw = -(-H // c), -(-W // c)
+        x, y = (uv[0] / c).floor().long(), (uv[1] / c).floor().long()
+        ok = (z > 1e-9) & (x >= 0) & (x < gw) & (y >= 0) & (y < gh)
+        full = torch.stack([torch.zeros(H, W, dtype=torch.long), torch.full((H, W), D - 1, dtype=torch.long)])
+        if int(ok.sum()) < 50:
+            return full
+        u = (1.0 / z[ok]).float()
+        cell = y[ok] * gw + x[ok]
+        umin = torch.full((gh * gw,), float("inf")).scatter_reduce_(0, cell, u, "amin")
+        umax = torch.full((gh * gw,), float("-inf")).scatter_reduce_(0, cell, u, "amax")
+        if self.prior_min_points > 1:
+            count = torch.zeros(gh * gw).scatter_add_(0, cell, torch.ones_like(u))
+            few = count < self.prior_min_points
+            umin[few], umax[few] = float("inf"), float("-inf")
+        r = 2 * self.prior_reach + 1
+        kern = np.ones((r, r), np.uint8)
+        umin = torch.from_numpy(cv2.erode(umin.view(gh, gw).numpy(), kern, borderType=cv2.BORDER_REPLICATE))
+        umax = torch.from_numpy(cv2.dilate(umax.view(gh, gw).numpy(), kern, borderType=cv2.BORDER_REPLICATE))
+        lo_q, hi_q = torch.quantile(u, torch.tensor([self.plan_quantile, 1 - self.plan_quantile]))
+        empty = ~torch.isfinite(umin)
+        if self.prior_empty == "far":  # flat background: behind the scene's median point
+            umin[empty], umax[empty] = float(disp_far) if False else 0.0, float(torch.quantile(u, 0.5))
+        else:
+            umin[empty], umax[empty] = lo_q, hi_q
+        disp = (1.0 / depths).float()  # (D,) decreasing
+        du = float((disp[0] - disp[-1]) / max(D - 1, 1))
+        pad = self.prior_pad * du
+        umin = umin.sub_(pad).repeat_interleave(c, 0).repeat_interleave(c, 1)[:H, :W]
+        umax = umax.add_(pad).repeat_interleave(c, 0).repeat_interleave(c, 1)[:H, :W]
+        inc = disp.flip(0).contiguous()  # increasing
+        # first plane (near first) with disparity <= umax; last with disparity >= umin
+        first = D - torch.searchsorted(inc, umax.contiguous(), right=True)
+        last = D - 1 - torch.searchsorted(inc, umin.contiguous(), right=False)
+        first = first.clamp(0, D - 1)
+        last = torch.maximum(last.clamp(0, D - 1), first)
+        return torch.stack([first, last])
+
     @torch.no_grad()
-    def forward(self, volume: torch.Tensor, valid: torch.Tensor) -> dict:
+    def forward(self, volume: torch.Tensor, valid: torch.Tensor, plane_range: torch.Tensor | None = None) -> dict:
         """Render the target views.
 
         Args:
@@ -190,13 +277,16 @@ class ClassicRenderer(PlaneSweepRenderer):
         if valid.shape[:3] != volume.shape[:3] or valid.shape[3] != 1 or valid.shape[4:] != volume.shape[4:]:
             raise ValueError(f"valid must be (B, V, D, 1, H, W) matching {tuple(volume.shape)}, got {tuple(valid.shape)}")
         device = volume.device
-        outs = [self._render_one(volume[b].float().cpu(), valid[b].float().cpu()) for b in range(volume.shape[0])]
+        outs = [self._render_one(volume[b].float().cpu(), valid[b].float().cpu(),
+                                 None if plane_range is None else plane_range[b].cpu())
+                for b in range(volume.shape[0])]
         rgb = torch.stack([o[0] for o in outs])
         index = torch.stack([o[1] for o in outs])
         return {"rgb": rgb.to(device), "masks": None, "plane_index": index.to(device)}
 
-    def _render_one(self, vol: torch.Tensor, val: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """vol (V, D, 3, H, W), val (V, D, 1, H, W) -> rgb (3, H, W), plane index (H, W).
+    def _render_one(self, vol: torch.Tensor, val: torch.Tensor, rng=None) -> tuple[torch.Tensor, torch.Tensor]:
+        """vol (V, D, 3, H, W), val (V, D, 1, H, W), rng None or (2, H, W) allowed planes per pixel
+        -> rgb (3, H, W), plane index (H, W).
 
         Two passes over the planes in chunks: the first stores the windowed cost of every plane as
         softmax logits (D, H, W), the second mixes the colours with the normalised weights. The
@@ -211,50 +301,29 @@ class ClassicRenderer(PlaneSweepRenderer):
         groups = [chunks[i::workers] for i in range(workers)]
         logits = torch.empty(D, H, W)
         view_w = self._view_weights(vol, val)
-        import cv2
-
-        inference = torch.is_inference_mode_enabled()
-
-        def in_mode(fn, *args):
-            # inference mode is per thread: workers must share the caller's, or in-place writes into
-            # tensors made under it fail
-            with torch.inference_mode(inference):
-                return fn(*args)
-
-        prev, prev_cv = torch.get_num_threads(), cv2.getNumThreads()
-        torch.set_num_threads(1)
-        if workers > 1:
-            cv2.setNumThreads(1)  # the workers already use the cores; nested pools only contend
-        try:
-            if workers == 1:
-                self._cost_pass(vol, val, logits, groups[0])
-            else:
-                with ThreadPoolExecutor(workers) as pool:
-                    list(pool.map(lambda g: in_mode(self._cost_pass, vol, val, logits, g), groups))
+        with _single_threaded_ops(workers > 1):
+            _run_groups(lambda g: self._cost_pass(vol, val, logits, g, rng), groups)
             # 3. soft-argmin over planes: weights below e^-40 of the best are set to 0 (they do
             #    not matter, and as denormal floats they would be slow)
             best = logits.max(dim=0).values  # (H, W)
             supported = torch.isfinite(best)  # some plane had enough support
             best.masked_fill_(~supported, 0.0)
-            if workers == 1:
-                parts = [self._mix_pass(vol, val, logits, best, view_w, groups[0])]
-            else:
-                with ThreadPoolExecutor(workers) as pool:
-                    parts = list(pool.map(lambda g: in_mode(self._mix_pass, vol, val, logits, best, view_w, g),
-                                          groups))
-        finally:
-            torch.set_num_threads(prev)
-            cv2.setNumThreads(prev_cv)
+            parts = _run_groups(lambda g: self._mix_pass(vol, val, logits, best, view_w, g), groups)
         run_sum, run_idx, run_cnt, run_rgb = (sum(p[i] for p in parts) for i in range(4))
+        return self._finish(vol, val, supported, run_sum, run_idx, run_cnt, run_rgb)
+
+    def _finish(self, vol, val, supported, run_sum, run_idx, run_cnt, run_rgb) -> tuple[torch.Tensor, torch.Tensor]:
+        """Colour (3, H, W) and plane index (H, W) from the soft-argmin sums (H, W) / (3, H, W):
+        unsupported pixels take their neighbours' plane, unseen ones the border fill."""
+        V, D, _, H, W = vol.shape
         plane_index = run_idx / run_sum.clamp(min=1e-30)
         if self.mode == "soft":
             rgb = run_rgb / run_cnt.clamp(min=1e-12)
             filled = supported & (run_cnt > 1e-6 * run_sum.clamp(min=1e-30))
         else:  # colour at the soft-argmin plane
-            index = plane_index
             rgb = torch.zeros(3, H, W)
             filled = torch.zeros(H, W, dtype=torch.bool)
-            rgb[:, supported], filled[supported] = _colour_at(vol, val, index, supported)
+            rgb[:, supported], filled[supported] = _colour_at(vol, val, plane_index, supported)
         if not bool(supported.all()):
             # no plane had enough support (views barely overlap here): the plane of the neighbours
             use = ~supported
@@ -267,8 +336,7 @@ class ClassicRenderer(PlaneSweepRenderer):
             rgb = _inpaint(rgb, holes) if self.fill == "telea" else _fill_nearest(rgb, holes)
         return rgb.clamp(0, 1), plane_index
 
-
-    def _cost_pass(self, vol, val, logits, chunks) -> None:
+    def _cost_pass(self, vol, val, logits, chunks, rng=None) -> None:
         """Write the logits -cost / temperature (n, H, W) of the planes of `chunks` into `logits`."""
         torch.set_num_threads(1)  # OpenMP keeps the thread count per thread: set it in the worker too
         V, D, _, H, W = vol.shape
@@ -320,6 +388,13 @@ class ClassicRenderer(PlaneSweepRenderer):
             num.masked_fill_(den < min_den, -torch.inf)
             if self.shift > 1:  # shiftable windows: the best window that contains the pixel
                 _max_filter(num, self.shift)
+            if rng is not None:  # planes outside the pixel's prior range
+                j = torch.arange(d0, d1)[:, None, None]
+                outside = (j < rng[0]) | (j > rng[1])
+                if self.prior_penalty > 0:
+                    num.sub_(outside.float().mul_(self.prior_penalty * inv_t))
+                else:
+                    num.masked_fill_(outside, -torch.inf)
 
     def _mix_pass(self, vol, val, logits, best, view_w, chunks):
         """Soft-argmin sums over the planes of `chunks`: (sum w, sum w j, sum w count, sum w colour)."""
@@ -370,38 +445,19 @@ class ClassicRenderer(PlaneSweepRenderer):
             (D,) float64 depths, near first, within [depths[0], depths[-1]]; `depths` itself when
             too few confident matches are found.
         """
-        import cv2
-
-        from fadiv_cli.psv import plane_depths, plane_sweep
-
         D = int(depths.shape[0])
+        self._plan_state = None  # the scene points of this render's plan, for `depth_prior`
         if not self.plan or D < 4 or len(sources) < 2:
             return depths
         near, far = float(depths[0]), float(depths[-1])
-        V, _, H, W = images.shape
-        s = min(1.0, self.plan_size / max(H, W))
-        w, h = max(8, round(W * s)), max(8, round(H * s))
-        small = torch.from_numpy(np.stack([
-            cv2.resize(np.ascontiguousarray(im.permute(1, 2, 0).float().cpu().numpy()), (w, h), interpolation=cv2.INTER_AREA)
-            for im in images
-        ])).permute(0, 3, 1, 2).contiguous()  # (V, 3, h, w)
-        cams = [c.scaled(w, h) for c in sources]
-        Dc = self.plan_coarse_planes
-        cdep = plane_depths(near, far, Dc)  # (Dc,)
-        k = 5
-        points = []
         prev = torch.get_num_threads()
         torch.set_num_threads(1)  # small tensors: threads only contend
         try:
-            for i in range(V):
-                P = self._plan_points(small, cams, i, cdep, k)
-                if P is not None:
-                    points.append(P)
+            P, step_u = self._plan_scene_points(images, sources, near, far)
         finally:
             torch.set_num_threads(prev)
-        if not points:
+        if P is None:
             return depths
-        P = torch.cat(points)
         step = max(1, len(targets) // 8)
         disp = []
         for cam in list(targets)[::step] + [targets[-1]]:
@@ -414,16 +470,59 @@ class ClassicRenderer(PlaneSweepRenderer):
         u = torch.cat(disp)
         if u.numel() < 50:
             return depths
-        u_near, u_far = 1.0 / near, 1.0 / far
         lo, hi = (float(q) for q in torch.quantile(u.float(), torch.tensor([self.plan_quantile, 1 - self.plan_quantile])))
-        pad = self.plan_margin * (hi - lo) + (u_near - u_far) / (Dc - 1)
-        lo, hi = max(u_far, lo - pad), min(u_near, hi + pad)
+        pad = self.plan_margin * (hi - lo) + step_u
+        lo, hi = max(1.0 / far, lo - pad), min(1.0 / near, hi + pad)
         if hi <= lo:
             return depths
-        # density over disparity bins: the matches' histogram (smoothed) and a uniform share. The
-        # histogram's share grows with the image shift between the widest pair of inputs from one
-        # plane to the next (uniform over [lo, hi]): below half a pixel the planes are dense
-        # enough everywhere, and taking them from sparse depths would only coarsen those
+        planned = self._spread_planes(u, lo, hi, D, sources)
+        self._plan_state = (P, planned.clone())
+        return planned
+
+    def _plan_scene_points(self, images, sources, near: float, far: float):
+        """(world points (N, 3) or None, disparity step of the last coarse sweep) for `plan_planes`.
+
+        The first sweep spans [near, far]; each further one (`plan_passes`) the range the points
+        of the previous one span (its quantiles, widened), so that a loose range ends with the
+        sweep a tight one would have made.
+        """
+        import cv2
+
+        V, _, H, W = images.shape
+        s = min(1.0, self.plan_size / max(H, W))
+        w, h = max(8, round(W * s)), max(8, round(H * s))
+        small = torch.from_numpy(np.stack([
+            cv2.resize(np.ascontiguousarray(im.permute(1, 2, 0).float().cpu().numpy()), (w, h), interpolation=cv2.INTER_AREA)
+            for im in images
+        ])).permute(0, 3, 1, 2).contiguous()  # (V, 3, h, w)
+        cams = [c.scaled(w, h) for c in sources]
+        Dc = self.plan_coarse_planes
+        P = self._scene_points(small, cams, near, far)
+        step_u = (1.0 / near - 1.0 / far) / (Dc - 1)
+        for _ in range(self.plan_passes - 1):
+            if P is None or P.shape[0] < 50:
+                break
+            uz = torch.cat([1.0 / (c.R @ P.T + c.t[:, None])[2] for c in cams])
+            uz = uz[torch.isfinite(uz) & (uz > 0)].float()
+            lo, hi = (float(q) for q in torch.quantile(uz, torch.tensor([self.plan_quantile, 1 - self.plan_quantile])))
+            pad = self.plan_margin * (hi - lo) + step_u
+            lo, hi = max(1.0 / far, lo - pad), min(1.0 / near, hi + pad)
+            if hi <= lo:
+                break
+            P2 = self._scene_points(small, cams, 1.0 / hi, 1.0 / lo)
+            if P2 is None or P2.shape[0] < 50:
+                break
+            P, step_u = P2, (hi - lo) / (Dc - 1)
+        return P, step_u
+
+    def _spread_planes(self, u: torch.Tensor, lo: float, hi: float, D: int, sources: list) -> torch.Tensor:
+        """D depths (near first) over the disparities [lo, hi], denser where the disparities u (N,) are.
+
+        Density over disparity bins: the matches' histogram (smoothed) and a uniform share. The
+        histogram's share grows with the image shift between the widest pair of inputs from one
+        plane to the next (uniform over [lo, hi]): below half a pixel the planes are dense enough
+        everywhere, and taking them from sparse depths would only coarsen those.
+        """
         f = float(sum(float(c.K[0, 0]) for c in sources)) / len(sources)
         base = max(float((a.center - b.center).norm()) for a, b in combinations(sources, 2))
         step_px = f * base * (hi - lo) / max(D - 1, 1)
@@ -440,23 +539,41 @@ class ClassicRenderer(PlaneSweepRenderer):
         u_planes = torch.from_numpy(np.interp(q.numpy(), cdf.numpy(), edges.numpy()))
         return 1.0 / u_planes.flip(0)  # near (largest disparity) first
 
-    def _plan_points(self, small, cams, i, cdep, k):
-        """World points (N, 3) of the confident coarse matches seen from input camera i, or None."""
+    def _scene_points(self, small, cams, near: float, far: float) -> torch.Tensor | None:
+        """World points (N, 3) of the coarse matches over [near, far] that pass the checks, or None."""
+        from fadiv_cli.psv import plane_depths
+
+        Dc, V = self.plan_coarse_planes, len(cams)
+        cdep = plane_depths(near, far, Dc)  # (Dc,)
+        zmaps = [self._plan_depth_map(small, cams, i, cdep, 5) for i in range(V)]
+        du = (1.0 / near - 1.0 / far) / (Dc - 1)
+        points = []
+        for i in range(V):
+            P = _consistent_points(zmaps, cams, i, self.plan_check * du) if self.plan_check > 0 else _lift(zmaps[i], cams[i])
+            if P is not None:
+                points.append(P)
+        return torch.cat(points) if points else None
+
+    def _plan_depth_map(self, small, cams, i, cdep, k) -> torch.Tensor:
+        """Depth (h, w) float64 in input camera i of its confident coarse matches, NaN elsewhere.
+
+        The depth is refined between planes by a parabola through the cost minimum and its two
+        neighbours (planes are even in disparity, so the refinement is in disparity).
+        """
         import cv2
 
         from fadiv_cli.psv import plane_sweep
 
         V, _, h, w = small.shape
         Dc = cdep.shape[0]
-        psv = plane_sweep(small, cams, [cams[i]], cdep)
-        vol, val = psv.volume[0], psv.valid[0]  # (V, Dc, 3, h, w), (V, Dc, 1, h, w)
+        others = [j for j in range(V) if j != i]  # the reference needs no warp into itself
+        psv = plane_sweep(small[others], [cams[j] for j in others], [cams[i]], cdep)
+        vol, val = psv.volume[0], psv.valid[0]  # (V-1, Dc, 3, h, w), (V-1, Dc, 1, h, w)
         ref = small[i]  # (3, h, w)
         ref_sum = ref.sum(0)  # (h, w)
         err = torch.zeros(Dc, h, w)
         cnt = torch.zeros(Dc, h, w)
-        for j in range(V):
-            if j == i:
-                continue
+        for j in range(V - 1):
             m = val[j, :, 0]
             e = (vol[j] - ref).abs_().sum(1)  # 3 x mean abs difference
             e.div_((vol[j].sum(1) + ref_sum).mul_(0.5).add_(3 * self.brightness_floor))
@@ -472,13 +589,17 @@ class ClassicRenderer(PlaneSweepRenderer):
         mu = cv2.blur(gray, (k, k))
         var = torch.from_numpy(np.maximum(cv2.blur(gray * gray, (k, k)) - mu * mu, 0))
         ok = (n_seen > Dc // 4) & (best < self.plan_ratio * mean) & (idx > 0) & (idx < Dc - 1) & (var > self.plan_var)
-        ys, xs = ok.nonzero(as_tuple=True)
-        if ys.numel() == 0:
-            return None
-        z = cdep[idx[ys, xs]]  # (N,) depth in camera i
-        pix = torch.stack([xs.double(), ys.double(), torch.ones_like(z)])  # (3, N)
-        X = torch.linalg.solve(cams[i].K, pix) * z  # camera i coordinates
-        return (cams[i].R.T @ (X - cams[i].t[:, None])).T  # (N, 3) world
+        if self.plan_unique < 1:  # uniqueness: no second minimum nearly as good away from the best
+            j = torch.arange(Dc)[:, None, None]
+            second = cost.masked_fill((j - idx[None]).abs() <= 2, torch.inf).min(dim=0).values
+            ok &= best < self.plan_unique * second
+        lo_i, hi_i = (idx - 1).clamp(min=0), (idx + 1).clamp(max=Dc - 1)
+        c_lo, c_hi = cost.gather(0, lo_i[None])[0], cost.gather(0, hi_i[None])[0]
+        curv = c_lo + c_hi - 2 * best
+        off = torch.where(ok & (curv > 1e-9) & torch.isfinite(c_lo + c_hi), 0.5 * (c_lo - c_hi) / curv.clamp(min=1e-9), torch.zeros_like(best))
+        disp = 1.0 / cdep  # (Dc,) even steps
+        u = disp[idx] + off.clamp(-0.5, 0.5).double() * (disp[1] - disp[0])
+        return torch.where(ok, 1.0 / u, torch.full_like(u, float("nan")))
 
     def _view_weights(self, vol: torch.Tensor, val: torch.Tensor) -> list[float]:
         """Blend weight per view: views nearer the target pose weigh more.
@@ -497,6 +618,84 @@ class ClassicRenderer(PlaneSweepRenderer):
             par.append(float((diff * m).sum() / m.sum().clamp(min=1.0)) + 1e-3)
         w = [p ** -self.view_power for p in par]
         return [x * V / sum(w) for x in w]
+
+
+class _single_threaded_ops:
+    """Within: torch ops single-threaded (the worker threads over plane chunks use the cores), and
+    cv2's own pool off when there are several workers (nested pools only contend)."""
+
+    def __init__(self, several_workers: bool):
+        self.several = several_workers
+
+    def __enter__(self):
+        import cv2
+
+        self.prev, self.prev_cv = torch.get_num_threads(), cv2.getNumThreads()
+        torch.set_num_threads(1)
+        if self.several:
+            cv2.setNumThreads(1)
+        return self
+
+    def __exit__(self, *exc):
+        import cv2
+
+        torch.set_num_threads(self.prev)
+        cv2.setNumThreads(self.prev_cv)
+        return False
+
+
+def _run_groups(fn, groups: list) -> list:
+    """fn(group) for every group of plane chunks, on worker threads when there are several."""
+    if len(groups) == 1:
+        return [fn(groups[0])]
+    inference = torch.is_inference_mode_enabled()
+
+    def in_mode(g):
+        # inference mode is per thread: workers must share the caller's, or in-place writes into
+        # tensors made under it fail
+        with torch.inference_mode(inference):
+            return fn(g)
+
+    with ThreadPoolExecutor(len(groups)) as pool:
+        return list(pool.map(in_mode, groups))
+
+
+def _lift(z: torch.Tensor, cam, where: torch.Tensor | None = None) -> torch.Tensor | None:
+    """World points (N, 3) of the pixels of depth map z (h, w) (NaN: none) in camera `cam`."""
+    ok = torch.isfinite(z) if where is None else where
+    ys, xs = ok.nonzero(as_tuple=True)
+    if ys.numel() == 0:
+        return None
+    zz = z[ys, xs]
+    pix = torch.stack([xs.double(), ys.double(), torch.ones_like(zz)])  # (3, N)
+    X = torch.linalg.solve(cam.K, pix) * zz  # camera coordinates
+    return (cam.R.T @ (X - cam.t[:, None])).T  # (N, 3) world
+
+
+def _consistent_points(zmaps: list, cams: list, i: int, tol: float) -> torch.Tensor | None:
+    """World points (N, 3) of camera i's depth map that another view's map confirms.
+
+    A pixel of zmaps[i] (h, w) is lifted to 3-D and projected into every other camera j; it is kept
+    where zmaps[j] at that pixel agrees with the point's depth in j to `tol` in disparity (a
+    left-right check: a false match of one view is rarely repeated by the other).
+    """
+    P = _lift(zmaps[i], cams[i])
+    if P is None:
+        return None
+    keep = torch.zeros(P.shape[0], dtype=torch.bool)
+    for j, cam in enumerate(cams):
+        if j == i:
+            continue
+        h, w = zmaps[j].shape
+        Xc = cam.R @ P.T + cam.t[:, None]  # (3, N)
+        zc = Xc[2]
+        uv = (cam.K @ Xc) / zc.clamp(min=1e-12)
+        x, y = uv[0].round().long(), uv[1].round().long()
+        inside = (zc > 1e-9) & (x >= 0) & (x < w) & (y >= 0) & (y < h)
+        zj = torch.full_like(zc, float("nan"))
+        zj[inside] = zmaps[j][y[inside], x[inside]]
+        keep |= (1.0 / zj - 1.0 / zc).abs() <= tol  # NaN compares False
+    return P[keep] if bool(keep.any()) else None
 
 
 def _max_filter(x: torch.Tensor, k: int) -> None:
