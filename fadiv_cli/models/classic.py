@@ -105,17 +105,16 @@ class ClassicRenderer(PlaneSweepRenderer):
         plan_var: float = 2e-3,
         plan_ratio: float = 0.3,
         plan_quantile: float = 0.02,
-        plan_check: float = 0.0,
-        plan_unique: float = 1.0,
-        plan_passes: int = 1,
+        plan_check: float = 1.5,
+        plan_unique: float = 0.6,
+        plan_passes: int = 2,
+        plan_refine_margin: float = 1.0,
         fill: str = "nearest",
-        prior: bool = False,
+        prior: bool = True,
         prior_cell: int = 8,
-        prior_reach: int = 3,
+        prior_reach: int = 6,
         prior_pad: float = 2.0,
-        prior_min_points: int = 1,
-        prior_empty: str = "range",
-        prior_penalty: float = 0.0,
+        prior_min_points: int = 3,
     ):
         """
         Args:
@@ -177,13 +176,12 @@ class ClassicRenderer(PlaneSweepRenderer):
         self.plan_check = float(plan_check)
         self.plan_unique = float(plan_unique)
         self.plan_passes = int(plan_passes)
+        self.plan_refine_margin = float(plan_refine_margin)
         self.prior = bool(prior)
         self.prior_cell = int(prior_cell)
         self.prior_reach = int(prior_reach)
         self.prior_pad = float(prior_pad)
         self.prior_min_points = int(prior_min_points)
-        self.prior_empty = prior_empty
-        self.prior_penalty = float(prior_penalty)
 
     def extra_repr(self) -> str:
         return (
@@ -244,10 +242,7 @@ class ClassicRenderer(PlaneSweepRenderer):
         umax = torch.from_numpy(cv2.dilate(umax.view(gh, gw).numpy(), kern, borderType=cv2.BORDER_REPLICATE))
         lo_q, hi_q = torch.quantile(u, torch.tensor([self.plan_quantile, 1 - self.plan_quantile]))
         empty = ~torch.isfinite(umin)
-        if self.prior_empty == "far":  # flat background: behind the scene's median point
-            umin[empty], umax[empty] = float(disp_far) if False else 0.0, float(torch.quantile(u, 0.5))
-        else:
-            umin[empty], umax[empty] = lo_q, hi_q
+        umin[empty], umax[empty] = lo_q, hi_q
         disp = (1.0 / depths).float()  # (D,) decreasing
         du = float((disp[0] - disp[-1]) / max(D - 1, 1))
         pad = self.prior_pad * du
@@ -390,11 +385,7 @@ class ClassicRenderer(PlaneSweepRenderer):
                 _max_filter(num, self.shift)
             if rng is not None:  # planes outside the pixel's prior range
                 j = torch.arange(d0, d1)[:, None, None]
-                outside = (j < rng[0]) | (j > rng[1])
-                if self.prior_penalty > 0:
-                    num.sub_(outside.float().mul_(self.prior_penalty * inv_t))
-                else:
-                    num.masked_fill_(outside, -torch.inf)
+                num.masked_fill_((j < rng[0]) | (j > rng[1]), -torch.inf)
 
     def _mix_pass(self, vol, val, logits, best, view_w, chunks):
         """Soft-argmin sums over the planes of `chunks`: (sum w, sum w j, sum w count, sum w colour)."""
@@ -480,7 +471,7 @@ class ClassicRenderer(PlaneSweepRenderer):
         return planned
 
     def _plan_scene_points(self, images, sources, near: float, far: float):
-        """(world points (N, 3) or None, disparity step of the last coarse sweep) for `plan_planes`.
+        """(checked world points (N, 3) or None, disparity step of the last coarse sweep) for `plan_planes`.
 
         The first sweep spans [near, far]; each further one (`plan_passes`) the range the points
         of the previous one span (its quantiles, widened), so that a loose range ends with the
@@ -505,7 +496,7 @@ class ClassicRenderer(PlaneSweepRenderer):
             uz = torch.cat([1.0 / (c.R @ P.T + c.t[:, None])[2] for c in cams])
             uz = uz[torch.isfinite(uz) & (uz > 0)].float()
             lo, hi = (float(q) for q in torch.quantile(uz, torch.tensor([self.plan_quantile, 1 - self.plan_quantile])))
-            pad = self.plan_margin * (hi - lo) + step_u
+            pad = self.plan_refine_margin * (hi - lo) + step_u
             lo, hi = max(1.0 / far, lo - pad), min(1.0 / near, hi + pad)
             if hi <= lo:
                 break
@@ -540,22 +531,25 @@ class ClassicRenderer(PlaneSweepRenderer):
         return 1.0 / u_planes.flip(0)  # near (largest disparity) first
 
     def _scene_points(self, small, cams, near: float, far: float) -> torch.Tensor | None:
-        """World points (N, 3) of the coarse matches over [near, far] that pass the checks, or None."""
+        """World points (N, 3) of the confident coarse matches over [near, far] that pass the
+        uniqueness test (`plan_unique`) and the left-right check (`plan_check`), or None."""
         from fadiv_cli.psv import plane_depths
 
         Dc, V = self.plan_coarse_planes, len(cams)
         cdep = plane_depths(near, far, Dc)  # (Dc,)
-        zmaps = [self._plan_depth_map(small, cams, i, cdep, 5) for i in range(V)]
-        du = (1.0 / near - 1.0 / far) / (Dc - 1)
-        points = []
+        zmaps = []
         for i in range(V):
-            P = _consistent_points(zmaps, cams, i, self.plan_check * du) if self.plan_check > 0 else _lift(zmaps[i], cams[i])
-            if P is not None:
-                points.append(P)
+            z, unique = self._plan_depth_map(small, cams, i, cdep, 5)
+            zmaps.append(torch.where(unique, z, torch.full_like(z, float("nan"))))
+        du = (1.0 / near - 1.0 / far) / (Dc - 1)
+        points = [_consistent_points(zmaps, cams, i, self.plan_check * du) if self.plan_check > 0
+                  else _lift(zmaps[i], cams[i]) for i in range(V)]
+        points = [p for p in points if p is not None]
         return torch.cat(points) if points else None
 
-    def _plan_depth_map(self, small, cams, i, cdep, k) -> torch.Tensor:
-        """Depth (h, w) float64 in input camera i of its confident coarse matches, NaN elsewhere.
+    def _plan_depth_map(self, small, cams, i, cdep, k) -> tuple[torch.Tensor, torch.Tensor]:
+        """Depth (h, w) float64 in input camera i of its confident coarse matches, NaN elsewhere,
+        and (h, w) bool: the matches that also pass the uniqueness test (`plan_unique`).
 
         The depth is refined between planes by a parabola through the cost minimum and its two
         neighbours (planes are even in disparity, so the refinement is in disparity).
@@ -571,35 +565,39 @@ class ClassicRenderer(PlaneSweepRenderer):
         vol, val = psv.volume[0], psv.valid[0]  # (V-1, Dc, 3, h, w), (V-1, Dc, 1, h, w)
         ref = small[i]  # (3, h, w)
         ref_sum = ref.sum(0)  # (h, w)
-        err = torch.zeros(Dc, h, w)
-        cnt = torch.zeros(Dc, h, w)
+        cost = den = None
         for j in range(V - 1):
+            # windowed cost against view j; with several views the best of them per plane, so
+            # that a view in which the surface is hidden does not spoil its match
             m = val[j, :, 0]
             e = (vol[j] - ref).abs_().sum(1)  # 3 x mean abs difference
             e.div_((vol[j].sum(1) + ref_sum).mul_(0.5).add_(3 * self.brightness_floor))
-            err.addcmul_(e, m)
-            cnt.add_(m)
-        num, den = _box(err, k), _box(cnt, k)
-        cost = num.div_(den.clamp(min=1e-6))
+            num_j, den_j = _box(e.mul_(m), k), _box(m, k)
+            c_j = num_j.div_(den_j.clamp(min=1e-6)).masked_fill_(den_j < 0.5 * k * k, torch.inf)
+            if cost is None:
+                cost, den = c_j, den_j
+            else:
+                cost, den = torch.minimum(cost, c_j), torch.maximum(den, den_j)
         seen = den >= 0.5 * k * k  # (Dc, h, w)
         n_seen = seen.sum(0)
-        mean = (cost * seen).sum(0) / n_seen.clamp(min=1)
+        mean = cost.masked_fill(~seen, 0.0).sum(0) / n_seen.clamp(min=1)
         best, idx = cost.masked_fill_(~seen, torch.inf).min(dim=0)  # (h, w)
         gray = ref.mean(0).numpy()
         mu = cv2.blur(gray, (k, k))
         var = torch.from_numpy(np.maximum(cv2.blur(gray * gray, (k, k)) - mu * mu, 0))
         ok = (n_seen > Dc // 4) & (best < self.plan_ratio * mean) & (idx > 0) & (idx < Dc - 1) & (var > self.plan_var)
+        unique = ok
         if self.plan_unique < 1:  # uniqueness: no second minimum nearly as good away from the best
             j = torch.arange(Dc)[:, None, None]
             second = cost.masked_fill((j - idx[None]).abs() <= 2, torch.inf).min(dim=0).values
-            ok &= best < self.plan_unique * second
+            unique = ok & (best < self.plan_unique * second)
         lo_i, hi_i = (idx - 1).clamp(min=0), (idx + 1).clamp(max=Dc - 1)
         c_lo, c_hi = cost.gather(0, lo_i[None])[0], cost.gather(0, hi_i[None])[0]
         curv = c_lo + c_hi - 2 * best
         off = torch.where(ok & (curv > 1e-9) & torch.isfinite(c_lo + c_hi), 0.5 * (c_lo - c_hi) / curv.clamp(min=1e-9), torch.zeros_like(best))
         disp = 1.0 / cdep  # (Dc,) even steps
         u = disp[idx] + off.clamp(-0.5, 0.5).double() * (disp[1] - disp[0])
-        return torch.where(ok, 1.0 / u, torch.full_like(u, float("nan")))
+        return torch.where(ok, 1.0 / u, torch.full_like(u, float("nan"))), unique
 
     def _view_weights(self, vol: torch.Tensor, val: torch.Tensor) -> list[float]:
         """Blend weight per view: views nearer the target pose weigh more.
