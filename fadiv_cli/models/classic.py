@@ -6,7 +6,16 @@ best give the colour. Concretely, for a batch element:
 0. plane placement (once per render, `plan_planes`, called by `fadiv_cli.render.render_views`): a
    coarse sweep between the input views finds where the scene is, and the D planes are spread
    over the given range with a density that follows it, so that a loose range (a guess, LLFF
-   bounds) does not leave the scene with a few coarse planes;
+   bounds) does not leave the scene with a few coarse planes. Only checked matches count: a
+   textured window, a cost minimum well below the mean and unique (no second minimum nearly as
+   good: repeated structure matches at several depths), confirmed by another view's own match
+   (a left-right check); the cost against several views is the best view's (occlusion). A second
+   coarse sweep over the range the first found refines it, so a loose range ends with the sweep a
+   tight one makes. The checked points, projected into each target, also bound every pixel's
+   planes (`depth_prior`): a plane far in front of or behind every surface point around the
+   pixel is not taken, however well the views agree there (black seen through a gap agrees with
+   itself on every plane in front of the scene; shifted copies of a repeated structure agree on
+   planes where there is nothing);
 
 1. matching error per plane: the mean absolute colour difference of every pair of views that
    both see the pixel, divided by the pair's mean brightness plus a floor (a normalised cost, so
@@ -31,6 +40,19 @@ by 0.7 dB; the normalised cost beat plain absolute difference by 0.27 dB, the sh
 added 0.14 dB, the soft mix beat the colour at the soft-argmin plane by 0.5 dB. The texture term,
 the plane placement and the border fill were measured on every task of benchmarks/quality.yaml
 with its ranges and with loosened ones (benchmarks/classic_experiments.py).
+The checked scene points and the per-pixel plane bounds were measured there too (PSNR, dB, tight
+range / near x0.7 far x2; temple 2-view interpolation, extrapolation; "was" = before them: 24.22 /
+22.23, 25.81 / 20.73): the bounds from unchecked points gave 25.02 / 24.29, 26.93 / 22.60 (false
+matches of repeated structure, consistent in both views, left ghosts); with the uniqueness test
+26.38 / 25.27, 26.95 / 25.86; with the second sweep 26.34 / 26.20, 26.64 / 26.63. The
+checks then dropped the far part of the temple in a 3-view task (its range ended at 0.57 instead
+of 0.64): the best-view cost and a second sweep widened by its whole range (refine margin 1) fixed
+the range; letting that sweep pass the given range's ends (tsukuba 2-view extrapolation, tight:
+26.86 -> 27.62: a surface at the range's end had no checked match) and bounds 3 cells (24 px)
+around the points: 25.72 / 26.03, 26.89 / 26.85 (6 cells: loose temple lost 0.84; 10 cells: 1.0).
+Tried and dropped: a Moravec-NCC term in the matching cost (brightness-invariant, flat windows
+count as uncorrelated): tight extrapolation +0.7, loose -2.4; soft bounds (a penalty instead of
+excluding planes): tsukuba extrapolation -0.4; bounding only the near or only the far side.
 Not differentiable (cv2 box filters, inpainting); it has no parameters.
 """
 
@@ -112,7 +134,7 @@ class ClassicRenderer(PlaneSweepRenderer):
         fill: str = "nearest",
         prior: bool = True,
         prior_cell: int = 8,
-        prior_reach: int = 6,
+        prior_reach: int = 3,
         prior_pad: float = 2.0,
         prior_min_points: int = 3,
     ):
@@ -143,6 +165,17 @@ class ClassicRenderer(PlaneSweepRenderer):
             plan_var: a coarse match counts where the window's brightness variance exceeds this,
             plan_ratio: ... and its cost is below this fraction of the pixel's mean over planes.
             plan_quantile: the found range spans these quantiles of the matches' disparity.
+            plan_check: a coarse match of one input is kept where another input's own match
+                agrees with it to this many coarse plane steps in disparity (0: no check).
+            plan_unique: ... and where its cost is below this fraction of the best cost more than
+                two coarse planes away (1: no uniqueness test).
+            plan_passes: coarse sweeps; each after the first spans the range the previous found.
+            plan_refine_margin: that range is widened by this fraction of it on each side.
+            prior: bound each pixel's planes by the checked points around it (`depth_prior`).
+            prior_cell: cell size, in target pixels, of the points' depth bounds.
+            prior_reach: the bounds of a cell take the points of this many cells around.
+            prior_pad: ... widened by this many plane spacings.
+            prior_min_points: a cell with fewer points counts as empty.
             fill: "nearest" fills pixels no view sees with the nearest rendered colour (smoothed);
                 "telea" inpaints them (cv2).
         """
@@ -419,9 +452,10 @@ class ClassicRenderer(PlaneSweepRenderer):
 
         A coarse sweep (images at most `plan_size` px on their long side, `plan_coarse_planes`
         planes over the given range) into every input camera matches the other inputs; confident
-        matches (a textured window whose cost is well below the pixel's mean over planes, not at
-        the first or last plane) are lifted to 3-D and their depths in the target cameras
-        collected. The D planes are then spread in disparity over the range those depths span
+        matches (a textured window whose cost is well below the pixel's mean over planes and
+        unique, not at the first or last plane, confirmed by another input: `_scene_points`) are
+        lifted to 3-D; `plan_passes` - 1 more sweeps span the range they found. Their depths in
+        the target cameras are collected, and the points kept for `render` (`depth_prior`). The D planes are then spread in disparity over the range those depths span
         (`plan_quantile` to 1 - `plan_quantile`, widened by `plan_margin` of it on each side, within
         the given range), a `plan_share` of them with a density that follows the histogram of the
         depths and the rest evenly; the histogram's share shrinks to 0 where even planes already
@@ -496,8 +530,10 @@ class ClassicRenderer(PlaneSweepRenderer):
             uz = torch.cat([1.0 / (c.R @ P.T + c.t[:, None])[2] for c in cams])
             uz = uz[torch.isfinite(uz) & (uz > 0)].float()
             lo, hi = (float(q) for q in torch.quantile(uz, torch.tensor([self.plan_quantile, 1 - self.plan_quantile])))
+            # not bounded by the given range: a surface at its very end is then inside the sweep,
+            # matched and checked like the rest (the planes themselves stay within the range)
             pad = self.plan_refine_margin * (hi - lo) + step_u
-            lo, hi = max(1.0 / far, lo - pad), min(1.0 / near, hi + pad)
+            lo, hi = max(0.5 / far, lo - pad), min(2.0 / near, hi + pad)
             if hi <= lo:
                 break
             P2 = self._scene_points(small, cams, 1.0 / hi, 1.0 / lo)
