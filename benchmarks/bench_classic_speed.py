@@ -1,7 +1,9 @@
 """Classic renderer at its defaults on a real 504x378 frame (llff_fern): PSV + render, ms per frame.
 
-The plane placement (`ClassicRenderer.plan_planes`, a coarse sweep once per render) is timed on its
-own: a video pays it once, a single frame once per frame ("total, 1-frame render").
+The plane placement (`ClassicRenderer.plan_planes`, coarse sweeps once per render) is timed on its
+own: a video pays it once, a single frame once per frame ("total, 1-frame render"). A frame is
+`model.render` (PSV, the per-pixel plane bounds from the plan, render), as `fadiv render` runs it;
+"PSV" is a separate sweep of the same planes and "render" the rest.
 
     PYTHONPATH=. .venv/bin/python benchmarks/bench_classic_speed.py [--runs 7]
 """
@@ -43,15 +45,14 @@ def main() -> None:
         if hasattr(model, "plan_planes"):
             depths = model.plan_planes(images, [a.camera, b.camera], [t.camera], plane_depths(*scene.depth_range, model.num_planes))
         t0 = time.perf_counter()
-        psv = plane_sweep(images, [a.camera, b.camera], [t.camera], depths)
+        model.render(images, [a.camera, b.camera], [t.camera], depths)  # PSV, plane bounds, render
         t1 = time.perf_counter()
-        with torch.inference_mode():
-            model(psv.volume, psv.valid)
+        plane_sweep(images, [a.camera, b.camera], [t.camera], depths)
         t2 = time.perf_counter()
         if i:  # the first run warms up
-            psv_ms.append((t1 - t0) * 1e3)
-            model_ms.append((t2 - t1) * 1e3)
-            total_ms.append((t2 - t0) * 1e3)
+            psv_ms.append((t2 - t1) * 1e3)
+            model_ms.append((t1 - t0 - (t2 - t1)) * 1e3)
+            total_ms.append((t1 - t0) * 1e3)
             plan_ms.append((t0 - tp) * 1e3)
     w, h = t.camera.width, t.camera.height
     print(f"classic, {model.num_planes} planes, {w}x{h}, {torch.get_num_threads()} threads, median of {args.runs}:")
