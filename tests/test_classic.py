@@ -339,3 +339,16 @@ def test_loose_range_bars_render_as_with_a_tight_one():
         assert out["plane_index"].shape == (1, gt.shape[1], gt.shape[2])
         scores[name] = psnr(out["rgb"][0], gt)
     assert scores["ours"] > 40.0 and scores["plain"] < 30.0, scores
+
+
+def test_plan_on_worker_threads_matches_one_thread():
+    """The coarse sweeps into the input cameras run on worker threads; the planes and the checked
+    points are those of one thread."""
+    inputs = [two_plane_camera(0.0), two_plane_camera(0.4)]
+    imgs = torch.stack([render_two_planes(c) for c in inputs])
+    tgt = two_plane_camera(0.6)
+    given = plane_depths(0.5, 100.0, 32)
+    one, two = ClassicRenderer(num_planes=32, threads=1), ClassicRenderer(num_planes=32, threads=2)
+    a, b = one.plan_planes(imgs, inputs, [tgt], given), two.plan_planes(imgs, inputs, [tgt], given)
+    assert not torch.equal(a, given)
+    assert torch.equal(a, b) and torch.equal(one._plan_state[0], two._plan_state[0])

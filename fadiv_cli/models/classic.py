@@ -476,9 +476,10 @@ class ClassicRenderer(PlaneSweepRenderer):
             return depths
         near, far = float(depths[0]), float(depths[-1])
         prev = torch.get_num_threads()
-        torch.set_num_threads(1)  # small tensors: threads only contend
+        workers = max(1, self.threads or prev)
+        torch.set_num_threads(1)  # small tensors: threads within an op only contend
         try:
-            P, step_u = self._plan_scene_points(images, sources, near, far)
+            P, step_u = self._plan_scene_points(images, sources, near, far, workers)
         finally:
             torch.set_num_threads(prev)
         if P is None:
@@ -504,7 +505,7 @@ class ClassicRenderer(PlaneSweepRenderer):
         self._plan_state = (P, planned.clone())
         return planned
 
-    def _plan_scene_points(self, images, sources, near: float, far: float):
+    def _plan_scene_points(self, images, sources, near: float, far: float, workers: int = 1):
         """(checked world points (N, 3) or None, disparity step of the last coarse sweep) for `plan_planes`.
 
         The first sweep spans [near, far]; each further one (`plan_passes`) the range the points
@@ -522,7 +523,7 @@ class ClassicRenderer(PlaneSweepRenderer):
         ])).permute(0, 3, 1, 2).contiguous()  # (V, 3, h, w)
         cams = [c.scaled(w, h) for c in sources]
         Dc = self.plan_coarse_planes
-        P = self._scene_points(small, cams, near, far)
+        P = self._scene_points(small, cams, near, far, workers)
         step_u = (1.0 / near - 1.0 / far) / (Dc - 1)
         for _ in range(self.plan_passes - 1):
             if P is None or P.shape[0] < 50:
@@ -536,7 +537,7 @@ class ClassicRenderer(PlaneSweepRenderer):
             lo, hi = max(0.5 / far, lo - pad), min(2.0 / near, hi + pad)
             if hi <= lo:
                 break
-            P2 = self._scene_points(small, cams, 1.0 / hi, 1.0 / lo)
+            P2 = self._scene_points(small, cams, 1.0 / hi, 1.0 / lo, workers)
             if P2 is None or P2.shape[0] < 50:
                 break
             P, step_u = P2, (hi - lo) / (Dc - 1)
@@ -566,17 +567,25 @@ class ClassicRenderer(PlaneSweepRenderer):
         u_planes = torch.from_numpy(np.interp(q.numpy(), cdf.numpy(), edges.numpy()))
         return 1.0 / u_planes.flip(0)  # near (largest disparity) first
 
-    def _scene_points(self, small, cams, near: float, far: float) -> torch.Tensor | None:
+    def _scene_points(self, small, cams, near: float, far: float, workers: int = 1) -> torch.Tensor | None:
         """World points (N, 3) of the confident coarse matches over [near, far] that pass the
-        uniqueness test (`plan_unique`) and the left-right check (`plan_check`), or None."""
+        uniqueness test (`plan_unique`) and the left-right check (`plan_check`), or None; the
+        sweeps into the V cameras run on up to `workers` threads."""
         from fadiv_cli.psv import plane_depths
 
         Dc, V = self.plan_coarse_planes, len(cams)
         cdep = plane_depths(near, far, Dc)  # (Dc,)
-        zmaps = []
-        for i in range(V):
+        def depth_map(i):
+            torch.set_num_threads(1)  # OpenMP keeps the thread count per thread
             z, unique = self._plan_depth_map(small, cams, i, cdep, 5)
-            zmaps.append(torch.where(unique, z, torch.full_like(z, float("nan"))))
+            return torch.where(unique, z, torch.full_like(z, float("nan")))
+
+        # one input camera per worker thread (independent sweeps; the ops release the GIL)
+        groups = [list(range(V))[w::workers] for w in range(min(V, workers))]
+        maps = {}
+        for g, zs in zip(groups, _run_groups(lambda g: [depth_map(i) for i in g], groups)):
+            maps.update(zip(g, zs))
+        zmaps = [maps[i] for i in range(V)]
         du = (1.0 / near - 1.0 / far) / (Dc - 1)
         points = [_consistent_points(zmaps, cams, i, self.plan_check * du) if self.plan_check > 0
                   else _lift(zmaps[i], cams[i]) for i in range(V)]
