@@ -160,7 +160,8 @@ def render_views(
     depth: bool = False,
     on_planes: PlanesCallback | None = None,
 ) -> RenderInfo:
-    """Render every target camera from the input views.
+    """Render every target camera from the input views (over 60 lines with its argument docs; the
+    code is the loop over batches, the setup and outputs are `_sweep_setup` and `_frame_outputs`).
 
     Args:
         views: 2 or 3 posed input views (images read lazily).

@@ -138,7 +138,9 @@ class ClassicRenderer(PlaneSweepRenderer):
         prior_pad: float = 2.0,
         prior_min_points: int = 3,
     ):
-        """
+        """Every tuning knob of the renderer, checked and stored (a long function because the knobs are
+        many: each one line, documented here, measured in the module docstring).
+
         Args:
             num_planes: planes asked of the PSV.
             window: side of the box window of the matching cost, in pixels (odd).
