@@ -1,5 +1,5 @@
 """Fixtures shared by the CLI, render and batch tests: tiny posed scenes written on the fly, and the
-one stand-in renderer of the tests."""
+one stand-in renderer of the tests, and BN statistics that make eval-mode BN part of a check."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from fadiv_cli.models.renderer import PlaneSweepRenderer
 
@@ -46,6 +47,19 @@ class StandIn(PlaneSweepRenderer):
         self.batches.append(volume.shape[0])
         rgb = (volume * valid).sum((1, 2)) / valid.sum((1, 2)).clamp(min=1)  # (B, 3, H, W)
         return {"rgb": rgb, "masks": None}
+
+
+def randomise_bn(net: torch.nn.Module, seed: int = 0, mean_spread: float = 0.2) -> torch.nn.Module:
+    """Non-trivial BN statistics and affine terms (running means uniform in +-mean_spread / 2), so that
+    eval-mode BN is part of a check; returns `net` in eval mode."""
+    g = torch.Generator().manual_seed(seed)
+    for m in net.modules():
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.copy_(torch.rand(m.running_mean.shape, generator=g) * mean_spread - mean_spread / 2)
+            m.running_var.copy_(torch.rand(m.running_var.shape, generator=g) + 0.5)
+            m.weight.data.copy_(torch.rand(m.weight.shape, generator=g) + 0.5)
+            m.bias.data.copy_(torch.rand(m.bias.shape, generator=g) * 0.2 - 0.1)
+    return net.eval()
 
 
 def write_tiny_scene(folder: Path, width: int = 48, height: int = 32, views: int = 3, seed: int = 0,

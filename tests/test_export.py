@@ -14,20 +14,10 @@ from fadiv_cli.cli import cli
 from fadiv_cli.models.fadiv import FadivNet
 from fadiv_cli.models.registry import get_variant
 
+from conftest import randomise_bn
+
 SIZES = [(48, 64), (37, 90)]  # (H, W): a multiple of 16, and one that needs padding (dynamic sizes)
 TOL = 1e-3
-
-
-def _randomise_bn(net: torch.nn.Module, seed: int = 0) -> torch.nn.Module:
-    """Non-trivial BN statistics and affine terms, so that eval-mode BN is part of the check."""
-    g = torch.Generator().manual_seed(seed)
-    for m in net.modules():
-        if isinstance(m, torch.nn.BatchNorm2d):
-            m.running_mean.copy_(torch.rand(m.running_mean.shape, generator=g) * 0.2 - 0.1)
-            m.running_var.copy_(torch.rand(m.running_var.shape, generator=g) + 0.5)
-            m.weight.data.copy_(torch.rand(m.weight.shape, generator=g) + 0.5)
-            m.bias.data.copy_(torch.rand(m.bias.shape, generator=g) * 0.2 - 0.1)
-    return net.eval()
 
 
 def _tiny(kind: str) -> FadivNet:
@@ -38,7 +28,7 @@ def _tiny(kind: str) -> FadivNet:
         net.name = "tiny-3view"
     else:
         net = get_variant(kind).build()
-    return _randomise_bn(net)
+    return randomise_bn(net)
 
 
 TINY = [("fadiv-test-tiny", False), ("fadiv-test-tiny", True), ("fadiv-test-tiny-nosm", False), ("3view", False),
@@ -114,7 +104,7 @@ def test_onnx_file_declares_shapes_and_metadata(tmp_path):
 def test_full_variants_match_in_onnxruntime(tmp_path, name, mixed):
     pytest.importorskip("onnxruntime")
     torch.manual_seed(0)
-    net = _randomise_bn(get_variant(name).build())
+    net = randomise_bn(get_variant(name).build())
     for r in _parity(net, tmp_path / "net.onnx", mixed):
         assert r["max_abs_image"] < TOL and (r["max_abs_masks"] or 0) < TOL, r
 

@@ -9,7 +9,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from conftest import StandIn
+from conftest import StandIn, randomise_bn
 from fadiv_cli.errors import BadOptionError, CheckpointError, ModelError
 from fadiv_cli.models import get_model
 from fadiv_cli.models.blocks import fuse_for_inference
@@ -51,17 +51,6 @@ def psv(spec, b=1, h=32, w=48, seed=0, views=None):
     volume = torch.rand(b, V, spec.num_planes, 3, h, w, generator=g)
     valid = (torch.rand(b, V, spec.num_planes, 1, h, w, generator=g) > 0.1).float()
     return volume * valid, valid
-
-
-def _randomise_bn(net, seed=0):
-    g = torch.Generator().manual_seed(seed)
-    for m in net.modules():
-        if isinstance(m, torch.nn.BatchNorm2d):
-            m.running_mean.copy_(torch.rand(m.running_mean.shape, generator=g) * 0.4 - 0.2)
-            m.running_var.copy_(torch.rand(m.running_var.shape, generator=g) + 0.5)
-            m.weight.data.copy_(torch.rand(m.weight.shape, generator=g) + 0.5)
-            m.bias.data.copy_(torch.rand(m.bias.shape, generator=g) * 0.2 - 0.1)
-    return net
 
 
 # ---------------------------------------------------------------------------------------------
@@ -322,7 +311,7 @@ def test_sm_input_is_the_plane_major_gray_psv_full_and_pooled():
 @pytest.mark.parametrize("name", ["fadiv-test-tiny", "fadiv-19"])
 def test_fused_mixed_scale_matches_eager(name):
     spec = get_variant(name)
-    net = _randomise_bn(spec.build()).eval()
+    net = randomise_bn(spec.build(), mean_spread=0.4)
     volume, valid = psv(spec, h=37, w=53)
     with torch.no_grad():
         ref = net(volume, valid, mixed_scale=True)
@@ -363,7 +352,7 @@ def test_wrong_plane_count_and_shape_refused():
 
 def test_batch_items_are_independent_in_eval():
     spec = get_variant("fadiv-test-tiny")
-    net = _randomise_bn(spec.build()).eval()
+    net = randomise_bn(spec.build(), mean_spread=0.4)
     volume, valid = psv(spec, b=3)
     with torch.no_grad():
         both = net(volume, valid)["rgb"]
@@ -378,7 +367,7 @@ def test_batch_items_are_independent_in_eval():
 @pytest.mark.parametrize("name", ["fadiv-test-tiny", "fadiv-test-tiny-nosm", "fadiv-19"])
 def test_fused_inference_matches_eager(name):
     spec = get_variant(name)
-    net = _randomise_bn(spec.build()).eval()
+    net = randomise_bn(spec.build(), mean_spread=0.4)
     volume, valid = psv(spec, h=37, w=53)
     with torch.no_grad():
         ref = net(volume, valid)
@@ -540,7 +529,7 @@ def test_checkpoint_through_get_model(tmp_path):
     from fadiv_cli.checkpoint import save_checkpoint
 
     spec = get_variant("fadiv-test-tiny")
-    net = _randomise_bn(spec.build()).eval()
+    net = randomise_bn(spec.build(), mean_spread=0.4)
     path = save_checkpoint(tmp_path / "t.safetensors", net, spec.name, spec.config, step=11)
     volume, valid = psv(spec)
     with torch.no_grad():
@@ -698,7 +687,7 @@ def test_packed_gating_is_the_same_function(views, planes):
 
     config = dataclasses.replace(get_variant("fadiv-test-tiny").config, num_planes=planes, num_views=views)
     torch.manual_seed(1)
-    net = _randomise_bn(FadivNet(config)).eval()
+    net = randomise_bn(FadivNet(config), mean_spread=0.4)
     volume = torch.rand(2, views, planes, 3, 21, 35)
     with torch.no_grad():
         ref = net(volume)

@@ -111,12 +111,18 @@ SMALL = ["--variant", "fadiv-test-tiny", "--width", "32", "--height", "24", "--g
          "--precision", "fp32", "--re10k-val-fraction", "0.5", "--allow-ssim-loss", "--checkpoint-every", "100"]
 
 
-def test_paper_presets_train_interpolation_then_extrapolation_from_it(tmp_path):
+def _train_interp(tmp_path):
+    """(the RealEstate10k root, the run folder) of a small paper-interp run on written sequences."""
     held, kept = _names()
     root = write_re10k(tmp_path / "re", held + kept)
     interp = tmp_path / "interp"
     r = CliRunner().invoke(cli, ["train", "--preset", "paper-interp", "--re10k", str(root), "-o", str(interp), *SMALL])
     assert r.exit_code == 0, r.output
+    return root, interp
+
+
+def test_paper_presets_train_interpolation_then_extrapolation_from_it(tmp_path):
+    root, interp = _train_interp(tmp_path)
     saved = yaml.safe_load((interp / "config.yaml").read_text())
     assert saved["preset"] == "paper-interp" and saved["synthetic"] is False and saved["batch_size"] == 2
     log = [json.loads(x) for x in (interp / "log.jsonl").read_text().splitlines()]
@@ -145,11 +151,7 @@ def test_paper_presets_train_interpolation_then_extrapolation_from_it(tmp_path):
 
 
 def test_init_from_refuses_another_variant(tmp_path):
-    held, kept = _names()
-    root = write_re10k(tmp_path / "re", held + kept)
-    interp = tmp_path / "interp"
-    r = CliRunner().invoke(cli, ["train", "--preset", "paper-interp", "--re10k", str(root), "-o", str(interp), *SMALL])
-    assert r.exit_code == 0, r.output
+    root, interp = _train_interp(tmp_path)
     r = CliRunner().invoke(cli, ["train", "--preset", "paper-extrap", "--re10k", str(root), "-o", str(tmp_path / "x"),
                                  "--init-from", str(interp / "checkpoints" / "last.safetensors"),
                                  *SMALL[2:], "--variant", "fadiv-test-tiny-nosm"])
