@@ -345,16 +345,39 @@ def tile_masks(masks: torch.Tensor) -> torch.Tensor:
     return canvas.unsqueeze(0).expand(3, -1, -1)
 
 
-class MaskWriter:
-    """Per frame: one PNG per plane (`000000_plane00.png`, normalised) and `000000.npy` (float16, (D, H, W))."""
+class _FolderWriter:
+    """A folder of per-frame files with a JSON file describing them (the masks and depth writers)."""
+
+    what = "folder"  # for messages: "masks folder", "depth folder"
+    info_name = "info.json"
 
     def __init__(self, folder: Path):
         self.folder = Path(folder)
         self.written: list[Path] = []
 
-    def open(self) -> "MaskWriter":
-        make_folder(self.folder, "masks folder")
+    def open(self):
+        make_folder(self.folder, self.what)
         return self
+
+    def _write_json(self, info: dict) -> Path:
+        import json
+
+        from fadiv_cli.atomic import atomic_write_text
+
+        return atomic_write_text(self.folder / self.info_name, json.dumps(info, indent=1) + "\n")
+
+    def close(self, complete: bool = True) -> None:
+        pass
+
+    def outputs(self) -> list[str]:
+        return [str(self.folder)] if self.written else []
+
+
+class MaskWriter(_FolderWriter):
+    """Per frame: one PNG per plane (`000000_plane00.png`, normalised) and `000000.npy` (float16, (D, H, W))."""
+
+    what = "masks folder"
+    info_name = "masks.json"
 
     def write(self, i: int, masks: torch.Tensor) -> None:
         norm = normalise_masks(masks.float())
@@ -367,27 +390,19 @@ class MaskWriter:
 
     def write_info(self, info: dict) -> Path:
         """`masks.json` beside the masks: what they are (`fadiv_cli.models.masks.masks_info`)."""
-        import json
-
-        from fadiv_cli.atomic import atomic_write_text
-
-        return atomic_write_text(self.folder / "masks.json", json.dumps(info, indent=1) + "\n")
-
-    def close(self, complete: bool = True) -> None:
-        pass
-
-    def outputs(self) -> list[str]:
-        return [str(self.folder)] if self.written else []
+        return self._write_json(info)
 
 
-class DepthWriter:
+class DepthWriter(_FolderWriter):
     """Per frame the depth of the rendered view (`fadiv_cli.depth_export`): `000000.npy` (float32 (H, W),
     scene units, NaN: no depth), `000000.png` (16-bit) and `000000_color.png` (colour preview), and
     `depth.json` describing them (written by `write_info` before the first frame)."""
 
+    what = "depth folder"
+    info_name = "depth.json"
+
     def __init__(self, folder: Path):
-        self.folder = Path(folder)
-        self.written: list[Path] = []
+        super().__init__(folder)
         self.info: dict | None = None
 
     def paths(self, i: int) -> tuple[Path, Path, Path]:
@@ -399,19 +414,11 @@ class DepthWriter:
         return {i for i in range(n)
                 if all(p.is_file() and p.stat().st_size > 0 for p in self.paths(i))}
 
-    def open(self) -> "DepthWriter":
-        make_folder(self.folder, "depth folder")
-        return self
-
     def write_info(self, info: dict) -> Path:
         """`depth.json`: how to read the files (`fadiv_cli.depth_export.depth_info`); its range and
         16-bit scale are used for every frame written after it."""
-        import json
-
-        from fadiv_cli.atomic import atomic_write_text
-
         self.info = info
-        return atomic_write_text(self.folder / "depth.json", json.dumps(info, indent=1) + "\n")
+        return self._write_json(info)
 
     def write(self, i: int, depth: torch.Tensor) -> np.ndarray:
         """Write frame i's depth (H, W) float32 (scene units, NaN: no depth); returns its colour preview."""
@@ -427,12 +434,6 @@ class DepthWriter:
         atomic_save_npy(npy, d.numpy().astype(np.float32))  # last: the .npy on disk marks a whole frame
         self.written.append(npy)
         return color
-
-    def close(self, complete: bool = True) -> None:
-        pass
-
-    def outputs(self) -> list[str]:
-        return [str(self.folder)] if self.written else []
 
 
 def color_to_tensor(rgb: np.ndarray) -> torch.Tensor:
