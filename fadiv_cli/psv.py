@@ -160,6 +160,64 @@ def _front_mask(M: np.ndarray, W: int, H: int) -> np.ndarray:
     return ((M[2, 0] * xs + M[2, 1] * ys + M[2, 2]) > 1e-9).astype(np.float32)
 
 
+class PlaneWarper:
+    """The cv2 warps of the PSV, plane by plane, into buffers the caller owns.
+
+    A renderer that consumes the PSV a few planes at a time (`fadiv_cli.models.classic`) never
+    needs all of it: filling small reused buffers skips writing (and page-faulting) the whole
+    volume. `warp(d0, d1, volume, valid)` gives exactly the planes d0..d1-1 of `plane_sweep`'s
+    "cv2" backend. cv2 runs single-threaded inside `warp`'s caller's thread (see `_sweep_cv2`).
+
+    Args:
+        images: (V, 3, H_in, W_in) RGB in [0, 1] on the CPU, one per source camera.
+        homs: (B, V, D, 3, 3) `plane_homographies` of B targets of size (W, H).
+    """
+
+    def __init__(self, images: torch.Tensor, homs: torch.Tensor, W: int, H: int):
+        self.homs, self.W, self.H = homs, W, H
+        src = images.detach().to(torch.float32).contiguous().numpy()  # (V, 3, H_in, W_in)
+        self.ones = np.ones(src.shape[-2:], np.float32)
+        # One border pixel repeated around each channel: inside the valid interval the samples then
+        # match BORDER_REPLICATE exactly, while cv2 takes its fast path (BORDER_CONSTANT) for the
+        # pixels that fall outside; BORDER_REPLICATE itself is several times slower there.
+        self.padded = np.pad(src, ((0, 0), (0, 0), (1, 1), (1, 1)), mode="edge")  # (V, 3, H_in + 2, W_in + 2)
+        self.Ms = self.homs.numpy()
+        self.behind = _behind_planes(self.homs, self.W, self.H).numpy()
+
+    def warp_plane(self, b: int, v: int, d: int, rgb: np.ndarray, mask: np.ndarray) -> None:
+        """Plane d of view v (of target b of `self.homs`) into rgb (3, H, W) and mask (H, W), float32."""
+        import cv2
+
+        W, H = self.W, self.H
+        M = self.Ms[b, v, d]
+        cv2.warpPerspective(self.ones, M, (W, H), dst=mask, flags=_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        if self.behind[b, v, d]:
+            mask *= _front_mask(M, W, H)
+        Mp = _PADDED_FROM_SRC @ M  # padded_homo_tgt
+        for c in range(3):
+            cv2.warpPerspective(self.padded[v, c], Mp, (W, H), dst=rgb[c], flags=_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+        np.multiply(rgb, mask, out=rgb)  # (3, H, W) * (H, W): zero where invalid
+
+    def warp(self, d0: int, d1: int, volume: torch.Tensor, valid: torch.Tensor, b: int = 0) -> None:
+        """Planes d0..d1-1 of every view of target b into volume (V, n, 3, H, W) and valid
+        (V, n, 1, H, W), float32 contiguous, n >= d1 - d0."""
+        vol, val = volume.numpy(), valid.numpy()
+        for v in range(vol.shape[0]):
+            for i, d in enumerate(range(d0, d1)):
+                self.warp_plane(b, v, d, vol[v, i], val[v, i, 0])
+
+
+def plane_warper(images: torch.Tensor, sources: list[Camera], target: Camera, depths: torch.Tensor) -> PlaneWarper:
+    """The `PlaneWarper` of one target camera (arguments as `plane_sweep`'s, images on the CPU)."""
+    _check_inputs(images, sources, [target], depths)
+    return PlaneWarper(images, plane_homographies(sources, [target], depths), target.width, target.height)
+
+
+_PADDED_FROM_SRC = np.array([[1.0, 0.0, 1.0], [0.0, 1.0, 1.0], [0.0, 0.0, 1.0]])
+_LINEAR = 1 | 16  # cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+_NEAREST = 0 | 16  # cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP
+
+
 def _sweep_cv2(images: torch.Tensor, homs: torch.Tensor, W: int, H: int, workers: int | None = None):
     """cv2 backend: (B, V, D, 3, H, W) volume and (B, V, D, 1, H, W) mask, float32.
 
@@ -172,36 +230,15 @@ def _sweep_cv2(images: torch.Tensor, homs: torch.Tensor, W: int, H: int, workers
     import cv2
 
     B, V, D = homs.shape[:3]
-    src = images.detach().to(torch.float32).contiguous().numpy()  # (V, 3, H_in, W_in)
-    h_in, w_in = src.shape[-2:]
-    ones = np.ones((h_in, w_in), np.float32)
-    # One border pixel repeated around each channel: inside the valid interval the samples then
-    # match BORDER_REPLICATE exactly, while cv2 takes its fast path (BORDER_CONSTANT) for the
-    # pixels that fall outside; BORDER_REPLICATE itself is several times slower there.
-    padded = np.pad(src, ((0, 0), (0, 0), (1, 1), (1, 1)), mode="edge")  # (V, 3, H_in + 2, W_in + 2)
-    shift = np.array([[1.0, 0.0, 1.0], [0.0, 1.0, 1.0], [0.0, 0.0, 1.0]])  # padded_from_src
+    warper = PlaneWarper(images, homs, W, H)
     # numpy allocates large arrays with transparent huge pages, which cuts the page-fault cost
     # of touching a fresh output of ~100 MB to about half of that of torch.empty
     volume = np.empty((B, V, D, 3, H, W), np.float32)
     valid = np.empty((B, V, D, 1, H, W), np.float32)
-    Ms = homs.numpy()
-    behind = _behind_planes(homs, W, H).numpy()
-    lin = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
-    near = cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP
 
     def warp(jobs):
         for b, v, d in jobs:
-            M = Ms[b, v, d]
-            mask = valid[b, v, d, 0]  # (H, W) view into the output
-            cv2.warpPerspective(ones, M, (W, H), dst=mask, flags=near, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-            if behind[b, v, d]:
-                mask *= _front_mask(M, W, H)
-            Mp = shift @ M  # padded_homo_tgt
-            for c in range(3):
-                cv2.warpPerspective(
-                    padded[v, c], Mp, (W, H), dst=volume[b, v, d, c], flags=lin, borderMode=cv2.BORDER_CONSTANT
-                )
-            np.multiply(volume[b, v, d], mask, out=volume[b, v, d])  # (3, H, W) * (H, W): zero where invalid
+            warper.warp_plane(b, v, d, volume[b, v, d], valid[b, v, d, 0])
 
     jobs = [(b, v, d) for b in range(B) for v in range(V) for d in range(D)]
     workers = max(1, min(workers or torch.get_num_threads(), len(jobs)))

@@ -352,3 +352,105 @@ def test_plan_on_worker_threads_matches_one_thread():
     a, b = one.plan_planes(imgs, inputs, [tgt], given), two.plan_planes(imgs, inputs, [tgt], given)
     assert not torch.equal(a, given)
     assert torch.equal(a, b) and torch.equal(one._plan_state[0], two._plan_state[0])
+
+
+def _three_view_scene():
+    inputs = [two_plane_camera(0.0), two_plane_camera(0.25), two_plane_camera(0.5)]
+    return inputs, torch.stack([render_two_planes(c) for c in inputs])
+
+
+@pytest.mark.parametrize("views,mode,threads", [(2, "soft", 2), (3, "soft", 1), (2, "hard", 1)])
+def test_render_without_the_psv_gives_forward_on_the_psv(views, mode, threads):
+    """`render` on the CPU warps a few planes at a time and folds them into a running soft-argmin;
+    it must give what `forward` gives on the whole PSV, with the plan's per-pixel plane bounds too."""
+    inputs, imgs = _three_view_scene()
+    inputs, imgs = inputs[:views], imgs[:views]
+    tgt = two_plane_camera(0.1 if views == 2 else 0.35)
+    model = ClassicRenderer(num_planes=24, window=11, mode=mode, threads=threads)
+    depths = model.plan_planes(imgs, inputs, [tgt], plane_depths(2.5, 12.0, model.num_planes))
+    assert model._plan_state is not None  # the bounds are in play
+    fused = model.render(imgs, inputs, [tgt], depths)
+    psv = plane_sweep(imgs, inputs, [tgt], depths)
+    rng = model.depth_prior(model._plan_state[0], tgt, depths, tgt.height, tgt.width)[None]
+    ref = model(psv.volume, psv.valid, plane_range=rng)
+    assert (fused["rgb"] - ref["rgb"]).abs().max() < (2e-5 if mode == "soft" else 2e-3)
+    a, b = fused["plane_index"], ref["plane_index"]
+    assert torch.equal(a.isnan(), b.isnan())
+    assert (a - b).nan_to_num().abs().max() < 1e-3
+
+
+def test_render_without_the_psv_fills_unsupported_pixels_like_forward():
+    """Where no plane has enough support (a window the views barely share) both paths take the
+    neighbours' plane and sample the views there: the PSV path from the volume, the other from the
+    input images directly."""
+    inputs, imgs = _three_view_scene()
+    tgt = two_plane_camera(0.8)  # far beyond the inputs: a wide strip seen by one view only
+    model = ClassicRenderer(num_planes=12, window=11, min_support=0.9, threads=1, plan=False)
+    depths = plane_depths(2.5, 12.0, model.num_planes)
+    fused = model.render(imgs[:2], inputs[:2], [tgt], depths)
+    psv = plane_sweep(imgs[:2], inputs[:2], [tgt], depths)
+    ref = model(psv.volume, psv.valid)
+    seen = ~ref["plane_index"].isnan()
+    assert bool(seen.any())
+    assert (fused["rgb"] - ref["rgb"]).abs().max() < 2e-3
+
+
+def test_online_soft_argmin_matches_the_softmax_over_all_planes():
+    from fadiv_cli.models.classic import _SoftArgmin
+
+    g = torch.Generator().manual_seed(3)
+    D, H, W = 10, 6, 7
+    logits = -torch.rand(D, H, W, generator=g) * 300
+    logits[:, 0, 0] = -torch.inf  # never supported
+    logits[:7, 1, 1] = -torch.inf  # supported only in the last planes
+    colour = torch.rand(D, 3, H, W, generator=g)
+    parts = []
+    for planes in ([0, 2, 4, 6, 8], [1, 3, 5, 7, 9]):  # two workers, chunks of one plane
+        acc = _SoftArgmin(H, W)
+        for d in planes:
+            lg = logits[d:d + 1].clone()
+            acc.rebase(lg.amax(dim=0))
+            rel = (lg[0] - acc.ref).clamp(min=-41)
+            w = rel.exp().masked_fill(rel < -40, 0.0)  # as _chunk_mix
+            acc.sum += w
+            acc.idx += w * d
+            acc.rgb += colour[d] * w
+        parts.append(acc)
+    acc = _SoftArgmin.total(parts)
+    w = torch.softmax(logits, dim=0)  # NaN where every logit is -inf
+    ok = torch.isfinite(logits).any(0)
+    assert torch.allclose((acc.idx / acc.sum)[ok], (w * torch.arange(D)[:, None, None]).sum(0)[ok], atol=1e-4)
+    assert torch.allclose((acc.rgb / acc.sum)[:, ok], (w[:, None] * colour).sum(0)[:, ok], atol=1e-5)
+    assert acc.ref[0, 0] == _SoftArgmin.NONE and float(acc.sum[0, 0]) == 0.0
+
+
+def test_plane_warper_gives_the_planes_of_the_sweep():
+    from fadiv_cli.psv import plane_warper
+
+    inputs, imgs = _three_view_scene()
+    tgt = two_plane_camera(0.3)
+    depths = plane_depths(2.5, 12.0, 7)
+    psv = plane_sweep(imgs, inputs, [tgt], depths, backend="cv2")
+    warper = plane_warper(imgs, inputs, tgt, depths)
+    vol, val = torch.empty(3, 4, 3, tgt.height, tgt.width), torch.empty(3, 4, 1, tgt.height, tgt.width)
+    warper.warp(3, 7, vol, val)
+    assert torch.equal(vol, psv.volume[0, :, 3:7]) and torch.equal(val, psv.valid[0, :, 3:7])
+
+
+def test_cost_scale_renders_close_to_full_resolution_cost():
+    """Costs on views shrunk 2x (window and shift alike): the two-plane scene still beats the
+    nearest input by far and stays near the full-resolution render; both paths agree."""
+    inputs = [two_plane_camera(0.0), two_plane_camera(0.4)]
+    imgs = torch.stack([render_two_planes(c) for c in inputs])
+    tgt = two_plane_camera(0.2)
+    gt = render_two_planes(tgt)
+    depths = plane_depths(2.5, 12.0, 32)
+    full = ClassicRenderer(num_planes=32, window=11, plan=False).render(imgs, inputs, [tgt], depths)["rgb"][0]
+    model = ClassicRenderer(num_planes=32, window=11, plan=False, cost_scale=2)
+    half = model.render(imgs, inputs, [tgt], depths)["rgb"][0]
+    psv = plane_sweep(imgs, inputs, [tgt], depths)
+    assert (model(psv.volume, psv.valid)["rgb"][0] - half).abs().max() < 2e-5
+    assert psnr(half, gt) > psnr(imgs[0], gt) + 6.0
+    assert psnr(half, gt) > psnr(full, gt) - 1.5
+    with pytest.raises(ValueError, match="cost_scale"):
+        ClassicRenderer(cost_scale=0)

@@ -132,6 +132,7 @@ class ClassicRenderer(PlaneSweepRenderer):
         plan_passes: int = 2,
         plan_refine_margin: float = 1.0,
         fill: str = "nearest",
+        cost_scale: int = 1,
         prior: bool = True,
         prior_cell: int = 8,
         prior_reach: int = 3,
@@ -178,6 +179,9 @@ class ClassicRenderer(PlaneSweepRenderer):
             prior_reach: the bounds of a cell take the points of this many cells around.
             prior_pad: ... widened by this many plane spacings.
             prior_min_points: a cell with fewer points counts as empty.
+            cost_scale: the windowed cost is computed on the warped views shrunk by this factor
+                (area average; window and shift shrunk alike) and its logits enlarged back
+                (bilinear); the colours and the per-pixel plane bounds stay at full resolution.
             fill: "nearest" fills pixels no view sees with the nearest rendered colour (smoothed);
                 "telea" inpaints them (cv2).
         """
@@ -195,6 +199,9 @@ class ClassicRenderer(PlaneSweepRenderer):
         self.view_power = float(view_power)
         self.shift = int(shift)
         self.threads = threads
+        if int(cost_scale) < 1:
+            raise ValueError(f"cost_scale must be a positive integer, got {cost_scale!r}")
+        self.cost_scale = int(cost_scale)
         self.texture = float(texture)
         self.texture_scale = float(texture_scale)
         self.plan = bool(plan)
@@ -224,20 +231,33 @@ class ClassicRenderer(PlaneSweepRenderer):
             f"temperature={self.temperature}, normalised={self.normalised}, "
             f"brightness_floor={self.brightness_floor}, view_power={self.view_power}, mode={self.mode}, "
             f"texture={self.texture}, texture_scale={self.texture_scale}, plan={self.plan}, "
-            f"plan_share={self.plan_share}, fill={self.fill}"
+            f"plan_share={self.plan_share}, fill={self.fill}, cost_scale={self.cost_scale}"
         )
 
     def render(self, images, sources, targets, depths) -> dict:
-        """PSV and forward; with the planes of the last `plan_planes`, each target pixel's planes
-        are limited to the depths of the scene points found near it (`depth_prior`)."""
-        from fadiv_cli.psv import plane_sweep
+        """Render `targets`; with the planes of the last `plan_planes`, each target pixel's planes
+        are limited to the depths of the scene points found near it (`depth_prior`).
 
-        psv = plane_sweep(images, sources, targets, depths)
+        On the CPU the PSV is never built whole: each worker thread warps a few planes at a time
+        into small buffers, turns them into costs and folds them into a running soft-argmin
+        (`_render_fused`); the result is that of `forward` on `plane_sweep`'s volume.
+        """
+        from fadiv_cli.psv import plane_sweep, plane_warper
+
         state = getattr(self, "_plan_state", None)
+        use_prior = self.prior and state is not None and state[1].shape == depths.shape and torch.allclose(state[1], depths.double().cpu())
+        W, H = targets[0].width, targets[0].height
         rng = None
-        if self.prior and state is not None and state[1].shape == depths.shape and torch.allclose(state[1], depths.double().cpu()):
-            H, W = psv.volume.shape[-2:]
+        if use_prior:
             rng = torch.stack([self.depth_prior(state[0], cam, depths.double().cpu(), H, W) for cam in targets])
+            rng = rng.to(torch.int16 if depths.shape[0] < 2 ** 15 else torch.int32)  # cheaper per-plane tests
+        if images.device.type == "cpu" and not images.requires_grad:
+            with torch.inference_mode():
+                outs = [self._render_fused(plane_warper(images, sources, cam, depths.cpu()),
+                                           None if rng is None else rng[b]) for b, cam in enumerate(targets)]
+            return {"rgb": torch.stack([o[0] for o in outs]), "masks": None,
+                    "plane_index": torch.stack([o[1] for o in outs])}
+        psv = plane_sweep(images, sources, targets, depths)
         with torch.inference_mode():
             return self(psv.volume, psv.valid, plane_range=rng)
 
@@ -325,40 +345,89 @@ class ClassicRenderer(PlaneSweepRenderer):
         up to 5x slower on a busy 2-core machine.
         """
         V, D, _, H, W = vol.shape
-        C = min(self.chunk, D)
-        chunks = [(d0, min(D, d0 + C)) for d0 in range(0, D, C)]
-        workers = max(1, min(self.threads or torch.get_num_threads(), len(chunks)))
-        groups = [chunks[i::workers] for i in range(workers)]
+        groups = self._plane_groups(D)
         logits = torch.empty(D, H, W)
         view_w = self._view_weights(vol, val)
-        with _single_threaded_ops(workers > 1):
-            _run_groups(lambda g: self._cost_pass(vol, val, logits, g, rng), groups)
-            # 3. soft-argmin over planes: weights below e^-40 of the best are set to 0 (they do
-            #    not matter, and as denormal floats they would be slow)
+
+        def cost(chunks):
+            scratch = _Scratch(V, self.chunk, H, W)
+            for d0, d1 in chunks:
+                self._logits(vol[:, d0:d1], val[:, d0:d1], logits[d0:d1], d0, rng, scratch)
+
+        def mix(chunks):
+            scratch, acc = _Scratch(V, self.chunk, H, W), _SoftArgmin(H, W)
+            for d0, d1 in chunks:
+                self._chunk_mix(vol[:, d0:d1], val[:, d0:d1], logits[d0:d1].sub_(best), d0, view_w, acc, scratch)
+            return acc
+
+        with _single_threaded_ops(len(groups) > 1):
+            _run_groups(cost, groups)
+            # 3. soft-argmin over planes, relative to each pixel's best plane
             best = logits.max(dim=0).values  # (H, W)
             supported = torch.isfinite(best)  # some plane had enough support
             best.masked_fill_(~supported, 0.0)
-            parts = _run_groups(lambda g: self._mix_pass(vol, val, logits, best, view_w, g), groups)
-        run_sum, run_idx, run_cnt, run_rgb = (sum(p[i] for p in parts) for i in range(4))
-        return self._finish(vol, val, supported, run_sum, run_idx, run_cnt, run_rgb)
+            acc = _SoftArgmin.total(_run_groups(mix, groups))
+        return self._finish(lambda index, where: _colour_at(vol, val, index, where), D, supported, acc)
 
-    def _finish(self, vol, val, supported, run_sum, run_idx, run_cnt, run_rgb) -> tuple[torch.Tensor, torch.Tensor]:
-        """Colour (3, H, W) and plane index (H, W) from the soft-argmin sums (H, W) / (3, H, W):
-        unsupported pixels take their neighbours' plane, unseen ones the border fill."""
-        V, D, _, H, W = vol.shape
-        plane_index = run_idx / run_sum.clamp(min=1e-30)
+    def _render_fused(self, warper, rng=None) -> tuple[torch.Tensor, torch.Tensor]:
+        """`_render_one` of the PSV of `warper` (a `fadiv_cli.psv.PlaneWarper` of one target)
+        without the PSV: each worker warps its chunks of planes into its own buffers, computes
+        their logits and folds them into a running soft-argmin (rescaled whenever a pixel's best
+        logit rises, as an online softmax); the workers' sums are merged at the end."""
+        V, D = warper.homs.shape[1:3]
+        H, W = warper.H, warper.W
+        groups = self._plane_groups(D)
+        n = self.chunk
+
+        def run(chunks):
+            torch.set_num_threads(1)
+            scratch, acc = _Scratch(V, n, H, W), _SoftArgmin(H, W)
+            vol, val, lg = torch.empty(V, n, 3, H, W), torch.empty(V, n, 1, H, W), torch.empty(n, H, W)
+            for d0, d1 in chunks:
+                k = d1 - d0
+                warper.warp(d0, d1, vol, val)
+                self._logits(vol[:, :k], val[:, :k], lg[:k], d0, rng, scratch)
+                acc.rebase(lg[:k].amax(dim=0))
+                self._chunk_mix(vol[:, :k], val[:, :k], lg[:k].sub_(acc.ref), d0, view_w, acc, scratch)
+            return acc
+
+        with _single_threaded_ops(len(groups) > 1):
+            if self.view_power != 0 and D >= 2:  # the view weights read the nearest and farthest planes
+                ends_v, ends_m = torch.empty(V, 2, 3, H, W), torch.empty(V, 2, 1, H, W)
+                for i, d in enumerate((0, D - 1)):
+                    warper.warp(d, d + 1, ends_v[:, i:i + 1], ends_m[:, i:i + 1])
+                view_w = self._view_weights(ends_v, ends_m)
+            else:
+                view_w = [1.0] * V
+            acc = _SoftArgmin.total(_run_groups(run, groups))
+        supported = acc.ref > _SoftArgmin.NONE
+        return self._finish(lambda index, where: _colour_at_warped(warper, index, where), D, supported, acc)
+
+    def _plane_groups(self, D: int) -> list:
+        """Chunks of `chunk` planes, dealt round-robin to the worker threads: [[(d0, d1), ...], ...]."""
+        C = min(self.chunk, D)
+        chunks = [(d0, min(D, d0 + C)) for d0 in range(0, D, C)]
+        workers = max(1, min(self.threads or torch.get_num_threads(), len(chunks)))
+        return [chunks[i::workers] for i in range(workers)]
+
+    def _finish(self, colour_at, D: int, supported, acc) -> tuple[torch.Tensor, torch.Tensor]:
+        """Colour (3, H, W) and plane index (H, W) from the soft-argmin sums `acc` (`_SoftArgmin`):
+        unsupported pixels take their neighbours' plane, unseen ones the border fill.
+        `colour_at(index (H, W), where (H, W) bool)` gives the views' colour at a fractional plane."""
+        H, W = supported.shape
+        plane_index = acc.idx / acc.sum.clamp(min=1e-30)
         if self.mode == "soft":
-            rgb = run_rgb / run_cnt.clamp(min=1e-12)
-            filled = supported & (run_cnt > 1e-6 * run_sum.clamp(min=1e-30))
+            rgb = acc.rgb / acc.cnt.clamp(min=1e-12)
+            filled = supported & (acc.cnt > 1e-6 * acc.sum.clamp(min=1e-30))
         else:  # colour at the soft-argmin plane
             rgb = torch.zeros(3, H, W)
             filled = torch.zeros(H, W, dtype=torch.bool)
-            rgb[:, supported], filled[supported] = _colour_at(vol, val, plane_index, supported)
+            rgb[:, supported], filled[supported] = colour_at(plane_index, supported)
         if not bool(supported.all()):
             # no plane had enough support (views barely overlap here): the plane of the neighbours
             use = ~supported
             index = _fill_index(plane_index, supported, D)
-            rgb[:, use], filled[use] = _colour_at(vol, val, index, use)
+            rgb[:, use], filled[use] = colour_at(index, use)
             plane_index = torch.where(use, index, plane_index)
         holes = ~filled
         plane_index = plane_index.masked_fill(holes, float("nan"))
@@ -366,88 +435,118 @@ class ClassicRenderer(PlaneSweepRenderer):
             rgb = _inpaint(rgb, holes) if self.fill == "telea" else _fill_nearest(rgb, holes)
         return rgb.clamp(0, 1), plane_index
 
-    def _cost_pass(self, vol, val, logits, chunks, rng=None) -> None:
-        """Write the logits -cost / temperature (n, H, W) of the planes of `chunks` into `logits`."""
-        torch.set_num_threads(1)  # OpenMP keeps the thread count per thread: set it in the worker too
-        V, D, _, H, W = vol.shape
-        k = self.window
+    def _logits(self, vol, val, out, d0: int, rng, scratch) -> None:
+        """`_chunk_logits`, on the views shrunk by `cost_scale` when it is over 1."""
+        s = self.cost_scale
+        if s == 1:
+            return self._chunk_logits(vol, val, out, d0, rng, scratch)
+        import cv2
+
+        V, n, _, H, W = vol.shape
+        h, w = -(-H // s), -(-W // s)
+        small = scratch.small(V, n, h, w)
+        sv, sm, so = small.vol[:, :n], small.val[:, :n], small.out[:n]
+        a, b = vol.numpy(), val.numpy()
+        for v in range(V):
+            for i in range(n):
+                for c in range(3):
+                    cv2.resize(a[v, i, c], (w, h), dst=sv[v, i, c].numpy(), interpolation=cv2.INTER_AREA)
+                cv2.resize(b[v, i, 0], (w, h), dst=sm[v, i, 0].numpy(), interpolation=cv2.INTER_AREA)
+        k, shift = max(3, (self.window // s) | 1), (self.shift // s) | 1 if self.shift > 1 else self.shift
+        self._chunk_logits(sv, sm, so, d0, None, small, window=k, shift=shift)
+        so.masked_fill_(so < -1e4, -1e4)  # no -inf into the bilinear enlargement
+        o = out.numpy()
+        for i in range(n):
+            cv2.resize(so[i].numpy(), (W, H), dst=o[i], interpolation=cv2.INTER_LINEAR)
+        out.masked_fill_(out < -0.5e4, -torch.inf)  # a plane too little seen near the pixel
+        if rng is not None:
+            j = torch.arange(d0, d0 + n, dtype=rng.dtype)[:, None, None]
+            out.masked_fill_((j < rng[0]) | (j > rng[1]), -torch.inf)
+
+    def _chunk_logits(self, vol, val, out, d0: int, rng, scratch, window: int | None = None, shift: int | None = None) -> None:
+        """Logits -cost / temperature (n, H, W) into `out` of the planes d0..d0+n-1, from their
+        warped views vol (V, n, 3, H, W) and masks val (V, n, 1, H, W); rng as `_render_one`'s;
+        window and shift default to the renderer's."""
+        V, n, _, H, W = vol.shape
+        k = self.window if window is None else window
+        shift = self.shift if shift is None else shift
         min_den = self.min_support * k * k
         inv_t = 1.0 / self.temperature
-        n_max = max(d1 - d0 for d0, d1 in chunks)
-        diff_b = torch.empty(n_max, 3, H, W)
-        err_b, pairs_b, m_b, e_b, br_b, den_b = (torch.empty(n_max, H, W) for _ in range(6))
         tex = self.texture > 0
-        if tex:
-            g_b, g2_b, bg_b, bg2_b = (torch.empty(n_max, H, W) for _ in range(4))
-        for d0, d1 in chunks:
-            n, sl = d1 - d0, slice(d0, d1)
-            diff, err, pairs, m, e, bright = diff_b[:n], err_b[:n], pairs_b[:n], m_b[:n], e_b[:n], br_b[:n]
-            # 1. pairwise matching error (mean absolute colour difference) and pair validity, (n, H, W);
-            #    with the texture term also the pairs' mean brightness and its square, (n, H, W)
+        diff, err, pairs, m, e, bright, den = (getattr(scratch, a)[:n] for a in ("diff", "err", "pairs", "m", "e", "bright", "den"))
+        one_pair = V == 2
+        # 1. pairwise matching error (mean absolute colour difference) and pair validity, (n, H, W);
+        #    with the texture term also the pairs' mean brightness and its square, (n, H, W)
+        if not one_pair:
             err.zero_()
             pairs.zero_()
-            if tex:
-                g, g2 = g_b[:n].zero_(), g2_b[:n].zero_()
-            for i, j in combinations(range(V), 2):
-                torch.mul(val[i, sl, 0], val[j, sl, 0], out=m)
-                torch.sub(vol[i, sl], vol[j, sl], out=diff).abs_()
-                torch.add(diff[:, 0], diff[:, 1], out=e).add_(diff[:, 2])  # 3 x the mean
-                if self.normalised or tex:
-                    pair_sum = torch.add(vol[i, sl], vol[j, sl], out=diff)  # (n, 3, H, W)
-                    torch.add(pair_sum[:, 0], pair_sum[:, 1], out=bright).add_(pair_sum[:, 2]).mul_(1.0 / 6.0)
-                    if tex:
-                        g.addcmul_(bright, m)
-                        g2.addcmul_(bright, bright * m)
-                    if self.normalised:
-                        e.div_(bright.add_(self.brightness_floor))  # over the mean brightness
-                err.addcmul_(e, m)
-                pairs.add_(m)
-            err.mul_(1.0 / 3.0)
-            # 2. windowed cost by normalised box filtering, stored as logits -cost / temperature
-            num = _box(err, k, out=logits[sl])
-            den = _box(pairs, k, out=den_b[:n]).clamp_(min=1e-6)
-            num.div_(den)
-            if tex:
-                # texture term: a window of flat colour (variance << texture_scale) matches on many
-                # planes (black agrees with black on every plane in front of the scene), so its
-                # agreement counts little: cost + texture * exp(-variance / texture_scale)
-                mg = _box(g, k, out=bg_b[:n]).div_(den)
-                var = _box(g2, k, out=bg2_b[:n]).div_(den).addcmul_(mg, mg, value=-1.0)
-                num.add_(var.mul_(-1.0 / self.texture_scale).exp_(), alpha=self.texture)
-            num.mul_(-inv_t)
-            num.masked_fill_(den < min_den, -torch.inf)
-            if self.shift > 1:  # shiftable windows: the best window that contains the pixel
-                _max_filter(num, self.shift)
-            if rng is not None:  # planes outside the pixel's prior range
-                j = torch.arange(d0, d1)[:, None, None]
-                num.masked_fill_((j < rng[0]) | (j > rng[1]), -torch.inf)
+        if tex:
+            g, g2 = scratch.g[:n], scratch.g2[:n]
+            if not one_pair:
+                g.zero_()
+                g2.zero_()
+        for i, j in combinations(range(V), 2):
+            torch.mul(val[i, :, 0], val[j, :, 0], out=pairs if one_pair else m)
+            mm = pairs if one_pair else m
+            torch.sub(vol[i], vol[j], out=diff).abs_()
+            torch.sum(diff, dim=1, out=e)  # 3 x the mean
+            if self.normalised or tex:
+                torch.add(vol[i], vol[j], out=diff)  # (n, 3, H, W)
+                torch.sum(diff, dim=1, out=bright).mul_(1.0 / 6.0)
+                if tex:
+                    if one_pair:
+                        torch.mul(bright, mm, out=g)
+                        torch.mul(g, bright, out=g2)  # the mask is 0 or 1
+                    else:
+                        g.addcmul_(bright, mm)
+                        g2.addcmul_(bright, bright * mm)
+                if self.normalised:
+                    e.div_(bright.add_(self.brightness_floor))  # over the mean brightness
+            if one_pair:
+                torch.mul(e, mm, out=err)
+            else:
+                err.addcmul_(e, mm)
+                pairs.add_(mm)
+        # 2. windowed cost by normalised box filtering, stored as logits -cost / temperature
+        num = _box(err, k, out=out)
+        _box(pairs, k, out=den).clamp_(min=1e-6)
+        num.div_(den).mul_(-inv_t / 3.0)
+        if tex:
+            # texture term: a window of flat colour (variance << texture_scale) matches on many
+            # planes (black agrees with black on every plane in front of the scene), so its
+            # agreement counts little: cost + texture * exp(-variance / texture_scale) (the
+            # exponent clamped: below e^-80 the term is nil, and denormal floats are slow)
+            mg = _box(g, k, out=scratch.bg[:n]).div_(den)
+            var = _box(g2, k, out=scratch.bg2[:n]).div_(den).addcmul_(mg, mg, value=-1.0)
+            num.add_(var.mul_(-1.0 / self.texture_scale).clamp_(min=-80.0).exp_(), alpha=-self.texture * inv_t)
+        num.masked_fill_(den < min_den, -torch.inf)
+        if shift > 1:  # shiftable windows: the best window that contains the pixel
+            _max_filter(num, shift)
+        if rng is not None:  # planes outside the pixel's prior range
+            j = torch.arange(d0, d0 + n, dtype=rng.dtype)[:, None, None]
+            num.masked_fill_((j < rng[0]) | (j > rng[1]), -torch.inf)
 
-    def _mix_pass(self, vol, val, logits, best, view_w, chunks):
-        """Soft-argmin sums over the planes of `chunks`: (sum w, sum w j, sum w count, sum w colour)."""
-        torch.set_num_threads(1)
-        V, D, _, H, W = vol.shape
-        n_max = max(d1 - d0 for d0, d1 in chunks)
-        csum_b = torch.empty(n_max, 3, H, W)
-        count_b, w_b = torch.empty(n_max, H, W), torch.empty(n_max, H, W)
-        run_sum, run_idx, run_cnt = torch.zeros(H, W), torch.zeros(H, W), torch.zeros(H, W)
-        run_rgb = torch.zeros(3, H, W)
-        for d0, d1 in chunks:
-            n, sl = d1 - d0, slice(d0, d1)
-            # the views' colour sum (zero where invalid, so validity-weighted) and count, weighted per view
-            csum, count = csum_b[:n], count_b[:n]
-            torch.mul(vol[0, sl], view_w[0], out=csum)  # (n, 3, H, W)
-            torch.mul(val[0, sl, 0], view_w[0], out=count)  # (n, H, W)
-            for v in range(1, V):
-                csum.add_(vol[v, sl], alpha=view_w[v])
-                count.add_(val[v, sl, 0], alpha=view_w[v])
-            lg = logits[sl].sub_(best)
-            w = torch.exp(lg, out=w_b[:n]).masked_fill_(lg < -40, 0.0)  # (n, H, W)
-            for d in range(n):
-                run_sum.add_(w[d])
-                run_idx.add_(w[d], alpha=float(d0 + d))
-                run_cnt.addcmul_(w[d], count[d])
-                run_rgb.addcmul_(csum[d], w[d])
-        return run_sum, run_idx, run_cnt, run_rgb
+    def _chunk_mix(self, vol, val, lg, d0: int, view_w, acc, scratch) -> None:
+        """Fold the planes d0..d0+n-1 (vol (V, n, 3, H, W), val (V, n, 1, H, W)) into the
+        soft-argmin sums `acc`, with their logits relative to `acc`'s reference, lg (n, H, W)
+        (overwritten)."""
+        V, n = vol.shape[:2]
+        # the views' colour sum (zero where invalid, so validity-weighted) and count, weighted per view
+        csum, count, w = scratch.diff[:n], scratch.m[:n], scratch.e[:n]
+        torch.mul(vol[0], view_w[0], out=csum)  # (n, 3, H, W)
+        torch.mul(val[0, :, 0], view_w[0], out=count)  # (n, H, W)
+        for v in range(1, V):
+            csum.add_(vol[v], alpha=view_w[v])
+            count.add_(val[v, :, 0], alpha=view_w[v])
+        # weights below e^-40 of the reference are set to 0 (they do not matter; exp(-inf) and
+        # denormal floats are slow, so the exponent is clamped first)
+        lg.clamp_(min=-41.0)
+        torch.exp(lg, out=w).masked_fill_(lg < -40, 0.0)  # (n, H, W)
+        for d in range(n):
+            acc.sum.add_(w[d])
+            acc.idx.add_(w[d], alpha=float(d0 + d))
+            acc.cnt.addcmul_(w[d], count[d])
+            acc.rgb.addcmul_(csum[d], w[d])
 
     def plan_planes(self, images: torch.Tensor, sources: list, targets: list, depths: torch.Tensor) -> torch.Tensor:
         """Plane depths where the scene is, for rendering `targets` from `images` seen by `sources`.
@@ -665,6 +764,66 @@ class ClassicRenderer(PlaneSweepRenderer):
         return [x * V / sum(w) for x in w]
 
 
+class _Scratch:
+    """One worker thread's buffers for `_chunk_logits` and `_chunk_mix` (chunks of up to n planes)."""
+
+    def __init__(self, V: int, n: int, H: int, W: int):
+        self.diff = torch.empty(n, 3, H, W)
+        for name in ("err", "pairs", "m", "e", "bright", "den", "g", "g2", "bg", "bg2"):
+            setattr(self, name, torch.empty(n, H, W))
+        self._small = None
+
+    def small(self, V: int, n: int, h: int, w: int) -> "_Scratch":
+        """Buffers of the shrunk views (`cost_scale`): vol (V, n, 3, h, w), val (V, n, 1, h, w),
+        out (n, h, w), and their own scratch."""
+        sm = self._small
+        if sm is None or sm.vol.shape[0] != V or sm.vol.shape[1] < n or sm.vol.shape[-2:] != (h, w):
+            sm = _Scratch(V, n, h, w)
+            sm.vol, sm.val, sm.out = torch.empty(V, n, 3, h, w), torch.empty(V, n, 1, h, w), torch.empty(n, h, w)
+            self._small = sm
+        return sm
+
+
+class _SoftArgmin:
+    """Running soft-argmin sums over planes (H, W): sum w, sum w * plane, sum w * view count and
+    sum w * colour (3, H, W), the weights w = exp(logit - ref) relative to each pixel's best logit
+    so far, `ref` (NONE where no plane counted yet); a new best rescales the sums (an online
+    softmax), which gives the weights relative to the final best, as `forward` computes them."""
+
+    NONE = -1e30
+
+    def __init__(self, H: int, W: int):
+        self.sum, self.idx, self.cnt = torch.zeros(H, W), torch.zeros(H, W), torch.zeros(H, W)
+        self.rgb = torch.zeros(3, H, W)
+        self.ref = torch.full((H, W), self.NONE)
+        self.fresh = True
+
+    def rebase(self, best: torch.Tensor) -> None:
+        """Raise the reference to max(ref, best) (H, W), rescaling the sums."""
+        if self.fresh:  # nothing summed yet: no rescale
+            self.ref = torch.where(torch.isfinite(best), best, torch.full_like(best, self.NONE))
+            self.fresh = False
+            return
+        new = torch.maximum(self.ref, best)
+        f = self.ref.sub_(new).clamp_(min=-41.0)  # weights below e^-40 of the best are cut (denormals are slow)
+        f = f.exp().masked_fill_(f < -40, 0.0)
+        for t in (self.sum, self.idx, self.cnt):
+            t.mul_(f)
+        self.rgb.mul_(f)
+        self.ref = new
+
+    @staticmethod
+    def total(parts: list) -> "_SoftArgmin":
+        """The sums of several workers' parts, on a common reference."""
+        acc = parts[0]
+        for p in parts[1:]:
+            acc.rebase(p.ref)
+            p.rebase(acc.ref)
+            for a in ("sum", "idx", "cnt", "rgb"):
+                getattr(acc, a).add_(getattr(p, a))
+        return acc
+
+
 class _single_threaded_ops:
     """Within: torch ops single-threaded (the worker threads over plane chunks use the cores), and
     cv2's own pool off when there are several workers (nested pools only contend)."""
@@ -776,6 +935,41 @@ def _colour_at(vol: torch.Tensor, val: torch.Tensor, index: torch.Tensor, where:
             c = vol[v, ix, :, ys, xs]  # (N, 3)
             m = val[v, ix, 0, ys, xs] * wt  # (N,)
             acc += (c * m[:, None]).T
+            cnt += m
+    return acc / cnt.clamp(min=1e-8), cnt > 1e-6
+
+
+def _colour_at_warped(warper, index: torch.Tensor, where: torch.Tensor):
+    """`_colour_at` without the PSV: the views' colours at a fractional plane index sampled from
+    the inputs of `warper` (a `fadiv_cli.psv.PlaneWarper`, target 0) for the pixels `where` (H, W).
+
+    Bilinear, border pixels repeated within half a pixel, valid as in `fadiv_cli.psv` (the cv2
+    warps agree with these samples to their 1/32 px coordinate rounding). Returns (rgb (3, N), seen (N,)).
+    """
+    from fadiv_cli.geometry.warp import sample_pixels
+
+    V, D = warper.homs.shape[1:3]
+    src = torch.from_numpy(warper.padded[:, :, 1:-1, 1:-1])  # (V, 3, H_in, W_in)
+    h_in, w_in = src.shape[-2:]
+    ys, xs = where.nonzero(as_tuple=True)  # (N,)
+    idx = index[ys, xs]
+    lo = idx.floor().clamp(0, D - 1)
+    frac = (idx - lo).clamp(0, 1)
+    lo = lo.long()
+    hi = (lo + 1).clamp(max=D - 1)
+    pix = torch.stack([xs.double(), ys.double(), torch.ones(xs.shape[0], dtype=torch.float64)], dim=1)  # (N, 3)
+    acc = torch.zeros(3, ys.numel())
+    cnt = torch.zeros(ys.numel())
+    for v in range(V):
+        for ix, wt in ((lo, 1 - frac), (hi, frac)):
+            p = (warper.homs[0, v, ix] @ pix[:, :, None])[:, :, 0]  # (N, 3)
+            front = p[:, 2] > 1e-9
+            xy = p[:, :2] / torch.where(front, p[:, 2], torch.ones_like(p[:, 2]))[:, None]
+            inside = front & (xy[:, 0] >= -0.5) & (xy[:, 0] <= w_in - 0.5) & (xy[:, 1] >= -0.5) & (xy[:, 1] <= h_in - 0.5)
+            xy = torch.stack([xy[:, 0].clamp(0, w_in - 1), xy[:, 1].clamp(0, h_in - 1)], dim=1)
+            c = sample_pixels(src[v:v + 1], xy[None, :, None])[0, :, :, 0]  # (3, N)
+            m = inside.float() * wt
+            acc += c * m
             cnt += m
     return acc / cnt.clamp(min=1e-8), cnt > 1e-6
 
