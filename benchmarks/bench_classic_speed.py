@@ -1,9 +1,11 @@
-"""Classic renderer at its defaults on a real 504x378 frame (llff_fern): PSV + render, ms per frame.
+"""Classic renderer at its defaults on a real 504x378 frame (llff_fern): ms per frame.
 
 The plane placement (`ClassicRenderer.plan_planes`, coarse sweeps once per render) is timed on its
 own: a video pays it once, a single frame once per frame ("total, 1-frame render"). A frame is
-`model.render` (PSV, the per-pixel plane bounds from the plan, render), as `fadiv render` runs it;
-"PSV" is a separate sweep of the same planes and "render" the rest.
+`model.render` (the warps, the per-pixel plane bounds from the plan, the cost and the blend), as
+`fadiv render` runs it. "PSV" times a separate `plane_sweep` of the same planes, for scale: a
+renderer that builds the whole PSV pays it inside its frame (the classic renderer on the CPU
+warps plane by plane and builds none).
 
     PYTHONPATH=. .venv/bin/python benchmarks/bench_classic_speed.py [--runs 7]
 """
@@ -28,6 +30,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=7)
     ap.add_argument("--data", type=Path, default=DATA)
+    ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                    help="a ClassicRenderer argument, e.g. --set chunk=4 (repeatable)")
     ap.add_argument("--system-malloc", action="store_true", help="leave the C library's allocator as it is")
     args = ap.parse_args()
     if not args.system_malloc:  # as the fadiv command does (fadiv_cli.runtime)
@@ -37,9 +41,14 @@ def main() -> None:
     scene = load_scene(args.data / "llff_fern")
     a, t, b = scene.views[0], scene.views[1], scene.views[2]
     model = get_model("classic")
+    if args.set:
+        from fadiv_cli.models.classic import ClassicRenderer
+
+        kwargs = {k: (int(v) if v.lstrip("-").isdigit() else float(v)) for k, v in (a.split("=", 1) for a in args.set)}
+        model = ClassicRenderer(**kwargs).eval()
     depths = plane_depths(*scene.depth_range, model.num_planes)
     images = torch.stack([a.image(), b.image()])
-    psv_ms, model_ms, total_ms, plan_ms = [], [], [], []
+    psv_ms, total_ms, plan_ms = [], [], []
     for i in range(args.runs + 1):
         tp = time.perf_counter()
         if hasattr(model, "plan_planes"):
@@ -51,13 +60,11 @@ def main() -> None:
         t2 = time.perf_counter()
         if i:  # the first run warms up
             psv_ms.append((t2 - t1) * 1e3)
-            model_ms.append((t1 - t0 - (t2 - t1)) * 1e3)
             total_ms.append((t1 - t0) * 1e3)
             plan_ms.append((t0 - tp) * 1e3)
     w, h = t.camera.width, t.camera.height
-    print(f"classic, {model.num_planes} planes, {w}x{h}, {torch.get_num_threads()} threads, median of {args.runs}:")
-    print(f"  PSV     {statistics.median(psv_ms):7.1f} ms")
-    print(f"  render  {statistics.median(model_ms):7.1f} ms")
+    print(f"classic{' ' + ' '.join(args.set) if args.set else ''}, {model.num_planes} planes, {w}x{h}, {torch.get_num_threads()} threads, median of {args.runs}:")
+    print(f"  PSV     {statistics.median(psv_ms):7.1f} ms (a whole plane_sweep of the same planes, for scale)")
     print(f"  total   {statistics.median(total_ms):7.1f} ms per frame (min {min(total_ms):.1f})")
     print(f"  plan    {statistics.median(plan_ms):7.1f} ms once per render")
     one = [p + q for p, q in zip(plan_ms, total_ms)]

@@ -201,10 +201,24 @@ class PlaneWarper:
     def warp(self, d0: int, d1: int, volume: torch.Tensor, valid: torch.Tensor, b: int = 0) -> None:
         """Planes d0..d1-1 of every view of target b into volume (V, n, 3, H, W) and valid
         (V, n, 1, H, W), float32 contiguous, n >= d1 - d0."""
+        import cv2
+
         vol, val = volume.numpy(), valid.numpy()
+        W, H = self.W, self.H
+        planes = list(enumerate(range(d0, d1)))
         for v in range(vol.shape[0]):
-            for i, d in enumerate(range(d0, d1)):
-                self.warp_plane(b, v, d, vol[v, i], val[v, i, 0])
+            # channel by channel over the planes: each source channel is read from cache n times
+            for i, d in planes:
+                M = self.Ms[b, v, d]
+                cv2.warpPerspective(self.ones, M, (W, H), dst=val[v, i, 0], flags=_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+                if self.behind[b, v, d]:
+                    val[v, i, 0] *= _front_mask(M, W, H)
+            for c in range(3):
+                for i, d in planes:
+                    cv2.warpPerspective(self.padded[v, c], _PADDED_FROM_SRC @ self.Ms[b, v, d], (W, H), dst=vol[v, i, c],
+                                        flags=_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+            for i, _ in planes:
+                np.multiply(vol[v, i], val[v, i, 0], out=vol[v, i])
 
 
 def plane_warper(images: torch.Tensor, sources: list[Camera], target: Camera, depths: torch.Tensor) -> PlaneWarper:

@@ -71,7 +71,7 @@ def rand_psv(B=1, V=2, D=4, H=20, W=24, seed=0):
 def test_interface_and_output_shape():
     m = ClassicRenderer()
     assert m.name == "classic" and m.num_views is None and m.depth_range is None and m.has_masks is False
-    assert 64 <= m.num_planes <= 128
+    assert 40 <= m.num_planes <= 128  # fewer planes lost 0.1-0.2 dB (module docstring)
     assert not list(m.parameters())
     for V in (2, 3):
         vol, val = rand_psv(B=2, V=V)

@@ -170,7 +170,7 @@ def test_untrained_default_net_reproduces_the_classic_renderer():
 
     cfg = PlaneSelectConfig(num_planes=24, plane_group=3, widths=(8, 8, 8), cost_windows=(3, 7), shift=3)
     net = PlaneSelectNet(cfg).eval()
-    classic = ClassicRenderer(num_planes=24, window=7, temperature=cfg.init_temperature,
+    classic = ClassicRenderer(num_planes=24, window=7, cost_scale=1, temperature=cfg.init_temperature,
                               brightness_floor=cfg.brightness_floor, min_support=cfg.min_support,
                               shift=cfg.shift, view_power=cfg.view_power, texture=0.0)
     samples = [make_sample(s, SynthConfig(width=64, height=48), task="interpolation") for s in (1, 2)]

@@ -34,6 +34,15 @@ best give the colour. Concretely, for a batch element:
    holes no view sees (borders beyond the inputs' field of view) take the nearest rendered colour,
    lightly smoothed, which stays steady from frame to frame (inpainting is kept as an option).
 
+Steps 1-2 run on the warped views shrunk 2x (`cost_scale`; window and shift halved, the logits
+enlarged back bilinearly; colours and plane bounds at full resolution), and `render` builds no PSV
+on the CPU: each worker warps a few planes at a time and folds them into an online soft-argmin.
+Measured on every task of benchmarks/quality.yaml (classic_experiments.py, 2-view mean PSNR, tight
+range; every group within 0.05 dB or better unless said): 64 planes, full-resolution cost 25.13;
+cost on 2x shrunk views 25.17 (fern extrapolation +0.10); with 48 planes 25.15 (cones extrapolation
+-0.04); full-resolution cost with 48 / 40 / 32 planes 25.10 / 25.09 / 25.07 (temple extrapolation
+-0.04 / -0.12 / -0.17). A fern frame (504x378, 2 cores): 683 -> 392 ms (bench_classic_speed.py).
+
 Defaults were chosen on held-out real views (benchmarks/bench_classic.py --quick, 8 tasks over the
 four scenes): 64 planes matched 96 and 128 within 0.05 dB; a 31 px window beat 21 by 0.3 dB and 15
 by 0.7 dB; the normalised cost beat plain absolute difference by 0.27 dB, the shiftable windows
@@ -102,11 +111,10 @@ class ClassicRenderer(PlaneSweepRenderer):
     batchable = False
     weights_source = "none (classical renderer)"
     activation_bytes_per_pixel = 0
-    plane_work_bytes_per_pixel = 4 * 6  # per-plane cost, logits and colour buffers, float32
 
     def __init__(
         self,
-        num_planes: int = 64,
+        num_planes: int = 48,
         window: int = 31,
         temperature: float = 0.01,
         normalised: bool = True,
@@ -132,7 +140,7 @@ class ClassicRenderer(PlaneSweepRenderer):
         plan_passes: int = 2,
         plan_refine_margin: float = 1.0,
         fill: str = "nearest",
-        cost_scale: int = 1,
+        cost_scale: int = 2,
         prior: bool = True,
         prior_cell: int = 8,
         prior_reach: int = 3,
@@ -224,6 +232,16 @@ class ClassicRenderer(PlaneSweepRenderer):
         self.prior_reach = int(prior_reach)
         self.prior_pad = float(prior_pad)
         self.prior_min_points = int(prior_min_points)
+
+    def frame_bytes(self, width: int, height: int, num_views: int) -> int:
+        """Rough peak memory of one frame of `render` on the CPU, which builds no PSV: per worker
+        thread the warps of `chunk` planes and their buffers, the running soft-argmin sums, the
+        per-pixel plane bounds and the outputs (float32 maps of the frame's size)."""
+        workers = max(1, self.threads or torch.get_num_threads())
+        per_worker = self.chunk * (4 * num_views + 13) + 7
+        if self.cost_scale > 1:
+            per_worker += (self.chunk * (4 * num_views + 14)) / self.cost_scale ** 2
+        return int(width * height * 4 * (workers * per_worker + 4 + 2 * 2))
 
     def extra_repr(self) -> str:
         return (
