@@ -454,3 +454,32 @@ def test_cost_scale_renders_close_to_full_resolution_cost():
     assert psnr(half, gt) > psnr(full, gt) - 1.5
     with pytest.raises(ValueError, match="cost_scale"):
         ClassicRenderer(cost_scale=0)
+
+
+def test_plane_select_takes_the_classic_plan_and_bounds_with_a_loose_range():
+    """plane-select places its planes with the classical plan and bounds each pixel's planes by its
+    checked points: untrained (the classical selection), the bars before black with the range
+    loosened to [0.5, 100] render better than with the same net without the bounds; the inference
+    wrapper passes plan and bounds through."""
+    from fadiv_cli.models.inference import prepare
+    from fadiv_cli.models.plane_select import PlaneSelectConfig, PlaneSelectNet
+
+    inputs = [two_plane_camera(0.0), two_plane_camera(0.4)]
+    imgs = torch.stack([render_columns(c) for c in inputs])
+    tgt = two_plane_camera(0.2)
+    gt = render_columns(tgt)
+    cfg = PlaneSelectConfig(num_planes=32, plane_group=2, widths=(8, 8, 8), cost_windows=(3, 11), shift=3)
+    net = PlaneSelectNet(cfg).eval()
+    model = prepare(net, precision="fp32")
+    assert model.plan_planes == net.plan_planes
+    depths = model.plan_planes(imgs, inputs, [tgt], plane_depths(0.5, 100.0, 32))
+    rng = net.plane_bounds([tgt], depths)
+    assert rng.shape == (1, 2, gt.shape[1], gt.shape[2]) and bool((rng[:, 0] <= rng[:, 1]).all())
+    bounded = model.render(imgs, inputs, [tgt], depths)["rgb"][0]
+    torch.testing.assert_close(bounded, net.render(imgs, inputs, [tgt], depths)["rgb"][0])
+    psv = plane_sweep(imgs, inputs, [tgt], depths)
+    with torch.no_grad():
+        unbounded = net(psv.volume, psv.valid)["rgb"][0]
+    assert net.plane_bounds([tgt], depths * 1.01) is None  # other planes: no bounds
+    # measured: 47.1 dB bounded, 41.8 without the bounds
+    assert psnr(bounded, gt) > 42.0 and psnr(bounded, gt) > psnr(unbounded, gt) + 3.0, (psnr(bounded, gt), psnr(unbounded, gt))

@@ -119,6 +119,8 @@ class InferenceModel(PlaneSweepRenderer):
         else:
             self._forward = net
         super().train(False)
+        if hasattr(net, "plan_planes"):  # an optional renderer member: the net places its planes
+            self.plan_planes = net.plan_planes
 
     name = property(lambda self: self.net.name)
     num_views = property(lambda self: self.net.num_views)
@@ -145,6 +147,17 @@ class InferenceModel(PlaneSweepRenderer):
     @mixed_scale.setter
     def mixed_scale(self, value: bool) -> None:
         self.net.mixed_scale = value
+
+    def render(self, images, sources, targets, depths) -> dict:
+        """PSV and forward; a net with per-pixel plane bounds (`plane_bounds`, from its plan) gets them."""
+        from fadiv_cli.psv import plane_sweep
+
+        bounds = getattr(self.net, "plane_bounds", None)
+        rng = bounds(targets, depths) if bounds is not None and depths is not None else None
+        if rng is None:
+            return super().render(images, sources, targets, depths)
+        psv = plane_sweep(images, sources, targets, depths)
+        return self(psv.volume, psv.valid, plane_range=rng.to(self.plan.device))
 
     def train(self, mode: bool = True):
         if mode:

@@ -17,6 +17,12 @@ How it differs from the paper's FaDIV-Syn variants (which regress RGB with a gat
 - Geometry uses many planes (64) while the learned part works on groups of them (32 groups of 2):
   its inputs are the group minima of the costs and its plane correction is shared by a group.
 
+- Its planes and per-pixel plane bounds come from the classical renderer's plan (`plan_planes`:
+  planes where the checked scene points are; `render` keeps each pixel to the planes near the points
+  around it). Measured on benchmarks/quality.yaml (2 views, mean PSNR over scenes, bundled weights):
+  without them 23.56 dB, 21.67 with the range loosened (near x0.7, far x2; temple -7.8 dB); with
+  them 25.08, 25.13 loose (temple interpolation 22.58 -> 25.45, extrapolation 18.51 -> 26.97).
+
 The plane weights (B, D, H, W) are returned as `masks`.
 """
 
@@ -284,7 +290,41 @@ class PlaneSelectNet(PlaneSweepRenderer):
         )  # (B, S*G + G + 4 + 3V, H, W)
         return feats, classic_views
 
-    def forward(self, volume: torch.Tensor, valid: torch.Tensor) -> dict:
+    def plan_planes(self, images: torch.Tensor, sources: list, targets: list, depths: torch.Tensor) -> torch.Tensor:
+        """The classical renderer's plane placement (`ClassicRenderer.plan_planes`: planes where
+        the checked scene points are) for this net's planes; `render` then bounds each pixel's
+        planes by those points (`ClassicRenderer.depth_prior`), as the classical renderer does,
+        so that a loose depth range does not leave flat background winning on near planes."""
+        from fadiv_cli.models.classic import ClassicRenderer
+
+        self._planner = ClassicRenderer(num_planes=self.num_planes)
+        return self._planner.plan_planes(images, sources, targets, depths)
+
+    def plane_bounds(self, targets: list, depths: torch.Tensor) -> torch.Tensor | None:
+        """Allowed planes per pixel (B, 2, H, W) int64 of the last `plan_planes` for `targets`, or
+        None when there is no plan for these depths."""
+        planner = getattr(self, "_planner", None)
+        if planner is None or not planner.prior:
+            return None
+        state = planner._plan_state
+        d = depths.double().cpu()
+        if state is None or state[1].shape != d.shape or not torch.allclose(state[1], d):
+            return None
+        W, H = targets[0].width, targets[0].height
+        return torch.stack([planner.depth_prior(state[0], cam, d, H, W) for cam in targets])
+
+    def render(self, images, sources, targets, depths) -> dict:
+        """PSV and forward, with the per-pixel plane bounds of the last `plan_planes`."""
+        from fadiv_cli.psv import plane_sweep
+
+        psv = plane_sweep(images, sources, targets, depths)
+        rng = self.plane_bounds(targets, depths)
+        with torch.inference_mode():
+            return self(psv.volume, psv.valid, plane_range=None if rng is None else rng.to(psv.volume.device))
+
+    def forward(self, volume: torch.Tensor, valid: torch.Tensor, plane_range: torch.Tensor | None = None) -> dict:
+        """See the class docstring; plane_range (B, 2, H, W) [first, last] allowed plane per pixel
+        (None: all): planes outside it get no weight."""
         B, V, D, _, H, W = volume.shape
         if D != self.num_planes or V != self.num_views:
             from fadiv_cli.errors import ModelError
@@ -299,6 +339,11 @@ class PlaneSelectNet(PlaneSweepRenderer):
         with torch.no_grad():  # the classical cost has no parameters
             costs, support = matching_cost(volume, valid, cfg.cost_windows, cfg.brightness_floor)
         base_logits = self.classical_logits(costs, support)  # (B, D, H, W)
+        outside = None
+        if plane_range is not None:
+            j = torch.arange(D, device=volume.device)[None, :, None, None]
+            outside = (j < plane_range[:, :1]) | (j > plane_range[:, 1:])  # (B, D, H, W)
+            base_logits = base_logits.masked_fill(outside, -1e4)
         with torch.no_grad():
             feats, classic_views = self._features(volume, valid, costs, support, base_logits)
         mult = 2 ** (len(cfg.widths) - 1)
@@ -315,7 +360,10 @@ class PlaneSelectNet(PlaneSweepRenderer):
             x = blk(torch.cat([x, s], 1))
         x = x[..., :H, :W].float()
         corr = self.head_plane(x).repeat_interleave(cfg.plane_group, dim=1)  # (B, D, H, W), one value per group
-        plane_w = torch.softmax(base_logits + corr, 1)  # (B, D, H, W)
+        logits = base_logits + corr
+        if outside is not None:
+            logits = logits.masked_fill(outside, -1e4)
+        plane_w = torch.softmax(logits, 1)  # (B, D, H, W)
         learned = V * torch.softmax(self.head_view(x), 1)  # (B, V, H, W), 1 at the start
         rgb, cov = _blend(volume, plane_w, classic_views * learned[:, :, None])
         hole = (cov < 1e-4).to(rgb.dtype)
