@@ -236,12 +236,13 @@ class ClassicRenderer(PlaneSweepRenderer):
     def frame_bytes(self, width: int, height: int, num_views: int) -> int:
         """Rough peak memory of one frame of `render` on the CPU, which builds no PSV: per worker
         thread the warps of `chunk` planes and their buffers, the running soft-argmin sums, the
-        per-pixel plane bounds and the outputs (float32 maps of the frame's size)."""
+        nearest and farthest planes (view weights), the per-pixel plane bounds and the outputs
+        (float32 maps of the frame's size; 1920x1080, 2 views, 2 threads: 1139 MiB, 1088-1102 MiB measured)."""
         workers = max(1, self.threads or torch.get_num_threads())
         per_worker = self.chunk * (4 * num_views + 13) + 7
         if self.cost_scale > 1:
             per_worker += (self.chunk * (4 * num_views + 14)) / self.cost_scale ** 2
-        return int(width * height * 4 * (workers * per_worker + 4 + 2 * 2))
+        return int(width * height * 4 * (workers * per_worker + 8 * num_views + 4 + 2 * 2))
 
     def extra_repr(self) -> str:
         return (
