@@ -483,3 +483,14 @@ def test_plane_select_takes_the_classic_plan_and_bounds_with_a_loose_range():
     assert net.plane_bounds([tgt], depths * 1.01) is None  # other planes: no bounds
     # measured: 47.1 dB bounded, 41.8 without the bounds
     assert psnr(bounded, gt) > 42.0 and psnr(bounded, gt) > psnr(unbounded, gt) + 3.0, (psnr(bounded, gt), psnr(unbounded, gt))
+
+
+def test_plane_select_plan_leaves_its_modules_and_weights_alone():
+    from fadiv_cli.models.plane_select import PlaneSelectConfig, PlaneSelectNet
+
+    inputs = [two_plane_camera(0.0), two_plane_camera(0.4)]
+    imgs = torch.stack([render_columns(c) for c in inputs])
+    net = PlaneSelectNet(PlaneSelectConfig(num_planes=16, plane_group=2, widths=(8, 8), cost_windows=(3, 7), shift=3))
+    keys, mods = list(net.state_dict()), [n for n, _ in net.named_modules()]
+    net.plan_planes(imgs, inputs, [two_plane_camera(0.2)], plane_depths(2.0, 20.0, 16))
+    assert list(net.state_dict()) == keys and [n for n, _ in net.named_modules()] == mods

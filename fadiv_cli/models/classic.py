@@ -263,12 +263,8 @@ class ClassicRenderer(PlaneSweepRenderer):
         """
         from fadiv_cli.psv import plane_sweep, plane_warper
 
-        state = getattr(self, "_plan_state", None)
-        use_prior = self.prior and state is not None and state[1].shape == depths.shape and torch.allclose(state[1], depths.double().cpu())
-        W, H = targets[0].width, targets[0].height
-        rng = None
-        if use_prior:
-            rng = torch.stack([self.depth_prior(state[0], cam, depths.double().cpu(), H, W) for cam in targets])
+        rng = self.plane_bounds(targets, depths)
+        if rng is not None:
             rng = rng.to(torch.int16 if depths.shape[0] < 2 ** 15 else torch.int32)  # cheaper per-plane tests
         if images.device.type == "cpu" and not images.requires_grad:
             with torch.inference_mode():
@@ -279,6 +275,16 @@ class ClassicRenderer(PlaneSweepRenderer):
         psv = plane_sweep(images, sources, targets, depths)
         with torch.inference_mode():
             return self(psv.volume, psv.valid, plane_range=rng)
+
+    def plane_bounds(self, targets: list, depths: torch.Tensor) -> torch.Tensor | None:
+        """Allowed planes per pixel (B, 2, H, W) int64 of `targets` from the last `plan_planes`
+        (`depth_prior`), or None: `prior` off, no plan, or a plan for other depths."""
+        state = getattr(self, "_plan_state", None)
+        d = depths.double().cpu()
+        if not self.prior or state is None or state[1].shape != d.shape or not torch.allclose(state[1], d):
+            return None
+        W, H = targets[0].width, targets[0].height
+        return torch.stack([self.depth_prior(state[0], cam, d, H, W) for cam in targets])
 
     def depth_prior(self, points: torch.Tensor, cam, depths: torch.Tensor, H: int, W: int) -> torch.Tensor:
         """Allowed planes per pixel, (2, H, W) int64 [first, last], from scene points (N, 3) world.
@@ -479,8 +485,7 @@ class ClassicRenderer(PlaneSweepRenderer):
             cv2.resize(so[i].numpy(), (W, H), dst=o[i], interpolation=cv2.INTER_LINEAR)
         out.masked_fill_(out < -0.5e4, -torch.inf)  # a plane too little seen near the pixel
         if rng is not None:
-            j = torch.arange(d0, d0 + n, dtype=rng.dtype)[:, None, None]
-            out.masked_fill_((j < rng[0]) | (j > rng[1]), -torch.inf)
+            _outside_bounds(out, d0, rng)
 
     def _chunk_logits(self, vol, val, out, d0: int, rng, scratch, window: int | None = None, shift: int | None = None) -> None:
         """Logits -cost / temperature (n, H, W) into `out` of the planes d0..d0+n-1, from their
@@ -542,8 +547,7 @@ class ClassicRenderer(PlaneSweepRenderer):
         if shift > 1:  # shiftable windows: the best window that contains the pixel
             _max_filter(num, shift)
         if rng is not None:  # planes outside the pixel's prior range
-            j = torch.arange(d0, d0 + n, dtype=rng.dtype)[:, None, None]
-            num.masked_fill_((j < rng[0]) | (j > rng[1]), -torch.inf)
+            _outside_bounds(num, d0, rng)
 
     def _chunk_mix(self, vol, val, lg, d0: int, view_w, acc, scratch) -> None:
         """Fold the planes d0..d0+n-1 (vol (V, n, 3, H, W), val (V, n, 1, H, W)) into the
@@ -919,6 +923,12 @@ def _consistent_points(zmaps: list, cams: list, i: int, tol: float) -> torch.Ten
         zj[inside] = zmaps[j][y[inside], x[inside]]
         keep |= (1.0 / zj - 1.0 / zc).abs() <= tol  # NaN compares False
     return P[keep] if bool(keep.any()) else None
+
+
+def _outside_bounds(logits: torch.Tensor, d0: int, rng: torch.Tensor) -> None:
+    """Set the logits (n, H, W) of planes d0..d0+n-1 to -inf outside each pixel's bounds rng (2, H, W)."""
+    j = torch.arange(d0, d0 + logits.shape[0], dtype=rng.dtype)[:, None, None]
+    logits.masked_fill_((j < rng[0]) | (j > rng[1]), -torch.inf)
 
 
 def _max_filter(x: torch.Tensor, k: int) -> None:

@@ -297,21 +297,15 @@ class PlaneSelectNet(PlaneSweepRenderer):
         so that a loose depth range does not leave flat background winning on near planes."""
         from fadiv_cli.models.classic import ClassicRenderer
 
-        self._planner = ClassicRenderer(num_planes=self.num_planes)
-        return self._planner.plan_planes(images, sources, targets, depths)
+        planner = ClassicRenderer(num_planes=self.num_planes)
+        self.__dict__["_planner"] = planner  # not a submodule: no state, never saved or moved
+        return planner.plan_planes(images, sources, targets, depths)
 
     def plane_bounds(self, targets: list, depths: torch.Tensor) -> torch.Tensor | None:
         """Allowed planes per pixel (B, 2, H, W) int64 of the last `plan_planes` for `targets`, or
-        None when there is no plan for these depths."""
+        None when there is no plan for these depths (`ClassicRenderer.plane_bounds`)."""
         planner = getattr(self, "_planner", None)
-        if planner is None or not planner.prior:
-            return None
-        state = planner._plan_state
-        d = depths.double().cpu()
-        if state is None or state[1].shape != d.shape or not torch.allclose(state[1], d):
-            return None
-        W, H = targets[0].width, targets[0].height
-        return torch.stack([planner.depth_prior(state[0], cam, d, H, W) for cam in targets])
+        return None if planner is None else planner.plane_bounds(targets, depths)
 
     def render(self, images, sources, targets, depths) -> dict:
         """PSV and forward, with the per-pixel plane bounds of the last `plan_planes`."""
