@@ -323,6 +323,78 @@ def test_depth_prior_keeps_each_pixel_near_the_scene_points_around_it():
     assert int(none[0].max()) == 0 and int(none[1].min()) == 63
 
 
+def test_ambiguous_matches_widen_the_bounds_only_near_them():
+    """Checked points on z = 3 over the whole view and ambiguous matches (4th column 1) on z = 6 in
+    a patch: cells within prior_ambiguous_reach of the patch may use the planes around z = 6 as
+    well, cells farther away, and every cell without the flagged rows, may not."""
+    cam = two_plane_camera(0.0)
+    W, H = cam.width, cam.height
+
+    def plane_points(z, x0, x1, y0, y1):
+        ys, xs = torch.meshgrid(torch.arange(y0, y1, 2.0, dtype=f64), torch.arange(x0, x1, 2.0, dtype=f64), indexing="ij")
+        pix = torch.stack([xs.flatten(), ys.flatten(), torch.ones(xs.numel(), dtype=f64)])
+        return (torch.linalg.solve(cam.K, pix) * z).T  # (N, 3), camera = world
+
+    checked = plane_points(3.0, 0, W, 0, H)
+    amb = plane_points(6.0, 96, 112, 40, 56)  # cells (5..6, 12..13) of 8 px
+    flagged = torch.cat([torch.cat([checked, torch.zeros(len(checked), 1, dtype=f64)], 1),
+                         torch.cat([amb, torch.ones(len(amb), 1, dtype=f64)], 1)])
+    depths = plane_depths(0.5, 100.0, 64)
+    model = ClassicRenderer(num_planes=64, prior_cell=8, prior_reach=1, prior_pad=2.0, prior_ambiguous_reach=1)
+    j3, j6 = (int((depths - z).abs().argmin()) for z in (3.0, 6.0))
+    wide = model.depth_prior(flagged, cam, depths, H, W)
+    plain = model.depth_prior(checked, cam, depths, H, W)
+    for y, x in ((48, 104), (48, 90)):  # in the patch; one cell beside it
+        assert wide[0, y, x] <= j3 and wide[1, y, x] >= j6, (y, x, wide[:, y, x], j3, j6)
+        assert plain[0, y, x] <= j3 <= plain[1, y, x] < j6, (y, x, plain[:, y, x], j3, j6)
+    for y, x in ((48, 40), (10, 104)):  # far from the patch: as without it
+        assert torch.equal(wide[:, y, x], plain[:, y, x]) and wide[1, y, x] < j6, (y, x, wide[:, y, x])
+
+
+def test_scene_points_keep_ambiguous_matches_apart():
+    """Repeated bars: matches that fail the uniqueness test but pass the looser one come back as a
+    separate set (the checked points are unchanged); with the looser test off there is none, and
+    the plan keeps them flagged for the bounds (4th column)."""
+    inputs = [two_plane_camera(0.0), two_plane_camera(0.4)]
+    imgs = torch.stack([render_columns(c) for c in inputs])
+    model = ClassicRenderer(num_planes=32, window=11)
+    P, A = model._scene_points(imgs, inputs, 0.5, 100.0, ambiguous=True)
+    assert torch.equal(P, model._scene_points(imgs, inputs, 0.5, 100.0))
+    assert A is not None and A.shape[1] == 3 and len(A) > 0
+    assert not bool((torch.cdist(A, P) < 1e-9).any())  # none of them is a checked point
+    off = ClassicRenderer(num_planes=32, window=11, prior_ambiguous=0.6)
+    assert off._scene_points(imgs, inputs, 0.5, 100.0, ambiguous=True)[1] is None
+    model.plan_passes = 1  # (the second sweep spans z = 3 alone: no repeat left in it)
+    model.plan_planes(imgs, inputs, [two_plane_camera(0.2)], plane_depths(0.5, 100.0, 32))
+    state = model._plan_state[0]
+    assert state.shape[1] == 4 and bool((state[:, 3] == 1).any()) and bool((state[:, 3] == 0).any())
+
+
+@pytest.mark.slow
+def test_ambiguous_matches_restore_the_three_view_temple(shared_data):
+    """Temple ring, inputs templeR0016, 0018, 0020, target templeR0017, the benchmark's range: the
+    top of a beam has no unique coarse match and the checked points of its front edge excluded
+    it. Measured: 28.46 dB with the ambiguous matches widening the bounds, 25.80 without, 28.71
+    with no bounds at all."""
+    from fadiv_cli import metrics
+    from fadiv_cli.render import render_views
+    from fadiv_cli.scenes import load_scene
+
+    scene = load_scene(shared_data / "middlebury_temple_ring" / "cameras.txt")
+    by = {Path(v.name).stem: v for v in scene.views}
+    inputs = [by[f"templeR00{n}"] for n in (16, 18, 20)]
+    target = by["templeR0017"]
+
+    def score(**kw):
+        out = {}
+        render_views(inputs, [target.camera], ClassicRenderer(**kw), near=0.48, far=0.67,
+                     on_frame=lambda i, rgb, masks: out.__setitem__(i, rgb))
+        return float(metrics.psnr(out[0], target.image())[0])
+
+    widened, narrow = score(), score(prior_ambiguous=0.6)
+    assert widened > narrow + 1.5 and widened > 27.5, (widened, narrow)
+
+
 def test_loose_range_bars_render_as_with_a_tight_one():
     """Bars before black, the range loosened to [0.5, 100]: the plan's checked scene points limit
     each pixel's planes, so the flat black seen through the gaps no longer wins on planes in front of

@@ -15,7 +15,9 @@ best give the colour. Concretely, for a batch element:
    planes (`depth_prior`): a plane far in front of or behind every surface point around the
    pixel is not taken, however well the views agree there (black seen through a gap agrees with
    itself on every plane in front of the scene; shifted copies of a repeated structure agree on
-   planes where there is nothing);
+   planes where there is nothing); the matches the uniqueness test drops but a looser one keeps
+   widen the bounds near them, so that a surface with no checked point (texture along the
+   baseline, a slanted face) is not excluded by the checked points of another one beside it;
 
 1. matching error per plane: the mean absolute colour difference of every pair of views that
    both see the pixel, divided by the pair's mean brightness plus a floor (a normalised cost, so
@@ -62,6 +64,20 @@ around the points: 25.72 / 26.03, 26.89 / 26.85 (6 cells: loose temple lost 0.84
 Tried and dropped: a Moravec-NCC term in the matching cost (brightness-invariant, flat windows
 count as uncorrelated): tight extrapolation +0.7, loose -2.4; soft bounds (a penalty instead of
 excluding planes): tsukuba extrapolation -0.4; bounding only the near or only the far side.
+In the 3-view temple interpolation the bounds then cost 2 dB at the tight range (24.72 / 25.68;
+26.70 / 26.76 without them): the top of a beam, its texture along the baseline, and slanted faces
+have no unique coarse match (two minima, 0.55 and 0.61), and the checked points of another surface
+1-3 cells away (the beam's front edge, 0.54) bounded them. Matches that fail the uniqueness test
+but pass a looser one (best below 0.9 of the second minimum), confirmed by another view, now widen
+the bounds of the cells within 3 of them (`prior_ambiguous`): 26.57 / 26.67, every other group
+within 0.1 (2-view temple 25.76 / 26.02, 26.90 / 26.85). Tried and dropped: cells with fewer than
+30-80 points within reach counted as empty (tight 26.56-26.84, loose 0.6-0.7 under it) or given a
+wider reach (the beam's edge bounds it again: loose -0.8); bounds widened with the distance to the
+points by 2-8 plane spacings a cell (2-view extrapolation -0.4 to -0.9, 3-view -1.5 to -2.7), on
+the far side only (-0.5, -0.7); the ambiguous matches as ordinary points (extrapolation -0.3) or
+leaving their cells unbounded (3-view extrapolation -0.2 to -1.0); the looser test at 1.0 or a
+reach of 4 (2-view loose interpolation -0.37, -0.33); more coarse matches for every use
+(plan_unique 0.8, plan_size 240 or 320: 3-view tight 25.3-26.3).
 Not differentiable (cv2 box filters, inpainting); it has no parameters.
 """
 
@@ -146,6 +162,8 @@ class ClassicRenderer(PlaneSweepRenderer):
         prior_reach: int = 3,
         prior_pad: float = 2.0,
         prior_min_points: int = 3,
+        prior_ambiguous: float = 0.9,
+        prior_ambiguous_reach: int = 3,
     ):
         """Every tuning knob of the renderer, checked and stored (a long function because the knobs are
         many: each one line, documented here, measured in the module docstring).
@@ -187,6 +205,11 @@ class ClassicRenderer(PlaneSweepRenderer):
             prior_reach: the bounds of a cell take the points of this many cells around.
             prior_pad: ... widened by this many plane spacings.
             prior_min_points: a cell with fewer points counts as empty.
+            prior_ambiguous: matches that fail the uniqueness test but whose cost is below this
+                fraction of the second minimum's (and that another view confirms) widen the bounds
+                of the cells they fall in, and of those `prior_ambiguous_reach` cells around, to
+                their depths (`plan_unique` or less: off).
+            prior_ambiguous_reach: ... see prior_ambiguous.
             cost_scale: the windowed cost is computed on the warped views shrunk by this factor
                 (area average; window and shift shrunk alike) and its logits enlarged back
                 (bilinear); the colours and the per-pixel plane bounds stay at full resolution.
@@ -232,6 +255,8 @@ class ClassicRenderer(PlaneSweepRenderer):
         self.prior_reach = int(prior_reach)
         self.prior_pad = float(prior_pad)
         self.prior_min_points = int(prior_min_points)
+        self.prior_ambiguous = float(prior_ambiguous)
+        self.prior_ambiguous_reach = int(prior_ambiguous_reach)
 
     def frame_bytes(self, width: int, height: int, num_views: int) -> int:
         """Rough peak memory of one frame of `render` on the CPU, which builds no PSV: per worker
@@ -287,39 +312,39 @@ class ClassicRenderer(PlaneSweepRenderer):
         return torch.stack([self.depth_prior(state[0], cam, d, H, W) for cam in targets])
 
     def depth_prior(self, points: torch.Tensor, cam, depths: torch.Tensor, H: int, W: int) -> torch.Tensor:
-        """Allowed planes per pixel, (2, H, W) int64 [first, last], from scene points (N, 3) world.
+        """Allowed planes per pixel, (2, H, W) int64 [first, last], from scene points (N, 3) world,
+        or (N, 4): a fourth column 1 marks an ambiguous match (see below), 0 a checked one.
 
-        The points are projected into `cam`; per cell of `prior_cell` px the nearest and farthest
-        disparity among them, spread over `prior_reach` cells around, widened by `prior_pad` of the
-        plane spacing; cells with no point nearby take the range of the points' disparities
-        (`plan_quantile` quantiles). A plane far in front of or behind every surface point near a
-        pixel is not where that pixel's surface is, however well the views agree there.
+        The checked points are projected into `cam`; per cell of `prior_cell` px the nearest and
+        farthest disparity among them, spread over `prior_reach` cells around, widened by
+        `prior_pad` of the plane spacing; cells with no point nearby take the range of the points'
+        disparities (`plan_quantile` quantiles). A plane far in front of or behind every surface
+        point near a pixel is not where that pixel's surface is, however well the views agree there.
+        The ambiguous matches (textured, confirmed by another view, but with a second cost minimum
+        nearly as good: `prior_ambiguous`) widen the bounds of the cells within
+        `prior_ambiguous_reach` of them to their depths: their surface has no checked point (a
+        beam along the baseline, a slanted top), and the checked points of another surface near
+        it would otherwise exclude it.
         """
-        import cv2
-
         D = depths.shape[0]
-        Xc = cam.R @ points.T + cam.t[:, None]
-        z = Xc[2]
-        uv = (cam.K @ Xc) / z.clamp(min=1e-12)
+        amb = None
+        if points.shape[1] == 4:
+            flag = points[:, 3] > 0.5
+            amb, points = points[flag, :3], points[~flag, :3]
+        full = torch.stack([torch.zeros(H, W, dtype=torch.long), torch.full((H, W), D - 1, dtype=torch.long)])
         c = self.prior_cell
         gh, gw = -(-H // c), -(-W // c)
-        x, y = (uv[0] / c).floor().long(), (uv[1] / c).floor().long()
-        ok = (z > 1e-9) & (x >= 0) & (x < gw) & (y >= 0) & (y < gh)
-        full = torch.stack([torch.zeros(H, W, dtype=torch.long), torch.full((H, W), D - 1, dtype=torch.long)])
-        if int(ok.sum()) < 50:
+        cell, u = _cell_disparities(points, cam, c, gh, gw)
+        if u.numel() < 50:
             return full
-        u = (1.0 / z[ok]).float()
-        cell = y[ok] * gw + x[ok]
-        umin = torch.full((gh * gw,), float("inf")).scatter_reduce_(0, cell, u, "amin")
-        umax = torch.full((gh * gw,), float("-inf")).scatter_reduce_(0, cell, u, "amax")
-        if self.prior_min_points > 1:
-            count = torch.zeros(gh * gw).scatter_add_(0, cell, torch.ones_like(u))
-            few = count < self.prior_min_points
-            umin[few], umax[few] = float("inf"), float("-inf")
-        r = 2 * self.prior_reach + 1
-        kern = np.ones((r, r), np.uint8)
-        umin = torch.from_numpy(cv2.erode(umin.view(gh, gw).numpy(), kern, borderType=cv2.BORDER_REPLICATE))
-        umax = torch.from_numpy(cv2.dilate(umax.view(gh, gw).numpy(), kern, borderType=cv2.BORDER_REPLICATE))
+        umin, umax = _cell_bounds(cell, u, gh, gw, self.prior_min_points)
+        umin, umax = _spread(umin, umax, self.prior_reach)
+        if amb is not None and amb.shape[0] > 0:
+            ca, ua = _cell_disparities(amb, cam, c, gh, gw)
+            amin, amax = _spread(*_cell_bounds(ca, ua, gh, gw, self.prior_min_points), self.prior_ambiguous_reach)
+            has = torch.isfinite(umin)  # cells with no checked point near take the whole range anyway
+            umin = torch.where(has, torch.minimum(umin, amin), umin)
+            umax = torch.where(has, torch.maximum(umax, amax), umax)
         lo_q, hi_q = torch.quantile(u, torch.tensor([self.plan_quantile, 1 - self.plan_quantile]))
         empty = ~torch.isfinite(umin)
         umin[empty], umax[empty] = lo_q, hi_q
@@ -603,7 +628,7 @@ class ClassicRenderer(PlaneSweepRenderer):
         workers = max(1, self.threads or prev)
         torch.set_num_threads(1)  # small tensors: threads within an op only contend
         try:
-            P, step_u = self._plan_scene_points(images, sources, near, far, workers)
+            P, A, step_u = self._plan_scene_points(images, sources, near, far, workers)
         finally:
             torch.set_num_threads(prev)
         if P is None:
@@ -626,11 +651,15 @@ class ClassicRenderer(PlaneSweepRenderer):
         if hi <= lo:
             return depths
         planned = self._spread_planes(u, lo, hi, D, sources)
+        if A is not None:  # the ambiguous matches travel with the checked points, flagged
+            P = torch.cat([torch.cat([P, torch.zeros(len(P), 1, dtype=P.dtype)], 1),
+                           torch.cat([A, torch.ones(len(A), 1, dtype=A.dtype)], 1)])
         self._plan_state = (P, planned.clone())
         return planned
 
     def _plan_scene_points(self, images, sources, near: float, far: float, workers: int = 1):
-        """(checked world points (N, 3) or None, disparity step of the last coarse sweep) for `plan_planes`.
+        """(checked world points (N, 3) or None, ambiguous ones (M, 3) or None, disparity step of
+        the last coarse sweep) for `plan_planes` (`_scene_points`, of the last sweep).
 
         The first sweep spans [near, far]; each further one (`plan_passes`) the range the points
         of the previous one span (its quantiles, widened), so that a loose range ends with the
@@ -647,7 +676,7 @@ class ClassicRenderer(PlaneSweepRenderer):
         ])).permute(0, 3, 1, 2).contiguous()  # (V, 3, h, w)
         cams = [c.scaled(w, h) for c in sources]
         Dc = self.plan_coarse_planes
-        P = self._scene_points(small, cams, near, far, workers)
+        P, A = self._scene_points(small, cams, near, far, workers, ambiguous=True)
         step_u = (1.0 / near - 1.0 / far) / (Dc - 1)
         for _ in range(self.plan_passes - 1):
             if P is None or P.shape[0] < 50:
@@ -661,11 +690,11 @@ class ClassicRenderer(PlaneSweepRenderer):
             lo, hi = max(0.5 / far, lo - pad), min(2.0 / near, hi + pad)
             if hi <= lo:
                 break
-            P2 = self._scene_points(small, cams, 1.0 / hi, 1.0 / lo, workers)
+            P2, A2 = self._scene_points(small, cams, 1.0 / hi, 1.0 / lo, workers, ambiguous=True)
             if P2 is None or P2.shape[0] < 50:
                 break
-            P, step_u = P2, (hi - lo) / (Dc - 1)
-        return P, step_u
+            P, A, step_u = P2, A2, (hi - lo) / (Dc - 1)
+        return P, A, step_u
 
     def _spread_planes(self, u: torch.Tensor, lo: float, hi: float, D: int, sources: list) -> torch.Tensor:
         """D depths (near first) over the disparities [lo, hi], denser where the disparities u (N,) are.
@@ -691,34 +720,59 @@ class ClassicRenderer(PlaneSweepRenderer):
         u_planes = torch.from_numpy(np.interp(q.numpy(), cdf.numpy(), edges.numpy()))
         return 1.0 / u_planes.flip(0)  # near (largest disparity) first
 
-    def _scene_points(self, small, cams, near: float, far: float, workers: int = 1) -> torch.Tensor | None:
+    def _scene_points(self, small, cams, near: float, far: float, workers: int = 1, ambiguous: bool = False):
         """World points (N, 3) of the confident coarse matches over [near, far] that pass the
         uniqueness test (`plan_unique`) and the left-right check (`plan_check`), or None; the
-        sweeps into the V cameras run on up to `workers` threads."""
+        sweeps into the V cameras run on up to `workers` threads.
+
+        With `ambiguous`, a pair (those points, the ambiguous ones (M, 3) or None): matches that
+        fail the uniqueness test but pass the looser `prior_ambiguous` one, confirmed by another
+        view's match (checked or ambiguous).
+        """
         from fadiv_cli.psv import plane_depths
 
         Dc, V = self.plan_coarse_planes, len(cams)
         cdep = plane_depths(near, far, Dc)  # (Dc,)
-        def depth_map(i):
+        nan = float("nan")
+        loose = ambiguous and self.prior and self.prior_ambiguous > self.plan_unique
+
+        def depth_maps(i):
             torch.set_num_threads(1)  # OpenMP keeps the thread count per thread
-            z, unique = self._plan_depth_map(small, cams, i, cdep, 5)
-            return torch.where(unique, z, torch.full_like(z, float("nan")))
+            z, unique, ratio = self._plan_depth_map(small, cams, i, cdep, 5)
+            checked = torch.where(unique, z, torch.full_like(z, nan))
+            return checked, (torch.where(ratio < self.prior_ambiguous, z, torch.full_like(z, nan)) if loose else None)
 
         # one input camera per worker thread (independent sweeps; the ops release the GIL)
         groups = [list(range(V))[w::workers] for w in range(min(V, workers))]
         maps = {}
-        for g, zs in zip(groups, _run_groups(lambda g: [depth_map(i) for i in g], groups)):
+        for g, zs in zip(groups, _run_groups(lambda g: [depth_maps(i) for i in g], groups)):
             maps.update(zip(g, zs))
-        zmaps = [maps[i] for i in range(V)]
+        zmaps = [maps[i][0] for i in range(V)]
         du = (1.0 / near - 1.0 / far) / (Dc - 1)
-        points = [_consistent_points(zmaps, cams, i, self.plan_check * du) if self.plan_check > 0
+        tol = self.plan_check * du
+        points = [_consistent_points(zmaps, cams, i, tol) if self.plan_check > 0
                   else _lift(zmaps[i], cams[i]) for i in range(V)]
         points = [p for p in points if p is not None]
-        return torch.cat(points) if points else None
+        P = torch.cat(points) if points else None
+        if not ambiguous:
+            return P
+        if not loose:
+            return P, None
+        amb = []
+        for i in range(V):
+            # camera i's ambiguous matches against the other views' checked or ambiguous ones
+            only = torch.where(torch.isnan(zmaps[i]), maps[i][1], torch.full_like(zmaps[i], nan))
+            looser = [only if j == i else maps[j][1] for j in range(V)]
+            q = _consistent_points(looser, cams, i, tol) if self.plan_check > 0 else _lift(only, cams[i])
+            if q is not None:
+                amb.append(q)
+        return P, (torch.cat(amb) if amb else None)
 
-    def _plan_depth_map(self, small, cams, i, cdep, k) -> tuple[torch.Tensor, torch.Tensor]:
+    def _plan_depth_map(self, small, cams, i, cdep, k) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Depth (h, w) float64 in input camera i of its confident coarse matches, NaN elsewhere,
-        and (h, w) bool: the matches that also pass the uniqueness test (`plan_unique`).
+        (h, w) bool: the matches that also pass the uniqueness test (`plan_unique`), and (h, w)
+        float32: the ratio of the best cost to the best more than two coarse planes away (0 with
+        no uniqueness test).
 
         The depth is refined between planes by a parabola through the cost minimum and its two
         neighbours (planes are even in disparity, so the refinement is in disparity).
@@ -755,18 +809,19 @@ class ClassicRenderer(PlaneSweepRenderer):
         mu = cv2.blur(gray, (k, k))
         var = torch.from_numpy(np.maximum(cv2.blur(gray * gray, (k, k)) - mu * mu, 0))
         ok = (n_seen > Dc // 4) & (best < self.plan_ratio * mean) & (idx > 0) & (idx < Dc - 1) & (var > self.plan_var)
-        unique = ok
+        unique, ratio = ok, torch.zeros_like(best)
         if self.plan_unique < 1:  # uniqueness: no second minimum nearly as good away from the best
             j = torch.arange(Dc)[:, None, None]
             second = cost.masked_fill((j - idx[None]).abs() <= 2, torch.inf).min(dim=0).values
             unique = ok & (best < self.plan_unique * second)
+            ratio = best / second
         lo_i, hi_i = (idx - 1).clamp(min=0), (idx + 1).clamp(max=Dc - 1)
         c_lo, c_hi = cost.gather(0, lo_i[None])[0], cost.gather(0, hi_i[None])[0]
         curv = c_lo + c_hi - 2 * best
         off = torch.where(ok & (curv > 1e-9) & torch.isfinite(c_lo + c_hi), 0.5 * (c_lo - c_hi) / curv.clamp(min=1e-9), torch.zeros_like(best))
         disp = 1.0 / cdep  # (Dc,) even steps
         u = disp[idx] + off.clamp(-0.5, 0.5).double() * (disp[1] - disp[0])
-        return torch.where(ok, 1.0 / u, torch.full_like(u, float("nan"))), unique
+        return torch.where(ok, 1.0 / u, torch.full_like(u, float("nan"))), unique, ratio
 
     def _view_weights(self, vol: torch.Tensor, val: torch.Tensor) -> list[float]:
         """Blend weight per view: views nearer the target pose weigh more.
@@ -885,6 +940,38 @@ def _run_groups(fn, groups: list) -> list:
 
     with ThreadPoolExecutor(len(groups)) as pool:
         return list(pool.map(in_mode, groups))
+
+
+def _cell_disparities(points: torch.Tensor, cam, c: int, gh: int, gw: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """(flat cell index (M,) int64, disparity (M,) float32) of the points (N, 3) world in front of
+    `cam` that fall in its grid of (gh, gw) cells of c px."""
+    Xc = cam.R @ points.T + cam.t[:, None]
+    z = Xc[2]
+    uv = (cam.K @ Xc) / z.clamp(min=1e-12)
+    x, y = (uv[0] / c).floor().long(), (uv[1] / c).floor().long()
+    ok = (z > 1e-9) & (x >= 0) & (x < gw) & (y >= 0) & (y < gh)
+    return y[ok] * gw + x[ok], (1.0 / z[ok]).float()
+
+
+def _cell_bounds(cell: torch.Tensor, u: torch.Tensor, gh: int, gw: int, min_points: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Least and greatest disparity (gh, gw) of each cell's points; +inf / -inf in cells with
+    fewer than `min_points`."""
+    umin = torch.full((gh * gw,), float("inf")).scatter_reduce_(0, cell, u, "amin")
+    umax = torch.full((gh * gw,), float("-inf")).scatter_reduce_(0, cell, u, "amax")
+    if min_points > 1:
+        few = torch.zeros(gh * gw).scatter_add_(0, cell, torch.ones_like(u)) < min_points
+        umin[few], umax[few] = float("inf"), float("-inf")
+    return umin.view(gh, gw), umax.view(gh, gw)
+
+
+def _spread(umin: torch.Tensor, umax: torch.Tensor, reach: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The least of umin and the greatest of umax (gh, gw) over the cells within `reach`."""
+    import cv2
+
+    kern = np.ones((2 * reach + 1, 2 * reach + 1), np.uint8)
+    lo = torch.from_numpy(cv2.erode(umin.contiguous().numpy(), kern, borderType=cv2.BORDER_REPLICATE))
+    hi = torch.from_numpy(cv2.dilate(umax.contiguous().numpy(), kern, borderType=cv2.BORDER_REPLICATE))
+    return lo, hi
 
 
 def _lift(z: torch.Tensor, cam, where: torch.Tensor | None = None) -> torch.Tensor | None:
