@@ -70,7 +70,10 @@ have no unique coarse match (two minima, 0.55 and 0.61), and the checked points 
 1-3 cells away (the beam's front edge, 0.54) bounded them. Matches that fail the uniqueness test
 but pass a looser one (best below 0.9 of the second minimum), confirmed by another view, now widen
 the bounds of the cells within 3 of them (`prior_ambiguous`): 26.57 / 26.67, every other group
-within 0.1 (2-view temple 25.76 / 26.02, 26.90 / 26.85). Tried and dropped: cells with fewer than
+within 0.1 (2-view temple 25.76 / 26.02, 26.90 / 26.85); with 48 planes and cost_scale 2: 24.65 /
+25.66 -> 26.53 / 26.60 (26.65 / 26.56 without bounds), every other group within 0.1 (3-view
+temple extrapolation 22.40 / 22.57 -> 22.30 / 22.47). The rest was measured with 64 planes and
+cost_scale 1 (figures against 24.72 / 25.68 and the groups above). Tried and dropped: cells with fewer than
 30-80 points within reach counted as empty (tight 26.56-26.84, loose 0.6-0.7 under it) or given a
 wider reach (the beam's edge bounds it again: loose -0.8); bounds widened with the distance to the
 points by 2-8 plane spacings a cell (2-view extrapolation -0.4 to -0.9, 3-view -1.5 to -2.7), on
