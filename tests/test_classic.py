@@ -374,7 +374,7 @@ def test_scene_points_keep_ambiguous_matches_apart():
 def test_ambiguous_matches_restore_the_three_view_temple(shared_data):
     """Temple ring, inputs templeR0016, 0018, 0020, target templeR0017, the benchmark's range: the
     top of a beam has no unique coarse match and the checked points of its front edge excluded
-    it. Measured: 28.46 dB with the ambiguous matches widening the bounds, 25.80 without, 28.71
+    it. Measured: 28.45 dB with the ambiguous matches widening the bounds, 25.86 without, 28.66
     with no bounds at all."""
     from fadiv_cli import metrics
     from fadiv_cli.render import render_views
