@@ -566,3 +566,25 @@ def test_plane_select_plan_leaves_its_modules_and_weights_alone():
     keys, mods = list(net.state_dict()), [n for n, _ in net.named_modules()]
     net.plan_planes(imgs, inputs, [two_plane_camera(0.2)], plane_depths(2.0, 20.0, 16))
     assert list(net.state_dict()) == keys and [n for n, _ in net.named_modules()] == mods
+
+
+def test_very_loose_range_sweeps_where_the_features_are():
+    """[0.1, 1000] over a scene at 3-8: the coarse planes would step ~10 px, over the scene; the
+    first sweep then spans the triangulated features' range (widened to 2 px steps) and the render
+    is as with a tight range. Measured: 34.96 dB (tight [2.5, 12]: 34.54); without it 21.24."""
+    inputs = [two_plane_camera(0.0), two_plane_camera(0.4)]
+    imgs = torch.stack([render_two_planes(c) for c in inputs])
+    tgt = two_plane_camera(0.2)
+    gt = render_two_planes(tgt)
+    scores = {}
+    for step in (2.0, 0.0):
+        model = ClassicRenderer(num_planes=32, window=11, plan_max_step=step)
+        near, far = model._sweep_range(imgs, inputs, 0.1, 1000.0)
+        if step:
+            assert 0.1 < near < 3.0 and far <= 1000.0  # narrowed on the near side, around the scene
+        else:
+            assert (near, far) == (0.1, 1000.0)
+        assert model._sweep_range(imgs, inputs, 2.5, 12.0) == (2.5, 12.0)  # a tight range is kept
+        depths = model.plan_planes(imgs, inputs, [tgt], plane_depths(0.1, 1000.0, 32))
+        scores[step] = psnr(model.render(imgs, inputs, [tgt], depths)["rgb"][0], gt)
+    assert scores[2.0] > 32.0 and scores[0.0] < scores[2.0] - 6.0, scores

@@ -44,6 +44,12 @@ range; every group within 0.05 dB or better unless said): 64 planes, full-resolu
 cost on 2x shrunk views 25.17 (fern extrapolation +0.10); with 48 planes 25.15 (cones extrapolation
 -0.04); full-resolution cost with 48 / 40 / 32 planes 25.10 / 25.09 / 25.07 (temple extrapolation
 -0.04 / -0.12 / -0.17). A fern frame (504x378, 2 cores): 683 -> 392 ms (bench_classic_speed.py).
+A range far looser than the scene (`_sweep_range`): temple 16+18 -> 17 (tight [0.48, 0.67]: 28.87
+dB) with the range loosened x0.7/x2, x0.5/x4, x0.4/x10, x0.3/x30, x0.2/x150 gave 23.75, 28.31,
+27.69, 27.28, 13.56 dB (the coarse planes step 2.7 to 12.6 px); sweeping first around the
+triangulated features: 28.42 at every one. On the benchmark it moves only temple's loose figures
+(2-view interpolation +0.09, 3-view -1.2 / -0.4: there the loose range had been the better one,
+now it renders as the tight one); fern, cones and tsukuba step under 2 px even at x0.2/x150.
 
 Defaults were chosen on held-out real views (benchmarks/bench_classic.py --quick, 8 tasks over the
 four scenes): 64 planes matched 96 and 128 within 0.05 dB; a 31 px window beat 21 by 0.3 dB and 15
@@ -158,6 +164,7 @@ class ClassicRenderer(PlaneSweepRenderer):
         plan_unique: float = 0.6,
         plan_passes: int = 2,
         plan_refine_margin: float = 1.0,
+        plan_max_step: float = 2.0,
         fill: str = "nearest",
         cost_scale: int = 2,
         prior: bool = True,
@@ -203,6 +210,10 @@ class ClassicRenderer(PlaneSweepRenderer):
                 two coarse planes away (1: no uniqueness test).
             plan_passes: coarse sweeps; each after the first spans the range the previous found.
             plan_refine_margin: that range is widened by this fraction of it on each side.
+            plan_max_step: when the first coarse sweep's planes would step more than this many
+                pixels (at its resolution, between the widest pair of inputs) over the given range,
+                it spans the range of the inputs' triangulated feature matches instead, within the
+                given one (`_sweep_range`; 0: never).
             prior: bound each pixel's planes by the checked points around it (`depth_prior`).
             prior_cell: cell size, in target pixels, of the points' depth bounds.
             prior_reach: the bounds of a cell take the points of this many cells around.
@@ -253,6 +264,7 @@ class ClassicRenderer(PlaneSweepRenderer):
         self.plan_unique = float(plan_unique)
         self.plan_passes = int(plan_passes)
         self.plan_refine_margin = float(plan_refine_margin)
+        self.plan_max_step = float(plan_max_step)
         self.prior = bool(prior)
         self.prior_cell = int(prior_cell)
         self.prior_reach = int(prior_reach)
@@ -631,7 +643,8 @@ class ClassicRenderer(PlaneSweepRenderer):
         workers = max(1, self.threads or prev)
         torch.set_num_threads(1)  # small tensors: threads within an op only contend
         try:
-            P, A, step_u = self._plan_scene_points(images, sources, near, far, workers)
+            sweep_near, sweep_far = self._sweep_range(images, sources, near, far)
+            P, A, step_u = self._plan_scene_points(images, sources, sweep_near, sweep_far, workers)
         finally:
             torch.set_num_threads(prev)
         if P is None:
@@ -659,6 +672,45 @@ class ClassicRenderer(PlaneSweepRenderer):
                            torch.cat([A, torch.ones(len(A), 1, dtype=A.dtype)], 1)])
         self._plan_state = (P, planned.clone())
         return planned
+
+    def _sweep_range(self, images: torch.Tensor, sources: list, near: float, far: float) -> tuple[float, float]:
+        """(near, far) of the first coarse sweep: the given range, unless its `plan_coarse_planes`
+        planes would step more than `plan_max_step` px between the widest pair of inputs at the
+        sweep's resolution (a loose range, e.g. [0.1, 100], where the coarse planes step over the
+        scene: which matches get checked then varies with the range, and so does the render);
+        then the disparities of the inputs' triangulated feature matches (`fadiv_cli.depth_range.estimate_depth_range`, with its margins), widened
+        evenly to what the coarse planes cover at that step, within the given range. The given
+        range when the features give none."""
+        from fadiv_cli.depth_range import estimate_depth_range
+        from fadiv_cli.errors import SceneError
+
+        if self.plan_max_step <= 0:
+            return near, far
+        H, W = images.shape[-2:]
+        s = min(1.0, self.plan_size / max(H, W))
+        f = s * sum(float(c.K[0, 0]) for c in sources) / len(sources)
+        base = max(float((a.center - b.center).norm()) for a, b in combinations(sources, 2))
+        span = self.plan_max_step * max(self.plan_coarse_planes - 1, 1) / max(f * base, 1e-12)  # disparity
+        u_near, u_far = 1.0 / near, 1.0 / far
+        if u_near - u_far <= span:
+            return near, far
+        views = [_PlanView(f"input {i}", cam, img) for i, (cam, img) in enumerate(zip(sources, images))]
+        try:
+            near_f, far_f, _ = estimate_depth_range(views)
+        except SceneError:
+            return near, far
+        # the features' disparities, widened evenly to the span the coarse planes cover at the
+        # largest step, kept inside the given range
+        hi, lo = min(u_near, 1.0 / near_f), max(u_far, 1.0 / far_f)
+        if hi <= lo:
+            return near, far
+        grow = max(0.0, span - (hi - lo)) / 2
+        hi, lo = hi + grow, lo - grow
+        if hi > u_near:
+            hi, lo = u_near, lo - (hi - u_near)
+        if lo < u_far:
+            hi, lo = min(u_near, hi + (u_far - lo)), u_far
+        return 1.0 / hi, 1.0 / lo
 
     def _plan_scene_points(self, images, sources, near: float, far: float, workers: int = 1):
         """(checked world points (N, 3) or None, ambiguous ones (M, 3) or None, disparity step of
@@ -843,6 +895,16 @@ class ClassicRenderer(PlaneSweepRenderer):
             par.append(float((diff * m).sum() / m.sum().clamp(min=1.0)) + 1e-3)
         w = [p ** -self.view_power for p in par]
         return [x * V / sum(w) for x in w]
+
+
+class _PlanView:
+    """An input view as `fadiv_cli.depth_range.estimate_depth_range` reads it: name, camera, image()."""
+
+    def __init__(self, name: str, camera, image: torch.Tensor):
+        self.name, self.camera, self._image = name, camera, image
+
+    def image(self) -> torch.Tensor:
+        return self._image
 
 
 class _Scratch:
