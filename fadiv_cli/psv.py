@@ -184,39 +184,41 @@ class PlaneWarper:
         self.Ms = self.homs.numpy()
         self.behind = _behind_planes(self.homs, self.W, self.H).numpy()
 
-    def warp_plane(self, b: int, v: int, d: int, rgb: np.ndarray, mask: np.ndarray) -> None:
-        """Plane d of view v (of target b of `self.homs`) into rgb (3, H, W) and mask (H, W), float32."""
+    def warp_mask(self, b: int, v: int, d: int, mask: np.ndarray) -> None:
+        """Validity (H, W) float32 of plane d of view v (of target b of `self.homs`) into `mask`."""
         import cv2
 
-        W, H = self.W, self.H
         M = self.Ms[b, v, d]
-        cv2.warpPerspective(self.ones, M, (W, H), dst=mask, flags=_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        cv2.warpPerspective(self.ones, M, (self.W, self.H), dst=mask, flags=_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         if self.behind[b, v, d]:
-            mask *= _front_mask(M, W, H)
-        Mp = _PADDED_FROM_SRC @ M  # padded_homo_tgt
+            mask *= _front_mask(M, self.W, self.H)
+
+    def warp_channel(self, b: int, v: int, d: int, c: int, out: np.ndarray) -> None:
+        """Colour channel c (H, W) float32 of plane d of view v into `out`, not yet masked."""
+        import cv2
+
+        Mp = _PADDED_FROM_SRC @ self.Ms[b, v, d]  # padded_homo_tgt
+        cv2.warpPerspective(self.padded[v, c], Mp, (self.W, self.H), dst=out, flags=_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+
+    def warp_plane(self, b: int, v: int, d: int, rgb: np.ndarray, mask: np.ndarray) -> None:
+        """Plane d of view v (of target b of `self.homs`) into rgb (3, H, W) and mask (H, W), float32."""
+        self.warp_mask(b, v, d, mask)
         for c in range(3):
-            cv2.warpPerspective(self.padded[v, c], Mp, (W, H), dst=rgb[c], flags=_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+            self.warp_channel(b, v, d, c, rgb[c])
         np.multiply(rgb, mask, out=rgb)  # (3, H, W) * (H, W): zero where invalid
 
     def warp(self, d0: int, d1: int, volume: torch.Tensor, valid: torch.Tensor, b: int = 0) -> None:
         """Planes d0..d1-1 of every view of target b into volume (V, n, 3, H, W) and valid
-        (V, n, 1, H, W), float32 contiguous, n >= d1 - d0."""
-        import cv2
-
+        (V, n, 1, H, W), float32 contiguous, n >= d1 - d0: `warp_plane` of each, in another order."""
         vol, val = volume.numpy(), valid.numpy()
-        W, H = self.W, self.H
         planes = list(enumerate(range(d0, d1)))
         for v in range(vol.shape[0]):
             # channel by channel over the planes: each source channel is read from cache n times
             for i, d in planes:
-                M = self.Ms[b, v, d]
-                cv2.warpPerspective(self.ones, M, (W, H), dst=val[v, i, 0], flags=_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-                if self.behind[b, v, d]:
-                    val[v, i, 0] *= _front_mask(M, W, H)
+                self.warp_mask(b, v, d, val[v, i, 0])
             for c in range(3):
                 for i, d in planes:
-                    cv2.warpPerspective(self.padded[v, c], _PADDED_FROM_SRC @ self.Ms[b, v, d], (W, H), dst=vol[v, i, c],
-                                        flags=_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+                    self.warp_channel(b, v, d, c, vol[v, i, c])
             for i, _ in planes:
                 np.multiply(vol[v, i], val[v, i, 0], out=vol[v, i])
 

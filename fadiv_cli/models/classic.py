@@ -1102,22 +1102,10 @@ def _colour_at(vol: torch.Tensor, val: torch.Tensor, index: torch.Tensor, where:
         (rgb (3, N), seen (N,)) for the N selected pixels in row-major order: the mean of the views
         valid at that plane (linear between the two nearest planes); seen is False where none is.
     """
-    V, D = vol.shape[:2]
-    ys, xs = where.nonzero(as_tuple=True)  # (N,), (N,)
-    idx = index[ys, xs]
-    lo = idx.floor().clamp(0, D - 1)
-    frac = (idx - lo).clamp(0, 1)
-    lo = lo.long()
-    hi = (lo + 1).clamp(max=D - 1)
-    acc = torch.zeros(3, ys.numel())
-    cnt = torch.zeros(ys.numel())
-    for v in range(V):
-        for ix, wt in ((lo, 1 - frac), (hi, frac)):
-            c = vol[v, ix, :, ys, xs]  # (N, 3)
-            m = val[v, ix, 0, ys, xs] * wt  # (N,)
-            acc += (c * m[:, None]).T
-            cnt += m
-    return acc / cnt.clamp(min=1e-8), cnt > 1e-6
+    def sample(v, ix, ys, xs):
+        return vol[v, ix, :, ys, xs].T, val[v, ix, 0, ys, xs]  # (3, N), (N,)
+
+    return _blend_planes(sample, vol.shape[0], vol.shape[1], index, where)
 
 
 def _colour_at_warped(warper, index: torch.Tensor, where: torch.Tensor):
@@ -1129,27 +1117,37 @@ def _colour_at_warped(warper, index: torch.Tensor, where: torch.Tensor):
     """
     from fadiv_cli.geometry.warp import sample_pixels
 
-    V, D = warper.homs.shape[1:3]
     src = torch.from_numpy(warper.padded[:, :, 1:-1, 1:-1])  # (V, 3, H_in, W_in)
     h_in, w_in = src.shape[-2:]
-    ys, xs = where.nonzero(as_tuple=True)  # (N,)
+
+    def sample(v, ix, ys, xs):
+        pix = torch.stack([xs.double(), ys.double(), torch.ones(xs.shape[0], dtype=torch.float64)], dim=1)  # (N, 3)
+        p = (warper.homs[0, v, ix] @ pix[:, :, None])[:, :, 0]  # (N, 3)
+        front = p[:, 2] > 1e-9
+        xy = p[:, :2] / torch.where(front, p[:, 2], torch.ones_like(p[:, 2]))[:, None]
+        inside = front & (xy[:, 0] >= -0.5) & (xy[:, 0] <= w_in - 0.5) & (xy[:, 1] >= -0.5) & (xy[:, 1] <= h_in - 0.5)
+        xy = torch.stack([xy[:, 0].clamp(0, w_in - 1), xy[:, 1].clamp(0, h_in - 1)], dim=1)
+        return sample_pixels(src[v:v + 1], xy[None, :, None])[0, :, :, 0], inside.float()  # (3, N), (N,)
+
+    return _blend_planes(sample, *warper.homs.shape[1:3], index, where)
+
+
+def _blend_planes(sample, V: int, D: int, index: torch.Tensor, where: torch.Tensor):
+    """The views' mean colour at a fractional plane index (H, W) for the pixels `where` (H, W),
+    linear between the two nearest planes: (rgb (3, N), seen (N,)). `sample(v, plane (N,) long,
+    ys (N,), xs (N,))` gives view v's colours (3, N) and validity (N,) there."""
+    ys, xs = where.nonzero(as_tuple=True)  # (N,), (N,)
     idx = index[ys, xs]
     lo = idx.floor().clamp(0, D - 1)
     frac = (idx - lo).clamp(0, 1)
     lo = lo.long()
     hi = (lo + 1).clamp(max=D - 1)
-    pix = torch.stack([xs.double(), ys.double(), torch.ones(xs.shape[0], dtype=torch.float64)], dim=1)  # (N, 3)
     acc = torch.zeros(3, ys.numel())
     cnt = torch.zeros(ys.numel())
     for v in range(V):
         for ix, wt in ((lo, 1 - frac), (hi, frac)):
-            p = (warper.homs[0, v, ix] @ pix[:, :, None])[:, :, 0]  # (N, 3)
-            front = p[:, 2] > 1e-9
-            xy = p[:, :2] / torch.where(front, p[:, 2], torch.ones_like(p[:, 2]))[:, None]
-            inside = front & (xy[:, 0] >= -0.5) & (xy[:, 0] <= w_in - 0.5) & (xy[:, 1] >= -0.5) & (xy[:, 1] <= h_in - 0.5)
-            xy = torch.stack([xy[:, 0].clamp(0, w_in - 1), xy[:, 1].clamp(0, h_in - 1)], dim=1)
-            c = sample_pixels(src[v:v + 1], xy[None, :, None])[0, :, :, 0]  # (3, N)
-            m = inside.float() * wt
+            c, ok = sample(v, ix, ys, xs)
+            m = ok * wt
             acc += c * m
             cnt += m
     return acc / cnt.clamp(min=1e-8), cnt > 1e-6
