@@ -13,6 +13,7 @@ from typing import Callable
 
 from fadiv_cli.errors import BadOptionError, FadivError, OutputError, SceneError
 
+
 def discover_scenes(root: Path) -> list[Path]:
     """Every scene under `root`, sorted: each folder that `detect_format` recognises (not searched
     further), and each RealEstate10k camera `.txt` of a folder that holds several sequences.
@@ -104,6 +105,49 @@ def write_report(path: Path, results: list[SceneResult], meta: dict) -> None:
     data["done"] = sum(r.status == "done" for r in results)
     data["skipped"] = sum(r.status == "skipped" for r in results)
     _write_json(Path(path), data)
+
+
+@dataclass
+class BatchRun:
+    """What `run_batch` did: one result per scene tried, in order, and whether a stop ended it."""
+
+    results: list[SceneResult]
+    interrupted: bool = False
+
+    @property
+    def failed(self) -> int:
+        return sum(r.status == "failed" for r in self.results)
+
+    @property
+    def terminated(self) -> bool:
+        """Stopped by SIGTERM (else by Ctrl-C), when `interrupted`."""
+        return self.interrupted and self.results[-1].error == "terminated"
+
+
+def run_batch(scenes: list[Path], root: Path, out: Path, settings: "BatchSettings", model_name: str,
+              run_job: Callable, *, report_path: Path, meta: dict, html=None,
+              on_scene: Callable | None = None) -> BatchRun:
+    """Render every scene into out/<scene key>/ (`render_scene`), in order.
+
+    After each scene its entry goes into `html` (a `fadiv_cli.report.BatchHtmlReport`, if given),
+    `on_scene(result)` is called and the JSON report `report_path` is rewritten; an interrupted or
+    terminated scene ends the batch there.
+    """
+    run = BatchRun(results=[])
+    job_runner = html.wrap(run_job) if html is not None else run_job
+    for scene in scenes:
+        key = scene_key(root, scene)
+        res = render_scene(scene, key, out / key, settings, model_name, job_runner)
+        run.results.append(res)
+        run.interrupted = res.error in ("interrupted", "terminated")
+        if html is not None:
+            html.add(res, out / key)
+        if on_scene is not None:
+            on_scene(res)
+        write_report(report_path, run.results, meta)
+        if run.interrupted:
+            break
+    return run
 
 
 @dataclass(frozen=True)

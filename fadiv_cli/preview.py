@@ -442,3 +442,38 @@ def write_preview(path: Path, preview: Preview, title: str = "") -> Path:
     with atomic_write(path, what="preview") as tmp:
         fig.savefig(tmp, format=ext.lstrip(".").replace("jpg", "jpeg"))
     return path
+
+
+def matplotlib_ok() -> bool:
+    """Whether matplotlib can be imported (an optional figure is left out without it)."""
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def preview_title(scene, trajectory, traj, views) -> str:
+    """The figure's title: scene, trajectory (kind, frames, fps) and the input views."""
+    return (f"{scene}  |  trajectory {trajectory} ({traj.kind}, {len(traj.cameras)} frames at {traj.fps:g} fps)  |  "
+            f"views {', '.join(str(v.name) for v in views)}")
+
+
+def preview_path(out, kind: str) -> Path:
+    """Where `render --preview` puts the figure: OUT_preview.png beside a video, DIR_preview.png beside a folder."""
+    out = Path(out)
+    return out.with_name(f"{out.stem}_preview.png") if kind == "video" else out.parent / f"{out.name}_preview.png"
+
+
+def write_job_preview(job, path, *, near=None, far=None, strip_files=None, strip_frames: int = STRIP_FRAMES) -> Preview:
+    """The preview of a render job (`fadiv_cli.render_job.RenderJob`) written to `path`; returns the Preview.
+
+    With `strip_files` ((frame index, file) of frames already rendered) the strip shows those frames
+    and nothing is rendered; otherwise `strip_frames` frames are rendered small with the classic renderer.
+    """
+    pv = build_preview(job.views, job.targets, near=near, far=far, scene_range=job.scene.depth_range,
+                       units=job.scene.units, frames=0 if strip_files is not None else strip_frames)
+    if strip_files is not None:
+        pv.strip = strip_from_files(strip_files)
+    write_preview(Path(path), pv, title=preview_title(job.scene_arg, job.trajectory_arg, job.trajectory, job.views))
+    return pv

@@ -7,6 +7,10 @@ and, for a failed scene, its message. Files the report makes itself (thumbnails,
 into `<stem>_files/` beside it (`report_files/` for `report.html`); everything else is linked where
 it lies, by a path relative to the report, so the folder can be moved or served as it is. Every
 user string (scene names, paths, messages) is HTML-escaped; every link is URL-quoted.
+
+The reports of the commands: `check_report_path` (render's --report, before any work),
+`write_render_report` (one render, its preview drawn when none was asked for) and
+`BatchHtmlReport` (a batch's page, rewritten after every scene).
 """
 
 from __future__ import annotations
@@ -392,3 +396,109 @@ def batch_scene(report: Path, result, sdir: Path, *, job=None, summary: dict | N
     sc.figures["scene path"] = result.path
     sc.warnings += [w for w in warnings if w not in sc.warnings]
     return sc
+
+
+MATPLOTLIB_MISSING = "no preview: matplotlib is not installed (pip install 'fadiv-cli[plot]')"
+
+
+def check_report_path(report, overwrite: bool = False) -> Path | None:
+    """--report FILE: an .html file in a folder that exists, not an existing file unless `overwrite`
+    (the render's --overwrite, or --resume: the report of a resumed render replaces the old one);
+    checked before any work."""
+    if report is None:
+        return None
+    path = Path(report)
+    if path.suffix.lower() not in (".html", ".htm"):
+        raise OutputError(f"report {path} must be an .html file: e.g. --report {path.with_suffix('.html')}")
+    if not path.parent.is_dir():
+        raise OutputError(f"report folder {path.parent} does not exist: create it first")
+    if path.is_dir():
+        raise OutputError(f"report {path} is a folder: give an .html file name")
+    if path.exists() and not overwrite:
+        raise OutputError(f"report {path} already exists: pass --overwrite to replace it")
+    return path
+
+
+def write_render_report(report: Path, job, summary: dict | None, *, model: str, preview: Path | None, near, far,
+                        status: str = "done", error: str | None = None) -> Path:
+    """`render --report FILE`: one scene's report; without --preview a preview is drawn into the
+    report's files folder (a missing matplotlib or a failing preview becomes a warning in the report)."""
+    from fadiv_cli.errors import FadivError
+    from fadiv_cli.preview import matplotlib_ok, write_job_preview
+
+    notes = []
+    if preview is None:
+        if not matplotlib_ok():
+            notes.append(MATPLOTLIB_MISSING)
+        else:
+            target = files_dir(report) / safe_name(job.scene_arg) / "preview.png"
+            target.parent.mkdir(parents=True, exist_ok=True)
+            try:
+                write_job_preview(job, target, near=near, far=far)
+                preview = target
+            except FadivError as e:
+                notes.append(f"no preview: {e}")
+    sc = job_scene(report, job.scene_arg, job, summary, preview=preview, status=status, error=error,
+                   depth_dir=job.depth_dir)
+    sc.warnings += notes
+    meta = {"scene": job.scene_arg, "trajectory": job.trajectory_arg, "model": model, "output": str(job.out)}
+    write_report(report, "fadiv render", [sc], meta)
+    return report
+
+
+def batch_preview(job, sdir: Path, *, near, far, frame_format: str) -> Path:
+    """A batch scene's preview, sdir/preview.png, its strip taken from the frames just rendered."""
+    from fadiv_cli.preview import strip_indices, write_job_preview
+
+    frames = sdir / "frames"
+    files = [(i, frames / f"{i:06d}.{frame_format}") for i in strip_indices(len(job.targets))]
+    path = sdir / "preview.png"
+    write_job_preview(job, path, near=near, far=far, strip_files=files)
+    return path
+
+
+class BatchHtmlReport:
+    """`fadiv batch`'s HTML report, rewritten after every scene (like the JSON report).
+
+    `wrap(run_job)` keeps each scene's job and summary as the batch renders it; `add(result, sdir)`
+    draws the scene's preview (sdir/preview.png, strip from its frames) when asked and matplotlib
+    is there, adds the scene's entry and rewrites the page.
+    """
+
+    def __init__(self, path: Path, meta: dict, *, preview: bool, near=None, far=None, frame_format: str = "png"):
+        self.path = Path(path)
+        self.meta = {k: str(v) for k, v in meta.items()}
+        self.preview = preview
+        self.near, self.far, self.frame_format = near, far, frame_format
+        self.entries = []
+        self._last = None
+
+    def wrap(self, run_job):
+        def run(job):
+            self._last = (job, None)
+            summary = run_job(job)
+            self._last = (job, summary)
+            return summary
+
+        return run
+
+    def add(self, result, sdir: Path) -> None:
+        from fadiv_cli.errors import FadivError
+        from fadiv_cli.preview import matplotlib_ok
+
+        job, summary = self._last or (None, None)
+        self._last = None
+        notes, preview = [], None
+        if self.preview and job is not None and result.status == "done":
+            if not matplotlib_ok():
+                notes.append(MATPLOTLIB_MISSING)
+            else:
+                try:
+                    preview = batch_preview(job, Path(sdir), near=self.near, far=self.far,
+                                            frame_format=self.frame_format)
+                except FadivError as e:
+                    notes.append(f"no preview: {e}")
+        self.entries.append(batch_scene(self.path, result, Path(sdir), job=job,
+                                        summary=summary.to_dict() if summary is not None else None,
+                                        preview=preview, frame_format=self.frame_format, warnings=notes))
+        write_report(self.path, "fadiv batch", self.entries, self.meta)

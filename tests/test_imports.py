@@ -22,12 +22,12 @@ LAYERS = [
     ("geometry", ["fadiv_cli.geometry"]),
     ("data", ["fadiv_cli.scenes", "fadiv_cli.trajectories", "fadiv_cli.writers", "fadiv_cli.checkpoint",
               "fadiv_cli.psv", "fadiv_cli.depth_range", "fadiv_cli.metrics", "fadiv_cli.losses",
-              "fadiv_cli.synthetic", "fadiv_cli.report", "fadiv_cli.timing", "fadiv_cli.jobstate",
+              "fadiv_cli.synthetic", "fadiv_cli.timing", "fadiv_cli.jobstate",
               "fadiv_cli.depth_export"]),
     ("models", ["fadiv_cli.models"]),
     ("pipeline", ["fadiv_cli.render", "fadiv_cli.render_job", "fadiv_cli.batch", "fadiv_cli.evaluate",
                   "fadiv_cli.data", "fadiv_cli.train", "fadiv_cli.preview", "fadiv_cli.evaluation",
-                  "fadiv_cli.speed", "fadiv_cli.presets"]),
+                  "fadiv_cli.speed", "fadiv_cli.presets", "fadiv_cli.report"]),
     ("cli", ["fadiv_cli.cli", "fadiv_cli.__main__"]),
 ]
 

@@ -101,7 +101,7 @@ def test_table_has_the_runs_column_and_plane_weights_for_plane_select(monkeypatc
 
 
 def test_advice_names_only_models_that_run():
-    from fadiv_cli.cli.models_cmd import models_with
+    from fadiv_cli.models.catalog import models_with
 
     assert models_with("has_depth") == ["classic", "plane-select"]  # not plane-select-tiny: it needs weights
     assert models_with("has_masks") == ["plane-select"]

@@ -158,7 +158,7 @@ def test_strip_from_rendered_files(tmp_path):
 
 
 def test_preview_path_beside_the_output(tmp_path):
-    from fadiv_cli.cli.outputs import preview_path
+    from fadiv_cli.preview import preview_path
 
     assert preview_path(tmp_path / "moto.mp4", "video") == tmp_path / "moto_preview.png"
     assert preview_path(tmp_path / "frames", "frames") == tmp_path / "frames_preview.png"

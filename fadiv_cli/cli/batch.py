@@ -82,32 +82,28 @@ def batch_cmd(root, trajectory, outdir, views, num_frames, fps, crf, frame_forma
                              model_settings=model_settings(model_name, checkpoint, precision, mixed_scale))
     meta = {"root": str(rootp), "output": str(outp), "trajectory": trajectory, "model": model.name,
             "shard": f"{k}/{n}"}
-    from fadiv_cli.cli.outputs import BatchHtmlReport
+    from fadiv_cli.report import BatchHtmlReport
 
     html = BatchHtmlReport(outp / ("report.html" if n == 1 else f"report_{k}_of_{n}.html"), meta, preview=preview,
                            near=near, far=far, frame_format=frame_format)
-    results, interrupted = _render_all(scenes, rootp, outp, model, settings, meta, report_path, console, html)
-    failed = sum(r.status == "failed" for r in results)
-    _print_table(console, results, report_path, html.path)
+    run = _render_all(scenes, rootp, outp, model, settings, meta, report_path, console, html)
+    _print_table(console, run.results, report_path, html.path)
     if as_json:
         click.echo(report_path.read_text())
-    if interrupted:
-        how = "Terminated" if results[-1].error == "terminated" else "Interrupted"
+    if run.interrupted:
+        how = "Terminated" if run.terminated else "Interrupted"
         console.print(f"{how}: complete scenes and frames are kept; re-run the same command to continue.")
         raise click.exceptions.Exit(143 if how == "Terminated" else 130)
-    raise click.exceptions.Exit(min(failed, 100))
+    raise click.exceptions.Exit(min(run.failed, 100))
 
 
 def _render_all(scenes, rootp, outp, model, settings, meta, report_path, console, html):
-    """Render every scene with one progress bar; the reports (JSON, and HTML through `html`) are
-    rewritten after each scene. Returns (results, interrupted)."""
+    """`fadiv_cli.batch.run_batch` with one progress bar over the scenes and one per scene."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-    from fadiv_cli.batch import render_scene, scene_key, write_report
+    from fadiv_cli.batch import run_batch
     from fadiv_cli.cli.render import render_with_progress
 
-    results = []
-    interrupted = False
     progress = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                         TextColumn("{task.fields[fps]:.2f}/s"), TimeRemainingColumn(), console=console)
 
@@ -118,23 +114,20 @@ def _render_all(scenes, rootp, outp, model, settings, meta, report_path, console
                                     far=settings.far, batch_size=settings.batch_size, device=settings.device,
                                     progress=progress)
 
+    done = []
+
+    def on_scene(res):
+        done.append(res)
+        if res.status == "failed":
+            console.print(f"[red]failed[/red] {res.scene} ({res.path}): {res.error}")
+        el = time.perf_counter() - t_batch
+        progress.update(scenes_task, advance=1, fps=len(done) / el if el > 0 else 0.0)
+
     with progress:
         scenes_task = progress.add_task("scenes", total=len(scenes), fps=0.0)
         t_batch = time.perf_counter()
-        for scene in scenes:
-            key = scene_key(rootp, scene)
-            res = render_scene(scene, key, outp / key, settings, model.name, html.wrap(run_job))
-            results.append(res)
-            interrupted = res.error in ("interrupted", "terminated")
-            html.add(res, outp / key)
-            if res.status == "failed":
-                console.print(f"[red]failed[/red] {key} ({scene}): {res.error}")
-            el = time.perf_counter() - t_batch
-            progress.update(scenes_task, advance=1, fps=len(results) / el if el > 0 else 0.0)
-            write_report(report_path, results, meta)
-            if interrupted:
-                break
-    return results, interrupted
+        return run_batch(scenes, rootp, outp, settings, model.name, run_job, report_path=report_path, meta=meta,
+                         html=html, on_scene=on_scene)
 
 
 def _print_table(console, results, report_path, html_path):

@@ -42,10 +42,9 @@ def preview_cmd(scene, trajectory, output, views, frames_dir, num_frames, datapa
     the trajectory numbered by frame, the depth range the render would sweep, and a few frames
     rendered small with the classic renderer.
     """
-    from fadiv_cli.cli.outputs import preview_title
     from fadiv_cli.depth_range import DepthRange
     from fadiv_cli.errors import OutputError
-    from fadiv_cli.preview import FIGURE_FORMATS, build_preview, require_matplotlib, write_preview
+    from fadiv_cli.preview import FIGURE_FORMATS, build_preview, preview_title, require_matplotlib, write_preview
 
     DepthRange.from_options(near, far)
     out = Path(output)

@@ -76,13 +76,13 @@ def render_cmd(scene, trajectory, output, views, frames_dir, num_frames, fps, cr
                batch_size, masks_dir, mask_video, depth_dir, depth_video, resume, overwrite, as_json, preview, report,
                model_name, checkpoint, allow_untrained, precision, mixed_scale, device):
     """Render a fly-through of SCENE (a scene folder or pose file, or skimage:motorcycle)."""
-    from fadiv_cli.cli import outputs
     from fadiv_cli.render_job import InputOptions, prepare_render_job
+    from fadiv_cli.report import check_report_path
 
     stop_on_signals()
     view_count = check_render_options(near, far, resume, overwrite, views, model_name, checkpoint,
                                       bool(masks_dir or mask_video), bool(depth_dir or depth_video))
-    report_path = outputs.check_report_path(report, overwrite=overwrite or resume)
+    report_path = check_report_path(report, overwrite=overwrite or resume)
     if preview:
         from fadiv_cli.preview import require_matplotlib
 
@@ -103,7 +103,7 @@ def render_cmd(scene, trajectory, output, views, frames_dir, num_frames, fps, cr
         console.print(f"Note: {note}", markup=False, highlight=False)
     for warn in job.warnings:
         console.print(f"[yellow]Warning:[/yellow] {warn}", highlight=False)
-    report_args = dict(model=model.name, preview=preview_file, near=near, far=far, console=console)
+    report_args = dict(model=model.name, preview=preview_file, near=near, far=far)
     try:
         summary = render_with_progress(job, model, console=console, crf=crf, near=near, far=far,
                                        batch_size=batch_size, device=device)
@@ -112,14 +112,13 @@ def render_cmd(scene, trajectory, output, views, frames_dir, num_frames, fps, cr
             from fadiv_cli.errors import Terminated
 
             stopped = "interrupted" if isinstance(e, (KeyboardInterrupt, Terminated)) else "failed"
-            outputs.write_render_report(report_path, job, None, status=stopped, error=str(e) or stopped,
-                                        **report_args)
+            _write_report(console, report_path, job, None, status=stopped, error=str(e) or stopped, **report_args)
         raise
     if report_path is not None:
         summary.report = str(report_path)
     print_summary(console, summary)
     if report_path is not None:
-        outputs.write_render_report(report_path, job, summary.to_dict(), **report_args)
+        _write_report(console, report_path, job, summary.to_dict(), **report_args)
     if as_json:
         click.echo(json.dumps(summary.to_dict(), indent=2))
 
@@ -128,12 +127,14 @@ def _model_for(job, preview, near, far, console, model_name, checkpoint, allow_u
                device, *, masks: bool, depth: bool):
     """(the model, the preview file or None): writes the preview first when asked, loads the model and
     checks it can give the masks or depth asked for; the job's locks are released on any failure."""
-    from fadiv_cli.cli import outputs
-
     preview_file = None
     try:
         if preview:
-            preview_file = outputs.write_render_preview(job, near=near, far=far, console=console)
+            from fadiv_cli.preview import preview_path, write_job_preview
+
+            preview_file = preview_path(job.out, job.kind)
+            pv = write_job_preview(job, preview_file, near=near, far=far)
+            console.print(f"preview: {preview_file} ({pv.seconds:.1f} s)", highlight=False)
         model = load_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device)
         if masks and not model.has_masks:
             from fadiv_cli.errors import BadOptionError
@@ -145,6 +146,13 @@ def _model_for(job, preview, near, far, console, model_name, checkpoint, allow_u
         job.release()
         raise
     return model, preview_file
+
+
+def _write_report(console, report_path, job, summary, **kw) -> None:
+    from fadiv_cli.report import write_render_report
+
+    write_render_report(report_path, job, summary, **kw)
+    console.print(f"report: {report_path}", highlight=False)
 
 
 def parse_background(value):
@@ -167,7 +175,7 @@ def parse_background(value):
 
 def no_depth_error(name: str):
     """The refusal of --depth/--depth-video for a model without a plane index, naming those with one."""
-    from fadiv_cli.cli.models_cmd import models_with
+    from fadiv_cli.models.catalog import models_with
     from fadiv_cli.errors import BadOptionError
 
     can = ", ".join(models_with("has_depth"))
