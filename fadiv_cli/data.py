@@ -35,6 +35,7 @@ INTERP_GAP = (4, 13)
 EXTRAP_SOURCE_GAP = (3, 5)
 EXTRAP_TARGET_GAP = (5, 7)
 THIRD_SOURCE_GAP = (4, 13)  # third source (3 views): frames beyond the nearest source
+TIME_REVERSAL_PROB = 0.5  # share of triplets drawn backwards in time (the paper does not say)
 
 
 class SyntheticDataset(Dataset):
@@ -110,7 +111,7 @@ def sample_triplet(rng: random.Random, num_frames: int, mode: str, num_sources: 
         target = sources[-1] + tgap
     else:
         raise ValueError(f"mode must be 'interpolation' or 'extrapolation', got {mode!r}")
-    if rng.random() < 0.5:  # time reversed
+    if rng.random() < TIME_REVERSAL_PROB:  # time reversed
         sources = [num_frames - 1 - s for s in sources]  # path order kept: the target stays beyond the last
         target = num_frames - 1 - target
     return sources, target

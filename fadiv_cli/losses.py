@@ -22,6 +22,9 @@ _VGG19 = (64, 64, "M", 128, 128, "M", 256, 256, 256, 256, "M", 512, 512, 512, 51
 # ReLU outputs used by the perceptual loss (relu1_2, relu2_2, relu3_4, relu4_4, relu5_4), index in `features`
 _LAYERS = (3, 8, 17, 26, 35)
 _LAYER_WEIGHTS = (1.0 / 2.6, 1.0 / 4.8, 1.0 / 3.7, 1.0 / 5.6, 10.0 / 1.5)
+# the paper names neither the layers nor their weights w_l (fadiv_cli.presets.open_settings)
+VGG_LAYER_NAMES = ("relu1_2", "relu2_2", "relu3_4", "relu4_4", "relu5_4")
+VGG_LAYER_WEIGHTS = _LAYER_WEIGHTS
 _MEAN = (0.485, 0.456, 0.406)
 _STD = (0.229, 0.224, 0.225)
 

@@ -212,6 +212,7 @@ def load_config_file(path: Path) -> dict[str, Any]:
     data = parse_yaml(text, path, "training configuration", BadOptionError) or {}
     if not isinstance(data, dict):
         raise BadOptionError(f"training configuration {path} must be a mapping of keys to values")
+    data.pop("defaults_not_from_paper", None)  # what --print-config adds for the reader (presets.open_settings)
     return data
 
 

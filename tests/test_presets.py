@@ -156,3 +156,45 @@ def test_init_from_refuses_another_variant(tmp_path):
                                  "--init-from", str(interp / "checkpoints" / "last.safetensors"),
                                  *SMALL[2:], "--variant", "fadiv-test-tiny-nosm"])
     assert r.exit_code == 1 and "holds variant 'fadiv-test-tiny'" in r.output
+
+
+OPEN_SETTINGS = {"vgg_layers", "vgg_layer_weights", "lambda_1", "lambda_p", "loss_without_vgg_weights",
+                 "time_reversal", "mixed_precision", "validation_size", "third_source_rule"}
+
+
+def test_print_config_names_the_settings_the_paper_leaves_open(tmp_path):
+    cfg, _ = _print(["--preset", "paper-interp", "--precision", "auto"])
+    block = cfg["defaults_not_from_paper"]
+    assert set(block) == OPEN_SETTINGS and all(set(v) == {"value", "paper"} for v in block.values())
+    assert block["vgg_layers"]["value"] == ["relu1_2", "relu2_2", "relu3_4", "relu4_4", "relu5_4"]
+    assert len(block["vgg_layer_weights"]["value"]) == 5
+    assert block["lambda_1"]["value"] == 1.0 and block["lambda_p"]["value"] == 0.1
+    assert "50%" in block["time_reversal"]["value"]
+    assert "GradScaler" in block["mixed_precision"]["value"]
+    assert block["validation_size"]["value"].startswith("256 triplets of the held-out RealEstate10k")
+    assert "4-13 frames" in block["third_source_rule"]["value"]
+    cfg, _ = _print(["--loss-perceptual", "0.3", "--precision", "fp32", "--val-scenes", "7"])
+    block = cfg["defaults_not_from_paper"]
+    assert block["lambda_p"]["value"] == 0.3 and block["mixed_precision"]["value"].startswith("none")
+    assert block["validation_size"]["value"] == "7 held-out synthetic scenes"
+
+
+def test_printed_config_reads_back_as_a_config_file(tmp_path):
+    r = CliRunner().invoke(cli, ["train", "--print-config", "--width", "48", "--variant", "fadiv-test-tiny"])
+    assert r.exit_code == 0, r.output
+    (tmp_path / "c.yaml").write_text(r.stdout)
+    again, _ = _print(["--config", str(tmp_path / "c.yaml")])
+    assert yaml.safe_load(r.stdout) == again and again["width"] == 48
+
+
+def test_readme_table_of_open_settings_matches_the_code():
+    from pathlib import Path
+
+    from fadiv_cli.data import THIRD_SOURCE_GAP, TIME_REVERSAL_PROB
+    from fadiv_cli.losses import VGG_LAYER_NAMES
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    row = next(line for line in readme.splitlines() if line.startswith("| VGG-19 layers"))
+    assert row.endswith("| " + ", ".join(VGG_LAYER_NAMES) + " |")
+    assert f"{TIME_REVERSAL_PROB:.0%}".replace("%", " %") + " of the RealEstate10k triplets" in readme
+    assert f"{THIRD_SOURCE_GAP[0]}-{THIRD_SOURCE_GAP[1]} frames beyond the nearest source" in readme

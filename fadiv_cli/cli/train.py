@@ -28,7 +28,8 @@ _FIELDS = {
 @click.option("-c", "--config", "config_file", type=click.Path(dir_okay=False), default=None,
               help="YAML file of training settings (keys: the option names with underscores); flags override it.")
 @click.option("--print-config", is_flag=True,
-              help="Print the resolved settings as YAML on stdout and exit without training.")
+              help="Print the resolved settings as YAML on stdout (with a defaults_not_from_paper block: the settings "
+                   "the paper leaves open and their values here) and exit without training.")
 @click.option("-o", "--out", default=None, type=click.Path(file_okay=False),
               help="Run folder: config.yaml, log.jsonl, curve.png, checkpoints/ (last and best.safetensors). "
                    "Required unless --print-config.")
@@ -143,8 +144,11 @@ def _print_config(out, preset, config_file, resume, overrides, world_size) -> No
                                      resume=resume, overrides=overrides, world_size=world_size)
     from fadiv_cli.cli.common import current_model_name
 
+    from fadiv_cli.presets.open_settings import BLOCK_KEY, defaults_not_from_paper
+
     current_model_name(data.get("variant"))  # a former name: the one-line note on stderr
     click.echo(yaml.safe_dump(data, sort_keys=False), nl=False)
+    click.echo(yaml.safe_dump({BLOCK_KEY: defaults_not_from_paper(data)}, sort_keys=False, width=120), nl=False)
     for p in problems:
         click.echo(f"note: to train, {p}", err=True)
 
