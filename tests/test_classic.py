@@ -588,3 +588,39 @@ def test_very_loose_range_sweeps_where_the_features_are():
         depths = model.plan_planes(imgs, inputs, [tgt], plane_depths(0.1, 1000.0, 32))
         scores[step] = psnr(model.render(imgs, inputs, [tgt], depths)["rgb"][0], gt)
     assert scores[2.0] > 32.0 and scores[0.0] < scores[2.0] - 6.0, scores
+
+
+def test_config_and_keywords_build_the_same_renderer():
+    """`ClassicRenderer(config)` and `ClassicRenderer(**settings)` are one renderer; a setting set
+    on the renderer replaces its config, validated as on construction."""
+    from fadiv_cli.models.classic import ClassicConfig
+
+    cfg = ClassicConfig(num_planes=16, window=10, mode="hard")
+    assert cfg.window == 11  # made odd
+    a, b = ClassicRenderer(cfg), ClassicRenderer(num_planes=16, window=10, mode="hard")
+    assert a.config == b.config and a.num_planes == 16 and repr(a) == repr(b)
+    assert ClassicRenderer(cfg, window=5).config.window == 5 and cfg.window == 11  # the config stays
+    a.plan_passes = 1
+    assert a.config.plan_passes == 1 and a.plan_passes == 1
+    a.num_planes = 8
+    assert a.num_planes == 8 and a.config.num_planes == 8
+    with pytest.raises(ValueError, match="mode must be"):
+        a.mode = "median"
+    with pytest.raises(ValueError, match="fill must be"):
+        ClassicConfig(fill="blur")
+    with pytest.raises(TypeError):
+        ClassicRenderer(48)
+
+
+def test_no_function_of_the_classic_package_is_over_60_lines():
+    import ast
+    from pathlib import Path
+
+    import fadiv_cli.models.classic as pkg
+
+    long = []
+    for path in sorted(Path(pkg.__file__).parent.glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and node.end_lineno - node.lineno >= 60:
+                long.append(f"{path.name}:{node.name} ({node.end_lineno - node.lineno + 1} lines)")
+    assert long == []

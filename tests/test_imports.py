@@ -24,10 +24,14 @@ LAYERS = [
               "fadiv_cli.psv", "fadiv_cli.depth_range", "fadiv_cli.metrics", "fadiv_cli.losses",
               "fadiv_cli.synthetic", "fadiv_cli.timing", "fadiv_cli.jobstate",
               "fadiv_cli.depth_export"]),
-    ("models", ["fadiv_cli.models"]),
-    ("pipeline", ["fadiv_cli.render", "fadiv_cli.render_job", "fadiv_cli.batch", "fadiv_cli.evaluate",
-                  "fadiv_cli.data", "fadiv_cli.train", "fadiv_cli.preview", "fadiv_cli.evaluation",
-                  "fadiv_cli.speed", "fadiv_cli.presets", "fadiv_cli.report"]),
+    ("models", ["fadiv_cli.models", "fadiv_cli.models.classic", "fadiv_cli.models.classic.config",
+                "fadiv_cli.models.classic.planning", "fadiv_cli.models.classic.matching",
+                "fadiv_cli.models.classic.bounds", "fadiv_cli.models.classic.cost",
+                "fadiv_cli.models.classic.colour", "fadiv_cli.models.classic.threads",
+                "fadiv_cli.models.classic.renderer"]),
+    ("pipeline", ["fadiv_cli.render", "fadiv_cli.render_job", "fadiv_cli.batch", "fadiv_cli.data",
+                  "fadiv_cli.train", "fadiv_cli.preview", "fadiv_cli.evaluation", "fadiv_cli.speed",
+                  "fadiv_cli.presets", "fadiv_cli.report"]),
     ("cli", ["fadiv_cli.cli", "fadiv_cli.__main__"]),
 ]
 
@@ -131,6 +135,15 @@ def test_no_upward_import():
     assert upward_imports(package_graph()) == []
 
 
+def listed_but_missing(graph: dict[str, set[str]]) -> list[str]:
+    """The modules of LAYERS that are neither a module nor a package of the graph."""
+    return [name for _, names in LAYERS for name in names if name not in graph]
+
+
+def test_every_listed_module_exists():
+    assert listed_but_missing(package_graph()) == []
+
+
 def test_no_import_cycle():
     assert cycles(package_graph()) == []
 
@@ -174,6 +187,12 @@ def test_checker_flags_a_cycle_and_a_module_without_layer(tmp_path):
                           "newthing.py": ""})
     assert cycles(g) == [["fadiv_cli.batch", "fadiv_cli.render"]]
     assert upward_imports(g) == ["fadiv_cli.newthing: no layer (add it to LAYERS and docs/ARCHITECTURE.md)"]
+
+
+def test_checker_flags_a_listed_module_that_does_not_exist(tmp_path):
+    g = _graph(tmp_path, {"render.py": ""})
+    assert "fadiv_cli.render" not in listed_but_missing(g)
+    assert "fadiv_cli.batch" in listed_but_missing(g)
 
 
 @pytest.mark.parametrize("module,layer", [("fadiv_cli", "base"), ("fadiv_cli.render_job", "pipeline"),

@@ -1,0 +1,103 @@
+"""Per-pixel plane bounds of the classical renderer, from the plan's checked scene points.
+
+A plane far in front of or behind every surface point around a pixel is not where that pixel's
+surface is, however well the views agree there: black seen through a gap agrees with itself on
+every plane in front of the scene; shifted copies of a repeated structure agree on planes where
+there is nothing. The matches the uniqueness test drops but a looser one keeps widen the bounds
+near them, so that a surface with no checked point (texture along the baseline, a slanted face)
+is not excluded by the checked points of another one beside it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from fadiv_cli.models.classic.config import ClassicConfig
+
+
+def depth_prior(cfg: ClassicConfig, points: torch.Tensor, cam, depths: torch.Tensor, H: int, W: int) -> torch.Tensor:
+    """Allowed planes per pixel, (2, H, W) int64 [first, last], from scene points (N, 3) world,
+    or (N, 4): a fourth column 1 marks an ambiguous match (see below), 0 a checked one.
+
+    The checked points are projected into `cam`; per cell of `prior_cell` px the nearest and
+    farthest disparity among them, spread over `prior_reach` cells around, widened by
+    `prior_pad` of the plane spacing; cells with no point nearby take the range of the points'
+    disparities (`plan_quantile` quantiles). The ambiguous matches (textured, confirmed by another
+    view, but with a second cost minimum nearly as good: `prior_ambiguous`) widen the bounds of
+    the cells within `prior_ambiguous_reach` of them to their depths. Too few points (under 50
+    in view): every plane.
+    """
+    D = depths.shape[0]
+    amb = None
+    if points.shape[1] == 4:
+        flag = points[:, 3] > 0.5
+        amb, points = points[flag, :3], points[~flag, :3]
+    full = torch.stack([torch.zeros(H, W, dtype=torch.long), torch.full((H, W), D - 1, dtype=torch.long)])
+    c = cfg.prior_cell
+    gh, gw = -(-H // c), -(-W // c)
+    cell, u = cell_disparities(points, cam, c, gh, gw)
+    if u.numel() < 50:
+        return full
+    umin, umax = spread(*cell_bounds(cell, u, gh, gw, cfg.prior_min_points), cfg.prior_reach)
+    if amb is not None and amb.shape[0] > 0:
+        ca, ua = cell_disparities(amb, cam, c, gh, gw)
+        amin, amax = spread(*cell_bounds(ca, ua, gh, gw, cfg.prior_min_points), cfg.prior_ambiguous_reach)
+        has = torch.isfinite(umin)  # cells with no checked point near take the whole range anyway
+        umin = torch.where(has, torch.minimum(umin, amin), umin)
+        umax = torch.where(has, torch.maximum(umax, amax), umax)
+    lo_q, hi_q = torch.quantile(u, torch.tensor([cfg.plan_quantile, 1 - cfg.plan_quantile]))
+    empty = ~torch.isfinite(umin)
+    umin[empty], umax[empty] = lo_q, hi_q
+    return plane_span(cfg, umin, umax, depths, H, W)
+
+
+def plane_span(cfg: ClassicConfig, umin: torch.Tensor, umax: torch.Tensor, depths: torch.Tensor,
+               H: int, W: int) -> torch.Tensor:
+    """(2, H, W) int64 [first, last] planes of `depths` (D,) within each cell's disparities
+    [umin, umax] (gh, gw), widened by `prior_pad` plane spacings; cells of `prior_cell` px."""
+    D, c = depths.shape[0], cfg.prior_cell
+    disp = (1.0 / depths).float()  # (D,) decreasing
+    du = float((disp[0] - disp[-1]) / max(D - 1, 1))
+    pad = cfg.prior_pad * du
+    umin = umin.sub_(pad).repeat_interleave(c, 0).repeat_interleave(c, 1)[:H, :W]
+    umax = umax.add_(pad).repeat_interleave(c, 0).repeat_interleave(c, 1)[:H, :W]
+    inc = disp.flip(0).contiguous()  # increasing
+    # first plane (near first) with disparity <= umax; last with disparity >= umin
+    first = D - torch.searchsorted(inc, umax.contiguous(), right=True)
+    last = D - 1 - torch.searchsorted(inc, umin.contiguous(), right=False)
+    first = first.clamp(0, D - 1)
+    last = torch.maximum(last.clamp(0, D - 1), first)
+    return torch.stack([first, last])
+
+
+def cell_disparities(points: torch.Tensor, cam, c: int, gh: int, gw: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """(flat cell index (M,) int64, disparity (M,) float32) of the points (N, 3) world in front of
+    `cam` that fall in its grid of (gh, gw) cells of c px."""
+    Xc = cam.R @ points.T + cam.t[:, None]
+    z = Xc[2]
+    uv = (cam.K @ Xc) / z.clamp(min=1e-12)
+    x, y = (uv[0] / c).floor().long(), (uv[1] / c).floor().long()
+    ok = (z > 1e-9) & (x >= 0) & (x < gw) & (y >= 0) & (y < gh)
+    return y[ok] * gw + x[ok], (1.0 / z[ok]).float()
+
+
+def cell_bounds(cell: torch.Tensor, u: torch.Tensor, gh: int, gw: int, min_points: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Least and greatest disparity (gh, gw) of each cell's points; +inf / -inf in cells with
+    fewer than `min_points`."""
+    umin = torch.full((gh * gw,), float("inf")).scatter_reduce_(0, cell, u, "amin")
+    umax = torch.full((gh * gw,), float("-inf")).scatter_reduce_(0, cell, u, "amax")
+    if min_points > 1:
+        few = torch.zeros(gh * gw).scatter_add_(0, cell, torch.ones_like(u)) < min_points
+        umin[few], umax[few] = float("inf"), float("-inf")
+    return umin.view(gh, gw), umax.view(gh, gw)
+
+
+def spread(umin: torch.Tensor, umax: torch.Tensor, reach: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The least of umin and the greatest of umax (gh, gw) over the cells within `reach`."""
+    import cv2
+
+    kern = np.ones((2 * reach + 1, 2 * reach + 1), np.uint8)
+    lo = torch.from_numpy(cv2.erode(umin.contiguous().numpy(), kern, borderType=cv2.BORDER_REPLICATE))
+    hi = torch.from_numpy(cv2.dilate(umax.contiguous().numpy(), kern, borderType=cv2.BORDER_REPLICATE))
+    return lo, hi

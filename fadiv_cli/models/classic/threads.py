@@ -1,0 +1,61 @@
+"""Worker threads of the classical renderer: plane chunks dealt to threads, each running
+single-threaded torch and cv2 ops on its own buffers.
+
+Coarse tasks instead of many small ops each split across threads: the latter measured up to 5x
+slower on a busy 2-core machine.
+"""
+
+from __future__ import annotations
+
+from concurrent.futures import ThreadPoolExecutor
+
+import torch
+
+
+def plane_groups(D: int, chunk: int, threads: int | None) -> list:
+    """Chunks of `chunk` planes of D, dealt round-robin to the worker threads (`threads`, default
+    torch's thread count): [[(d0, d1), ...], ...]."""
+    C = min(chunk, D)
+    chunks = [(d0, min(D, d0 + C)) for d0 in range(0, D, C)]
+    workers = max(1, min(threads or torch.get_num_threads(), len(chunks)))
+    return [chunks[i::workers] for i in range(workers)]
+
+
+class single_threaded_ops:
+    """Within: torch ops single-threaded (the worker threads over plane chunks use the cores), and
+    cv2's own pool off when there are several workers (nested pools only contend)."""
+
+    def __init__(self, several_workers: bool):
+        self.several = several_workers
+
+    def __enter__(self):
+        import cv2
+
+        self.prev, self.prev_cv = torch.get_num_threads(), cv2.getNumThreads()
+        torch.set_num_threads(1)
+        if self.several:
+            cv2.setNumThreads(1)
+        return self
+
+    def __exit__(self, *exc):
+        import cv2
+
+        torch.set_num_threads(self.prev)
+        cv2.setNumThreads(self.prev_cv)
+        return False
+
+
+def run_groups(fn, groups: list) -> list:
+    """fn(group) for every group of plane chunks, on worker threads when there are several."""
+    if len(groups) == 1:
+        return [fn(groups[0])]
+    inference = torch.is_inference_mode_enabled()
+
+    def in_mode(g):
+        # inference mode is per thread: workers must share the caller's, or in-place writes into
+        # tensors made under it fail
+        with torch.inference_mode(inference):
+            return fn(g)
+
+    with ThreadPoolExecutor(len(groups)) as pool:
+        return list(pool.map(in_mode, groups))
