@@ -410,13 +410,10 @@ def check_report_path(report, overwrite: bool = False) -> Path | None:
     path = Path(report)
     if path.suffix.lower() not in (".html", ".htm"):
         raise OutputError(f"report {path} must be an .html file: e.g. --report {path.with_suffix('.html')}")
-    if not path.parent.is_dir():
-        raise OutputError(f"report folder {path.parent} does not exist: create it first")
-    if path.is_dir():
-        raise OutputError(f"report {path} is a folder: give an .html file name")
-    if path.exists() and not overwrite:
-        raise OutputError(f"report {path} already exists: pass --overwrite to replace it")
-    return path
+    from fadiv_cli.writers import check_output_file
+
+    return check_output_file(path, overwrite=overwrite, what="report", name_hint="an .html file name",
+                             folder_what="report folder")
 
 
 def write_render_report(report: Path, job, summary: dict | None, *, model: str, preview: Path | None, near, far,

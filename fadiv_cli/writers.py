@@ -481,16 +481,22 @@ def check_parent_folder(folder: Path, what: str = "output folder", hint: str = "
     raise OutputError(f"{what} {folder} does not exist: {hint}")
 
 
-def check_output_folder(folder: Path, what: str = "output folder") -> Path:
-    """Check a folder an output will be written into (created if missing, its parent existing) before any work."""
-    folder = Path(folder)
-    if folder.exists() and not folder.is_dir():
-        raise OutputError(f"{what} {folder} is a file, not a folder: choose another path")
-    if folder.is_dir():
-        check_parent_folder(folder, what)
-    else:
-        check_parent_folder(folder.parent, f"{what} {folder.name!r}: folder", "create it first")
-    return folder
+def check_output_file(path: str | Path, *, overwrite: bool, what: str = "output", name_hint: str = "a file name",
+                      folder_what: str = "output folder", folder_hint: str = "create it first",
+                      exists_hint: str = "pass --overwrite to replace it") -> Path:
+    """Check a file an output will be written to, before any work: its folder exists and is writable
+    (`check_parent_folder`), it is not a folder, and it is not there already unless `overwrite`.
+
+    The messages name the output (`what`, `folder_what`) and say what to do (the hints); the file's
+    format (its extension) is the caller's to check.
+    """
+    path = Path(path)
+    check_parent_folder(path.parent, folder_what, folder_hint)
+    if path.is_dir():
+        raise OutputError(f"{what} {path} is a folder: give {name_hint}")
+    if path.exists() and not overwrite:
+        raise OutputError(f"{what} {path} already exists: {exists_hint}")
+    return path
 
 
 def make_folder(folder: Path, what: str = "output folder") -> Path:

@@ -25,17 +25,6 @@ def bench_group():
 # quality
 
 
-def atomic_write_text(path: Path, text: str) -> None:
-    from fadiv_cli.errors import OutputError
-
-    path = Path(path)
-    if not path.parent.exists():
-        raise OutputError(f"output folder {path.parent} does not exist: create it first (or change --out)")
-    from fadiv_cli.atomic import atomic_write_text as write
-
-    write(path, text)
-
-
 def definition_file(definition_path: str | None) -> Path:
     """--definition, else benchmarks/quality.yaml in the current folder, else in the source tree this
     package runs from (a checkout or an editable install)."""
@@ -86,9 +75,10 @@ def check_outputs(out_path: str | None, readme_path: str | None, block: str) -> 
     """Refuse a missing --out folder and a --readme without the block's markers, before any work."""
     from fadiv_cli.errors import OutputError
     from fadiv_cli.evaluation.report import has_readme_block, readme_markers
+    from fadiv_cli.writers import check_output_file
 
-    if out_path is not None and not Path(out_path).parent.exists():
-        raise OutputError(f"output folder {Path(out_path).parent} does not exist: create it first (or change --out)")
+    if out_path is not None:
+        check_output_file(out_path, overwrite=True, folder_hint="create it first (or change --out)")
     if readme_path is not None and not has_readme_block(Path(readme_path).read_text(), block):
         begin, end = readme_markers(block)
         raise OutputError(f"{readme_path} has no {begin} ... {end} block: add one where the table goes")
@@ -96,6 +86,7 @@ def check_outputs(out_path: str | None, readme_path: str | None, block: str) -> 
 
 def write_outputs(md: str, out_path: str | None, readme_path: str | None, block: str, console) -> None:
     """The Markdown to --out and into the --readme block (each written whole or not at all)."""
+    from fadiv_cli.atomic import atomic_write_text
     from fadiv_cli.evaluation.report import splice_readme
 
     if out_path is not None:

@@ -38,16 +38,15 @@ def export_cmd(onnx_path, model_name, checkpoint, allow_untrained, mixed_scale, 
     import json
     from pathlib import Path
 
-    from fadiv_cli.errors import BadOptionError, OutputError
+    from fadiv_cli.errors import BadOptionError
     from fadiv_cli.models.export import export_onnx, load_network, verify_onnx
+    from fadiv_cli.writers import check_output_file
 
     out = Path(onnx_path)
     if out.suffix.lower() != ".onnx":
         raise BadOptionError(f"--onnx {out}: the file name must end in .onnx")
-    if out.exists() and not overwrite:
-        raise OutputError(f"{out} exists: pass --overwrite or choose another --onnx path")
-    if not out.parent.is_dir():
-        raise OutputError(f"output folder {out.parent} does not exist: create it or choose another --onnx path")
+    check_output_file(out, overwrite=overwrite, folder_hint="create it or choose another --onnx path",
+                      exists_hint="pass --overwrite or choose another --onnx path")
     if model_name is None and checkpoint is None:
         raise BadOptionError("no model given: pass --model NAME (see `fadiv models`) or --checkpoint PATH")
     net = load_network(model_name, checkpoint=checkpoint, allow_untrained=allow_untrained)

@@ -44,6 +44,7 @@ def preview_cmd(scene, trajectory, output, views, frames_dir, num_frames, datapa
     """
     from fadiv_cli.depth_range import DepthRange
     from fadiv_cli.errors import OutputError
+    from fadiv_cli.writers import check_output_file
     from fadiv_cli.preview import FIGURE_FORMATS, build_preview, preview_title, require_matplotlib, write_preview
 
     DepthRange.from_options(near, far)
@@ -51,10 +52,7 @@ def preview_cmd(scene, trajectory, output, views, frames_dir, num_frames, datapa
     if out.suffix.lower() not in FIGURE_FORMATS:
         raise OutputError(f"preview {out} has unsupported extension {out.suffix or '(none)'!r}: use .png "
                           "(or .jpg, .svg, .pdf)")
-    if not out.parent.is_dir():
-        raise OutputError(f"output folder {out.parent} does not exist: create it first")
-    if out.exists() and not overwrite:
-        raise OutputError(f"output {out} already exists: pass --overwrite to replace it")
+    check_output_file(out, overwrite=overwrite)
     require_matplotlib()  # before any work
     from fadiv_cli.cli.render import parse_background
     from fadiv_cli.render_job import prepare_inputs
