@@ -267,6 +267,8 @@ def _render_into(scene: Path, sdir: Path, settings: BatchSettings, model_name: s
 
 def _done_marker(marker: Path, options: dict, settings: BatchSettings) -> dict | None:
     """The scene's done.json when it records these options and its outputs are all there, else None."""
+    from fadiv_cli.writers import frame_file
+
     try:
         m = json.loads(marker.read_text())
     except (OSError, ValueError):
@@ -275,7 +277,7 @@ def _done_marker(marker: Path, options: dict, settings: BatchSettings) -> dict |
         return None
     frames_dir = marker.parent / "frames"
     n = m.get("frames", 0)
-    if not all((frames_dir / f"{i:06d}.{settings.frame_format}").is_file() for i in range(n)):
+    if not all(frame_file(frames_dir, i, settings.frame_format).is_file() for i in range(n)):
         return None
     if settings.video and not (marker.parent / "video.mp4").is_file():
         return None
@@ -297,12 +299,12 @@ def _write_json(path: Path, data: dict) -> None:
 def encode_frames(frames_dir: Path, fmt: str, count: int, out: Path, fps: float, crf: int) -> None:
     """Encode frames 000000.<fmt> ... of a folder into a video (nothing left under `out` on failure)."""
     from fadiv_cli.scenes.base import load_image
-    from fadiv_cli.writers import VideoWriter
+    from fadiv_cli.writers import VideoWriter, frame_file
 
     w = VideoWriter(out, fps=fps, crf=crf).open()
     try:
         for i in range(count):
-            w.write(i, load_image(frames_dir / f"{i:06d}.{fmt}"))
+            w.write(i, load_image(frame_file(frames_dir, i, fmt)))
     except BaseException:
         w.abort()
         raise

@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from fadiv_cli.errors import OutputError
+from fadiv_cli.writers import frame_file, frame_stem
 
 THUMB_LONG_SIDE = 256
 TILE_LONG_SIDE = 480
@@ -294,10 +295,10 @@ def scene_assets(report: Path, key: str, views=None, *, masks_dir: Path | None =
     picks = _picks(frame_count, tiles)
     if masks_dir is not None and Path(masks_dir).is_dir():
         for i in picks:
-            npy = Path(masks_dir) / f"{i:06d}.npy"
+            npy = frame_file(masks_dir, i, "npy")
             if npy.is_file():
                 out["mask_tiles"].append((f"frame {i}: planes near to far",
-                                          write_mask_tile(npy, folder / f"masks_{i:06d}.png")))
+                                          write_mask_tile(npy, folder / f"masks_{frame_stem(i)}.png")))
     if depth_dir is not None and Path(depth_dir).is_dir():
         for i in picks:
             found = _depth_preview(Path(depth_dir), i)
@@ -318,7 +319,7 @@ def _depth_preview(folder: Path, i: int) -> Path | None:
     """The 8-bit colour image of frame i's depth in `folder` (not the 16-bit data PNG), if any."""
     import cv2
 
-    cands = sorted(p for p in folder.glob(f"{i:06d}*") if p.suffix.lower() in (".png", ".jpg", ".jpeg"))
+    cands = sorted(p for p in folder.glob(f"{frame_stem(i)}*") if p.suffix.lower() in (".png", ".jpg", ".jpeg"))
     for p in cands:
         try:
             img = cv2.imdecode(np.fromfile(p, np.uint8), cv2.IMREAD_UNCHANGED)  # Python reads: any file name
@@ -355,7 +356,7 @@ def job_scene(report: Path, name: str, job, summary: dict | None = None, *, prev
     if video is not None and Path(video).is_file():
         sc.video = Path(video)
     elif job.kind == "frames":
-        frames = [Path(job.out) / f"{i:06d}.{job.frame_format}" for i in _picks(len(job.targets), tiles)]
+        frames = [frame_file(job.out, i, job.frame_format) for i in _picks(len(job.targets), tiles)]
         sc.frames = [f for f in frames if f.is_file()]
     return sc
 
@@ -382,7 +383,7 @@ def batch_scene(report: Path, result, sdir: Path, *, job=None, summary: dict | N
         if video.is_file():
             sc.video = video
         else:
-            frames = [sdir / "frames" / f"{i:06d}.{frame_format}" for i in _picks(result.frames, tiles)]
+            frames = [frame_file(sdir / "frames", i, frame_format) for i in _picks(result.frames, tiles)]
             sc.frames = [f for f in frames if f.is_file()]
         old = sorted((files_dir(report) / safe_name(result.scene)).glob("input_*.jpg"))
         sc.inputs = [(p.stem.split("_", 2)[-1], p) for p in old]  # input_<i>_<name>.jpg
@@ -448,7 +449,7 @@ def batch_preview(job, sdir: Path, *, near, far, frame_format: str) -> Path:
     from fadiv_cli.preview import strip_indices, write_job_preview
 
     frames = sdir / "frames"
-    files = [(i, frames / f"{i:06d}.{frame_format}") for i in strip_indices(len(job.targets))]
+    files = [(i, frame_file(frames, i, frame_format)) for i in strip_indices(len(job.targets))]
     path = sdir / "preview.png"
     write_job_preview(job, path, near=near, far=far, strip_files=files)
     return path

@@ -87,6 +87,16 @@ def check_fps(fps, source: str = "--fps") -> float:
     return value
 
 
+def frame_stem(i: int) -> str:
+    """How every per-frame file's name begins: frame 12 -> "000012" (frames, masks, depth)."""
+    return f"{i:06d}"
+
+
+def frame_file(folder: Path, i: int, ext: str) -> Path:
+    """Frame i's file with extension `ext` in `folder`: folder/000012.png."""
+    return Path(folder) / f"{frame_stem(i)}.{ext}"
+
+
 class FrameWriter:
     """Writes frames `000000.png`, `000001.png`, ... into a folder."""
 
@@ -97,7 +107,7 @@ class FrameWriter:
         self.written: list[Path] = []
 
     def path(self, i: int) -> Path:
-        return self.folder / f"{i:06d}.{self.fmt}"
+        return frame_file(self.folder, i, self.fmt)
 
     def existing(self, n: int) -> set[int]:
         """Indices among 0..n-1 whose frame file is already complete on disk."""
@@ -382,9 +392,9 @@ class MaskWriter(_FolderWriter):
     def write(self, i: int, masks: torch.Tensor) -> None:
         norm = normalise_masks(masks.float())
         for k in range(masks.shape[0]):
-            p = self.folder / f"{i:06d}_plane{k:02d}.png"
+            p = self.folder / f"{frame_stem(i)}_plane{k:02d}.png"
             atomic_write_image(p, norm[k].mul(255).round().to(torch.uint8).numpy())
-        p = self.folder / f"{i:06d}.npy"
+        p = frame_file(self.folder, i, "npy")
         atomic_save_npy(p, masks.float().numpy().astype(np.float16))
         self.written.append(p)
 
@@ -407,7 +417,8 @@ class DepthWriter(_FolderWriter):
 
     def paths(self, i: int) -> tuple[Path, Path, Path]:
         """(npy, 16-bit png, colour png) of frame i."""
-        return (self.folder / f"{i:06d}.npy", self.folder / f"{i:06d}.png", self.folder / f"{i:06d}_color.png")
+        stem = frame_stem(i)
+        return (self.folder / f"{stem}.npy", self.folder / f"{stem}.png", self.folder / f"{stem}_color.png")
 
     def existing(self, n: int) -> set[int]:
         """Indices among 0..n-1 whose three depth files are all on disk (non-empty)."""
