@@ -126,11 +126,17 @@ class RenderJob:
 
     @property
     def mask_video_path(self) -> Path:
-        return self.out.with_name(f"{self.out.stem}_masks{self.out.suffix}")
+        return mask_video_path(self.out)
 
     @property
     def depth_video_path(self) -> Path:
         return depth_video_path(self.out)
+
+
+def mask_video_path(out: Path) -> Path:
+    """OUT_masks.mp4 beside OUT.mp4."""
+    out = Path(out)
+    return out.with_name(f"{out.stem}_masks{out.suffix}")
 
 
 def depth_video_path(out: Path) -> Path:
@@ -322,7 +328,7 @@ def _check_outputs(output, overwrite: bool, resume: bool, masks_dir, mask_video:
         raise BadOptionError("--mask-video needs a video output (-o OUT.mp4); use --masks DIR with frames")
     if depth_video and kind != "video":
         raise BadOptionError("--depth-video needs a video output (-o OUT.mp4); use --depth DIR with frames")
-    for wanted, side, what in ((mask_video, out_path.with_name(f"{out_path.stem}_masks{out_path.suffix}"), "mask"),
+    for wanted, side, what in ((mask_video, mask_video_path(out_path), "mask"),
                                (depth_video, depth_video_path(out_path), "depth")):
         if wanted and side.exists() and not overwrite:
             raise OutputError(f"{what} video {side} already exists: pass --overwrite to replace it")
@@ -343,7 +349,7 @@ def _check_outputs(output, overwrite: bool, resume: bool, masks_dir, mask_video:
 def check_no_collision(path: Path, option: str, out: Path, kind: str) -> None:
     """Refuse a folder option (e.g. --masks, --depth) that is the output, inside it, or holds it."""
     a, b = Path(path).resolve(), Path(out).resolve()
-    side_videos = (b.with_name(f"{b.stem}_masks{b.suffix}"), depth_video_path(b))
+    side_videos = (mask_video_path(b), depth_video_path(b))
     what = "video" if kind == "video" else "frames folder"
     if a == b or (kind == "video" and a in side_videos):
         why = f"it is the output {what} itself" if a == b else f"it is the {a.name} video written beside the output"
@@ -413,18 +419,10 @@ def _choose_views(sc: Scene, views: str | None, view_count: int | None, scale: f
     """(input views, notes): scaled, every image decoded now (a bad image fails before a model
     loads). With many views and none named, the set that fits the trajectory (`trajectory_for(views)`
     gives it for a provisional choice), with a note saying why."""
-    from fadiv_cli.scenes import select_views
-    from fadiv_cli.scenes.choose import FEW_VIEWS, WORLD_KINDS, choose_views
+    from fadiv_cli.scenes import input_views
 
-    count = view_count or (len(sc.inputs) if sc.inputs else 2)
-    spec = views if views is not None else (",".join(sc.inputs[:count]) if sc.inputs else None)
-    chosen = select_views(sc, spec, count)
-    notes = []
-    if spec is None and len(sc.views) > FEW_VIEWS:  # many views, none named: the set that fits the path
-        provisional = trajectory_for(chosen)
-        idx, why = choose_views(sc.views, count, provisional.cameras if provisional.kind in WORLD_KINDS else None)
-        chosen = select_views(sc, ",".join(str(i) for i in idx), count)
-        notes.append(why)
+    choice = input_views(sc, views, view_count, trajectory_for)
+    chosen, notes = choice.views, [choice.reason] if choice.fitted else []
     if scale != 1.0:  # new views: the image is read again at the new size
         chosen = [View(name=v.name, image_path=v.image_path,
                        camera=v.camera.scaled(max(1, round(v.camera.width * scale)),

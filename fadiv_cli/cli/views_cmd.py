@@ -17,24 +17,19 @@ import click
 @click.option("--json", "as_json", is_flag=True, help="Print the table as JSON on stdout.")
 def views_cmd(scene, frames_dir, neighbours, as_json):
     """List the views of SCENE: index, name, camera centre, nearest views and their baselines
-    (scene units), and the input pair `fadiv render` uses when --views is not given."""
+    (scene units), and the input views `fadiv render` uses when --views is not given."""
     from fadiv_cli.errors import FadivError
-    from fadiv_cli.scenes import load_scene
-    from fadiv_cli.scenes.choose import FEW_VIEWS, choose_views, median_neighbour_distance, neighbour_table
+    from fadiv_cli.scenes import input_views, load_scene
+    from fadiv_cli.scenes.choose import median_neighbour_distance, neighbour_table
 
     sc = load_scene(Path(scene) if not str(scene).startswith("skimage:") else scene,
                     frames=Path(frames_dir) if frames_dir else None)
     rows = neighbour_table(sc.views, k=neighbours) if len(sc.views) > 1 else []
-    if sc.inputs:
-        default, why = sc.inputs[:2], "the scene file's inputs"
-    elif len(sc.views) <= FEW_VIEWS:
-        default, why = sc.names[:2], f"the first two views (the scene has {len(sc.views)})"
-    else:
-        try:
-            idx, why = choose_views(sc.views, 2)
-            default = [sc.names[i] for i in idx]
-        except FadivError as e:
-            default, why = [], str(e)
+    try:
+        choice = input_views(sc, None)
+        default, why = [v.name for v in choice.views], choice.reason
+    except FadivError as e:
+        default, why = [], str(e)
     if as_json:
         out = {"scene": str(scene), "format": sc.format, "views": [r.to_dict() for r in rows] or
                [{"index": 0, "name": sc.names[0], "center": sc.views[0].camera.center.tolist(), "neighbours": []}],

@@ -21,13 +21,15 @@ the conversion):
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 from fadiv_cli.errors import BadOptionError, SceneError
 from fadiv_cli.scenes.base import Scene, View, image_size, load_image
 from fadiv_cli.scenes.validate import check_baseline, check_camera, check_depth_range, short_list
 
-__all__ = ["Scene", "View", "load_scene", "select_views", "resolve_view", "load_image", "image_size", "check_camera",
+__all__ = ["Scene", "View", "load_scene", "select_views", "input_views", "ViewChoice", "resolve_view", "load_image", "image_size", "check_camera",
            "check_baseline", "check_depth_range", "detect_format", "FORMATS"]
 
 FORMATS = ("scene.json", "middlebury", "middlebury2014", "llff", "colmap", "realestate10k", "nerfstudio", "blender",
@@ -297,3 +299,48 @@ def select_views(scene: Scene, spec: str | None, count: int) -> list[View]:
     if not count and len(views) < 2:
         raise BadOptionError(f"{source}: {len(views)} view given, at least 2 are needed: e.g. --views 0,1")
     return check_baseline(views, source)
+
+
+@dataclass
+class ViewChoice:
+    """The input views of a render (`input_views`) and why they were taken.
+
+    Attributes:
+        views: the views, in order (their images not read yet).
+        reason: a sentence saying which and why.
+        fitted: True when they were chosen among many views to fit the trajectory (the reason is
+            then worth a note), False when named, the scene's `inputs` or its first views.
+    """
+
+    views: list[View]
+    reason: str
+    fitted: bool = False
+
+
+def input_views(scene: Scene, spec: str | None, count: int | None = None,
+                trajectory_for: Callable | None = None) -> ViewChoice:
+    """The one rule for a render's input views: `spec` ("A,B[,C]", `select_views`) when given; else
+    the scene's `inputs`; else the first views of a scene of up to `choose.FEW_VIEWS` views; else the
+    set `choose.choose_views` picks, nearest to the trajectory `trajectory_for(views)` gives for a
+    provisional choice (when it is in world coordinates).
+
+    Args:
+        count: how many views the model takes; None or 0: as many as the scene's `inputs`, else 2.
+    """
+    from fadiv_cli.scenes.choose import FEW_VIEWS, WORLD_KINDS, choose_views
+
+    count = count or (len(scene.inputs) if scene.inputs else 2)
+    if spec is not None:
+        return ViewChoice(select_views(scene, spec, count), f"--views {spec}")
+    if scene.inputs:
+        return ViewChoice(select_views(scene, ",".join(scene.inputs[:count]), count), "the scene file's inputs")
+    chosen = select_views(scene, None, count)
+    if len(scene.views) <= FEW_VIEWS:
+        first = "two" if count == 2 else str(count)
+        return ViewChoice(chosen, f"the first {first} views (the scene has {len(scene.views)})")
+    targets = None
+    if trajectory_for is not None:
+        provisional = trajectory_for(chosen)
+        targets = provisional.cameras if provisional.kind in WORLD_KINDS else None
+    idx, why = choose_views(scene.views, count, targets)
+    return ViewChoice(select_views(scene, ",".join(str(i) for i in idx), count), why, fitted=True)
