@@ -8,6 +8,8 @@ from pathlib import Path
 import click
 
 from fadiv_cli.cli.common import (
+    depth_range_options,
+    views_option,
     load_model,
     model_options,
     model_settings,
@@ -24,8 +26,8 @@ from fadiv_cli.cli.common import (
               help="Trajectory for every scene (file or built-in name).")
 @click.option("-o", "--output", "outdir", required=True, type=click.Path(file_okay=False),
               help="Output folder; each scene goes to OUTDIR/<scene>/frames/ (and video.mp4 with --video).")
-@click.option("--views", default=None, metavar="A,B[,C]",
-              help="Input views for every scene (default: scene.json `inputs`, else the first two).")
+@views_option(help="Input views for every scene (default: each scene's inputs, else a pair chosen to fit the "
+              "trajectory, as for `fadiv render`).")
 @click.option("-n", "--num-frames", type=click.IntRange(min=0), default=None, help="Override the trajectory's frame count.")
 @click.option("--fps", type=click.FloatRange(min=0, min_open=True), default=None, help="Video frame rate.")
 @click.option("--crf", type=click.IntRange(0, 51), default=18, show_default=True)
@@ -34,8 +36,7 @@ from fadiv_cli.cli.common import (
 @click.option("--depth", is_flag=True,
               help="Also write each frame's depth in scene units into OUTDIR/<scene>/depth/ (as fadiv render "
                    "--depth DIR: .npy, 16-bit PNG, colour preview, depth.json).")
-@click.option("--near", type=float, default=None)
-@click.option("--far", type=float, default=None)
+@depth_range_options
 @click.option("--scale", type=click.FloatRange(min=0, min_open=True, max=4), default=1.0, show_default=True)
 @click.option("--batch-size", type=click.IntRange(min=1), default=None)
 @click.option("--shard", default=None, metavar="K/N", help="Render only the K-th of N disjoint slices of the scenes (K from 1).")

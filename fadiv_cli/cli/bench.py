@@ -10,7 +10,16 @@ from pathlib import Path
 
 import click
 
-from fadiv_cli.cli.common import current_model_name, load_model, model_options, stderr_console, variant_facts
+from fadiv_cli.cli.common import (
+    current_model_name,
+    depth_range_options,
+    load_model,
+    model_options,
+    precision_device_options,
+    stderr_console,
+    variant_facts,
+    views_option,
+)
 from fadiv_cli.cli.eval_options import load_lpips, lpips_options, parse_ints, parse_list
 
 DEFAULT_DEFINITION = "benchmarks/quality.yaml"
@@ -132,8 +141,7 @@ def command_line(name: str, options: list[tuple[str, object]]) -> str:
 @click.option("--loose/--no-loose", default=True, show_default=True,
               help="Also render every task with the depth range loosened to [near x0.7, far x2] "
                    "(a column per model the range matters to).")
-@click.option("--precision", type=click.Choice(["auto", "fp32", "bf16", "fp16"]), default="auto", show_default=True)
-@click.option("--device", default="cpu", show_default=True)
+@precision_device_options
 @click.option("--batch-size", type=click.IntRange(min=1), default=1, show_default=True)
 @click.option("--json", "as_json", is_flag=True, help="Print all results as JSON on stdout (and nothing else there).")
 @lpips_options
@@ -265,8 +273,7 @@ def _f(v, digits: int) -> str:
               help="Models for the end-to-end render (PSV + model + H.264), '' for none.")
 @click.option("--matmul-size", type=click.IntRange(min=64), default=2048, show_default=True,
               help="Size of the square matmul whose GFLOP/s is the peak the forwards are compared with.")
-@click.option("--precision", type=click.Choice(["auto", "fp32", "bf16", "fp16"]), default="auto", show_default=True)
-@click.option("--device", default="cpu", show_default=True)
+@precision_device_options
 @click.option("--json", "as_json", is_flag=True, help="Print the figures as JSON on stdout (and nothing else there).")
 def speed_cmd(resolutions, variants_spec, planes_spec, batches_spec, repeats, frames, e2e_spec, matmul_size, precision,
               device, as_json):
@@ -309,11 +316,10 @@ def speed_cmd(resolutions, variants_spec, planes_spec, batches_spec, repeats, fr
 @click.argument("scene", metavar="SCENE")
 @click.option("-t", "--trajectory", required=True, metavar="TRAJ",
               help="Built-in trajectory name or trajectory file, as for `fadiv render`.")
-@click.option("--views", default=None, metavar="A,B[,C]", help="Input views by name or 0-based index.")
+@views_option()
 @click.option("-n", "--num-frames", "num_frames", type=click.IntRange(min=3), default=None,
               help="Number of frames (default: the trajectory's).")
-@click.option("--near", type=float, default=None, help="Nearest plane depth in scene units (with --far).")
-@click.option("--far", type=float, default=None, help="Farthest plane depth in scene units (with --near).")
+@depth_range_options
 @click.option("--batch-size", type=click.IntRange(min=1), default=1, show_default=True)
 @click.option("--out", "out_path", type=click.Path(dir_okay=False), default=None,
               help="Write the figures as a Markdown table here.")
@@ -332,17 +338,18 @@ def stability_cmd(scene, trajectory, views, num_frames, near, far, batch_size, o
     from fadiv_cli.errors import BadOptionError
     from fadiv_cli.evaluation.report import stability_markdown
     from fadiv_cli.evaluation.stability import measure_stability
-    from fadiv_cli.scenes import load_scene, select_views
+    from fadiv_cli.scenes import input_views, load_scene
     from fadiv_cli.trajectories import load_trajectory
 
     DepthRange.from_options(near, far)  # the --near/--far rule, before any work
     check_outputs(out_path, readme_path, "stability")
     need_views, _ = variant_facts(model_name, checkpoint)
     sc = load_scene(scene if str(scene).startswith("skimage:") else Path(scene))
-    count = need_views or (len(sc.inputs) if sc.inputs else 2)
-    chosen = select_views(sc, views if views is not None else (",".join(sc.inputs[:count]) if sc.inputs else None),
-                          count)
-    traj = load_trajectory(trajectory, chosen, frames=num_frames, depth_range=sc.depth_range)
+    def trajectory_for(chosen):
+        return load_trajectory(trajectory, chosen, frames=num_frames, depth_range=sc.depth_range)
+
+    chosen = input_views(sc, views, need_views, trajectory_for).views
+    traj = trajectory_for(chosen)
     if len(traj.cameras) < 3:
         raise BadOptionError(f"trajectory {trajectory} has {len(traj.cameras)} frames: stability needs at least 3")
     model = load_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device)

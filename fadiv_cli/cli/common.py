@@ -23,24 +23,68 @@ def _model_option_callback(ctx, param, value):
     return current_model_name(value)
 
 
+PRECISIONS = ("auto", "fp32", "bf16", "fp16")
+PRECISION_HELP = "Network precision (auto: bf16 on CPUs that do it fast, fp16 on CUDA)."
+DEVICE_HELP = "torch device, e.g. cpu or cuda."
+VIEWS_HELP = "Input views by name or 0-based index."
+
+
+def _apply(f, opts):
+    for opt in reversed(opts):
+        f = opt(f)
+    return f
+
+
+def _precision_option(default="auto", help=PRECISION_HELP):
+    return click.option("--precision", type=click.Choice(PRECISIONS), default=default,
+                        show_default=default is not None, help=help)
+
+
+def _device_option(default="cpu", help=DEVICE_HELP, devices=None):
+    return click.option("--device", type=click.Choice(devices) if devices else None, default=default,
+                        show_default=default is not None, help=help)
+
+
+def precision_device_options(f=None, *, precision_default="auto", precision_help=PRECISION_HELP, devices=None,
+                             device_default="cpu", device_help=DEVICE_HELP):
+    """--precision (auto, fp32, bf16, fp16) and --device; train gives its own defaults (None: from
+    its config) and the devices it knows."""
+
+    def deco(fn):
+        return _apply(fn, [_precision_option(precision_default, precision_help),
+                           _device_option(device_default, device_help, devices)])
+
+    return deco(f) if f is not None else deco
+
+
+def depth_range_options(f):
+    """--near and --far: the plane range in scene units, both or neither (`DepthRange.from_options`)."""
+    return _apply(f, [
+        click.option("--near", type=float, default=None, help="Nearest plane depth in scene units (with --far)."),
+        click.option("--far", type=float, default=None, help="Farthest plane depth in scene units (with --near)."),
+    ])
+
+
+def views_option(*names, dest: str = "views", help: str = VIEWS_HELP):
+    """The input-view option (`fadiv_cli.scenes.input_views`), by default --views: A,B[,C] of view
+    names or 0-based indices."""
+    return click.option(*(names or ("--views",)), dest, default=None, metavar="A,B[,C]", help=help)
+
+
 def model_options(f):
     """--model, --checkpoint, --allow-untrained, --precision, --mixed-scale, --device."""
-    opts = [
+    return _apply(f, [
         click.option("-m", "--model", "model_name", default=None, metavar="NAME", callback=_model_option_callback,
                      help=f"Model variant (see `fadiv models`), or 'classic'. Default: {DEFAULT_MODEL}."),
         click.option("--checkpoint", type=click.Path(dir_okay=False), default=None,
                      help="Load weights from this fadiv checkpoint (its stored config rebuilds the model)."),
         click.option("--allow-untrained", is_flag=True,
                      help="Run a learned variant with random weights when it has none (for testing)."),
-        click.option("--precision", type=click.Choice(["auto", "fp32", "bf16", "fp16"]), default="auto",
-                     show_default=True, help="Network precision (auto: bf16 on CPUs that do it fast, fp16 on CUDA)."),
+        _precision_option(),
         click.option("--mixed-scale", is_flag=True,
                      help="Soft masks at half resolution, fusion at full (soft-mask variants only)."),
-        click.option("--device", default="cpu", show_default=True, help="torch device, e.g. cpu or cuda."),
-    ]
-    for opt in reversed(opts):
-        f = opt(f)
-    return f
+        _device_option(),
+    ])
 
 
 def load_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device):

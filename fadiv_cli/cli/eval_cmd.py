@@ -9,7 +9,7 @@ from pathlib import Path
 
 import click
 
-from fadiv_cli.cli.common import model_options, stderr_console, variant_facts
+from fadiv_cli.cli.common import depth_range_options, model_options, stderr_console, variant_facts, views_option
 from fadiv_cli.cli.eval_options import load_lpips, lpips_options, parse_list
 
 
@@ -70,7 +70,7 @@ def fmt_psnr(v) -> str:
 
 @click.command("eval")
 @click.argument("scene", metavar="SCENE")
-@click.option("--inputs", "--views", "inputs_spec", default=None, metavar="A,B[,C]",
+@views_option("--inputs", "--views", dest="inputs_spec",
               help="Input views by name or 0-based index (required unless --triplets).")
 @click.option("--targets", "targets_spec", default=None, metavar="T1[,T2...]",
               help="Held-out views to render and compare, by name or 0-based index (required unless --triplets).")
@@ -81,8 +81,7 @@ def fmt_psnr(v) -> str:
               help="Exclude this many pixels at every border from the metrics.")
 @click.option("--save", "save_dir", type=click.Path(file_okay=False), default=None, metavar="DIR",
               help="Write <target>.png per target: prediction | ground truth | error (4x |difference|).")
-@click.option("--near", type=float, default=None, help="Nearest plane depth in scene units (with --far).")
-@click.option("--far", type=float, default=None, help="Farthest plane depth in scene units (with --near).")
+@depth_range_options
 @click.option("--batch-size", type=click.IntRange(min=1), default=1, show_default=True,
               help="Target views per forward pass.")
 @click.option("--json", "as_json", is_flag=True, help="Print the results as JSON on stdout (and nothing else there).")

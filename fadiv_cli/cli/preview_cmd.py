@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from fadiv_cli.cli.common import parse_views_count, stderr_console
+from fadiv_cli.cli.common import depth_range_options, parse_views_count, stderr_console, views_option
 
 
 @click.command("preview")
@@ -16,7 +16,7 @@ from fadiv_cli.cli.common import parse_views_count, stderr_console
               help="Trajectory file or built-in name, as for `fadiv render`.")
 @click.option("-o", "--output", required=True, metavar="PREVIEW.png",
               help="Figure file (.png, .jpg, .svg or .pdf).")
-@click.option("--views", default=None, metavar="A,B[,C]", help="Input views by name or 0-based index.")
+@views_option()
 @click.option("--frames", "frames_dir", type=click.Path(file_okay=False), default=None,
               help="Folder of a RealEstate10k sequence's frames (default: beside the .txt, named like it).")
 @click.option("-n", "--num-frames", type=click.IntRange(min=0), default=None,
@@ -26,8 +26,7 @@ from fadiv_cli.cli.common import parse_views_count, stderr_console
 @click.option("--no-undistort", is_flag=True, help="Use COLMAP images with lens distortion as they are.")
 @click.option("--background", default=None, metavar="white|black|R,G,B",
               help="Colour behind transparent (RGBA) input images.")
-@click.option("--near", type=float, default=None, help="Nearest plane depth in scene units (with --far).")
-@click.option("--far", type=float, default=None, help="Farthest plane depth in scene units (with --near).")
+@depth_range_options
 @click.option("--strip", "strip_frames", type=click.IntRange(0, 12), default=6, show_default=True,
               help="Low-resolution frames rendered (classic renderer) below the plots; 0 for none.")
 @click.option("--strip-size", type=click.IntRange(32, 512), default=192, show_default=True,

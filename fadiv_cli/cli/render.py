@@ -8,6 +8,8 @@ import click
 
 from fadiv_cli.cli.common import (
     DEFAULT_MODEL,
+    depth_range_options,
+    views_option,
     load_model,
     memory_limit,
     model_options,
@@ -25,9 +27,8 @@ from fadiv_cli.cli.common import (
               help="Trajectory file (YAML/JSON, nerfstudio camera_path.json, RealEstate10k .txt) or a built-in name.")
 @click.option("-o", "--output", required=True, metavar="OUT.mp4|DIR/",
               help="Video file (.mp4), or a folder (trailing / or existing) for frames 000000.png, ...")
-@click.option("--views", "--inputs", "views", default=None, metavar="A,B[,C]",
-              help="Input views by name or 0-based index (default: the scene's inputs, else a pair chosen to fit "
-                   "the trajectory; see `fadiv views SCENE`).")
+@views_option("--views", "--inputs", help="Input views by name or 0-based index (default: the scene's inputs, else a "
+              "pair chosen to fit the trajectory; see `fadiv views SCENE`).")
 @click.option("--frames", "frames_dir", type=click.Path(file_okay=False), default=None,
               help="Folder of a RealEstate10k sequence's frames (default: beside the .txt, named like it).")
 @click.option("-n", "--num-frames", type=click.IntRange(min=0), default=None,
@@ -48,8 +49,7 @@ from fadiv_cli.cli.common import (
 @click.option("--background", default=None, metavar="white|black|R,G,B",
               help="Colour behind transparent (RGBA) input images (default: white for Blender scenes, else "
                    "alpha is dropped).")
-@click.option("--near", type=float, default=None, help="Nearest plane depth in scene units (with --far).")
-@click.option("--far", type=float, default=None, help="Farthest plane depth in scene units (with --near).")
+@depth_range_options
 @click.option("--scale", type=click.FloatRange(min=0, min_open=True, max=4), default=1.0, show_default=True,
               help="Resize inputs and output by this factor (K scaled).")
 @click.option("--batch-size", type=click.IntRange(min=1), default=None, help="Target poses per forward pass.")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import click
 
+from fadiv_cli.cli.common import precision_device_options
 from fadiv_cli.presets import PRESETS
 
 # option name -> TrainConfig field, for flags that override the config file
@@ -77,9 +78,8 @@ _FIELDS = {
 @click.option("--val-scenes", type=click.IntRange(0), default=None, help="Held-out synthetic validation scenes. [default: 32]")
 @click.option("--seed", type=int, default=None, help="Seed of data and initialisation. [default: 0]")
 @click.option("--threads", type=click.IntRange(0), default=None, help="torch threads per process (0: torch's choice).")
-@click.option("--precision", type=click.Choice(["auto", "fp32", "bf16", "fp16"]), default=None,
-              help="auto: bf16 autocast on CPU, fp16 AMP on CUDA.")
-@click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default=None, help="[default: auto]")
+@precision_device_options(precision_default=None, precision_help="auto: bf16 autocast on CPU, fp16 AMP on CUDA.",
+                          devices=["auto", "cpu", "cuda"], device_default=None, device_help="[default: auto]")
 @click.option("--workers", type=click.IntRange(0), default=None,
               help="Data-loader processes rendering samples ahead of the GPU/CPU step (0: none). [default: 0]")
 @click.option("--max-hours", type=click.FloatRange(0), default=None, help="Stop with a checkpoint after this long (0: no limit).")
