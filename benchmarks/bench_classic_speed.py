@@ -1,6 +1,6 @@
 """Classic renderer at its defaults on a real 504x378 frame (llff_fern): ms per frame.
 
-The plane placement (`ClassicRenderer.plan_planes`, coarse sweeps once per render) is timed on its
+The plane placement (`ClassicRenderer.place_planes`, coarse sweeps once per render) is timed on its
 own: a video pays it once, a single frame once per frame ("total, 1-frame render"). A frame is
 `model.render` (the warps, the per-pixel plane bounds from the plan, the cost and the blend), as
 `fadiv render` runs it. "PSV" times a separate `plane_sweep` of the same planes, for scale: a
@@ -51,10 +51,14 @@ def main() -> None:
     psv_ms, total_ms, plan_ms = [], [], []
     for i in range(args.runs + 1):
         tp = time.perf_counter()
-        if hasattr(model, "plan_planes"):
-            depths = model.plan_planes(images, [a.camera, b.camera], [t.camera], plane_depths(*scene.depth_range, model.num_planes))
+        given = plane_depths(*scene.depth_range, model.num_planes)
+        if getattr(model, "places_planes", False):
+            placement = model.place_planes(images, [a.camera, b.camera], [t.camera], given)
+            depths, extra = placement.depths, (placement,)
+        else:  # a tree from before the plane placement was a value (the plan kept in the renderer)
+            depths, extra = model.plan_planes(images, [a.camera, b.camera], [t.camera], given), ()
         t0 = time.perf_counter()
-        model.render(images, [a.camera, b.camera], [t.camera], depths)  # PSV, plane bounds, render
+        model.render(images, [a.camera, b.camera], [t.camera], depths, *extra)  # PSV, plane bounds, render
         t1 = time.perf_counter()
         plane_sweep(images, [a.camera, b.camera], [t.camera], depths)
         t2 = time.perf_counter()

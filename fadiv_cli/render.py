@@ -82,7 +82,7 @@ class RenderInfo:
     """What a render did: frames rendered, skipped, time, and the depth plan (None for a renderer
     without planes). `sources` maps a frame to the input it copies, for renderers that copy one.
     `plane_depths`: the (D,) depths the planes were swept at (sweep units, near first; a renderer
-    with `plan_planes` moves them from the plan's even spread), empty without planes."""
+    that places its own planes moves them from the plan's even spread), empty without planes."""
 
     rendered: list[int] = field(default_factory=list)
     skipped: list[int] = field(default_factory=list)
@@ -189,7 +189,7 @@ def render_views(
         raise BadOptionError(f"all target cameras must share one image size, got {sorted(sizes)}")
     check_views(views, model)
     skip = skip or set()
-    plan, images, sources, depths = _sweep_setup(views, targets, model, near, far, scene_range, units, device)
+    plan, images, sources, depths, placement = _sweep_setup(views, targets, model, near, far, scene_range, units, device)
     if depth and (depths is None or not model.has_depth):
         raise ModelError(f"model {model.name} gives no plane index, so it has no depth to export: drop --depth")
     scale = plan.scale if plan is not None else 1.0
@@ -202,7 +202,11 @@ def render_views(
     t0 = time.perf_counter()
     for start in range(0, len(todo), info.batch_size):
         idx = todo[start : start + info.batch_size]
-        out = model.render(images, sources, [rescale_camera(targets[i], scale) for i in idx], depths)
+        cams = [rescale_camera(targets[i], scale) for i in idx]
+        if placement is not None:  # a renderer that places its own planes renders at them
+            out = model.render(images, sources, cams, depths, placement)
+        else:
+            out = model.render(images, sources, cams, depths)
         rgb, masks, frame_depth = _frame_outputs(out, model.name, depths, scale, depth)
         for k, i in enumerate(idx):
             if "sources" in out:
@@ -219,18 +223,21 @@ def render_views(
 
 
 def _sweep_setup(views, targets, model, near, far, scene_range, units, device):
-    """(depth plan or None, images (V, 3, H_in, W_in), source cameras, plane depths (D,) or None) of a
-    render: the plan and the sources in the plan's scale; the depths placed by the renderer itself
-    when it places its planes where the scene is (`plan_planes`)."""
+    """(depth plan or None, images (V, 3, H_in, W_in), source cameras, plane depths (D,) or None,
+    plane placement or None) of a render: the plan and the sources in the plan's scale; for a
+    renderer that places its own planes (`places_planes`), its placement for these views and
+    targets, whose depths replace the plan's even spread."""
     D = int(model.num_planes)
     plan = plan_depth(views, model, near, far, scene_range, units) if D else None
     scale = plan.scale if plan is not None else 1.0
     depths = plan.depths(D).to(device) if plan is not None else None
     sources = [rescale_camera(v.camera, scale) for v in views]
     images = torch.stack([v.image() for v in views]).to(device)  # (V, 3, H_in, W_in)
-    if depths is not None and hasattr(model, "plan_planes"):  # an optional renderer member
-        depths = model.plan_planes(images, sources, [rescale_camera(c, scale) for c in targets], depths.cpu()).to(device)
-    return plan, images, sources, depths
+    placement = None
+    if depths is not None and model.places_planes:
+        placement = model.place_planes(images, sources, [rescale_camera(c, scale) for c in targets], depths.cpu())
+        depths = placement.depths.to(device)
+    return plan, images, sources, depths, placement
 
 
 def _frame_outputs(out: dict, name: str, depths, scale: float, depth: bool):

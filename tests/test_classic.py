@@ -10,7 +10,10 @@ import pytest
 import torch
 
 from fadiv_cli.geometry import Camera
-from fadiv_cli.models.classic import ClassicRenderer
+from fadiv_cli.models.classic import ClassicConfig, ClassicRenderer
+from fadiv_cli.models.classic.bounds import depth_prior
+from fadiv_cli.models.classic.matching import scene_points
+from fadiv_cli.models.classic.planning import sweep_range
 from fadiv_cli.psv import plane_depths, plane_sweep
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
@@ -246,7 +249,7 @@ def test_planes_go_where_the_scene_is_with_a_loose_range():
     gt = render_two_planes(tgt)
     model = ClassicRenderer(num_planes=32, window=11)
     given = plane_depths(0.5, 100.0, 32)
-    planned = model.plan_planes(imgs, inputs, [tgt], given)
+    planned = model.place_planes(imgs, inputs, [tgt], given).depths
     assert planned.shape == given.shape and planned.dtype == torch.float64
     assert bool((planned[1:] > planned[:-1]).all()) and planned[0] >= given[0] and planned[-1] <= given[-1]
     assert int(((planned > 2.7) & (planned < 9.0)).sum()) >= 20
@@ -258,7 +261,8 @@ def test_planes_go_where_the_scene_is_with_a_loose_range():
     assert scores[1] > scores[0] + 3.0, scores
     # a tight range is left about as it is, and no planning at all returns the given planes
     tight = plane_depths(2.5, 12.0, 32)
-    assert torch.equal(ClassicRenderer(num_planes=32, plan=False).plan_planes(imgs, inputs, [tgt], tight), tight)
+    none = ClassicRenderer(num_planes=32, plan=False).place_planes(imgs, inputs, [tgt], tight)
+    assert torch.equal(none.depths, tight) and none.points is None and none.bounds([tgt]) is None
 
 
 def test_unseen_border_fill_is_steady_along_a_path():
@@ -290,8 +294,7 @@ def test_left_right_check_and_uniqueness_drop_false_coarse_matches():
     imgs = torch.stack([render_columns(c) for c in inputs])
 
     def false_share(**kw):
-        model = ClassicRenderer(num_planes=32, window=11, **kw)
-        z = model._scene_points(imgs, inputs, 0.5, 100.0)[:, 2]
+        z = scene_points(ClassicConfig(num_planes=32, window=11, **kw), imgs, inputs, 0.5, 100.0)[:, 2]
         return float(((z - 3.0).abs() > 0.3).float().mean())
 
     unchecked = false_share(plan_check=0.0, plan_unique=1.0)
@@ -309,8 +312,8 @@ def test_depth_prior_keeps_each_pixel_near_the_scene_points_around_it():
     pix = torch.stack([xs.flatten(), ys.flatten(), torch.ones(xs.numel(), dtype=f64)])
     points = (torch.linalg.solve(cam.K, pix) * 3.0).T  # (N, 3), camera = world
     depths = plane_depths(0.5, 100.0, 64)
-    model = ClassicRenderer(num_planes=64, prior_cell=8, prior_reach=1, prior_pad=2.0)
-    rng = model.depth_prior(points, cam, depths, H, W)
+    cfg = ClassicConfig(num_planes=64, prior_cell=8, prior_reach=1, prior_pad=2.0)
+    rng = depth_prior(cfg, points, cam, depths, H, W)
     assert rng.shape == (2, H, W)
     j3 = int((depths - 3.0).abs().argmin())
     first, last = rng[0, H // 2, 10], rng[1, H // 2, 10]
@@ -319,7 +322,7 @@ def test_depth_prior_keeps_each_pixel_near_the_scene_points_around_it():
     first, last = rng[0, H // 2, W - 5], rng[1, H // 2, W - 5]
     assert first <= j3 <= last and last - first <= 6, (first, last, j3)
     # no points at all: every plane
-    none = model.depth_prior(points[:10] + 1e3, cam, depths, H, W)
+    none = depth_prior(cfg, points[:10] + 1e3, cam, depths, H, W)
     assert int(none[0].max()) == 0 and int(none[1].min()) == 63
 
 
@@ -340,10 +343,10 @@ def test_ambiguous_matches_widen_the_bounds_only_near_them():
     flagged = torch.cat([torch.cat([checked, torch.zeros(len(checked), 1, dtype=f64)], 1),
                          torch.cat([amb, torch.ones(len(amb), 1, dtype=f64)], 1)])
     depths = plane_depths(0.5, 100.0, 64)
-    model = ClassicRenderer(num_planes=64, prior_cell=8, prior_reach=1, prior_pad=2.0, prior_ambiguous_reach=1)
+    cfg = ClassicConfig(num_planes=64, prior_cell=8, prior_reach=1, prior_pad=2.0, prior_ambiguous_reach=1)
     j3, j6 = (int((depths - z).abs().argmin()) for z in (3.0, 6.0))
-    wide = model.depth_prior(flagged, cam, depths, H, W)
-    plain = model.depth_prior(checked, cam, depths, H, W)
+    wide = depth_prior(cfg, flagged, cam, depths, H, W)
+    plain = depth_prior(cfg, checked, cam, depths, H, W)
     for y, x in ((48, 104), (48, 90)):  # in the patch; one cell beside it
         assert wide[0, y, x] <= j3 and wide[1, y, x] >= j6, (y, x, wide[:, y, x], j3, j6)
         assert plain[0, y, x] <= j3 <= plain[1, y, x] < j6, (y, x, plain[:, y, x], j3, j6)
@@ -358,15 +361,14 @@ def test_scene_points_keep_ambiguous_matches_apart():
     inputs = [two_plane_camera(0.0), two_plane_camera(0.4)]
     imgs = torch.stack([render_columns(c) for c in inputs])
     model = ClassicRenderer(num_planes=32, window=11)
-    P, A = model._scene_points(imgs, inputs, 0.5, 100.0, ambiguous=True)
-    assert torch.equal(P, model._scene_points(imgs, inputs, 0.5, 100.0))
+    P, A = scene_points(model.config, imgs, inputs, 0.5, 100.0, ambiguous=True)
+    assert torch.equal(P, scene_points(model.config, imgs, inputs, 0.5, 100.0))
     assert A is not None and A.shape[1] == 3 and len(A) > 0
     assert not bool((torch.cdist(A, P) < 1e-9).any())  # none of them is a checked point
-    off = ClassicRenderer(num_planes=32, window=11, prior_ambiguous=0.6)
-    assert off._scene_points(imgs, inputs, 0.5, 100.0, ambiguous=True)[1] is None
+    off = ClassicConfig(num_planes=32, window=11, prior_ambiguous=0.6)
+    assert scene_points(off, imgs, inputs, 0.5, 100.0, ambiguous=True)[1] is None
     model.plan_passes = 1  # (the second sweep spans z = 3 alone: no repeat left in it)
-    model.plan_planes(imgs, inputs, [two_plane_camera(0.2)], plane_depths(0.5, 100.0, 32))
-    state = model._plan_state[0]
+    state = model.place_planes(imgs, inputs, [two_plane_camera(0.2)], plane_depths(0.5, 100.0, 32)).points
     assert state.shape[1] == 4 and bool((state[:, 3] == 1).any()) and bool((state[:, 3] == 0).any())
 
 
@@ -406,8 +408,8 @@ def test_loose_range_bars_render_as_with_a_tight_one():
     scores = {}
     for name, kw in (("ours", {}), ("plain", dict(prior=False, plan_check=0.0, plan_unique=1.0, plan_passes=1))):
         model = ClassicRenderer(num_planes=32, window=11, **kw)
-        depths = model.plan_planes(imgs, inputs, [tgt], plane_depths(0.5, 100.0, 32))
-        out = model.render(imgs, inputs, [tgt], depths)
+        placement = model.place_planes(imgs, inputs, [tgt], plane_depths(0.5, 100.0, 32))
+        out = model.render(imgs, inputs, [tgt], placement.depths, placement)
         assert out["plane_index"].shape == (1, gt.shape[1], gt.shape[2])
         scores[name] = psnr(out["rgb"][0], gt)
     assert scores["ours"] > 40.0 and scores["plain"] < 30.0, scores
@@ -421,9 +423,9 @@ def test_plan_on_worker_threads_matches_one_thread():
     tgt = two_plane_camera(0.6)
     given = plane_depths(0.5, 100.0, 32)
     one, two = ClassicRenderer(num_planes=32, threads=1), ClassicRenderer(num_planes=32, threads=2)
-    a, b = one.plan_planes(imgs, inputs, [tgt], given), two.plan_planes(imgs, inputs, [tgt], given)
-    assert not torch.equal(a, given)
-    assert torch.equal(a, b) and torch.equal(one._plan_state[0], two._plan_state[0])
+    a, b = one.place_planes(imgs, inputs, [tgt], given), two.place_planes(imgs, inputs, [tgt], given)
+    assert not torch.equal(a.depths, given)
+    assert torch.equal(a.depths, b.depths) and torch.equal(a.points, b.points)
 
 
 def _three_view_scene():
@@ -439,11 +441,12 @@ def test_render_without_the_psv_gives_forward_on_the_psv(views, mode, threads):
     inputs, imgs = inputs[:views], imgs[:views]
     tgt = two_plane_camera(0.1 if views == 2 else 0.35)
     model = ClassicRenderer(num_planes=24, window=11, mode=mode, threads=threads)
-    depths = model.plan_planes(imgs, inputs, [tgt], plane_depths(2.5, 12.0, model.num_planes))
-    assert model._plan_state is not None  # the bounds are in play
-    fused = model.render(imgs, inputs, [tgt], depths)
+    placement = model.place_planes(imgs, inputs, [tgt], plane_depths(2.5, 12.0, model.num_planes))
+    depths = placement.depths
+    assert placement.points is not None  # the bounds are in play
+    fused = model.render(imgs, inputs, [tgt], depths, placement)
     psv = plane_sweep(imgs, inputs, [tgt], depths)
-    rng = model.depth_prior(model._plan_state[0], tgt, depths, tgt.height, tgt.width)[None]
+    rng = depth_prior(model.config, placement.points, tgt, depths, tgt.height, tgt.width)[None]
     ref = model(psv.volume, psv.valid, plane_range=rng)
     assert (fused["rgb"] - ref["rgb"]).abs().max() < (2e-5 if mode == "soft" else 2e-3)
     a, b = fused["plane_index"], ref["plane_index"]
@@ -468,7 +471,7 @@ def test_render_without_the_psv_fills_unsupported_pixels_like_forward():
 
 
 def test_online_soft_argmin_matches_the_softmax_over_all_planes():
-    from fadiv_cli.models.classic import _SoftArgmin
+    from fadiv_cli.models.classic.cost import SoftArgmin as _SoftArgmin
 
     g = torch.Generator().manual_seed(3)
     D, H, W = 10, 6, 7
@@ -543,16 +546,20 @@ def test_plane_select_takes_the_classic_plan_and_bounds_with_a_loose_range():
     cfg = PlaneSelectConfig(num_planes=32, plane_group=2, widths=(8, 8, 8), cost_windows=(3, 11), shift=3)
     net = PlaneSelectNet(cfg).eval()
     model = prepare(net, precision="fp32")
-    assert model.plan_planes == net.plan_planes
-    depths = model.plan_planes(imgs, inputs, [tgt], plane_depths(0.5, 100.0, 32))
-    rng = net.plane_bounds([tgt], depths)
+    assert model.places_planes and net.places_planes
+    given = plane_depths(0.5, 100.0, 32)
+    placement = model.place_planes(imgs, inputs, [tgt], given)
+    # the classical renderer's own placement for these planes, the same value
+    classic = ClassicRenderer(num_planes=32).place_planes(imgs, inputs, [tgt], given)
+    assert torch.equal(placement.depths, classic.depths) and torch.equal(placement.points, classic.points)
+    depths = placement.depths
+    rng = placement.bounds([tgt])
     assert rng.shape == (1, 2, gt.shape[1], gt.shape[2]) and bool((rng[:, 0] <= rng[:, 1]).all())
-    bounded = model.render(imgs, inputs, [tgt], depths)["rgb"][0]
-    torch.testing.assert_close(bounded, net.render(imgs, inputs, [tgt], depths)["rgb"][0])
-    psv = plane_sweep(imgs, inputs, [tgt], depths)
-    with torch.no_grad():
-        unbounded = net(psv.volume, psv.valid)["rgb"][0]
-    assert net.plane_bounds([tgt], depths * 1.01) is None  # other planes: no bounds
+    bounded = model.render(imgs, inputs, [tgt], depths, placement)["rgb"][0]
+    torch.testing.assert_close(bounded, net.render(imgs, inputs, [tgt], depths, placement)["rgb"][0])
+    unbounded = net.render(imgs, inputs, [tgt], depths)["rgb"][0]  # no placement: no bounds
+    with pytest.raises(ValueError, match="not those of the plane placement"):
+        net.render(imgs, inputs, [tgt], depths * 1.01, placement)
     # measured: 47.1 dB bounded, 41.8 without the bounds
     assert psnr(bounded, gt) > 42.0 and psnr(bounded, gt) > psnr(unbounded, gt) + 3.0, (psnr(bounded, gt), psnr(unbounded, gt))
 
@@ -564,7 +571,7 @@ def test_plane_select_plan_leaves_its_modules_and_weights_alone():
     imgs = torch.stack([render_columns(c) for c in inputs])
     net = PlaneSelectNet(PlaneSelectConfig(num_planes=16, plane_group=2, widths=(8, 8), cost_windows=(3, 7), shift=3))
     keys, mods = list(net.state_dict()), [n for n, _ in net.named_modules()]
-    net.plan_planes(imgs, inputs, [two_plane_camera(0.2)], plane_depths(2.0, 20.0, 16))
+    net.place_planes(imgs, inputs, [two_plane_camera(0.2)], plane_depths(2.0, 20.0, 16))
     assert list(net.state_dict()) == keys and [n for n, _ in net.named_modules()] == mods
 
 
@@ -579,14 +586,14 @@ def test_very_loose_range_sweeps_where_the_features_are():
     scores = {}
     for step in (2.0, 0.0):
         model = ClassicRenderer(num_planes=32, window=11, plan_max_step=step)
-        near, far = model._sweep_range(imgs, inputs, 0.1, 1000.0)
+        near, far = sweep_range(model.config, imgs, inputs, 0.1, 1000.0)
         if step:
             assert 0.1 < near < 3.0 and far <= 1000.0  # narrowed on the near side, around the scene
         else:
             assert (near, far) == (0.1, 1000.0)
-        assert model._sweep_range(imgs, inputs, 2.5, 12.0) == (2.5, 12.0)  # a tight range is kept
-        depths = model.plan_planes(imgs, inputs, [tgt], plane_depths(0.1, 1000.0, 32))
-        scores[step] = psnr(model.render(imgs, inputs, [tgt], depths)["rgb"][0], gt)
+        assert sweep_range(model.config, imgs, inputs, 2.5, 12.0) == (2.5, 12.0)  # a tight range is kept
+        placement = model.place_planes(imgs, inputs, [tgt], plane_depths(0.1, 1000.0, 32))
+        scores[step] = psnr(model.render(imgs, inputs, [tgt], placement.depths, placement)["rgb"][0], gt)
     assert scores[2.0] > 32.0 and scores[0.0] < scores[2.0] - 6.0, scores
 
 
@@ -624,3 +631,47 @@ def test_no_function_of_the_classic_package_is_over_60_lines():
             if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and node.end_lineno - node.lineno >= 60:
                 long.append(f"{path.name}:{node.name} ({node.end_lineno - node.lineno + 1} lines)")
     assert long == []
+
+
+def test_batch_in_either_order_renders_the_frames_of_separate_renders(tmp_path):
+    """The plane placement is a value of one render: `fadiv batch` over two scenes (one model for
+    both) renders, in either order, exactly the frames that a separate `fadiv render` of each gives."""
+    import numpy as np
+    from click.testing import CliRunner
+    from PIL import Image
+
+    from conftest import write_tiny_scene
+    from fadiv_cli.cli import cli
+    from fadiv_cli.scenes import load_scene
+
+    scenes = {"x": write_tiny_scene(tmp_path / "x", width=96, height=64, seed=1, depth_range=(2.0, 20.0)),
+              "y": write_tiny_scene(tmp_path / "y", width=96, height=64, seed=2, depth_range=(1.0, 60.0))}
+    for path in scenes.values():  # each scene's placement has points: the bounds are in play
+        sc = load_scene(path)
+        model = ClassicRenderer()
+        placement = model.place_planes(torch.stack([v.image() for v in sc.views[:2]]), [v.camera for v in sc.views[:2]],
+                                       [sc.views[2].camera], plane_depths(*sc.depth_range, model.num_planes))
+        assert placement.points is not None and placement.bounds([sc.views[2].camera]) is not None
+
+    def frames(folder):
+        return [np.asarray(Image.open(p)) for p in sorted(folder.glob("*.png"))]
+
+    alone = {}
+    for name, path in scenes.items():
+        r = CliRunner().invoke(cli, ["render", str(path.parent), "-o", str(tmp_path / f"alone_{name}") + "/", "-n", "3"])
+        assert r.exit_code == 0, r.output
+        alone[name] = frames(tmp_path / f"alone_{name}")
+        assert len(alone[name]) == 3
+    for order in (("x", "y"), ("y", "x")):
+        root = tmp_path / ("root_" + "".join(order))
+        for slot, name in zip(("a", "b"), order):  # batch renders its scenes in sorted order: a, then b
+            (root / slot).mkdir(parents=True)
+            for f in scenes[name].parent.iterdir():
+                (root / slot / f.name).write_bytes(f.read_bytes())
+        out = tmp_path / ("out_" + "".join(order))
+        r = CliRunner().invoke(cli, ["batch", str(root), "-o", str(out), "-n", "3", "--no-preview"])
+        assert r.exit_code == 0, r.output
+        for slot, name in zip(("a", "b"), order):
+            got = frames(out / slot / "frames")
+            assert len(got) == 3 and all(np.array_equal(g, w) for g, w in zip(got, alone[name])), (order, name)
+    assert not all(np.array_equal(a, b) for a, b in zip(alone["x"], alone["y"]))

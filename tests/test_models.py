@@ -499,11 +499,15 @@ def test_every_registered_renderer_has_the_interface():
         with torch.device("meta"):  # shapes only
             model = spec.build()
         assert isinstance(model, Renderer) and missing_members(model) == [], spec.name
-        assert (model.num_views, model.num_planes, model.has_masks, model.supports_mixed_scale, model.has_depth) == (
-            spec.num_views, spec.num_planes, spec.has_masks, spec.supports_mixed_scale, spec.has_depth), spec.name
+        assert (model.num_views, model.num_planes, model.has_masks, model.supports_mixed_scale, model.has_depth,
+                model.places_planes) == (spec.num_views, spec.num_planes, spec.has_masks, spec.supports_mixed_scale,
+                                         spec.has_depth, spec.places_planes), spec.name
     wrapped = get_model("fadiv-test-tiny", allow_untrained=True, precision="fp32")
     assert missing_members(wrapped) == [] and wrapped.frame_bytes(48, 32, 2) == wrapped.net.frame_bytes(48, 32, 2)
     assert missing_members(object()) == list(MEMBERS)
+    # the renderers that place their own planes, as the registry declares them
+    assert [s.name for s in list_renderers() if s.places_planes] == ["classic", "plane-select", "plane-select-tiny"]
+    assert wrapped.places_planes is False and get_model("plane-select-tiny", allow_untrained=True).places_planes
     # the precision each reports: the wrapper's choice for a network, fp32 for the others
     assert wrapped.precision == "fp32" and get_model("classic").precision == "fp32"
     assert get_model("nearest").precision == "fp32"

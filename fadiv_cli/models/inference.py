@@ -119,8 +119,6 @@ class InferenceModel(PlaneSweepRenderer):
         else:
             self._forward = net
         super().train(False)
-        if hasattr(net, "plan_planes"):  # an optional renderer member: the net places its planes
-            self.plan_planes = net.plan_planes
 
     name = property(lambda self: self.net.name)
     num_views = property(lambda self: self.net.num_views)
@@ -128,6 +126,7 @@ class InferenceModel(PlaneSweepRenderer):
     depth_range = property(lambda self: self.net.depth_range)
     has_masks = property(lambda self: self.net.has_masks)
     has_depth = property(lambda self: self.net.has_depth)
+    places_planes = property(lambda self: self.net.places_planes)
     supports_mixed_scale = property(lambda self: self.net.supports_mixed_scale)
     batchable = property(lambda self: self.net.batchable)
     config = property(lambda self: self.net.config)
@@ -148,12 +147,19 @@ class InferenceModel(PlaneSweepRenderer):
     def mixed_scale(self, value: bool) -> None:
         self.net.mixed_scale = value
 
-    def render(self, images, sources, targets, depths) -> dict:
-        """PSV and forward; a net with per-pixel plane bounds (`plane_bounds`, from its plan) gets them."""
+    def place_planes(self, images, sources, targets, depths):
+        """The wrapped net's plane placement (for a net that `places_planes`)."""
+        return self.net.place_planes(images, sources, targets, depths)
+
+    def render(self, images, sources, targets, depths, placement=None) -> dict:
+        """PSV and forward; with the `placement` of a net that places its planes, the per-pixel
+        plane bounds it gives."""
         from fadiv_cli.psv import plane_sweep
 
-        bounds = getattr(self.net, "plane_bounds", None)
-        rng = bounds(targets, depths) if bounds is not None and depths is not None else None
+        rng = None
+        if placement is not None:
+            placement.check(depths)
+            rng = placement.bounds(targets)
         if rng is None:
             return super().render(images, sources, targets, depths)
         psv = plane_sweep(images, sources, targets, depths)

@@ -45,6 +45,7 @@ class NearestRenderer:
     depth_range = None
     has_masks = False
     has_depth = False
+    places_planes = False
     supports_mixed_scale = False
     batchable = False
     weights_source = "none (copies the nearest input view)"

@@ -17,9 +17,9 @@ How it differs from the paper's FaDIV-Syn variants (which regress RGB with a gat
 - Geometry uses many planes (64) while the learned part works on groups of them (32 groups of 2):
   its inputs are the group minima of the costs and its plane correction is shared by a group.
 
-- Its planes and per-pixel plane bounds come from the classical renderer's plan (`plan_planes`:
-  planes where the checked scene points are; `render` keeps each pixel to the planes near the points
-  around it). Measured on benchmarks/quality.yaml (2 views, mean PSNR over scenes, bundled weights):
+- Its planes and per-pixel plane bounds come from the classical renderer's plan (`place_planes`,
+  a `PlanePlacement`: planes where the checked scene points are; `render` keeps each pixel to the
+  planes near the points around it). Measured on benchmarks/quality.yaml (2 views, mean PSNR over scenes, bundled weights):
   without them 23.56 dB, 21.67 with the range loosened (near x0.7, far x2; temple -7.8 dB); with
   them 25.08, 25.13 loose (temple interpolation 22.58 -> 25.45, extrapolation 18.51 -> 26.97).
 
@@ -207,6 +207,7 @@ class PlaneSelectNet(PlaneSweepRenderer):
 
     has_masks = True
     has_depth = True
+    places_planes = True
 
     def __init__(self, config: PlaneSelectConfig, name: str = "plane-select"):
         super().__init__()
@@ -290,29 +291,25 @@ class PlaneSelectNet(PlaneSweepRenderer):
         )  # (B, S*G + G + 4 + 3V, H, W)
         return feats, classic_views
 
-    def plan_planes(self, images: torch.Tensor, sources: list, targets: list, depths: torch.Tensor) -> torch.Tensor:
-        """The classical renderer's plane placement (`ClassicRenderer.plan_planes`: planes where
-        the checked scene points are) for this net's planes; `render` then bounds each pixel's
-        planes by those points (`ClassicRenderer.depth_prior`), as the classical renderer does,
-        so that a loose depth range does not leave flat background winning on near planes."""
-        from fadiv_cli.models.classic import ClassicRenderer
+    def place_planes(self, images: torch.Tensor, sources: list, targets: list, depths: torch.Tensor):
+        """The classical renderer's plane placement for this net's planes
+        (`fadiv_cli.models.classic.planning.plan_planes` at the classical defaults: planes where the
+        checked scene points are), a `PlanePlacement`; `render` then bounds each pixel's planes by
+        those points, as the classical renderer does, so that a loose depth range does not leave
+        flat background winning on near planes."""
+        from fadiv_cli.models.classic import ClassicConfig
+        from fadiv_cli.models.classic.planning import plan_planes
 
-        planner = ClassicRenderer(num_planes=self.num_planes)
-        self.__dict__["_planner"] = planner  # not a submodule: no state, never saved or moved
-        return planner.plan_planes(images, sources, targets, depths)
+        return plan_planes(ClassicConfig(num_planes=self.num_planes), images, sources, targets, depths)
 
-    def plane_bounds(self, targets: list, depths: torch.Tensor) -> torch.Tensor | None:
-        """Allowed planes per pixel (B, 2, H, W) int64 of the last `plan_planes` for `targets`, or
-        None when there is no plan for these depths (`ClassicRenderer.plane_bounds`)."""
-        planner = getattr(self, "_planner", None)
-        return None if planner is None else planner.plane_bounds(targets, depths)
-
-    def render(self, images, sources, targets, depths) -> dict:
-        """PSV and forward, with the per-pixel plane bounds of the last `plan_planes`."""
+    def render(self, images, sources, targets, depths, placement=None) -> dict:
+        """PSV and forward, with the per-pixel plane bounds of `placement` (`place_planes`) when given."""
         from fadiv_cli.psv import plane_sweep
 
+        if placement is not None:
+            placement.check(depths)
         psv = plane_sweep(images, sources, targets, depths)
-        rng = self.plane_bounds(targets, depths)
+        rng = placement.bounds(targets) if placement is not None else None
         with torch.inference_mode():
             return self(psv.volume, psv.valid, plane_range=None if rng is None else rng.to(psv.volume.device))
 

@@ -54,6 +54,8 @@ class Architecture:
         supports_mixed_scale: whether it has the half-resolution mask mode.
         has_depth: whether its output carries `plane_index` (depth export); what the network class
             declares (a test checks they agree).
+        places_planes: whether the network places its own planes (`place_planes`, see
+            `fadiv_cli.models.renderer.Renderer`); what the class declares.
     """
 
     name: str
@@ -62,6 +64,7 @@ class Architecture:
     has_masks: Callable[[Any], bool] = lambda config: bool(config.soft_masks)
     supports_mixed_scale: Callable[[Any], bool] = lambda config: False
     has_depth: Callable[[Any], bool] = lambda config: False
+    places_planes: Callable[[Any], bool] = lambda config: False
 
     def resolve(self) -> Callable[[Any], Any]:
         return _resolve(self.builder)
@@ -120,6 +123,10 @@ class VariantSpec:
         return bool(self.architecture.has_depth(self.config))
 
     @property
+    def places_planes(self) -> bool:
+        return bool(self.architecture.places_planes(self.config))
+
+    @property
     def depth_range(self) -> tuple[float, float] | None:
         dr = self.config.depth_range
         return tuple(dr) if dr is not None else None
@@ -157,6 +164,7 @@ class BuiltinSpec:
     depth_range = property(lambda self: self._sample.depth_range)
     has_masks = property(lambda self: self._sample.has_masks)
     has_depth = property(lambda self: self._sample.has_depth)
+    places_planes = property(lambda self: self._sample.places_planes)
     supports_mixed_scale = property(lambda self: self._sample.supports_mixed_scale)
 
 
@@ -344,7 +352,8 @@ for _spec in (
 # The plane-selection network (not in the paper; `fadiv_cli.models.plane_select`).
 
 register_architecture(Architecture("plane-select", "fadiv_cli.models.plane_select:build", PlaneSelectConfig,
-                                   has_masks=lambda config: True, has_depth=lambda config: True))
+                                   has_masks=lambda config: True, has_depth=lambda config: True,
+                                   places_planes=lambda config: True))
 register(VariantSpec(
     "plane-select",
     "not in the paper: learned plane/view selection on the classic renderer's cost (starts as classic)",

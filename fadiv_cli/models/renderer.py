@@ -36,6 +36,14 @@ class Renderer(Protocol):
         has_masks: it returns per-plane soft masks (`fadiv render --masks`).
         has_depth: its `render` output carries `plane_index` (`fadiv render --depth`); the class
             declares it, and the registry's declaration of each renderer agrees (a test checks).
+        places_planes: it places its own planes where the scene is: a render first calls
+            `place_planes(images, sources, targets, depths)` once, which returns a plane placement
+            (`fadiv_cli.models.classic.PlanePlacement`: the plane depths `.depths` (D,), the
+            checked scene points, and each target pixel's allowed planes `.bounds(targets)`), and
+            then renders every batch at `placement.depths` with
+            `render(images, sources, targets, placement.depths, placement)`. Declared by the class
+            and in the registry (a test checks they agree). Nothing is kept from one render to
+            the next.
         supports_mixed_scale: it can compute its masks at half resolution (`--mixed-scale`).
         mixed_scale: that mode is on.
         batchable: several target poses in one pass can be faster than one at a time (when False,
@@ -51,6 +59,7 @@ class Renderer(Protocol):
     depth_range: tuple[float, float] | None
     has_masks: bool
     has_depth: bool
+    places_planes: bool
     supports_mixed_scale: bool
     mixed_scale: bool
     batchable: bool
@@ -75,12 +84,14 @@ class Renderer(Protocol):
             per target also gives sources=[input index] * B; a renderer that knows which plane each
             pixel comes from also gives plane_index=(B, H, W) float32, the expected (fractional)
             plane index in 0..D-1 (the soft-argmin over `depths`; NaN where no plane is known), the
-            source of `fadiv render --depth`.
+            source of `fadiv render --depth`. A renderer that `places_planes` also takes the
+            placement its planes come from, as a fifth argument `placement` (None: no bounds).
         """
         ...
 
 
-MEMBERS = ("name", "num_views", "num_planes", "depth_range", "has_masks", "has_depth", "supports_mixed_scale", "mixed_scale",
+MEMBERS = ("name", "num_views", "num_planes", "depth_range", "has_masks", "has_depth", "places_planes",
+           "supports_mixed_scale", "mixed_scale",
            "batchable", "weights_source", "precision", "frame_bytes", "render")
 
 
@@ -116,6 +127,7 @@ class PlaneSweepRenderer(nn.Module):
     depth_range: tuple[float, float] | None = None
     has_masks = False
     has_depth = False
+    places_planes = False
     supports_mixed_scale = False
     batchable = True
     weights_source = "none"

@@ -11,19 +11,54 @@ points, kept with the planes, also bound every pixel's planes (`bounds.depth_pri
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from itertools import combinations
 
 import numpy as np
 import torch
 
+from fadiv_cli.models.classic.bounds import depth_prior
 from fadiv_cli.models.classic.config import ClassicConfig
 from fadiv_cli.models.classic.matching import scene_points
 
 
+@dataclass(frozen=True, eq=False)
+class PlanePlacement:
+    """The planes of one render, placed where the scene is (`plan_planes`), and what bounds each
+    pixel's planes: a value, computed once per render and passed to every `render` call of it.
+
+    Attributes:
+        depths: (D,) float64 plane depths, near first (the given ones when nothing was placed).
+        points: (N, 4) float64 world points the planes were placed by, the fourth column 1 for
+            an ambiguous match and 0 for a checked one (`bounds.depth_prior`); None: no plan.
+        config: the settings the plan was made with; its `prior*` ones bound the pixels' planes.
+    """
+
+    depths: torch.Tensor
+    points: torch.Tensor | None
+    config: ClassicConfig
+
+    def bounds(self, targets: list) -> torch.Tensor | None:
+        """Allowed planes per pixel (B, 2, H, W) int64 [first, last] of the B `targets` (all of one
+        size), from the points around each pixel (`bounds.depth_prior`); None: no points, or
+        `prior` off (every plane)."""
+        if self.points is None or not self.config.prior:
+            return None
+        d = self.depths.double().cpu()
+        W, H = targets[0].width, targets[0].height
+        return torch.stack([depth_prior(self.config, self.points, cam, d, H, W) for cam in targets])
+
+    def check(self, depths: torch.Tensor) -> None:
+        """ValueError unless `depths` (D,) are this placement's planes (a render's depths must be)."""
+        d = depths.double().cpu()
+        if d.shape != self.depths.shape or not torch.allclose(d, self.depths.double().cpu()):
+            raise ValueError("the depths are not those of the plane placement: render with placement.depths")
+
+
 def plan_planes(cfg: ClassicConfig, images: torch.Tensor, sources: list, targets: list,
-                depths: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+                depths: torch.Tensor) -> PlanePlacement:
     """Plane depths where the scene is, for rendering `targets` from `images` seen by `sources`,
-    and the scene points they were placed by.
+    and the scene points they were placed by (`PlanePlacement`).
 
     The coarse sweeps' checked points (`plan_scene_points`) are projected into a few targets
     spread over the list; the D planes are spread in disparity over the range their depths span
@@ -35,11 +70,16 @@ def plan_planes(cfg: ClassicConfig, images: torch.Tensor, sources: list, targets
         images: (V, 3, H, W) input images in [0, 1]; sources: their V cameras;
         targets: the target cameras; depths: (D,) the planes over the given range, near first.
     Returns:
-        ((D,) float64 depths, near first, within [depths[0], depths[-1]]; `depths` itself when
-        there is no plan or too few confident matches are found), and the points (N, 4) world
-        with a fourth column 1 for the ambiguous matches and 0 for the checked ones, or None when
-        the depths are `depths` itself.
+        The placement: depths (D,) float64, near first, within [depths[0], depths[-1]], with the
+        points; `depths` itself and no points when `plan` is off or too few confident matches
+        are found.
     """
+    planned, points = _placed(cfg, images, sources, targets, depths)
+    return PlanePlacement(planned, points, cfg)
+
+
+def _placed(cfg: ClassicConfig, images, sources, targets, depths) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """(depths, points) of `plan_planes`: the given depths and None when nothing is placed."""
     D = int(depths.shape[0])
     if not cfg.plan or D < 4 or len(sources) < 2:
         return depths, None

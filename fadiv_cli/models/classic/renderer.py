@@ -12,11 +12,11 @@ import dataclasses
 
 import torch
 
-from fadiv_cli.models.classic import bounds, planning
+from fadiv_cli.models.classic import planning
 from fadiv_cli.models.classic.colour import colour_at, colour_at_warped, finish, view_weights
 from fadiv_cli.models.classic.config import ClassicConfig
 from fadiv_cli.models.classic.cost import Scratch, SoftArgmin, fold_planes, plane_logits
-from fadiv_cli.models.classic.matching import scene_points
+from fadiv_cli.models.classic.planning import PlanePlacement
 from fadiv_cli.models.classic.threads import plane_groups, run_groups, single_threaded_ops
 from fadiv_cli.models.renderer import PlaneSweepRenderer
 
@@ -36,6 +36,8 @@ class ClassicRenderer(PlaneSweepRenderer):
         num_views: None, i.e. any number of input views >= 2.
         depth_range: None: it sweeps the scene's own range.
         has_masks: False.
+        places_planes: True: `place_planes` gives the planes of a render and their per-pixel
+            bounds (a `PlanePlacement`), which `render` takes.
         batchable: False: it renders frame by frame, a batch gains nothing.
         config: its `ClassicConfig`; each of its fields also reads (and sets) as an attribute.
     """
@@ -45,6 +47,7 @@ class ClassicRenderer(PlaneSweepRenderer):
     depth_range = None
     has_masks = False
     has_depth = True
+    places_planes = True
     batchable = False
     weights_source = "none (classical renderer)"
     activation_bytes_per_pixel = 0
@@ -99,51 +102,29 @@ class ClassicRenderer(PlaneSweepRenderer):
         )
 
     # -----------------------------------------------------------------------------------------
-    # plane placement
+    # plane placement and rendering
 
-    def plan_planes(self, images: torch.Tensor, sources: list, targets: list, depths: torch.Tensor) -> torch.Tensor:
-        """Plane depths where the scene is (`planning.plan_planes`), (D,) float64 near first; the
-        scene points are kept for the per-pixel plane bounds of `render` (`plane_bounds`).
-        Called once per render, so every frame of a video gets the same planes."""
-        self._plan_state = None
-        planned, points = planning.plan_planes(self.config, images, sources, targets, depths)
-        if points is not None:
-            self._plan_state = (points, planned.clone())
-        return planned
+    def place_planes(self, images: torch.Tensor, sources: list, targets: list, depths: torch.Tensor) -> PlanePlacement:
+        """The planes where the scene is, for rendering `targets` from `images` (V, 3, H, W) seen by
+        `sources`, given the planes `depths` (D,) over the range (`planning.plan_planes`). Called
+        once per render, so every frame of a video gets the same planes; the result goes to each
+        `render` call."""
+        return planning.plan_planes(self.config, images, sources, targets, depths)
 
-    def plane_bounds(self, targets: list, depths: torch.Tensor) -> torch.Tensor | None:
-        """Allowed planes per pixel (B, 2, H, W) int64 of `targets` from the last `plan_planes`
-        (`depth_prior`), or None: `prior` off, no plan, or a plan for other depths."""
-        state = getattr(self, "_plan_state", None)
-        d = depths.double().cpu()
-        if not self.config.prior or state is None or state[1].shape != d.shape or not torch.allclose(state[1], d):
-            return None
-        W, H = targets[0].width, targets[0].height
-        return torch.stack([self.depth_prior(state[0], cam, d, H, W) for cam in targets])
-
-    def depth_prior(self, points: torch.Tensor, cam, depths: torch.Tensor, H: int, W: int) -> torch.Tensor:
-        """Allowed planes per pixel (2, H, W) int64 from scene points (N, 3) or (N, 4) (`bounds.depth_prior`)."""
-        return bounds.depth_prior(self.config, points, cam, depths, H, W)
-
-    def _sweep_range(self, images: torch.Tensor, sources: list, near: float, far: float) -> tuple[float, float]:
-        return planning.sweep_range(self.config, images, sources, near, far)
-
-    def _scene_points(self, small, cams, near: float, far: float, workers: int = 1, ambiguous: bool = False):
-        return scene_points(self.config, small, cams, near, far, workers, ambiguous)
-
-    # -----------------------------------------------------------------------------------------
-    # rendering
-
-    def render(self, images, sources, targets, depths) -> dict:
-        """Render `targets`; with the planes of the last `plan_planes`, each target pixel's planes
-        are limited to the depths of the scene points found near it (`depth_prior`).
+    def render(self, images, sources, targets, depths, placement: PlanePlacement | None = None) -> dict:
+        """Render `targets` at the planes `depths` (D,); with the `placement` they come from
+        (`place_planes`), each target pixel's planes are limited to the depths of the scene points
+        found near it (`PlanePlacement.bounds`); without one, every plane is open to every pixel.
 
         On the CPU the PSV is never built whole (`_render_fused`); the result is that of
         `forward` on `plane_sweep`'s volume.
         """
         from fadiv_cli.psv import plane_sweep, plane_warper
 
-        rng = self.plane_bounds(targets, depths)
+        rng = None
+        if placement is not None:
+            placement.check(depths)
+            rng = placement.bounds(targets)
         if rng is not None:
             rng = rng.to(torch.int16 if depths.shape[0] < 2 ** 15 else torch.int32)  # cheaper per-plane tests
         if images.device.type == "cpu" and not images.requires_grad:
