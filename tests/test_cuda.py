@@ -1,4 +1,6 @@
-"""CUDA inference (marked `cuda`, skipped without a CUDA device; benchmarks/gpu_run.sh runs them):
+"""CUDA paths (marked `cuda`; benchmarks/gpu_run.sh runs them). The checks of
+`fadiv_cli.device_checks` run on the device at hand (CUDA, else the CPU, or skipped with the
+reason the check gives); the rest needs a CUDA device:
 fp16 and bf16 as `fadiv render --device cuda` runs them, against fp32 on the same device, for every
 registered variant, in mixed scale, masks included; and CUDA fp32 against the CPU.
 
@@ -15,12 +17,13 @@ from __future__ import annotations
 import pytest
 import torch
 
+from fadiv_cli import device_checks
+from fadiv_cli.device_checks import CHECKS, amp_train_step, run_check
 from fadiv_cli.models.registry import list_variants
 
-pytestmark = [
-    pytest.mark.cuda,
-    pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device"),
-]
+pytestmark = [pytest.mark.cuda]
+needs_cuda = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+DEVICE = "cuda" if torch.cuda.is_available() else "cpu"
 
 VARIANTS = [s.name for s in list_variants()]
 MIXED = [s.name for s in list_variants() if s.soft_masks and getattr(s.config, "architecture", "") == "fadiv"]
@@ -72,6 +75,7 @@ def _compare(got, ref, max_tol, mean_tol, what):
         assert float(d.max()) <= max_tol and float(d.mean()) <= mean_tol, (what, key, float(d.max()), float(d.mean()))
 
 
+@needs_cuda
 @pytest.mark.parametrize("precision", ["fp16", "bf16"])
 @pytest.mark.parametrize("name", VARIANTS)
 def test_reduced_precision_matches_fp32(checkpoints, name, precision):
@@ -84,6 +88,7 @@ def test_reduced_precision_matches_fp32(checkpoints, name, precision):
     _compare(got, ref, *TOL[precision], f"{name} {precision}")
 
 
+@needs_cuda
 @pytest.mark.parametrize("name", MIXED)
 def test_mixed_scale_fp16_matches_fp32(checkpoints, name):
     ref_model = _model(checkpoints(name), "fp32", mixed_scale=True)
@@ -95,6 +100,7 @@ def test_mixed_scale_fp16_matches_fp32(checkpoints, name):
     _compare(got, ref, *TOL["fp16"], f"{name} mixed fp16")
 
 
+@needs_cuda
 @pytest.mark.parametrize("name", ["fadiv-test-tiny", "fadiv-19", "fadiv-13-nosm"])
 def test_cuda_fp32_matches_cpu(checkpoints, name):
     tf32 = torch.backends.cudnn.allow_tf32
@@ -108,3 +114,29 @@ def test_cuda_fp32_matches_cpu(checkpoints, name):
     finally:
         torch.backends.cudnn.allow_tf32 = tf32
     _compare({k: v.cpu() if v is not None else None for k, v in got.items()}, ref, 1e-3, 1e-4, f"{name} cuda fp32")
+
+
+@pytest.mark.parametrize("check", list(CHECKS))
+def test_device_check(check):
+    """Each check of fadiv_cli.device_checks on CUDA when there is one, else on the CPU."""
+    res = run_check(check, DEVICE)
+    if res["status"] == "skip":
+        pytest.skip(res["reason"])
+    assert res["status"] == "pass", res
+    assert res["figures"]
+
+
+def test_amp_check_runs_its_steps_on_the_cpu():
+    """The AMP check's machinery (two fresh Trainers, one step each, gradients compared) on the CPU,
+    in fp32 against fp32: the two runs must give the same loss and gradients."""
+    figures = amp_train_step("cpu", precision="fp32")
+    assert figures["grad_cosine"] >= 0.999999 and figures["grad_scale"] is None
+    assert figures["loss"]["fp32"] == figures["loss"]["fp32 second run"] > 0
+
+
+def test_a_failing_figure_is_reported_not_raised(monkeypatch):
+    monkeypatch.setitem(CHECKS, "plane_sweep", lambda device: device_checks._require(False, "sweeps differ", {"x": 1}))
+    res = run_check("plane_sweep", "cpu")
+    assert res["status"] == "fail" and "sweeps differ" in res["reason"]
+    monkeypatch.setitem(CHECKS, "plane_sweep", lambda device: 1 / 0)
+    assert run_check("plane_sweep", "cpu")["status"] == "error"

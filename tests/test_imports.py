@@ -31,7 +31,7 @@ LAYERS = [
                 "fadiv_cli.models.classic.renderer"]),
     ("pipeline", ["fadiv_cli.render", "fadiv_cli.render_job", "fadiv_cli.batch", "fadiv_cli.data",
                   "fadiv_cli.train", "fadiv_cli.preview", "fadiv_cli.evaluation", "fadiv_cli.speed",
-                  "fadiv_cli.presets", "fadiv_cli.report"]),
+                  "fadiv_cli.presets", "fadiv_cli.report", "fadiv_cli.device_checks"]),
     ("cli", ["fadiv_cli.cli", "fadiv_cli.__main__"]),
 ]
 

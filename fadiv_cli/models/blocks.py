@@ -387,9 +387,11 @@ class PackedPlaneGating(nn.Module):
         return self.features(h) * self.gates(h)
 
 
-def fuse_for_inference(module: nn.Module) -> nn.Module:
+def fuse_for_inference(module: nn.Module, gating_layout: str = "packed") -> nn.Module:
     """Fold BN into convolutions and switch to fused conv + activation kernels, in place.
-    Only for eval mode (uses BN running statistics); returns `module`."""
+    Only for eval mode (uses BN running statistics); returns `module`. `gating_layout`: "packed"
+    (`PackedPlaneGating`, for the CPU kernels) or "grouped" (one group per plane, as trained);
+    see `fadiv_cli.models.device_defaults`."""
     if module.training:
         raise RuntimeError("fuse_for_inference needs an eval-mode module (call .eval() first)")
     for m in list(module.modules()):
@@ -404,5 +406,5 @@ def fuse_for_inference(module: nn.Module) -> nn.Module:
             m.fuse_()
     for m in list(module.modules()):
         if hasattr(m, "after_fuse_"):  # e.g. FadivNet packs its gating for the CPU kernels
-            m.after_fuse_()
+            m.after_fuse_(gating_layout=gating_layout)
     return module

@@ -123,11 +123,16 @@ class FadivNet(PlaneSweepRenderer):
         return self._gray_cache[key]
 
     @torch.no_grad()
-    def after_fuse_(self) -> None:
-        """Called by `fuse_for_inference`: the gating becomes a `PackedPlaneGating` (planes packed
-        into wider groups, zero-padded to `padded_planes`), and the bottleneck's first convolution
-        gets zero weights for the pad planes' features. The same function, faster on the CPU."""
-        if not isinstance(self.gating, PlaneGating):
+    def after_fuse_(self, gating_layout: str = "packed") -> None:
+        """Called by `fuse_for_inference`: with `gating_layout` "packed" the gating becomes a
+        `PackedPlaneGating` (planes packed into wider groups, zero-padded to `padded_planes`), and
+        the bottleneck's first convolution gets zero weights for the pad planes' features. The same
+        function, faster on the CPU. "grouped" keeps the fused one-group-per-plane gating."""
+        from fadiv_cli.models.device_defaults import GATING_LAYOUTS
+
+        if gating_layout not in GATING_LAYOUTS:
+            raise ValueError(f"gating_layout must be one of {GATING_LAYOUTS}, got {gating_layout!r}")
+        if gating_layout == "grouped" or not isinstance(self.gating, PlaneGating):
             return
         packed = PackedPlaneGating(self.gating, self.num_planes)
         extra = (packed.padded_planes - self.num_planes) * packed.cout

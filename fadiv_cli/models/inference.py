@@ -83,6 +83,7 @@ class PrecisionPlan:
     channels_last: bool = True
     compile: bool = False
     fuse: bool = True
+    gating_layout: str = "packed"  # "packed" | "grouped" (fadiv_cli.models.device_defaults)
 
     @property
     def dtype(self) -> torch.dtype:
@@ -99,7 +100,7 @@ class InferenceModel(PlaneSweepRenderer):
         if plan.fuse and not plan.compile:  # inductor does its own fusion on the plain graph
             from fadiv_cli.models.blocks import fuse_for_inference
 
-            fuse_for_inference(net)
+            fuse_for_inference(net, gating_layout=plan.gating_layout)
         net = net.to(plan.device)
         # bf16: convert the weights once when the network supports it (the FaDIV-Syn net casts
         # its own input and keeps the mask softmax in float32); other networks get autocast
@@ -187,10 +188,15 @@ def prepare(
     device: str | torch.device = "cpu",
     channels_last: bool = True,
     compile: bool = False,
+    gating_layout: str | None = None,
 ) -> InferenceModel:
-    """Wrap `net` for inference with the resolved precision on `device`."""
+    """Wrap `net` for inference with the resolved precision on `device`; `gating_layout` None: the
+    device type's default (`fadiv_cli.models.device_defaults`)."""
+    from fadiv_cli.models.device_defaults import device_default
+
     dev = torch.device(device)
     if dev.type == "cuda" and not torch.cuda.is_available():
         raise BadOptionError("--device cuda asked, but this torch build sees no CUDA device: use --device cpu")
-    plan = PrecisionPlan(resolve_precision(precision, dev), dev, channels_last, compile)
+    layout = gating_layout or device_default("gating_layout", dev)
+    plan = PrecisionPlan(resolve_precision(precision, dev), dev, channels_last, compile, gating_layout=layout)
     return InferenceModel(net, plan)

@@ -75,6 +75,7 @@ def get_model(
     device: str = "cpu",
     mixed_scale: bool = False,
     compile: bool = False,
+    gating_layout: str | None = None,
 ):
     """The renderer called `name` (or stored in `checkpoint`), ready for inference.
 
@@ -86,6 +87,8 @@ def get_model(
         device: torch device string.
         mixed_scale: soft masks at half resolution (soft-mask variants only).
         compile: torch.compile the network (opt-in; pays only over long renders).
+        gating_layout: "packed" or "grouped" inference form of a FaDIV-Syn gating; None: the
+            device type's measured default (fadiv_cli.models.device_defaults).
     Raises:
         ModelError: unknown name, no trained weights without allow_untrained.
         CheckpointError: unreadable checkpoint or one of another variant.
@@ -108,7 +111,7 @@ def get_model(
             raise mixed_scale_error(net.name, net.has_masks)
         net.mixed_scale = True
     with torch.no_grad():
-        model = prepare(net, precision=precision, device=device, compile=compile)
+        model = prepare(net, precision=precision, device=device, compile=compile, gating_layout=gating_layout)
     model.weights_source = source
     return model
 
