@@ -217,3 +217,8 @@ def parse_yaml(text: str, path: str | Path, what: str = "file", error: type[Fadi
     finally:
         if loader is not None:
             loader.dispose()
+
+
+def parse_list(spec: str | None) -> list[str]:
+    """'A,B, C' -> ['A', 'B', 'C'] (empty entries dropped): the comma lists of the options."""
+    return [s.strip() for s in (spec or "").split(",") if s.strip()]

@@ -4,64 +4,18 @@ from __future__ import annotations
 
 import json
 import math
-import os
-from pathlib import Path
 
 import click
 
-from fadiv_cli.cli.common import depth_range_options, model_options, stderr_console, variant_facts, views_option
-from fadiv_cli.cli.eval_options import load_lpips, lpips_options, parse_list
-
-
-def resolve_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device):
-    """Through the shared model loader; a built-in renderer (no weights) refuses --checkpoint."""
-    from fadiv_cli.cli.common import load_model
-    from fadiv_cli.errors import BadOptionError
-    from fadiv_cli.models.registry import get_renderer_spec
-
-    if checkpoint and model_name is not None and not get_renderer_spec(model_name).learned:
-        raise BadOptionError(f"--model {model_name} takes no --checkpoint: drop one of them")
-    return load_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device)
-
-
-def check_save_dir(save: str | None) -> Path | None:
-    """The --save folder (created if its parent exists), checked before any work."""
-    from fadiv_cli.errors import OutputError
-
-    if save is None:
-        return None
-    p = Path(save)
-    if p.exists() and not p.is_dir():
-        raise OutputError(f"--save {p} is a file, not a folder: give a folder for the comparison images")
-    if not p.exists():
-        if p.parent.exists() and not p.parent.is_dir():
-            raise OutputError(f"--save folder {p} cannot be made: {p.parent} is a file, not a folder: "
-                              "choose another folder")
-        if not p.parent.exists():
-            raise OutputError(f"--save folder's parent {p.parent} does not exist: create it first")
-        if not os.access(p.parent, os.W_OK):
-            raise OutputError(f"--save folder {p} cannot be made: {p.parent} is not writable: choose another folder")
-        return p  # made at the first comparison image, so that a failure before leaves nothing
-    if not os.access(p, os.W_OK):
-        raise OutputError(f"--save folder {p} is not writable: choose another folder")
-    return p
-
-
-def check_crop(crop: int, targets) -> None:
-    """Refuse a --crop that leaves nothing, or too little for SSIM's 11x11 window, of the target images."""
-    from fadiv_cli.errors import BadOptionError
-
-    w = min(t.camera.width for t in targets)
-    h = min(t.camera.height for t in targets)
-    left = min(w, h) - 2 * crop
-    if left <= 0:
-        raise BadOptionError(f"--crop {crop} leaves nothing of the {w}x{h} target images: give a crop below "
-                             f"{(min(w, h) + 1) // 2}")
-    if left < 11:
-        fix = f"give --crop {max(0, (min(w, h) - 11) // 2)} or less" if min(w, h) >= 11 else \
-            "use larger images"
-        raise BadOptionError(f"the {w}x{h} target images{' after --crop ' + str(crop) if crop else ''} are smaller "
-                             f"than SSIM's 11x11 window: {fix}")
+from fadiv_cli.cli.common import (
+    depth_range_options,
+    load_model,
+    model_options,
+    stderr_console,
+    variant_facts,
+    views_option,
+)
+from fadiv_cli.cli.eval_options import load_lpips, lpips_options
 
 
 def fmt_psnr(v) -> str:
@@ -100,11 +54,10 @@ def eval_cmd(scene, inputs_spec, targets_spec, triplets_file, crop, save_dir, ne
     """
     from fadiv_cli.depth_range import DepthRange
     from fadiv_cli.errors import BadOptionError
-    from fadiv_cli.evaluation.targets import ComparisonSaver, evaluate_views, find_views
-    from fadiv_cli.scenes import load_scene
+    from fadiv_cli.evaluation.job import prepare_eval_job, run_eval_job
 
     # 1. options, before anything is read
-    DepthRange.from_options(near, far)
+    depth_range = DepthRange.from_options(near, far)
     if triplets_file is not None:
         if inputs_spec or targets_spec or near is not None or save_dir:
             raise BadOptionError("--triplets names the views and the scale itself: drop --inputs, --targets, "
@@ -114,76 +67,45 @@ def eval_cmd(scene, inputs_spec, targets_spec, triplets_file, crop, save_dir, ne
         return
     if inputs_spec is None or targets_spec is None:
         raise click.UsageError("give --inputs and --targets (or --triplets FILE)")
-    in_specs, tg_specs = parse_list(inputs_spec), parse_list(targets_spec)
-    if len(in_specs) < 2:
-        raise BadOptionError(f"--inputs needs at least 2 views, got {len(in_specs)}: e.g. --inputs A,B")
-    if not tg_specs:
-        raise BadOptionError("--targets needs at least 1 view: e.g. --targets C")
     need, _ = variant_facts(model_name, checkpoint)
-    if need and len(in_specs) != need:
-        raise BadOptionError(f"model {model_name} takes {need} input views, but --inputs names {len(in_specs)}")
-    save = check_save_dir(save_dir)
     # 2. scene and views
-    sc = load_scene(Path(scene), undistort=not no_undistort)
-    for warn in sc.warnings:  # before the work: what the scene could not honour exactly (e.g. lens distortion)
-        click.echo(f"Warning: {warn}", err=True)
-    inputs = find_views(sc, in_specs, "input")
-    targets = find_views(sc, tg_specs, "target")
-    both = [t.name for t in targets if any(t is v for v in inputs)]
-    if both:
-        raise BadOptionError(f"view {both[0]!r} is both an input and a target: a target must be held out")
-    check_crop(crop, targets)
+    job = prepare_eval_job(scene, inputs_spec, targets_spec, crop=crop, save_dir=save_dir, view_count=need,
+                           model_name=model_name, depth_range=depth_range, undistort=not no_undistort,
+                           on_warning=lambda w: click.echo(f"Warning: {w}", err=True))
     lpips = load_lpips(lpips_weights, lpips_lin)
     # 3. model, then the work
     console = stderr_console()
-    model = resolve_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device)
-    saver = ComparisonSaver(save) if save is not None else None
-    with console.status(f"evaluating {len(targets)} target(s) with {model.name}"):
-        result = evaluate_views(inputs, targets, model, near=near, far=far, scene_range=sc.depth_range, units=sc.units,
-                                crop=crop, lpips=lpips, batch_size=batch_size, device=device,
-                                on_prediction=saver)
-    saved = saver.saved if saver is not None else []
+    model = load_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device)
+    with console.status(f"evaluating {len(job.targets)} target(s) with {model.name}"):
+        run = run_eval_job(job, model, lpips=lpips, batch_size=batch_size, device=device)
     if as_json:
-        out = {"scene": str(scene), **result.to_dict(), "saved": saved}
-        click.echo(json.dumps(out, indent=2))
+        click.echo(json.dumps(run.to_dict(), indent=2))
         return
-    print_table(result, str(scene))
-    for p in saved:
+    print_table(run.result, str(scene))
+    for p in run.saved:
         console.print(f"wrote {p}")
 
 
 def _eval_triplets(split, triplets_file, crop, as_json, lpips_weights, lpips_lin, model_name, checkpoint,
                    allow_untrained, precision, mixed_scale, device) -> None:
     """`fadiv eval SPLIT --triplets FILE`: every triplet, then the mean metrics per task."""
-    from fadiv_cli.evaluation.triplets import evaluate_triplets, read_triplets
+    from fadiv_cli.evaluation.job import prepare_triplet_job, run_triplet_job
 
-    triplets = read_triplets(Path(triplets_file))
-    if not Path(split).is_dir():
-        from fadiv_cli.errors import SceneError
-
-        raise SceneError(f"RealEstate10k split {split} is not a folder: give the folder of the camera .txt files")
+    job = prepare_triplet_job(split, triplets_file, crop=crop)
     lpips = load_lpips(lpips_weights, lpips_lin)
-    model = resolve_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device)
+    model = load_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device)
     console = stderr_console()
-    depths: list[str] = []  # how each triplet's planes were placed (the same for all: the dataset's units)
-
-    def on_triplet(i, t, res):
-        status.update(f"triplet {i + 1}/{len(triplets)}")
-        if res.depth and res.depth not in depths:
-            depths.append(res.depth)
-
-    with console.status(f"evaluating {len(triplets)} triplet(s) with {model.name}") as status:
-        tasks = evaluate_triplets(Path(split), triplets, model, crop=crop, lpips=lpips, device=device,
-                                  on_triplet=on_triplet)
-    name = model.name
+    n = len(job.triplets)
+    with console.status(f"evaluating {n} triplet(s) with {model.name}") as status:
+        run = run_triplet_job(job, model, lpips=lpips, device=device,
+                              on_triplet=lambda i, t, res: status.update(f"triplet {i + 1}/{n}"))
     if as_json:
-        click.echo(json.dumps({"split": str(split), "triplets": str(triplets_file), "model": name, "crop": crop,
-                               "planes": int(model.num_planes) or None, "depth": depths, "tasks": tasks}, indent=2))
+        click.echo(json.dumps(run.to_dict(), indent=2))
         return
-    click.echo(f"split {split}; triplets {triplets_file}; model {name}; crop {crop} px")
-    for d in depths:
+    click.echo(f"split {split}; triplets {triplets_file}; model {run.model}; crop {crop} px")
+    for d in run.depth:
         click.echo(f"planes: {d}")
-    for task, m in tasks.items():
+    for task, m in run.tasks.items():
         lp = f", LPIPS {m['lpips']:.4f}" if m["lpips"] is not None else ""
         click.echo(f"{task}: {m['count']} triplets, PSNR {fmt_psnr(m['psnr'])} dB, SSIM {m['ssim']:.4f}{lp}")
 

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import click
 
+from fadiv_cli.textio import parse_list  # noqa: F401  (the comma lists of eval and bench)
+
 
 def lpips_options(f):
     """--lpips-weights VGG16 and --lpips-lin LINEAR: both local files, or neither."""
@@ -31,11 +33,6 @@ def load_lpips(vgg_file, lin_file):
     except LpipsWeightError as e:
         raise FadivError(f"{e}: pass a torchvision VGG16 state dict to --lpips-weights and the LPIPS "
                          "v0.1 vgg.pth to --lpips-lin") from None
-
-
-def parse_list(spec: str | None) -> list[str]:
-    """'A,B, C' -> ['A', 'B', 'C'] (empty entries dropped)."""
-    return [s.strip() for s in (spec or "").split(",") if s.strip()]
 
 
 def parse_ints(spec: str, what: str) -> list[int]:

@@ -119,7 +119,8 @@ def get_model(
 def _builtin(spec, checkpoint, mixed_scale: bool, device: str):
     """A renderer without weights; refuses the options that need weights or masks."""
     if checkpoint is not None:
-        raise BadOptionError(f"the {spec.name} renderer has no weights: drop --checkpoint")
+        raise BadOptionError(f"--model {spec.name} takes no --checkpoint: drop one of them (the {spec.name} renderer "
+                             "has no weights)")
     if mixed_scale:
         raise mixed_scale_error(spec.name, spec.has_masks)
     return spec.build(device)
