@@ -7,4 +7,5 @@
     runner.py      run every task of a definition for each renderer, at the benchmark's and a loosened range
     report.py      aggregate the runs (groups, means over scenes) and write them as JSON or Markdown
     stability.py   temporal stability of a rendered trajectory: frame-to-frame change per segment
+    job.py         `fadiv eval` as a job: checked before a model loads (`prepare_*`), then run (`run_*`)
 """
