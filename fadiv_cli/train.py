@@ -25,7 +25,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -544,12 +543,21 @@ def check_batch_norm(model, batch_size: int, width: int, height: int, num_inputs
                              "give --batch-size 2 or more, or train at a larger --width/--height")
 
 
-def _device(config: TrainConfig) -> torch.device:
+@dataclass(frozen=True)
+class Processes:
+    """Where this process stands in a run (torchrun sets RANK, WORLD_SIZE and LOCAL_RANK; the
+    command line reads them): its rank, how many there are, and its GPU on the node."""
+
+    rank: int = 0
+    world_size: int = 1
+    local_rank: int = 0
+
+
+def _device(config: TrainConfig, local_rank: int = 0) -> torch.device:
     if config.device == "cuda" or (config.device == "auto" and torch.cuda.is_available()):
         if not torch.cuda.is_available():
             raise BadOptionError("device cuda asked for, but no CUDA device is available")
-        local = int(os.environ.get("LOCAL_RANK", "0"))
-        return torch.device("cuda", local)
+        return torch.device("cuda", local_rank)
     return torch.device("cpu")
 
 
@@ -618,8 +626,9 @@ class Trainer:
     """
 
     def __init__(self, config: TrainConfig, out_dir: Path, resume: Path | None = None,
-                 on_event: Callable[[dict], None] | None = None):
+                 on_event: Callable[[dict], None] | None = None, processes: Processes | None = None):
         self.config = config
+        self.processes = processes or Processes()
         self.out_dir = Path(out_dir)
         self.emit = on_event or (lambda e: None)
         self.log_path = self.out_dir / "log.jsonl"
@@ -637,10 +646,10 @@ class Trainer:
 
     def _setup_process(self) -> None:
         """Rank, world size and device; under torchrun, the process group (nccl on CUDA, else gloo)."""
-        self.world_size = int(os.environ.get("WORLD_SIZE", "1"))
-        self.rank = int(os.environ.get("RANK", "0"))
+        self.world_size = self.processes.world_size
+        self.rank = self.processes.rank
         self.is_main = self.rank == 0
-        self.device = _device(self.config)
+        self.device = _device(self.config, self.processes.local_rank)
         if self.config.threads > 0:
             torch.set_num_threads(self.config.threads)
         self.distributed = self.world_size > 1
@@ -882,6 +891,7 @@ class Trainer:
 
 
 def train(config: TrainConfig, out_dir: Path, resume: Path | None = None,
-          on_event: Callable[[dict], None] | None = None) -> dict:
-    """Train `config.variant` into the run folder `out_dir` (see `Trainer`); returns the "end" event."""
-    return Trainer(config, out_dir, resume=resume, on_event=on_event).run()
+          on_event: Callable[[dict], None] | None = None, processes: Processes | None = None) -> dict:
+    """Train `config.variant` into the run folder `out_dir` (see `Trainer`), as process
+    `processes` of a run (default: the only one); returns the "end" event."""
+    return Trainer(config, out_dir, resume=resume, on_event=on_event, processes=processes).run()

@@ -53,9 +53,18 @@ def atomic_save_npy(path: Path, arr: np.ndarray) -> None:
             np.save(f, arr)
 
 
+_FFMPEG: str | None = None  # the binary `use_ffmpeg` chose; None: imageio-ffmpeg's
+
+
+def use_ffmpeg(path: str | None) -> None:
+    """Write videos with this ffmpeg binary (the command line's FADIV_FFMPEG); None: imageio-ffmpeg's."""
+    global _FFMPEG
+    _FFMPEG = path
+
+
 def ffmpeg_exe() -> str:
-    """Path of the ffmpeg binary imageio-ffmpeg ships (or FADIV_FFMPEG / IMAGEIO_FFMPEG_EXE)."""
-    exe = os.environ.get("FADIV_FFMPEG") or os.environ.get("IMAGEIO_FFMPEG_EXE")
+    """Path of the ffmpeg binary: the one `use_ffmpeg` set, else the one imageio-ffmpeg ships."""
+    exe = _FFMPEG
     if exe is None:
         try:
             import imageio_ffmpeg

@@ -17,6 +17,7 @@ from click.testing import CliRunner
 from conftest import write_tiny_scene
 from fadiv_cli.cli import cli
 from fadiv_cli.errors import OutputError
+from fadiv_cli import writers
 from fadiv_cli.writers import VideoWriter, video_file_problem
 
 ADVICE = ("free some space or choose another output, or write frames instead (-o DIR/), which keeps every finished "
@@ -113,7 +114,7 @@ def fake_ffmpeg(tmp_path: Path, body: str) -> str:
 
 
 def test_ffmpeg_failure_is_an_error(tmp_path, monkeypatch):
-    monkeypatch.setenv("FADIV_FFMPEG", fake_ffmpeg(tmp_path, "echo 'Unknown encoder libx264' >&2\nexit 1\n"))
+    monkeypatch.setattr(writers, "_FFMPEG", fake_ffmpeg(tmp_path, "echo 'Unknown encoder libx264' >&2\nexit 1\n"))
     out = tmp_path / "v.mp4"
     w = VideoWriter(out).open()
     w.write(0, torch.rand(3, 16, 16))
@@ -125,7 +126,7 @@ def test_ffmpeg_failure_is_an_error(tmp_path, monkeypatch):
 
 
 def test_cut_file_with_exit_status_0_is_an_error(tmp_path, monkeypatch):
-    monkeypatch.setenv("FADIV_FFMPEG", fake_ffmpeg(tmp_path, 'head -c 100 /dev/zero > "$last"\n'))
+    monkeypatch.setattr(writers, "_FFMPEG", fake_ffmpeg(tmp_path, 'head -c 100 /dev/zero > "$last"\n'))
     out = tmp_path / "v.mp4"
     out.write_bytes(b"old video")
     w = VideoWriter(out).open()

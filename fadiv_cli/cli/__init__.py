@@ -1,6 +1,6 @@
 """The `fadiv` command line: a thin click + rich boundary over the library.
 
-This package is the only place that prints, exits, or reads the environment. Each command lives in
+This package is the only place that prints, exits, or reads the environment (all of it in `env.py`). Each command lives in
 its own module, imported and registered below by name (a broken command module fails loudly); heavy
 imports (torch, cv2) happen inside command bodies so that `fadiv --help` is instant. Library errors
 (`FadivError`) become one line `Error: ...` on stderr and the error's exit code (1, or 2 for bad
@@ -9,11 +9,10 @@ options); a traceback appears only for real bugs, with locals when FADIV_DEBUG=1
 
 from __future__ import annotations
 
-import os
-
 import click
 
 from fadiv_cli import __version__
+from fadiv_cli.cli import env
 from fadiv_cli.cli.batch import batch_cmd
 from fadiv_cli.cli.bench import bench_group
 from fadiv_cli.cli.eval_cmd import eval_cmd
@@ -45,7 +44,7 @@ class FadivGroup(click.Group):
         except (click.exceptions.Exit, click.exceptions.Abort, click.ClickException):
             raise
         except Exception:
-            if os.environ.get("FADIV_DEBUG") == "1":
+            if env.debug():
                 from rich.console import Console
 
                 Console(stderr=True).print_exception(show_locals=True)
@@ -57,10 +56,16 @@ class FadivGroup(click.Group):
 @click.version_option(__version__, prog_name="fadiv")
 def cli():
     """fadiv: fly-through videos from two or three posed photos (FaDIV-Syn view synthesis)."""
-    if os.environ.get("FADIV_MALLOC", "keep") != "system":
+    if not env.keep_allocator():
         from fadiv_cli.runtime import keep_freed_memory
 
         keep_freed_memory()  # large tensors reused instead of re-mapped every frame (see runtime.py)
+    ffmpeg = env.ffmpeg()
+    if ffmpeg is not None:  # for this command only (a test's next command may run without it)
+        from fadiv_cli import writers
+
+        writers.use_ffmpeg(ffmpeg)
+        click.get_current_context().call_on_close(lambda: writers.use_ffmpeg(None))
 
 
 for _command in (render_cmd, models_cmd, eval_cmd, bench_group, train_cmd, synth, batch_cmd, preview_cmd,

@@ -126,33 +126,6 @@ def stderr_console():
     return Console(stderr=True)
 
 
-def memory_limit():
-    """Bytes a render may use: FADIV_MEMORY_LIMIT (e.g. 8G, 512M) if set, else 80 % of MemAvailable."""
-    import os
-
-    from fadiv_cli.errors import BadOptionError
-    from fadiv_cli.render import available_memory_bytes
-
-    env = os.environ.get("FADIV_MEMORY_LIMIT")
-    if env:
-        import math
-
-        units = {"K": 2**10, "M": 2**20, "G": 2**30, "T": 2**40}
-        txt = env.strip().upper().rstrip("B")
-        shown = env if len(env) <= 40 else env[:37] + "..."
-        try:
-            mult = units.get(txt[-1:], 1)
-            value = float(txt[:-1] if txt[-1:] in units else txt) * mult
-        except ValueError:
-            raise BadOptionError(f"FADIV_MEMORY_LIMIT={shown!r} is not a size: use e.g. 8G or 512M") from None
-        if not math.isfinite(value) or value < 2**20 or value > 2**60:
-            raise BadOptionError(f"FADIV_MEMORY_LIMIT={shown!r} is not a usable memory limit: give a size from 1M "
-                                 "up, e.g. 8G or 512M, or unset it to use 80 % of the available memory")
-        return int(value)
-    avail = available_memory_bytes()
-    return None if avail is None else int(avail * 0.8)
-
-
 def stop_on_signals() -> None:
     """Ctrl-C and `kill -INT` raise KeyboardInterrupt, SIGTERM raises `Terminated` (a KeyboardInterrupt):
     a render stops as after Ctrl-C. SIGINT is reset to Python's handler because a shell that starts a

@@ -11,7 +11,6 @@ from fadiv_cli.cli.common import (
     depth_range_options,
     views_option,
     load_model,
-    memory_limit,
     model_options,
     parse_views_count,
     model_settings,
@@ -217,6 +216,7 @@ def render_with_progress(job, model, *, console, crf, near, far, batch_size, dev
     what is kept and re-raise."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
+    from fadiv_cli.cli import env
     from fadiv_cli.render_job import run_render_job
 
     own = progress is None
@@ -226,7 +226,7 @@ def render_with_progress(job, model, *, console, crf, near, far, batch_size, dev
             TextColumn("{task.fields[fps]:.2f} frames/s"), TimeRemainingColumn(), console=console, transient=False,
         )
     try:
-        limit = memory_limit()  # FADIV_MEMORY_LIMIT checked before the first frame; the job's locks released if bad
+        limit = env.memory_limit()  # FADIV_MEMORY_LIMIT checked before the first frame; the job's locks released if bad
     except BaseException:
         job.release()
         raise

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from fadiv_cli.cli.common import precision_device_options
+from fadiv_cli.cli.common import precision_device_options, stop_on_signals
 from fadiv_cli.presets import PRESETS
 
 # option name -> TrainConfig field, for flags that override the config file
@@ -89,9 +89,9 @@ def train_cmd(preset, config_file, print_config, out, resume, allow_ssim_loss, *
     Multi-GPU / multi-node: `torchrun --nproc_per_node N -m fadiv_cli train ...` (DDP; rank 0
     logs and writes checkpoints; gloo on CPU, nccl on CUDA).
     """
-    import os
     from pathlib import Path
 
+    from fadiv_cli.cli import env
     from fadiv_cli.cli.common import current_model_name
     from fadiv_cli.errors import FadivError
     from fadiv_cli.train import prepare_run, train
@@ -99,7 +99,7 @@ def train_cmd(preset, config_file, print_config, out, resume, allow_ssim_loss, *
     overrides = {_FIELDS[opt]: str(v) if opt in _PATH_OPTIONS else v for opt, v in flags.items() if v is not None}
     if "batch_size" in overrides and "global_batch_size" not in overrides:
         overrides["global_batch_size"] = 0  # an explicit per-process batch replaces a preset's total
-    world_size = int(os.environ.get("WORLD_SIZE", "1"))
+    world_size = env.world_size()
     if print_config:
         _print_config(out, preset, config_file, resume, overrides, world_size)
         return
@@ -110,12 +110,13 @@ def train_cmd(preset, config_file, print_config, out, resume, allow_ssim_loss, *
     config, resume_path = prepare_run(out, config_file=config_file, resume=resume, overrides=overrides,
                                       preset=preset, allow_ssim_loss=allow_ssim_loss, world_size=world_size)
     current_model_name(config.variant)  # a former name (option, config file or checkpoint): the one-line note
-    _stop_cleanly_on_signals()
-    report = _Report(config, is_main=int(os.environ.get("RANK", "0")) == 0)
+    stop_on_signals()  # SIGTERM as Ctrl-C: the trainer saves a checkpoint (exit 143, Ctrl-C 130)
+    processes = env.processes()
+    report = _Report(config, is_main=processes.rank == 0)
     last = out / "checkpoints" / "last.safetensors"
     with report.progress:
         try:
-            train(config, out, resume=resume_path, on_event=report)
+            train(config, out, resume=resume_path, on_event=report, processes=processes)
         except KeyboardInterrupt:
             report.say(f"interrupted at step {report.last.get('step', '?')}; checkpoint saved to {last}; "
                        "continue with --resume auto")
@@ -151,20 +152,6 @@ def _print_config(out, preset, config_file, resume, overrides, world_size) -> No
     click.echo(yaml.safe_dump({BLOCK_KEY: defaults_not_from_paper(data)}, sort_keys=False, width=120), nl=False)
     for p in problems:
         click.echo(f"note: to train, {p}", err=True)
-
-
-def _stop_cleanly_on_signals() -> None:
-    """Ctrl-C and SIGTERM raise KeyboardInterrupt, which the trainer answers with a checkpoint.
-
-    A background run (nohup, a scheduler) may start with SIGINT ignored; SIGTERM means stop cleanly too.
-    """
-    import signal
-
-    def _term(signum, frame):
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGINT, signal.default_int_handler)
-    signal.signal(signal.SIGTERM, _term)
 
 
 class _Report:
