@@ -248,7 +248,10 @@ def whole_frames(folder: Path) -> int:
     return len([p for p in folder.glob("0*.png")])
 
 
-@pytest.mark.parametrize("sig,code,status", [(signal.SIGTERM, 143, "terminated"), (signal.SIGINT, 130, "interrupted")],
+# Each signal test starts a fadiv process (10-12 s, most of it imports): the SIGTERM of a frames render
+# runs by default, the other three with -m slow.
+@pytest.mark.parametrize("sig,code,status", [(signal.SIGTERM, 143, "terminated"),
+                                             pytest.param(signal.SIGINT, 130, "interrupted", marks=pytest.mark.slow)],
                          ids=["sigterm", "kill-int-in-background"])
 def test_signals_stop_a_frames_render_like_ctrl_c(tiny_scene, tmp_path, sig, code, status):
     out = tmp_path / "f"
@@ -268,6 +271,7 @@ def test_signals_stop_a_frames_render_like_ctrl_c(tiny_scene, tmp_path, sig, cod
     job.release()
 
 
+@pytest.mark.slow
 def test_sigterm_finalises_a_shorter_video(tiny_scene, tmp_path):
     import imageio.v3 as iio
 
@@ -284,6 +288,7 @@ def test_sigterm_finalises_a_shorter_video(tiny_scene, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run_fadiv.py", "scene", "v.mp4"]
 
 
+@pytest.mark.slow
 def test_a_killed_video_render_is_reported_and_cleaned_by_the_next_run(tiny_scene, tmp_path):
     out = tmp_path / "v.mp4"
     proc = start_render(tmp_path, tiny_scene, out)
