@@ -675,3 +675,25 @@ def test_batch_in_either_order_renders_the_frames_of_separate_renders(tmp_path):
             got = frames(out / slot / "frames")
             assert len(got) == 3 and all(np.array_equal(g, w) for g, w in zip(got, alone[name])), (order, name)
     assert not all(np.array_equal(a, b) for a, b in zip(alone["x"], alone["y"]))
+
+
+@pytest.mark.parametrize("views,mode", [(2, "soft"), (3, "soft"), (2, "hard")])
+def test_psv_path_through_torch_gives_the_cpu_render(views, mode):
+    """Images on a GPU go through a whole PSV built by torch (`render_psv`) and `forward`; built
+    by torch on the CPU it gives the frames of the CPU path (warped plane by plane with cv2), with
+    the placement's bounds. Measured: rgb within 2e-6 (soft) / 8e-6 (hard), plane index within
+    3e-4 planes; on a fern frame (504x378, 48 planes) 2.3e-5 and 0.004."""
+    inputs, imgs = _three_view_scene()
+    inputs, imgs = inputs[:views], imgs[:views]
+    tgt = two_plane_camera(0.1 if views == 2 else 0.35)
+    model = ClassicRenderer(num_planes=24, window=11, mode=mode)
+    placement = model.place_planes(imgs, inputs, [tgt], plane_depths(2.5, 12.0, model.num_planes))
+    assert placement.bounds([tgt]) is not None
+    cpu = model.render(imgs, inputs, [tgt], placement.depths, placement)
+    psv = model.render_psv(imgs, inputs, [tgt], placement.depths, placement, backend="torch")
+    assert (cpu["rgb"] - psv["rgb"]).abs().max() < 5e-5
+    a, b = cpu["plane_index"], psv["plane_index"]
+    assert torch.equal(a.isnan(), b.isnan()) and (a - b).nan_to_num().abs().max() < 2e-3
+    # the same path is what `render` takes for images that need a gradient (torch backend then)
+    grad = model.render(imgs.clone().requires_grad_(True), inputs, [tgt], placement.depths, placement)
+    assert (grad["rgb"] - psv["rgb"]).abs().max() < 1e-6

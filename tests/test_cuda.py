@@ -140,3 +140,26 @@ def test_a_failing_figure_is_reported_not_raised(monkeypatch):
     assert res["status"] == "fail" and "sweeps differ" in res["reason"]
     monkeypatch.setitem(CHECKS, "plane_sweep", lambda device: 1 / 0)
     assert run_check("plane_sweep", "cpu")["status"] == "error"
+
+
+@needs_cuda
+def test_classic_renders_on_cuda_as_on_the_cpu():
+    """`--model classic --device cuda`: the PSV built by torch on the GPU, the plan and the bounds
+    as on the CPU; the frames of the CPU path within the tolerance of the torch PSV on the CPU
+    (tests/test_classic.py: test_psv_path_through_torch_gives_the_cpu_render)."""
+    from test_classic import _three_view_scene, two_plane_camera
+
+    from fadiv_cli.models.classic import ClassicRenderer
+    from fadiv_cli.psv import plane_depths
+
+    inputs, imgs = _three_view_scene()
+    tgt = two_plane_camera(0.35)
+    model = ClassicRenderer(num_planes=24, window=11)
+    placement = model.place_planes(imgs.cuda(), inputs, [tgt], plane_depths(2.5, 12.0, 24))
+    assert placement.bounds([tgt]) is not None
+    cpu = model.render(imgs, inputs, [tgt], placement.depths, placement)
+    gpu = model.to("cuda").render(imgs.cuda(), inputs, [tgt], placement.depths.cuda(), placement)
+    assert gpu["rgb"].device.type == "cuda"
+    assert (gpu["rgb"].cpu() - cpu["rgb"]).abs().max() < 5e-5
+    a, b = cpu["plane_index"], gpu["plane_index"].cpu()
+    assert torch.equal(a.isnan(), b.isnan()) and (a - b).nan_to_num().abs().max() < 2e-3

@@ -67,14 +67,15 @@ def plan_planes(cfg: ClassicConfig, images: torch.Tensor, sources: list, targets
     depths and the rest evenly (`spread_planes`).
 
     Args:
-        images: (V, 3, H, W) input images in [0, 1]; sources: their V cameras;
+        images: (V, 3, H, W) input images in [0, 1] (on any device: the plan runs on the CPU);
+            sources: their V cameras;
         targets: the target cameras; depths: (D,) the planes over the given range, near first.
     Returns:
         The placement: depths (D,) float64, near first, within [depths[0], depths[-1]], with the
         points; `depths` itself and no points when `plan` is off or too few confident matches
         are found.
     """
-    planned, points = _placed(cfg, images, sources, targets, depths)
+    planned, points = _placed(cfg, images.detach().cpu(), sources, targets, depths.cpu())
     return PlanePlacement(planned, points, cfg)
 
 

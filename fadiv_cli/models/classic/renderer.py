@@ -116,26 +116,45 @@ class ClassicRenderer(PlaneSweepRenderer):
         (`place_planes`), each target pixel's planes are limited to the depths of the scene points
         found near it (`PlanePlacement.bounds`); without one, every plane is open to every pixel.
 
-        On the CPU the PSV is never built whole (`_render_fused`); the result is that of
-        `forward` on `plane_sweep`'s volume.
+        On the CPU the PSV is never built whole: each worker warps a few planes at a time
+        (`_render_fused`). Images on another device (a GPU), or that need a gradient, go through a
+        whole PSV (`render_psv`); both give the same frames (tested on the CPU, the PSV built by
+        torch as on a GPU).
         """
-        from fadiv_cli.psv import plane_sweep, plane_warper
+        from fadiv_cli.psv import plane_warper
 
-        rng = None
-        if placement is not None:
-            placement.check(depths)
-            rng = placement.bounds(targets)
-        if rng is not None:
-            rng = rng.to(torch.int16 if depths.shape[0] < 2 ** 15 else torch.int32)  # cheaper per-plane tests
-        if images.device.type == "cpu" and not images.requires_grad:
-            with torch.inference_mode():
-                outs = [self._render_fused(plane_warper(images, sources, cam, depths.cpu()),
-                                           None if rng is None else rng[b]) for b, cam in enumerate(targets)]
-            return {"rgb": torch.stack([o[0] for o in outs]), "masks": None,
-                    "plane_index": torch.stack([o[1] for o in outs])}
-        psv = plane_sweep(images, sources, targets, depths)
+        if images.device.type != "cpu" or images.requires_grad:
+            return self.render_psv(images, sources, targets, depths, placement)
+        rng = self._bounds(targets, depths, placement)
+        with torch.inference_mode():
+            outs = [self._render_fused(plane_warper(images, sources, cam, depths.cpu()),
+                                       None if rng is None else rng[b]) for b, cam in enumerate(targets)]
+        return {"rgb": torch.stack([o[0] for o in outs]), "masks": None,
+                "plane_index": torch.stack([o[1] for o in outs])}
+
+    def render_psv(self, images, sources, targets, depths, placement: PlanePlacement | None = None,
+                   backend: str = "auto") -> dict:
+        """`render` through a whole PSV (`fadiv_cli.psv.plane_sweep`, on the images' device; its
+        `backend`: "auto" is torch off the CPU) and `forward`: the path of images on a GPU.
+        Outputs on the images' device."""
+        from fadiv_cli.psv import plane_sweep
+
+        rng = self._bounds(targets, depths, placement)
+        # the homographies in float64 on the CPU, as for the other path; the warps on the images' device
+        psv = plane_sweep(images, sources, targets, depths.cpu(), backend=backend)
         with torch.inference_mode():
             return self(psv.volume, psv.valid, plane_range=rng)
+
+    def _bounds(self, targets, depths, placement: PlanePlacement | None) -> torch.Tensor | None:
+        """The placement's per-pixel plane bounds (B, 2, H, W) of `targets` (int16 for fewer than
+        2^15 planes: cheaper per-plane tests), or None without a placement or points."""
+        if placement is None:
+            return None
+        placement.check(depths)
+        rng = placement.bounds(targets)
+        if rng is None:
+            return None
+        return rng.to(torch.int16 if depths.shape[0] < 2 ** 15 else torch.int32)
 
     @torch.no_grad()
     def forward(self, volume: torch.Tensor, valid: torch.Tensor, plane_range: torch.Tensor | None = None) -> dict:
