@@ -41,12 +41,12 @@ def discover_scenes(root: Path) -> list[Path]:
 
 
 def batch_scenes(root: Path, out: Path, k: int, n: int) -> list[Path]:
-    """The scenes of shard k of n under `root`; the output folder `out` is made (its parent must exist)."""
-    from fadiv_cli.writers import check_parent_folder, make_folder
+    """The scenes of shard k of n under `root`; the output folder `out` is made (and the folders above it)."""
+    from fadiv_cli.writers import check_creatable, make_folder
 
     if out.exists() and not out.is_dir():
         raise OutputError(f"output folder {out} is a file, not a folder: choose another OUTDIR")
-    check_parent_folder(out if out.exists() else out.parent, "output folder")
+    check_creatable(out if out.exists() else out.parent, "output folder")
     scenes = shard(discover_scenes(root), k, n)
     if not scenes:
         raise BadOptionError(f"no scene found under {root}" + (f" in shard {k}/{n}" if n > 1 else ""))
@@ -98,7 +98,10 @@ class SceneResult:
 
 
 def write_report(path: Path, results: list[SceneResult], meta: dict) -> None:
-    """Write the JSON report atomically."""
+    """Write the JSON report atomically (its folder made if missing)."""
+    from fadiv_cli.writers import make_folder
+
+    make_folder(Path(path).parent, "--report folder")
     data = dict(meta)
     data["scenes"] = [asdict(r) for r in results]
     data["failed"] = sum(r.status == "failed" for r in results)
@@ -169,11 +172,12 @@ class BatchSettings:
     batch_size: int | None = None
     device: str = "cpu"
     model_settings: dict = field(default_factory=dict, hash=False)
+    cameras: str | None = None  # also write every frame's camera in this format (`fadiv_cli.frame_cameras`)
 
     def options(self, model_name: str) -> dict:
         """Every option that changes a scene's outputs (its done.json must match them to skip the scene)."""
         d = asdict(self)
-        for k in ("batch_size", "device"):
+        for k in ("batch_size", "device", "cameras"):  # the cameras file is checked on its own (`_done_marker`)
             d.pop(k)
         d["model"] = model_name
         d["trajectory_file"] = _file_hash(self.trajectory)
@@ -247,8 +251,18 @@ def _render_into(scene: Path, sdir: Path, settings: BatchSettings, model_name: s
         job = prepare(resume=True)
     except SettingsMismatchError:  # the options changed: the scene's frames are rendered again
         job = prepare(resume=False)
+    cameras = []
+    if settings.cameras:
+        from fadiv_cli.frame_cameras import write_job_cameras
+
+        try:
+            write_job_cameras(job, cameras_path(sdir, settings.cameras), settings.cameras)
+        except BaseException:
+            job.release()
+            raise
+        cameras = [str(cameras_path(sdir, settings.cameras))]
     summary = run_job(job)
-    outputs = [str(frames_dir)] + ([str(sdir / "depth")] if settings.depth else [])
+    outputs = [str(frames_dir)] + ([str(sdir / "depth")] if settings.depth else []) + cameras
     if settings.video:
         vpath = sdir / "video.mp4"
         encode_frames(frames_dir, settings.frame_format, summary.frames, vpath, job.fps, settings.crf)
@@ -263,6 +277,12 @@ def _render_into(scene: Path, sdir: Path, settings: BatchSettings, model_name: s
                          "num_frames": settings.num_frames, "frames": summary.frames, "outputs": outputs,
                          "options": options, "views": res.views, "fps": res.fps, "scale": res.scale,
                          "warnings": res.warnings})
+
+
+def cameras_path(sdir: Path, fmt: str) -> Path:
+    """Where a batch scene's cameras go: cameras.json (fadiv), transforms.json (nerfstudio) or
+    sparse/0 (colmap; `fadiv render SDIR` reads it back with the frames)."""
+    return Path(sdir) / {"fadiv": "cameras.json", "nerfstudio": "transforms.json"}.get(fmt, "sparse/0")
 
 
 def _done_marker(marker: Path, options: dict, settings: BatchSettings) -> dict | None:
@@ -281,6 +301,8 @@ def _done_marker(marker: Path, options: dict, settings: BatchSettings) -> dict |
         return None
     if settings.video and not (marker.parent / "video.mp4").is_file():
         return None
+    if settings.cameras and not cameras_path(marker.parent, settings.cameras).exists():
+        return None  # rendered again: the frames are kept (resumed), the cameras written
     if settings.depth:
         from fadiv_cli.writers import DepthWriter
 

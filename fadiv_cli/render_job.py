@@ -82,6 +82,7 @@ class RenderJob:
         overwrite: replace what is at the output; locks: the `fadiv_cli.jobstate.OutputLock`s of the
             output and of the masks and depth folders.
         scale: the --scale the inputs and output were resized by.
+        cameras: where every frame's camera was written (`fadiv_cli.frame_cameras`), or None.
     """
 
     scene: Scene
@@ -107,6 +108,7 @@ class RenderJob:
     depth_dir: Path | None = None
     depth_video: bool = False
     scale: float = 1.0
+    cameras: str | None = None
 
     def release(self) -> None:
         """Give up the output's locks (`run_render_job` does it when it ends)."""
@@ -151,7 +153,8 @@ class RenderSummary:
 
     `width`, `height`: the rendered frames; `written_width`, `written_height`: the files written
     (a video of an odd size is padded to even by one edge pixel). `notes`: what was found at the
-    output and how the views were chosen; `report`: the HTML report, if one is written."""
+    output and how the views were chosen; `report`: the HTML report, if one is written; `cameras`:
+    the file (or COLMAP folder) holding every frame's camera, if asked for."""
 
     scene: str
     views: list[str]
@@ -178,10 +181,11 @@ class RenderSummary:
     scale: float = 1.0
     notes: list[str] = field(default_factory=list)
     report: str | None = None
+    cameras: str | None = None
 
     KEYS = ("scene", "model", "weights", "trajectory", "frames", "rendered", "skipped", "width", "height",
             "written_width", "written_height", "planes", "batch_size", "seconds", "frames_per_second", "depth",
-            "output", "outputs", "views", "views_chosen", "fps", "scale", "warnings", "notes", "report")
+            "output", "outputs", "views", "views_chosen", "fps", "scale", "warnings", "notes", "report", "cameras")
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -218,25 +222,40 @@ def prepare_render_job(
     The output is locked for this process until `run_render_job` ends (or `job.release()`).
     """
     from fadiv_cli.jobstate import acquire_lock, clean_dead_temporaries
+    from fadiv_cli.writers import remove_made_folders
 
     opts = inputs if inputs is not None else InputOptions(**input_options)
     kind, out_path = _check_outputs(output, overwrite, resume, masks_dir, mask_video, depth_dir, depth_video)
     check_frame_count(opts.num_frames)
-    locks = [acquire_lock(out_path)]
+    made = _make_output_folder(out_path)
+    try:
+        locks = [acquire_lock(out_path)]
+    except BaseException:
+        remove_made_folders(made)
+        raise
     try:
         for folder in (masks_dir, depth_dir):  # two renders must not share a masks or depth folder either
             if folder:
                 locks.append(acquire_lock(Path(folder)))
-        output_notes = [lock.note for lock in locks if lock.note]
+        output_notes = [f"created the output folder {made[-1]}"] if made else []
+        output_notes += [lock.note for lock in locks if lock.note]
         output_notes += clean_dead_temporaries(out_path, kind)
         job = _prepare(opts, out_path, kind, fps, frame_format, jpeg_quality, masks_dir, mask_video, depth_dir,
                        depth_video, resume, overwrite, settings or {}, output_notes)
     except BaseException:
         for lock in locks:
             lock.release()
+        remove_made_folders(made)
         raise
     job.locks = locks
     return job
+
+
+def _make_output_folder(out_path: Path) -> list[Path]:
+    """Make the missing folders above the output (`check_output` found that they can be made)."""
+    from fadiv_cli.writers import make_folders, missing_folders
+
+    return make_folders(missing_folders(out_path.parent))
 
 
 def _prepare(opts: InputOptions, out_path, kind, fps, frame_format, jpeg_quality, masks_dir, mask_video, depth_dir,
@@ -319,7 +338,7 @@ def _check_outputs(output, overwrite: bool, resume: bool, masks_dir, mask_video:
                    depth_video: bool = False) -> tuple[str, Path]:
     from fadiv_cli.writers import check_output, check_parent_folder, ffmpeg_exe
 
-    kind, out_path = check_output(str(output), overwrite=overwrite)
+    kind, out_path = check_output(str(output), overwrite=overwrite, create=True)
     if kind == "video":
         if resume:
             raise BadOptionError("--resume works with a frames folder (-o DIR/), not with a video file")
@@ -672,6 +691,7 @@ def _run(job, model, crf, near, far, batch_size, device, memory_limit, on_progre
         depth=info.depth.describe() if info.depth else None, output=str(job.out), outputs=outputs.paths(),
         views_chosen=job.notes[0] if job.notes else None, fps=job.fps, warnings=list(job.warnings),
         written_width=ww, written_height=wh, scale=job.scale, notes=list(job.output_notes) + list(job.notes),
+        cameras=job.cameras,
     )
 
 

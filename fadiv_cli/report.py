@@ -49,6 +49,7 @@ class ReportScene:
         figures: the summary figures, label -> text, in order.
         warnings: what the loaders or the render could not honour exactly.
         notes: how the render decided what the user left open (e.g. which input views).
+        mask_heading: the heading of `mask_tiles`, by what the masks are (`MASK_HEADINGS`).
     """
 
     name: str
@@ -64,6 +65,22 @@ class ReportScene:
     figures: dict[str, str] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    mask_heading: str = "Soft masks"
+
+
+# masks.json's "kind" (`fadiv_cli.models.masks`) -> the report's heading over the mask mosaics
+MASK_HEADINGS = {"soft-mask": "Soft masks", "plane-softmax": "Plane weights (softmax over the planes)"}
+
+
+def mask_heading(masks_dir: Path | None) -> str:
+    """The heading of a masks folder's mosaics, from the kind its masks.json records."""
+    import json
+
+    try:
+        kind = json.loads((Path(masks_dir) / "masks.json").read_text()).get("kind")
+    except (OSError, ValueError, TypeError, AttributeError):
+        kind = None
+    return MASK_HEADINGS.get(kind, "Masks")
 
 
 def files_dir(report: Path) -> Path:
@@ -250,7 +267,7 @@ def _scene_section(k: int, sc: ReportScene, base: Path) -> list[str]:
         out.append(f'<h3>Preview</h3><a href="{_link(sc.preview, base)}">'
                    f'<img class="preview" src="{_link(sc.preview, base)}" alt="preview of {_e(sc.name)}"></a>')
     if sc.mask_tiles:
-        out.append('<h3>Soft masks</h3><div class="row">'
+        out.append(f'<h3>{_e(sc.mask_heading)}</h3><div class="row">'
                    + "".join(_figure(_link(p, base), cap, "tile") for cap, p in sc.mask_tiles) + "</div>")
     if sc.depth_tiles or sc.depth_video is not None:
         out.append("<h3>Depth</h3>")
@@ -345,6 +362,7 @@ def job_scene(report: Path, name: str, job, summary: dict | None = None, *, prev
                      frame_count=len(job.targets), tiles=tiles)
     sc = ReportScene(name=name, status=status, error=error, inputs=a["inputs"], preview=preview,
                      mask_tiles=a["mask_tiles"], depth_tiles=a["depth_tiles"],
+                     mask_heading=mask_heading(job.masks_dir) if job.masks_dir is not None else "Soft masks",
                      figures=figures_from_summary({**(summary or {}), "fps": job.fps}),
                      warnings=list(getattr(job, "warnings", None) or getattr(job.scene, "warnings", []) or []),
                      notes=list(getattr(job, "notes", []) or []))
@@ -392,6 +410,9 @@ def batch_scene(report: Path, result, sdir: Path, *, job=None, summary: dict | N
         sc.preview = preview
         if result.frames:
             sc.figures["frames"] = str(result.frames)
+    w, h = (summary or {}).get("width") or 0, (summary or {}).get("height") or 0
+    if sc.video is not None and (w % 2 or h % 2) and "padded" not in sc.figures.get("size", "padded"):
+        sc.figures["size"] += f" (the video is {w + w % 2}x{h + h % 2}: H.264 needs an even size, padded)"
     if result.seconds:
         sc.figures.setdefault("seconds", f"{result.seconds:g}")
     sc.figures["scene path"] = result.path
@@ -403,9 +424,9 @@ MATPLOTLIB_MISSING = "no preview: matplotlib is not installed (pip install 'fadi
 
 
 def check_report_path(report, overwrite: bool = False) -> Path | None:
-    """--report FILE: an .html file in a folder that exists, not an existing file unless `overwrite`
-    (the render's --overwrite, or --resume: the report of a resumed render replaces the old one);
-    checked before any work."""
+    """--report FILE: an .html file in a folder that exists or can be made (`write_render_report`
+    makes it), not an existing file unless `overwrite` (the render's --overwrite, or --resume: the
+    report of a resumed render replaces the old one); checked before any work."""
     if report is None:
         return None
     path = Path(report)
@@ -414,7 +435,7 @@ def check_report_path(report, overwrite: bool = False) -> Path | None:
     from fadiv_cli.writers import check_output_file
 
     return check_output_file(path, overwrite=overwrite, what="report", name_hint="an .html file name",
-                             folder_what="report folder")
+                             folder_what="report folder", create=True)
 
 
 def write_render_report(report: Path, job, summary: dict | None, *, model: str, preview: Path | None, near, far,
@@ -423,7 +444,9 @@ def write_render_report(report: Path, job, summary: dict | None, *, model: str, 
     report's files folder (a missing matplotlib or a failing preview becomes a warning in the report)."""
     from fadiv_cli.errors import FadivError
     from fadiv_cli.preview import matplotlib_ok, write_job_preview
+    from fadiv_cli.writers import make_folders, missing_folders
 
+    make_folders(missing_folders(Path(report).parent), "report folder")
     notes = []
     if preview is None:
         if not matplotlib_ok():

@@ -503,20 +503,66 @@ def check_parent_folder(folder: Path, what: str = "output folder", hint: str = "
 
 def check_output_file(path: str | Path, *, overwrite: bool, what: str = "output", name_hint: str = "a file name",
                       folder_what: str = "output folder", folder_hint: str = "create it first",
-                      exists_hint: str = "pass --overwrite to replace it") -> Path:
+                      exists_hint: str = "pass --overwrite to replace it", create: bool = False) -> Path:
     """Check a file an output will be written to, before any work: its folder exists and is writable
-    (`check_parent_folder`), it is not a folder, and it is not there already unless `overwrite`.
+    (`check_parent_folder`; with `create`: or can be made, `check_creatable`, the caller making it),
+    it is not a folder, and it is not there already unless `overwrite`.
 
     The messages name the output (`what`, `folder_what`) and say what to do (the hints); the file's
     format (its extension) is the caller's to check.
     """
     path = Path(path)
-    check_parent_folder(path.parent, folder_what, folder_hint)
+    if create:
+        check_creatable(path.parent, folder_what)
+    else:
+        check_parent_folder(path.parent, folder_what, folder_hint)
     if path.is_dir():
         raise OutputError(f"{what} {path} is a folder: give {name_hint}")
     if path.exists() and not overwrite:
         raise OutputError(f"{what} {path} already exists: {exists_hint}")
     return path
+
+
+def missing_folders(folder: Path) -> list[Path]:
+    """The folders from `folder` up that do not exist yet, outermost first ([] when it exists)."""
+    out = []
+    p = Path(folder)
+    while not (p.exists() or p.is_symlink()) and p.parent != p:
+        out.append(p)
+        p = p.parent
+    return out[::-1]
+
+
+def check_creatable(folder: Path, what: str = "output folder") -> list[Path]:
+    """Check that `folder` is a writable folder or can be made (no file in the way, the nearest
+    existing folder above it writable); returns the folders to make, outermost first."""
+    folder = Path(folder)
+    missing = missing_folders(folder)
+    found, kind = _blocking_ancestor(folder)
+    if kind == "file":
+        raise OutputError(f"{what} {folder} is not a folder ({found} is a file): choose another path")
+    if kind == "dir" and not folder_writable(found):
+        raise OutputError(f"{what} {found} is not writable: choose another folder")
+    return missing
+
+
+def make_folders(folders: list[Path], what: str = "output folder") -> list[Path]:
+    """Make the folders `check_creatable` listed (outermost first); returns those made."""
+    made = []
+    for f in folders:
+        if not Path(f).is_dir():
+            make_folder(f, what)
+            made.append(Path(f))
+    return made
+
+
+def remove_made_folders(folders: list[Path]) -> None:
+    """Remove folders `make_folders` made, innermost first, where they are still empty."""
+    for f in reversed(folders):
+        try:
+            Path(f).rmdir()
+        except OSError:
+            return
 
 
 def make_folder(folder: Path, what: str = "output folder") -> Path:
@@ -531,13 +577,23 @@ def make_folder(folder: Path, what: str = "output folder") -> Path:
     return folder
 
 
-def check_output(path: str | Path, overwrite: bool) -> tuple[str, Path]:
+def _check_makeable(folder: Path) -> None:
+    """-o into a folder that does not exist: it can be made (the messages of `check_output`)."""
+    found, kind = _blocking_ancestor(folder)
+    if kind == "file":
+        raise OutputError(f"output folder {folder} cannot be made: {found} is a file, not a folder: choose another -o")
+    if kind != "dir" or not folder_writable(found):
+        raise OutputError(f"output folder {found} is not writable: choose another -o")
+
+
+def check_output(path: str | Path, overwrite: bool, create: bool = False) -> tuple[str, Path]:
     """Classify and check an output path before any work.
 
     Returns ("video", path) or ("frames", folder; a trailing slash or an existing folder). Raises
     OutputError for a missing or read-only parent folder (or a file where a folder should be), an
     existing video without --overwrite, or an unsupported extension. Existing frames are checked by
-    the caller, which knows the count.
+    the caller, which knows the count. With `create` a missing folder is accepted when it can be
+    made (`check_creatable`); the caller makes it.
     """
     raw = str(path)
     path = Path(path)
@@ -546,6 +602,9 @@ def check_output(path: str | Path, overwrite: bool) -> tuple[str, Path]:
         if path.exists() and not path.is_dir():
             raise OutputError(f"output folder {path} is a file, not a folder: choose another -o")
         parent = path if path.exists() else path.parent
+        if create and not parent.is_dir():
+            _check_makeable(parent)
+            return "frames", path
         if not parent.is_dir():
             found, kind = _blocking_ancestor(parent)
             if kind == "file":
@@ -561,6 +620,9 @@ def check_output(path: str | Path, overwrite: bool) -> tuple[str, Path]:
             f"output {path} has unsupported extension {ext or '(none)'!r}: use .mp4 for a video, "
             "or end the path with / to write frames"
         )
+    if create and not path.parent.is_dir():
+        _check_makeable(path.parent)
+        return "video", path
     if not path.parent.is_dir():
         found, kind = _blocking_ancestor(path.parent)
         if kind == "file":

@@ -149,8 +149,6 @@ CASES = [
      "trajectory file {tmp}/scene/t.yaml: unknown kind 'zigzag': the known kinds are interpolate, extrapolate, spiral, swing, poses"),
     ("unknown-trajectory-name", args(), ["render", "{sc}/scene.json", "-t", "loopdeloop", "-o", "{out}/out.mp4"], {}, 1,
      "unknown trajectory 'loopdeloop': give a trajectory file (YAML/JSON, nerfstudio camera_path.json, RealEstate10k .txt) or a built-in name (interpolate, extrapolate, spiral, swing)"),
-    ("output-folder-missing", args(), ["render", "{sc}/scene.json", "-o", "{out}/no/such/dir/out.mp4"], {}, 1,
-     "output folder {tmp}/out/no/such/dir does not exist: create it first"),
     ("output-folder-read-only", args(), ["render", "{sc}/scene.json", "-o", "/sys/fadiv-out.mp4"], {}, 1,
      "output folder /sys is not writable: choose another -o"),
     ("output-exists", lambda sc: [], ["render", "{sc}/scene.json", "-o", "{sc}/v0.png.mp4"], {}, 1,

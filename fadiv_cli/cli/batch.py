@@ -36,6 +36,9 @@ from fadiv_cli.cli.common import (
 @click.option("--depth", is_flag=True,
               help="Also write each frame's depth in scene units into OUTDIR/<scene>/depth/ (as fadiv render "
                    "--depth DIR: .npy, 16-bit PNG, colour preview, depth.json).")
+@click.option("--cameras", "cameras_format", type=click.Choice(["fadiv", "colmap", "nerfstudio"]), default=None,
+              help="Also write every frame's camera: OUTDIR/<scene>/cameras.json (fadiv), transforms.json "
+                   "(nerfstudio) or sparse/0/ (a COLMAP text model; `fadiv render OUTDIR/<scene>` reads it back).")
 @depth_range_options
 @click.option("--scale", type=click.FloatRange(min=0, min_open=True, max=4), default=1.0, show_default=True)
 @click.option("--batch-size", type=click.IntRange(min=1), default=None)
@@ -47,7 +50,8 @@ from fadiv_cli.cli.common import (
               help="Draw OUTDIR/<scene>/preview.png (cameras, trajectory, frames) for the HTML report "
                    "OUTDIR/report.html (needs matplotlib; without it the report says so).")
 @model_options
-def batch_cmd(root, trajectory, outdir, views, num_frames, fps, crf, frame_format, video, depth, near, far, scale,
+def batch_cmd(root, trajectory, outdir, views, num_frames, fps, crf, frame_format, video, depth, cameras_format,
+              near, far, scale,
               batch_size, shard, report, as_json, preview, model_name, checkpoint, allow_untrained, precision,
               mixed_scale, device):
     """Render every scene found under ROOT into OUTDIR/<scene>/.
@@ -66,9 +70,9 @@ def batch_cmd(root, trajectory, outdir, views, num_frames, fps, crf, frame_forma
     k, n = parse_shard(shard)
     rootp, outp = Path(root), Path(outdir)
     if report:
-        from fadiv_cli.writers import check_parent_folder
+        from fadiv_cli.writers import check_creatable
 
-        check_parent_folder(Path(report).parent, "--report folder")
+        check_creatable(Path(report).parent, "--report folder")
     scenes = batch_scenes(rootp, outp, k, n)
     report_path = Path(report) if report else outp / ("batch_report.json" if n == 1 else f"batch_report_{k}_of_{n}.json")
     need_views, _ = variant_facts(model_name, checkpoint)
@@ -78,7 +82,7 @@ def batch_cmd(root, trajectory, outdir, views, num_frames, fps, crf, frame_forma
         raise no_depth_error(model.name)
     settings = BatchSettings(trajectory=trajectory, views=views, view_count=need_views or parse_views_count(views),
                              num_frames=num_frames, fps=fps, crf=crf, frame_format=frame_format, video=video,
-                             depth=depth,
+                             depth=depth, cameras=cameras_format,
                              near=near, far=far, scale=scale, batch_size=batch_size, device=device,
                              model_settings=model_settings(model_name, checkpoint, precision, mixed_scale))
     meta = {"root": str(rootp), "output": str(outp), "trajectory": trajectory, "model": model.name,

@@ -61,6 +61,13 @@ from fadiv_cli.cli.common import (
                    "them). For models that know each pixel's plane (`fadiv models`, column --depth).")
 @click.option("--depth-video", is_flag=True, help="Also write a colour-mapped depth video OUT_depth.mp4 beside the "
               "RGB video.")
+@click.option("--cameras", "cameras_out", default=None, metavar="FILE.json|DIR",
+              help="Write every frame's camera (K, R, t world-to-camera in the scene's world) into FILE.json "
+                   "(the convention written in the file), or as --cameras-format says.")
+@click.option("--cameras-format", type=click.Choice(["fadiv", "colmap", "nerfstudio"]), default="fadiv",
+              show_default=True,
+              help="--cameras as fadiv's JSON, a COLMAP text model (a folder: e.g. -o OUT/images/ --cameras "
+                   "OUT/sparse/0, read back by `fadiv render OUT`) or a nerfstudio transforms.json.")
 @click.option("--resume", is_flag=True, help="Skip frames that already exist in the output folder.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing output.")
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON summary on stdout (and nothing else there).")
@@ -72,8 +79,8 @@ from fadiv_cli.cli.common import (
 @model_options
 def render_cmd(scene, trajectory, output, views, frames_dir, num_frames, fps, crf, frame_format, jpeg_quality,
                dataparser, no_undistort, background, near, far, scale,
-               batch_size, masks_dir, mask_video, depth_dir, depth_video, resume, overwrite, as_json, preview, report,
-               model_name, checkpoint, allow_untrained, precision, mixed_scale, device):
+               batch_size, masks_dir, mask_video, depth_dir, depth_video, cameras_out, cameras_format, resume,
+               overwrite, as_json, preview, report, model_name, checkpoint, allow_untrained, precision, mixed_scale, device):
     """Render a fly-through of SCENE (a scene folder or pose file, or skimage:motorcycle)."""
     from fadiv_cli.render_job import InputOptions, prepare_render_job
     from fadiv_cli.report import check_report_path
@@ -82,6 +89,10 @@ def render_cmd(scene, trajectory, output, views, frames_dir, num_frames, fps, cr
     view_count = check_render_options(near, far, resume, overwrite, views, model_name, checkpoint,
                                       bool(masks_dir or mask_video), bool(depth_dir or depth_video))
     report_path = check_report_path(report, overwrite=overwrite or resume)
+    if cameras_out is not None:
+        from fadiv_cli.frame_cameras import check_cameras_output
+
+        cameras_out = check_cameras_output(cameras_out, cameras_format, overwrite=overwrite or resume)
     if preview:
         from fadiv_cli.preview import require_matplotlib
 
@@ -103,6 +114,8 @@ def render_cmd(scene, trajectory, output, views, frames_dir, num_frames, fps, cr
     for warn in job.warnings:
         console.print(f"[yellow]Warning:[/yellow] {warn}", highlight=False)
     report_args = dict(model=model.name, preview=preview_file, near=near, far=far)
+    if cameras_out is not None:
+        _write_cameras(job, cameras_out, cameras_format, console)
     try:
         summary = render_with_progress(job, model, console=console, crf=crf, near=near, far=far,
                                        batch_size=batch_size, device=device)
@@ -150,8 +163,24 @@ def _model_for(job, preview, near, far, console, model_name, checkpoint, allow_u
 def _write_report(console, report_path, job, summary, **kw) -> None:
     from fadiv_cli.report import write_render_report
 
+    made = not report_path.parent.is_dir()
     write_render_report(report_path, job, summary, **kw)
+    if made:
+        console.print(f"Note: created the report folder {report_path.parent}", markup=False, highlight=False)
     console.print(f"report: {report_path}", highlight=False)
+
+
+def _write_cameras(job, path, fmt: str, console) -> None:
+    """--cameras: every frame's camera, before the first frame (the job's locks released on a failure)."""
+    from fadiv_cli.frame_cameras import write_job_cameras
+
+    try:
+        write_job_cameras(job, path, fmt)
+    except BaseException:
+        job.release()
+        raise
+    job.cameras = str(path)
+    console.print(f"cameras: {path} ({fmt}, {len(job.targets)} frames)", highlight=False)
 
 
 def parse_background(value):
