@@ -4,6 +4,7 @@ one stand-in renderer of the tests, and BN statistics that make eval-mode BN par
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -12,7 +13,7 @@ import torch
 
 from fadiv_cli.models.renderer import PlaneSweepRenderer
 
-SHARED_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+SHARED_DATA = Path(os.environ.get("FADIV_SHARED_DATA") or Path(__file__).resolve().parents[2] / "shared" / "data")
 
 
 class StandIn(PlaneSweepRenderer):

@@ -23,7 +23,7 @@ LAYERS = [
     ("data", ["fadiv_cli.scenes", "fadiv_cli.trajectories", "fadiv_cli.writers", "fadiv_cli.checkpoint",
               "fadiv_cli.psv", "fadiv_cli.depth_range", "fadiv_cli.metrics", "fadiv_cli.losses",
               "fadiv_cli.synthetic", "fadiv_cli.timing", "fadiv_cli.jobstate",
-              "fadiv_cli.depth_export", "fadiv_cli.frame_cameras"]),
+              "fadiv_cli.depth_export", "fadiv_cli.frame_cameras", "fadiv_cli.sfm"]),
     ("models", ["fadiv_cli.models", "fadiv_cli.models.classic", "fadiv_cli.models.classic.config",
                 "fadiv_cli.models.classic.planning", "fadiv_cli.models.classic.matching",
                 "fadiv_cli.models.classic.bounds", "fadiv_cli.models.classic.cost",

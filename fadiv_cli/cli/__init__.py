@@ -18,6 +18,7 @@ from fadiv_cli.cli.bench import bench_group
 from fadiv_cli.cli.eval_cmd import eval_cmd
 from fadiv_cli.cli.export_cmd import export_cmd
 from fadiv_cli.cli.models_cmd import models_cmd
+from fadiv_cli.cli.poses_cmd import poses_cmd
 from fadiv_cli.cli.preview_cmd import preview_cmd
 from fadiv_cli.cli.render import render_cmd
 from fadiv_cli.cli.synth import synth
@@ -69,7 +70,7 @@ def cli():
 
 
 for _command in (render_cmd, models_cmd, eval_cmd, bench_group, train_cmd, synth, batch_cmd, preview_cmd,
-                 views_cmd, export_cmd, triplets_cmd):
+                 views_cmd, export_cmd, triplets_cmd, poses_cmd):
     cli.add_command(_command)
 
 

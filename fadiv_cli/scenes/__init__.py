@@ -84,6 +84,11 @@ def _detect_in_folder(path: Path) -> tuple[str, Path]:
     if len(re10k) > 1:
         raise SceneError(f"folder {path} holds {len(re10k)} RealEstate10k camera files: give one of them "
                          f"({short_list([p.name for p in re10k], 5)})")
+    photos = [p for p in path.iterdir() if p.suffix.lower() in (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")]
+    if photos:
+        raise SceneError(f"no scene found in folder {path}: expected {FORMAT_HINT}; it holds {len(photos)} photo(s) "
+                         f"without poses: estimate them with `fadiv poses {path} -o SCENE` (pip install "
+                         "'fadiv-cli[sfm]'), then render SCENE")
     raise SceneError(f"no scene found in folder {path}: expected {FORMAT_HINT}")
 
 
