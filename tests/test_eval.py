@@ -336,9 +336,13 @@ def test_bench_quality_default_models_run_or_are_listed_as_skipped(scene4, tmp_p
     data = json.loads(r.stdout)
     assert data["models"][:2] == ["nearest", "classic"]
     for v in list_variants():
+        if v.test_only:  # the tiny test variants are neither run nor listed
+            assert v.name not in data["models"] and v.name not in data["skipped_models"], v.name
+            continue
         assert (v.name in data["models"]) != (v.name in data["skipped_models"]), v.name
         if v.weights_path is None:
             assert v.name in data["skipped_models"]
+    assert any(v.test_only for v in list_variants())
     row = next(s for s in data["summary"] if s["scene"] == "tiny" and s["kind"] == "interpolation")
     assert row["results"]["classic"]["psnr"] > row["results"]["nearest"]["psnr"]
 

@@ -19,8 +19,8 @@ from fadiv_cli.models.registry import list_variants, get_variant
 ALL = [s.name for s in list_variants()]
 FADIV = [s.name for s in list_variants() if s.config.architecture == "fadiv"]
 # forward + backward of the full-size networks costs seconds each (oneDNN builds kernels per shape):
-# fadiv-19 stands for them in the default run, the others run with -m slow
-FAST = {"fadiv-19", "fadiv-test-tiny", "fadiv-test-tiny-nosm"}
+# fadiv-19 stands for them in the default run (with the tiny test variants), the others run with -m slow
+FAST = {"fadiv-19"} | {s.name for s in list_variants() if s.test_only}
 BACKWARD = [n if n in FAST or get_variant(n).config.architecture != "fadiv"
             else pytest.param(n, marks=pytest.mark.slow) for n in ALL]
 
@@ -499,12 +499,19 @@ def test_every_registered_renderer_has_the_interface():
         with torch.device("meta"):  # shapes only
             model = spec.build()
         assert isinstance(model, Renderer) and missing_members(model) == [], spec.name
-        assert (model.num_views, model.num_planes, model.has_masks, model.supports_mixed_scale, model.has_depth,
-                model.places_planes) == (spec.num_views, spec.num_planes, spec.has_masks, spec.supports_mixed_scale,
-                                         spec.has_depth, spec.places_planes), spec.name
+        assert (model.num_views, model.num_planes, model.depth_range, model.has_masks, model.supports_mixed_scale,
+                model.has_depth, model.places_planes) == (
+            spec.num_views, spec.num_planes, spec.depth_range, spec.has_masks, spec.supports_mixed_scale,
+            spec.has_depth, spec.places_planes), spec.name
     wrapped = get_model("fadiv-test-tiny", allow_untrained=True, precision="fp32")
     assert missing_members(wrapped) == [] and wrapped.frame_bytes(48, 32, 2) == wrapped.net.frame_bytes(48, 32, 2)
     assert missing_members(object()) == list(MEMBERS)
+    # what the registry declares of each renderer, so that no caller reads it from a name
+    by = {s.name: s for s in list_renderers()}
+    assert {n for n, s in by.items() if s.test_only} == {"fadiv-test-tiny", "fadiv-test-tiny-nosm", "plane-select-tiny"}
+    assert {n for n, s in by.items() if s.onnx_exportable} == {n for n, s in by.items() if n.startswith("fadiv-")}
+    assert by["fadiv-19"].mask_kind == "soft-mask" and by["plane-select"].mask_kind == "plane-softmax"
+    assert by["fadiv-19-nosm"].mask_kind is None and by["classic"].mask_kind is None
     # the renderers that place their own planes, as the registry declares them
     assert [s.name for s in list_renderers() if s.places_planes] == ["classic", "plane-select", "plane-select-tiny"]
     assert wrapped.places_planes is False and get_model("plane-select-tiny", allow_untrained=True).places_planes
@@ -706,3 +713,16 @@ def test_packed_gating_is_the_same_function(views, planes):
     torch.testing.assert_close(got["rgb"], ref["rgb"], rtol=1e-4, atol=1e-5)
     torch.testing.assert_close(got["masks"], ref["masks"], rtol=1e-4, atol=1e-5)
     torch.testing.assert_close(got_mixed["rgb"], ref_mixed["rgb"], rtol=1e-4, atol=1e-5)
+
+
+def test_the_registry_imports_no_torch_and_no_renderer_code():
+    """The registry describes its renderers without loading them: the command line reads it (the
+    default model, the names) before any model is loaded."""
+    import subprocess
+    import sys
+
+    code = ("import sys, fadiv_cli.models.registry as r; r.list_renderers(); r.get_renderer_spec('classic').num_planes; "
+            "print(sorted(m for m in sys.modules if m == 'torch' or m.startswith('fadiv_cli')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert eval(out) == ["fadiv_cli", "fadiv_cli.errors", "fadiv_cli.models", "fadiv_cli.models.config",
+                         "fadiv_cli.models.registry"]

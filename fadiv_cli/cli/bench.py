@@ -288,7 +288,7 @@ def speed_cmd(resolutions, variants_spec, planes_spec, batches_spec, repeats, fr
     planes = parse_ints(planes_spec, "--planes")
     batches = sorted(set(parse_ints(batches_spec, "--batches")) | {1})
     if variants_spec.strip() == "all":
-        variants = ["classic"] + [v.name for v in list_variants() if "test" not in v.name]
+        variants = ["classic"] + [v.name for v in list_variants() if not v.test_only]
     else:
         variants = model_names(variants_spec)
     e2e = model_names(e2e_spec)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-DEFAULT_MODEL = "classic"  # = fadiv_cli.models.registry.DEFAULT_RENDERER (not imported: --help stays fast)
+from fadiv_cli.models.registry import DEFAULT_RENDERER as DEFAULT_MODEL  # a leaf: no torch, --help stays fast
 
 
 def current_model_name(name: str | None) -> str | None:

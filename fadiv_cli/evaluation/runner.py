@@ -68,13 +68,14 @@ def benchmark_models(names: list[str] | None, checkpoints: list[Path], precision
     """[(label, model)] to benchmark and {label: why not run}.
 
     `names` None: `nearest`, `classic`, then every registered variant that has weights; those
-    without weights (or whose bundled weights do not load) are listed with the reason instead.
+    without weights (or whose bundled weights do not load) are listed with the reason instead;
+    the variants for the tests alone (`test_only`) are left out.
     Explicit names must all load (their errors pass through). Each checkpoint is added as
     "<its variant> (<file name>)".
     """
     explicit = names is not None
     if names is None:
-        names = [NEAREST, "classic"] + [v.name for v in list_variants()]
+        names = [NEAREST, "classic"] + [v.name for v in list_variants() if not v.test_only]
     chosen, skipped = [], {}
     for name in names:
         spec = get_renderer_spec(name)

@@ -23,9 +23,7 @@ def models_with(fact: str) -> list[str]:
 
 def masks_kind(spec) -> str | None:
     """What --masks exports for a renderer: "soft-mask", "plane-softmax" (`fadiv_cli.models.masks`), or None."""
-    from fadiv_cli.models.masks import masks_kind as kind
-
-    return kind(spec) if spec.has_masks else None
+    return spec.mask_kind
 
 
 def depth_mapping(spec) -> str:

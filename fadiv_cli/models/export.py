@@ -134,11 +134,12 @@ def load_network(name: str | None, checkpoint: str | os.PathLike | None = None,
 
 
 def _check_architecture(name: str, config: Any) -> None:
-    arch = config.architecture
-    if arch != "fadiv":
-        from fadiv_cli.models.registry import list_variants
+    """ModelError unless the registry declares the architecture of `config` exportable."""
+    from fadiv_cli.models.registry import get_architecture, list_variants
 
-        ok = ", ".join(s.name for s in list_variants() if s.config.architecture == "fadiv")
+    arch = config.architecture
+    if not get_architecture(arch).onnx_exportable:
+        ok = ", ".join(s.name for s in list_variants() if s.onnx_exportable)
         raise ModelError(f"{name} (architecture {arch!r}) cannot be exported to ONNX: export supports the "
                          f"FaDIV-Syn networks ({ok})")
 

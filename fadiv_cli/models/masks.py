@@ -32,10 +32,16 @@ PLANE_SOFTMAX_MEANING = (
 
 def masks_kind(model) -> str:
     """"soft-mask", "plane-softmax" or "unknown" for a network, an InferenceModel around one, or a
-    registry spec (what they share is a config whose `architecture` names the kind)."""
-    net = getattr(model, "net", model)
-    arch = getattr(getattr(net, "config", None), "architecture", None)
-    return {"fadiv": "soft-mask", "plane-select": "plane-softmax"}.get(arch, "unknown")
+    registry spec: what the registry declares for its architecture (`Architecture.mask_kind`)."""
+    from fadiv_cli.models.registry import BuiltinSpec, VariantSpec, get_architecture
+
+    if isinstance(model, (VariantSpec, BuiltinSpec)):
+        kind = model.mask_kind
+    else:
+        config = getattr(getattr(model, "net", model), "config", None)  # a network's config, if any
+        arch = getattr(config, "architecture", None)
+        kind = get_architecture(arch).mask_kind(config) if isinstance(arch, str) and model.has_masks else None
+    return kind or "unknown"
 
 
 def masks_info(model, plane_depths: list[float], scene_scale: float = 1.0,

@@ -29,79 +29,16 @@ The plane weights (B, D, H, W) are returned as `masks`.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from itertools import combinations
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from fadiv_cli.models.config import PlaneSelectConfig
 from fadiv_cli.models.renderer import PlaneSweepRenderer
 
-
-@dataclass(frozen=True)
-class PlaneSelectConfig:
-    """Configuration of the plane-selection network.
-
-    Attributes:
-        num_planes: PSV planes D the model expects (the geometry).
-        plane_group: planes per group of the learned part (D must be a multiple).
-        num_views: input views V.
-        widths: channel widths of the U-Net levels (full resolution first).
-        cost_windows: box-filter sizes at which the matching cost is aggregated; the last one is the
-            window of the classical selection.
-        init_temperature: initial softness of the classical plane selection, in cost units.
-        brightness_floor: the matching error is divided by (local brightness + this).
-        min_support: planes whose selection window two views see less than this fraction of are
-            not selected by the classical part.
-        residual_scale: scale of the learned RGB residual (its last layer starts at zero).
-        shift: shiftable windows: each plane's logit is the best of the windows within a shift x shift
-            neighbourhood (a max filter; 0 or 1: off), which keeps wide windows from fattening edges.
-        view_power: classical view weights 1 / parallax^view_power (views nearer the target weigh
-            more; parallax read from the PSV); 0 weighs the views equally.
-        depth_range: fixed (near, far) of the planes, or None to sweep each scene's own range.
-        architecture: builder name in the registry.
-    """
-
-    num_planes: int = 64
-    plane_group: int = 2
-    num_views: int = 2
-    widths: tuple[int, ...] = (24, 32, 48, 64, 64)
-    cost_windows: tuple[int, ...] = (5, 31)
-    init_temperature: float = 0.01
-    brightness_floor: float = 0.3
-    min_support: float = 0.25
-    residual_scale: float = 0.1
-    shift: int = 9
-    view_power: float = 2.0
-    depth_range: tuple[float, float] | None = None
-    architecture: str = "plane-select"
-
-    def __post_init__(self):
-        # lists from JSON become tuples, so that equality and repr are stable
-        set_ = object.__setattr__
-        set_(self, "widths", tuple(int(w) for w in self.widths))
-        set_(self, "cost_windows", tuple(int(k) for k in self.cost_windows))
-        if self.depth_range is not None:
-            set_(self, "depth_range", tuple(float(x) for x in self.depth_range))
-        if self.architecture != "plane-select":
-            raise ValueError(f"architecture must be 'plane-select', got {self.architecture!r}")
-        if self.num_planes < 2:
-            raise ValueError(f"num_planes must be >= 2, got {self.num_planes}")
-        if self.plane_group < 1 or self.num_planes % self.plane_group:
-            raise ValueError(f"num_planes ({self.num_planes}) must be a multiple of plane_group ({self.plane_group})")
-        if self.num_views < 2:
-            raise ValueError(f"num_views must be >= 2, got {self.num_views}")
-        if not self.widths or any(w < 1 for w in self.widths):
-            raise ValueError(f"widths must be positive, got {self.widths}")
-        if not self.cost_windows or any(k < 1 or k % 2 == 0 for k in self.cost_windows):
-            raise ValueError(f"cost_windows must be odd sizes >= 1, got {self.cost_windows}")
-        if self.shift < 0 or (self.shift > 1 and self.shift % 2 == 0):
-            raise ValueError(f"shift must be 0, 1 or an odd size, got {self.shift}")
-        if self.view_power < 0:
-            raise ValueError(f"view_power must be >= 0, got {self.view_power}")
-        if self.init_temperature <= 0:
-            raise ValueError(f"init_temperature must be > 0, got {self.init_temperature}")
+__all__ = ["PlaneSelectConfig", "PlaneSelectNet", "build"]
 
 
 def _box_sum(x: torch.Tensor, k: int, dim: int) -> torch.Tensor:

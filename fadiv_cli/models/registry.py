@@ -1,12 +1,17 @@
 """The one renderer registry: every renderer declared once (name, description, how to build it).
 
 Two kinds of entries, with the same facts (`num_views`, `num_planes`, `depth_range`, `has_masks`,
-`supports_mixed_scale`, `learned`, `weights_path`):
+`mask_kind`, `has_depth`, `places_planes`, `supports_mixed_scale`, `onnx_exportable`, `test_only`,
+`learned`, `weights_path`), so that no caller infers one from a renderer's name:
 - `VariantSpec`: a network variant, built from its config by the *architecture builder* looked up
   by `config.architecture` (imported only when a network is built). The FaDIV-Syn network of this
   package is the architecture "fadiv", the plane-selection network "plane-select".
 - `BuiltinSpec`: a renderer without a config or weights (the classical renderer, the
-  nearest-input baseline), made by a factory `(device) -> renderer`.
+  nearest-input baseline), made by a factory `(device) -> renderer` and declaring its facts
+  (a test checks that the renderer it builds has them).
+
+A leaf: this module imports no torch and no renderer code (a factory or builder is imported only
+when a renderer is built), so the command line may read it before any model is loaded.
 
 Old names stay usable as aliases (`register_alias`): every lookup accepts them, and
 `resolve_alias` tells the CLI which note to print.
@@ -19,19 +24,24 @@ file `fadiv_cli/weights/<name>.safetensors` is used if present (a checkpoint wri
 from __future__ import annotations
 
 import dataclasses
-import functools
 import importlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
-from fadiv_cli.checkpoint import config_to_dict
 from fadiv_cli.errors import ModelError
-from fadiv_cli.models.config import ModelConfig, paper_config
-from fadiv_cli.models.plane_select import PlaneSelectConfig
+from fadiv_cli.models.config import ModelConfig, PlaneSelectConfig, paper_config
 
 WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "weights"
 DEFAULT_RENDERER = "classic"
+MASK_KINDS = ("soft-mask", "plane-softmax")  # what --masks exports (`fadiv_cli.models.masks`)
+
+
+def config_to_dict(config: Any) -> dict[str, Any]:
+    """`fadiv_cli.checkpoint.config_to_dict` (imported when called: this module imports no torch)."""
+    from fadiv_cli.checkpoint import config_to_dict as to_dict
+
+    return to_dict(config)
 
 
 def _resolve(target: str | Callable) -> Callable:
@@ -56,6 +66,8 @@ class Architecture:
             declares (a test checks they agree).
         places_planes: whether the network places its own planes (`place_planes`, see
             `fadiv_cli.models.renderer.Renderer`); what the class declares.
+        mask_kind: what its masks are (one of `MASK_KINDS`), or None without masks.
+        onnx_exportable: `fadiv export` can write it as ONNX (`fadiv_cli.models.export`).
     """
 
     name: str
@@ -65,6 +77,8 @@ class Architecture:
     supports_mixed_scale: Callable[[Any], bool] = lambda config: False
     has_depth: Callable[[Any], bool] = lambda config: False
     places_planes: Callable[[Any], bool] = lambda config: False
+    mask_kind: Callable[[Any], str | None] = lambda config: None
+    onnx_exportable: bool = False
 
     def resolve(self) -> Callable[[Any], Any]:
         return _resolve(self.builder)
@@ -79,12 +93,15 @@ class VariantSpec:
         description: one line for `fadiv models`.
         config: the architecture's config (a `ModelConfig` for the "fadiv" architecture).
         weights: file name of bundled weights in `fadiv_cli/weights/`, or None (see module doc).
+        test_only: a tiny variant for the tests, not for real use (benchmarks and reports leave
+            it out).
     """
 
     name: str
     description: str
     config: Any
     weights: str | None = None
+    test_only: bool = False
     learned = True
 
     @property
@@ -127,6 +144,14 @@ class VariantSpec:
         return bool(self.architecture.places_planes(self.config))
 
     @property
+    def mask_kind(self) -> str | None:
+        return self.architecture.mask_kind(self.config) if self.has_masks else None
+
+    @property
+    def onnx_exportable(self) -> bool:
+        return self.architecture.onnx_exportable
+
+    @property
     def depth_range(self) -> tuple[float, float] | None:
         dr = self.config.depth_range
         return tuple(dr) if dr is not None else None
@@ -138,39 +163,34 @@ class VariantSpec:
 
 @dataclass(frozen=True)
 class BuiltinSpec:
-    """A renderer without config or weights.
+    """A renderer without config or weights, and its facts (those of the `Renderer` interface).
 
     Attributes:
         name, description: as for a variant.
         factory: "module:attribute" or a callable `(device) -> renderer`.
+        num_views, num_planes, depth_range, has_masks, has_depth, places_planes,
+            supports_mixed_scale: what the renderer it builds has (a test checks they agree).
     """
 
     name: str
     description: str
     factory: str | Callable[[str], Any]
+    num_views: int | None = None
+    num_planes: int = 0
+    depth_range: tuple[float, float] | None = None
+    has_masks: bool = False
+    has_depth: bool = False
+    places_planes: bool = False
+    supports_mixed_scale: bool = False
     learned = False
     weights_path = None
+    mask_kind = None
+    onnx_exportable = False
+    test_only = False
 
     def build(self, device: str = "cpu"):
         """The renderer on `device`."""
         return _resolve(self.factory)(device)
-
-    @property
-    def _sample(self):
-        return _builtin_sample(self)
-
-    num_views = property(lambda self: self._sample.num_views)
-    num_planes = property(lambda self: self._sample.num_planes)
-    depth_range = property(lambda self: self._sample.depth_range)
-    has_masks = property(lambda self: self._sample.has_masks)
-    has_depth = property(lambda self: self._sample.has_depth)
-    places_planes = property(lambda self: self._sample.places_planes)
-    supports_mixed_scale = property(lambda self: self._sample.supports_mixed_scale)
-
-
-@functools.lru_cache(maxsize=None)
-def _builtin_sample(spec: BuiltinSpec):
-    return spec.build()
 
 
 RendererSpec = VariantSpec | BuiltinSpec
@@ -299,7 +319,7 @@ __all__ = [
 # Built-in renderers: the default (classic) and the baseline of `fadiv eval` / `fadiv bench`.
 
 register(BuiltinSpec("classic", "classical plane sweep: colour agreement across views, no learning",
-                     "fadiv_cli.models.classic:build"))
+                     "fadiv_cli.models.classic:build", num_planes=48, has_depth=True, places_planes=True))
 register(BuiltinSpec("nearest", "baseline: the input view nearest the target, unwarped",
                      "fadiv_cli.models.nearest:build"))
 
@@ -307,7 +327,8 @@ register(BuiltinSpec("nearest", "baseline: the input view nearest the target, un
 # The FaDIV-Syn variants of the paper (Tables of Sec. 4 and the appendix).
 
 register_architecture(Architecture("fadiv", "fadiv_cli.models.fadiv:FadivNet", ModelConfig,
-                                   supports_mixed_scale=lambda config: bool(config.soft_masks)))
+                                   supports_mixed_scale=lambda config: bool(config.soft_masks),
+                                   mask_kind=lambda config: "soft-mask", onnx_exportable=True))
 
 _NEAR_FAR_WIDE = (1.0, 100.0)  # RealEstate10k planes of F-19 / F-32 (Tab. 2)
 _NEAR_FAR_CLOSE = (0.3, 16.0)  # F-13 / F-17 (caption of the interpolation table)
@@ -342,9 +363,9 @@ for _spec in (
                 paper_config(13, soft_masks=False, depth_range=_NEAR_FAR_CLOSE)),
     VariantSpec("fadiv-19-3view", "fadiv-19 with three input views (F-19-3view)",
                 dataclasses.replace(_F19, num_views=3)),
-    VariantSpec("fadiv-test-tiny", "tiny soft-mask network for tests (not for real use)", _TINY),
+    VariantSpec("fadiv-test-tiny", "tiny soft-mask network for tests (not for real use)", _TINY, test_only=True),
     VariantSpec("fadiv-test-tiny-nosm", "tiny NoSM network for tests (not for real use)",
-                dataclasses.replace(_TINY, soft_masks=False, sm_widths=(), gate_every_block=True)),
+                dataclasses.replace(_TINY, soft_masks=False, sm_widths=(), gate_every_block=True), test_only=True),
 ):
     register(_spec)
 
@@ -353,13 +374,14 @@ for _spec in (
 
 register_architecture(Architecture("plane-select", "fadiv_cli.models.plane_select:build", PlaneSelectConfig,
                                    has_masks=lambda config: True, has_depth=lambda config: True,
-                                   places_planes=lambda config: True))
+                                   places_planes=lambda config: True, mask_kind=lambda config: "plane-softmax"))
 register(VariantSpec(
     "plane-select",
     "not in the paper: learned plane/view selection on the classic renderer's cost (starts as classic)",
     PlaneSelectConfig(),
 ))
 register(VariantSpec("plane-select-tiny", "tiny plane-select for tests (not for real use)",
-                     PlaneSelectConfig(num_planes=8, plane_group=2, widths=(8, 8, 8), cost_windows=(3, 5), shift=3)))
+                     PlaneSelectConfig(num_planes=8, plane_group=2, widths=(8, 8, 8), cost_windows=(3, 5), shift=3),
+                     test_only=True))
 register_alias("fadiv-default", "plane-select")  # its name until the renderer registry
 register_alias("fadiv-default-tiny", "plane-select-tiny")
