@@ -19,8 +19,10 @@ A trajectory is given by a built-in name or a file (`load_trajectory`):
   camera-to-world, a uniform scale in it divided out; `fov`, vertical, in degrees; `render_width`,
   `render_height`; `seconds`, `fps`), with the run's `dataparser_transforms.json` undone (nerfstudio's
   viewer works in the dataparser's normalised frame): the file given, else one found where
-  nerfstudio puts it (`fadiv_cli.scenes.nerfstudio.find_dataparser_transforms`). Timing as
-  ns-render: one frame per path camera, fps = frames / seconds (else the file's fps).
+  nerfstudio puts it (`fadiv_cli.scenes.nerfstudio.find_dataparser_transforms`); that file maps the
+  dataset's source world, so over a transforms.json scene its `applied_transform` and `applied_scale`
+  are undone too (`_in_scene_world`). Timing as ns-render: one frame per path camera, fps = frames /
+  seconds (else the file's fps), kept by -n. One fov per camera: fx != fy inputs are warned.
 - a RealEstate10k camera `.txt` (see `fadiv_cli.scenes.realestate`), its intrinsics taken at view
   A's size with square pixels, fps from the timestamps.
 
@@ -421,8 +423,15 @@ def _from_nerfstudio(path: Path, data: dict, views, frames, fps, dp=None, scene_
     dp = Path(dp) if dp is not None else find_dataparser_transforms(path, scene_source, error=TrajectoryError)
     if dp is not None:
         T, scale = read_dataparser_transforms(dp, error=TrajectoryError)
+        T, scale = _in_scene_world(T, scale, scene_source)
         if dp.parent != path.parent:
             warnings.append(f"{where}: in nerfstudio's viewer frame, undone with {dp} (scale {scale:.4g})")
+    fx, fy = float(A.K[0, 0]), float(A.K[1, 1])
+    if abs(fx / fy - 1.0) > 0.01:
+        warnings.append(f"{where}: a nerfstudio path gives one field of view per camera (square pixels), but the "
+                        f"input cameras have fx {fx:.1f} != fy {fy:.1f} px: each frame's pixels are {fx / fy:.3f} "
+                        "times as wide as the inputs' (as ns-render draws them), so even a path camera at an "
+                        "input's pose does not give that input's view")
     cams = [_nerfstudio_camera(c, i, where, W, H, T, scale, warnings) for i, c in enumerate(path_list)]
     if fps is None:  # as ns-render: every path camera is a frame, shown over `seconds`
         if data.get("seconds"):
@@ -432,6 +441,34 @@ def _from_nerfstudio(path: Path, data: dict, views, frames, fps, dp=None, scene_
         else:
             fps = DEFAULT_FPS
     return Trajectory(_subsample(cams, frames, where), fps, "nerfstudio", warnings)
+
+
+def _in_scene_world(T, scale: float, scene_source):
+    """A run's dataparser transform (T (3, 4), scale), which nerfstudio writes for the source world
+    (T = T_orient @ applied_transform, scale = scale_factor * applied_scale), as it maps a
+    transforms.json scene's own world to the viewer: T_orient = T @ applied_transform^-1 and
+    scale_factor = scale / applied_scale (`fadiv_cli.scenes.nerfstudio.applied_transform`)."""
+    import numpy as np
+
+    from fadiv_cli.errors import SceneError
+    from fadiv_cli.scenes.nerfstudio import applied_transform, is_nerfstudio
+    from fadiv_cli.scenes.scene_json import read_json
+
+    src = Path(scene_source) if scene_source is not None else None
+    if src is None or src.suffix.lower() != ".json" or not src.is_file():
+        return T, scale
+    try:
+        data = read_json(src)
+        if not is_nerfstudio(data):
+            return T, scale
+        A, applied_scale = applied_transform(src, data)
+    except SceneError as e:
+        raise TrajectoryError(str(e)) from None
+    if A is not None:
+        T4, A4 = np.eye(4), np.eye(4)
+        T4[:3], A4[:3] = T, A
+        T = (T4 @ np.linalg.inv(A4))[:3]
+    return T, scale / applied_scale
 
 
 def _nerfstudio_camera(c, i: int, where: str, W: int, H: int, T, scale: float, warnings: list[str]) -> Camera:

@@ -57,7 +57,7 @@ def detect_format(path: Path) -> tuple[str, Path]:
 
 def _detect_in_folder(path: Path) -> tuple[str, Path]:
     """detect_format for a folder: the pose file or model it holds."""
-    from fadiv_cli.scenes.colmap import is_colmap_model
+    from fadiv_cli.scenes.colmap import is_colmap_model, pick_model
     from fadiv_cli.scenes.nerfstudio import BLENDER_SPLITS
     from fadiv_cli.scenes.realestate import is_realestate
 
@@ -67,9 +67,14 @@ def _detect_in_folder(path: Path) -> tuple[str, Path]:
             return fmt, path / name
     if any((path / f"transforms_{split}.json").is_file() for split in BLENDER_SPLITS):
         return "blender", path
-    for model in (path, path / "sparse" / "0", path / "sparse"):
-        if is_colmap_model(model):
-            return "colmap", model
+    if is_colmap_model(path):
+        return "colmap", path
+    for folder in (path, path / "sparse", path / "colmap" / "sparse"):  # numbered models: the largest
+        best, _ = pick_model(folder)
+        if best is not None:
+            return "colmap", best
+    if is_colmap_model(path / "sparse"):
+        return "colmap", path / "sparse"
     for name in ("cameras.txt", "cameras_pseudo.txt"):
         if (path / name).is_file():
             return "middlebury", path / name
@@ -164,6 +169,12 @@ def _load_scene(path: Path | str, frames: Path | None = None, *, undistort: bool
         return load_builtin(str(path))
     fmt, target = detect_format(Path(path))
     scene = _load(fmt, target, frames, undistort)
+    if fmt == "colmap" and target != Path(path) and target.name.isdigit():
+        from fadiv_cli.scenes.colmap import pick_model
+
+        note = pick_model(target.parent)[1]
+        if note:
+            scene.warnings.insert(0, note)
     if fmt == "blender" and background is None:
         background = (1.0, 1.0, 1.0)
     if background is not None:
@@ -187,7 +198,7 @@ def _load(fmt: str, target: Path, frames: Path | None, undistort: bool) -> Scene
         if isinstance(data, dict) and "views" in data:
             return load_scene_json(target)
         if is_nerfstudio(data):
-            return load_nerfstudio(target, data)
+            return load_nerfstudio(target, data, undistort=undistort)
         if isinstance(data, dict) and "camera_path" in data:
             raise SceneError(f"{target} is a nerfstudio camera path, not a scene: pass it as the trajectory (-t)")
         raise SceneError(f"pose file {target} is neither a fadiv scene.json (a \"views\" list) nor a "
@@ -199,7 +210,7 @@ def _load(fmt: str, target: Path, frames: Path | None, undistort: bool) -> Scene
     if fmt == "nerfstudio":
         from fadiv_cli.scenes.nerfstudio import load_nerfstudio
 
-        return load_nerfstudio(target)
+        return load_nerfstudio(target, undistort=undistort)
     if fmt == "blender":
         from fadiv_cli.scenes.nerfstudio import load_blender
 

@@ -25,8 +25,10 @@ displacement it causes at the image corners (`fadiv_cli.scenes.distortion`): abo
 asks not to (`undistort=False`); otherwise, or then, it is ignored. Either way a warning in
 `Scene.warnings` gives the size. Fisheye models are refused.
 
-Images are looked for beside the model, in `images/` there, and in `images/` of the folder above
-`sparse/` (the usual COLMAP project layout). Views are sorted by image name. With points3D the
+Images are looked for beside the model, in `images/` there, in `images/` of the folder above
+`sparse/` (the usual COLMAP project layout), and in `images/` above `colmap/sparse/0` (the layout
+of nerfstudio's ns-process-data). A folder of numbered models (`sparse/0`, `sparse/1`, ...) gives
+its largest (most images; `pick_model`). Views are sorted by image name. With points3D the
 depth range spans the 1st to 99th percentile of the point depths over all views, with a 10% margin.
 """
 
@@ -320,6 +322,7 @@ def image_folders(model_dir: Path) -> list[Path]:
     cands = [model_dir, model_dir / "images"]
     for up in (model_dir.parent, model_dir.parent.parent):
         cands += [up / "images", up]
+    cands.append(model_dir.parent.parent.parent / "images")  # ns-process-data: DATA/colmap/sparse/0, DATA/images
     out = []
     for c in cands:
         if c not in out:
@@ -397,6 +400,40 @@ def load_colmap(model_dir: Path, images: Path | None = None, undistort: bool = T
                             "in front of the cameras): so the scene gives no depth range")
     return finish_scene(views, depth_range, model_dir, "colmap", warnings=warnings,
                         where=f"COLMAP model {model_dir}")
+
+
+def model_image_count(model_dir: Path) -> int:
+    """How many images a model folder holds (0 if it cannot be read)."""
+    files = model_files(Path(model_dir))
+    try:
+        if files is None:
+            return 0
+        if files[0] == "bin":
+            with open(files[2], "rb") as f:
+                return int(struct.unpack("<Q", f.read(8))[0])
+        return len(read_images(files[2]))
+    except (OSError, struct.error, SceneError):
+        return 0
+
+
+def pick_model(folder: Path) -> tuple[Path | None, str | None]:
+    """(the largest of the numbered models `folder/0`, `folder/1`, ... (most images, then the lowest
+    number), a note naming it when there are several), or (None, None) when there is none."""
+    folder = Path(folder)
+    try:
+        models = sorted((d for d in folder.iterdir() if d.is_dir() and d.name.isdigit() and is_colmap_model(d)),
+                        key=lambda d: int(d.name))
+    except OSError:
+        return None, None
+    if not models:
+        return None, None
+    if len(models) == 1:
+        return models[0], None
+    counts = {m: model_image_count(m) for m in models}
+    best = max(models, key=lambda m: (counts[m], -int(m.name)))
+    listed = ", ".join(f"{m.name} ({counts[m]} images)" for m in models)
+    return best, (f"COLMAP folder {folder} holds {len(models)} models ({listed}): the largest, {best}, is used "
+                  "(give another model's folder to use that one)")
 
 
 def is_colmap_cameras(path: Path) -> bool:

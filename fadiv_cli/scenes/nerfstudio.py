@@ -6,11 +6,19 @@ synthetic scenes, `camera_angle_x` (horizontal field of view, radians) with the 
 the image centre. `frames` is a list of {"file_path", "transform_matrix"}, the matrix a 4x4 (or
 3x4) camera-to-world in the OpenGL camera convention (x right, y up, z backwards). File paths are
 relative to the file; a path without a suffix gets .png (NeRF synthetic).
+`applied_transform` (3x4) and `applied_scale` record what ns-process-data did to the source world
+(COLMAP's, for colmap data); the frames are already in the transformed world, which is the scene's.
+When the key is missing and `colmap/sparse/0` is beside the file, nerfstudio assumes the fixed
+transform of its older colmap conversion (`NS_DEFAULT_APPLIED`); `applied_transform` gives both.
 
 Conversion: OpenCV camera-to-world = OpenGL camera-to-world @ diag(1, -1, -1) (flip y and z);
 R = its rotation transposed, t = -R C. nerfstudio puts the centre of the top-left pixel at
 (0.5, 0.5): cx_ours = cx - 0.5, cy_ours = cy - 0.5 (cx defaults to w / 2). K is for w x h and is
-rescaled to the images found when the aspect ratio matches. Distortion is ignored with a warning.
+rescaled to the images found when the aspect ratio matches. Lens distortion (OpenCV's k1, k2, p1,
+p2, k3) is handled as COLMAP's (`fadiv_cli.scenes.colmap`): undistorted on reading when it moves
+the image corners by more than `UNDISTORT_ABOVE_PX` (unless `undistort=False`), else ignored; a
+warning gives the size. The depth range comes from the point cloud `ply_file_path` names (or
+`sparse_pc.ply` beside the file), in the frames' world, as COLMAP's points3D.
 A camera-to-world rotation part that is a rotation times one uniform scale (some exporters write
 them; nerfstudio accepts them) is used after dividing the scale out, with a warning.
 
@@ -43,6 +51,8 @@ DISTORTION_KEYS = ("k1", "k2", "k3", "k4", "p1", "p2")
 SUPPORTED_MODELS = ("OPENCV", "PINHOLE", "SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL")
 BLENDER_SPLITS = ("train", "val", "test")
 SCALE_TOLERANCE = 1e-3  # relative spread of the singular values accepted as one uniform scale
+# nerfstudio's applied_transform when transforms.json has none and colmap/sparse/0 is beside it
+NS_DEFAULT_APPLIED = ((0.0, 1.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, -1.0, 0.0))
 
 GL_TO_CV = np.diag([1.0, -1.0, -1.0])  # OpenGL camera axes (x right, y up, z back) -> OpenCV (x right, y down, z forward)
 
@@ -104,9 +114,9 @@ def find_frame_image(folder: Path, file_path: str) -> Path | None:
     return None
 
 
-def _intrinsics(p: dict, iw: int, ih: int, where: str) -> tuple[int, int, float, float, float, float, list[float]]:
-    """(W, H, fx, fy, cx, cy, distortion) of a frame from its intrinsic keys `p` (frame values over
-    the file's); (iw, ih) is the image's own size, the default for w and h."""
+def _intrinsics(p: dict, iw: int, ih: int, where: str) -> tuple[int, int, float, float, float, float, dict]:
+    """(W, H, fx, fy, cx, cy, {distortion key: value}) of a frame from its intrinsic keys `p` (frame
+    values over the file's); (iw, ih) is the image's own size, the default for w and h."""
     model = p["camera_model"] or "OPENCV"
     if model not in SUPPORTED_MODELS:
         raise SceneError(f"{where}: camera_model {model} is not a pinhole model fadiv can use "
@@ -128,15 +138,16 @@ def _intrinsics(p: dict, iw: int, ih: int, where: str) -> tuple[int, int, float,
             fy = fx
         cx = float(p["cx"]) if p["cx"] is not None else W / 2
         cy = float(p["cy"]) if p["cy"] is not None else H / 2
-        dist = [float(p[k]) for k in DISTORTION_KEYS if p[k] is not None]
+        dist = {k: float(p[k]) for k in DISTORTION_KEYS if p[k] is not None}
     except (TypeError, ValueError, OverflowError, ZeroDivisionError):
         raise SceneError(f"{where}: an intrinsic (fl_x, fl_y, cx, cy, w, h, camera_angle_x/y) is not a usable "
                          "number") from None
     return W, H, fx, fy, cx, cy, dist
 
 
-def load_nerfstudio(path: Path, data=None) -> Scene:
-    """Load a `transforms.json` (already parsed JSON may be passed as `data`)."""
+def load_nerfstudio(path: Path, data=None, undistort: bool = True) -> Scene:
+    """Load a `transforms.json` (already parsed JSON may be passed as `data`); `undistort`: as
+    `fadiv_cli.scenes.colmap.load_colmap`."""
     path = Path(path)
     if data is None:
         data = read_json(path)
@@ -166,10 +177,6 @@ def load_nerfstudio(path: Path, data=None) -> Scene:
         iw, ih = image_size(img)
         W, H, fx, fy, cx, cy, dist = _intrinsics({k: fr.get(k, data.get(k)) for k in INTRINSIC_KEYS + DISTORTION_KEYS},
                                                  iw, ih, where)
-        if any(d != 0 for d in dist) and not warned:
-            warnings.append(f"pose file {path}: lens distortion ({', '.join(f'{d:.3g}' for d in dist)}) is ignored: "
-                            "expect errors of a few pixels near the image borders (undistort the images for exact geometry)")
-            warned = True
         c2w, s = remove_scale(read_c2w(fr["transform_matrix"], where), where)
         if abs(s - 1.0) > SCALE_TOLERANCE and not scaled:
             warnings.append(f"pose file {path}: camera-to-world matrices carry a uniform scale ({s:.4g} in frame {i}): "
@@ -177,9 +184,88 @@ def load_nerfstudio(path: Path, data=None) -> Scene:
             scaled = True
         R, t = opengl_c2w_to_opencv(c2w)
         K = [[fx, 0.0, cx - 0.5], [0.0, fy, cy - 0.5], [0.0, 0.0, 1.0]]
-        cam = check_camera(Camera.from_lists(K, R, t, W, H), where)
-        views.append(View(name=name, image_path=img, camera=fit_to_image(cam, (iw, ih), where, img)))
-    return finish_scene(views, None, path, "nerfstudio", warnings=warnings)
+        cam = fit_to_image(check_camera(Camera.from_lists(K, R, t, W, H), where), (iw, ih), where, img)
+        use = None
+        if any(d != 0 for d in dist.values()):
+            coeffs = opencv_distortion(dist)
+            text, undistorted = _distortion_warning(path, coeffs, cam, undistort)
+            if not warned:
+                warnings.append(text)
+                warned = True
+            use = coeffs if undistorted else None
+        views.append(View(name=name, image_path=img, camera=cam, distortion=use))
+    depth_range = _ply_depth_range(path, data, views, warnings)
+    return finish_scene(views, depth_range, path, "nerfstudio", warnings=warnings)
+
+
+def opencv_distortion(dist: dict) -> tuple[float, ...]:
+    """nerfstudio's k1..k4, p1, p2 -> OpenCV's (k1, k2, p1, p2[, k3]) (k4 belongs to fisheye models)."""
+    k = [float(dist.get(n) or 0.0) for n in ("k1", "k2", "p1", "p2", "k3")]
+    return tuple(k if k[4] else k[:4])
+
+
+def _distortion_warning(path: Path, coeffs, cam: Camera, undistort: bool) -> tuple[str, bool]:
+    """(warning, whether to undistort) for a transforms.json camera with lens distortion."""
+    from fadiv_cli.scenes.distortion import UNDISTORT_ABOVE_PX, corner_displacement
+
+    w, h = cam.width, cam.height
+    d = corner_displacement(cam.K.numpy(), coeffs, w, h)
+    head = f"pose file {path}: lens distortion ({', '.join(f'{c:.3g}' for c in coeffs if c != 0)})"
+    if d > UNDISTORT_ABOVE_PX and undistort:
+        return (f"{head} moves the image corners by {d:.2g} px at {w}x{h}: the images are undistorted (OpenCV, "
+                "same K) before use (--no-undistort uses them as they are)"), True
+    why = " (--no-undistort)" if d > UNDISTORT_ABOVE_PX else ""
+    return (f"{head} is ignored{why}: expect errors of up to {d:.2g} px near the image corners at {w}x{h}"), False
+
+
+def _ply_depth_range(path: Path, data: dict, views: list[View], warnings: list[str]):
+    """The depth range of the point cloud `ply_file_path` (or sparse_pc.ply beside the file), or None."""
+    from fadiv_cli.scenes.colmap import point_depths
+
+    name = data.get("ply_file_path")
+    ply = path.parent / name if isinstance(name, str) and name else path.parent / "sparse_pc.ply"
+    if not ply.is_file():
+        if isinstance(name, str) and name:
+            warnings.append(f"pose file {path}: ply_file_path {name} does not exist: so the scene gives no depth "
+                            "range")
+        return None
+    X = read_ply_points(ply)
+    poses = [(v.camera.R.numpy(), v.camera.t.numpy()) for v in views]
+    z = point_depths(X, poses) if X is not None else None
+    if z is None or z.size < 10:
+        warnings.append(f"point cloud {ply} gives no usable depths (not a PLY point cloud, or fewer than 10 points "
+                        "in front of the cameras): so the scene gives no depth range")
+        return None
+    lo, hi = np.percentile(z, [1, 99])
+    return (0.9 * float(lo), 1.1 * float(hi)) if hi > lo > 0 else None
+
+
+def applied_transform(transforms: Path, data=None) -> tuple[np.ndarray | None, float]:
+    """(A (3, 4) or None, applied_scale) of a transforms.json as nerfstudio's dataparser reads them:
+    its `applied_transform`, else `NS_DEFAULT_APPLIED` when colmap/sparse/0 is beside it, else None;
+    `applied_scale` (default 1)."""
+    transforms = Path(transforms)
+    if data is None:
+        data = read_json(transforms)
+    where = f"pose file {transforms}"
+    A = data.get("applied_transform") if isinstance(data, dict) else None
+    if A is not None:
+        try:
+            A = np.asarray(A, dtype=np.float64).reshape(-1, 4)[:3]
+        except (TypeError, ValueError):
+            A = None
+        if A is None or A.shape != (3, 4) or not np.isfinite(A).all():
+            raise SceneError(f"{where}: applied_transform must be 3x4 numbers, got {shorten(data.get('applied_transform'))}")
+    elif (transforms.parent / "colmap" / "sparse" / "0").is_dir():
+        A = np.asarray(NS_DEFAULT_APPLIED)
+    s = data.get("applied_scale", 1.0) if isinstance(data, dict) else 1.0
+    try:
+        s = float(s)
+    except (TypeError, ValueError):
+        s = float("nan")
+    if not (np.isfinite(s) and s > 0):
+        raise SceneError(f"{where}: applied_scale must be a positive number, got {shorten(data.get('applied_scale'))}")
+    return A, s
 
 
 def load_blender(folder: Path) -> Scene:
@@ -271,3 +357,57 @@ def find_dataparser_transforms(camera_path: Path, scene_source: Path | None = No
                             "with --dataparser-transforms FILE")
         return found[0]
     return None
+
+
+# ----------------------------------------------------------------------------- point clouds (ply_file_path)
+
+PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
+             "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
+             "float": "f4", "float32": "f4", "double": "f8", "float64": "f8"}
+
+
+def read_ply_points(path: Path) -> np.ndarray | None:
+    """The vertices (P, 3) of a PLY point cloud (ascii or binary, x y z among the vertex properties),
+    or None when the file is not one this reads."""
+    try:
+        data = Path(path).read_bytes()
+    except OSError:
+        return None
+    end = data.find(b"end_header")
+    if not data.startswith(b"ply") or end < 0:
+        return None
+    header = data[:end].decode("ascii", errors="replace").splitlines()
+    body = data[data.index(b"\n", end) + 1:]
+    fmt, count, props, in_vertex = None, 0, [], False
+    for line in header:
+        tok = line.split()
+        if tok[:1] == ["format"] and len(tok) > 1:
+            fmt = tok[1]
+        elif tok[:1] == ["element"] and len(tok) == 3:
+            in_vertex = tok[1] == "vertex"
+            if in_vertex:
+                count = int(tok[2]) if tok[2].isdigit() else 0
+            elif not props:
+                return None  # another element before the vertices: not a plain point cloud
+        elif tok[:1] == ["property"] and in_vertex:
+            if len(tok) != 3 or tok[1] not in PLY_TYPES:
+                return None  # a list property in the vertices
+            props.append((tok[2], PLY_TYPES[tok[1]]))
+    names = [n for n, _ in props]
+    if not count or not all(k in names for k in "xyz"):
+        return None
+    try:
+        if fmt == "ascii":
+            rows = np.loadtxt(body.decode("ascii").splitlines()[:count], ndmin=2)
+            pts = rows[:, [names.index(k) for k in "xyz"]]
+        elif fmt in ("binary_little_endian", "binary_big_endian"):
+            order = "<" if fmt == "binary_little_endian" else ">"
+            dtype = np.dtype([(n, order + t) for n, t in props])
+            v = np.frombuffer(body, dtype=dtype, count=count)
+            pts = np.stack([v[k].astype(np.float64) for k in "xyz"], axis=1)
+        else:
+            return None
+    except (ValueError, IndexError):
+        return None
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    return pts if len(pts) else None
