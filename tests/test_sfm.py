@@ -150,3 +150,28 @@ def test_unmatched_photo_is_refused_by_name(shared_data, tmp_path):
     assert last_line(r).startswith("Error: too few matches: zz_noise.png (")
     assert "leave it out" in last_line(r)
     assert not (tmp_path / "scene").exists() and not list(tmp_path.glob(".scene*"))
+
+
+def exif_photo(path, model="EOS 5D", focal_35mm=36):
+    from PIL import Image
+
+    ex = Image.Exif()
+    ex[0x010F], ex[0x0110] = "Canon", model
+    ex.get_ifd(0x8769)[0xA405] = focal_35mm
+    Image.fromarray(np.zeros((30, 40, 3), np.uint8)).save(path, exif=ex)
+    return path
+
+
+def test_exif_gives_the_focal_prior_and_tells_cameras_apart(tmp_path):
+    from fadiv_cli.sfm import check_photos
+
+    a, b = exif_photo(tmp_path / "a.jpg"), exif_photo(tmp_path / "b.jpg")
+    assert check_photos([a, b]) == (40, 30, 40.0, "EXIF")  # 36 mm equivalent: f = 36 / 36 x the longer side
+    exif_photo(b, focal_35mm=72)
+    r = run("poses", a, b, "-o", tmp_path / "s")
+    assert last_line(r) == ("Error: the photos were taken at different focal lengths (EXIF: 40, 80 px): fadiv poses "
+                            "shares one camera: give photos taken at one zoom")
+    exif_photo(b, model="EOS 6D")
+    r = run("poses", a, b, "-o", tmp_path / "s")
+    assert last_line(r) == ("Error: photos of different cameras: the EXIF names Canon EOS 5D and Canon EOS 6D: give "
+                            "the photos of one camera")
