@@ -21,6 +21,7 @@ The units of the result are arbitrary (structure from motion knows no scale). No
 
 from __future__ import annotations
 
+import contextlib
 import shutil
 import tempfile
 import time
@@ -315,11 +316,16 @@ def _check_matches(pycolmap, db_path: Path, photos: list[Path]) -> None:
         n = len(g.inlier_matches)
         best[a], best[b] = max(best[a], n), max(best[b], n)
     poor = [names[i] for i in sorted(best, key=lambda i: names[i]) if best[i] < MIN_INLIERS]
+    if poor and len(poor) == len(names):
+        raise SfmError(f"too few matches: no two of the {len(names)} photos share {MIN_INLIERS} verified feature "
+                       f"matches (at most {max(best.values(), default=0)}): give photos of one scene with more "
+                       "overlap (taken closer together, with texture in view)")
     if poor:
         shown = ", ".join(f"{n} ({best[i]} matches at most)" for i in best for n in [names[i]] if n in poor[:5])
         raise SfmError(f"too few matches: {shown} {'shares' if len(poor) == 1 else 'share'} fewer than {MIN_INLIERS} "
                        "verified feature matches with any other photo: give photos of the same scene with more "
-                       "overlap (taken closer together, with texture in view), or leave it out")
+                       f"overlap (taken closer together, with texture in view), or leave {'it' if len(poor) == 1 else 'them'} "
+                       "out")
 
 
 def _reconstruct(pycolmap, work: Path, images: Path, photos: list[Path], prior: float, say):
@@ -409,8 +415,27 @@ def _two_view(pycolmap, db_path: Path, prior: float):
     ba = pycolmap.BundleAdjustmentOptions()
     ba.print_summary = False
     ba.refine_focal_length = ba.refine_principal_point = ba.refine_extra_params = False
-    pycolmap.bundle_adjustment(rec, ba)
+    with _stderr_silenced():  # the bundle adjuster logs past pycolmap.logging's level
+        pycolmap.bundle_adjustment(rec, ba)
     return rec
+
+
+@contextlib.contextmanager
+def _stderr_silenced():
+    """File descriptor 2 sent to /dev/null for the block (C++ logging that Python cannot reach)."""
+    import os
+    import sys
+
+    sys.stderr.flush()
+    saved = os.dup(2)
+    null = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(null, 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(null)
 
 
 def _reprojection(P: np.ndarray, X: np.ndarray, x: np.ndarray) -> np.ndarray:

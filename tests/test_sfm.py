@@ -175,3 +175,14 @@ def test_exif_gives_the_focal_prior_and_tells_cameras_apart(tmp_path):
     r = run("poses", a, b, "-o", tmp_path / "s")
     assert last_line(r) == ("Error: photos of different cameras: the EXIF names Canon EOS 5D and Canon EOS 6D: give "
                             "the photos of one camera")
+
+
+def test_photos_that_share_nothing_are_refused(shared_data, tmp_path):
+    needs_pycolmap()
+    noise = (np.random.default_rng(0).random((480, 640, 3)) * 255).astype(np.uint8)
+    cv2.imwrite(str(tmp_path / "noise.png"), noise)
+    r = run("poses", photos(shared_data, ["templeR0016.png"])[0], tmp_path / "noise.png", "-o", tmp_path / "scene",
+            "--json")
+    assert r.exit_code == 1 and r.stdout == ""
+    assert last_line(r).startswith("Error: too few matches: no two of the 2 photos share 15 verified feature matches")
+    assert not (tmp_path / "scene").exists()
