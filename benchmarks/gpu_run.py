@@ -1,5 +1,5 @@
 """One GPU session in one command (run by benchmarks/gpu_run.sh): the CUDA checks, forward times of
-both gating layouts and every precision beside the paper's Table 5, and a fadiv-19 training run on
+both gating layouts and every precision beside the paper's Table 4 (inference times), and a fadiv-19 training run on
 synthetic scenes for the time left; everything packed into the few files a lent machine hands back.
 
     OUT=/some/dir benchmarks/gpu_run.sh              # CUDA, the full run (budget 500 s: under 9 min)
@@ -62,8 +62,8 @@ ROOT = Path(__file__).resolve().parents[1]
 MAX_FILES, MAX_FILE_BYTES, MAX_DEPTH = 8, 16 * 2**20, 2
 NAME_OK = re.compile(r"^[A-Za-z0-9._-]+$")
 
-# Table 5 of the paper (RTX 3090), ms: Torch fp32, TensorRT fp32, TensorRT fp16 at 288p / 540p
-PAPER_TABLE5 = {
+# Table 4 of the paper (tab:timing, RTX 3090), ms: Torch fp32, TensorRT fp32, TensorRT fp16 at 288p / 540p
+PAPER_TIMES = {
     "fadiv-32": {"torch": (28.7, 96.8), "trt32": (27.1, 92.2), "trt16": (12.3, 40.4)},
     "fadiv-32-nosm": {"torch": (27.1, 94.1), "trt32": (25.9, 89.2), "trt16": (11.3, 39.7)},
     "fadiv-19": {"torch": (16.3, 55.2), "trt32": (14.7, 49.3), "trt16": (7.7, 25.3)},
@@ -399,7 +399,7 @@ def speed_table(rows: list[dict], variants: list[str], sizes: list, columns: lis
                     r = next((r for r in rows if r["variant"] == name and r.get("layout") == lay
                               and r.get("column") == c and r["width"] == w and r["height"] == h), None)
                     cells.append("-" if r is None else ("error" if "error" in r else f"{r['ms']:.2f}"))
-            paper = PAPER_TABLE5.get(name)
+            paper = PAPER_TIMES.get(name)
             cells += [f"{paper[k][0]} / {paper[k][1]}" if paper else "-" for k in ("torch", "trt32", "trt16")]
             lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)

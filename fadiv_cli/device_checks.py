@@ -162,7 +162,7 @@ def amp_train_step(device, name: str | None = None, size: tuple[int, int] | None
     size = size or ((256, 144) if device.type == "cuda" else (48, 32))
     other = precision if precision != "fp32" else "fp32 second run"  # fp32: two fresh runs must agree
     bound = 0.98  # fp16 keeps 11 mantissa bits (bf16 8: 0.78-0.86 measured on a CPU for the tiny net)
-    grads, losses, scale = {}, {}, None
+    grads, losses, scale, skipped = {}, {}, None, {}
     with tempfile.TemporaryDirectory() as d, tf32(False):
         batch_data = None
         for key, prec in (("fp32", "fp32"), (other, precision)):
@@ -170,7 +170,12 @@ def amp_train_step(device, name: str | None = None, size: tuple[int, int] | None
             if batch_data is None:
                 batch_data = next(iter(tr.batches()))
             _require((tr.scaler is not None) == (prec == "fp16"), f"{prec}: grad scaler present", {})
-            loss, _ = tr.step(batch_data)
+            for tries in range(1, 9):  # the scaler skips a step whose scaled gradients overflow, halving its scale
+                before = tr.scaler.get_scale() if tr.scaler is not None else None
+                loss, _ = tr.step(batch_data)  # a skipped step leaves the weights as they were: the same step again
+                if tr.scaler is None or tr.scaler.get_scale() >= before:
+                    break
+            skipped[key] = tries - 1
             losses[key] = float(loss.detach())
             grads[key] = torch.cat([p.grad.float().flatten().cpu() for p in tr.model.parameters()
                                      if p.grad is not None])
@@ -180,8 +185,10 @@ def amp_train_step(device, name: str | None = None, size: tuple[int, int] | None
     a, b = grads["fp32"], grads[other]
     cos = float(torch.dot(a, b) / (a.norm() * b.norm()).clamp_min(1e-30))
     figures = {"precision": precision, "variant": name, "loss": losses, "grad_cosine": round(cos, 6),
-               "grad_norm": {"fp32": float(a.norm()), other: float(b.norm())}, "grad_scale": scale}
+               "grad_norm": {"fp32": float(a.norm()), other: float(b.norm())}, "grad_scale": scale,
+               "overflow_steps_skipped": skipped}
     _require(all(math.isfinite(v) for v in losses.values()), "loss not finite", figures)
+    _require(bool(torch.isfinite(b).all()), "the scaler never found a scale without overflow", figures)
     _require(abs(losses["fp32"] - losses[other]) <= 0.02 * abs(losses["fp32"]) + 1e-3, "losses differ", figures)
     figures["bound"] = bound
     _require(cos >= bound, "AMP gradients differ from fp32", figures)

@@ -18,6 +18,18 @@ from fadiv_cli.cli.common import (
 from fadiv_cli.cli.eval_options import load_lpips, lpips_options
 
 
+def _size(ctx, param, value):
+    """--size WxH as (W, H)."""
+    from fadiv_cli.evaluation.definition import parse_size
+
+    if value is None:
+        return None
+    size = parse_size(value)
+    if size is None:
+        raise click.BadParameter(f"expected WIDTHxHEIGHT, both at least 16 (e.g. 512x288), got {value!r}")
+    return size
+
+
 def fmt_psnr(v) -> str:
     return "inf" if v is not None and math.isinf(v) else f"{v:.2f}"
 
@@ -33,6 +45,9 @@ def fmt_psnr(v) -> str:
                    "prints the metrics per task.")
 @click.option("--crop", type=click.IntRange(min=0), default=0, show_default=True, metavar="PX",
               help="Exclude this many pixels at every border from the metrics.")
+@click.option("--size", callback=_size, default=None, metavar="WxH",
+              help="Resize the frames and their intrinsics to W x H before the sweep (the paper scores Table 3 at "
+                   "512x288, Tables 1, 2 and 5 at 1024x576). Default: the frames' own size.")
 @click.option("--save", "save_dir", type=click.Path(file_okay=False), default=None, metavar="DIR",
               help="Write <target>.png per target: prediction | ground truth | error (4x |difference|).")
 @depth_range_options
@@ -44,7 +59,7 @@ def fmt_psnr(v) -> str:
                    "corners by more than 1 px).")
 @lpips_options
 @model_options
-def eval_cmd(scene, inputs_spec, targets_spec, triplets_file, crop, save_dir, near, far, batch_size, as_json, no_undistort, lpips_weights,
+def eval_cmd(scene, inputs_spec, targets_spec, triplets_file, crop, size, save_dir, near, far, batch_size, as_json, no_undistort, lpips_weights,
              lpips_lin, model_name, checkpoint, allow_untrained, precision, mixed_scale, device):
     """Render the --targets views of SCENE from the --inputs views and compare them with the photos.
 
@@ -63,14 +78,14 @@ def eval_cmd(scene, inputs_spec, targets_spec, triplets_file, crop, save_dir, ne
             raise BadOptionError("--triplets names the views and the scale itself: drop --inputs, --targets, "
                                  "--near/--far and --save")
         _eval_triplets(scene, triplets_file, crop, as_json, lpips_weights, lpips_lin, model_name, checkpoint,
-                       allow_untrained, precision, mixed_scale, device)
+                       allow_untrained, precision, mixed_scale, device, size)
         return
     if inputs_spec is None or targets_spec is None:
         raise click.UsageError("give --inputs and --targets (or --triplets FILE)")
     need, _ = variant_facts(model_name, checkpoint)
     # 2. scene and views
     job = prepare_eval_job(scene, inputs_spec, targets_spec, crop=crop, save_dir=save_dir, view_count=need,
-                           model_name=model_name, depth_range=depth_range, undistort=not no_undistort,
+                           model_name=model_name, depth_range=depth_range, undistort=not no_undistort, size=size,
                            on_warning=lambda w: click.echo(f"Warning: {w}", err=True))
     lpips = load_lpips(lpips_weights, lpips_lin)
     # 3. model, then the work
@@ -87,11 +102,12 @@ def eval_cmd(scene, inputs_spec, targets_spec, triplets_file, crop, save_dir, ne
 
 
 def _eval_triplets(split, triplets_file, crop, as_json, lpips_weights, lpips_lin, model_name, checkpoint,
-                   allow_untrained, precision, mixed_scale, device) -> None:
-    """`fadiv eval SPLIT --triplets FILE`: every triplet, then the mean metrics per task."""
+                   allow_untrained, precision, mixed_scale, device, size=None) -> None:
+    """`fadiv eval SPLIT --triplets FILE`: every triplet (resized to `size` if given), then the mean
+    metrics per task."""
     from fadiv_cli.evaluation.job import prepare_triplet_job, run_triplet_job
 
-    job = prepare_triplet_job(split, triplets_file, crop=crop)
+    job = prepare_triplet_job(split, triplets_file, crop=crop, size=size)
     lpips = load_lpips(lpips_weights, lpips_lin)
     model = load_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device)
     console = stderr_console()
@@ -102,7 +118,8 @@ def _eval_triplets(split, triplets_file, crop, as_json, lpips_weights, lpips_lin
     if as_json:
         click.echo(json.dumps(run.to_dict(), indent=2))
         return
-    click.echo(f"split {split}; triplets {triplets_file}; model {run.model}; crop {crop} px")
+    click.echo(f"split {split}; triplets {triplets_file}; model {run.model}; crop {crop} px"
+               + (f"; frames resized to {size[0]}x{size[1]}" if size else ""))
     for d in run.depth:
         click.echo(f"planes: {d}")
     for task, m in run.tasks.items():

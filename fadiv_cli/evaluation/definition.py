@@ -53,6 +53,7 @@ class TripletSet:
     key: str
     split: Path
     triplets: Path
+    size: tuple[int, int] | None = None  # (W, H) the frames are resized to; None: their stored size
 
 
 @dataclass
@@ -113,11 +114,28 @@ def load_definition(path: Path, data: Path | None = None) -> Definition:
 
 
 def _triplet_set(where: str, key: str, spec, data: Path, here: Path) -> TripletSet:
-    """`triplets.<key>: {split: DIR relative to data, list: FILE relative to the definition}`."""
+    """`triplets.<key>: {split: DIR relative to data, list: FILE relative to the definition, size: WxH}`
+    (`size` optional: the frames and their intrinsics resized to W x H before the sweep)."""
     if not isinstance(spec, dict) or not isinstance(spec.get("split"), str) or not isinstance(spec.get("list"), str):
         raise BenchmarkDefinitionError(f"{where}: needs `split:` (the test split folder, relative to `data`) and "
                                        "`list:` (the triplet list of `fadiv triplets`, relative to the definition)")
-    return TripletSet(key=key, split=data / spec["split"], triplets=here / spec["list"])
+    size = None
+    if spec.get("size") is not None:
+        size = parse_size(str(spec["size"]))
+        if size is None:
+            raise BenchmarkDefinitionError(f"{where}: `size:` must be WIDTHxHEIGHT (e.g. 512x288), got "
+                                           f"{str(spec['size'])[:40]!r}")
+    return TripletSet(key=key, split=data / spec["split"], triplets=here / spec["list"], size=size)
+
+
+def parse_size(text: str) -> tuple[int, int] | None:
+    """(W, H) of "WxH" (both at least 16), or None when `text` is not of that form."""
+    import re
+
+    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
+    if not m or min(int(m[1]), int(m[2])) < 16:
+        return None
+    return int(m[1]), int(m[2])
 
 
 def _read_yaml(path: Path) -> dict:

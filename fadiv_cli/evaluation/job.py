@@ -69,6 +69,7 @@ class EvalJob:
         crop: border (px) excluded from the metrics.
         save: the --save folder for the comparison images, or None.
         depth_range: --near/--far, or None (the scene's own range).
+        size: (W, H) the views were resized to (`View.resized`), or None (their own size).
     """
 
     scene_arg: str
@@ -78,6 +79,7 @@ class EvalJob:
     crop: int = 0
     save: Path | None = None
     depth_range: DepthRange | None = None
+    size: tuple[int, int] | None = None
 
 
 @dataclass
@@ -95,7 +97,8 @@ class EvalRun:
 def prepare_eval_job(scene: str, inputs: str | None, targets: str | None, *, crop: int = 0,
                      save_dir: str | Path | None = None, view_count: int | None = None, model_name: str | None = None,
                      depth_range: DepthRange | None = None, undistort: bool = True,
-                     on_warning: Callable[[str], None] | None = None) -> EvalJob:
+                     on_warning: Callable[[str], None] | None = None,
+                     size: tuple[int, int] | None = None) -> EvalJob:
     """Check everything an evaluation needs before a model loads.
 
     Args:
@@ -104,6 +107,7 @@ def prepare_eval_job(scene: str, inputs: str | None, targets: str | None, *, cro
         view_count: the input views the model takes (None: any number from 2); model_name names
             the model in the message when --inputs names another number.
         on_warning: called with each of the scene's warnings as soon as it is loaded.
+        size: (W, H) every view and its intrinsics are resized to before the sweep, or None.
     Raises:
         BadOptionError for too few views, the wrong number for the model, a view named twice or
         one that is both an input and a target, a crop too large; SceneError for the scene and
@@ -129,9 +133,11 @@ def prepare_eval_job(scene: str, inputs: str | None, targets: str | None, *, cro
     both = [t.name for t in tg_views if any(t is v for v in in_views)]
     if both:
         raise BadOptionError(f"view {both[0]!r} is both an input and a target: a target must be held out")
+    if size is not None:
+        in_views, tg_views = [v.resized(*size) for v in in_views], [v.resized(*size) for v in tg_views]
     check_crop(crop, tg_views)
     return EvalJob(scene_arg=str(scene), scene=sc, inputs=in_views, targets=tg_views, crop=crop, save=save,
-                   depth_range=depth_range)
+                   depth_range=depth_range, size=size)
 
 
 def run_eval_job(job: EvalJob, model, *, lpips=None, batch_size: int = 1, device: str = "cpu") -> EvalRun:
@@ -156,6 +162,7 @@ class TripletJob:
     triplets_file: str
     triplets: list[Triplet]
     crop: int = 0
+    size: tuple[int, int] | None = None  # (W, H) the frames are resized to; None: their stored size
 
 
 @dataclass
@@ -166,6 +173,7 @@ class TripletRun:
         tasks: {task: {"count", "psnr", "ssim", "lpips"}}, tasks in the protocol's order.
         depth: how the planes were placed, each description once (the same for all triplets:
             the dataset's units).
+        size: "WxH" the frames were resized to, or None (their stored size).
     """
 
     split: str
@@ -175,20 +183,23 @@ class TripletRun:
     planes: int | None
     depth: list[str]
     tasks: dict
+    size: str | None = None
 
     def to_dict(self) -> dict:
         return {"split": self.split, "triplets": self.triplets, "model": self.model, "crop": self.crop,
-                "planes": self.planes, "depth": self.depth, "tasks": self.tasks}
+                "size": self.size, "planes": self.planes, "depth": self.depth, "tasks": self.tasks}
 
 
-def prepare_triplet_job(split: str | Path, triplets_file: str | Path, *, crop: int = 0) -> TripletJob:
-    """Read the triplet list and check the split folder, before a model loads."""
+def prepare_triplet_job(split: str | Path, triplets_file: str | Path, *, crop: int = 0,
+                        size: tuple[int, int] | None = None) -> TripletJob:
+    """Read the triplet list and check the split folder, before a model loads; `size` (W, H): the
+    frames and their intrinsics resized to it before the sweep."""
     from fadiv_cli.evaluation.triplets import read_triplets
 
     triplets = read_triplets(Path(triplets_file))
     if not Path(split).is_dir():
         raise SceneError(f"RealEstate10k split {split} is not a folder: give the folder of the camera .txt files")
-    return TripletJob(split=str(split), triplets_file=str(triplets_file), triplets=triplets, crop=crop)
+    return TripletJob(split=str(split), triplets_file=str(triplets_file), triplets=triplets, crop=crop, size=size)
 
 
 def run_triplet_job(job: TripletJob, model, *, lpips=None, device: str = "cpu",
@@ -205,6 +216,7 @@ def run_triplet_job(job: TripletJob, model, *, lpips=None, device: str = "cpu",
             on_triplet(i, t, res)
 
     tasks = evaluate_triplets(Path(job.split), job.triplets, model, crop=job.crop, lpips=lpips, device=device,
-                              on_triplet=each)
+                              on_triplet=each, size=job.size)
     return TripletRun(split=job.split, triplets=job.triplets_file, model=model.name, crop=job.crop,
-                      planes=int(model.num_planes) or None, depth=depths, tasks=tasks)
+                      planes=int(model.num_planes) or None, depth=depths, tasks=tasks,
+                      size=f"{job.size[0]}x{job.size[1]}" if job.size else None)

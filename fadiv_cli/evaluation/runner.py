@@ -160,12 +160,13 @@ def _run_triplets(ts, triplets: list, label: str, model, crop: int, lpips, devic
     from fadiv_cli.evaluation.triplets import evaluate_triplets
 
     need = model_views(model)
-    if need and need != 2:
-        return TripletSetResult(ts.key, None, f"takes {need} views, triplets have 2 sources")
+    have = len(triplets[0].sources)
+    if need and need != have:
+        return TripletSetResult(ts.key, None, f"takes {need} views, triplets have {have} sources")
     if on_triplets is not None:
         on_triplets(label, ts.key, len(triplets))
     return TripletSetResult(ts.key, evaluate_triplets(ts.split, triplets, model, crop=crop, lpips=lpips,
-                                                      device=device))
+                                                      device=device, size=ts.size))
 
 
 def _load_scenes(definition: Definition, load: Callable[[Path], Scene]) -> dict[str, Scene]:

@@ -44,6 +44,21 @@ class View:
             self._image = img
         return self._image
 
+    def resized(self, width: int, height: int) -> "View":
+        """The same view used at width x height: its camera's K scaled (`Camera.scaled`), the image
+        read at that size (area filter when shrinking). A view already at that size is returned."""
+        import dataclasses
+
+        if (self.camera.width, self.camera.height) == (width, height):
+            return self
+        image = None
+        if self._image is not None:
+            import torch.nn.functional as F
+
+            mode = "area" if width < self.camera.width else "bilinear"
+            image = F.interpolate(self._image[None], size=(height, width), mode=mode)[0]
+        return dataclasses.replace(self, camera=self.camera.scaled(width, height), _image=image)
+
 
 # Datasets whose poses come in units of their own, the ones training on them uses, and the plane
 # range (near, far) their samples carry in those units: RealEstate10k is scaled so that the near
