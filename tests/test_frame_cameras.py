@@ -133,6 +133,7 @@ def test_batch_cameras_per_scene_and_a_rerun_adds_them_without_rendering(tmp_pat
     out = tmp_path / "new" / "out"
     r = run("batch", root, "-o", out, "-n", "3", "--views", "v0,v2", "--no-preview")
     assert r.exit_code == 0, r.output
+    assert f"Note: created the output folder {out}" in " ".join(r.stderr.split())
     r = run("batch", root, "-o", out, "-n", "3", "--views", "v0,v2", "--no-preview", "--cameras", "colmap",
             "--json")
     assert r.exit_code == 0, r.output

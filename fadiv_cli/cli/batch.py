@@ -73,10 +73,13 @@ def batch_cmd(root, trajectory, outdir, views, num_frames, fps, crf, frame_forma
         from fadiv_cli.writers import check_creatable
 
         check_creatable(Path(report).parent, "--report folder")
+    new_out = not outp.exists()
     scenes = batch_scenes(rootp, outp, k, n)
     report_path = Path(report) if report else outp / ("batch_report.json" if n == 1 else f"batch_report_{k}_of_{n}.json")
     need_views, _ = variant_facts(model_name, checkpoint)
     console = stderr_console()
+    if new_out:
+        console.print(f"Note: created the output folder {outp}", markup=False, highlight=False)
     model = load_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device)
     if depth and not model.has_depth:
         raise no_depth_error(model.name)
