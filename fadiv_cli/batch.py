@@ -54,6 +54,24 @@ def batch_scenes(root: Path, out: Path, k: int, n: int) -> list[Path]:
     return scenes
 
 
+def lock_reports(*paths: Path) -> list:
+    """Lock a batch's reports (`fadiv_cli.jobstate.acquire_lock`, keyed on their real paths) for this
+    process: a second batch writing the same reports into one OUTDIR is refused before any work
+    (shards write reports of their own, so a job array's tasks share an OUTDIR). Returns the locks
+    (the caller releases them)."""
+    from fadiv_cli.jobstate import acquire_lock
+
+    locks = []
+    try:
+        for p in paths:
+            locks.append(acquire_lock(Path(p), what="fadiv batch", option="-o (or --shard, --report)"))
+    except BaseException:
+        for lock in locks:
+            lock.release()
+        raise
+    return locks
+
+
 def scene_key(root: Path, scene: Path) -> str:
     """The name of a scene's output folder: its path relative to the root ("." -> root's name)."""
     rel = Path(scene).relative_to(root)

@@ -35,9 +35,16 @@ class SettingsMismatchError(OutputError):
 # ---------------------------------------------------------------------------------------------- lock
 
 
+def real_path(path: Path) -> Path:
+    """The path with every symlink followed (its last part too, where it exists): two names of one
+    output (a symlink and its target) give one lock and one settings record."""
+    return Path(os.path.realpath(os.path.abspath(path)))
+
+
 def lock_path(out: Path) -> Path:
-    """`.<name>.lock` beside the output (a video file or a frames folder; `-o ./` names the folder)."""
-    out = Path(os.path.abspath(out))
+    """`.<name>.lock` beside the output (a video file or a frames folder; `-o ./` names the folder),
+    keyed on its real path (`real_path`)."""
+    out = real_path(out)
     return out.parent / f".{out.name}.lock"
 
 
@@ -82,8 +89,11 @@ def _lock_record() -> str:
                        "since": time.strftime("%Y-%m-%d %H:%M:%S")})
 
 
-def acquire_lock(out: Path) -> OutputLock:
-    """Lock `out` for this process, or OutputError when another live render holds it."""
+def acquire_lock(out: Path, what: str = "fadiv render", option: str = "-o") -> OutputLock:
+    """Lock `out` for this process, or OutputError when another live process holds it.
+
+    `what` names the kind of job that writes `out` ("fadiv render", "fadiv train run", ...) and
+    `option` the option that chooses another output, in the refusal."""
     path = lock_path(out)
     note = None
     for _ in range(3):
@@ -97,14 +107,14 @@ def acquire_lock(out: Path) -> OutputLock:
                 held, pid, start, host = {}, -1, None, None
             if host not in (None, socket.gethostname()):
                 raise OutputError(
-                    f"output {out} is locked by a fadiv render on host {host} (process {pid}, {path}): wait for it "
-                    f"to finish, or delete {path} if no render runs there") from None
+                    f"output {out} is locked by a {what} on host {host} (process {pid}, {path}): wait for it "
+                    f"to finish, or delete {path} if none runs there") from None
             if pid == os.getpid() or _alive(pid, start):
                 since = f", started {held['since']}" if held.get("since") else ""
                 raise OutputError(
-                    f"output {out} is being written by another fadiv render (process {pid}{since}): wait for it "
-                    "to finish or choose another -o") from None
-            note = (f"took over the lock {path.name} of a fadiv render that is gone (process {pid}); "
+                    f"output {out} is being written by another {what} (process {pid}{since}): wait for it "
+                    f"to finish or choose another {option}") from None
+            note = (f"took over the lock {path.name} of a {what} that is gone (process {pid}); "
                     "its output is checked before it is used")
             try:
                 path.unlink()
@@ -134,7 +144,7 @@ def clean_dead_temporaries(out: Path, kind: str) -> list[str]:
     finishable: its index is written last), and hidden frame temporaries in a frames folder.
     Returns one note per removed file.
     """
-    out = Path(out)
+    out = real_path(out)
     notes = []
     if kind == "video":
         folder = out.parent
@@ -169,8 +179,8 @@ def clean_dead_temporaries(out: Path, kind: str) -> list[str]:
 
 
 def settings_path(folder: Path) -> Path:
-    """`.<name>.settings.json` beside a frames folder."""
-    folder = Path(os.path.abspath(folder))
+    """`.<name>.settings.json` beside a frames folder, keyed on its real path (`real_path`)."""
+    folder = real_path(folder)
     return folder.parent / f".{folder.name}.settings.json"
 
 

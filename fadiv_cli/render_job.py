@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import re
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -262,6 +263,7 @@ def _prepare(opts: InputOptions, out_path, kind, fps, frame_format, jpeg_quality
              depth_video, resume, overwrite, extra_settings, output_notes) -> RenderJob:
     inp = prepare_inputs(opts)
     traj, targets = inp.trajectory, inp.targets
+    check_outputs_spare_inputs(inp.scene, out_path, kind, masks_dir, depth_dir)
     if kind == "video":
         from fadiv_cli.writers import check_fps
 
@@ -363,6 +365,35 @@ def _check_outputs(output, overwrite: bool, resume: bool, masks_dir, mask_video:
         raise BadOptionError(f"--depth {depth_dir} is the --masks folder: both write NNNNNN.npy, so give "
                              "--depth a folder of its own")
     return kind, out_path
+
+
+_WRITTEN_NAME = re.compile(r"^\d{6}(\.|_)")  # what a frames, masks or depth folder is written as
+
+
+def check_outputs_spare_inputs(scene: Scene, out: Path, kind: str, masks_dir=None, depth_dir=None) -> None:
+    """Refuse an output that could replace an input or be counted as rendered: a frames, masks or
+    depth folder that holds one of the scene's images named like the files fadiv writes there
+    (000000.png, ...), or a video that is one of them. Checked before any work."""
+    from fadiv_cli.jobstate import real_path
+
+    images = {real_path(v.image_path) for v in scene.views if getattr(v, "image_path", None)}
+    if kind == "video":
+        if real_path(out) in images:
+            raise OutputError(f"output {out} is an input image of the scene: choose another -o")
+        folders = []
+    else:
+        folders = [(out, "-o", "output folder")]
+    folders += [(d, opt, f"{what} folder") for d, opt, what in ((masks_dir, "--masks", "masks"),
+                                                                 (depth_dir, "--depth", "depth")) if d]
+    for folder, option, what in folders:
+        real = real_path(folder)
+        clash = sorted(p for p in images if p.parent == real and _WRITTEN_NAME.match(p.name))
+        if clash:
+            more = f" and {len(clash) - 1} more" if len(clash) > 1 else ""
+            raise OutputError(
+                f"{what} {folder} holds the scene's input image {clash[0].name}{more}, named like the files fadiv "
+                f"writes there: a render would replace it or count it as rendered: give {option} a folder of its "
+                "own")
 
 
 def check_no_collision(path: Path, option: str, out: Path, kind: str) -> None:

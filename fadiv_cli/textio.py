@@ -16,6 +16,7 @@ loader keeps its own wording.
 from __future__ import annotations
 
 import codecs
+import os
 import json
 import re
 from pathlib import Path
@@ -79,8 +80,14 @@ def read_bytes(path: str | Path, what: str = "file", error: type[FadivError] = F
     try:
         if path.is_dir():
             raise error(f"{what} {path} {say['folder']}")
+        kind = special_kind(path)
+        if kind is not None:
+            raise error(f"{what} {path} is {kind}, not a regular file: give the path of the file itself")
         with open(path, "rb") as f:
-            data = f.read(limit + 1)
+            size = os.fstat(f.fileno()).st_size
+            if size > limit:
+                raise error(f"{what} {path} {say['large']}")
+            data = _read_at_most(f, limit + 1, size)  # what the file holds, never a buffer of the limit's size
     except FileNotFoundError:
         raise error(f"{what} {path} {say['missing']}") from None
     except PermissionError:
@@ -93,6 +100,34 @@ def read_bytes(path: str | Path, what: str = "file", error: type[FadivError] = F
     if len(data) > limit:
         raise error(f"{what} {path} {say['large']}")
     return data
+
+
+def special_kind(path: Path) -> str | None:
+    """"a FIFO", "a device", "a socket" for such a path (reading one would block or never end), else None."""
+    import stat
+
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return None  # open() says what is wrong
+    for test, kind in ((stat.S_ISFIFO, "a FIFO (named pipe)"), (stat.S_ISCHR, "a device"), (stat.S_ISBLK, "a device"),
+                       (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return kind
+    return None
+
+
+def _read_at_most(f, n: int, size: int = 0) -> bytes:
+    """Up to `n` bytes of `f`: its `size` (+1, to see it grew) at once, then pieces of at most 1 MiB
+    (a file that grew, or whose size the system does not know, such as /proc's)."""
+    parts, total = [], 0
+    while total < n:
+        part = f.read(min(max(size + 1, 1 << 20) if not parts else 1 << 20, n - total))
+        if not part:
+            break
+        parts.append(part)
+        total += len(part)
+    return b"".join(parts)
 
 
 def decode_text(data: bytes, path: str | Path, what: str = "file", error: type[FadivError] = FadivError,

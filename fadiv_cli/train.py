@@ -890,8 +890,32 @@ class Trainer:
         return end
 
 
+def lock_run(out_dir: Path, resume: Path | None):
+    """Lock the run folder for this process (`fadiv_cli.jobstate.acquire_lock`, `.<name>.lock` beside
+    it, keyed on its real path), then check again that a new run does not start over a finished one
+    (another run may have ended between `prepare_run`'s check and the lock). Returns the lock."""
+    from fadiv_cli.jobstate import acquire_lock
+
+    lock = acquire_lock(out_dir, what="fadiv train run", option="--out")
+    last = Path(out_dir) / "checkpoints" / "last.safetensors"
+    if resume is None and last.is_file():
+        lock.release()
+        raise OutputError(f"{out_dir} already holds a training run ({last}): pass --resume auto to continue it, "
+                          "or another --out")
+    return lock
+
+
 def train(config: TrainConfig, out_dir: Path, resume: Path | None = None,
           on_event: Callable[[dict], None] | None = None, processes: Processes | None = None) -> dict:
     """Train `config.variant` into the run folder `out_dir` (see `Trainer`), as process
-    `processes` of a run (default: the only one); returns the "end" event."""
-    return Trainer(config, out_dir, resume=resume, on_event=on_event, processes=processes).run()
+    `processes` of a run (default: the only one); returns the "end" event.
+
+    The run folder is locked by rank 0 (`lock_run`) for as long as it trains: a second run into it
+    is refused."""
+    processes = processes or Processes()
+    lock = lock_run(out_dir, resume) if processes.rank == 0 else None
+    try:
+        return Trainer(config, out_dir, resume=resume, on_event=on_event, processes=processes).run()
+    finally:
+        if lock is not None:
+            lock.release()

@@ -89,6 +89,9 @@ class Trajectory:
 
 # ----------------------------------------------------------------------------- paths
 
+MAX_BASELINES = 1e6  # the farthest a path may go from the inputs, in baselines (range, radius, focus)
+
+
 def pose_along(A: Camera, B: Camera, s: float) -> Camera:
     """The camera at s along A -> B: centre A + s (B - A), rotation by SLERP and K linear in s,
     both extended beyond [0, 1] (focal lengths kept at least half the inputs'); exactly A at s = 0
@@ -104,6 +107,7 @@ def pose_along(A: Camera, B: Camera, s: float) -> Camera:
         K = (1 - s) * A.K + s * B.K
         for i in (0, 1):
             K[i, i] = max(float(K[i, i]), 0.5 * min(float(A.K[i, i]), float(B.K[i, i])))
+        K[2] = A.K[2]  # the projective row stays (0, 0, 1): (1 - s) + s is not 1 in floats for a large s
     else:
         K = A.K
     return Camera(K=K, R=R, t=-R @ C, width=A.width, height=A.height)
@@ -320,6 +324,10 @@ def _from_params(data: dict, views, frames, fps, depth_range, where: str) -> Tra
         if not isinstance(rng, (list, tuple)) or len(rng) != 2:
             raise TrajectoryError(f"{where}: range must be [s0, s1] in baseline units (0 = view A, 1 = view B)")
         s0, s1 = (_number(v, "range", where) for v in rng)
+        if max(abs(s0), abs(s1)) > MAX_BASELINES:
+            raise TrajectoryError(f"{where}: range [{s0:g}, {s1:g}] goes {max(abs(s0), abs(s1)):.3g} baselines from "
+                                  f"view A, where nothing of the inputs can be seen: give values within "
+                                  f"+-{MAX_BASELINES:g} baselines (0 = view A, 1 = view B)")
         cams = (extrapolate if kind == "extrapolate" else swing)(views, n, s0, s1)
     else:  # spiral
         r = p["radius"]
@@ -327,12 +335,15 @@ def _from_params(data: dict, views, frames, fps, depth_range, where: str) -> Tra
         if not isinstance(r, (list, tuple)) or not 1 <= len(r) <= 3:
             raise TrajectoryError(f"{where}: radius must be a number or [rx, ry] / [rx, ry, rz] in baseline units")
         r = [_number(v, "radius", where) for v in r]
+        if max(abs(v) for v in r) > MAX_BASELINES:
+            raise TrajectoryError(f"{where}: radius {max(abs(v) for v in r):.3g} baselines is beyond any view of the "
+                                  f"inputs: give a radius within {MAX_BASELINES:g} baselines")
         radius = (r[0], r[0], 0.0) if len(r) == 1 else (r[0], r[1], r[2] if len(r) == 3 else 0.0)
         turns = _number(p["turns"], "turns", where, positive=True)
         if p["focus"] is not None:
             focus = _number(p["focus"], "focus", where, positive=True)
             b = baseline(views)
-            if not (0.1 * b <= focus <= 1e6 * b):
+            if not (0.1 * b <= focus <= MAX_BASELINES * b):
                 raise TrajectoryError(f"{where}: focus {focus:g} is {focus / b:.3g} baselines in front of the cameras "
                                       f"(the inputs are {b:g} apart): give a focus between 0.1 and 1e6 baselines, "
                                       "e.g. the depth of the main subject")

@@ -7,6 +7,7 @@ when it is closed, including on interruption (then it is a valid, shorter video)
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 from pathlib import Path
@@ -77,7 +78,33 @@ def ffmpeg_exe() -> str:
             "ffmpeg was not found, so no video can be written: reinstall imageio-ffmpeg "
             "(pip install imageio-ffmpeg), or write frames instead with -o DIR/"
         )
+    problem = _ffmpeg_problem(exe)
+    if problem:
+        src = next((f"{k}={exe}" for k in ("FADIV_FFMPEG", "IMAGEIO_FFMPEG_EXE") if os.environ.get(k) == exe), exe)
+        raise ResourceError(f"{src} is not a working ffmpeg ({problem}), so no video can be written: point it at "
+                            "an ffmpeg with libx264 (or unset it), or write frames instead with -o DIR/")
     return exe
+
+
+@functools.cache
+def _ffmpeg_problem(exe: str) -> str | None:
+    """Why `exe -version` shows it is no ffmpeg (it fails, hangs, or does not say "ffmpeg version"), or
+    None; asked once per executable and process."""
+    import subprocess
+
+    try:
+        r = subprocess.run([exe, "-hide_banner", "-version"], stdin=subprocess.DEVNULL, capture_output=True,
+                           timeout=30)
+    except subprocess.TimeoutExpired:
+        return "it did not answer -version within 30 s"
+    except OSError as e:
+        return f"it cannot be started: {e.strerror or e}"
+    text = (r.stdout + r.stderr).decode("utf-8", "replace")
+    if r.returncode != 0 or "ffmpeg version" not in text:
+        first = next((ln.strip() for ln in text.splitlines() if ln.strip()), "")
+        said = f": {first[:80]}" if first else " without a word"
+        return f"-version exited with status {r.returncode}{said}"
+    return None
 
 
 MIN_FPS, MAX_FPS = 0.01, 1000.0
@@ -156,11 +183,13 @@ class VideoWriter:
 
     def __init__(self, path: Path, fps: float = 30.0, crf: int = 18):
         self.path = Path(path)
+        self.dest = Path(os.path.realpath(self.path))  # a symlinked name: the video goes where it points
         self.fps = check_fps(fps)
         self.crf = int(crf)
-        self.tmp = temp_path(self.path, "partial")
+        self.tmp = temp_path(self.dest, "partial")
         self._proc = None
         self._log = None
+        self.exe = None
         self.count = 0
         self.size: tuple[int, int] | None = None
         self.finalised = False
@@ -169,7 +198,7 @@ class VideoWriter:
 
     def open(self) -> "VideoWriter":
         ffmpeg_exe()
-        self.cleaned = remove_stale_temporaries(self.path.parent, self.path.name)
+        self.cleaned = remove_stale_temporaries(self.dest.parent, self.dest.name)
         return self
 
     def _start(self, w: int, h: int) -> None:
@@ -178,7 +207,8 @@ class VideoWriter:
         from fractions import Fraction
 
         rate = Fraction(self.fps).limit_denominator(100000)
-        cmd = [ffmpeg_exe(), "-y", "-hide_banner", "-f", "rawvideo", "-vcodec", "rawvideo", "-s", f"{w}x{h}",
+        self.exe = ffmpeg_exe()
+        cmd = [self.exe, "-y", "-hide_banner", "-f", "rawvideo", "-vcodec", "rawvideo", "-s", f"{w}x{h}",
                "-pix_fmt", "rgb24", "-r", str(rate), "-i", "-", "-an", "-vcodec", "libx264", "-pix_fmt", "yuv420p",
                "-crf", str(self.crf), "-preset", "medium"]
         if self.path.suffix.lower() in (".mp4", ".mov"):
@@ -251,8 +281,11 @@ class VideoWriter:
             elif rc != 0:
                 last = lines[-1][:160] if lines else "no message"
                 reason = f"ffmpeg failed (exit status {rc}: {last})"
-            else:
+            elif lines:
                 reason = f"ffmpeg reported an error ({lines[-1][:160]})"
+            else:
+                reason = (f"ffmpeg ({self.exe}) stopped without a word before taking every frame: is it a working "
+                          "ffmpeg?")
         return OutputError(f"could not write video {self.path}: {reason}{old}: free some space or choose "
                            f"another output, {FRAMES_ADVICE}")
 
@@ -281,7 +314,7 @@ class VideoWriter:
             self.kept_old = True
             return
         try:
-            os.replace(self.tmp, self.path)
+            os.replace(self.tmp, self.dest)
         except OSError as e:
             self.tmp.unlink(missing_ok=True)
             raise write_error(self.path, e, "video") from None

@@ -108,7 +108,9 @@ def test_full_disk_frames_keep_only_whole_frames(small_disk, scene):
 
 def fake_ffmpeg(tmp_path: Path, body: str) -> str:
     exe = tmp_path / "ffmpeg"
-    exe.write_text("#!/bin/sh\nfor a; do last=$a; done\ncat > /dev/null\n" + body)
+    exe.write_text("#!/bin/sh\nfor a; do last=$a; done\n"
+                   'if [ "$last" = -version ]; then echo "ffmpeg version fake"; exit 0; fi\n'  # it passes as ffmpeg
+                   "cat > /dev/null\n" + body)
     exe.chmod(0o755)
     return str(exe)
 

@@ -59,7 +59,7 @@ def batch_cmd(root, trajectory, outdir, views, num_frames, fps, crf, frame_forma
     A failing scene is reported and skipped; a re-run skips complete scenes and frames. The exit code
     is the number of scenes that failed (0: all fine; capped at 100).
     """
-    from fadiv_cli.batch import BatchSettings, batch_scenes, parse_shard
+    from fadiv_cli.batch import BatchSettings, batch_scenes, lock_reports, parse_shard
     from fadiv_cli.cli.render import check_render_options, no_depth_error
     from fadiv_cli.depth_range import DepthRange
 
@@ -76,6 +76,9 @@ def batch_cmd(root, trajectory, outdir, views, num_frames, fps, crf, frame_forma
     new_out = not outp.exists()
     scenes = batch_scenes(rootp, outp, k, n)
     report_path = Path(report) if report else outp / ("batch_report.json" if n == 1 else f"batch_report_{k}_of_{n}.json")
+    html_path = outp / ("report.html" if n == 1 else f"report_{k}_of_{n}.html")
+    for lock in lock_reports(report_path, html_path):  # one batch per report: given back when the command ends
+        click.get_current_context().call_on_close(lock.release)
     need_views, _ = variant_facts(model_name, checkpoint)
     console = stderr_console()
     if new_out:
@@ -92,7 +95,7 @@ def batch_cmd(root, trajectory, outdir, views, num_frames, fps, crf, frame_forma
             "shard": f"{k}/{n}"}
     from fadiv_cli.report import BatchHtmlReport
 
-    html = BatchHtmlReport(outp / ("report.html" if n == 1 else f"report_{k}_of_{n}.html"), meta, preview=preview,
+    html = BatchHtmlReport(html_path, meta, preview=preview,
                            near=near, far=far, frame_format=frame_format)
     run = _render_all(scenes, rootp, outp, model, settings, meta, report_path, console, html)
     _print_table(console, run.results, report_path, html.path)

@@ -40,9 +40,16 @@ def _precision_option(default="auto", help=PRECISION_HELP):
                         show_default=default is not None, help=help)
 
 
+def device_option_callback(ctx, param, value):
+    """--device checked once, before any work (`fadiv_cli.runtime.check_device`)."""
+    from fadiv_cli.runtime import check_device
+
+    return check_device(value)
+
+
 def _device_option(default="cpu", help=DEVICE_HELP, devices=None):
     return click.option("--device", type=click.Choice(devices) if devices else None, default=default,
-                        show_default=default is not None, help=help)
+                        show_default=default is not None, help=help, callback=device_option_callback)
 
 
 def precision_device_options(f=None, *, precision_default="auto", precision_help=PRECISION_HELP, devices=None,

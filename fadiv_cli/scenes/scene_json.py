@@ -74,6 +74,11 @@ def _load_view(v, i: int, path: Path) -> View:
     if img.is_dir():
         raise SceneError(f"{where}: image {img} is a folder, not an image file: fix the 'image' path")
     if not img.is_file():
+        from fadiv_cli.textio import special_kind
+
+        kind = special_kind(img)
+        if kind is not None:
+            raise SceneError(f"{where}: image {img} is {kind}, not an image file: give the path of an image file")
         raise SceneError(f"{where}: image {img} does not exist: fix the 'image' path (relative to {path.name})")
     w, h = image_size(img)
     K = as_tensor(v["K"], (3, 3), where, "K")

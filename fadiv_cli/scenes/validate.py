@@ -75,6 +75,9 @@ def check_camera(cam: Camera, where: str, error=SceneError) -> Camera:
     return Camera(K=K.clone(), R=R.clone(), t=t.clone(), width=int(cam.width), height=int(cam.height))
 
 
+MAX_POSITION = 1e15  # scene units: beyond it float64 keeps no digit of a baseline of 1 (and norms overflow sooner)
+
+
 def check_baseline(views: list, where: str = "", error: type[FadivError] = SceneError) -> list:
     """Refuse two views at the same position: with zero baseline there is no parallax to use.
 
@@ -85,6 +88,11 @@ def check_baseline(views: list, where: str = "", error: type[FadivError] = Scene
     Returns:
         The views, as a list.
     """
+    for v in views:
+        far = float(v.camera.center.abs().max())
+        if not far <= MAX_POSITION:
+            raise error(f"{where + ': ' if where else ''}view {v.name!r} is {far:.3g} scene units from the origin, "
+                        f"beyond any scene ({MAX_POSITION:g} at most): check the pose file's units and values")
     for i in range(len(views)):
         for j in range(i + 1, len(views)):
             ci, cj = views[i].camera.center, views[j].camera.center
