@@ -37,6 +37,10 @@ def write_error(path: str | os.PathLike, e: OSError, what: str = "") -> OutputEr
     """An OutputError naming `path` and the cause of an OSError raised while writing it."""
     path = Path(path)
     what = f"{what} " if what else ""
+    if e.errno == errno.EFBIG:
+        return OutputError(f"could not write {what}{path}: the file size limit is reached (ulimit -f, or the file "
+                           "system's largest file): raise the limit (ulimit -f unlimited) or write smaller files "
+                           "(frames: -o DIR/)")
     if e.errno in DISK_FULL:
         return OutputError(f"could not write {what}{path}: the disk is full (no space left on device): "
                            "free some space or write to another disk")

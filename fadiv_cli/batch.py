@@ -47,11 +47,18 @@ def batch_scenes(root: Path, out: Path, k: int, n: int) -> list[Path]:
     if out.exists() and not out.is_dir():
         raise OutputError(f"output folder {out} is a file, not a folder: choose another OUTDIR")
     check_creatable(out if out.exists() else out.parent, "output folder")
-    scenes = shard(discover_scenes(root), k, n)
-    if not scenes:
+    found = discover_scenes(root)
+    if not found:
         raise BadOptionError(f"no scene found under {root}" + (f" in shard {k}/{n}" if n > 1 else ""))
     make_folder(out)
-    return scenes
+    return shard(found, k, n)  # empty for a shard past the last scene (a job array larger than needed)
+
+
+def empty_shard_note(root: Path, k: int, n: int) -> str:
+    """What an empty shard says (it is no failure: its job-array task succeeds with nothing to do)."""
+    total = len(discover_scenes(root))
+    return (f"shard {k}/{n} has no scene: {root} holds {total} scene(s), so shards {min(total, n) + 1} to {n} are "
+            f"empty; nothing to do (use --shard K/{total} or fewer tasks)")
 
 
 def lock_reports(*paths: Path) -> list:

@@ -299,6 +299,11 @@ def read_checkpoint(path: str | os.PathLike, parse_config: Callable[[dict], Any]
             config = parse_config(config)
         except (FadivError, ValueError, TypeError) as e:
             raise CheckpointError(f"checkpoint {path} has an unusable config: {e}") from None
+    bad = next((k[len(_MODEL):] for k, v in tensors.items() if k.startswith(_MODEL) and v.is_floating_point()
+                and not bool(torch.isfinite(v).all())), None)
+    if bad is not None:
+        raise CheckpointError(f"checkpoint {path} holds NaN or inf weights ({bad}): it cannot render anything; it "
+                              "may come from a training run that diverged: use an earlier checkpoint")
     return Checkpoint(
         variant=str(meta.get("variant")),
         config=config,
@@ -319,6 +324,11 @@ def _read_verified(path: Path) -> tuple[dict[str, Any], dict[str, torch.Tensor]]
     if not path.is_file():
         raise CheckpointError(f"checkpoint {path} is not a file")
     corrupt = f"checkpoint {path} is corrupt or truncated"
+    if _is_pickle(path):
+        raise CheckpointError(
+            f"checkpoint {path} is a PyTorch pickle (torch.save, .pt/.pth), not a safetensors file; fadiv never "
+            "unpickles (a pickle can run code): where you trust the file, load it with torch.load(path, "
+            "weights_only=True) into the model and save it with fadiv_cli.checkpoint.save_checkpoint")
     try:
         with safe_open(str(path), framework="pt") as f:
             header = f.metadata() or {}
@@ -346,6 +356,20 @@ def _read_verified(path: Path) -> tuple[dict[str, Any], dict[str, torch.Tensor]]
     if meta.get("content_sha256") != _digest(tensors):
         raise CheckpointError(f"{corrupt}: its tensors do not match the stored checksum")
     return meta, tensors
+
+
+def _is_pickle(path: Path) -> bool:
+    """Whether the file starts like torch.save's output: a zip archive (torch >= 1.6) or a raw pickle
+    (protocol 2 to 5), which a safetensors file never does (it starts with its header's length)."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(9)
+    except OSError:
+        return False
+    if len(head) == 9 and head[8:9] == b"{":  # a safetensors header (its JSON starts at byte 8)
+        return False
+    return head[:4] == b"PK\x03\x04" or (len(head) >= 3 and head[0] == 0x80 and 2 <= head[1] <= 5
+                                          and head[2] in b"\x95\x7d\x63\x8a\x5d\x28\x8c")
 
 
 def _read_parts(path: Path, meta: dict[str, Any]) -> dict[str, torch.Tensor]:

@@ -672,6 +672,8 @@ def _start_frames(job: RenderJob) -> None:
 
 
 def _run(job, model, crf, near, far, batch_size, device, memory_limit, on_progress, on_stop) -> RenderSummary:
+    import torch
+
     from fadiv_cli.render import render_views
 
     bsz = choose_job_batch_size(job, model, batch_size, device, memory_limit)
@@ -683,6 +685,11 @@ def _run(job, model, crf, near, far, batch_size, device, memory_limit, on_progre
     wants_depth = job.depth_dir is not None or job.depth_video
 
     def on_frame(i, rgb, masks, depth=None):
+        if not bool(torch.isfinite(rgb).all()):
+            from fadiv_cli.errors import ModelError
+
+            raise ModelError(f"model {model.name} ({model.weights_source}) gave NaN or inf pixels in frame {i}: its "
+                             "weights or the input make it compute nothing usable; no such frame is written")
         with _signals_held():  # a frame on disk is a frame counted: Ctrl-C / SIGTERM wait for both
             outputs.write(i, rgb, masks, depth)
             done[0] += 1

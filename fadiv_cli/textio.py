@@ -16,8 +16,8 @@ loader keeps its own wording.
 from __future__ import annotations
 
 import codecs
-import os
 import json
+import os
 import re
 from pathlib import Path
 from typing import Any
@@ -157,11 +157,27 @@ def read_text(path: str | Path, what: str = "file", error: type[FadivError] = Fa
     return decode_text(read_bytes(path, what, error, limit), path, what, error, expect)
 
 
+class _Duplicate(Exception):
+    """A mapping key given twice (args: the key, and for YAML the two line numbers)."""
+
+
+def _unique_keys(pairs: list) -> dict:
+    d = {}
+    for k, v in pairs:
+        if k in d:
+            raise _Duplicate(k)
+        d[k] = v
+    return d
+
+
 def parse_json(text: str, path: str | Path, what: str = "file", error: type[FadivError] = FadivError,
                fix: str = "fix the file") -> Any:
     """json.loads with every parser failure as one `error` line (position, reason, `fix`)."""
     try:
-        return json.loads(text)
+        return json.loads(text, object_pairs_hook=_unique_keys)
+    except _Duplicate as e:
+        raise error(f"{what} {path} gives the key {shorten(e.args[0], 60)} twice in one object (JSON keeps only the "
+                    f"last): keep one: {fix}") from None
     except json.JSONDecodeError as e:
         raise error(f"{what} {path} is not valid JSON (line {e.lineno}, column {e.colno}: {e.msg}): {fix}") from None
     except RecursionError:
@@ -202,6 +218,22 @@ def _safe_loader():
             finally:
                 self._depth -= 1
 
+        def construct_mapping(self, node, deep=False):
+            if isinstance(node, yaml.MappingNode):
+                seen = {}
+                for key_node, _ in node.value:
+                    if key_node.tag == "tag:yaml.org,2002:merge":
+                        continue
+                    key = self.construct_object(key_node, deep=True)
+                    line = key_node.start_mark.line + 1
+                    try:
+                        if key in seen:
+                            raise _Duplicate(key, seen[key], line)
+                        seen[key] = line
+                    except TypeError:  # an unhashable key: the constructor says what is wrong with it
+                        continue
+            return super().construct_mapping(node, deep)
+
     # YAML 1.1 resolves `1e-300` (no dot) to a string; accept every plain number form as a float.
     # Integers keep the int resolver (it is tried first for its own forms).
     Loader.yaml_implicit_resolvers = {k: list(v) for k, v in yaml.SafeLoader.yaml_implicit_resolvers.items()}
@@ -232,6 +264,10 @@ def parse_yaml(text: str, path: str | Path, what: str = "file", error: type[Fadi
         return loader.get_single_data()
     except _Refused as e:
         raise error(f"{what} {path} is refused as YAML ({e}): {fix}") from None
+    except _Duplicate as e:
+        key, first, again = e.args
+        raise error(f"{what} {path} gives the key {shorten(key, 60)} twice (lines {first} and {again}; YAML keeps only "
+                    f"the last): keep one: {fix}") from None
     except yaml.constructor.ConstructorError as e:
         problem = " ".join(str(getattr(e, "problem", None) or "cannot be read").split())
         mark = getattr(e, "problem_mark", None)

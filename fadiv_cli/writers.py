@@ -7,6 +7,7 @@ when it is closed, including on interruption (then it is a valid, shorter video)
 
 from __future__ import annotations
 
+import errno
 import functools
 import math
 import os
@@ -222,6 +223,10 @@ class VideoWriter:
         except OSError as e:
             self._log.close()
             self._log = None
+            if e.errno in (errno.EMFILE, errno.ENFILE, errno.EAGAIN, errno.ENOMEM):
+                raise ResourceError(f"ffmpeg could not be started: {e.strerror or e} (the process limits are reached: "
+                                    "ulimit -n for open files, ulimit -u for processes): raise the limit, "
+                                    f"{FRAMES_ADVICE}") from None
             raise ResourceError(f"ffmpeg could not be started ({e.strerror or e}): reinstall imageio-ffmpeg, "
                                 f"{FRAMES_ADVICE}") from None
 
@@ -276,7 +281,9 @@ class VideoWriter:
         old = f"; the existing {self.path.name} was left as it was" if self.path.exists() else ""
         lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
         if reason is None:
-            if any("No space left" in ln or "Disk quota" in ln or "File too large" in ln for ln in lines):
+            if any("File too large" in ln for ln in lines):
+                reason = "the file size limit is reached (ffmpeg: File too large; ulimit -f)"
+            elif any("No space left" in ln or "Disk quota" in ln for ln in lines):
                 reason = "the disk is full (ffmpeg: No space left on device)"
             elif rc != 0:
                 last = lines[-1][:160] if lines else "no message"

@@ -271,3 +271,251 @@ def test_a_view_absurdly_far_away_is_not_called_a_zero_baseline(tiny_scene):
         select_views(load_scene(tiny_scene), "v0,v1", 2)
     assert "view 'v1' is 1e+300 scene units from the origin, beyond any scene (1e+15 at most)" in str(e.value)
     assert "zero baseline" not in str(e.value)
+
+
+# ----------------------------------------------------------------------------------- signals
+
+
+@pytest.fixture
+def handlers_restored():
+    import signal
+
+    old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    yield
+    for s, h in old.items():
+        signal.signal(s, h)
+
+
+def test_train_answers_sigterm_as_render_does(handlers_restored, monkeypatch, tmp_path):
+    import signal
+
+    import fadiv_cli.train as train_mod
+    from fadiv_cli.cli.train import _stop_cleanly_on_signals
+    from fadiv_cli.errors import Terminated
+
+    _stop_cleanly_on_signals()
+    with pytest.raises(Terminated):
+        signal.raise_signal(signal.SIGTERM)
+
+    def stopped(*a, **k):
+        signal.raise_signal(signal.SIGTERM)
+
+    monkeypatch.setattr(train_mod, "train", stopped)
+    yml = tmp_path / "t.yaml"
+    yml.write_text(TRAIN_YAML)
+    r = invoke("train", "-c", yml, "-o", tmp_path / "run")
+    assert r.exit_code == 143, r.output
+    assert r.output.rstrip().endswith("Terminated.")
+
+
+def test_a_backgrounded_eval_answers_sigint(handlers_restored, tiny_scene):
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # what a shell does to a command it starts with `&`
+    r = invoke("eval", tiny_scene)
+    assert r.exit_code == 2  # no --inputs: refused, after the handlers are set
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+# -------------------------------------------------------------------------- wrong or misleading
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "-inf"])
+def test_a_frame_rate_that_is_not_finite_is_refused_before_any_work(tmp_path, monkeypatch, value):
+    model = StandIn(name="mean")
+    monkeypatch.setattr(batch_cli, "load_model", lambda *a, **k: model)
+    write_tiny_scene(tmp_path / "scenes" / "a", seed=1)
+    r = invoke("batch", tmp_path / "scenes", "-o", tmp_path / "out", "-n", "2", "--video", "--fps", value, "--json")
+    assert r.exit_code == 2, r.output
+    assert r.output.startswith("Error: frame rate ") and "(from --fps) is out of range" in r.output
+    assert not (tmp_path / "out").exists() and model.calls == 0  # refused before any scene
+    r = invoke("render", tmp_path / "scenes" / "a" / "scene.json", "-o", f"{tmp_path / 'f'}/", "--fps", value,
+               "--json", "-m", "nearest", "-n", "2")
+    assert r.exit_code == 2 and "NaN" not in r.output and "Infinity" not in r.output, r.output
+
+
+def test_a_scale_that_is_not_finite_is_refused(tiny_scene, tmp_path):
+    r = invoke("render", tiny_scene, "-o", f"{tmp_path / 'f'}/", "--scale", "nan", "-m", "nearest")
+    assert r.exit_code == 2 and "Invalid value for '--scale': nan is not a finite number" in r.output
+
+
+def nan_checkpoint(path: Path) -> Path:
+    import torch
+
+    from fadiv_cli.checkpoint import save_checkpoint
+    from fadiv_cli.models.registry import get_variant
+
+    spec = get_variant("fadiv-test-tiny")
+    model = spec.build().eval()
+    with torch.no_grad():
+        next(model.parameters()).fill_(float("nan"))
+    save_checkpoint(path, model, "fadiv-test-tiny", spec.config)
+    return path
+
+
+def test_a_checkpoint_with_nan_weights_is_refused_naming_it(tiny_scene, tmp_path):
+    ckpt = nan_checkpoint(tmp_path / "nan.safetensors")
+    r = invoke("render", tiny_scene, "-o", f"{tmp_path / 'f'}/", "--checkpoint", ckpt, "-n", "2", "--views", "v0,v2")
+    assert r.exit_code == 1, r.output
+    assert f"Error: checkpoint {ckpt} holds NaN or inf weights (" in r.output
+    assert not (tmp_path / "f").exists()
+
+
+def test_a_render_whose_output_is_not_finite_fails_and_writes_no_black_frame(tiny_scene, tmp_path):
+    from fadiv_cli.errors import ModelError
+
+    class NanModel(StandIn):
+        def forward(self, volume, valid):
+            out = super().forward(volume, valid)
+            return {"rgb": out["rgb"] * float("nan"), "masks": None}
+
+    job = job_for(tiny_scene, f"{tmp_path / 'f'}/")
+    with pytest.raises(ModelError, match="model stand-in .* gave NaN or inf pixels in frame 0"):
+        run_render_job(job, NanModel(), batch_size=1)
+    assert not any(p.suffix == ".png" for p in (tmp_path / "f").iterdir())
+
+
+def test_a_pickle_given_as_checkpoint_is_called_a_pickle(tmp_path):
+    import torch
+
+    from fadiv_cli.checkpoint import read_checkpoint
+    from fadiv_cli.errors import CheckpointError
+
+    torch.save({"w": torch.zeros(2)}, tmp_path / "m.pt")
+    with pytest.raises(CheckpointError, match="is a PyTorch pickle .* not a safetensors file; fadiv never unpickles"):
+        read_checkpoint(tmp_path / "m.pt")
+
+
+def test_an_unknown_malloc_setting_is_refused(tiny_scene, tmp_path):
+    r = invoke("models", env={"FADIV_MALLOC": "sytem"})
+    assert r.exit_code == 2
+    assert r.output == ("Error: FADIV_MALLOC='sytem' is not a setting: use FADIV_MALLOC=system (the C library's own "
+                        "malloc) or keep (the default), or unset it\n")
+    assert invoke("models", env={"FADIV_MALLOC": "system"}).exit_code == 0
+
+
+def test_a_file_size_limit_is_said_so_and_the_frames_are_kept(tiny_scene, tmp_path):
+    import errno
+
+    from fadiv_cli.atomic import write_error
+
+    e = write_error(tmp_path / "v.mp4", OSError(errno.EFBIG, "File too large"), "video")
+    assert "the file size limit is reached (ulimit -f" in str(e) and "disk is full" not in str(e)
+    import subprocess
+    import sys
+
+    # a render under `ulimit -f`: no SIGXFSZ death; an Error line, the finished frames kept
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    code = ("import resource, sys; resource.setrlimit(resource.RLIMIT_FSIZE, (12_000, 12_000)); "
+            "from fadiv_cli.cli import main; sys.argv = ['fadiv'] + sys.argv[1:]; main()")
+    r = subprocess.run([sys.executable, "-c", code, "render", str(tiny_scene), "-o", f"{tmp_path / 'f'}/", "-n", "8",
+                        "--views", "v0,v2", "-m", "nearest", "--scale", "4"], capture_output=True, text=True,
+                       env=env, timeout=120)
+    assert r.returncode == 1, r.stderr[-2000:]
+    assert "the file size limit is reached" in " ".join(r.stderr.split())
+
+
+def test_too_few_file_descriptors_are_not_blamed_on_the_installation(tmp_path, monkeypatch):
+    import errno
+    import subprocess
+
+    import torch
+
+    from fadiv_cli.errors import ResourceError
+    from fadiv_cli.writers import VideoWriter
+
+    def no_fds(*a, **k):
+        raise OSError(errno.EMFILE, "Too many open files")
+
+    w = VideoWriter(tmp_path / "v.mp4").open()
+    monkeypatch.setattr(subprocess, "Popen", no_fds)
+    with pytest.raises(ResourceError) as e:
+        w.write(0, torch.rand(3, 16, 16))
+    assert "ulimit -n" in str(e.value) and "reinstall" not in str(e.value)
+
+
+def test_a_corrupt_jpeg_that_still_ends_with_its_marker_is_refused(tmp_path):
+    import cv2
+    import numpy as np
+
+    from fadiv_cli.errors import ImageError
+    from fadiv_cli.scenes.base import load_image
+
+    img = (np.random.default_rng(0).random((64, 96, 3)) * 255).astype(np.uint8)
+    data = bytearray(cv2.imencode(".jpg", img)[1].tobytes())
+    for i in range(len(data) // 2, len(data) // 2 + 40):
+        data[i] = 0xFF if i % 2 == 0 else 0xD3
+    assert data[-2:] == b"\xff\xd9"
+    (tmp_path / "bad.jpg").write_bytes(bytes(data))
+    with pytest.raises(ImageError, match="is corrupt \\(libjpeg: Corrupt JPEG data: premature end of data segment\\)"):
+        load_image(tmp_path / "bad.jpg")
+    (tmp_path / "good.jpg").write_bytes(cv2.imencode(".jpg", img)[1].tobytes())
+    assert load_image(tmp_path / "good.jpg").shape == (3, 64, 96)
+
+
+@pytest.mark.parametrize("text, says", [
+    ("a: 1\nb: 2\na: 3\n", "gives the key 'a' twice (lines 1 and 3; YAML keeps only the last): keep one"),
+    ("kind: spiral\nradius: {x: 1, x: 2}\n", "gives the key 'x' twice (lines 2 and 2;"),
+])
+def test_duplicate_keys_in_yaml_are_refused(tmp_path, text, says):
+    from fadiv_cli.textio import parse_yaml
+
+    with pytest.raises(Exception, match=re_escape(says)):
+        parse_yaml(text, tmp_path / "t.yaml")
+    assert parse_yaml("base: &b {x: 1}\nd:\n  <<: *b\n  y: 2\n", "t.yaml") == {"base": {"x": 1},
+                                                                               "d": {"x": 1, "y": 2}}
+
+
+def re_escape(s):
+    import re
+
+    return re.escape(s)
+
+
+def test_duplicate_keys_in_a_scene_json_are_refused(tiny_scene):
+    from fadiv_cli.errors import SceneError
+    from fadiv_cli.scenes import load_scene
+
+    text = tiny_scene.read_text()
+    tiny_scene.write_text(text.replace('"views":', '"depth_range": [1, 2], "depth_range": [2, 20], "views":', 1))
+    with pytest.raises(SceneError, match="gives the key 'depth_range' twice in one object \\(JSON keeps only the last\\)"):
+        load_scene(tiny_scene)
+
+
+def test_realestate_rows_of_the_wrong_width_are_named_so(tmp_path):
+    from fadiv_cli.errors import SceneError
+    from fadiv_cli.scenes import load_scene
+
+    p = tmp_path / "seq.txt"
+    p.write_text("\n".join(f"{1000000 + i} " + " ".join(["0.5"] * 17) for i in range(3)) + "\n")
+    with pytest.raises(SceneError, match="looks like a RealEstate10k camera file, but line 1 has 18 numbers, not 19"):
+        load_scene(p)
+
+
+def test_an_empty_colmap_cameras_txt_is_named(tmp_path):
+    from fadiv_cli.errors import SceneError
+    from fadiv_cli.scenes import load_scene
+
+    model = tmp_path / "scene" / "sparse" / "0"
+    model.mkdir(parents=True)
+    (model / "cameras.txt").write_text("# Camera list with one line of data per camera:\n")
+    (model / "images.txt").write_text("# Image list\n1 1 0 0 0 0 0 0 1 a.png\n\n")
+    for arg in (tmp_path / "scene", model / "cameras.txt"):
+        with pytest.raises(SceneError, match=f"COLMAP model {model}: cameras.txt holds no camera"):
+            load_scene(arg)
+
+
+def test_an_empty_shard_succeeds_with_a_note(tmp_path, monkeypatch):
+    model = StandIn(name="mean")
+    monkeypatch.setattr(batch_cli, "load_model", lambda *a, **k: model)
+    for name in "abc":
+        write_tiny_scene(tmp_path / "scenes" / name, seed=1)
+    r = invoke("batch", tmp_path / "scenes", "-o", tmp_path / "out", "-n", "2", "--shard", "4/4", "--json")
+    assert r.exit_code == 0, r.output
+    assert ("Note: shard 4/4 has no scene: " in r.output and "holds 3 scene(s), so shards 4 to 4 are empty"
+            in r.output)
+    report = json.loads((tmp_path / "out" / "batch_report_4_of_4.json").read_text())
+    assert (report["scenes"], report["failed"], report["shard"]) == ([], 0, "4/4")
+    assert model.calls == 0
+    r = invoke("batch", tmp_path / "empty_root_missing", "-o", tmp_path / "out2")
+    assert r.exit_code == 1  # no scenes at all is still an error

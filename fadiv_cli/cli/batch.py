@@ -7,6 +7,8 @@ from pathlib import Path
 
 import click
 
+from fadiv_cli.cli.common import FiniteFloatRange, fps_option_callback
+
 from fadiv_cli.cli.common import (
     depth_range_options,
     views_option,
@@ -29,7 +31,7 @@ from fadiv_cli.cli.common import (
 @views_option(help="Input views for every scene (default: each scene's inputs, else a pair chosen to fit the "
               "trajectory, as for `fadiv render`).")
 @click.option("-n", "--num-frames", type=click.IntRange(min=0), default=None, help="Override the trajectory's frame count.")
-@click.option("--fps", type=click.FloatRange(min=0, min_open=True), default=None, help="Video frame rate.")
+@click.option("--fps", type=float, default=None, callback=fps_option_callback, help="Video frame rate.")
 @click.option("--crf", type=click.IntRange(0, 51), default=18, show_default=True)
 @click.option("--format", "frame_format", type=click.Choice(["png", "jpg"]), default="png", show_default=True)
 @click.option("--video", is_flag=True, help="Also encode OUTDIR/<scene>/video.mp4 once a scene's frames are complete.")
@@ -40,7 +42,7 @@ from fadiv_cli.cli.common import (
               help="Also write every frame's camera: OUTDIR/<scene>/cameras.json (fadiv), transforms.json "
                    "(nerfstudio) or sparse/0/ (a COLMAP text model; `fadiv render OUTDIR/<scene>` reads it back).")
 @depth_range_options
-@click.option("--scale", type=click.FloatRange(min=0, min_open=True, max=4), default=1.0, show_default=True)
+@click.option("--scale", type=FiniteFloatRange(min=0, min_open=True, max=4), default=1.0, show_default=True)
 @click.option("--batch-size", type=click.IntRange(min=1), default=None)
 @click.option("--shard", default=None, metavar="K/N", help="Render only the K-th of N disjoint slices of the scenes (K from 1).")
 @click.option("--report", type=click.Path(dir_okay=False), default=None,
@@ -79,6 +81,15 @@ def batch_cmd(root, trajectory, outdir, views, num_frames, fps, crf, frame_forma
     html_path = outp / ("report.html" if n == 1 else f"report_{k}_of_{n}.html")
     for lock in lock_reports(report_path, html_path):  # one batch per report: given back when the command ends
         click.get_current_context().call_on_close(lock.release)
+    if not scenes:  # a job array's task past the last scene: nothing to do is not a failure
+        from fadiv_cli.batch import empty_shard_note, write_report
+
+        write_report(report_path, [], {"root": str(rootp), "output": str(outp), "trajectory": trajectory,
+                                       "model": model_name, "shard": f"{k}/{n}"})
+        click.echo(f"Note: {empty_shard_note(rootp, k, n)}", err=True)
+        if as_json:
+            click.echo(report_path.read_text())
+        return
     need_views, _ = variant_facts(model_name, checkpoint)
     console = stderr_console()
     if new_out:

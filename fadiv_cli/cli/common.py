@@ -7,6 +7,22 @@ import click
 from fadiv_cli.models.registry import DEFAULT_RENDERER as DEFAULT_MODEL  # a leaf: no torch, --help stays fast
 
 
+class FiniteFloatRange(click.FloatRange):
+    """click.FloatRange that also refuses nan and inf (every comparison with nan is false, so a range
+    alone lets it through)."""
+
+    def convert(self, value, param, ctx):
+        import math
+
+        rv = super().convert(value, param, ctx)
+        if not math.isfinite(rv):
+            self.fail(f"{rv} is not a finite number: give a number{self._range_hint()}", param, ctx)
+        return rv
+
+    def _range_hint(self) -> str:
+        return f" in the range {self._describe_range()}" if self.min is not None or self.max is not None else ""
+
+
 def current_model_name(name: str | None) -> str | None:
     """The current name of a renderer; a former name is accepted with a one-line note on stderr."""
     if name is None:
@@ -38,6 +54,15 @@ def _apply(f, opts):
 def _precision_option(default="auto", help=PRECISION_HELP):
     return click.option("--precision", type=click.Choice(PRECISIONS), default=default,
                         show_default=default is not None, help=help)
+
+
+def fps_option_callback(ctx, param, value):
+    """--fps checked once, before any work (`fadiv_cli.writers.check_fps`: nan and inf refused too)."""
+    if value is None:
+        return None
+    from fadiv_cli.writers import check_fps
+
+    return check_fps(value, "--fps")
 
 
 def device_option_callback(ctx, param, value):
@@ -150,6 +175,16 @@ def stop_on_signals() -> None:
 
     signal.signal(signal.SIGINT, signal.default_int_handler)
     signal.signal(signal.SIGTERM, _term)
+    ignore_file_size_signal()
+
+
+def ignore_file_size_signal() -> None:
+    """A write past the file size limit (ulimit -f) fails with EFBIG, said as such, instead of
+    SIGXFSZ killing the process with its partial video (ffmpeg inherits the setting)."""
+    import signal
+
+    if hasattr(signal, "SIGXFSZ"):
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
 
 
 def model_settings(model_name, checkpoint, precision, mixed_scale) -> dict:

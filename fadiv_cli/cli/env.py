@@ -20,8 +20,16 @@ def debug() -> bool:
 
 
 def keep_allocator() -> bool:
-    """FADIV_MALLOC=system: do not tune the allocator."""
-    return os.environ.get("FADIV_MALLOC", "keep") == "system"
+    """FADIV_MALLOC=system: do not tune the allocator (keep, the default: tune it); another value is
+    a BadOptionError."""
+    value = os.environ.get("FADIV_MALLOC", "keep")
+    if value not in ("keep", "system"):
+        from fadiv_cli.errors import BadOptionError
+        from fadiv_cli.textio import shorten
+
+        raise BadOptionError(f"FADIV_MALLOC={shorten(value, 40)} is not a setting: use FADIV_MALLOC=system (the C "
+                             "library's own malloc) or keep (the default), or unset it")
+    return value == "system"
 
 
 def ffmpeg() -> str | None:

@@ -69,8 +69,10 @@ def eval_cmd(scene, inputs_spec, targets_spec, triplets_file, crop, size, save_d
     """
     from fadiv_cli.depth_range import DepthRange
     from fadiv_cli.errors import BadOptionError
+    from fadiv_cli.cli.common import stop_on_signals
     from fadiv_cli.evaluation.job import prepare_eval_job, run_eval_job
 
+    stop_on_signals()  # a backgrounded eval stops on SIGINT too; SIGTERM: exit 143
     # 1. options, before anything is read
     depth_range = DepthRange.from_options(near, far)
     if triplets_file is not None:

@@ -6,6 +6,8 @@ import json
 
 import click
 
+from fadiv_cli.cli.common import FiniteFloatRange, fps_option_callback
+
 from fadiv_cli.cli.common import (
     DEFAULT_MODEL,
     depth_range_options,
@@ -32,7 +34,7 @@ from fadiv_cli.cli.common import (
               help="Folder of a RealEstate10k sequence's frames (default: beside the .txt, named like it).")
 @click.option("-n", "--num-frames", type=click.IntRange(min=0), default=None,
               help="Override the trajectory's number of frames.")
-@click.option("--fps", type=click.FloatRange(min=0, min_open=True), default=None, help="Video frame rate (default: the trajectory's, else 30).")
+@click.option("--fps", type=float, default=None, callback=fps_option_callback, help="Video frame rate (default: the trajectory's, else 30).")
 @click.option("--crf", type=click.IntRange(0, 51), default=18, show_default=True, help="H.264 quality (lower is better).")
 @click.option("--format", "frame_format", type=click.Choice(["png", "jpg", "jpeg"]), default="png", show_default=True,
               callback=lambda ctx, p, v: "jpg" if v == "jpeg" else v,
@@ -49,7 +51,7 @@ from fadiv_cli.cli.common import (
               help="Colour behind transparent (RGBA) input images (default: white for Blender scenes, else "
                    "alpha is dropped).")
 @depth_range_options
-@click.option("--scale", type=click.FloatRange(min=0, min_open=True, max=4), default=1.0, show_default=True,
+@click.option("--scale", type=FiniteFloatRange(min=0, min_open=True, max=4), default=1.0, show_default=True,
               help="Resize inputs and output by this factor (K scaled).")
 @click.option("--batch-size", type=click.IntRange(min=1), default=None, help="Target poses per forward pass.")
 @click.option("--masks", "masks_dir", type=click.Path(file_okay=False), default=None,

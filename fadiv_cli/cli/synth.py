@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import click
 
+from fadiv_cli.cli.common import FiniteFloatRange
+
 
 @click.command("synth")
 @click.argument("out", type=click.Path(file_okay=False))
@@ -22,7 +24,7 @@ import click
                    "(re10k: frames per sequence). [default: 5; re10k: 30]")
 @click.option("--test-scenes", type=click.IntRange(0), default=0, show_default=True,
               help="re10k: the last N of the --scenes sequences go to OUT/test/ (held-out test split).")
-@click.option("--frames-per-step", type=click.FloatRange(min=0, min_open=True), default=None,
+@click.option("--frames-per-step", type=FiniteFloatRange(min=0, min_open=True), default=None,
               help="re10k: frames this far apart have the --sweep disparity (the paper's interpolation sources "
                    "are 8-26 frames apart). [default: 10]")
 @click.option("--motion", type=click.Choice(["re10k", "stereo", "orbit"]), default=None,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from fadiv_cli.cli.common import precision_device_options, stop_on_signals
+from fadiv_cli.cli.common import FiniteFloatRange, precision_device_options, stop_on_signals
 from fadiv_cli.presets import PRESETS
 
 # option name -> TrainConfig field, for flags that override the config file
@@ -43,7 +43,7 @@ _FIELDS = {
               help="RealEstate10k root: camera <seq>.txt files with frames in <seq>/<timestamp>.png|jpg.")
 @click.option("--re10k-frames", type=click.Path(file_okay=False), default=None,
               help="Folder of the <seq>/ frame folders, if not beside the camera files.")
-@click.option("--synthetic-fraction", type=click.FloatRange(0, 1), default=None,
+@click.option("--synthetic-fraction", type=FiniteFloatRange(0, 1), default=None,
               help="Share of synthetic samples when RealEstate10k is used too. [default: 0.5]")
 @click.option("--width", type=click.IntRange(16), default=None, help="Training width. [default: 160]")
 @click.option("--height", type=click.IntRange(16), default=None, help="Training height. [default: 120]")
@@ -52,7 +52,7 @@ _FIELDS = {
 @click.option("--global-batch-size", type=click.IntRange(0), default=None,
               help="Samples per step across all processes (split evenly; 0: --batch-size per process). [default: 0]")
 @click.option("--iterations", type=click.IntRange(0), default=None, help="Total steps. [default: 100000]")
-@click.option("--lr", type=click.FloatRange(min=0, min_open=True), default=None, help="Adam learning rate. [default: 1e-4]")
+@click.option("--lr", type=FiniteFloatRange(min=0, min_open=True), default=None, help="Adam learning rate. [default: 1e-4]")
 @click.option("--betas", type=(float, float), default=None, help="Adam betas. [default: 0.4 0.9]")
 @click.option("--loss-l1", type=float, default=None, help="Weight of the L1 loss. [default: 1]")
 @click.option("--loss-perceptual", type=float, default=None, help="Weight of the VGG-19 loss. [default: 0.1]")
@@ -64,14 +64,14 @@ _FIELDS = {
 @click.option("--init-from", type=click.Path(dir_okay=False), default=None,
               help="Checkpoint whose weights start the run (optimizer and step fresh), e.g. an interpolation "
                    "network for extrapolation training.")
-@click.option("--re10k-val-fraction", type=click.FloatRange(0, 1, max_open=True), default=None,
+@click.option("--re10k-val-fraction", type=FiniteFloatRange(0, 1, max_open=True), default=None,
               help="Share of RealEstate10k sequences held out (by name) for validation instead of synthetic "
                    "scenes. [default: 0]")
 @click.option("--best-from-step", type=click.IntRange(0), default=None,
               help="Validations from this step on compete for checkpoints/best.safetensors. [default: 0]")
 @click.option("--interpolation-steps", type=click.IntRange(0), default=None,
               help="Interpolation-only pre-training steps before the 20/80 mix. [default: 0]")
-@click.option("--extrapolation-prob", type=click.FloatRange(0, 1), default=None,
+@click.option("--extrapolation-prob", type=FiniteFloatRange(0, 1), default=None,
               help="Share of extrapolation samples after pre-training. [default: 0.8]")
 @click.option("--checkpoint-every", type=click.IntRange(1), default=None, help="Steps between checkpoints. [default: 500]")
 @click.option("--val-every", type=click.IntRange(1), default=None, help="Steps between validations. [default: 500]")
@@ -82,7 +82,7 @@ _FIELDS = {
                           devices=["auto", "cpu", "cuda"], device_default=None, device_help="[default: auto]")
 @click.option("--workers", type=click.IntRange(0), default=None,
               help="Data-loader processes rendering samples ahead of the GPU/CPU step (0: none). [default: 0]")
-@click.option("--max-hours", type=click.FloatRange(0), default=None, help="Stop with a checkpoint after this long (0: no limit).")
+@click.option("--max-hours", type=FiniteFloatRange(0), default=None, help="Stop with a checkpoint after this long (0: no limit).")
 def train_cmd(preset, config_file, print_config, out, resume, allow_ssim_loss, **flags):
     """Train a model; checkpoints every N steps and at exit (Ctrl-C included).
 

@@ -75,6 +75,8 @@ def _detect_in_folder(path: Path) -> tuple[str, Path]:
             return "colmap", best
     if is_colmap_model(path / "sparse"):
         return "colmap", path / "sparse"
+    for model in (path, path / "sparse" / "0", path / "sparse", path / "colmap" / "sparse" / "0"):
+        _refuse_empty_colmap_cameras(model)
     for name in ("cameras.txt", "cameras_pseudo.txt"):
         if (path / name).is_file():
             return "middlebury", path / name
@@ -97,11 +99,21 @@ def _detect_in_folder(path: Path) -> tuple[str, Path]:
     raise SceneError(f"no scene found in folder {path}: expected {FORMAT_HINT}")
 
 
+def _refuse_empty_colmap_cameras(model: Path) -> None:
+    """SceneError for a COLMAP text model whose cameras.txt holds no camera."""
+    from fadiv_cli.scenes.colmap import empty_colmap_cameras
+
+    cam = empty_colmap_cameras(model)
+    if cam is not None:
+        raise SceneError(f"COLMAP model {model}: {cam.name} holds no camera (it is empty or only comments), so no view "
+                         "of images.txt can be used: export the model again (colmap model_converter --output_type TXT)")
+
+
 def _detect_file(path: Path) -> tuple[str, Path]:
     """detect_format for a file: by its name, suffix and (for .txt and cameras files) its first lines."""
     from fadiv_cli.scenes.colmap import is_colmap_cameras, is_colmap_model
     from fadiv_cli.scenes.nerfstudio import BLENDER_SPLITS
-    from fadiv_cli.scenes.realestate import is_realestate
+    from fadiv_cli.scenes.realestate import is_realestate, realestate_columns_problem
 
     name, suffix = path.name, path.suffix.lower()
     if suffix == ".json" and name.startswith("transforms_") and name[11:-5] in BLENDER_SPLITS:
@@ -121,12 +133,18 @@ def _detect_file(path: Path) -> tuple[str, Path]:
         other = "images.bin" if name != "images.bin" else "cameras.bin"
         raise SceneError(f"{path} is part of a COLMAP binary model but {path.parent / other} is missing: give the "
                          "whole model folder as COLMAP writes it (cameras.bin, images.bin, points3D.bin)")
+    if name in ("images.txt", "cameras.txt"):
+        _refuse_empty_colmap_cameras(path.parent)
     if name == "cameras.txt" and is_colmap_cameras(path):
         raise SceneError(f"{path} is a COLMAP cameras.txt but {path.parent / 'images.txt'} is missing: "
                          "export the whole model as text (colmap model_converter --output_type TXT)")
     if suffix == ".txt":
         if is_realestate(path):
             return "realestate10k", path
+        problem = realestate_columns_problem(path)
+        if problem:
+            raise SceneError(f"{path} looks like a RealEstate10k camera file, but {problem}: each line is timestamp "
+                             "fx fy cx cy 0 0 and the 3x4 pose (19 numbers), after a first line with the video URL")
         return "middlebury", path
     raise SceneError(f"cannot tell the scene format of {path}: give {FORMAT_HINT}")
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -180,6 +181,42 @@ def _check_pixels(path: Path, size: tuple[int, int] | None) -> None:
                          "megapixels: downscale it first")
 
 
+_JPEG_CORRUPT = ("Corrupt JPEG data", "Premature end of JPEG file", "Invalid JPEG file structure",
+                 "Bogus", "Unsupported marker")
+
+
+def _decode_jpeg(path: Path, buf: np.ndarray):
+    """cv2.imdecode of JPEG bytes with libjpeg's warnings (written to file descriptor 2) read back: a
+    corrupt entropy-coded segment decodes to a half-grey image with only such a warning, so it is an
+    ImageError like a truncated file. Other messages go on to stderr as they would have."""
+    import sys
+    import tempfile
+
+    import cv2
+
+    with tempfile.TemporaryFile() as err:
+        try:
+            sys.stderr.flush()
+        except (OSError, ValueError):
+            pass
+        saved = os.dup(2)
+        try:
+            os.dup2(err.fileno(), 2)
+            arr = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+        err.seek(0)
+        text = err.read().decode("utf-8", "replace")
+    said = next((ln.strip() for ln in text.splitlines() if any(k in ln for k in _JPEG_CORRUPT)), None)
+    if said is not None:
+        raise ImageError(f"image {path} is corrupt (libjpeg: {said[:120]}): it would decode partly grey: copy or "
+                         "export the file again")
+    if text:
+        os.write(2, text.encode())
+    return arr
+
+
 def decode_image(path: Path, data: bytes) -> np.ndarray:
     """Decode image bytes as cv2.imread with IMREAD_UNCHANGED does (BGR(A) order, depth kept), with the
     EXIF orientation applied; or ImageError."""
@@ -189,7 +226,10 @@ def decode_image(path: Path, data: bytes) -> np.ndarray:
     head = _header(path, data)
     _check_pixels(path, None if head is None else head[:2])
     buf = np.frombuffer(data, np.uint8)
-    arr = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED) if buf.size else None  # alpha and depth kept, as stored
+    if buf.size and data[:2] == b"\xff\xd8":  # a JPEG: libjpeg's corruption warnings are heard, not only printed
+        arr = _decode_jpeg(path, buf)
+    else:
+        arr = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED) if buf.size else None  # alpha and depth kept, as stored
     if arr is not None and arr.size and head is not None and head[2] != 1:
         arr = np.ascontiguousarray(apply_orientation(arr, head[2]))
     if arr is None or arr.size == 0:

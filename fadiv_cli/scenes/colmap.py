@@ -448,6 +448,18 @@ def is_colmap_cameras(path: Path) -> bool:
     return False
 
 
+def empty_colmap_cameras(folder: Path) -> Path | None:
+    """The cameras.txt of a text model folder (one with images.txt) that holds no camera line at all
+    (empty, or comments only), or None: such a model is COLMAP's, but unusable."""
+    cam, img = Path(folder) / "cameras.txt", Path(folder) / "images.txt"
+    if not (cam.is_file() and img.is_file()):
+        return None
+    try:
+        return None if any(ln.strip() for _, ln in data_lines(cam)) else cam
+    except (SceneError, OSError):
+        return None
+
+
 def is_colmap_model(folder: Path) -> bool:
     """Whether a folder holds a whole COLMAP model (text with a COLMAP cameras.txt, or binary)."""
     files = model_files(folder)

@@ -157,6 +157,31 @@ def load_realestate(path: Path, frames: Path | None = None) -> Scene:
     return scene
 
 
+def realestate_columns_problem(path: Path) -> str | None:
+    """For a .txt that `is_realestate` refuses: what is wrong when its lines are rows of numbers that
+    start with a timestamp (a whole number of 6 digits or more) as RealEstate10k's do, but do not
+    have 19 columns (e.g. "line 2 has 18 numbers, not 19"); None when it does not look like one."""
+    try:
+        with open(path, "r", errors="replace") as f:
+            lines = [f.readline().split() for _ in range(3)]
+    except OSError:
+        return None
+    rows = [(i + 1, tok) for i, tok in enumerate(lines) if tok]
+    if rows and len(rows[0][1]) == 1 and not rows[0][1][0].lstrip("-").replace(".", "", 1).isdigit():
+        rows = rows[1:]  # the video URL (or another one-word first line)
+    if not rows:
+        return None
+    for _, tok in rows:
+        try:
+            [float(x) for x in tok]
+        except ValueError:
+            return None
+        if not (tok[0].isdigit() and len(tok[0]) >= 6 and len(tok) >= 10):
+            return None
+    line, tok = next(((i, t) for i, t in rows if len(t) != 19), rows[0])
+    return f"line {line} has {len(tok)} numbers, not 19" if len(tok) != 19 else None
+
+
 def is_realestate(path: Path) -> bool:
     """Whether a .txt file looks like a RealEstate10k camera file: a first line that is a URL, or
     that is not a number and is followed by a line of 19 numbers."""
