@@ -32,7 +32,7 @@ from typing import Any, Callable
 
 import torch
 
-from fadiv_cli.errors import BadOptionError, CheckpointError, FadivError, OutputError
+from fadiv_cli.errors import BadOptionError, CheckpointError, FadivError, OutputError, Terminated
 from fadiv_cli.textio import shorten
 
 
@@ -826,18 +826,53 @@ class Trainer:
 
     def _report_step(self, loss: torch.Tensor, terms: dict) -> None:
         """Count the step's samples; every `log_every` steps (and at the last) log and report the loss
-        and the samples per second since the previous report."""
+        and the samples per second since the previous report. Under DDP the loss and its terms are the
+        mean over every process's part of the global batch (every rank reaches the same steps here)."""
         config = self.config
         t_window, n_window = self._window
         n_window += config.batch_size * self.world_size
         if self.step_count % config.log_every == 0 or self.step_count == config.iterations:
+            value, terms = self._global_mean(loss, terms)
             dt = max(time.time() - t_window, 1e-9)
-            rec = {"event": "step", "step": self.step_count, "loss": loss.item(), "terms": terms,
+            rec = {"event": "step", "step": self.step_count, "loss": value, "terms": terms,
                    "samples_per_s": n_window / dt, "lr": config.lr, "time": time.time()}
             self.log(rec)
             self.emit(rec)
             t_window, n_window = time.time(), 0
         self._window = (t_window, n_window)
+
+    def _global_mean(self, loss: torch.Tensor, terms: dict) -> tuple[float, dict]:
+        """(loss, terms) averaged over the processes (as they are with one process)."""
+        if not self.distributed:
+            return loss.item(), terms
+        import torch.distributed as dist
+
+        keys = sorted(terms)
+        t = torch.tensor([float(loss.detach())] + [float(terms[k]) for k in keys], dtype=torch.float64)
+        dist.all_reduce(t)  # SUM (gloo and nccl both take float64 on the CPU / GPU as given)
+        t /= self.world_size
+        return float(t[0]), {k: float(v) for k, v in zip(keys, t[1:].tolist())}
+
+    def _stop_reason(self) -> str | None:
+        """Whether to stop before the next step: "time limit" (`max_hours`, by rank 0's clock),
+        "terminated" / "interrupted" (a stop asked with `request_stop`), or None. Under DDP one
+        decision for every rank (an all-reduce each step): the ranks stop after the same step, so none
+        waits in a collective for a rank that has left, and rank 0 writes the checkpoint."""
+        config = self.config
+        late = config.max_hours > 0 and time.time() - self.t_start > config.max_hours * 3600
+        asked = _STOP_CODES.get(_stop_request[0], 0)
+        if not self.distributed:
+            return _stop_request[0] if asked else ("time limit" if late else None)
+        import torch.distributed as dist
+
+        flags = torch.tensor([int(late and self.is_main), asked], dtype=torch.int64)
+        if self.device.type == "cuda":
+            flags = flags.to(self.device)
+        dist.all_reduce(flags, op=dist.ReduceOp.MAX)
+        late, asked = int(flags[0]), int(flags[1])
+        if asked:
+            return next(k for k, v in _STOP_CODES.items() if v == asked)
+        return "time limit" if late else None
 
     # ------------------------------------------------------------------------------------- loop
 
@@ -860,8 +895,9 @@ class Trainer:
         self._window = (time.time(), 0)
         try:
             for batch in self.batches():
-                if config.max_hours > 0 and time.time() - self.t_start > config.max_hours * 3600:
-                    reason = "time limit"
+                stop = self._stop_reason()
+                if stop is not None:
+                    reason = stop
                     break
                 loss, terms = self.step(batch)
                 step = self.step_count
@@ -878,7 +914,7 @@ class Trainer:
             raise
         if saved_at != self.step_count:
             self.checkpoint()
-        if self.step_count % config.val_every != 0:
+        if self.step_count % config.val_every != 0 and reason not in _STOP_CODES:
             self.validate()
         end = {"event": "end", "step": self.step_count, "reason": reason}
         self.emit(end)
@@ -887,7 +923,24 @@ class Trainer:
 
             dist.barrier()
             dist.destroy_process_group()
+        if reason in _STOP_CODES:  # a stop asked by a signal ends like Ctrl-C, the checkpoint written
+            raise Terminated() if reason == "terminated" else KeyboardInterrupt()
         return end
+
+
+_STOP_CODES = {"interrupted": 1, "terminated": 2}
+_stop_request: list[str | None] = [None]
+
+
+def request_stop(reason: str = "terminated") -> None:
+    """Ask a running `Trainer` to stop before its next step ("terminated" or "interrupted"), with a
+    checkpoint; `run()` then raises `Terminated` or KeyboardInterrupt. Safe in a signal handler:
+    under DDP a signal must not raise mid-step (the ranks would leave their collectives at different
+    points and wait for each other for ever); the ranks agree on the stop at the next step instead."""
+    if reason not in _STOP_CODES:
+        raise ValueError(f"unknown stop reason {reason!r}")
+    if _STOP_CODES[reason] > _STOP_CODES.get(_stop_request[0], 0):
+        _stop_request[0] = reason
 
 
 def lock_run(out_dir: Path, resume: Path | None):
@@ -917,5 +970,6 @@ def train(config: TrainConfig, out_dir: Path, resume: Path | None = None,
     try:
         return Trainer(config, out_dir, resume=resume, on_event=on_event, processes=processes).run()
     finally:
+        _stop_request[0] = None  # answered (or the run failed): the next run in this process starts clean
         if lock is not None:
             lock.release()

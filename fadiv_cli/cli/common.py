@@ -158,10 +158,13 @@ def stderr_console():
     return Console(stderr=True)
 
 
-def stop_on_signals() -> None:
+def stop_on_signals(ask=None) -> None:
     """Ctrl-C and `kill -INT` raise KeyboardInterrupt, SIGTERM raises `Terminated` (a KeyboardInterrupt):
     a render stops as after Ctrl-C. SIGINT is reset to Python's handler because a shell that starts a
-    command in the background (`fadiv render ... &` in a script) makes it ignore SIGINT."""
+    command in the background (`fadiv render ... &` in a script) makes it ignore SIGINT.
+
+    With `ask` (e.g. `fadiv_cli.train.request_stop`) the signals raise nothing: `ask("interrupted")`
+    or `ask("terminated")` is called and the job stops where it can."""
     import signal
     import threading
 
@@ -173,8 +176,12 @@ def stop_on_signals() -> None:
     def _term(signum, frame):
         raise Terminated()
 
-    signal.signal(signal.SIGINT, signal.default_int_handler)
-    signal.signal(signal.SIGTERM, _term)
+    if ask is not None:
+        signal.signal(signal.SIGINT, lambda signum, frame: ask("interrupted"))
+        signal.signal(signal.SIGTERM, lambda signum, frame: ask("terminated"))
+    else:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        signal.signal(signal.SIGTERM, _term)
     ignore_file_size_signal()
 
 

@@ -38,15 +38,27 @@ def ffmpeg() -> str | None:
 
 
 def world_size() -> int:
-    return int(os.environ.get("WORLD_SIZE", "1"))
+    return processes().world_size
 
 
 def processes():
-    """This training process's `fadiv_cli.train.Processes` (rank, world size, local rank)."""
+    """This training process's `fadiv_cli.train.Processes` (rank, world size, local rank), or
+    BadOptionError when they are not whole numbers with 0 <= RANK < WORLD_SIZE, LOCAL_RANK >= 0."""
+    from fadiv_cli.errors import BadOptionError
+    from fadiv_cli.textio import shorten
     from fadiv_cli.train import Processes
 
-    return Processes(rank=int(os.environ.get("RANK", "0")), world_size=world_size(),
-                     local_rank=int(os.environ.get("LOCAL_RANK", "0")))
+    raw = {k: os.environ.get(k, d) for k, d in (("RANK", "0"), ("WORLD_SIZE", "1"), ("LOCAL_RANK", "0"))}
+    try:
+        rank, world, local = (int(raw[k]) for k in ("RANK", "WORLD_SIZE", "LOCAL_RANK"))
+    except ValueError:
+        rank, world, local = -1, 0, -1
+    if not (world >= 1 and 0 <= rank < world and local >= 0):
+        shown = " ".join(f"{k}={shorten(v, 20)}" for k, v in raw.items())
+        raise BadOptionError(f"{shown} is not a place in a process group (whole numbers, 0 <= RANK < WORLD_SIZE): "
+                             "start distributed training with torchrun, which sets them, or unset them for one "
+                             "process")
+    return Processes(rank=rank, world_size=world, local_rank=local)
 
 
 def memory_limit() -> int | None:

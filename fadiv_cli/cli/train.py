@@ -94,14 +94,16 @@ def train_cmd(preset, config_file, print_config, out, resume, allow_ssim_loss, *
     from fadiv_cli.cli import env
     from fadiv_cli.cli.common import current_model_name
     from fadiv_cli.errors import FadivError
-    from fadiv_cli.train import prepare_run, train
+    from fadiv_cli.train import prepare_run, request_stop, train
 
     overrides = {_FIELDS[opt]: str(v) if opt in _PATH_OPTIONS else v for opt, v in flags.items() if v is not None}
     if "batch_size" in overrides and "global_batch_size" not in overrides:
         overrides["global_batch_size"] = 0  # an explicit per-process batch replaces a preset's total
-    world_size = env.world_size()
+    processes = env.processes()  # RANK, WORLD_SIZE, LOCAL_RANK checked once, before any work
+    world_size = processes.world_size
     if print_config:
-        _print_config(out, preset, config_file, resume, overrides, world_size)
+        if processes.rank == 0:  # under torchrun: printed once, not once per process
+            _print_config(out, preset, config_file, resume, overrides, world_size)
         return
     if out is None:
         raise click.UsageError("Missing option '-o' / '--out' (the run folder).")
@@ -110,8 +112,10 @@ def train_cmd(preset, config_file, print_config, out, resume, allow_ssim_loss, *
     config, resume_path = prepare_run(out, config_file=config_file, resume=resume, overrides=overrides,
                                       preset=preset, allow_ssim_loss=allow_ssim_loss, world_size=world_size)
     current_model_name(config.variant)  # a former name (option, config file or checkpoint): the one-line note
-    stop_on_signals()  # SIGTERM as Ctrl-C: the trainer saves a checkpoint (exit 143, Ctrl-C 130)
-    processes = env.processes()
+    # SIGTERM as Ctrl-C: the trainer saves a checkpoint (exit 143, Ctrl-C 130); under DDP the signal is a
+    # stop request the ranks agree on before the next step (raised mid-step, a rank would leave the others
+    # waiting in a collective)
+    stop_on_signals(ask=request_stop if world_size > 1 else None)
     report = _Report(config, is_main=processes.rank == 0)
     last = out / "checkpoints" / "last.safetensors"
     with report.progress:
