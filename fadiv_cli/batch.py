@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -110,7 +111,7 @@ def shard(items: list, k: int, n: int) -> list:
 class SceneResult:
     scene: str
     path: str
-    status: str  # "done", "skipped" (already complete), "failed"
+    status: str  # "done", "skipped" (already complete), "failed", "interrupted" (Ctrl-C or SIGTERM: see error)
     frames: int = 0
     rendered: int = 0
     seconds: float = 0.0
@@ -132,6 +133,7 @@ def write_report(path: Path, results: list[SceneResult], meta: dict) -> None:
     data["failed"] = sum(r.status == "failed" for r in results)
     data["done"] = sum(r.status == "done" for r in results)
     data["skipped"] = sum(r.status == "skipped" for r in results)
+    data["interrupted"] = sum(r.status == "interrupted" for r in results)
     _write_json(Path(path), data)
 
 
@@ -169,13 +171,60 @@ def run_batch(scenes: list[Path], root: Path, out: Path, settings: "BatchSetting
         run.results.append(res)
         run.interrupted = res.error in ("interrupted", "terminated")
         if html is not None:
-            html.add(res, out / key)
+            try:
+                html.add(res, out / key)
+            except KeyboardInterrupt as e:  # stopped while drawing the preview: the report is still written
+                _stopped_after_render(res, out / key, e)
+                run.interrupted = True
         if on_scene is not None:
             on_scene(res)
         write_report(report_path, run.results, meta)
         if run.interrupted:
             break
     return run
+
+
+def _stopped_after_render(res: SceneResult, sdir: Path, e: KeyboardInterrupt) -> None:
+    """A scene whose frames are complete but whose preview a stop cut: recorded as interrupted (not
+    failed), and its done.json removed so that the re-run draws the preview (its frames are kept)."""
+    res.status = "interrupted"
+    res.error = "terminated" if getattr(e, "exit_code", 130) == 143 else "interrupted"
+    res.warnings = list(res.warnings) + ["stopped while its preview was drawn: every frame is complete; re-run the "
+                                         "same command to draw the preview"]
+    (Path(sdir) / "done.json").unlink(missing_ok=True)
+
+
+_SHARD_REPORT = re.compile(r"^batch_report_(\d+)_of_(\d+)\.json$")
+
+
+def merge_shard_reports(out: Path) -> tuple[Path, dict]:
+    """OUTDIR/batch_report.json from the shards' reports batch_report_K_of_N.json there (N: that of
+    the newest one), with the shards found and those still missing; returns (its path, its content).
+    Each task of a job array can call it when it ends: the last one leaves the whole picture."""
+    out = Path(out)
+    found: dict[int, dict[int, Path]] = {}
+    for p in sorted(out.glob("batch_report_*_of_*.json")):
+        m = _SHARD_REPORT.match(p.name)
+        if m:
+            found.setdefault(int(m.group(2)), {})[int(m.group(1))] = p
+    if not found:
+        raise OutputError(f"no shard report (batch_report_K_of_N.json) in {out}: run fadiv batch --shard K/N first")
+    n = max(found, key=lambda n: max(p.stat().st_mtime for p in found[n].values()))
+    scenes, shards = [], []
+    for k in sorted(found[n]):
+        try:
+            data = json.loads(found[n][k].read_text())
+        except (OSError, ValueError):
+            continue  # being written: the next merge takes it
+        shards.append(k)
+        scenes += data.get("scenes", []) if isinstance(data, dict) else []
+    merged = {"output": str(out), "shards": f"{len(shards)} of {n}", "shards_reported": shards,
+              "shards_missing": [k for k in range(1, n + 1) if k not in shards], "scenes": scenes}
+    for status in ("failed", "done", "skipped", "interrupted"):
+        merged[status] = sum(sc.get("status") == status for sc in scenes)
+    path = out / "batch_report.json"
+    _write_json(path, merged)
+    return path, merged
 
 
 @dataclass(frozen=True)
@@ -242,7 +291,8 @@ def render_scene(scene: Path, key: str, sdir: Path, settings: BatchSettings, mod
             res.scale, res.warnings = prev.get("scale"), list(prev.get("warnings", []))
         else:
             _render_into(scene, sdir, settings, model_name, run_job, options, res)
-    except KeyboardInterrupt as e:
+    except KeyboardInterrupt as e:  # stopped, not failed: its finished frames are kept for the re-run
+        res.status = "interrupted"
         res.error = "terminated" if getattr(e, "exit_code", 130) == 143 else "interrupted"
     except FadivError as e:
         res.error = str(e)

@@ -519,3 +519,51 @@ def test_an_empty_shard_succeeds_with_a_note(tmp_path, monkeypatch):
     assert model.calls == 0
     r = invoke("batch", tmp_path / "empty_root_missing", "-o", tmp_path / "out2")
     assert r.exit_code == 1  # no scenes at all is still an error
+
+
+def test_a_batch_stopped_while_drawing_a_preview_reports_and_draws_it_on_the_rerun(tmp_path, monkeypatch):
+    import fadiv_cli.report as report_mod
+    from fadiv_cli.errors import Terminated
+
+    model = StandIn(name="mean")
+    monkeypatch.setattr(batch_cli, "load_model", lambda *a, **k: model)
+    write_tiny_scene(tmp_path / "scenes" / "a", seed=1)
+    drawn = report_mod.batch_preview
+
+    def stopped(*a, **k):
+        raise Terminated()
+
+    monkeypatch.setattr(report_mod, "batch_preview", stopped)
+    out = tmp_path / "out"
+    r = invoke("batch", tmp_path / "scenes", "-o", out, "-n", "2", "--json")
+    assert r.exit_code == 143, r.output
+    rep = json.loads((out / "batch_report.json").read_text())
+    assert (rep["scenes"][0]["status"], rep["scenes"][0]["error"], rep["failed"]) == ("interrupted", "terminated", 0)
+    assert '"interrupted": 1' in r.output  # the report on stdout too
+    assert sorted(p.name for p in (out / "a" / "frames").iterdir()) == ["000000.png", "000001.png"]
+    monkeypatch.setattr(report_mod, "batch_preview", drawn)
+    r = invoke("batch", tmp_path / "scenes", "-o", out, "-n", "2", "--json")
+    assert r.exit_code == 0, r.output
+    scene = json.loads((out / "batch_report.json").read_text())["scenes"][0]
+    assert (scene["status"], scene["rendered"]) == ("done", 0)  # its frames kept, its preview drawn now
+    assert (out / "a" / "preview.png").is_file()
+
+
+def test_eval_save_into_the_scenes_folder_never_replaces_a_photo(tiny_scene, tmp_path):
+    folder = tiny_scene.parent
+    before = {p.name: p.read_bytes() for p in folder.iterdir()}
+    r = invoke("eval", tiny_scene, "--inputs", "v0,v2", "--targets", "v1", "--save", folder, "-m", "nearest")
+    assert r.exit_code == 1, r.output
+    assert r.output == (f"Error: --save {folder}: the comparison v1.png would replace the scene's image "
+                        f"{folder / 'v1.png'}: give --save a folder of its own\n")
+    assert {p.name: p.read_bytes() for p in folder.iterdir()} == before
+
+
+def test_a_bad_memory_limit_stops_a_batch_before_any_scene(tmp_path, monkeypatch):
+    model = StandIn(name="mean")
+    monkeypatch.setattr(batch_cli, "load_model", lambda *a, **k: model)
+    write_tiny_scene(tmp_path / "scenes" / "a", seed=1)
+    r = invoke("batch", tmp_path / "scenes", "-o", tmp_path / "out", "-n", "2", env={"FADIV_MEMORY_LIMIT": "lots"})
+    assert r.exit_code == 2, r.output
+    assert r.output == "Error: FADIV_MEMORY_LIMIT='lots' is not a size: use e.g. 8G or 512M\n"
+    assert model.calls == 0 and not (tmp_path / "out").exists()

@@ -111,7 +111,7 @@ def test_max_hours_is_one_decision_with_a_checkpoint_and_the_global_mean_loss(tm
 
 
 @pytest.mark.slow
-def test_sigterm_to_every_rank_stops_them_after_one_step_with_a_checkpoint(tmp_path):
+def test_sigterm_to_a_rank_stops_every_rank_after_the_same_step_with_a_checkpoint(tmp_path):
     from fadiv_cli.train import load_state
 
     run = tmp_path / "run"
@@ -121,8 +121,7 @@ def test_sigterm_to_every_rank_stops_them_after_one_step_with_a_checkpoint(tmp_p
         assert all(p.poll() is None for p in procs), [p.communicate() for p in procs]
         assert time.monotonic() - t0 < 180, "training did not start"
         time.sleep(0.1)
-    for p in procs:  # as torchrun passes a SIGTERM (a scheduler's time limit) on to every worker
-        p.send_signal(signal.SIGTERM)
+    procs[1].send_signal(signal.SIGTERM)  # one rank told to stop: every rank stops (torchrun tells them all)
     codes, out = finish(procs)
     assert codes == [143, 143], out
     assert "Terminated." in out[0][1] and "Traceback" not in out[0][1] + out[1][1]

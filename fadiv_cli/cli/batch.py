@@ -13,6 +13,7 @@ from fadiv_cli.cli.common import (
     depth_range_options,
     views_option,
     load_model,
+    memory_limit,
     model_options,
     model_settings,
     parse_views_count,
@@ -26,8 +27,15 @@ from fadiv_cli.cli.common import (
 @click.argument("root", type=click.Path(file_okay=False))
 @click.option("-t", "--trajectory", default="interpolate", show_default=True, metavar="FILE|NAME",
               help="Trajectory for every scene (file or built-in name).")
-@click.option("-o", "--output", "outdir", required=True, type=click.Path(file_okay=False),
-              help="Output folder; each scene goes to OUTDIR/<scene>/frames/ (and video.mp4 with --video).")
+@click.option("-o", "--output", "outdir", default=None, type=click.Path(file_okay=False),
+              help="Output folder; each scene goes to OUTDIR/<scene>/frames/ (and video.mp4 with --video). "
+                   "Required unless --count.")
+@click.option("--merge-reports", is_flag=True,
+              help="Merge the shards' reports OUTDIR/batch_report_K_of_N.json into OUTDIR/batch_report.json "
+                   "(the shards found and those missing) and exit.")
+@click.option("--count", is_flag=True,
+              help="Print the number of scenes under ROOT (e.g. the size of a job array: sbatch --array=1-N) "
+                   "and exit.")
 @views_option(help="Input views for every scene (default: each scene's inputs, else a pair chosen to fit the "
               "trajectory, as for `fadiv render`).")
 @click.option("-n", "--num-frames", type=click.IntRange(min=0), default=None, help="Override the trajectory's frame count.")
@@ -52,8 +60,8 @@ from fadiv_cli.cli.common import (
               help="Draw OUTDIR/<scene>/preview.png (cameras, trajectory, frames) for the HTML report "
                    "OUTDIR/report.html (needs matplotlib; without it the report says so).")
 @model_options
-def batch_cmd(root, trajectory, outdir, views, num_frames, fps, crf, frame_format, video, depth, cameras_format,
-              near, far, scale,
+def batch_cmd(root, trajectory, outdir, merge_reports, count, views, num_frames, fps, crf, frame_format, video, depth,
+              cameras_format, near, far, scale,
               batch_size, shard, report, as_json, preview, model_name, checkpoint, allow_untrained, precision,
               mixed_scale, device):
     """Render every scene found under ROOT into OUTDIR/<scene>/.
@@ -65,7 +73,25 @@ def batch_cmd(root, trajectory, outdir, views, num_frames, fps, crf, frame_forma
     from fadiv_cli.cli.render import check_render_options, no_depth_error
     from fadiv_cli.depth_range import DepthRange
 
+    if count:
+        from fadiv_cli.batch import discover_scenes
+
+        click.echo(len(discover_scenes(Path(root))))
+        return
+    if outdir is None:
+        raise click.UsageError("Missing option '-o' / '--output'.")
+    if merge_reports:
+        from fadiv_cli.batch import merge_shard_reports
+
+        path, merged = merge_shard_reports(Path(outdir))
+        click.echo(f"{path}: shards {merged['shards']}, {merged['done'] + merged['skipped']} scene(s) complete, "
+                   f"{merged['failed']} failed, {merged['interrupted']} interrupted"
+                   + (f"; missing shards {merged['shards_missing']}" if merged["shards_missing"] else ""), err=True)
+        if as_json:
+            click.echo(path.read_text())
+        return
     stop_on_signals()
+    memory_limit()  # FADIV_MEMORY_LIMIT checked once, before any scene (not failing each of them)
     DepthRange.from_options(near, far)
     if depth:  # a model without depth is refused before the output folder is made
         check_render_options(near, far, False, False, views, model_name, checkpoint, False, True)

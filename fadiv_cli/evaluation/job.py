@@ -136,6 +136,10 @@ def prepare_eval_job(scene: str, inputs: str | None, targets: str | None, *, cro
     if size is not None:
         in_views, tg_views = [v.resized(*size) for v in in_views], [v.resized(*size) for v in tg_views]
     check_crop(crop, tg_views)
+    if save is not None:  # a comparison never replaces one of the scene's images (--save into its folder)
+        from fadiv_cli.evaluation.targets import ComparisonSaver
+
+        ComparisonSaver(save, sc, tg_views)
     return EvalJob(scene_arg=str(scene), scene=sc, inputs=in_views, targets=tg_views, crop=crop, save=save,
                    depth_range=depth_range, size=size)
 

@@ -8,6 +8,7 @@ closest to the target (`fadiv_cli.models.nearest`), unwarped, resized to the tar
 from __future__ import annotations
 
 import math
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -141,9 +142,18 @@ class ComparisonSaver:
     """An `on_prediction` callback that writes <folder>/<target name>.png: `comparison_image` of the
     prediction and the photo, each file written whole or not at all. `saved` lists the paths."""
 
-    def __init__(self, folder: Path):
+    def __init__(self, folder: Path, scene=None, targets: list[View] | None = None):
+        """With `scene` and `targets`: refuse (OutputError, before any work) a folder where a comparison
+        would replace one of the scene's images (--save into the scene's own folder)."""
         self.folder = Path(folder)
         self.saved: list[str] = []
+        if scene is not None and targets:
+            images = {os.path.realpath(v.image_path) for v in scene.views}
+            for t in targets:
+                p = self.folder / f"{t.name}.png"
+                if os.path.realpath(p) in images:
+                    raise OutputError(f"--save {folder}: the comparison {p.name} would replace the scene's image "
+                                      f"{p}: give --save a folder of its own")
 
     def __call__(self, i: int, view: View, pred: torch.Tensor) -> None:
         path = self.folder / f"{view.name}.png"
