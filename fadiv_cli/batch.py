@@ -51,8 +51,22 @@ def batch_scenes(root: Path, out: Path, k: int, n: int) -> list[Path]:
     found = discover_scenes(root)
     if not found:
         raise BadOptionError(f"no scene found under {root}" + (f" in shard {k}/{n}" if n > 1 else ""))
+    check_outputs_outside_scenes(root, out, found)
     make_folder(out)
     return shard(found, k, n)  # empty for a shard past the last scene (a job array larger than needed)
+
+
+def check_outputs_outside_scenes(root: Path, out: Path, scenes: list[Path]) -> None:
+    """Refuse an OUTDIR whose scene folders OUTDIR/<scene>/ would be the scenes' own folders (OUTDIR =
+    ROOT): frames/, preview.png, video.mp4 and done.json would go among the inputs (a RealEstate10k
+    sequence's: into its frames folder)."""
+    from fadiv_cli.jobstate import real_path
+
+    for scene in scenes:
+        own = Path(scene).with_suffix("") if Path(scene).suffix == ".txt" else Path(scene)
+        if real_path(Path(out) / scene_key(root, scene)) == real_path(own):
+            raise OutputError(f"output folder {out} would put the outputs of scene {scene} into its own folder "
+                              f"{own}: give -o a folder outside {root}")
 
 
 def empty_shard_note(root: Path, k: int, n: int) -> str:

@@ -849,8 +849,10 @@ class Trainer:
 
         keys = sorted(terms)
         t = torch.tensor([float(loss.detach())] + [float(terms[k]) for k in keys], dtype=torch.float64)
-        dist.all_reduce(t)  # SUM (gloo and nccl both take float64 on the CPU / GPU as given)
-        t /= self.world_size
+        if self.device.type == "cuda":  # nccl reduces GPU tensors only
+            t = t.to(self.device)
+        dist.all_reduce(t)  # SUM
+        t = t.cpu() / self.world_size
         return float(t[0]), {k: float(v) for k, v in zip(keys, t[1:].tolist())}
 
     def _stop_reason(self) -> str | None:
@@ -869,7 +871,7 @@ class Trainer:
         if self.device.type == "cuda":
             flags = flags.to(self.device)
         dist.all_reduce(flags, op=dist.ReduceOp.MAX)
-        late, asked = int(flags[0]), int(flags[1])
+        late, asked = (int(v) for v in flags.cpu())
         if asked:
             return next(k for k, v in _STOP_CODES.items() if v == asked)
         return "time limit" if late else None

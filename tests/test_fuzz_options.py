@@ -135,3 +135,29 @@ def test_batch_options_give_a_report_or_one_error_line_before_any_work(scene, tm
     check(r, wrote_nothing_on_refusal=True, out=out)
     if r.exit_code == 2:
         assert model.calls == 0  # refused before any scene was rendered
+
+
+TRAIN_OPTIONS = {
+    "--lr": NUMBERS, "--max-hours": NUMBERS, "--synthetic-fraction": NUMBERS, "--extrapolation-prob": NUMBERS,
+    "--loss-l1": NUMBERS, "--loss-ssim": NUMBERS, "--width": WHOLE, "--height": WHOLE, "--batch-size": WHOLE,
+    "--global-batch-size": WHOLE, "--iterations": WHOLE, "--checkpoint-every": WHOLE, "--seed": WHOLE,
+    "--threads": WHOLE, "--device": ["auto", "cpu", "cuda", "gpu"], "--precision": ["auto", "fp32", "fp64"],
+    "--variant": ["plane-select-tiny", "fadiv-default", "nope", ""],
+}
+TRAIN_ENV = {"WORLD_SIZE": ["1", "2", "0", "-1", "x", ""], "RANK": ["0", "1", "5", "-1", "x"]}
+
+
+@settings(max_examples=FAST, deadline=None, database=None, derandomize=True,
+          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@given(names=st.lists(st.sampled_from(sorted(TRAIN_OPTIONS)), min_size=1, max_size=3, unique=True),
+       data=st.data())
+def test_train_options_and_process_variables_give_settings_or_one_error_line(names, data):
+    args = []
+    for name in names:
+        args += [name, data.draw(st.sampled_from(TRAIN_OPTIONS[name]))]
+    env = {k: data.draw(st.sampled_from(v)) for k, v in TRAIN_ENV.items() if data.draw(st.booleans())}
+    r = CliRunner().invoke(cli, ["train", "--print-config", *args], env=env)
+    assert r.exception is None or isinstance(r.exception, SystemExit), repr(r.exception)
+    assert r.exit_code in (0, 1, 2), (r.exit_code, r.output[-2000:])
+    if r.exit_code:
+        assert len([ln for ln in r.output.splitlines() if ln.startswith("Error: ")]) == 1, r.output[-2000:]

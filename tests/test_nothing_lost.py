@@ -567,3 +567,16 @@ def test_a_bad_memory_limit_stops_a_batch_before_any_scene(tmp_path, monkeypatch
     assert r.exit_code == 2, r.output
     assert r.output == "Error: FADIV_MEMORY_LIMIT='lots' is not a size: use e.g. 8G or 512M\n"
     assert model.calls == 0 and not (tmp_path / "out").exists()
+
+
+def test_a_batch_into_its_own_root_is_refused_before_any_work(tmp_path, monkeypatch):
+    model = StandIn(name="mean")
+    monkeypatch.setattr(batch_cli, "load_model", lambda *a, **k: model)
+    write_tiny_scene(tmp_path / "scenes" / "a", seed=1)
+    before = sorted(p.name for p in (tmp_path / "scenes" / "a").iterdir())
+    r = invoke("batch", tmp_path / "scenes", "-o", tmp_path / "scenes", "-n", "2")
+    assert r.exit_code == 1, r.output
+    assert r.output == (f"Error: output folder {tmp_path / 'scenes'} would put the outputs of scene "
+                        f"{tmp_path / 'scenes' / 'a'} into its own folder {tmp_path / 'scenes' / 'a'}: give -o a "
+                        f"folder outside {tmp_path / 'scenes'}\n")
+    assert sorted(p.name for p in (tmp_path / "scenes" / "a").iterdir()) == before and model.calls == 0

@@ -194,20 +194,25 @@ def _decode_jpeg(path: Path, buf: np.ndarray):
 
     import cv2
 
-    with tempfile.TemporaryFile() as err:
-        try:
-            sys.stderr.flush()
-        except (OSError, ValueError):
-            pass
+    try:
         saved = os.dup(2)
-        try:
+    except OSError:  # no stderr to listen on (closed): decode as is
+        return cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
+    try:
+        with tempfile.TemporaryFile() as err:
+            try:
+                sys.stderr.flush()
+            except (OSError, ValueError):
+                pass
             os.dup2(err.fileno(), 2)
-            arr = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
-        finally:
-            os.dup2(saved, 2)
-            os.close(saved)
-        err.seek(0)
-        text = err.read().decode("utf-8", "replace")
+            try:
+                arr = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
+            finally:
+                os.dup2(saved, 2)
+            err.seek(0)
+            text = err.read().decode("utf-8", "replace")
+    finally:
+        os.close(saved)
     said = next((ln.strip() for ln in text.splitlines() if any(k in ln for k in _JPEG_CORRUPT)), None)
     if said is not None:
         raise ImageError(f"image {path} is corrupt (libjpeg: {said[:120]}): it would decode partly grey: copy or "
