@@ -81,7 +81,7 @@ def ffmpeg_exe() -> str:
         )
     problem = _ffmpeg_problem(exe)
     if problem:
-        src = next((f"{k}={exe}" for k in ("FADIV_FFMPEG", "IMAGEIO_FFMPEG_EXE") if os.environ.get(k) == exe), exe)
+        src = f"FADIV_FFMPEG={exe}" if _FFMPEG is not None else f"ffmpeg {exe}"
         raise ResourceError(f"{src} is not a working ffmpeg ({problem}), so no video can be written: point it at "
                             "an ffmpeg with libx264 (or unset it), or write frames instead with -o DIR/")
     return exe

@@ -218,7 +218,9 @@ def test_an_encoder_that_stops_without_a_word_mid_video_is_an_error(tmp_path, mo
     exe.write_text('#!/bin/sh\nfor a; do last=$a; done\nif [ "$last" = -version ]; then echo "ffmpeg version x"; '
                    "fi\nexit 0\n")
     exe.chmod(0o755)
-    monkeypatch.setenv("FADIV_FFMPEG", str(exe))
+    import fadiv_cli.writers as writers
+
+    monkeypatch.setattr(writers, "_FFMPEG", str(exe))
     w = VideoWriter(tmp_path / "v.mp4").open()
     with pytest.raises(OutputError, match=f"ffmpeg \\({exe}\\) stopped without a word before taking every frame"):
         for i in range(50):
@@ -290,12 +292,17 @@ def test_train_answers_sigterm_as_render_does(handlers_restored, monkeypatch, tm
     import signal
 
     import fadiv_cli.train as train_mod
-    from fadiv_cli.cli.train import _stop_cleanly_on_signals
+    from fadiv_cli.cli.common import stop_on_signals
     from fadiv_cli.errors import Terminated
 
-    _stop_cleanly_on_signals()
+    stop_on_signals()
     with pytest.raises(Terminated):
         signal.raise_signal(signal.SIGTERM)
+    asked = []
+    stop_on_signals(ask=asked.append)  # under DDP: a stop request, nothing raised mid-step
+    signal.raise_signal(signal.SIGTERM)
+    signal.raise_signal(signal.SIGINT)
+    assert asked == ["terminated", "interrupted"]
 
     def stopped(*a, **k):
         signal.raise_signal(signal.SIGTERM)

@@ -13,7 +13,6 @@ from fadiv_cli.cli.common import (
     depth_range_options,
     views_option,
     load_model,
-    memory_limit,
     model_options,
     model_settings,
     parse_views_count,
@@ -91,7 +90,9 @@ def batch_cmd(root, trajectory, outdir, merge_reports, count, views, num_frames,
             click.echo(path.read_text())
         return
     stop_on_signals()
-    memory_limit()  # FADIV_MEMORY_LIMIT checked once, before any scene (not failing each of them)
+    from fadiv_cli.cli import env
+
+    env.memory_limit()  # FADIV_MEMORY_LIMIT checked once, before any scene (not failing each of them)
     DepthRange.from_options(near, far)
     if depth:  # a model without depth is refused before the output folder is made
         check_render_options(near, far, False, False, views, model_name, checkpoint, False, True)

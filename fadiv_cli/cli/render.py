@@ -88,7 +88,9 @@ def render_cmd(scene, trajectory, output, views, frames_dir, num_frames, fps, cr
     from fadiv_cli.report import check_report_path
 
     stop_on_signals()
-    memory_limit()  # FADIV_MEMORY_LIMIT checked before any work
+    from fadiv_cli.cli import env
+
+    env.memory_limit()  # FADIV_MEMORY_LIMIT checked before any work
     view_count = check_render_options(near, far, resume, overwrite, views, model_name, checkpoint,
                                       bool(masks_dir or mask_video), bool(depth_dir or depth_video))
     report_path = check_report_path(report, overwrite=overwrite or resume)
