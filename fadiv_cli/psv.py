@@ -182,6 +182,7 @@ class PlaneWarper:
         # pixels that fall outside; BORDER_REPLICATE itself is several times slower there.
         self.padded = np.pad(src, ((0, 0), (0, 0), (1, 1), (1, 1)), mode="edge")  # (V, 3, H_in + 2, W_in + 2)
         self.Ms = self.homs.numpy()
+        self._rgba = None  # (V, H_in + 2, W_in + 2, 4): the padded channels and a mask, for `warp_rgba`
         self.behind = _behind_planes(self.homs, self.W, self.H).numpy()
 
     def warp_mask(self, b: int, v: int, d: int, mask: np.ndarray) -> None:
@@ -223,10 +224,119 @@ class PlaneWarper:
                 np.multiply(vol[v, i], val[v, i, 0], out=vol[v, i])
 
 
-def plane_warper(images: torch.Tensor, sources: list[Camera], target: Camera, depths: torch.Tensor) -> PlaneWarper:
-    """The `PlaneWarper` of one target camera (arguments as `plane_sweep`'s, images on the CPU)."""
+    def warp_rgba(self, d0: int, d1: int, out: np.ndarray, b: int = 0, soft: bool = False) -> None:
+        """Planes d0..d1-1 of every view of target b into out (V, n, 4, H, W) float32, n >= d1 - d0:
+        the colours (channels 0-2) and the validity (channel 3) from one cv2 call per (view, plane)
+        of all four channels at once, instead of four.
+
+        The colours are `warp`'s; the validity is a bilinear warp of a mask that is 1 on the input
+        and 0 on its one-pixel border: thresholded at 1/2 (the default) it is along the input's edges
+        exactly `warp`'s [-0.5, W_in - 0.5] test (within half a pixel of its corners a little
+        stricter), and the colours are zero where it is 0. With `soft` it is left as it is, ramping
+        from 1 to 0 over the pixel beyond that interval, and the colours there are not zeroed
+        (finite: the border pixel blended with zero), for a caller that weighs them by it.
+        """
+        import cv2
+
+        if self._rgba is None:
+            rgba = np.zeros(self.padded.shape[:1] + self.padded.shape[2:] + (4,), np.float32)  # (V, H_in + 2, W_in + 2, 4)
+            rgba[..., :3] = self.padded.transpose(0, 2, 3, 1)
+            rgba[:, 1:-1, 1:-1, 3] = 1.0
+            self._rgba = rgba
+        tmp = np.empty((self.H, self.W, 4), np.float32)
+        for v in range(out.shape[0]):
+            for i, d in enumerate(range(d0, d1)):
+                M = self.Ms[b, v, d]
+                cv2.warpPerspective(self._rgba[v], _PADDED_FROM_SRC @ M, (self.W, self.H), dst=tmp,
+                                   flags=_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+                cv2.mixChannels([tmp], list(out[v, i]), [0, 0, 1, 1, 2, 2, 3, 3])
+                if self.behind[b, v, d]:
+                    out[v, i, 3] *= _front_mask(M, self.W, self.H)
+        if not soft:
+            t = torch.from_numpy(out[:, : d1 - d0])
+            alpha = t[:, :, 3]
+            alpha.copy_(alpha >= 0.5)
+            t[:, :, :3].mul_(alpha[:, :, None])
+
+
+def plane_warper(images: torch.Tensor, sources: list[Camera], target: Camera, depths: torch.Tensor,
+                 scale: int = 1) -> PlaneWarper:
+    """The `PlaneWarper` of one target camera (arguments as `plane_sweep`'s, images on the CPU).
+
+    With `scale` s > 1 the warps are those of the images and the target shrunk s times (area
+    average; sizes rounded up, cameras `Camera.scaled`): the planes of a PSV at 1/s resolution for
+    s^2 times less work than shrinking the full-resolution warps.
+    """
     _check_inputs(images, sources, [target], depths)
+    if scale > 1:
+        images, sources = shrink_views(images, sources, scale)
+        target = target.scaled(-(-target.width // scale), -(-target.height // scale))
     return PlaneWarper(images, plane_homographies(sources, [target], depths), target.width, target.height)
+
+
+def shrink_views(images: torch.Tensor, sources: list[Camera], scale: int) -> tuple[torch.Tensor, list[Camera]]:
+    """Images (V, 3, H, W) shrunk `scale` times (cv2 area average, sizes rounded up) and their cameras."""
+    import cv2
+
+    h_in, w_in = images.shape[-2:]
+    w, h = -(-w_in // scale), -(-h_in // scale)
+    src = images.detach().to(torch.float32).cpu().numpy()
+    small = np.stack([[cv2.resize(ch, (w, h), interpolation=cv2.INTER_AREA) for ch in im] for im in src])
+    return torch.from_numpy(small), [c.scaled(w, h) for c in sources]
+
+
+class PixelPlaneSampler:
+    """Colours of the input views at a plane chosen per target pixel (not one plane for the frame).
+
+    The plane z = d maps target pixel p to the source pixel of Hm p + b / d (`plane_homography_terms`),
+    so with the terms Hm p precomputed per pixel, a per-pixel inverse depth costs a few operations
+    per pixel and one `cv2.remap`. Bilinear, border pixels repeated within half a pixel, valid as in
+    the module docstring: the samples of `warp_plane` at that plane (to cv2's 1/32 px rounding).
+
+    Args:
+        images: (V, 3, H_in, W_in) on the CPU; sources: their cameras; target: the target camera.
+    """
+
+    def __init__(self, images: torch.Tensor, sources: list[Camera], target: Camera):
+        Ks, Rs, ts = stack_cameras(sources)
+        Kt, Rt, tt = stack_cameras([target])
+        Hm, b = plane_homography_terms(Ks, Rs, ts, Kt, Rt, tt)  # (V, 3, 3), (V, 3)
+        self.W, self.H = target.width, target.height
+        self.h_in, self.w_in = images.shape[-2:]
+        xs = torch.arange(self.W, dtype=torch.float64)[None, None, :]
+        ys = torch.arange(self.H, dtype=torch.float64)[None, :, None]
+        self.base = torch.stack([(Hm[:, r, 0, None, None] * xs + Hm[:, r, 2, None, None]).float()
+                                 + (Hm[:, r, 1, None, None] * ys).float() for r in range(3)], dim=1)  # (V, 3, H, W)
+        self.b = b.float()  # (V, 3)
+        src = images.detach().to(torch.float32).cpu().numpy().transpose(0, 2, 3, 1)  # (V, H_in, W_in, 3)
+        # the channels with one border pixel repeated, and a mask, 1 on the image and 0 on that
+        # border: bilinear samples of it are 1/2 or more exactly in the valid interval (along the
+        # edges; within half a pixel of the corners a little less), as in `PlaneWarper.warp_rgba`
+        rgba = np.zeros((src.shape[0], self.h_in + 2, self.w_in + 2, 4), np.float32)
+        rgba[..., :3] = np.pad(src, ((0, 0), (1, 1), (1, 1), (0, 0)), mode="edge")
+        rgba[:, 1:-1, 1:-1, 3] = 1.0
+        self.rgba = rgba
+
+    def sample(self, v: int, inv_depth: torch.Tensor, rows: slice, out: np.ndarray) -> torch.Tensor:
+        """View v's colours at target rows `rows` on the planes of inverse depths inv_depth (h, W)
+        into out (3, h, W) float32, and their validity (h, W) float32 (0 or 1), returned. The
+        colours are not zeroed where they are invalid (finite there: a caller weighs them by it)."""
+        import cv2
+
+        q = torch.addcmul(self.base[v, :, rows], self.b[v][:, None, None], inv_depth)  # (3, h, W)
+        z = q[2]
+        front = None if bool(z.min() > 1e-9) else z > 1e-9
+        if front is not None:
+            z = torch.where(front, z, torch.ones_like(z))
+        x, y = q[0].div_(z).add_(1.0), q[1].div_(z).add_(1.0)  # in the padded image
+        tmp = np.empty(x.shape + (4,), np.float32)  # per call: callers sample on several threads
+        cv2.remap(self.rgba[v], x.numpy(), y.numpy(), cv2.INTER_LINEAR, dst=tmp, borderMode=cv2.BORDER_CONSTANT)
+        alpha = np.empty(x.shape, np.float32)
+        cv2.mixChannels([tmp], [out[0], out[1], out[2], alpha], [0, 0, 1, 1, 2, 2, 3, 3])
+        valid = torch.from_numpy(alpha) >= 0.5
+        if front is not None:
+            valid &= front
+        return valid.float()
 
 
 _PADDED_FROM_SRC = np.array([[1.0, 0.0, 1.0], [0.0, 1.0, 1.0], [0.0, 0.0, 1.0]])

@@ -435,32 +435,41 @@ def _three_view_scene():
 
 @pytest.mark.parametrize("views,mode,threads", [(2, "soft", 2), (3, "soft", 1), (2, "hard", 1)])
 def test_render_without_the_psv_gives_forward_on_the_psv(views, mode, threads):
-    """`render` on the CPU warps a few planes at a time and folds them into a running soft-argmin;
-    it must give what `forward` gives on the whole PSV, with the plan's per-pixel plane bounds too."""
+    """`render` on the CPU warps the planes of the shrunk inputs for the costs and samples the
+    colours of each pixel's planes from the inputs; with the costs at full resolution it gives what
+    `forward` gives on the whole PSV (colours gathered from it), with the plan's per-pixel plane
+    bounds too, to cv2's rounding of sample positions (1/32 px). With the costs on views shrunk 2x
+    (the default) the costs differ a little (warps of shrunk views, not shrunk warps): the
+    renders still agree closely."""
     inputs, imgs = _three_view_scene()
     inputs, imgs = inputs[:views], imgs[:views]
     tgt = two_plane_camera(0.1 if views == 2 else 0.35)
-    model = ClassicRenderer(num_planes=24, window=11, mode=mode, threads=threads)
-    placement = model.place_planes(imgs, inputs, [tgt], plane_depths(2.5, 12.0, model.num_planes))
-    depths = placement.depths
-    assert placement.points is not None  # the bounds are in play
-    fused = model.render(imgs, inputs, [tgt], depths, placement)
-    psv = plane_sweep(imgs, inputs, [tgt], depths)
-    rng = depth_prior(model.config, placement.points, tgt, depths, tgt.height, tgt.width)[None]
-    ref = model(psv.volume, psv.valid, plane_range=rng)
-    assert (fused["rgb"] - ref["rgb"]).abs().max() < (2e-5 if mode == "soft" else 2e-3)
-    a, b = fused["plane_index"], ref["plane_index"]
-    assert torch.equal(a.isnan(), b.isnan())
-    assert (a - b).nan_to_num().abs().max() < 1e-3
+    for scale in (1, 2):
+        model = ClassicRenderer(num_planes=24, window=11, mode=mode, threads=threads, cost_scale=scale)
+        placement = model.place_planes(imgs, inputs, [tgt], plane_depths(2.5, 12.0, model.num_planes))
+        depths = placement.depths
+        assert placement.points is not None  # the bounds are in play
+        fused = model.render(imgs, inputs, [tgt], depths, placement)
+        psv = plane_sweep(imgs, inputs, [tgt], depths)
+        rng = depth_prior(model.config, placement.points, tgt, depths, tgt.height, tgt.width)[None]
+        ref = model(psv.volume, psv.valid, plane_range=rng)
+        diff = (fused["rgb"] - ref["rgb"]).abs()
+        a, b = fused["plane_index"], ref["plane_index"]
+        assert torch.equal(a.isnan(), b.isnan())
+        if scale == 1:
+            assert diff.max() < 5e-3 and diff.mean() < 2e-4
+            assert (a - b).nan_to_num().abs().max() < 2e-2
+        else:
+            assert diff.mean() < 3e-3 and psnr(fused["rgb"][0], ref["rgb"][0]) > 40.0
 
 
 def test_render_without_the_psv_fills_unsupported_pixels_like_forward():
     """Where no plane has enough support (a window the views barely share) both paths take the
     neighbours' plane and sample the views there: the PSV path from the volume, the other from the
-    input images directly."""
+    input images directly (with the costs at full resolution, so that both have the same costs)."""
     inputs, imgs = _three_view_scene()
     tgt = two_plane_camera(0.8)  # far beyond the inputs: a wide strip seen by one view only
-    model = ClassicRenderer(num_planes=12, window=11, min_support=0.9, threads=1, plan=False)
+    model = ClassicRenderer(num_planes=12, window=11, min_support=0.9, threads=1, plan=False, cost_scale=1)
     depths = plane_depths(2.5, 12.0, model.num_planes)
     fused = model.render(imgs[:2], inputs[:2], [tgt], depths)
     psv = plane_sweep(imgs[:2], inputs[:2], [tgt], depths)
@@ -471,7 +480,9 @@ def test_render_without_the_psv_fills_unsupported_pixels_like_forward():
 
 
 def test_online_soft_argmin_matches_the_softmax_over_all_planes():
-    from fadiv_cli.models.classic.cost import SoftArgmin as _SoftArgmin
+    """`cost.PlaneSums` folded plane by plane on two workers, then merged: the softmax over all
+    planes of the colours, and each pixel's best plane."""
+    from fadiv_cli.models.classic.cost import PlaneSums
 
     g = torch.Generator().manual_seed(3)
     D, H, W = 10, 6, 7
@@ -481,22 +492,18 @@ def test_online_soft_argmin_matches_the_softmax_over_all_planes():
     colour = torch.rand(D, 3, H, W, generator=g)
     parts = []
     for planes in ([0, 2, 4, 6, 8], [1, 3, 5, 7, 9]):  # two workers, chunks of one plane
-        acc = _SoftArgmin(H, W)
+        acc = PlaneSums(H, W)
         for d in planes:
-            lg = logits[d:d + 1].clone()
-            acc.rebase(lg.amax(dim=0))
-            rel = (lg[0] - acc.ref).clamp(min=-41)
-            w = rel.exp().masked_fill(rel < -40, 0.0)  # as _chunk_mix
-            acc.sum += w
-            acc.idx += w * d
-            acc.rgb += colour[d] * w
+            vol = torch.cat([colour[d], torch.ones(1, H, W)])[None, None]  # (V=1, n=1, 4, H, W)
+            acc.add(logits[d:d + 1].clone(), d, vol, [1.0])
         parts.append(acc)
-    acc = _SoftArgmin.total(parts)
+    acc = PlaneSums.total(parts)
     w = torch.softmax(logits, dim=0)  # NaN where every logit is -inf
     ok = torch.isfinite(logits).any(0)
-    assert torch.allclose((acc.idx / acc.sum)[ok], (w * torch.arange(D)[:, None, None]).sum(0)[ok], atol=1e-4)
-    assert torch.allclose((acc.rgb / acc.sum)[:, ok], (w[:, None] * colour).sum(0)[:, ok], atol=1e-5)
-    assert acc.ref[0, 0] == _SoftArgmin.NONE and float(acc.sum[0, 0]) == 0.0
+    assert torch.allclose((acc.rgb / acc.cnt)[:, ok], (w[:, None] * colour).sum(0)[:, ok], atol=1e-5)
+    assert torch.allclose(acc.cnt[ok], acc.sum[ok])
+    assert torch.equal(acc.arg[ok], logits.argmax(0)[ok])
+    assert acc.ref[0, 0] == PlaneSums.NONE and float(acc.sum[0, 0]) == 0.0
 
 
 def test_plane_warper_gives_the_planes_of_the_sweep():
@@ -512,9 +519,49 @@ def test_plane_warper_gives_the_planes_of_the_sweep():
     assert torch.equal(vol, psv.volume[0, :, 3:7]) and torch.equal(val, psv.valid[0, :, 3:7])
 
 
+def test_rgba_warps_and_per_pixel_planes_give_the_planes_of_the_sweep():
+    """`warp_rgba` (colour and validity in one warp) gives the sweep's planes: the colours exactly,
+    the validity but within half a pixel of the inputs' corners; the shrunk warper those of the
+    shrunk views; `PixelPlaneSampler` at one plane for every pixel the same plane, to cv2's 1/32 px
+    rounding of the sample positions, and a plane per pixel as well."""
+    from fadiv_cli.psv import PixelPlaneSampler, plane_warper, shrink_views
+
+    inputs, imgs = _three_view_scene()
+    tgt = two_plane_camera(0.3)
+    depths = plane_depths(2.5, 12.0, 7)
+    psv = plane_sweep(imgs, inputs, [tgt], depths, backend="cv2")
+    out = np.empty((3, 4, 4, tgt.height, tgt.width), np.float32)
+    plane_warper(imgs, inputs, tgt, depths).warp_rgba(3, 7, out)
+    rgba = torch.from_numpy(out)
+    same = rgba[:, :, 3:] == psv.valid[0, :, 3:7]
+    assert same.float().mean() > 0.999
+    assert (rgba[:, :, :3] - psv.volume[0, :, 3:7]).abs().amax(2, keepdim=True)[same].max() < 1e-5
+    small_imgs, small_cams = shrink_views(imgs, inputs, 2)
+    small_tgt = tgt.scaled(-(-tgt.width // 2), -(-tgt.height // 2))
+    ref = plane_sweep(small_imgs, small_cams, [small_tgt], depths, backend="cv2")
+    out = np.empty((3, 7, 4, small_tgt.height, small_tgt.width), np.float32)
+    plane_warper(imgs, inputs, tgt, depths, scale=2).warp_rgba(0, 7, out)
+    assert ((torch.from_numpy(out[:, :, :3]) - ref.volume[0]).abs() * ref.valid[0]).max() < 1e-6
+    sampler = PixelPlaneSampler(imgs, inputs, tgt)
+    col = np.empty((3, tgt.height, tgt.width), np.float32)
+    planes = torch.randint(0, 7, (tgt.height, tgt.width))
+    for v in range(3):
+        got = []
+        for d in range(7):
+            ok = sampler.sample(v, torch.full((tgt.height, tgt.width), 1.0 / float(depths[d])), slice(0, tgt.height), col)
+            both = (ok > 0) & (psv.valid[0, v, d, 0] > 0)
+            assert (ok != psv.valid[0, v, d, 0]).float().mean() < 1e-3
+            assert (torch.from_numpy(col) - psv.volume[0, v, d]).abs()[:, both].max() < 2e-2
+            got.append(torch.from_numpy(col.copy()))
+        mixed = sampler.sample(v, (1.0 / depths.float())[planes], slice(0, tgt.height), col)
+        expect = torch.stack(got).gather(0, planes[None, None].expand(1, 3, *planes.shape))[0]
+        assert (torch.from_numpy(col) - expect).abs()[:, mixed > 0].max() < 1e-5
+
+
 def test_cost_scale_renders_close_to_full_resolution_cost():
     """Costs on views shrunk 2x (window and shift alike): the two-plane scene still beats the
-    nearest input by far and stays near the full-resolution render; both paths agree."""
+    nearest input by far and stays near the full-resolution render; both paths agree closely (the
+    PSV path shrinks the warps, the other warps the shrunk views)."""
     inputs = [two_plane_camera(0.0), two_plane_camera(0.4)]
     imgs = torch.stack([render_two_planes(c) for c in inputs])
     tgt = two_plane_camera(0.2)
@@ -524,7 +571,7 @@ def test_cost_scale_renders_close_to_full_resolution_cost():
     model = ClassicRenderer(num_planes=32, window=11, plan=False, cost_scale=2)
     half = model.render(imgs, inputs, [tgt], depths)["rgb"][0]
     psv = plane_sweep(imgs, inputs, [tgt], depths)
-    assert (model(psv.volume, psv.valid)["rgb"][0] - half).abs().max() < 2e-5
+    assert psnr(model(psv.volume, psv.valid)["rgb"][0], half) > 40.0
     assert psnr(half, gt) > psnr(imgs[0], gt) + 6.0
     assert psnr(half, gt) > psnr(full, gt) - 1.5
     with pytest.raises(ValueError, match="cost_scale"):
@@ -679,9 +726,10 @@ def test_batch_in_either_order_renders_the_frames_of_separate_renders(tmp_path):
 
 @pytest.mark.parametrize("views,mode", [(2, "soft"), (3, "soft"), (2, "hard")])
 def test_psv_path_through_torch_gives_the_cpu_render(views, mode):
-    """Images on a GPU go through a whole PSV built by torch (`render_psv`) and `forward`; built
-    by torch on the CPU it gives the frames of the CPU path (warped plane by plane with cv2), with
-    the placement's bounds. Measured: rgb within 2e-6 (soft) / 8e-6 (hard), plane index within
+    """Images on a GPU go through whole PSVs built by torch (`render_psv`: one of the views shrunk
+    for the costs, one for the colours) and `forward`; built by torch on the CPU they give the
+    frames of the CPU path (the shrunk views warped plane by plane with cv2, the colours sampled
+    from the inputs), with the placement's bounds. Measured: rgb within 2e-6 (soft) / 8e-6 (hard), plane index within
     3e-4 planes; on a fern frame (504x378, 48 planes) 2.3e-5 and 0.004."""
     inputs, imgs = _three_view_scene()
     inputs, imgs = inputs[:views], imgs[:views]
@@ -696,4 +744,4 @@ def test_psv_path_through_torch_gives_the_cpu_render(views, mode):
     assert torch.equal(a.isnan(), b.isnan()) and (a - b).nan_to_num().abs().max() < 2e-3
     # the same path is what `render` takes for images that need a gradient (torch backend then)
     grad = model.render(imgs.clone().requires_grad_(True), inputs, [tgt], placement.depths, placement)
-    assert (grad["rgb"] - psv["rgb"]).abs().max() < 1e-6
+    assert (grad["rgb"] - psv["rgb"]).abs().max() < 5e-6  # float rounding of the two sweeps' inputs

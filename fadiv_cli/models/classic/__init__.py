@@ -8,8 +8,9 @@ step:
 - `planning`: the planes where the scene is, once per render (coarse sweeps between the inputs),
   from the checked scene points of `matching`;
 - `bounds`: each pixel's allowed planes, from those points;
-- `cost`: the windowed matching cost (on the views shrunk 2x) and the online soft-argmin;
-- `colour`: blending the views over the planes, filling what no view sees;
+- `cost`: the windowed matching cost (on the views shrunk 2x) and each pixel's best plane;
+- `colour`: the soft-argmin over the planes around each pixel's best one, blending the views,
+  filling what no view sees;
 - `threads`: plane chunks on worker threads;
 - `renderer`: `ClassicRenderer`, the renderer of the interface, and `build`, the registry's factory.
 
@@ -19,9 +20,6 @@ What was tried, with its figures, and what each default was chosen on: docs/clas
 from __future__ import annotations
 
 from fadiv_cli.models.classic.config import ClassicConfig
-from fadiv_cli.models.classic.cost import SoftArgmin
 from fadiv_cli.models.classic.renderer import ClassicRenderer, build
 
-_SoftArgmin = SoftArgmin  # the name it had when the renderer was one module
-
-__all__ = ["ClassicConfig", "ClassicRenderer", "SoftArgmin", "build"]
+__all__ = ["ClassicConfig", "ClassicRenderer", "build"]

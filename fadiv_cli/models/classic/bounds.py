@@ -60,15 +60,13 @@ def plane_span(cfg: ClassicConfig, umin: torch.Tensor, umax: torch.Tensor, depth
     disp = (1.0 / depths).float()  # (D,) decreasing
     du = float((disp[0] - disp[-1]) / max(D - 1, 1))
     pad = cfg.prior_pad * du
-    umin = umin.sub_(pad).repeat_interleave(c, 0).repeat_interleave(c, 1)[:H, :W]
-    umax = umax.add_(pad).repeat_interleave(c, 0).repeat_interleave(c, 1)[:H, :W]
     inc = disp.flip(0).contiguous()  # increasing
-    # first plane (near first) with disparity <= umax; last with disparity >= umin
-    first = D - torch.searchsorted(inc, umax.contiguous(), right=True)
-    last = D - 1 - torch.searchsorted(inc, umin.contiguous(), right=False)
+    # first plane (near first) with disparity <= umax; last with disparity >= umin, per cell
+    first = D - torch.searchsorted(inc, umax.add_(pad).contiguous(), right=True)
+    last = D - 1 - torch.searchsorted(inc, umin.sub_(pad).contiguous(), right=False)
     first = first.clamp(0, D - 1)
     last = torch.maximum(last.clamp(0, D - 1), first)
-    return torch.stack([first, last])
+    return torch.stack([first, last]).repeat_interleave(c, 1).repeat_interleave(c, 2)[:, :H, :W].contiguous()
 
 
 def cell_disparities(points: torch.Tensor, cam, c: int, gh: int, gw: int) -> tuple[torch.Tensor, torch.Tensor]:

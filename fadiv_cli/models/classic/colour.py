@@ -1,8 +1,11 @@
 """Colour of the classical renderer: blending the views over the planes, filling what no view sees.
 
 The colour of a pixel is the validity-weighted mean of the views at each plane (views nearer the
-target weigh more, nearness read from the warps themselves: `view_weights`), mixed over the planes
-with the soft-argmin weights; where only one view sees the pixel it is that view's colour. Pixels
+target weigh more, nearness read from the warps themselves: `view_weights`), mixed with the
+soft-argmin weights over the planes within `colour_reach` of the pixel's best one (`window_blend`:
+the weights of the planes farther away are nil or nearly so, and mixing them in only blurs), each
+plane's weight sharpened by how well the views agree at the pixel itself (`sharpen`); where only
+one view sees the pixel it is that view's colour. Pixels
 no plane supports take the plane of their neighbourhood (`fill_index`) and the views' colour there;
 holes no view sees (borders beyond the inputs' field of view) take the nearest rendered colour,
 lightly smoothed, which stays steady from frame to frame (`fill_nearest`; inpainting is an option).
@@ -14,6 +17,7 @@ import numpy as np
 import torch
 
 from fadiv_cli.models.classic.config import ClassicConfig
+from fadiv_cli.models.classic.cost import channel_sum
 
 
 def view_weights(power: float, vol: torch.Tensor, val: torch.Tensor) -> list[float]:
@@ -36,16 +40,20 @@ def view_weights(power: float, vol: torch.Tensor, val: torch.Tensor) -> list[flo
     return [x * V / sum(w) for x in w]
 
 
-def finish(cfg: ClassicConfig, colour_at, D: int, supported, acc) -> tuple[torch.Tensor, torch.Tensor]:
-    """Colour (3, H, W) and plane index (H, W) from the soft-argmin sums `acc`
-    (`cost.SoftArgmin`): unsupported pixels take their neighbours' plane, unseen ones the border
-    fill. `colour_at(index (H, W), where (H, W) bool)` gives the views' colour at a fractional
-    plane; `supported` (H, W) bool: some plane had enough support."""
+def finish(cfg: ClassicConfig, colour_at, D: int, supported, acc, tail=None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Colour (3, H, W) and plane index (H, W) from the soft-argmin sums `acc` (`Sums`): unsupported
+    pixels take their neighbours' plane, unseen ones the border fill. `colour_at(index (H, W),
+    where (H, W) bool)` gives the views' colour at a fractional plane; `supported` (H, W) bool:
+    some plane had enough support. `tail`: None or (share (H, W), colour (3, H, W), scale): the
+    coarse part of the sums' colour is then moved towards that colour (enlarged from 1/scale
+    resolution) by 1 - share (`_with_tail`)."""
     H, W = supported.shape
     plane_index = acc.idx / acc.sum.clamp(min=1e-30)
     if cfg.mode == "soft":
         rgb = acc.rgb / acc.cnt.clamp(min=1e-12)
         filled = supported & (acc.cnt > 1e-6 * acc.sum.clamp(min=1e-30))
+        if tail is not None:
+            rgb = _with_tail(rgb, *tail, filled)
     else:  # colour at the soft-argmin plane
         rgb = torch.zeros(3, H, W)
         filled = torch.zeros(H, W, dtype=torch.bool)
@@ -63,6 +71,21 @@ def finish(cfg: ClassicConfig, colour_at, D: int, supported, acc) -> tuple[torch
     return rgb.clamp(0, 1), plane_index
 
 
+def _with_tail(rgb: torch.Tensor, share: torch.Tensor, coarse: torch.Tensor, scale: int, filled: torch.Tensor) -> torch.Tensor:
+    """rgb (3, H, W) with its coarse part moved towards `coarse` (3, H, W) (a colour enlarged from
+    1/scale resolution) by 1 - share (H, W): rgb + (1 - share) (coarse - low(rgb)), low(rgb) rgb
+    shrunk `scale` times and enlarged alike; only where `filled` (H, W)."""
+    import cv2
+
+    H, W = share.shape
+    h, w = -(-H // scale), -(-W // scale)
+    a = torch.where(filled, rgb, coarse).contiguous().numpy()
+    low = np.stack([cv2.resize(cv2.resize(c, (w, h), interpolation=cv2.INTER_AREA), (W, H), interpolation=cv2.INTER_LINEAR)
+                    for c in a])
+    out = torch.addcmul(rgb, 1 - share, coarse - torch.from_numpy(low))
+    return torch.where(filled, out, rgb)
+
+
 def colour_at(vol: torch.Tensor, val: torch.Tensor, index: torch.Tensor, where: torch.Tensor):
     """Colours at a fractional plane index, for the pixels `where` (H, W) bool.
 
@@ -76,30 +99,6 @@ def colour_at(vol: torch.Tensor, val: torch.Tensor, index: torch.Tensor, where: 
         return vol[v, ix, :, ys, xs].T, val[v, ix, 0, ys, xs]  # (3, N), (N,)
 
     return blend_planes(sample, vol.shape[0], vol.shape[1], index, where)
-
-
-def colour_at_warped(warper, index: torch.Tensor, where: torch.Tensor):
-    """`colour_at` without the PSV: the views' colours at a fractional plane index sampled from
-    the inputs of `warper` (a `fadiv_cli.psv.PlaneWarper`, target 0) for the pixels `where` (H, W).
-
-    Bilinear, border pixels repeated within half a pixel, valid as in `fadiv_cli.psv` (the cv2
-    warps agree with these samples to their 1/32 px coordinate rounding). Returns (rgb (3, N), seen (N,)).
-    """
-    from fadiv_cli.geometry.warp import sample_pixels
-
-    src = torch.from_numpy(warper.padded[:, :, 1:-1, 1:-1])  # (V, 3, H_in, W_in)
-    h_in, w_in = src.shape[-2:]
-
-    def sample(v, ix, ys, xs):
-        pix = torch.stack([xs.double(), ys.double(), torch.ones(xs.shape[0], dtype=torch.float64)], dim=1)  # (N, 3)
-        p = (warper.homs[0, v, ix] @ pix[:, :, None])[:, :, 0]  # (N, 3)
-        front = p[:, 2] > 1e-9
-        xy = p[:, :2] / torch.where(front, p[:, 2], torch.ones_like(p[:, 2]))[:, None]
-        inside = front & (xy[:, 0] >= -0.5) & (xy[:, 0] <= w_in - 0.5) & (xy[:, 1] >= -0.5) & (xy[:, 1] <= h_in - 0.5)
-        xy = torch.stack([xy[:, 0].clamp(0, w_in - 1), xy[:, 1].clamp(0, h_in - 1)], dim=1)
-        return sample_pixels(src[v:v + 1], xy[None, :, None])[0, :, :, 0], inside.float()  # (3, N), (N,)
-
-    return blend_planes(sample, *warper.homs.shape[1:3], index, where)
 
 
 def blend_planes(sample, V: int, D: int, index: torch.Tensor, where: torch.Tensor):
@@ -181,3 +180,127 @@ def inpaint(rgb: torch.Tensor, holes: torch.Tensor) -> torch.Tensor:
     out = rgb.clone()
     out[:, holes] = torch.from_numpy(filled).permute(2, 0, 1)[:, holes]
     return out
+
+
+class Sums:
+    """Soft-argmin sums over a pixel's planes (H, W): sum w, sum w * plane, sum w * view count and
+    sum w * colour (3, H, W), the weights relative to `ref` (H, W), the pixel's best logit (-inf: no
+    plane has enough support), as `window_blend` gives them."""
+
+    def __init__(self, sum_, idx, cnt, rgb, ref):
+        self.sum, self.idx, self.cnt, self.rgb, self.ref = sum_, idx, cnt, rgb, ref
+
+
+def window(logits: torch.Tensor, arg: torch.Tensor, rng, reach: int, H: int, W: int, inv_depth: torch.Tensor):
+    """The planes within `reach` of each pixel's best plane, at full resolution (H, W): (planes
+    (K, H, W) float32 (plane numbers), inverse depths (K, H, W), logits (K, H, W): -inf for a
+    plane outside the range, the bounds rng (2, h, w) (None: all planes) or with too little support
+    (-0.5e4 or less)), K = 2 reach + 1, from the logits (D, h, w) and best planes arg (h, w) at the
+    cost's resolution. A full-resolution pixel takes the best plane of its nearest small pixel;
+    its logit at each of those planes is the enlargement (bilinear, `enlarge`) of the small pixels'
+    logits at their own planes."""
+    import cv2
+
+    D, h, w = logits.shape
+    K = 2 * reach + 1
+    planes, u, lg = torch.empty(K, H, W), torch.empty(K, H, W), torch.empty(K, H, W)
+    for k, o in enumerate(range(-reach, reach + 1)):
+        p = arg + o
+        inside = (p >= 0) & (p < D)
+        if rng is not None:
+            inside &= (p >= rng[0]) & (p <= rng[1])
+        p = p.clamp_(0, D - 1)
+        lg[k] = enlarge(logits.gather(0, p[None]), H, W)[0]
+        small = torch.stack([p.float(), inv_depth[p], inside.float()]).numpy()
+        near = [cv2.resize(m, (W, H), interpolation=cv2.INTER_NEAREST) for m in small]  # as cost.nearest_taps places them
+        planes[k], u[k] = torch.from_numpy(near[0]), torch.from_numpy(near[1])
+        lg[k].masked_fill_((torch.from_numpy(near[2]) < 0.5) | (lg[k] <= -0.5e4), -torch.inf)
+    return planes, u, lg
+
+
+def enlarge(x: torch.Tensor, H: int, W: int) -> torch.Tensor:
+    """Maps x (C, h, w) enlarged bilinearly (cv2.resize) to (C, H, W)."""
+    import cv2
+
+    if x.shape[-2:] == (H, W):
+        return x.clone()
+    a = x.contiguous().numpy()
+    return torch.from_numpy(np.stack([cv2.resize(c, (W, H), interpolation=cv2.INTER_LINEAR) for c in a]))
+
+
+def window_colours(planes, u, lg, rows: slice, sample, V: int):
+    """The views' colours (K, V, 3, r, W) and validity (K, V, r, W) at the `window` planes (inverse
+    depths u (K, H, W)) of the image rows `rows`, where some pixel has a logit lg (K, H, W);
+    `sample(v, plane numbers (r, W), inverse depths (r, W), rows, out (3, r, W))` gives view v's."""
+    K, _, W = u.shape
+    r = rows.stop - rows.start
+    cols = np.zeros((K, V, 3, r, W), np.float32)
+    valid = torch.zeros(K, V, r, W)
+    for k in range(K):
+        if not bool(torch.isfinite(lg[k, rows]).any()):
+            continue
+        for v in range(V):
+            valid[k, v] = sample(v, planes[k, rows], u[k, rows], rows, cols[k, v])
+    return torch.from_numpy(cols), valid
+
+
+def pixel_errors(c: torch.Tensor, valid: torch.Tensor, brightness_floor: float) -> torch.Tensor:
+    """The views' matching error at each pixel itself (K, r, W) (3 x the mean absolute difference over
+    the pairs that see it, normalised as the cost's, 0 where none does) from their colours
+    c (K, V, 3, r, W) and validity valid (K, V, r, W)."""
+    K, V, r, W = valid.shape
+    err, npair = torch.zeros(K, r, W), torch.zeros(K, r, W)
+    t, e, bright = torch.empty(K, 3, r, W), torch.empty(K, r, W), torch.empty(K, r, W)
+    for i in range(V):
+        for j in range(i + 1, V):
+            m = valid[:, i] * valid[:, j]
+            channel_sum(torch.sub(c[:, i], c[:, j], out=t).abs_(), e)
+            channel_sum(torch.add(c[:, i], c[:, j], out=t), bright).mul_(1.0 / 6.0).add_(brightness_floor)
+            err.addcmul_(e.div_(bright), m)
+            npair.add_(m)
+    return err.div_(npair.clamp_(min=1.0))
+
+
+def window_blend(cfg: ClassicConfig, planes, u, lg, rows: slice, sample, view_w) -> list:
+    """Soft-argmin sums [sum, idx, cnt (r, W), rgb (3, r, W), ref (r, W)] (`Sums`) of the image rows
+    `rows` over the `window` planes (planes, inverse depths u, logits lg (K, H, W)): weights
+    exp(logit - ref), ref the greatest logit of the pixel's planes, times
+    exp(-sharpen / temperature * e / 3), e the views' error at the pixel itself (`pixel_errors`:
+    of a window's best plane and its neighbours, the one where the views agree at the pixel weighs
+    most); a plane's colour is the views' view_w-weighted sum (`window_colours`)."""
+    V = len(view_w)
+    c, valid = window_colours(planes, u, lg, rows, sample, V)
+    lg = lg[:, rows].clone()
+    ref = lg.amax(dim=0)  # (r, W)
+    if cfg.sharpen > 0 and V > 1:
+        lg.sub_(pixel_errors(c, valid, cfg.brightness_floor), alpha=cfg.sharpen / cfg.temperature / 3.0)
+    lg.sub_(lg.amax(dim=0).masked_fill_(~torch.isfinite(ref), 0.0)).clamp_(min=-41.0)
+    wgt = lg.exp().masked_fill_(lg < -40, 0.0)  # (K, r, W); below e^-40: nil (denormals are slow)
+    rgb, cnt = torch.zeros(c.shape[2:]), torch.zeros(ref.shape)
+    for k in range(wgt.shape[0]):
+        for v in range(V):
+            m = valid[k, v].mul_(wgt[k]).mul_(view_w[v])
+            cnt.add_(m)
+            rgb.addcmul_(c[k, v], m)
+    return [wgt.sum(0), (wgt * planes[:, rows]).sum(0), cnt, rgb, ref]
+
+
+def colour_at_sampled(sampler, inv_depth: torch.Tensor, index: torch.Tensor, where: torch.Tensor):
+    """`colour_at` from a `fadiv_cli.psv.PixelPlaneSampler`: the views' mean colour at the
+    fractional plane index (H, W), linear between the two nearest planes of inverse depths
+    inv_depth (D,), for the pixels `where` (H, W): (rgb (3, N), seen (N,))."""
+    H, W = index.shape
+    D = inv_depth.shape[0]
+    lo = index.floor().clamp(0, D - 1)
+    frac = (index - lo).clamp(0, 1)
+    lo = lo.long()
+    hi = (lo + 1).clamp(max=D - 1)
+    acc, cnt = torch.zeros(3, H, W), torch.zeros(H, W)
+    out = np.empty((3, H, W), np.float32)
+    for v in range(sampler.rgba.shape[0]):
+        for ix, wt in ((lo, 1 - frac), (hi, frac)):
+            m = sampler.sample(v, inv_depth[ix], slice(0, H), out).mul_(wt)
+            acc.addcmul_(torch.from_numpy(out), m)
+            cnt.add_(m)
+    rgb = acc / cnt.clamp(min=1e-8)
+    return rgb[:, where], cnt[where] > 1e-6

@@ -38,11 +38,16 @@ class ClassicConfig:
         mode: "soft" mixes the colours of all planes with the soft-argmin weights; "hard" takes the
             colour at the soft-argmin plane ("soft").
         view_power: views are weighted by 1 / parallax^view_power (2.0; 0: equally).
+        colour_reach: the soft-argmin mixes the colours of the planes within this many of each
+            pixel's best plane (at the cost's resolution, within the pixel's bounds) only (2).
+        sharpen: each of those planes' weights is also multiplied by
+            exp(-sharpen / temperature * e / 3), e the views' normalised colour difference at the
+            pixel itself (a window's best plane and its neighbours told apart per pixel; 0.15; 0: off).
         fill: "nearest" fills pixels no view sees with the nearest rendered colour (smoothed);
             "telea" inpaints them with cv2 ("nearest").
 
     Work split (memory and speed only, never the result):
-        chunk: planes processed at a time (2).
+        chunk: planes processed at a time, at most (8; fewer for large frames: `threads.chunk_planes`).
         threads: worker threads over plane chunks (None: torch.get_num_threads()).
 
     Plane placement (`planning.plan_planes`, once per render):
@@ -86,7 +91,7 @@ class ClassicConfig:
     brightness_floor: float = 0.3
     min_support: float = 0.25
     mode: str = "soft"
-    chunk: int = 2
+    chunk: int = 8
     view_power: float = 2.0
     shift: int = 9
     threads: int | None = None
@@ -114,6 +119,8 @@ class ClassicConfig:
     prior_min_points: int = 3
     prior_ambiguous: float = 0.9
     prior_ambiguous_reach: int = 3
+    colour_reach: int = 2
+    sharpen: float = 0.15
 
     def __post_init__(self) -> None:
         if self.mode not in _MODES:

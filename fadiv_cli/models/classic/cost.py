@@ -1,7 +1,8 @@
-"""Matching cost of the classical renderer and the online soft-argmin over planes.
+"""Matching cost of the classical renderer and each pixel's best plane.
 
-Per target pixel and plane, for a chunk of n planes of the warped views vol (V, n, 3, H, W) with
-masks val (V, n, 1, H, W):
+Per target pixel and plane, for a chunk of n planes of the warped views vol (V, n, 4, h, w) (colour
+and validity, as `fadiv_cli.psv.PlaneWarper.warp_rgba` gives them), on the views shrunk `cost_scale`
+times:
 
 1. matching error: the mean absolute colour difference of every pair of views that both see the
    pixel, divided by the pair's mean brightness plus a floor (a normalised cost: black matches
@@ -12,9 +13,9 @@ masks val (V, n, 1, H, W):
    its agreement counts little: black background seen through a gap agrees with itself on every
    plane in front of the scene), then the best of the windows that contain the pixel (a max filter
    of the logits: shiftable windows, which keep wide windows from fattening foreground edges);
-   computed on the views shrunk `cost_scale` times, the logits enlarged back;
-3. soft-argmin: weights softmax(-cost / temperature) over the planes with enough support, folded
-   plane chunk by plane chunk into running sums (`SoftArgmin`, an online softmax).
+   stored as softmax logits -cost / temperature (`cost_logits`);
+3. each pixel's best plane within its bounds (`best_planes`), around which `colour.window_blend`
+   takes the soft-argmin at full resolution.
 """
 
 from __future__ import annotations
@@ -58,184 +59,174 @@ def outside_bounds(logits: torch.Tensor, d0: int, rng: torch.Tensor) -> None:
     logits.masked_fill_((j < rng[0]) | (j > rng[1]), -torch.inf)
 
 
-class Scratch:
-    """One worker thread's buffers for `chunk_logits` and `fold_planes` (chunks of up to n planes)."""
-
-    def __init__(self, V: int, n: int, H: int, W: int):
-        self.diff = torch.empty(n, 3, H, W)
-        for name in ("err", "pairs", "m", "e", "bright", "den", "g", "g2", "bg", "bg2"):
-            setattr(self, name, torch.empty(n, H, W))
-        self._small = None
-
-    def small(self, V: int, n: int, h: int, w: int) -> "Scratch":
-        """Buffers of the shrunk views (`cost_scale`): vol (V, n, 3, h, w), val (V, n, 1, h, w),
-        out (n, h, w), and their own scratch."""
-        sm = self._small
-        if sm is None or sm.vol.shape[0] != V or sm.vol.shape[1] < n or sm.vol.shape[-2:] != (h, w):
-            sm = Scratch(V, n, h, w)
-            sm.vol, sm.val, sm.out = torch.empty(V, n, 3, h, w), torch.empty(V, n, 1, h, w), torch.empty(n, h, w)
-            self._small = sm
-        return sm
+def channel_sum(x: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
+    """x (..., 3, h, w) summed over its colour axis into out (..., h, w): two additions."""
+    return torch.add(x[..., 0, :, :], x[..., 1, :, :], out=out).add_(x[..., 2, :, :])
 
 
-def plane_logits(cfg: ClassicConfig, vol, val, out, d0: int, rng, scratch: Scratch) -> None:
-    """`chunk_logits`, on the views shrunk by `cost_scale` when it is over 1: logits (n, H, W)
-    into `out` of the planes d0..d0+n-1 from vol (V, n, 3, H, W), val (V, n, 1, H, W); rng None or
-    (2, H, W) the allowed planes of each pixel."""
-    s = cfg.cost_scale
-    if s == 1:
-        return chunk_logits(cfg, vol, val, out, d0, rng, scratch)
+class CostScratch:
+    """One worker thread's buffers for `cost_logits` (chunks of up to n planes of (h, w))."""
+
+    def __init__(self, n: int, h: int, w: int):
+        self.diff = torch.empty(n, 3, h, w)
+        self.stats, self.boxed = torch.empty(4, n, h, w), torch.empty(4, n, h, w)
+        self.e, self.bright, self.m, self.t = (torch.empty(n, h, w) for _ in range(4))
+
+
+def pair_errors(cfg: ClassicConfig, vol: torch.Tensor, sc: CostScratch) -> None:
+    """Step 1 into sc.stats (4, n, h, w): the pairs' summed matching error (3 x the mean absolute
+    difference, normalised), their validity, the pairs' mean brightness and its square
+    (validity-weighted), of the planes vol (V, n, 4, h, w) (colour and validity)."""
+    V, n = vol.shape[:2]
+    diff, e, bright, m = sc.diff[:n], sc.e[:n], sc.bright[:n], sc.m[:n]
+    err, pairs, g, g2 = sc.stats[:, :n]
+    if V > 2:
+        sc.stats[:, :n].zero_()
+    for i in range(V):
+        for j in range(i + 1, V):
+            torch.mul(vol[i, :, 3], vol[j, :, 3], out=pairs if V == 2 else m)
+            mm = pairs if V == 2 else m
+            channel_sum(torch.sub(vol[i, :, :3], vol[j, :, :3], out=diff).abs_(), e)
+            channel_sum(torch.add(vol[i, :, :3], vol[j, :, :3], out=diff), bright).mul_(1.0 / 6.0)
+            if cfg.normalised:
+                e.div_(bright + cfg.brightness_floor)
+            if V == 2:
+                torch.mul(e, mm, out=err)
+                torch.mul(bright, mm, out=g)
+                torch.mul(g, bright, out=g2)
+            else:
+                pairs.add_(mm)
+                err.addcmul_(e, mm)
+                g.addcmul_(bright, mm)
+                g2.addcmul_(bright * bright, mm)
+
+
+def cost_logits(cfg: ClassicConfig, vol: torch.Tensor, out: torch.Tensor, sc: CostScratch) -> None:
+    """Logits -cost / temperature (n, h, w) into `out` of the planes vol (V, n, 4, h, w) (colour and
+    validity, the validity possibly fractional) at the cost's resolution (window and shift shrunk by
+    `cost_scale`); -1e4 where the window has too little support (so that the logits can be
+    enlarged bilinearly)."""
     import cv2
 
-    V, n, _, H, W = vol.shape
-    h, w = -(-H // s), -(-W // s)
-    small = scratch.small(V, n, h, w)
-    sv, sm, so = small.vol[:, :n], small.val[:, :n], small.out[:n]
-    a, b = vol.numpy(), val.numpy()
-    for v in range(V):
-        for i in range(n):
-            for c in range(3):
-                cv2.resize(a[v, i, c], (w, h), dst=sv[v, i, c].numpy(), interpolation=cv2.INTER_AREA)
-            cv2.resize(b[v, i, 0], (w, h), dst=sm[v, i, 0].numpy(), interpolation=cv2.INTER_AREA)
-    k, shift = max(3, (cfg.window // s) | 1), (cfg.shift // s) | 1 if cfg.shift > 1 else cfg.shift
-    chunk_logits(cfg, sv, sm, so, d0, None, small, window=k, shift=shift)
-    so.masked_fill_(so < -1e4, -1e4)  # no -inf into the bilinear enlargement
-    o = out.numpy()
-    for i in range(n):
-        cv2.resize(so[i].numpy(), (W, H), dst=o[i], interpolation=cv2.INTER_LINEAR)
-    out.masked_fill_(out < -0.5e4, -torch.inf)  # a plane too little seen near the pixel
-    if rng is not None:
-        outside_bounds(out, d0, rng)
-
-
-def pair_errors(cfg: ClassicConfig, vol, val, scratch: Scratch) -> None:
-    """Step 1 into `scratch`: the pairs' summed matching error `err` (n, H, W) (3 x the mean
-    absolute difference, normalised), their validity `pairs` (n, H, W), and with the texture term
-    the pairs' mean brightness `g` and its square `g2` (n, H, W), validity-weighted."""
-    V, n = vol.shape[:2]
-    tex = cfg.texture > 0
-    diff, err, pairs, m, e, bright = (getattr(scratch, a)[:n] for a in ("diff", "err", "pairs", "m", "e", "bright"))
-    g, g2 = scratch.g[:n], scratch.g2[:n]
-    one_pair = V == 2
-    if not one_pair:
-        err.zero_()
-        pairs.zero_()
-        if tex:
-            g.zero_()
-            g2.zero_()
-    for i, j in combinations(range(V), 2):
-        torch.mul(val[i, :, 0], val[j, :, 0], out=pairs if one_pair else m)
-        mm = pairs if one_pair else m
-        torch.sub(vol[i], vol[j], out=diff).abs_()
-        torch.sum(diff, dim=1, out=e)  # 3 x the mean
-        if cfg.normalised or tex:
-            torch.add(vol[i], vol[j], out=diff)  # (n, 3, H, W)
-            torch.sum(diff, dim=1, out=bright).mul_(1.0 / 6.0)
-            if tex:
-                if one_pair:
-                    torch.mul(bright, mm, out=g)
-                    torch.mul(g, bright, out=g2)  # the mask is 0 or 1
-                else:
-                    g.addcmul_(bright, mm)
-                    g2.addcmul_(bright, bright * mm)
-            if cfg.normalised:
-                e.div_(bright.add_(cfg.brightness_floor))  # over the mean brightness
-        if one_pair:
-            torch.mul(e, mm, out=err)
-        else:
-            err.addcmul_(e, mm)
-            pairs.add_(mm)
-
-
-def chunk_logits(cfg: ClassicConfig, vol, val, out, d0: int, rng, scratch: Scratch,
-                 window: int | None = None, shift: int | None = None) -> None:
-    """Logits -cost / temperature (n, H, W) into `out` of the planes d0..d0+n-1, from their
-    warped views vol (V, n, 3, H, W) and masks val (V, n, 1, H, W); rng as `plane_logits`'s;
-    window and shift default to the config's."""
-    n = vol.shape[1]
-    k = cfg.window if window is None else window
-    shift = cfg.shift if shift is None else shift
-    min_den = cfg.min_support * k * k
+    n, s = vol.shape[1], cfg.cost_scale
+    k = cfg.window if s == 1 else max(3, (cfg.window // s) | 1)
+    shift = cfg.shift if s == 1 or cfg.shift <= 1 else (cfg.shift // s) | 1
     inv_t = 1.0 / cfg.temperature
-    pair_errors(cfg, vol, val, scratch)
-    # 2. windowed cost by normalised box filtering, stored as logits -cost / temperature
-    den = scratch.den[:n]
-    num = box(scratch.err[:n], k, out=out)
-    box(scratch.pairs[:n], k, out=den).clamp_(min=1e-6)
-    num.div_(den).mul_(-inv_t / 3.0)
+    pair_errors(cfg, vol, sc)
+    sa, sb = sc.stats.numpy(), sc.boxed.numpy()
+    for c in range(4 if cfg.texture > 0 else 2):
+        for d in range(n):
+            cv2.boxFilter(sa[c, d], -1, (k, k), dst=sb[c, d], normalize=False, borderType=cv2.BORDER_CONSTANT)
+    num, den, bg, bg2 = sc.boxed[:, :n]
+    den.clamp_(min=1e-6)
+    torch.div(num, den, out=out).mul_(-inv_t / 3.0)
     if cfg.texture > 0:
         # texture term: a window of flat colour (variance << texture_scale) matches on many
-        # planes (black agrees with black on every plane in front of the scene), so its
-        # agreement counts little: cost + texture * exp(-variance / texture_scale) (the
-        # exponent clamped: below e^-80 the term is nil, and denormal floats are slow)
-        mg = box(scratch.g[:n], k, out=scratch.bg[:n]).div_(den)
-        var = box(scratch.g2[:n], k, out=scratch.bg2[:n]).div_(den).addcmul_(mg, mg, value=-1.0)
-        num.add_(var.mul_(-1.0 / cfg.texture_scale).clamp_(min=-80.0).exp_(), alpha=-cfg.texture * inv_t)
-    num.masked_fill_(den < min_den, -torch.inf)
+        # planes, so its agreement counts little: cost + texture * exp(-variance / texture_scale)
+        # (the exponent clamped: below e^-80 the term is nil, and denormal floats are slow)
+        mg = bg.div_(den)
+        var = bg2.div_(den).addcmul_(mg, mg, value=-1.0)
+        out.add_(var.mul_(-1.0 / cfg.texture_scale).clamp_(min=-80.0).exp_(), alpha=-cfg.texture * inv_t)
+    out.masked_fill_(den < cfg.min_support * k * k, -1e4)
     if shift > 1:  # shiftable windows: the best window that contains the pixel
-        max_filter(num, shift)
-    if rng is not None:  # planes outside the pixel's prior range
-        outside_bounds(num, d0, rng)
+        max_filter(out, shift)
 
 
-class SoftArgmin:
-    """Running soft-argmin sums over planes (H, W): sum w, sum w * plane, sum w * view count and
-    sum w * colour (3, H, W), the weights w = exp(logit - ref) relative to each pixel's best logit
-    so far, `ref` (NONE where no plane counted yet); a new best rescales the sums (an online
-    softmax), which gives the weights relative to the final best, as a softmax over all planes."""
+def nearest_taps(n_small: int, n_big: int) -> torch.Tensor:
+    """Index (n_big,) long of the sample of n_small nearest to each of n_big (cv2's INTER_NEAREST)."""
+    return (torch.arange(n_big) * n_small // n_big).clamp(max=n_small - 1)
+
+
+def shrink_bounds(rng: torch.Tensor, h: int, w: int) -> torch.Tensor:
+    """Per-pixel plane bounds (2, H, W) at (h, w), each small pixel taking its nearest pixel's (the
+    bounds are constant over cells of `prior_cell` pixels, so this is exact when the cell is a
+    multiple of the shrink factor)."""
+    H, W = rng.shape[-2:]
+    return rng[:, nearest_taps(H, h)][:, :, nearest_taps(W, w)].contiguous()
+
+
+class PlaneSums:
+    """Running sums over the planes at the cost's resolution (h, w), folded chunk by chunk (`add`):
+    each pixel's best plane within its bounds (`best`, `arg`: the first of equal ones), and an online
+    soft-argmin over all its planes (a new best rescales the sums): sum w, sum w * view count, sum
+    w * colour (3, h, w), w = exp(logit - ref) relative to the best logit so far, `ref` (NONE
+    where no plane counted yet). Colours are the views' validity- and view_w-weighted sums."""
 
     NONE = -1e30
 
-    def __init__(self, H: int, W: int):
-        self.sum, self.idx, self.cnt = torch.zeros(H, W), torch.zeros(H, W), torch.zeros(H, W)
-        self.rgb = torch.zeros(3, H, W)
-        self.ref = torch.full((H, W), self.NONE)
-        self.fresh = True
+    def __init__(self, h: int, w: int):
+        self.best, self.arg = torch.full((h, w), -torch.inf), torch.zeros(h, w, dtype=torch.long)
+        self.ref, self.sum, self.cnt = torch.full((h, w), self.NONE), torch.zeros(h, w), torch.zeros(h, w)
+        self.rgb = torch.zeros(3, h, w)
 
     def rebase(self, best: torch.Tensor) -> None:
-        """Raise the reference to max(ref, best) (H, W), rescaling the sums."""
-        if self.fresh:  # nothing summed yet: no rescale
-            self.ref = torch.where(torch.isfinite(best), best, torch.full_like(best, self.NONE))
-            self.fresh = False
-            return
+        """Raise the reference to max(ref, best) (h, w), rescaling the sums."""
         new = torch.maximum(self.ref, best)
-        f = self.ref.sub_(new).clamp_(min=-41.0)  # weights below e^-40 of the best are cut (denormals are slow)
+        f = (self.ref - new).clamp_(min=-41.0)  # weights below e^-40 of the best are cut (denormals are slow)
         f = f.exp().masked_fill_(f < -40, 0.0)
-        for t in (self.sum, self.idx, self.cnt):
+        for t in (self.sum, self.cnt):
             t.mul_(f)
         self.rgb.mul_(f)
         self.ref = new
 
+    def add(self, lg: torch.Tensor, d0: int, vol: torch.Tensor, view_w: list) -> None:
+        """Fold in the planes d0..d0+n-1: their logits lg (n, h, w) (-inf: not allowed), warped views
+        vol (V, n, 4, h, w) (colour and validity, the colour not zeroed where invalid)."""
+        val, idx = lg.max(dim=0)
+        better = val > self.best
+        self.best, self.arg = torch.where(better, val, self.best), torch.where(better, idx + d0, self.arg)
+        self.rebase(val)
+        rel = (lg - self.ref).clamp_(min=-41.0)
+        w = rel.exp().masked_fill_(rel < -40, 0.0)  # (n, h, w)
+        count = vol[0, :, 3] * view_w[0]  # (n, h, w)
+        csum = vol[0, :, :3] * count[:, None]  # (n, 3, h, w)
+        for v in range(1, vol.shape[0]):
+            m = vol[v, :, 3] * view_w[v]
+            count.add_(m)
+            csum.addcmul_(vol[v, :, :3], m[:, None])
+        self.sum.add_(w.sum(0))
+        self.cnt.add_((w * count).sum(0))
+        self.rgb.add_((csum * w[:, None]).sum(0))
+
     @staticmethod
-    def total(parts: list) -> "SoftArgmin":
-        """The sums of several workers' parts, on a common reference."""
+    def total(parts: list) -> "PlaneSums":
+        """The sums of several workers' parts, on a common reference (best planes merged)."""
         acc = parts[0]
         for p in parts[1:]:
+            better = (p.best > acc.best) | ((p.best == acc.best) & (p.arg < acc.arg))
+            acc.best, acc.arg = torch.where(better, p.best, acc.best), torch.where(better, p.arg, acc.arg)
             acc.rebase(p.ref)
             p.rebase(acc.ref)
-            for a in ("sum", "idx", "cnt", "rgb"):
+            for a in ("sum", "cnt", "rgb"):
                 getattr(acc, a).add_(getattr(p, a))
         return acc
 
 
-def fold_planes(vol, val, lg, d0: int, view_w, acc: SoftArgmin, scratch: Scratch) -> None:
-    """Fold the planes d0..d0+n-1 (vol (V, n, 3, H, W), val (V, n, 1, H, W)) into the
-    soft-argmin sums `acc`, with their logits relative to `acc`'s reference, lg (n, H, W)
-    (overwritten); view_w: the V views' blend weights."""
-    V, n = vol.shape[:2]
-    # the views' colour sum (zero where invalid, so validity-weighted) and count, weighted per view
-    csum, count, w = scratch.diff[:n], scratch.m[:n], scratch.e[:n]
-    torch.mul(vol[0], view_w[0], out=csum)  # (n, 3, H, W)
-    torch.mul(val[0, :, 0], view_w[0], out=count)  # (n, H, W)
-    for v in range(1, V):
-        csum.add_(vol[v], alpha=view_w[v])
-        count.add_(val[v, :, 0], alpha=view_w[v])
-    # weights below e^-40 of the reference are set to 0 (they do not matter; exp(-inf) and
-    # denormal floats are slow, so the exponent is clamped first)
-    lg.clamp_(min=-41.0)
-    torch.exp(lg, out=w).masked_fill_(lg < -40, 0.0)  # (n, H, W)
-    for d in range(n):
-        acc.sum.add_(w[d])
-        acc.idx.add_(w[d], alpha=float(d0 + d))
-        acc.cnt.addcmul_(w[d], count[d])
-        acc.rgb.addcmul_(csum[d], w[d])
+def fold_chunk(cfg: ClassicConfig, vol: torch.Tensor, out: torch.Tensor, d0: int, rng, view_w, sums: PlaneSums,
+               sc: CostScratch) -> None:
+    """`cost_logits` of the planes d0..d0+n-1 (vol (V, n, 4, h, w)) into out (n, h, w), then folded into
+    `sums` within each pixel's bounds rng (2, h, w) at the cost's resolution (None: all planes)."""
+    cost_logits(cfg, vol, out, sc)
+    lg = out.masked_fill(out <= -0.5e4, -torch.inf)
+    if rng is not None:
+        outside_bounds(lg, d0, rng)
+    sums.add(lg, d0, vol, view_w)
+
+
+def window_share(logits: torch.Tensor, sums: PlaneSums, rng, reach: int) -> torch.Tensor:
+    """Share (h, w) of each pixel's soft-argmin weight (`sums`, at the cost's resolution) on the
+    planes within `reach` of its best one; 1 where it has none."""
+    D = logits.shape[0]
+    inside_w = torch.zeros_like(sums.sum)
+    for o in range(-reach, reach + 1):
+        p = sums.arg + o
+        ok = (p >= 0) & (p < D)
+        if rng is not None:
+            ok &= (p >= rng[0]) & (p <= rng[1])
+        lg = logits.gather(0, p.clamp(0, D - 1)[None])[0]
+        e = (lg - sums.ref).clamp_(min=-41.0)
+        inside_w.add_(e.exp().masked_fill_((e < -40) | ~ok | (lg <= -0.5e4), 0.0))
+    share = inside_w / sums.sum.clamp(min=1e-30)
+    return torch.where(sums.sum > 0, share.clamp_(0.0, 1.0), torch.ones_like(share))
+
+

@@ -1,23 +1,28 @@
 """`ClassicRenderer`: the classical renderer as a renderer of the interface (`fadiv_cli.models.renderer`).
 
-`render` on the CPU builds no PSV: each worker thread warps a few planes at a time into its own
-buffers (`fadiv_cli.psv.PlaneWarper`), turns them into logits (`cost.plane_logits`) and folds them
-into a running soft-argmin (`cost.SoftArgmin`); the result is that of `forward` on
-`plane_sweep`'s volume, the path of any other device.
+`render` on the CPU builds no PSV and warps no plane at full resolution: each worker thread warps
+a few planes at a time of the inputs shrunk `cost_scale` times into its own buffers
+(`fadiv_cli.psv.PlaneWarper.warp_rgba`) and turns them into logits (`cost.cost_logits`); each
+pixel's best plane (`cost.best_planes`) and the planes around it then give its colour, sampled
+straight from the inputs at full resolution (`colour.window_blend`,
+`fadiv_cli.psv.PixelPlaneSampler`). `forward` does the same on a PSV given whole (the path of any
+other device), its costs on the volume shrunk, its colours gathered from it.
 """
 
 from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
 import torch
 
 from fadiv_cli.models.classic import planning
-from fadiv_cli.models.classic.colour import colour_at, colour_at_warped, finish, view_weights
+from fadiv_cli.models.classic.colour import (Sums, colour_at, colour_at_sampled, enlarge, finish, view_weights, window,
+                                             window_blend)
 from fadiv_cli.models.classic.config import ClassicConfig
-from fadiv_cli.models.classic.cost import Scratch, SoftArgmin, fold_planes, plane_logits
+from fadiv_cli.models.classic.cost import CostScratch, PlaneSums, fold_chunk, shrink_bounds, window_share
 from fadiv_cli.models.classic.planning import PlanePlacement
-from fadiv_cli.models.classic.threads import plane_groups, run_groups, single_threaded_ops
+from fadiv_cli.models.classic.threads import chunk_planes, plane_groups, run_groups, single_threaded_ops
 from fadiv_cli.models.renderer import PlaneSweepRenderer
 
 
@@ -80,16 +85,18 @@ class ClassicRenderer(PlaneSweepRenderer):
         super().__setattr__(name, value)
 
     def frame_bytes(self, width: int, height: int, num_views: int) -> int:
-        """Rough peak memory of one frame of `render` on the CPU, which builds no PSV: per worker
-        thread the warps of `chunk` planes and their buffers, the running soft-argmin sums, the
-        nearest and farthest planes (view weights), the per-pixel plane bounds and the outputs
-        (float32 maps of the frame's size; 1920x1080, 2 views, 2 threads: 1139 MiB, 1088-1102 MiB measured)."""
+        """Rough peak memory of one frame of `render` on the CPU, which builds no PSV and warps no
+        plane at full resolution: the logits of every plane and each worker's warps of `chunk`
+        planes at the cost's resolution, and at full resolution the window's planes, inverse depths
+        and logits, the views' sampling terms, the bands' colours, the bounds and the outputs
+        (float32 maps of the frame's size)."""
         cfg = self.config
         workers = max(1, cfg.threads or torch.get_num_threads())
-        per_worker = cfg.chunk * (4 * num_views + 13) + 7
-        if cfg.cost_scale > 1:
-            per_worker += (cfg.chunk * (4 * num_views + 14)) / cfg.cost_scale ** 2
-        return int(width * height * 4 * (workers * per_worker + 8 * num_views + 4 + 2 * 2))
+        K, V, s2 = 2 * cfg.colour_reach + 1, num_views, cfg.cost_scale ** 2
+        h, w = -(-height // cfg.cost_scale), -(-width // cfg.cost_scale)
+        small = (cfg.num_planes + workers * (chunk_planes(cfg.chunk, h, w) * (4 * V + 12) + 12)) / s2
+        full = 3 * K + 4 * V + K * V + 30
+        return int(width * height * 4 * (small + full))
 
     def extra_repr(self) -> str:
         c = self.config
@@ -116,19 +123,18 @@ class ClassicRenderer(PlaneSweepRenderer):
         (`place_planes`), each target pixel's planes are limited to the depths of the scene points
         found near it (`PlanePlacement.bounds`); without one, every plane is open to every pixel.
 
-        On the CPU the PSV is never built whole: each worker warps a few planes at a time
+        On the CPU the PSV is never built whole and no plane is warped at full resolution
         (`_render_fused`). Images on another device (a GPU), or that need a gradient, go through a
-        whole PSV (`render_psv`); both give the same frames (tested on the CPU, the PSV built by
-        torch as on a GPU).
+        whole PSV (`render_psv`); both give nearly the same frames (tested on the CPU, the PSV built
+        by torch as on a GPU: the costs of one are warps of the shrunk views, of the other the
+        shrunk warps).
         """
-        from fadiv_cli.psv import plane_warper
-
         if images.device.type != "cpu" or images.requires_grad:
             return self.render_psv(images, sources, targets, depths, placement)
         rng = self._bounds(targets, depths, placement)
         with torch.inference_mode():
-            outs = [self._render_fused(plane_warper(images, sources, cam, depths.cpu()),
-                                       None if rng is None else rng[b]) for b, cam in enumerate(targets)]
+            outs = [self._render_fused(images, sources, cam, depths.cpu(), None if rng is None else rng[b])
+                    for b, cam in enumerate(targets)]
         return {"rgb": torch.stack([o[0] for o in outs]), "masks": None,
                 "plane_index": torch.stack([o[1] for o in outs])}
 
@@ -137,13 +143,20 @@ class ClassicRenderer(PlaneSweepRenderer):
         """`render` through a whole PSV (`fadiv_cli.psv.plane_sweep`, on the images' device; its
         `backend`: "auto" is torch off the CPU) and `forward`: the path of images on a GPU.
         Outputs on the images' device."""
-        from fadiv_cli.psv import plane_sweep
+        from fadiv_cli.psv import plane_sweep, shrink_views
 
         rng = self._bounds(targets, depths, placement)
         # the homographies in float64 on the CPU, as for the other path; the warps on the images' device
         psv = plane_sweep(images, sources, targets, depths.cpu(), backend=backend)
+        cost = None
+        s = self.config.cost_scale
+        if s > 1:  # the costs' PSV: of the views shrunk, as the CPU path warps them
+            small, cams = shrink_views(images, sources, s)
+            small_targets = [c.scaled(-(-c.width // s), -(-c.height // s)) for c in targets]
+            cost = plane_sweep(small.to(images.device), cams, small_targets, depths.cpu(), backend=backend)
+            cost = (cost.volume, cost.valid)
         with torch.inference_mode():
-            return self(psv.volume, psv.valid, plane_range=rng)
+            return self(psv.volume, psv.valid, plane_range=rng, cost_volume=cost)
 
     def _bounds(self, targets, depths, placement: PlanePlacement | None) -> torch.Tensor | None:
         """The placement's per-pixel plane bounds (B, 2, H, W) of `targets` (int16 for fewer than
@@ -157,13 +170,17 @@ class ClassicRenderer(PlaneSweepRenderer):
         return rng.to(torch.int16 if depths.shape[0] < 2 ** 15 else torch.int32)
 
     @torch.no_grad()
-    def forward(self, volume: torch.Tensor, valid: torch.Tensor, plane_range: torch.Tensor | None = None) -> dict:
+    def forward(self, volume: torch.Tensor, valid: torch.Tensor, plane_range: torch.Tensor | None = None,
+                cost_volume: tuple | None = None) -> dict:
         """Render the target views.
 
         Args:
             volume: (B, V, D, 3, H, W) warped inputs in [0, 1], zero where invalid.
             valid: (B, V, D, 1, H, W) validity masks.
             plane_range: None or (B, 2, H, W) the allowed [first, last] planes of each pixel.
+            cost_volume: None, or the PSV at the cost's resolution (volume (B, V, D, 3, h, w), valid
+                (B, V, D, 1, h, w)) to compute the costs on (e.g. of the views shrunk); None: the
+                volume shrunk by `cost_scale`.
         Returns:
             dict(rgb=(B, 3, H, W) float32 in [0, 1], masks=None, plane_index=(B, H, W) float32: the
             soft-argmin plane index of each pixel, NaN where no view sees it).
@@ -174,83 +191,134 @@ class ClassicRenderer(PlaneSweepRenderer):
             raise ValueError(f"valid must be (B, V, D, 1, H, W) matching {tuple(volume.shape)}, got {tuple(valid.shape)}")
         device = volume.device
         outs = [self._render_one(volume[b].float().cpu(), valid[b].float().cpu(),
-                                 None if plane_range is None else plane_range[b].cpu())
+                                 None if plane_range is None else plane_range[b].cpu(),
+                                 None if cost_volume is None else [x[b].float().cpu() for x in cost_volume])
                 for b in range(volume.shape[0])]
         rgb = torch.stack([o[0] for o in outs])
         index = torch.stack([o[1] for o in outs])
         return {"rgb": rgb.to(device), "masks": None, "plane_index": index.to(device)}
 
-    def _render_one(self, vol: torch.Tensor, val: torch.Tensor, rng=None) -> tuple[torch.Tensor, torch.Tensor]:
+    def _render_one(self, vol: torch.Tensor, val: torch.Tensor, rng=None, cost_psv=None) -> tuple[torch.Tensor, torch.Tensor]:
         """vol (V, D, 3, H, W), val (V, D, 1, H, W), rng None or (2, H, W) allowed planes per pixel
-        -> rgb (3, H, W), plane index (H, W).
-
-        Two passes over the planes in chunks, spread over worker threads: the first stores the
-        windowed cost of every plane as softmax logits (D, H, W), the second mixes the colours with
-        the normalised weights.
-        """
+        -> rgb (3, H, W), plane index (H, W): `_render_fused` on a PSV given whole, its costs on the
+        volume shrunk by `cost_scale` (area averages), its colours gathered from the volume."""
         cfg = self.config
         V, D, _, H, W = vol.shape
-        groups = plane_groups(D, cfg.chunk, cfg.threads)
-        logits = torch.empty(D, H, W)
-        view_w = view_weights(cfg.view_power, vol, val)
+        h, w = cost_psv[0].shape[-2:] if cost_psv is not None else (-(-H // cfg.cost_scale), -(-W // cfg.cost_scale))
+        n = chunk_planes(cfg.chunk, h, w)
+        groups = plane_groups(D, n, cfg.threads)
+        logits = torch.empty(D, h, w)
+        view_w = view_weights(cfg.view_power, *((vol, val) if cost_psv is None else cost_psv))
+        rng_s = None if rng is None else shrink_bounds(rng, h, w)
 
         def cost(chunks):
-            scratch = Scratch(V, cfg.chunk, H, W)
+            sc, sums = CostScratch(n, h, w), PlaneSums(h, w)
             for d0, d1 in chunks:
-                plane_logits(cfg, vol[:, d0:d1], val[:, d0:d1], logits[d0:d1], d0, rng, scratch)
+                if cost_psv is None:
+                    small = _shrunk_rgba(vol[:, d0:d1], val[:, d0:d1], h, w)
+                else:
+                    small = torch.cat([cost_psv[0][:, d0:d1], cost_psv[1][:, d0:d1]], dim=2)
+                fold_chunk(cfg, small, logits[d0:d1], d0, rng_s, view_w, sums, sc)
+            return sums
 
-        def mix(chunks):
-            scratch, acc = Scratch(V, cfg.chunk, H, W), SoftArgmin(H, W)
-            for d0, d1 in chunks:
-                fold_planes(vol[:, d0:d1], val[:, d0:d1], logits[d0:d1].sub_(best), d0, view_w, acc, scratch)
-            return acc
+        def sample(v, planes, inv_depth, rows, out):
+            p = planes.long()
+            out[:] = vol[v, :, :, rows].gather(0, p[None, None].expand(1, 3, *p.shape))[0].numpy()
+            return val[v, :, 0, rows].gather(0, p[None])[0]
 
         with single_threaded_ops(len(groups) > 1):
-            run_groups(cost, groups)
-            # 3. soft-argmin over planes, relative to each pixel's best plane
-            best = logits.max(dim=0).values  # (H, W)
-            supported = torch.isfinite(best)  # some plane had enough support
-            best.masked_fill_(~supported, 0.0)
-            acc = SoftArgmin.total(run_groups(mix, groups))
-        return finish(cfg, lambda index, where: colour_at(vol, val, index, where), D, supported, acc)
+            sums = PlaneSums.total(run_groups(cost, groups))
+        return _blend_and_finish(cfg, logits, sums, sample, view_w, rng, len(groups), H, W, torch.arange(1.0, D + 1),
+                                 lambda index, where: colour_at(vol, val, index, where))
 
-    def _render_fused(self, warper, rng=None) -> tuple[torch.Tensor, torch.Tensor]:
-        """`_render_one` of the PSV of `warper` (a `fadiv_cli.psv.PlaneWarper` of one target)
-        without the PSV: each worker warps its chunks of planes into its own buffers, computes
-        their logits and folds them into a running soft-argmin (rescaled whenever a pixel's best
-        logit rises, as an online softmax); the workers' sums are merged at the end."""
+    def _render_fused(self, images, sources, cam, depths, rng=None) -> tuple[torch.Tensor, torch.Tensor]:
+        """rgb (3, H, W) and plane index (H, W) of target `cam` from `images` seen by `sources` on
+        the planes `depths` (D,), without the PSV (module docstring)."""
+        from fadiv_cli.psv import PixelPlaneSampler, plane_warper
+
         cfg = self.config
-        V, D = warper.homs.shape[1:3]
-        H, W = warper.H, warper.W
-        groups = plane_groups(D, cfg.chunk, cfg.threads)
-        n = cfg.chunk
+        V, D = len(sources), int(depths.shape[0])
+        warper = plane_warper(images, sources, cam, depths, scale=cfg.cost_scale)
+        h, w = warper.H, warper.W
+        n = chunk_planes(cfg.chunk, h, w)
+        groups = plane_groups(D, n, cfg.threads)
+        logits = torch.empty(D, h, w)
+        view_w = _end_view_weights(cfg.view_power, warper, V, D)
+        rng_s = None if rng is None else shrink_bounds(rng, h, w)
 
-        def run(chunks):
-            torch.set_num_threads(1)
-            scratch, acc = Scratch(V, n, H, W), SoftArgmin(H, W)
-            vol, val, lg = torch.empty(V, n, 3, H, W), torch.empty(V, n, 1, H, W), torch.empty(n, H, W)
+        def cost(chunks):
+            sc, sums, buf = CostScratch(n, h, w), PlaneSums(h, w), np.empty((V, n, 4, h, w), np.float32)
             for d0, d1 in chunks:
-                k = d1 - d0
-                warper.warp(d0, d1, vol, val)
-                plane_logits(cfg, vol[:, :k], val[:, :k], lg[:k], d0, rng, scratch)
-                acc.rebase(lg[:k].amax(dim=0))
-                fold_planes(vol[:, :k], val[:, :k], lg[:k].sub_(acc.ref), d0, view_w, acc, scratch)
-            return acc
+                warper.warp_rgba(d0, d1, buf)
+                fold_chunk(cfg, torch.from_numpy(buf)[:, : d1 - d0], logits[d0:d1], d0, rng_s, view_w, sums, sc)
+            return sums
 
         with single_threaded_ops(len(groups) > 1):
-            view_w = _end_view_weights(cfg.view_power, warper, V, D, H, W)
-            acc = SoftArgmin.total(run_groups(run, groups))
-        supported = acc.ref > SoftArgmin.NONE
-        return finish(cfg, lambda index, where: colour_at_warped(warper, index, where), D, supported, acc)
+            sums = PlaneSums.total(run_groups(cost, groups))
+        sampler = PixelPlaneSampler(images, sources, cam)
+        inv_depth = (1.0 / depths).float()
+        return _blend_and_finish(cfg, logits, sums, lambda v, planes, u, rows, out: sampler.sample(v, u, rows, out),
+                                 view_w, rng, len(groups), cam.height, cam.width, inv_depth,
+                                 lambda index, where: colour_at_sampled(sampler, inv_depth, index, where))
 
 
-def _end_view_weights(power: float, warper, V: int, D: int, H: int, W: int) -> list[float]:
+def _blend_and_finish(cfg, logits, sums, sample, view_w, rng, workers: int, H: int, W: int, inv_depth, colour_at_):
+    """rgb (3, H, W) and plane index (H, W) from the cost's logits (D, h, w) and their sums over all
+    planes `sums` (`cost.PlaneSums`): the soft-argmin over the planes around each pixel's best one
+    at full resolution (`colour.window_blend`, bands of image rows dealt to the workers), whose
+    coarse part is moved towards the soft-argmin over all planes at the cost's resolution by the
+    share of the weight outside those planes (`cost.window_share`: a pixel whose planes agree keeps
+    its sharp colour, one whose weight is spread over many takes the blend of all planes, with the
+    window's detail), then `colour.finish`.
+    `sample(v, plane numbers (r, W) float, inverse depths (r, W), rows, out (3, r, W))` gives view v's
+    colours and validity there; `colour_at_` is `finish`'s; inv_depth (D,) the planes'."""
+    D, h, w = logits.shape
+    rng_s = None if rng is None else shrink_bounds(rng, h, w)
+    planes, u, lg = window(logits, sums.arg, rng_s, cfg.colour_reach, H, W, inv_depth)
+    step = max(8, -(-H // (4 * workers)))
+    bands = [slice(y, min(H, y + step)) for y in range(0, H, step)]
+    groups = [bands[i::workers] for i in range(workers)]
+
+    def blend(group):
+        return [window_blend(cfg, planes, u, lg, rows, sample, view_w) for rows in group]
+
+    with single_threaded_ops(workers > 1):
+        done = dict(zip((rows.start for g in groups for rows in g), (p for part in run_groups(blend, groups) for p in part)))
+    parts = [done[y] for y in sorted(done)]
+    acc = Sums(*(torch.cat([p[i] for p in parts], dim=-2) for i in range(5)))
+    share = window_share(logits, sums, rng_s, cfg.colour_reach)
+    all_rgb = torch.where(sums.cnt > 1e-6 * sums.sum, 1.0, 0.0) * sums.rgb / sums.cnt.clamp(min=1e-12)
+    share = torch.where(sums.cnt > 1e-6 * sums.sum, share, torch.ones_like(share))
+    tail = (enlarge(share[None], H, W)[0], enlarge(all_rgb, H, W), max(1, round(H / h)))
+    return finish(cfg, colour_at_, D, acc.ref > -torch.inf, acc, tail)
+
+
+def _shrunk_rgba(vol: torch.Tensor, val: torch.Tensor, h: int, w: int) -> torch.Tensor:
+    """vol (V, n, 3, H, W) and val (V, n, 1, H, W) shrunk to (h, w) by area averages, as
+    (V, n, 4, h, w) (`cost.cost_logits`'s layout): the validity the share of each small pixel
+    seen, the colour the mean of its seen part."""
+    import cv2
+
+    both = torch.cat([vol, val], dim=2)  # (V, n, 4, H, W)
+    if both.shape[-2:] == (h, w):
+        return both
+    a = both.numpy()
+    out = np.empty(a.shape[:3] + (h, w), np.float32)
+    for idx in np.ndindex(*a.shape[:3]):
+        cv2.resize(a[idx], (w, h), dst=out[idx], interpolation=cv2.INTER_AREA)
+    t = torch.from_numpy(out)
+    t[:, :, :3].div_(t[:, :, 3:].clamp(min=1e-6))  # the mean colour of the valid part, as the warps of shrunk views
+    return t
+
+
+def _end_view_weights(power: float, warper, V: int, D: int) -> list[float]:
     """`colour.view_weights` from the nearest and farthest planes of `warper`, the only ones it reads."""
     if power == 0 or D < 2:
         return [1.0] * V
-    ends_v, ends_m = torch.empty(V, 2, 3, H, W), torch.empty(V, 2, 1, H, W)
+    buf = np.empty((V, 2, 4, warper.H, warper.W), np.float32)
     for i, d in enumerate((0, D - 1)):
-        warper.warp(d, d + 1, ends_v[:, i:i + 1], ends_m[:, i:i + 1])
+        warper.warp_rgba(d, d + 1, buf[:, i:])
+    ends_v, ends_m = torch.from_numpy(buf[:, :, :3]), torch.from_numpy(buf[:, :, 3:])
     return view_weights(power, ends_v, ends_m)
 
 

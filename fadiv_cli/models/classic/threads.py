@@ -12,6 +12,13 @@ from concurrent.futures import ThreadPoolExecutor
 import torch
 
 
+def chunk_planes(chunk: int, h: int, w: int) -> int:
+    """Planes a worker takes at a time: `chunk`, fewer for large planes of (h, w), so that a chunk
+    spans at most about 2^21 pixels (its buffers are some 30 maps of that size; e.g. 4 planes
+    for the 960x540 costs of a 1920x1080 frame)."""
+    return max(1, min(int(chunk), (1 << 21) // max(1, h * w)))
+
+
 def plane_groups(D: int, chunk: int, threads: int | None) -> list:
     """Chunks of `chunk` planes of D, dealt round-robin to the worker threads (`threads`, default
     torch's thread count): [[(d0, d1), ...], ...]."""
@@ -53,7 +60,8 @@ def run_groups(fn, groups: list) -> list:
 
     def in_mode(g):
         # inference mode is per thread: workers must share the caller's, or in-place writes into
-        # tensors made under it fail
+        # tensors made under it fail; so is OpenMP's thread count (one: the workers use the cores)
+        torch.set_num_threads(1)
         with torch.inference_mode(inference):
             return fn(g)
 

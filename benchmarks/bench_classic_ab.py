@@ -1,0 +1,100 @@
+"""The classic renderer of this tree against another tree's (e.g. a worktree of an older commit), side by side.
+
+Each round runs, in a fresh process per tree and in alternating order, one figure set: a real
+504x378 frame (llff_fern, `model.render` after `plan_planes`, the median of `--runs`), the plane
+placement, and the end-to-end render of `--frames` frames to MP4 at each `--sizes`
+(`fadiv_cli.speed.measure_end_to_end`, the synthetic rig of `fadiv bench speed`) with the peak
+resident memory of that process. Prints the median over the rounds of each figure, per tree.
+
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_classic_ab.py --against ../base [--rounds 3]
+        [--runs 5] [--frames 6] [--sizes 512x288,960x540,1920x1080]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).resolve()
+DATA = HERE.parents[2] / "shared" / "data"
+
+
+def measure(args) -> dict:
+    """The figures of this process's tree (`--child`): ms per frame, plan, and per size the
+    end-to-end ms per frame and the peak RSS (MiB) after it."""
+    import resource
+    import time
+
+    import torch
+
+    from fadiv_cli.models import get_model
+    from fadiv_cli.psv import plane_depths
+    from fadiv_cli.runtime import keep_freed_memory
+    from fadiv_cli.scenes import load_scene
+    from fadiv_cli.speed import measure_end_to_end
+
+    keep_freed_memory()
+    out = {}
+    if args.runs:
+        scene = load_scene(args.data / "llff_fern")
+        a, t, b = scene.views[0], scene.views[1], scene.views[2]
+        model = get_model("classic")
+        images, cams = torch.stack([a.image(), b.image()]), [a.camera, b.camera]
+        given = plane_depths(*scene.depth_range, model.num_planes)
+        frame, plan = [], []
+        for i in range(args.runs + 1):
+            t0 = time.perf_counter()
+            depths = model.plan_planes(images, cams, [t.camera], given)
+            t1 = time.perf_counter()
+            model.render(images, cams, [t.camera], depths)
+            t2 = time.perf_counter()
+            if i:
+                plan.append(1e3 * (t1 - t0))
+                frame.append(1e3 * (t2 - t1))
+        out["frame_ms"], out["plan_ms"] = statistics.median(frame), statistics.median(plan)
+    for size in [s for s in args.sizes.split(",") if s]:
+        w, h = (int(x) for x in size.split("x"))
+        r = measure_end_to_end(get_model("classic"), w, h, args.frames)
+        out[f"e2e_{size}_ms"] = 1e3 * r["seconds"] / r["frames"]
+        out[f"rss_{size}_MiB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--against", type=Path, help="the other tree (its fadiv_cli is imported)")
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--runs", type=int, default=5, help="fern frames per round (0: none)")
+    ap.add_argument("--frames", type=int, default=6, help="frames of each end-to-end render")
+    ap.add_argument("--sizes", default="512x288,960x540,1920x1080")
+    ap.add_argument("--data", type=Path, default=DATA)
+    ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.child:
+        print(json.dumps(measure(args)))
+        return
+    trees = {"this": HERE.parents[1]}
+    if args.against is not None:
+        trees["against"] = args.against.resolve()
+    rows = {k: [] for k in trees}
+    for r in range(args.rounds):
+        for name in (list(trees) if r % 2 == 0 else list(trees)[::-1]):
+            cmd = [sys.executable, str(HERE), "--child", "--runs", str(args.runs), "--frames", str(args.frames),
+                   "--sizes", args.sizes, "--data", str(args.data)]
+            env = dict(os.environ, PYTHONPATH=str(trees[name]))
+            res = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True, cwd=trees[name])
+            rows[name].append(json.loads(res.stdout.strip().splitlines()[-1]))
+            print(f"round {r + 1} {name}: " + ", ".join(f"{k} {v:.1f}" for k, v in rows[name][-1].items()), flush=True)
+    print(f"medians of {args.rounds} rounds:")
+    for name, tree in trees.items():
+        keys = rows[name][0].keys()
+        print(f"  {name} ({tree}): " + ", ".join(f"{k} {statistics.median(x[k] for x in rows[name]):.1f}" for k in keys))
+
+
+if __name__ == "__main__":
+    main()
