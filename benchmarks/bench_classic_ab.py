@@ -49,9 +49,13 @@ def measure(args) -> dict:
         frame, plan = [], []
         for i in range(args.runs + 1):
             t0 = time.perf_counter()
-            depths = model.plan_planes(images, cams, [t.camera], given)
+            if getattr(model, "places_planes", False):
+                placement = model.place_planes(images, cams, [t.camera], given)
+                depths, extra = placement.depths, (placement,)
+            else:  # a tree from before the plane placement was a value (the plan kept in the renderer)
+                depths, extra = model.plan_planes(images, cams, [t.camera], given), ()
             t1 = time.perf_counter()
-            model.render(images, cams, [t.camera], depths)
+            model.render(images, cams, [t.camera], depths, *extra)
             t2 = time.perf_counter()
             if i:
                 plan.append(1e3 * (t1 - t0))
