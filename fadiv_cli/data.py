@@ -1,7 +1,6 @@
-"""Training datasets: procedural synthetic scenes and RealEstate10k triplets.
-
-Both yield `fadiv_cli.synthetic.Sample` objects (source images and cameras, target camera and
-image, depth range, task) at the training resolution, K scaled with the images.
+"""The RealEstate10k training dataset: triplets of a sequence's frames as `fadiv_cli.synthetic.Sample`
+objects (source images and cameras, target camera and image, depth range, task) at the training
+resolution, K scaled with the images, as `fadiv_cli.synthetic.make_sample` makes synthetic ones.
 
 RealEstate10k (camera files `<seq>.txt`, frames `<seq>/<timestamp>.png|jpg`, as read by
 `fadiv_cli.scenes.realestate`) is sampled as in the paper:
@@ -29,28 +28,13 @@ from torch.utils.data import Dataset
 
 from fadiv_cli.errors import SceneError
 from fadiv_cli.scenes.base import DATASET_RANGES
-from fadiv_cli.synthetic import Sample, SynthConfig, make_sample
+from fadiv_cli.synthetic import Sample
 
 INTERP_GAP = (4, 13)
 EXTRAP_SOURCE_GAP = (3, 5)
 EXTRAP_TARGET_GAP = (5, 7)
 THIRD_SOURCE_GAP = (4, 13)  # third source (3 views): frames beyond the nearest source
 TIME_REVERSAL_PROB = 0.5  # share of triplets drawn backwards in time (the paper does not say)
-
-
-class SyntheticDataset(Dataset):
-    """`length` synthetic samples; item i is `make_sample(seed + i)` (deterministic)."""
-
-    def __init__(self, length: int, config: SynthConfig = SynthConfig(), seed: int = 0, task: str | None = None):
-        self.length, self.config, self.seed, self.task = int(length), config, int(seed), task
-
-    def __len__(self) -> int:
-        return self.length
-
-    def __getitem__(self, i: int) -> Sample:
-        if not 0 <= i < self.length:
-            raise IndexError(i)
-        return make_sample(self.seed + i, self.config, task=self.task)
 
 
 def is_held_out(name: str, fraction: float) -> bool:
@@ -207,21 +191,10 @@ class RealEstate10k(Dataset):
             break
         else:
             raise SceneError(f"no RealEstate10k sequence is long enough for {mode} with {self.num_views} sources")
-        return self._sample(seq, sources, target, mode)
+        return self.sample_frames(seq, sources, target, mode)
 
-    def frames_sample(self, sequence: str, sources: list[str], target: str, task: str) -> Sample:
-        """The sample of given frames (timestamps as in the camera file) of `sequence`, made exactly as
-        the drawn ones (e.g. a triplet of an evaluation list, as training would have seen it)."""
-        seq = next((s for s in self.sequences if s.name == sequence), None)
-        if seq is None:
-            raise SceneError(f"no RealEstate10k sequence {sequence!r} in this dataset")
-        index = {f.timestamp: i for i, f in enumerate(seq.frames)}
-        missing = [t for t in [*sources, target] if t not in index]
-        if missing:
-            raise SceneError(f"sequence {sequence} has no frame {missing[0]}")
-        return self._sample(seq, [index[t] for t in sources], index[target], task)
-
-    def _sample(self, seq: _Sequence, sources: list[int], target: int, mode: str) -> Sample:
+    def sample_frames(self, seq: _Sequence, sources: list[int], target: int, mode: str) -> Sample:
+        """The sample of frames `sources` and `target` (indices into `seq.frames`) of one sequence."""
         from fadiv_cli.scenes.base import image_size, load_image
 
         cams, imgs = [], []

@@ -22,7 +22,6 @@ from typing import Any
 import numpy as np
 import torch
 
-DEPTH_INFO_NAME = "depth.json"
 PNG16_MAX = 65535
 HOLE_COLOR = (0, 0, 0)
 

@@ -110,10 +110,6 @@ class ViewSynthesisLoss(nn.Module):
         self.weights = weights
         self.vgg = vgg
 
-    @property
-    def uses_perceptual(self) -> bool:
-        return self.vgg is not None
-
     def forward(self, pred: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
         """Loss of pred (B, 3, H, W) against target (B, 3, H, W); returns (loss, per-term floats)."""
         pred, target = pred.float(), target.float()

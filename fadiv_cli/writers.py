@@ -20,7 +20,6 @@ from fadiv_cli.atomic import atomic_write, atomic_write_bytes, remove_stale_temp
 from fadiv_cli.errors import BadOptionError, OutputError, ResourceError
 
 VIDEO_EXTENSIONS = (".mp4", ".mkv", ".mov", ".avi")
-FRAME_FORMATS = ("png", "jpg")
 
 
 def to_uint8(img: torch.Tensor) -> np.ndarray:

@@ -6,11 +6,9 @@ import random
 
 import numpy as np
 import pytest
-import torch
 
-from fadiv_cli.data import RealEstate10k, SyntheticDataset, sample_triplet
+from fadiv_cli.data import RealEstate10k, sample_triplet
 from fadiv_cli.errors import SceneError
-from fadiv_cli.synthetic import SynthConfig
 
 
 @pytest.mark.parametrize("num_sources", [2, 3])
@@ -146,12 +144,3 @@ def test_realestate10k_samples_resized_triplets_with_scaled_intrinsics(tmp_path)
 def test_realestate10k_without_sequences_is_an_error(tmp_path):
     with pytest.raises(SceneError, match="no usable RealEstate10k sequence"):
         RealEstate10k(tmp_path, width=32, height=24)
-
-
-def test_synthetic_dataset_is_deterministic():
-    ds = SyntheticDataset(4, SynthConfig(width=32, height=24, max_layers=2), seed=5)
-    assert len(ds) == 4
-    assert torch.equal(ds[1].target_image, ds[1].target_image)
-    assert not torch.equal(ds[1].target_image, ds[2].target_image)
-    with pytest.raises(IndexError):
-        ds[4]

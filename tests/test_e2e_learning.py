@@ -86,6 +86,14 @@ def test_eval_of_the_triplets_is_finite_for_trained_untrained_and_classic(chain)
         assert runs["classic"]["tasks"][task]["psnr"] > runs["untrained"]["tasks"][task]["psnr"] + 3
 
 
+def frames_sample(ds, sequence: str, sources: list[str], target: str, task: str):
+    """The training sample of given frames (timestamps as in the camera file) of a sequence, made
+    exactly as the drawn ones."""
+    seq = next(s for s in ds.sequences if s.name == sequence)
+    index = {f.timestamp: i for i, f in enumerate(seq.frames)}
+    return ds.sample_frames(seq, [index[t] for t in sources], index[target], task)
+
+
 def test_eval_scores_the_triplets_as_the_training_loader_sees_them(chain):
     """The same checkpoint on the list's triplets: `fadiv eval --triplets` and the training data path
     (RealEstate10k loader -> psv_batch -> network) give the same PSNR per triplet."""
@@ -96,7 +104,7 @@ def test_eval_scores_the_triplets_as_the_training_loader_sees_them(chain):
     evaluate_triplets(split, triplets, model, on_triplet=lambda i, t, res: evaluated.append(res.targets[0].psnr))
     ds = RealEstate10k(split, W, H)
     for t, got in zip(triplets, evaluated):
-        s = ds.frames_sample(t.sequence, list(t.sources), t.target, t.task)
+        s = frames_sample(ds, t.sequence, list(t.sources), t.target, t.task)
         b = psv_batch([s], model.num_planes, model.depth_range)
         with torch.no_grad():
             pred = model(b.volume, b.valid)["rgb"]
@@ -128,7 +136,7 @@ def test_eval_sweeps_the_planes_the_training_sample_of_each_triplet_has(chain):
     ds = RealEstate10k(split, W, H)
     assert len(probe.volumes) == len(triplets)
     for t, seen in zip(triplets, probe.volumes):
-        s = ds.frames_sample(t.sequence, list(t.sources), t.target, t.task)
+        s = frames_sample(ds, t.sequence, list(t.sources), t.target, t.task)
         assert s.depth_range == (1.0, 100.0)
         trained_on = psv_batch([s], probe.num_planes, probe.depth_range).volume
         assert seen.shape == trained_on.shape and torch.allclose(seen, trained_on, atol=1e-5)

@@ -13,8 +13,6 @@ from __future__ import annotations
 
 from typing import Any
 
-MASKS_INFO_NAME = "masks.json"
-
 SOFT_MASK_MEANING = (
     "per-plane mask m of the Soft-Masking net (softmax over its two classes per plane), before the "
     "learned gating: values in [0, 1] per plane, not normalised over planes"
