@@ -448,6 +448,23 @@ def check_disk_space(out: Path, kind: str, targets: list[Camera]) -> None:
             f"{format_bytes(free)} is free there: give a smaller -n or --scale, or write to another disk")
 
 
+def model_settings(model_name: str | None, checkpoint, precision: str, mixed_scale: bool) -> dict:
+    """The model options that change a render's pixels, as a frames folder records them (beside
+    `frame_settings`): the model (the default renderer when neither it nor a checkpoint is given),
+    the checkpoint's sha256, the precision and the mixed-scale mode."""
+    from fadiv_cli.jobstate import file_sha256
+    from fadiv_cli.models.registry import DEFAULT_RENDERER
+
+    ckpt = None
+    if checkpoint:
+        try:
+            ckpt = file_sha256(checkpoint)
+        except OSError:
+            ckpt = str(checkpoint)  # the model loader says what is wrong with it
+    return {"model": model_name or (None if checkpoint else DEFAULT_RENDERER), "checkpoint": ckpt,
+            "precision": precision, "mixed_scale": bool(mixed_scale)}
+
+
 def frame_settings(opts: InputOptions, views: list[View], targets: list[Camera], frame_format, jpeg_quality,
                    extra: dict) -> dict:
     """Every option that changes the pixels of a frames render (`fadiv_cli.jobstate`)."""

@@ -14,7 +14,6 @@ from fadiv_cli.cli.common import (
     views_option,
     load_model,
     model_options,
-    model_settings,
     parse_views_count,
     stderr_console,
     stop_on_signals,
@@ -69,6 +68,7 @@ def batch_cmd(root, trajectory, outdir, merge_reports, count, views, num_frames,
     is the number of scenes that failed (0: all fine; capped at 100).
     """
     from fadiv_cli.batch import BatchSettings, batch_scenes, lock_reports, parse_shard
+    from fadiv_cli.render_job import model_settings
     from fadiv_cli.cli.render import check_render_options, no_depth_error
     from fadiv_cli.depth_range import DepthRange
 

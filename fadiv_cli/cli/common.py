@@ -192,17 +192,3 @@ def ignore_file_size_signal() -> None:
 
     if hasattr(signal, "SIGXFSZ"):
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
-
-
-def model_settings(model_name, checkpoint, precision, mixed_scale) -> dict:
-    """The model options that change a render's pixels, as a frames folder records them."""
-    from fadiv_cli.jobstate import file_sha256
-
-    ckpt = None
-    if checkpoint:
-        try:
-            ckpt = file_sha256(checkpoint)
-        except OSError:
-            ckpt = str(checkpoint)  # the model loader says what is wrong with it
-    return {"model": model_name or (None if checkpoint else DEFAULT_MODEL), "checkpoint": ckpt,
-            "precision": precision, "mixed_scale": bool(mixed_scale)}

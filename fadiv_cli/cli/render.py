@@ -15,7 +15,6 @@ from fadiv_cli.cli.common import (
     load_model,
     model_options,
     parse_views_count,
-    model_settings,
     stderr_console,
     stop_on_signals,
     variant_facts,
@@ -84,7 +83,7 @@ def render_cmd(scene, trajectory, output, views, frames_dir, num_frames, fps, cr
                batch_size, masks_dir, mask_video, depth_dir, depth_video, cameras_out, cameras_format, resume,
                overwrite, as_json, preview, report, model_name, checkpoint, allow_untrained, precision, mixed_scale, device):
     """Render a fly-through of SCENE (a scene folder or pose file, or skimage:motorcycle)."""
-    from fadiv_cli.render_job import InputOptions, prepare_render_job
+    from fadiv_cli.render_job import InputOptions, model_settings, prepare_render_job
     from fadiv_cli.report import check_report_path
 
     stop_on_signals()
