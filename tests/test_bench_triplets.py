@@ -88,7 +88,7 @@ def test_triplets_and_split_go_together(split):
 
 def test_definition_is_found_in_the_source_tree_or_named_in_the_error(tmp_path, monkeypatch):
     import fadiv_cli
-    from fadiv_cli.cli.bench import definition_file
+    from fadiv_cli.evaluation.definition import definition_file
     from fadiv_cli.evaluation.definition import BenchmarkDefinitionError
 
     monkeypatch.chdir(tmp_path)

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import math
-import shlex
 from pathlib import Path
 
 import click
@@ -22,7 +21,8 @@ from fadiv_cli.cli.common import (
 )
 from fadiv_cli.cli.eval_options import load_lpips, lpips_options, parse_ints, parse_list
 
-DEFAULT_DEFINITION = "benchmarks/quality.yaml"
+DEFAULT_DEFINITION = "benchmarks/quality.yaml"  # = evaluation.definition.DEFAULT_DEFINITION (--help stays fast)
+
 
 
 @click.group("bench")
@@ -32,47 +32,6 @@ def bench_group():
 
 # ---------------------------------------------------------------------------------------------
 # quality
-
-
-def definition_file(definition_path: str | None) -> Path:
-    """--definition, else benchmarks/quality.yaml in the current folder, else in the source tree this
-    package runs from (a checkout or an editable install)."""
-    from fadiv_cli.evaluation.definition import BenchmarkDefinitionError
-
-    if definition_path is not None:
-        return Path(definition_path)
-    here = Path(DEFAULT_DEFINITION)
-    if here.is_file():
-        return here
-    import fadiv_cli
-
-    tree = Path(fadiv_cli.__file__).resolve().parents[1] / DEFAULT_DEFINITION
-    if tree.is_file():
-        return tree
-    raise BenchmarkDefinitionError(
-        f"no benchmark definition: {DEFAULT_DEFINITION} is neither in the current folder {Path.cwd()} nor beside "
-        "the installed package; pass --definition FILE (the source tree's benchmarks/quality.yaml, or your own), "
-        "or --triplets FILE --split DIR for RealEstate10k triplets only"
-    )
-
-
-def quality_definition(definition_path: str | None, data_dir: str | None, triplets_file: str | None,
-                       split_dir: str | None):
-    """The benchmark to run: the definition (`definition_file`) with a --triplets/--split set added;
-    with --triplets and no --definition, that set alone."""
-    from fadiv_cli.errors import BadOptionError
-    from fadiv_cli.evaluation.definition import Definition, TripletSet, load_definition
-
-    if (triplets_file is None) != (split_dir is None):
-        raise BadOptionError("--triplets FILE and --split DIR go together (the triplet list and the RealEstate10k "
-                             "split folder it was drawn from): give both or neither")
-    extra = [TripletSet(key=Path(split_dir).name or str(split_dir), split=Path(split_dir),
-                        triplets=Path(triplets_file))] if triplets_file else []
-    if definition_path is None and extra:
-        return Definition(source=None, data=Path(split_dir), crop=0, scenes=[], triplet_sets=extra)
-    definition = load_definition(definition_file(definition_path), Path(data_dir) if data_dir else None)
-    definition.triplet_sets += extra
-    return definition
 
 
 def model_names(spec: str | None) -> list[str]:
@@ -104,18 +63,6 @@ def write_outputs(md: str, out_path: str | None, readme_path: str | None, block:
     if readme_path is not None:
         atomic_write_text(Path(readme_path), splice_readme(Path(readme_path).read_text(), md, block))
         console.print(f"updated {readme_path}")
-
-
-def command_line(name: str, options: list[tuple[str, object]]) -> str:
-    """`fadiv bench NAME` with the options that were given (value None or False: left out; True: a
-    flag; option "": an argument)."""
-    args = [f"fadiv bench {name}"]
-    for opt, value in options:
-        if value is True:
-            args.append(opt)
-        elif value not in (None, False):
-            args += ([opt] if opt else []) + [shlex.quote(str(value))]
-    return " ".join(args)
 
 
 @bench_group.command("quality")
@@ -152,8 +99,8 @@ def quality_cmd(definition_path, triplets_file, split_dir, data_dir, out_path, r
     The definition's scenes (held-out real views) and its RealEstate10k triplet sets (`triplets:`
     entries, or --triplets/--split) each give a table: PSNR / SSIM per model and task.
     """
-    from fadiv_cli.evaluation.definition import LOOSE, TIGHT
-    from fadiv_cli.evaluation.report import markdown_table, runs_to_dict
+    from fadiv_cli.evaluation.definition import LOOSE, TIGHT, quality_definition
+    from fadiv_cli.evaluation.report import command_line, markdown_table, runs_to_dict
     from fadiv_cli.evaluation.runner import benchmark_models, run_benchmark
 
     definition = quality_definition(definition_path, data_dir, triplets_file, split_dir)
@@ -336,7 +283,7 @@ def stability_cmd(scene, trajectory, views, num_frames, near, far, batch_size, o
     ratio, and the second difference over time (flicker)."""
     from fadiv_cli.depth_range import DepthRange
     from fadiv_cli.errors import BadOptionError
-    from fadiv_cli.evaluation.report import stability_markdown
+    from fadiv_cli.evaluation.report import command_line, stability_markdown
     from fadiv_cli.evaluation.stability import measure_stability
     from fadiv_cli.scenes import input_views, load_scene
     from fadiv_cli.trajectories import load_trajectory

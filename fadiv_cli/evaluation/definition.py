@@ -203,3 +203,44 @@ def quick_tasks(tasks: list[Task]) -> list[Task]:
             seen.add((t.scene, t.kind))
             out.append(t)
     return out
+
+
+DEFAULT_DEFINITION = "benchmarks/quality.yaml"
+
+
+def definition_file(definition_path: str | None) -> Path:
+    """--definition, else benchmarks/quality.yaml in the current folder, else in the source tree this
+    package runs from (a checkout or an editable install)."""
+    if definition_path is not None:
+        return Path(definition_path)
+    here = Path(DEFAULT_DEFINITION)
+    if here.is_file():
+        return here
+    import fadiv_cli
+
+    tree = Path(fadiv_cli.__file__).resolve().parents[1] / DEFAULT_DEFINITION
+    if tree.is_file():
+        return tree
+    raise BenchmarkDefinitionError(
+        f"no benchmark definition: {DEFAULT_DEFINITION} is neither in the current folder {Path.cwd()} nor beside "
+        "the installed package; pass --definition FILE (the source tree's benchmarks/quality.yaml, or your own), "
+        "or --triplets FILE --split DIR for RealEstate10k triplets only"
+    )
+
+
+def quality_definition(definition_path: str | None, data_dir: str | None, triplets_file: str | None,
+                       split_dir: str | None):
+    """The benchmark to run: the definition (`definition_file`) with a --triplets/--split set added;
+    with --triplets and no --definition, that set alone."""
+    from fadiv_cli.errors import BadOptionError
+
+    if (triplets_file is None) != (split_dir is None):
+        raise BadOptionError("--triplets FILE and --split DIR go together (the triplet list and the RealEstate10k "
+                             "split folder it was drawn from): give both or neither")
+    extra = [TripletSet(key=Path(split_dir).name or str(split_dir), split=Path(split_dir),
+                        triplets=Path(triplets_file))] if triplets_file else []
+    if definition_path is None and extra:
+        return Definition(source=None, data=Path(split_dir), crop=0, scenes=[], triplet_sets=extra)
+    definition = load_definition(definition_file(definition_path), Path(data_dir) if data_dir else None)
+    definition.triplet_sets += extra
+    return definition

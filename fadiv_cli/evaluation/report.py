@@ -10,6 +10,7 @@ generated block between its markers in a README.
 from __future__ import annotations
 
 import math
+import shlex
 from dataclasses import dataclass
 
 from fadiv_cli import metrics
@@ -254,3 +255,15 @@ def stability_markdown(res: StabilityResult, command: str) -> str:
 
 def _num(v: float | None) -> str:
     return "" if v is None else f"{v:.2f}"
+
+
+def command_line(name: str, options: list[tuple[str, object]]) -> str:
+    """`fadiv bench NAME` with the options that were given (value None or False: left out; True: a
+    flag; option "": an argument)."""
+    args = [f"fadiv bench {name}"]
+    for opt, value in options:
+        if value is True:
+            args.append(opt)
+        elif value not in (None, False):
+            args += ([opt] if opt else []) + [shlex.quote(str(value))]
+    return " ".join(args)
