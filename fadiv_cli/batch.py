@@ -12,6 +12,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable
 
+from fadiv_cli.depth_range import DepthRange
 from fadiv_cli.errors import BadOptionError, FadivError, OutputError, SceneError
 
 
@@ -254,8 +255,7 @@ class BatchSettings:
     frame_format: str = "png"
     video: bool = False
     depth: bool = False
-    near: float | None = None
-    far: float | None = None
+    depth_range: DepthRange | None = None
     scale: float = 1.0
     batch_size: int | None = None
     device: str = "cpu"
@@ -265,8 +265,9 @@ class BatchSettings:
     def options(self, model_name: str) -> dict:
         """Every option that changes a scene's outputs (its done.json must match them to skip the scene)."""
         d = asdict(self)
-        for k in ("batch_size", "device", "cameras"):  # the cameras file is checked on its own (`_done_marker`)
+        for k in ("batch_size", "device", "cameras", "depth_range"):  # the cameras file is checked on its own (`_done_marker`)
             d.pop(k)
+        d["near"], d["far"] = self.depth_range if self.depth_range is not None else (None, None)
         d["model"] = model_name
         d["trajectory_file"] = _file_hash(self.trajectory)
         return d
@@ -328,7 +329,7 @@ def _render_into(scene: Path, sdir: Path, settings: BatchSettings, model_name: s
     marker.unlink(missing_ok=True)
     inputs = InputOptions(scene=str(scene), trajectory=settings.trajectory, views=settings.views,
                           num_frames=settings.num_frames, scale=settings.scale,
-                          view_count=settings.view_count, near=settings.near, far=settings.far)
+                          view_count=settings.view_count, depth_range=settings.depth_range)
 
     def prepare(resume: bool):
         return prepare_render_job(inputs=inputs, output=f"{frames_dir}/", fps=settings.fps,

@@ -465,12 +465,13 @@ def preview_path(out, kind: str) -> Path:
     return out.with_name(f"{out.stem}_preview.png") if kind == "video" else out.parent / f"{out.name}_preview.png"
 
 
-def write_job_preview(job, path, *, near=None, far=None, strip_files=None, strip_frames: int = STRIP_FRAMES) -> Preview:
+def write_job_preview(job, path, *, strip_files=None, strip_frames: int = STRIP_FRAMES) -> Preview:
     """The preview of a render job (`fadiv_cli.render_job.RenderJob`) written to `path`; returns the Preview.
 
     With `strip_files` ((frame index, file) of frames already rendered) the strip shows those frames
     and nothing is rendered; otherwise `strip_frames` frames are rendered small with the classic renderer.
     """
+    near, far = job.depth_range if job.depth_range is not None else (None, None)
     pv = build_preview(job.views, job.targets, near=near, far=far, scene_range=job.scene.depth_range,
                        units=job.scene.units, frames=0 if strip_files is not None else strip_frames)
     if strip_files is not None:

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+from fadiv_cli.depth_range import DepthRange
 from fadiv_cli.errors import BadOptionError, OutputError, Terminated
 from fadiv_cli.geometry import Camera
 from fadiv_cli.models.renderer import Renderer
@@ -40,7 +41,8 @@ class InputOptions:
         frames_dir: frames of a RealEstate10k sequence; num_frames: overrides the trajectory's.
         scale: resize inputs and output by this factor.
         view_count: how many views to choose when `views` is None.
-        near, far: the plane range the render will use (for the visibility check).
+        depth_range: --near/--far (`DepthRange.from_options`): the planes' range, else None (the
+            scene's own or estimated); the visibility check uses it too.
         dataparser: a nerfstudio run's dataparser_transforms.json for its camera paths.
         undistort, background: as `fadiv_cli.scenes.load_scene` takes them.
     """
@@ -52,8 +54,7 @@ class InputOptions:
     num_frames: int | None = None
     scale: float = 1.0
     view_count: int | None = None
-    near: float | None = None
-    far: float | None = None
+    depth_range: DepthRange | None = None
     dataparser: str | Path | None = None
     undistort: bool = True
     background: tuple[float, float, float] | None = None
@@ -84,6 +85,7 @@ class RenderJob:
             output and of the masks and depth folders.
         scale: the --scale the inputs and output were resized by.
         cameras: where every frame's camera was written (`fadiv_cli.frame_cameras`), or None.
+        depth_range: the planes' range given as --near/--far, or None.
     """
 
     scene: Scene
@@ -110,6 +112,7 @@ class RenderJob:
     depth_video: bool = False
     scale: float = 1.0
     cameras: str | None = None
+    depth_range: DepthRange | None = None
 
     def release(self) -> None:
         """Give up the output's locks (`run_render_job` does it when it ends)."""
@@ -288,7 +291,7 @@ def _prepare(opts: InputOptions, out_path, kind, fps, frame_format, jpeg_quality
                     scene_arg=str(opts.scene), trajectory_arg=opts.trajectory, warnings=inp.warnings,
                     notes=inp.notes, jpeg_quality=jpeg_quality, output_notes=output_notes, settings=job_settings,
                     overwrite=overwrite, depth_dir=Path(depth_dir) if depth_dir else None, depth_video=depth_video,
-                    scale=float(opts.scale))
+                    scale=float(opts.scale), depth_range=opts.depth_range)
     if job.written_size != job.size:
         w, h = job.size
         ww, wh = job.written_size
@@ -331,7 +334,7 @@ def prepare_inputs(opts: InputOptions | None = None, **input_options) -> RenderI
     if not traj.cameras:
         raise BadOptionError(f"trajectory {trajectory} has 0 frames: give it at least 1 (-n/--num-frames)")
     targets = _scaled_targets(traj.cameras, chosen[0].camera, o.scale)
-    warnings = list(sc.warnings) + list(traj.warnings) + _visibility_warnings(chosen, targets, o.near, o.far, sc,
+    warnings = list(sc.warnings) + list(traj.warnings) + _visibility_warnings(chosen, targets, o.depth_range, sc,
                                                                                trajectory)
     return RenderInputs(sc, chosen, traj, targets, warnings, notes)
 
@@ -470,11 +473,11 @@ def frame_settings(opts: InputOptions, views: list[View], targets: list[Camera],
     """Every option that changes the pixels of a frames render (`fadiv_cli.jobstate`)."""
     from fadiv_cli.jobstate import cameras_hash
 
-    scene = opts.scene
+    scene, dr = opts.scene, opts.depth_range
     scene_id = str(scene) if str(scene).startswith("skimage:") else str(Path(scene).resolve())
     s = {"scene": scene_id, "views": [v.name for v in views], "trajectory": cameras_hash(targets),
          "frames": len(targets), "size": [targets[0].width, targets[0].height], "scale": float(opts.scale),
-         "near": opts.near, "far": opts.far, "format": frame_format,
+         "near": dr.near if dr else None, "far": dr.far if dr else None, "format": frame_format,
          "jpeg_quality": int(jpeg_quality) if frame_format == "jpg" else None,
          "undistort": bool(opts.undistort), "background": list(opts.background) if opts.background else None}
     s.update(extra)
@@ -499,14 +502,15 @@ def _choose_views(sc: Scene, views: str | None, view_count: int | None, scale: f
     return chosen, notes
 
 
-def _visibility_warnings(chosen: list[View], targets: list[Camera], near, far, sc: Scene, trajectory: str) -> list[str]:
+def _visibility_warnings(chosen: list[View], targets: list[Camera], depth_range: DepthRange | None, sc: Scene,
+                         trajectory: str) -> list[str]:
     """Warnings for targets that do not see the inputs over the depth range the render will use
     (`fadiv_cli.scenes.visibility`); none when that range cannot be known yet."""
     from fadiv_cli.depth_range import estimate_depth_range
     from fadiv_cli.errors import FadivError
     from fadiv_cli.scenes.visibility import check_targets_see_inputs
 
-    view_range = (near, far) if near is not None else sc.depth_range
+    view_range = tuple(depth_range) if depth_range is not None else sc.depth_range
     if view_range is None:
         try:
             view_range = estimate_depth_range(chosen)[:2]
@@ -647,8 +651,6 @@ def run_render_job(
     model: Renderer,
     *,
     crf: int = 18,
-    near: float | None = None,
-    far: float | None = None,
     batch_size: int | None = None,
     device: str = "cpu",
     memory_limit: int | None = None,
@@ -659,7 +661,6 @@ def run_render_job(
 
     Args:
         crf: H.264 quality of video outputs.
-        near, far: explicit plane range in scene units.
         batch_size: target poses per pass; None: chosen by measurement.
         memory_limit: bytes the render may use (None: no limit); caps the batch size.
         on_progress: called after every frame with (frames done, frames per second).
@@ -668,7 +669,7 @@ def run_render_job(
         KeyboardInterrupt, or whatever stopped the render, after every finished frame is kept.
     """
     try:
-        return _run(job, model, crf, near, far, batch_size, device, memory_limit, on_progress, on_stop)
+        return _run(job, model, crf, batch_size, device, memory_limit, on_progress, on_stop)
     finally:
         job.release()
 
@@ -688,7 +689,7 @@ def _start_frames(job: RenderJob) -> None:
     write_settings(job.out, job.settings)
 
 
-def _run(job, model, crf, near, far, batch_size, device, memory_limit, on_progress, on_stop) -> RenderSummary:
+def _run(job, model, crf, batch_size, device, memory_limit, on_progress, on_stop) -> RenderSummary:
     import torch
 
     from fadiv_cli.render import render_views
@@ -722,6 +723,7 @@ def _run(job, model, crf, near, far, batch_size, device, memory_limit, on_progre
 
             outputs.set_planes(depth_info(model, depths, scene_scale=plan.scale))
 
+    near, far = job.depth_range if job.depth_range is not None else (None, None)
     try:
         info = render_views(job.views, job.targets, model, near=near, far=far, scene_range=job.scene.depth_range,
                             units=job.scene.units, batch_size=bsz, skip=job.skip, on_frame=on_frame, device=device,

@@ -438,7 +438,7 @@ def check_report_path(report, overwrite: bool = False) -> Path | None:
                              folder_what="report folder", create=True)
 
 
-def write_render_report(report: Path, job, summary: dict | None, *, model: str, preview: Path | None, near, far,
+def write_render_report(report: Path, job, summary: dict | None, *, model: str, preview: Path | None,
                         status: str = "done", error: str | None = None) -> Path:
     """`render --report FILE`: one scene's report; without --preview a preview is drawn into the
     report's files folder (a missing matplotlib or a failing preview becomes a warning in the report)."""
@@ -455,7 +455,7 @@ def write_render_report(report: Path, job, summary: dict | None, *, model: str, 
             target = files_dir(report) / safe_name(job.scene_arg) / "preview.png"
             target.parent.mkdir(parents=True, exist_ok=True)
             try:
-                write_job_preview(job, target, near=near, far=far)
+                write_job_preview(job, target)
                 preview = target
             except FadivError as e:
                 notes.append(f"no preview: {e}")
@@ -467,14 +467,14 @@ def write_render_report(report: Path, job, summary: dict | None, *, model: str, 
     return report
 
 
-def batch_preview(job, sdir: Path, *, near, far, frame_format: str) -> Path:
+def batch_preview(job, sdir: Path, *, frame_format: str) -> Path:
     """A batch scene's preview, sdir/preview.png, its strip taken from the frames just rendered."""
     from fadiv_cli.preview import strip_indices, write_job_preview
 
     frames = sdir / "frames"
     files = [(i, frame_file(frames, i, frame_format)) for i in strip_indices(len(job.targets))]
     path = sdir / "preview.png"
-    write_job_preview(job, path, near=near, far=far, strip_files=files)
+    write_job_preview(job, path, strip_files=files)
     return path
 
 
@@ -486,11 +486,11 @@ class BatchHtmlReport:
     is there, adds the scene's entry and rewrites the page.
     """
 
-    def __init__(self, path: Path, meta: dict, *, preview: bool, near=None, far=None, frame_format: str = "png"):
+    def __init__(self, path: Path, meta: dict, *, preview: bool, frame_format: str = "png"):
         self.path = Path(path)
         self.meta = {k: str(v) for k, v in meta.items()}
         self.preview = preview
-        self.near, self.far, self.frame_format = near, far, frame_format
+        self.frame_format = frame_format
         self.entries = []
         self._last = None
 
@@ -515,8 +515,7 @@ class BatchHtmlReport:
                 notes.append(MATPLOTLIB_MISSING)
             else:
                 try:
-                    preview = batch_preview(job, Path(sdir), near=self.near, far=self.far,
-                                            frame_format=self.frame_format)
+                    preview = batch_preview(job, Path(sdir), frame_format=self.frame_format)
                 except FadivError as e:
                     notes.append(f"no preview: {e}")
         self.entries.append(batch_scene(self.path, result, Path(sdir), job=job,

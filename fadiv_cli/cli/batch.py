@@ -59,7 +59,7 @@ from fadiv_cli.cli.common import (
                    "OUTDIR/report.html (needs matplotlib; without it the report says so).")
 @model_options
 def batch_cmd(root, trajectory, outdir, merge_reports, count, views, num_frames, fps, crf, frame_format, video, depth,
-              cameras_format, near, far, scale,
+              cameras_format, depth_range, scale,
               batch_size, shard, report, as_json, preview, model_name, checkpoint, allow_untrained, precision,
               mixed_scale, device):
     """Render every scene found under ROOT into OUTDIR/<scene>/.
@@ -70,7 +70,6 @@ def batch_cmd(root, trajectory, outdir, merge_reports, count, views, num_frames,
     from fadiv_cli.batch import BatchSettings, batch_scenes, lock_reports, parse_shard
     from fadiv_cli.render_job import model_settings
     from fadiv_cli.cli.render import check_render_options, no_depth_error
-    from fadiv_cli.depth_range import DepthRange
 
     if count:
         from fadiv_cli.batch import discover_scenes
@@ -93,9 +92,8 @@ def batch_cmd(root, trajectory, outdir, merge_reports, count, views, num_frames,
     from fadiv_cli.cli import env
 
     env.memory_limit()  # FADIV_MEMORY_LIMIT checked once, before any scene (not failing each of them)
-    DepthRange.from_options(near, far)
     if depth:  # a model without depth is refused before the output folder is made
-        check_render_options(near, far, False, False, views, model_name, checkpoint, False, True)
+        check_render_options(False, False, views, model_name, checkpoint, False, True)
     k, n = parse_shard(shard)
     rootp, outp = Path(root), Path(outdir)
     if report:
@@ -127,14 +125,14 @@ def batch_cmd(root, trajectory, outdir, merge_reports, count, views, num_frames,
     settings = BatchSettings(trajectory=trajectory, views=views, view_count=need_views or parse_views_count(views),
                              num_frames=num_frames, fps=fps, crf=crf, frame_format=frame_format, video=video,
                              depth=depth, cameras=cameras_format,
-                             near=near, far=far, scale=scale, batch_size=batch_size, device=device,
+                             depth_range=depth_range, scale=scale, batch_size=batch_size, device=device,
                              model_settings=model_settings(model_name, checkpoint, precision, mixed_scale))
     meta = {"root": str(rootp), "output": str(outp), "trajectory": trajectory, "model": model.name,
             "shard": f"{k}/{n}"}
     from fadiv_cli.report import BatchHtmlReport
 
     html = BatchHtmlReport(html_path, meta, preview=preview,
-                           near=near, far=far, frame_format=frame_format)
+                           frame_format=frame_format)
     run = _render_all(scenes, rootp, outp, model, settings, meta, report_path, console, html)
     _print_table(console, run.results, report_path, html.path)
     if as_json:
@@ -159,8 +157,8 @@ def _render_all(scenes, rootp, outp, model, settings, meta, report_path, console
     def run_job(job):
         for note in job.output_notes:  # what was found at the scene's output (a dead run's leftovers, ...)
             console.print(f"Note: {job.out}: {note}", markup=False, highlight=False)
-        return render_with_progress(job, model, console=console, crf=settings.crf, near=settings.near,
-                                    far=settings.far, batch_size=settings.batch_size, device=settings.device,
+        return render_with_progress(job, model, console=console, crf=settings.crf,
+                                    batch_size=settings.batch_size, device=settings.device,
                                     progress=progress)
 
     done = []

@@ -275,20 +275,18 @@ def speed_cmd(resolutions, variants_spec, planes_spec, batches_spec, repeats, fr
                    "<!-- stability:end -->.")
 @click.option("--json", "as_json", is_flag=True, help="Print all figures (per frame too) as JSON on stdout.")
 @model_options
-def stability_cmd(scene, trajectory, views, num_frames, near, far, batch_size, out_path, readme_path, as_json,
+def stability_cmd(scene, trajectory, views, num_frames, depth_range, batch_size, out_path, readme_path, as_json,
                   model_name, checkpoint, allow_untrained, precision, mixed_scale, device):
     """Render SCENE along the trajectory and measure how steady the video is: per segment
     (interpolation between the input cameras, extrapolation beyond them) the mean change between
     consecutive frames (grey levels), the image motion the camera step alone predicts (px), their
     ratio, and the second difference over time (flicker)."""
-    from fadiv_cli.depth_range import DepthRange
     from fadiv_cli.errors import BadOptionError
     from fadiv_cli.evaluation.report import command_line, stability_markdown
     from fadiv_cli.evaluation.stability import measure_stability
     from fadiv_cli.scenes import input_views, load_scene
     from fadiv_cli.trajectories import load_trajectory
 
-    DepthRange.from_options(near, far)  # the --near/--far rule, before any work
     check_outputs(out_path, readme_path, "stability")
     need_views, _ = variant_facts(model_name, checkpoint)
     sc = load_scene(scene if str(scene).startswith("skimage:") else Path(scene))
@@ -302,10 +300,11 @@ def stability_cmd(scene, trajectory, views, num_frames, near, far, batch_size, o
     model = load_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device)
     console = stderr_console()
     with console.status(f"rendering {len(traj.cameras)} frames with {model.name}"):
-        res = measure_stability(chosen, traj.cameras, model, near=near, far=far, scene_range=sc.depth_range,
+        res = measure_stability(chosen, traj.cameras, model, depth_range=depth_range, scene_range=sc.depth_range,
                                 units=sc.units, batch_size=batch_size, device=device)
     command = command_line("stability", [("", scene), ("-t", trajectory), ("--views", views), ("-n", num_frames),
-                                         ("--near", near), ("--far", far), ("-m", model_name),
+                                         ("--near", depth_range and depth_range.near),
+                                         ("--far", depth_range and depth_range.far), ("-m", model_name),
                                          ("--checkpoint", checkpoint), ("--out", out_path)])
     write_outputs(stability_markdown(res, command), out_path, readme_path, "stability", console)
     if as_json:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import click
 
 from fadiv_cli.models.registry import DEFAULT_RENDERER as DEFAULT_MODEL  # a leaf: no torch, --help stays fast
@@ -90,8 +92,16 @@ def precision_device_options(f=None, *, precision_default="auto", precision_help
 
 
 def depth_range_options(f):
-    """--near and --far: the plane range in scene units, both or neither (`DepthRange.from_options`)."""
-    return _apply(f, [
+    """--near and --far: the plane range in scene units, both or neither. The command gets them as
+    one value, `depth_range` (`fadiv_cli.depth_range.DepthRange`, or None), checked before its body runs."""
+
+    @functools.wraps(f)
+    def with_range(*args, near=None, far=None, **kwargs):
+        from fadiv_cli.depth_range import DepthRange
+
+        return f(*args, depth_range=DepthRange.from_options(near, far), **kwargs)
+
+    return _apply(with_range, [
         click.option("--near", type=float, default=None, help="Nearest plane depth in scene units (with --far)."),
         click.option("--far", type=float, default=None, help="Farthest plane depth in scene units (with --near)."),
     ])

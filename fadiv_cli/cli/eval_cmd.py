@@ -59,7 +59,7 @@ def fmt_psnr(v) -> str:
                    "corners by more than 1 px).")
 @lpips_options
 @model_options
-def eval_cmd(scene, inputs_spec, targets_spec, triplets_file, crop, size, save_dir, near, far, batch_size, as_json, no_undistort, lpips_weights,
+def eval_cmd(scene, inputs_spec, targets_spec, triplets_file, crop, size, save_dir, depth_range, batch_size, as_json, no_undistort, lpips_weights,
              lpips_lin, model_name, checkpoint, allow_untrained, precision, mixed_scale, device):
     """Render the --targets views of SCENE from the --inputs views and compare them with the photos.
 
@@ -67,16 +67,14 @@ def eval_cmd(scene, inputs_spec, targets_spec, triplets_file, crop, size, save_d
     mean; LPIPS too when local VGG16 and LPIPS weight files are given. `--model nearest` evaluates the
     closest input view, unwarped.
     """
-    from fadiv_cli.depth_range import DepthRange
     from fadiv_cli.errors import BadOptionError
     from fadiv_cli.cli.common import stop_on_signals
     from fadiv_cli.evaluation.job import prepare_eval_job, run_eval_job
 
     stop_on_signals()  # a backgrounded eval stops on SIGINT too; SIGTERM: exit 143
     # 1. options, before anything is read
-    depth_range = DepthRange.from_options(near, far)
     if triplets_file is not None:
-        if inputs_spec or targets_spec or near is not None or save_dir:
+        if inputs_spec or targets_spec or depth_range is not None or save_dir:
             raise BadOptionError("--triplets names the views and the scale itself: drop --inputs, --targets, "
                                  "--near/--far and --save")
         _eval_triplets(scene, triplets_file, crop, as_json, lpips_weights, lpips_lin, model_name, checkpoint,

@@ -33,20 +33,18 @@ from fadiv_cli.cli.common import depth_range_options, parse_views_count, stderr_
               help="Longer side of the strip's frames in pixels.")
 @click.option("--overwrite", is_flag=True, help="Replace an existing figure.")
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON summary on stdout.")
-def preview_cmd(scene, trajectory, output, views, frames_dir, num_frames, dataparser, no_undistort, background, near,
-                far, strip_frames, strip_size, overwrite, as_json):
+def preview_cmd(scene, trajectory, output, views, frames_dir, num_frames, dataparser, no_undistort, background,
+                depth_range, strip_frames, strip_size, overwrite, as_json):
     """Draw where SCENE's input cameras and the trajectory are (top-down and side), with a strip of frames.
 
     A check of a camera path before a long render: the input cameras with their frusta and names,
     the trajectory numbered by frame, the depth range the render would sweep, and a few frames
     rendered small with the classic renderer.
     """
-    from fadiv_cli.depth_range import DepthRange
     from fadiv_cli.errors import OutputError
     from fadiv_cli.writers import check_output_file
     from fadiv_cli.preview import FIGURE_FORMATS, build_preview, preview_title, require_matplotlib, write_preview
 
-    DepthRange.from_options(near, far)
     out = Path(output)
     if out.suffix.lower() not in FIGURE_FORMATS:
         raise OutputError(f"preview {out} has unsupported extension {out.suffix or '(none)'!r}: use .png "
@@ -57,7 +55,7 @@ def preview_cmd(scene, trajectory, output, views, frames_dir, num_frames, datapa
     from fadiv_cli.render_job import prepare_inputs
 
     inp = prepare_inputs(scene=scene, trajectory=trajectory, views=views, frames_dir=frames_dir,
-                         num_frames=num_frames, view_count=parse_views_count(views), near=near, far=far,
+                         num_frames=num_frames, view_count=parse_views_count(views), depth_range=depth_range,
                          dataparser=dataparser, undistort=not no_undistort, background=parse_background(background))
     console = stderr_console()
     for note in inp.notes:
@@ -65,6 +63,7 @@ def preview_cmd(scene, trajectory, output, views, frames_dir, num_frames, datapa
     for warn in inp.warnings:
         console.print(f"[yellow]Warning:[/yellow] {warn}", highlight=False)
     traj, chosen = inp.trajectory, inp.views
+    near, far = depth_range if depth_range is not None else (None, None)
     pv = build_preview(chosen, inp.targets, near=near, far=far, scene_range=inp.scene.depth_range,
                        units=inp.scene.units, frames=strip_frames, long_side=strip_size)
     write_preview(out, pv, title=preview_title(scene, trajectory, traj, chosen))

@@ -79,7 +79,7 @@ from fadiv_cli.cli.common import (
               help="Write an HTML report of the render (video or frames, inputs, preview, masks, figures).")
 @model_options
 def render_cmd(scene, trajectory, output, views, frames_dir, num_frames, fps, crf, frame_format, jpeg_quality,
-               dataparser, no_undistort, background, near, far, scale,
+               dataparser, no_undistort, background, depth_range, scale,
                batch_size, masks_dir, mask_video, depth_dir, depth_video, cameras_out, cameras_format, resume,
                overwrite, as_json, preview, report, model_name, checkpoint, allow_untrained, precision, mixed_scale, device):
     """Render a fly-through of SCENE (a scene folder or pose file, or skimage:motorcycle)."""
@@ -90,7 +90,7 @@ def render_cmd(scene, trajectory, output, views, frames_dir, num_frames, fps, cr
     from fadiv_cli.cli import env
 
     env.memory_limit()  # FADIV_MEMORY_LIMIT checked before any work
-    view_count = check_render_options(near, far, resume, overwrite, views, model_name, checkpoint,
+    view_count = check_render_options(resume, overwrite, views, model_name, checkpoint,
                                       bool(masks_dir or mask_video), bool(depth_dir or depth_video))
     report_path = check_report_path(report, overwrite=overwrite or resume)
     if cameras_out is not None:
@@ -102,7 +102,7 @@ def render_cmd(scene, trajectory, output, views, frames_dir, num_frames, fps, cr
 
         require_matplotlib()
     inputs = InputOptions(scene=scene, trajectory=trajectory, views=views, frames_dir=frames_dir,
-                          num_frames=num_frames, scale=scale, view_count=view_count, near=near, far=far,
+                          num_frames=num_frames, scale=scale, view_count=view_count, depth_range=depth_range,
                           dataparser=dataparser, undistort=not no_undistort, background=parse_background(background))
     job = prepare_render_job(
         inputs=inputs, output=output, fps=fps, frame_format=frame_format, jpeg_quality=jpeg_quality,
@@ -110,18 +110,18 @@ def render_cmd(scene, trajectory, output, views, frames_dir, num_frames, fps, cr
         overwrite=overwrite, settings=model_settings(model_name, checkpoint, precision, mixed_scale),
     )
     console = stderr_console()
-    model, preview_file = _model_for(job, preview, near, far, console, model_name, checkpoint, allow_untrained,
+    model, preview_file = _model_for(job, preview, console, model_name, checkpoint, allow_untrained,
                                      precision, mixed_scale, device, masks=bool(masks_dir or mask_video),
                                      depth=bool(depth_dir or depth_video))
     for note in job.output_notes + job.notes:  # before the first frame: which views were chosen, and what was adapted
         console.print(f"Note: {note}", markup=False, highlight=False)
     for warn in job.warnings:
         console.print(f"[yellow]Warning:[/yellow] {warn}", highlight=False)
-    report_args = dict(model=model.name, preview=preview_file, near=near, far=far)
+    report_args = dict(model=model.name, preview=preview_file)
     if cameras_out is not None:
         _write_cameras(job, cameras_out, cameras_format, console)
     try:
-        summary = render_with_progress(job, model, console=console, crf=crf, near=near, far=far,
+        summary = render_with_progress(job, model, console=console, crf=crf,
                                        batch_size=batch_size, device=device)
     except BaseException as e:
         if report_path is not None:  # the report says what stopped it, beside what was kept
@@ -139,7 +139,7 @@ def render_cmd(scene, trajectory, output, views, frames_dir, num_frames, fps, cr
         click.echo(json.dumps(summary.to_dict(), indent=2))
 
 
-def _model_for(job, preview, near, far, console, model_name, checkpoint, allow_untrained, precision, mixed_scale,
+def _model_for(job, preview, console, model_name, checkpoint, allow_untrained, precision, mixed_scale,
                device, *, masks: bool, depth: bool):
     """(the model, the preview file or None): writes the preview first when asked, loads the model and
     checks it can give the masks or depth asked for; the job's locks are released on any failure."""
@@ -149,7 +149,7 @@ def _model_for(job, preview, near, far, console, model_name, checkpoint, allow_u
             from fadiv_cli.preview import preview_path, write_job_preview
 
             preview_file = preview_path(job.out, job.kind)
-            pv = write_job_preview(job, preview_file, near=near, far=far)
+            pv = write_job_preview(job, preview_file)
             console.print(f"preview: {preview_file} ({pv.seconds:.1f} s)", highlight=False)
         model = load_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device)
         if masks and not model.has_masks:
@@ -215,14 +215,12 @@ def no_depth_error(name: str):
                           f"export: drop --depth/--depth-video, or use a model that has one: {can}")
 
 
-def check_render_options(near, far, resume, overwrite, views, model_name, checkpoint, wants_masks,
+def check_render_options(resume, overwrite, views, model_name, checkpoint, wants_masks,
                          wants_depth: bool = False) -> int | None:
     """Refuse option combinations that cannot work, before anything is read; returns how many
     input views to choose (None: the scene's default)."""
-    from fadiv_cli.depth_range import DepthRange
     from fadiv_cli.errors import BadOptionError
 
-    DepthRange.from_options(near, far)
     if resume and overwrite:
         raise BadOptionError("--resume and --overwrite contradict each other: choose one")
     n_views_asked = parse_views_count(views)
@@ -244,7 +242,7 @@ def check_render_options(near, far, resume, overwrite, views, model_name, checkp
     return need_views or n_views_asked or None
 
 
-def render_with_progress(job, model, *, console, crf, near, far, batch_size, device, progress=None):
+def render_with_progress(job, model, *, console, crf, batch_size, device, progress=None):
     """Run a render job with a progress bar (its own, or a task on `progress`); on a stop, print
     what is kept and re-raise."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
@@ -268,7 +266,7 @@ def render_with_progress(job, model, *, console, crf, near, far, batch_size, dev
         progress.start()
     try:
         return run_render_job(
-            job, model, crf=crf, near=near, far=far, batch_size=batch_size, device=device,
+            job, model, crf=crf, batch_size=batch_size, device=device,
             memory_limit=limit,
             on_progress=lambda n, fps: progress.update(task, completed=n, fps=fps),
             on_stop=lambda note: console.print(f"[yellow]{note}[/yellow]"),

@@ -22,6 +22,7 @@ from dataclasses import asdict, dataclass
 
 import torch
 
+from fadiv_cli.depth_range import DepthRange
 from fadiv_cli.evaluation.cameras import classify
 from fadiv_cli.geometry import Camera
 from fadiv_cli.render import render_views
@@ -103,11 +104,14 @@ class _FrameStats:
         self.prev = (self.prev + [f])[-2:]
 
 
-def measure_stability(views: list[View], cameras: list[Camera], model, *, near: float | None = None,
-                      far: float | None = None, scene_range: tuple[float, float] | None = None,
-                      units: str | None = None, batch_size: int = 1, device: str = "cpu") -> StabilityResult:
+def measure_stability(views: list[View], cameras: list[Camera], model, *, depth_range: DepthRange | None = None,
+                      scene_range: tuple[float, float] | None = None, units: str | None = None,
+                      batch_size: int = 1, device: str = "cpu") -> StabilityResult:
     """Render `cameras` (the trajectory, in frame order) from `views` with `model` and return the
-    figures of the module doc per frame and per segment. Frames are not kept."""
+    figures of the module doc per frame and per segment. Frames are not kept.
+
+    `depth_range` is the planes' range given as --near/--far (else the scene's, or estimated)."""
+    near, far = depth_range if depth_range is not None else (None, None)
     inputs = [v.camera for v in views]
     kinds = [classify(inputs, c) for c in cameras]
     stats = _FrameStats()
