@@ -123,8 +123,8 @@ def _eval_triplets(split, triplets_file, crop, as_json, lpips_weights, lpips_lin
     for d in run.depth:
         click.echo(f"planes: {d}")
     for task, m in run.tasks.items():
-        lp = f", LPIPS {m['lpips']:.4f}" if m["lpips"] is not None else ""
-        click.echo(f"{task}: {m['count']} triplets, PSNR {fmt_psnr(m['psnr'])} dB, SSIM {m['ssim']:.4f}{lp}")
+        lp = f", LPIPS {m.lpips:.4f}" if m.lpips is not None else ""
+        click.echo(f"{task}: {m.count} triplets, PSNR {fmt_psnr(m.psnr)} dB, SSIM {m.ssim:.4f}{lp}")
 
 
 def print_table(result, scene: str) -> None:

@@ -174,7 +174,7 @@ class TripletRun:
     """Per-task means of a triplet evaluation (`triplets.evaluate_triplets`) and how it was made.
 
     Attributes:
-        tasks: {task: {"count", "psnr", "ssim", "lpips"}}, tasks in the protocol's order.
+        tasks: {task: `triplets.TaskScore`}, tasks in the protocol's order.
         depth: how the planes were placed, each description once (the same for all triplets:
             the dataset's units).
         size: "WxH" the frames were resized to, or None (their stored size).
@@ -191,7 +191,8 @@ class TripletRun:
 
     def to_dict(self) -> dict:
         return {"split": self.split, "triplets": self.triplets, "model": self.model, "crop": self.crop,
-                "size": self.size, "planes": self.planes, "depth": self.depth, "tasks": self.tasks}
+                "size": self.size, "planes": self.planes, "depth": self.depth,
+                "tasks": {task: m.to_dict() for task, m in self.tasks.items()}}
 
 
 def prepare_triplet_job(split: str | Path, triplets_file: str | Path, *, crop: int = 0,

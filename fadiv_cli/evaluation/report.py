@@ -129,7 +129,7 @@ def _run_dict(run: ModelRun) -> dict:
 def _triplet_tasks_dict(tasks: dict | None) -> dict | None:
     if tasks is None:
         return None
-    return {task: {**m, "psnr": metrics.json_number(m["psnr"]), "psnr_infinite": math.isinf(m["psnr"])}
+    return {task: {**m.to_dict(), "psnr": metrics.json_number(m.psnr), "psnr_infinite": math.isinf(m.psnr)}
             for task, m in tasks.items()}
 
 
@@ -188,11 +188,11 @@ def _triplet_table(definition: Definition, runs: list[ModelRun]) -> list[str]:
         results = [next((t for t in r.triplets if t.key == ts.key), None) for r in runs]
         tasks = [task for task in KINDS if any(t is not None and t.tasks and task in t.tasks for t in results)]
         for task in tasks:
-            counts = {t.tasks[task]["count"] for t in results if t is not None and t.tasks and task in t.tasks}
+            counts = {t.tasks[task].count for t in results if t is not None and t.tasks and task in t.tasks}
             cells = []
             for t in results:
                 m = t.tasks.get(task) if t is not None and t.tasks else None
-                cells.append(_fmt((m["psnr"], m["ssim"], m["count"])) if m else "n/a")
+                cells.append(_fmt((m.psnr, m.ssim, m.count)) if m else "n/a")
             out.append(f"| {ts.key} | {task} | {max(counts)} | " + " | ".join(cells) + " |")
     return out + [""]
 

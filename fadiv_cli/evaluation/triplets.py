@@ -155,11 +155,24 @@ def _fixed_gap(rng: random.Random, num_frames: int, gap: int, num_sources: int) 
     return sources, start + gap
 
 
+@dataclass
+class TaskScore:
+    """The mean metrics of one task's triplets (`lpips` None unless every triplet has it)."""
+
+    count: int
+    psnr: float
+    ssim: float
+    lpips: float | None = None
+
+    def to_dict(self) -> dict:
+        return {"count": self.count, "psnr": self.psnr, "ssim": self.ssim, "lpips": self.lpips}
+
+
 def evaluate_triplets(root: Path, triplets: list[Triplet], model, *, crop: int = 0, lpips=None,
-                      device: str = "cpu", on_triplet=None, size: tuple[int, int] | None = None) -> dict:
+                      device: str = "cpu", on_triplet=None, size: tuple[int, int] | None = None) -> dict[str, TaskScore]:
     """Evaluate `model` on every triplet (its sequence loaded from `root`/<sequence>.txt, in the
     dataset's units; with `size` (W, H) every frame and its intrinsics resized to it first) and
-    return per-task means: {task: {"count", "psnr", "ssim", "lpips"}}.
+    return the per-task means, {task: TaskScore}, tasks in `TASKS` order.
 
     `on_triplet(i, triplet, EvalResult)` is called after each one. SceneError when the model takes
     another number of input views than the triplets have sources.
@@ -202,7 +215,6 @@ def evaluate_triplets(root: Path, triplets: list[Triplet], model, *, crop: int =
         rs = per_task.get(task)
         if rs:
             lp = [r.lpips for r in rs if r.lpips is not None]
-            out[task] = {"count": len(rs), "psnr": metrics.mean([r.psnr for r in rs]),
-                         "ssim": metrics.mean([r.ssim for r in rs]),
-                         "lpips": metrics.mean(lp) if len(lp) == len(rs) else None}
+            out[task] = TaskScore(len(rs), metrics.mean([r.psnr for r in rs]), metrics.mean([r.ssim for r in rs]),
+                                  metrics.mean(lp) if len(lp) == len(rs) else None)
     return out
