@@ -451,6 +451,50 @@ def check_disk_space(out: Path, kind: str, targets: list[Camera]) -> None:
             f"{format_bytes(free)} is free there: give a smaller -n or --scale, or write to another disk")
 
 
+def no_depth_error(name: str) -> BadOptionError:
+    """The refusal of --depth/--depth-video for a model without a plane index, naming those with one."""
+    from fadiv_cli.models.catalog import models_with
+
+    can = ", ".join(models_with("has_depth"))
+    return BadOptionError(f"model {name} does not know which plane each pixel comes from, so it has no depth to "
+                          f"export: drop --depth/--depth-video, or use a model that has one: {can}")
+
+
+def check_render_options(resume: bool, overwrite: bool, views: str | None, model_name: str | None, checkpoint,
+                         wants_masks: bool, wants_depth: bool = False) -> int | None:
+    """Refuse option combinations that cannot work, before anything is read (what the registry
+    knows of the model, without loading it; a checkpoint alone is checked once loaded,
+    `check_model_outputs`); returns how many input views to choose (None: the scene's default)."""
+    from fadiv_cli.models.registry import DEFAULT_RENDERER, get_renderer_spec
+    from fadiv_cli.textio import parse_list
+
+    if resume and overwrite:
+        raise BadOptionError("--resume and --overwrite contradict each other: choose one")
+    n_views_asked = None if views is None else len(parse_list(views))
+    name = model_name or (None if checkpoint else DEFAULT_RENDERER)
+    spec = get_renderer_spec(name) if name is not None else None
+    need_views = spec.num_views if spec is not None else None
+    if wants_masks and spec is not None and not spec.has_masks:
+        raise BadOptionError(
+            f"model {name} has no soft masks to export: drop --masks/--mask-video, "
+            "or use a soft-mask variant such as fadiv-19 with --checkpoint PATH (or plane-select, which runs as "
+            "is: its masks are per-plane weights)"
+        )
+    if wants_depth and spec is not None and not spec.has_depth:
+        raise no_depth_error(spec.name)
+    if need_views and n_views_asked is not None and n_views_asked != need_views:
+        raise BadOptionError(f"model {model_name} takes {need_views} input views, but --views names {n_views_asked}")
+    return need_views or n_views_asked or None
+
+
+def check_model_outputs(model: Renderer, *, masks: bool, depth: bool) -> None:
+    """Refuse --masks or --depth for a loaded model that has none to give."""
+    if masks and not model.has_masks:
+        raise BadOptionError(f"model {model.name} has no soft masks to export: drop --masks/--mask-video")
+    if depth and not model.has_depth:
+        raise no_depth_error(model.name)
+
+
 def model_settings(model_name: str | None, checkpoint, precision: str, mixed_scale: bool) -> dict:
     """The model options that change a render's pixels, as a frames folder records them (beside
     `frame_settings`): the model (the default renderer when neither it nor a checkpoint is given),

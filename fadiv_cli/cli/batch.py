@@ -68,8 +68,7 @@ def batch_cmd(root, trajectory, outdir, merge_reports, count, views, num_frames,
     is the number of scenes that failed (0: all fine; capped at 100).
     """
     from fadiv_cli.batch import BatchSettings, batch_scenes, lock_reports, parse_shard
-    from fadiv_cli.render_job import model_settings
-    from fadiv_cli.cli.render import check_render_options, no_depth_error
+    from fadiv_cli.render_job import check_model_outputs, check_render_options, model_settings
 
     if count:
         from fadiv_cli.batch import discover_scenes
@@ -120,8 +119,7 @@ def batch_cmd(root, trajectory, outdir, merge_reports, count, views, num_frames,
     if new_out:
         console.print(f"Note: created the output folder {outp}", markup=False, highlight=False)
     model = load_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device)
-    if depth and not model.has_depth:
-        raise no_depth_error(model.name)
+    check_model_outputs(model, masks=False, depth=depth)
     settings = BatchSettings(trajectory=trajectory, views=views, view_count=need_views or parse_views_count(views),
                              num_frames=num_frames, fps=fps, crf=crf, frame_format=frame_format, video=video,
                              depth=depth, cameras=cameras_format,

@@ -9,15 +9,12 @@ import click
 from fadiv_cli.cli.common import FiniteFloatRange, fps_option_callback
 
 from fadiv_cli.cli.common import (
-    DEFAULT_MODEL,
     depth_range_options,
-    views_option,
     load_model,
     model_options,
-    parse_views_count,
     stderr_console,
     stop_on_signals,
-    variant_facts,
+    views_option,
 )
 
 
@@ -83,7 +80,7 @@ def render_cmd(scene, trajectory, output, views, frames_dir, num_frames, fps, cr
                batch_size, masks_dir, mask_video, depth_dir, depth_video, cameras_out, cameras_format, resume,
                overwrite, as_json, preview, report, model_name, checkpoint, allow_untrained, precision, mixed_scale, device):
     """Render a fly-through of SCENE (a scene folder or pose file, or skimage:motorcycle)."""
-    from fadiv_cli.render_job import InputOptions, model_settings, prepare_render_job
+    from fadiv_cli.render_job import InputOptions, check_render_options, model_settings, prepare_render_job
     from fadiv_cli.report import check_report_path
 
     stop_on_signals()
@@ -151,13 +148,10 @@ def _model_for(job, preview, console, model_name, checkpoint, allow_untrained, p
             preview_file = preview_path(job.out, job.kind)
             pv = write_job_preview(job, preview_file)
             console.print(f"preview: {preview_file} ({pv.seconds:.1f} s)", highlight=False)
-        model = load_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device)
-        if masks and not model.has_masks:
-            from fadiv_cli.errors import BadOptionError
+        from fadiv_cli.render_job import check_model_outputs
 
-            raise BadOptionError(f"model {model.name} has no soft masks to export: drop --masks/--mask-video")
-        if depth and not model.has_depth:
-            raise no_depth_error(model.name)
+        model = load_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device)
+        check_model_outputs(model, masks=masks, depth=depth)
     except BaseException:
         job.release()
         raise
@@ -203,43 +197,6 @@ def parse_background(value):
     if len(rgb) != 3 or not all(0 <= c <= 255 for c in rgb):
         raise BadOptionError(f"--background {value!r}: give white, black, or R,G,B (0-255 each, e.g. 128,128,128)")
     return tuple(c / 255.0 for c in rgb) if max(rgb) > 1 else tuple(rgb)
-
-
-def no_depth_error(name: str):
-    """The refusal of --depth/--depth-video for a model without a plane index, naming those with one."""
-    from fadiv_cli.models.catalog import models_with
-    from fadiv_cli.errors import BadOptionError
-
-    can = ", ".join(models_with("has_depth"))
-    return BadOptionError(f"model {name} does not know which plane each pixel comes from, so it has no depth to "
-                          f"export: drop --depth/--depth-video, or use a model that has one: {can}")
-
-
-def check_render_options(resume, overwrite, views, model_name, checkpoint, wants_masks,
-                         wants_depth: bool = False) -> int | None:
-    """Refuse option combinations that cannot work, before anything is read; returns how many
-    input views to choose (None: the scene's default)."""
-    from fadiv_cli.errors import BadOptionError
-
-    if resume and overwrite:
-        raise BadOptionError("--resume and --overwrite contradict each other: choose one")
-    n_views_asked = parse_views_count(views)
-    need_views, has_masks = variant_facts(model_name, checkpoint)
-    if wants_masks and has_masks is False:
-        raise BadOptionError(
-            f"model {model_name or DEFAULT_MODEL} has no soft masks to export: drop --masks/--mask-video, "
-            "or use a soft-mask variant such as fadiv-19 with --checkpoint PATH (or plane-select, which runs as "
-            "is: its masks are per-plane weights)"
-        )
-    if wants_depth and (model_name or not checkpoint):
-        from fadiv_cli.models.registry import get_renderer_spec
-
-        spec = get_renderer_spec(model_name or DEFAULT_MODEL)
-        if not spec.has_depth:
-            raise no_depth_error(spec.name)
-    if need_views and n_views_asked is not None and n_views_asked != need_views:
-        raise BadOptionError(f"model {model_name} takes {need_views} input views, but --views names {n_views_asked}")
-    return need_views or n_views_asked or None
 
 
 def render_with_progress(job, model, *, console, crf, batch_size, device, progress=None):
