@@ -39,30 +39,11 @@ def model_names(spec: str | None) -> list[str]:
     return list(dict.fromkeys(current_model_name(n) for n in parse_list(spec)))
 
 
-def check_outputs(out_path: str | None, readme_path: str | None, block: str) -> None:
-    """Refuse a missing --out folder and a --readme without the block's markers, before any work."""
-    from fadiv_cli.errors import OutputError
-    from fadiv_cli.evaluation.report import has_readme_block, readme_markers
-    from fadiv_cli.writers import check_output_file
-
-    if out_path is not None:
-        check_output_file(out_path, overwrite=True, folder_hint="create it first (or change --out)")
-    if readme_path is not None and not has_readme_block(Path(readme_path).read_text(), block):
-        begin, end = readme_markers(block)
-        raise OutputError(f"{readme_path} has no {begin} ... {end} block: add one where the table goes")
-
-
 def write_outputs(md: str, out_path: str | None, readme_path: str | None, block: str, console) -> None:
-    """The Markdown to --out and into the --readme block (each written whole or not at all)."""
-    from fadiv_cli.atomic import atomic_write_text
-    from fadiv_cli.evaluation.report import splice_readme
+    from fadiv_cli.evaluation.report import write_markdown_outputs
 
-    if out_path is not None:
-        atomic_write_text(Path(out_path), md)
-        console.print(f"wrote {out_path}")
-    if readme_path is not None:
-        atomic_write_text(Path(readme_path), splice_readme(Path(readme_path).read_text(), md, block))
-        console.print(f"updated {readme_path}")
+    for verb, path in write_markdown_outputs(md, out_path, readme_path, block):
+        console.print(f"{verb} {path}")
 
 
 @bench_group.command("quality")
@@ -100,11 +81,11 @@ def quality_cmd(definition_path, triplets_file, split_dir, data_dir, out_path, r
     entries, or --triplets/--split) each give a table: PSNR / SSIM per model and task.
     """
     from fadiv_cli.evaluation.definition import LOOSE, TIGHT, quality_definition
-    from fadiv_cli.evaluation.report import command_line, markdown_table, runs_to_dict
+    from fadiv_cli.evaluation.report import check_markdown_outputs, command_line, markdown_table, runs_to_dict
     from fadiv_cli.evaluation.runner import benchmark_models, run_benchmark
 
     definition = quality_definition(definition_path, data_dir, triplets_file, split_dir)
-    check_outputs(out_path, readme_path, "quality")
+    check_markdown_outputs(out_path, readme_path, "quality")
     lpips = load_lpips(lpips_weights, lpips_lin)
     console = stderr_console()
     names = model_names(models_spec) if models_spec else None
@@ -282,12 +263,12 @@ def stability_cmd(scene, trajectory, views, num_frames, depth_range, batch_size,
     consecutive frames (grey levels), the image motion the camera step alone predicts (px), their
     ratio, and the second difference over time (flicker)."""
     from fadiv_cli.errors import BadOptionError
-    from fadiv_cli.evaluation.report import command_line, stability_markdown
+    from fadiv_cli.evaluation.report import check_markdown_outputs, command_line, stability_markdown
     from fadiv_cli.evaluation.stability import measure_stability
     from fadiv_cli.scenes import input_views, load_scene
     from fadiv_cli.trajectories import load_trajectory
 
-    check_outputs(out_path, readme_path, "stability")
+    check_markdown_outputs(out_path, readme_path, "stability")
     need_views, _ = variant_facts(model_name, checkpoint)
     sc = load_scene(scene if str(scene).startswith("skimage:") else Path(scene))
     def trajectory_for(chosen):

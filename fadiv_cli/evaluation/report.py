@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import shlex
 from dataclasses import dataclass
+from pathlib import Path
 
 from fadiv_cli import metrics
 from fadiv_cli.evaluation.cameras import KINDS
@@ -267,3 +268,30 @@ def command_line(name: str, options: list[tuple[str, object]]) -> str:
         elif value not in (None, False):
             args += ([opt] if opt else []) + [shlex.quote(str(value))]
     return " ".join(args)
+
+
+def check_markdown_outputs(out_path: str | None, readme_path: str | None, block: str) -> None:
+    """Refuse a missing --out folder and a --readme without the block's markers, before any work."""
+    from fadiv_cli.errors import OutputError
+    from fadiv_cli.writers import check_output_file
+
+    if out_path is not None:
+        check_output_file(out_path, overwrite=True, folder_hint="create it first (or change --out)")
+    if readme_path is not None and not has_readme_block(Path(readme_path).read_text(), block):
+        begin, end = readme_markers(block)
+        raise OutputError(f"{readme_path} has no {begin} ... {end} block: add one where the table goes")
+
+
+def write_markdown_outputs(md: str, out_path: str | None, readme_path: str | None, block: str) -> list[tuple[str, str]]:
+    """The Markdown to `out_path` and into the `block` of `readme_path` (each written whole or not at
+    all); returns what was done, ("wrote", path) and ("updated", path)."""
+    from fadiv_cli.atomic import atomic_write_text
+
+    done = []
+    if out_path is not None:
+        atomic_write_text(Path(out_path), md)
+        done.append(("wrote", str(out_path)))
+    if readme_path is not None:
+        atomic_write_text(Path(readme_path), splice_readme(Path(readme_path).read_text(), md, block))
+        done.append(("updated", str(readme_path)))
+    return done
