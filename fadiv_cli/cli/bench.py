@@ -262,27 +262,17 @@ def stability_cmd(scene, trajectory, views, num_frames, depth_range, batch_size,
     (interpolation between the input cameras, extrapolation beyond them) the mean change between
     consecutive frames (grey levels), the image motion the camera step alone predicts (px), their
     ratio, and the second difference over time (flicker)."""
-    from fadiv_cli.errors import BadOptionError
     from fadiv_cli.evaluation.report import check_markdown_outputs, command_line, stability_markdown
-    from fadiv_cli.evaluation.stability import measure_stability
-    from fadiv_cli.scenes import input_views, load_scene
-    from fadiv_cli.trajectories import load_trajectory
+    from fadiv_cli.evaluation.stability import prepare_stability_job, run_stability_job
 
     check_markdown_outputs(out_path, readme_path, "stability")
     need_views, _ = variant_facts(model_name, checkpoint)
-    sc = load_scene(scene if str(scene).startswith("skimage:") else Path(scene))
-    def trajectory_for(chosen):
-        return load_trajectory(trajectory, chosen, frames=num_frames, depth_range=sc.depth_range)
-
-    chosen = input_views(sc, views, need_views, trajectory_for).views
-    traj = trajectory_for(chosen)
-    if len(traj.cameras) < 3:
-        raise BadOptionError(f"trajectory {trajectory} has {len(traj.cameras)} frames: stability needs at least 3")
+    job = prepare_stability_job(scene, trajectory, views, num_frames=num_frames, view_count=need_views,
+                                depth_range=depth_range)
     model = load_model(model_name, checkpoint, allow_untrained, precision, mixed_scale, device)
     console = stderr_console()
-    with console.status(f"rendering {len(traj.cameras)} frames with {model.name}"):
-        res = measure_stability(chosen, traj.cameras, model, depth_range=depth_range, scene_range=sc.depth_range,
-                                units=sc.units, batch_size=batch_size, device=device)
+    with console.status(f"rendering {len(job.cameras)} frames with {model.name}"):
+        res = run_stability_job(job, model, batch_size=batch_size, device=device)
     command = command_line("stability", [("", scene), ("-t", trajectory), ("--views", views), ("-n", num_frames),
                                          ("--near", depth_range and depth_range.near),
                                          ("--far", depth_range and depth_range.far), ("-m", model_name),

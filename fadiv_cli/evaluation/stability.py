@@ -26,7 +26,7 @@ from fadiv_cli.depth_range import DepthRange
 from fadiv_cli.evaluation.cameras import classify
 from fadiv_cli.geometry import Camera
 from fadiv_cli.render import render_views
-from fadiv_cli.scenes.base import View
+from fadiv_cli.scenes.base import Scene, View
 
 GREY = 255.0
 
@@ -153,3 +153,42 @@ def _means(frames: list[FrameFigures]) -> dict:
     ratio = change / motion if change is not None and motion else None
     return {"frames": len(frames), "change": change, "motion_px": motion, "change_per_px": ratio,
             "second_diff": mean(f.second_diff for f in frames)}
+
+
+@dataclass
+class StabilityJob:
+    """A checked `fadiv bench stability`: the scene, its input views and the trajectory's cameras."""
+
+    scene: Scene
+    views: list[View]
+    cameras: list[Camera]
+    depth_range: DepthRange | None = None
+
+
+def prepare_stability_job(scene: str, trajectory: str, views: str | None = None, *, num_frames: int | None = None,
+                          view_count: int | None = None, depth_range: DepthRange | None = None) -> StabilityJob:
+    """The scene, the input views (`scenes.input_views`, as a render takes them) and the trajectory,
+    checked before a model loads: at least 3 frames."""
+    from pathlib import Path
+
+    from fadiv_cli.errors import BadOptionError
+    from fadiv_cli.scenes import input_views, load_scene
+    from fadiv_cli.trajectories import load_trajectory
+
+    sc = load_scene(scene if str(scene).startswith("skimage:") else Path(scene))
+
+    def trajectory_for(chosen):
+        return load_trajectory(trajectory, chosen, frames=num_frames, depth_range=sc.depth_range)
+
+    chosen = input_views(sc, views, view_count, trajectory_for).views
+    traj = trajectory_for(chosen)
+    if len(traj.cameras) < 3:
+        raise BadOptionError(f"trajectory {trajectory} has {len(traj.cameras)} frames: stability needs at least 3")
+    return StabilityJob(scene=sc, views=chosen, cameras=traj.cameras, depth_range=depth_range)
+
+
+def run_stability_job(job: StabilityJob, model, *, batch_size: int = 1, device: str = "cpu") -> StabilityResult:
+    """`measure_stability` of the job's trajectory."""
+    return measure_stability(job.views, job.cameras, model, depth_range=job.depth_range,
+                             scene_range=job.scene.depth_range, units=job.scene.units, batch_size=batch_size,
+                             device=device)
