@@ -120,8 +120,11 @@ def plan_depth_map(cfg: ClassicConfig, small, cams, i, cdep, k) -> tuple[torch.T
     ok = (n_seen > Dc // 4) & (best < cfg.plan_ratio * mean) & (idx > 0) & (idx < Dc - 1) & (var > cfg.plan_var)
     unique, ratio = ok, torch.zeros_like(best)
     if cfg.plan_unique < 1:  # uniqueness: no second minimum nearly as good away from the best
-        j = torch.arange(Dc)[:, None, None]
-        second = cost.masked_fill((j - idx[None]).abs() <= 2, torch.inf).min(dim=0).values
+        away = cost.clone()  # the cost with the planes within 2 of the best set to +inf
+        for o in range(-2, 3):
+            near = (idx + o).clamp(0, Dc - 1)[None]
+            away.scatter_(0, near, torch.full_like(near, torch.inf, dtype=away.dtype))
+        second = away.min(dim=0).values
         unique = ok & (best < cfg.plan_unique * second)
         ratio = best / second
     u = refined_disparity(cost, best, idx, ok, cdep)
