@@ -150,3 +150,7 @@ def test_eval_of_a_scene_takes_a_size_too(tmp_path):
     assert r.exit_code == 0, r.output
     shots = sorted(save.glob("*.png"))
     assert len(shots) == 1 and cv2.imread(str(shots[0])).shape[0] == 64  # compared at the asked size
+    assert json.loads(r.stdout)["size"] == "96x64"  # the result says the size it was scored at
+    r = CliRunner().invoke(cli, ["eval", str(scene), "--inputs", "v0,v2", "--targets", "v1", "--model", "classic",
+                                 "--size", "96x64"])
+    assert r.exit_code == 0 and "frames resized to 96x64" in r.stdout, r.output

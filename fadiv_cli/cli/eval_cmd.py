@@ -96,7 +96,7 @@ def eval_cmd(scene, inputs_spec, targets_spec, triplets_file, crop, size, save_d
     if as_json:
         click.echo(json.dumps(run.to_dict(), indent=2))
         return
-    print_table(run.result, str(scene))
+    print_table(run.result, str(scene), run.size)
     for p in run.saved:
         console.print(f"wrote {p}")
 
@@ -127,8 +127,8 @@ def _eval_triplets(split, triplets_file, crop, as_json, lpips_weights, lpips_lin
         click.echo(f"{task}: {m.count} triplets, PSNR {fmt_psnr(m.psnr)} dB, SSIM {m.ssim:.4f}{lp}")
 
 
-def print_table(result, scene: str) -> None:
-    """The results table, on stdout (it is the command's result)."""
+def print_table(result, scene: str, size: str | None = None) -> None:
+    """The results table, on stdout (it is the command's result); `size`: "WxH" the views were resized to."""
     copies = any(r.source for r in result.targets)  # a renderer that copies an input: name it
     from rich.console import Console
     from rich.table import Table
@@ -160,7 +160,7 @@ def print_table(result, scene: str) -> None:
         mean.append("")
     t.add_row(*mean, style="bold")
     out.print(t)
-    notes = [f"crop {result.crop} px", f"{result.seconds:.2f} s"]
+    notes = [f"crop {result.crop} px"] + ([f"frames resized to {size}"] if size else []) + [f"{result.seconds:.2f} s"]
     if result.depth:
         notes.append(result.depth)
     out.print("; ".join(notes), markup=False, highlight=False)

@@ -84,14 +84,16 @@ class EvalJob:
 
 @dataclass
 class EvalRun:
-    """What `run_eval_job` measured: the scores, and the comparison images written."""
+    """What `run_eval_job` measured: the scores, the comparison images written, and the size ("WxH")
+    the views were resized to (None: their own size)."""
 
     scene: str
     result: EvalResult
     saved: list[str] = field(default_factory=list)
+    size: str | None = None
 
     def to_dict(self) -> dict:
-        return {"scene": self.scene, **self.result.to_dict(), "saved": self.saved}
+        return {"scene": self.scene, "size": self.size, **self.result.to_dict(), "saved": self.saved}
 
 
 def prepare_eval_job(scene: str, inputs: str | None, targets: str | None, *, crop: int = 0,
@@ -154,7 +156,8 @@ def run_eval_job(job: EvalJob, model, *, lpips=None, batch_size: int = 1, device
     result = evaluate_views(job.inputs, job.targets, model, near=near, far=far, scene_range=job.scene.depth_range,
                             units=job.scene.units, crop=job.crop, lpips=lpips, batch_size=batch_size,
                             device=device, on_prediction=saver)
-    return EvalRun(scene=job.scene_arg, result=result, saved=saver.saved if saver is not None else [])
+    return EvalRun(scene=job.scene_arg, result=result, saved=saver.saved if saver is not None else [],
+                   size=f"{job.size[0]}x{job.size[1]}" if job.size else None)
 
 
 @dataclass
