@@ -43,7 +43,7 @@ import numpy as np
 from fadiv_cli.errors import SceneError
 from fadiv_cli.geometry import Camera
 from fadiv_cli.scenes.base import Scene, View, image_size
-from fadiv_cli.scenes.distortion import UNDISTORT_ABOVE_PX, corner_displacement
+from fadiv_cli.scenes.distortion import distortion_warning as lens_warning
 from fadiv_cli.scenes.middlebury import read_text
 from fadiv_cli.scenes.validate import check_camera, finish_scene, fit_to_image, unique_names
 from fadiv_cli.textio import shorten
@@ -332,16 +332,10 @@ def image_folders(model_dir: Path) -> list[Path]:
 
 def distortion_warning(cam_file: Path, cid: int, cam: ColmapCamera, fitted: Camera, undistort: bool) -> tuple[str, bool]:
     """(warning, whether to undistort) for a camera with lens distortion, at the image size used (`fitted`)."""
-    K, w, h = fitted.K.numpy(), fitted.width, fitted.height
-    d = corner_displacement(K, cam.distortion, w, h)
     coeffs = ", ".join(f"{c:.3g}" for c in cam.distortion if c != 0) or "0"
-    head = f"camera file {cam_file}: camera {cid} is {cam.model} with lens distortion ({coeffs})"
-    if d > UNDISTORT_ABOVE_PX and undistort:
-        return (f"{head}, which moves the image corners by {d:.2g} px at {w}x{h}: the images are undistorted "
-                "(OpenCV, same K) before use (--no-undistort uses them as they are)"), True
-    why = " (--no-undistort)" if d > UNDISTORT_ABOVE_PX else ""
-    return (f"{head}, which is ignored{why}: expect errors of up to {d:.2g} px near the image corners at {w}x{h} "
-            "(undistort with `colmap image_undistorter` for exact geometry)"), False
+    head = f"camera file {cam_file}: camera {cid} is {cam.model} with lens distortion ({coeffs}), which"
+    return lens_warning(head, fitted.K.numpy(), cam.distortion, fitted.width, fitted.height, undistort,
+                        " (undistort with `colmap image_undistorter` for exact geometry)")
 
 
 def load_colmap(model_dir: Path, images: Path | None = None, undistort: bool = True) -> Scene:

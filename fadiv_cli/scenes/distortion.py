@@ -34,6 +34,27 @@ def corner_displacement(K, distortion, width: int, height: int) -> float:
     return float(np.linalg.norm(moved.reshape(-1, 2) - corners, axis=1).max())
 
 
+def distortion_warning(head: str, K, distortion, width: int, height: int, undistort: bool,
+                       ignored_hint: str = "") -> tuple[str, bool]:
+    """(warning, whether to undistort) for a camera with lens distortion at width x height: undistorted
+    when it moves the image corners by more than `UNDISTORT_ABOVE_PX` and `undistort` is set.
+
+    Args:
+        head: the start of the warning, naming the file and the coefficients; what the distortion does
+            follows it after a space.
+        K: (3, 3) intrinsics for width x height.
+        distortion: OpenCV coefficients (k1, k2, p1, p2[, k3[, k4, k5, k6]]).
+        ignored_hint: said after the warning when the distortion is ignored.
+    """
+    d = corner_displacement(K, distortion, width, height)
+    if d > UNDISTORT_ABOVE_PX and undistort:
+        return (f"{head} moves the image corners by {d:.2g} px at {width}x{height}: the images are undistorted "
+                "(OpenCV, same K) before use (--no-undistort uses them as they are)"), True
+    why = " (--no-undistort)" if d > UNDISTORT_ABOVE_PX else ""
+    return (f"{head} is ignored{why}: expect errors of up to {d:.2g} px near the image corners at "
+            f"{width}x{height}{ignored_hint}"), False
+
+
 def undistort_image(image: torch.Tensor, K, distortion) -> torch.Tensor:
     """The pinhole image with intrinsics K of a photo taken through the distorted lens.
 

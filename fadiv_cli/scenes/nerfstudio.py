@@ -206,16 +206,10 @@ def opencv_distortion(dist: dict) -> tuple[float, ...]:
 
 def _distortion_warning(path: Path, coeffs, cam: Camera, undistort: bool) -> tuple[str, bool]:
     """(warning, whether to undistort) for a transforms.json camera with lens distortion."""
-    from fadiv_cli.scenes.distortion import UNDISTORT_ABOVE_PX, corner_displacement
+    from fadiv_cli.scenes.distortion import distortion_warning
 
-    w, h = cam.width, cam.height
-    d = corner_displacement(cam.K.numpy(), coeffs, w, h)
     head = f"pose file {path}: lens distortion ({', '.join(f'{c:.3g}' for c in coeffs if c != 0)})"
-    if d > UNDISTORT_ABOVE_PX and undistort:
-        return (f"{head} moves the image corners by {d:.2g} px at {w}x{h}: the images are undistorted (OpenCV, "
-                "same K) before use (--no-undistort uses them as they are)"), True
-    why = " (--no-undistort)" if d > UNDISTORT_ABOVE_PX else ""
-    return (f"{head} is ignored{why}: expect errors of up to {d:.2g} px near the image corners at {w}x{h}"), False
+    return distortion_warning(head, cam.K.numpy(), coeffs, cam.width, cam.height, undistort)
 
 
 def _ply_depth_range(path: Path, data: dict, views: list[View], warnings: list[str]):
