@@ -450,6 +450,9 @@ def test_views_command_table_and_json(tmp_path):
     assert "v2" in r.stdout and "v1 (0.2)" in r.stdout and "default inputs:" in r.stdout
     r = run("views", tmp_path / "none")
     assert r.exit_code == 1 and r.output.startswith("Error: scene")
+    small = line_scene(tmp_path / "small", n=3)
+    r = run("views", small)
+    assert r.exit_code == 0 and "default inputs: v0, v1 (the first two of the scene's 3 views)" in r.stdout, r.output
 
 
 # ----------------------------------------------------------------------------- option spellings

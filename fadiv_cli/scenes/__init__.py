@@ -371,7 +371,7 @@ def input_views(scene: Scene, spec: str | None, count: int | None = None,
     chosen = select_views(scene, None, count)
     if len(scene.views) <= FEW_VIEWS:
         first = "two" if count == 2 else str(count)
-        return ViewChoice(chosen, f"the first {first} views (the scene has {len(scene.views)})")
+        return ViewChoice(chosen, f"the first {first} of the scene's {len(scene.views)} views")
     targets = None
     if trajectory_for is not None:
         provisional = trajectory_for(chosen)
