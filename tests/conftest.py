@@ -63,6 +63,15 @@ def randomise_bn(net: torch.nn.Module, seed: int = 0, mean_spread: float = 0.2) 
     return net.eval()
 
 
+def free_port() -> int:
+    """A TCP port nobody listens on now (a fixed one collides with other test runs on the machine)."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
 def write_tiny_scene(folder: Path, width: int = 48, height: int = 32, views: int = 3, seed: int = 0,
                      depth_range=(2.0, 20.0), inputs=None) -> Path:
     """A scene.json with `views` cameras stepping along x in front of a textured plane at depth 4.

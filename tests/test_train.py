@@ -12,6 +12,7 @@ import pytest
 import torch
 from click.testing import CliRunner
 
+from conftest import free_port
 from fadiv_cli.errors import BadOptionError, CheckpointError
 from fadiv_cli.losses import VGG19Features, ViewSynthesisLoss, load_vgg19, ssim
 from fadiv_cli.models.registry import get_variant
@@ -110,15 +111,6 @@ def test_config_validation_and_yaml(tmp_path):
     bad.write_text("widht: 3\n")
     r = CliRunner().invoke(cli, ["train", "-c", str(bad), "-o", str(tmp_path / "r2")])
     assert r.exit_code == 2 and "unknown keys ['widht']" in r.output
-
-
-def free_port() -> int:
-    """A TCP port nobody listens on now (a fixed one collides with other test runs on the machine)."""
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def test_torchrun_two_gloo_processes_run_two_steps(tmp_path):

@@ -7,13 +7,13 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
+from conftest import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -44,12 +44,6 @@ main()
 
 CONFIG = ("variant: plane-select-tiny\nwidth: 32\nheight: 24\nbatch_size: 2\nval_scenes: 0\nthreads: 1\n"
           "precision: fp32\nlog_every: 1\ncheckpoint_every: 100000\nval_every: 100000\n")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def start_ranks(tmp_path, *args, extra_env=None, world=2):
