@@ -26,6 +26,7 @@ import numpy as np
 
 from fadiv_cli.errors import BadOptionError, OutputError
 from fadiv_cli.geometry import Camera
+from fadiv_cli.writers import frame_file, frame_stem
 
 FORMATS = ("fadiv", "colmap", "nerfstudio")
 CONVENTION = ("fadiv: OpenCV camera axes (x right, y down, z forward); a world point X projects to the pixel "
@@ -48,7 +49,7 @@ class FrameFiles:
     depth: Path | None = None
 
     def name(self, i: int) -> str:
-        return f"{i:06d}.{self.ext if self.folder is not None else 'png'}"
+        return f"{frame_stem(i)}.{self.ext if self.folder is not None else 'png'}"
 
     def path(self, i: int) -> Path:
         base = self.folder if self.folder is not None else self.video.with_suffix("")
@@ -101,7 +102,7 @@ def fadiv_cameras(cameras: list[Camera], files: FrameFiles, base: Path, scene: s
         fr = {"index": i, "width": int(c.width), "height": int(c.height), "K": c.K.tolist(), "R": c.R.tolist(),
               "t": c.t.tolist(), "file": _rel(files.path(i), base)}
         if files.depth is not None:
-            fr["depth_file"] = _rel(files.depth / f"{i:06d}.npy", base)
+            fr["depth_file"] = _rel(frame_file(files.depth, i, "npy"), base)
         frames.append(fr)
     out = {"convention": CONVENTION, "scene": scene, "frames": frames}
     if files.video is not None:
@@ -123,7 +124,7 @@ def nerfstudio_transforms(cameras: list[Camera], files: FrameFiles, base: Path) 
               "fl_x": float(K[0, 0]), "fl_y": float(K[1, 1]), "cx": float(K[0, 2]) + 0.5,
               "cy": float(K[1, 2]) + 0.5, "w": int(c.width), "h": int(c.height)}
         if files.depth is not None:
-            fr["depth_file_path"] = _rel(files.depth / f"{i:06d}.npy", base)
+            fr["depth_file_path"] = _rel(frame_file(files.depth, i, "npy"), base)
         frames.append(fr)
     return {"camera_model": "OPENCV", "frames": frames}
 
