@@ -63,6 +63,7 @@ def test_colmap_cameras_read_back_by_the_colmap_loader(scene, tmp_path):
     assert r.exit_code == 0, r.output
     back = load_scene(proj)
     assert back.format == "colmap"
+    assert not back.warnings  # a model of no points (as COLMAP's known-poses models) is not warned about
     assert [v.image_path.name for v in back.views] == [f"{i:06d}.png" for i in range(4)]
     assert_same_cameras([v.camera for v in back.views], expected_cameras(scene))
 

@@ -191,8 +191,8 @@ def image_entry(name: str, q: np.ndarray, t: np.ndarray, cid: int, where: str):
 
 
 def read_points(path: Path) -> np.ndarray | None:
-    """points3D.txt -> (P, 3) points, or None if unreadable or empty."""
-    pts = []
+    """points3D.txt -> (P, 3) points (P = 0 for a file of no points), or None if unreadable."""
+    pts, short = [], False
     for _, ln in data_lines(path):
         tok = ln.split()
         if len(tok) >= 4:
@@ -200,7 +200,11 @@ def read_points(path: Path) -> np.ndarray | None:
                 pts.append([float(x) for x in tok[1:4]])
             except ValueError:
                 return None
-    return np.asarray(pts) if pts else None
+        else:
+            short = True
+    if short and not pts:
+        return None
+    return np.asarray(pts, dtype=np.float64).reshape(-1, 3)
 
 
 # ----------------------------------------------------------------------------- binary model
@@ -289,7 +293,7 @@ def read_images_bin(path: Path) -> list[tuple[str, np.ndarray, np.ndarray, int, 
 
 
 def read_points_bin(path: Path) -> np.ndarray | None:
-    """points3D.bin -> (P, 3) points, or None if empty."""
+    """points3D.bin -> (P, 3) points (P = 0 for a file of no points)."""
     r = _Reader(path)
     pts = []
     for _ in range(r.count("points", 43 + 8)):
@@ -297,7 +301,7 @@ def read_points_bin(path: Path) -> np.ndarray | None:
         r.skip(8 * ntrack)
         pts.append((x, y, z))
     r.done()
-    return np.asarray(pts) if pts else None
+    return np.asarray(pts, dtype=np.float64).reshape(-1, 3)
 
 
 def model_files(model_dir: Path) -> tuple[str, Path, Path, Path] | None:
@@ -389,7 +393,7 @@ def load_colmap(model_dir: Path, images: Path | None = None, undistort: bool = T
             lo, hi = np.percentile(z, [1, 99])
             if hi > lo > 0:
                 depth_range = (0.9 * float(lo), 1.1 * float(hi))
-        if depth_range is None:
+        if depth_range is None and (X is None or len(X)):  # a model of no points (known poses) is no fault
             warnings.append(f"point file {pts_file} gives no usable depths (unreadable, or fewer than 10 points "
                             "in front of the cameras): so the scene gives no depth range")
     return finish_scene(views, depth_range, model_dir, "colmap", warnings=warnings,
