@@ -12,7 +12,6 @@ import numpy as np
 import torch
 
 from fadiv_cli.models.classic.config import ClassicConfig
-from fadiv_cli.models.classic.cost import box
 from fadiv_cli.models.classic.threads import run_groups
 
 
@@ -30,19 +29,18 @@ def scene_points(cfg: ClassicConfig, small, cams, near: float, far: float, worke
 
     Dc, V = cfg.plan_coarse_planes, len(cams)
     cdep = plane_depths(near, far, Dc)  # (Dc,)
-    nan = float("nan")
     loose = ambiguous and cfg.prior and cfg.prior_ambiguous > cfg.plan_unique
+    small = small.detach().to(torch.float32).contiguous()
 
-    def depth_maps(i):
+    def depth_maps(g):
         torch.set_num_threads(1)  # OpenMP keeps the thread count per thread
-        z, unique, ratio = plan_depth_map(cfg, small, cams, i, cdep, 5)
-        checked = torch.where(unique, z, torch.full_like(z, nan))
-        return checked, (torch.where(ratio < cfg.prior_ambiguous, z, torch.full_like(z, nan)) if loose else None)
+        scratch = PlanScratch()  # one worker's buffers, reused by its cameras
+        return [plan_depth_map(cfg, small, cams, i, cdep, 5, scratch) for i in g]
 
     # one input camera per worker thread (independent sweeps; the ops release the GIL)
     groups = [list(range(V))[w::workers] for w in range(min(V, workers))]
     maps = {}
-    for g, zs in zip(groups, run_groups(lambda g: [depth_maps(i) for i in g], groups)):
+    for g, zs in zip(groups, run_groups(depth_maps, groups)):
         maps.update(zip(g, zs))
     zmaps = [maps[i][0] for i in range(V)]
     du = (1.0 / near - 1.0 / far) / (Dc - 1)
@@ -71,76 +69,84 @@ def ambiguous_points(cfg: ClassicConfig, zmaps: list, loose: list, cams: list, t
     return torch.cat(amb) if amb else None
 
 
-def coarse_costs(cfg: ClassicConfig, small, cams, i: int, cdep, k: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Windowed cost (Dc, h, w) in input camera i of each coarse plane `cdep` (Dc,) against the
-    other views (the best view's per plane, so that a view in which the surface is hidden does not
-    spoil its match; +inf where under half of the k x k window is seen), and the support (Dc, h, w)."""
-    from fadiv_cli.psv import plane_sweep
+class PlanScratch:
+    """A worker's buffers for `plan_depth_map`, kept while the shape stays (the cameras of a sweep,
+    and the sweeps of a plan, share it)."""
 
-    V = small.shape[0]
+    def __init__(self):
+        self.key = None
+
+    def buffers(self, Vo: int, Dc: int, h: int, w: int, pad: int):
+        """(warped colours (Vo, Dc, 3, h, w), validity (Vo, Dc, 1, h, w), the stack of errors and
+        validities (Vo, 2, Dc, h + 2 pad, w), zero in its pad rows, and its box sums), float32."""
+        if self.key != (Vo, Dc, h, w, pad):
+            self.key = (Vo, Dc, h, w, pad)
+            self.vol = np.empty((Vo, Dc, 3, h, w), np.float32)
+            self.val = np.empty((Vo, Dc, 1, h, w), np.float32)
+            self.stack = np.zeros((Vo, 2, Dc, h + 2 * pad, w), np.float32)
+            self.boxed = np.empty_like(self.stack)
+        return self.vol, self.val, self.stack, self.boxed
+
+
+def coarse_warps(small: torch.Tensor, cams: list, i: int, cdep: torch.Tensor, vol: np.ndarray, val: np.ndarray) -> None:
+    """The other views of small (V, 3, h, w) float32 warped into camera i on the planes cdep (Dc,):
+    colours into vol (V-1, Dc, 3, h, w) and validity into val (V-1, Dc, 1, h, w), float32: the cv2
+    warps of `fadiv_cli.psv.plane_sweep` (the colours not zeroed where invalid)."""
+    from fadiv_cli.psv import PlaneWarper, plane_homographies
+
+    V, _, h, w = small.shape
     others = [j for j in range(V) if j != i]  # the reference needs no warp into itself
-    psv = plane_sweep(small[others], [cams[j] for j in others], [cams[i]], cdep)
-    vol, val = psv.volume[0], psv.valid[0]  # (V-1, Dc, 3, h, w), (V-1, Dc, 1, h, w)
-    ref = small[i]  # (3, h, w)
-    ref_sum = ref.sum(0)  # (h, w)
-    cost = den = None
-    for j in range(V - 1):
-        m = val[j, :, 0]
-        e = (vol[j] - ref).abs_().sum(1)  # 3 x mean abs difference
-        e.div_((vol[j].sum(1) + ref_sum).mul_(0.5).add_(3 * cfg.brightness_floor))
-        num_j, den_j = box(e.mul_(m), k), box(m, k)
-        c_j = num_j.div_(den_j.clamp(min=1e-6)).masked_fill_(den_j < 0.5 * k * k, torch.inf)
-        if cost is None:
-            cost, den = c_j, den_j
-        else:
-            cost, den = torch.minimum(cost, c_j), torch.maximum(den, den_j)
-    return cost, den
+    warper = PlaneWarper(small[others], plane_homographies([cams[j] for j in others], [cams[i]], cdep), w, h)
+    for v in range(V - 1):
+        for d in range(cdep.shape[0]):
+            warper.warp_mask(0, v, d, val[v, d, 0])
+            for c in range(3):
+                warper.warp_channel(0, v, d, c, vol[v, d, c])
 
 
-def plan_depth_map(cfg: ClassicConfig, small, cams, i, cdep, k) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Depth (h, w) float64 in input camera i of its confident coarse matches, NaN elsewhere,
-    (h, w) bool: the matches that also pass the uniqueness test (`plan_unique`), and (h, w)
-    float32: the ratio of the best cost to the best more than two coarse planes away (0 with
-    no uniqueness test).
+def box_planes(stack: np.ndarray, k: int, out: np.ndarray) -> np.ndarray:
+    """k x k box sums (unnormalised, zero outside) of every plane of stack (..., h + k - 1, w)
+    float32, whose planes have k // 2 zero rows above and below: one cv2 call, into out."""
+    import cv2
 
-    The depth is refined between planes by a parabola through the cost minimum and its two
-    neighbours (planes are even in disparity, so the refinement is in disparity).
+    w = stack.shape[-1]
+    cv2.boxFilter(stack.reshape(-1, w), -1, (k, k), dst=out.reshape(-1, w), normalize=False,
+                  borderType=cv2.BORDER_CONSTANT)
+    return out
+
+
+def plan_depth_map(cfg: ClassicConfig, small, cams, i, cdep, k, scratch: PlanScratch | None = None):
+    """(checked, loose) depth maps (h, w) float64 in input camera i of its coarse matches against
+    the other views over the planes cdep (Dc,) (NaN elsewhere), of small (V, 3, h, w) float32.
+
+    A match is confident where some view sees half the k x k window on over a quarter of the
+    planes, the best view's windowed cost (per plane: a view in which the surface is hidden does
+    not spoil its match) has its minimum inside the planes and below `plan_ratio` of its mean
+    over the seen planes, and the window is textured (brightness variance over `plan_var`); the
+    checked ones also pass the uniqueness test (the minimum below `plan_unique` of the best more
+    than two planes away), the loose ones the `prior_ambiguous` one. The depth is refined by a
+    parabola through the minimum and its two neighbours (planes even in disparity). Fused kernels
+    (`plan_kernels`) in the order of the straightforward torch code (tests/test_classic_plan.py).
     """
     import cv2
 
-    Dc = cdep.shape[0]
-    cost, den = coarse_costs(cfg, small, cams, i, cdep, k)
-    seen = den >= 0.5 * k * k  # (Dc, h, w)
-    n_seen = seen.sum(0)
-    mean = cost.masked_fill(~seen, 0.0).sum(0) / n_seen.clamp(min=1)
-    best, idx = cost.masked_fill_(~seen, torch.inf).min(dim=0)  # (h, w)
+    from fadiv_cli.models.classic import plan_kernels
+
+    _, _, h, w = small.shape
+    Dc, pad = cdep.shape[0], k // 2
+    vol, val, stack, boxed = (scratch or PlanScratch()).buffers(small.shape[0] - 1, Dc, h, w, pad)
+    coarse_warps(small, cams, i, cdep, vol, val)
+    plan_kernels.plane_errors(vol, val, small[i].numpy(), np.float32(3 * cfg.brightness_floor), pad, stack)
+    box_planes(stack, k, boxed)
     gray = small[i].mean(0).numpy()
     mu = cv2.blur(gray, (k, k))
-    var = torch.from_numpy(np.maximum(cv2.blur(gray * gray, (k, k)) - mu * mu, 0))
-    ok = (n_seen > Dc // 4) & (best < cfg.plan_ratio * mean) & (idx > 0) & (idx < Dc - 1) & (var > cfg.plan_var)
-    unique, ratio = ok, torch.zeros_like(best)
-    if cfg.plan_unique < 1:  # uniqueness: no second minimum nearly as good away from the best
-        away = cost.clone()  # the cost with the planes within 2 of the best set to +inf
-        for o in range(-2, 3):
-            near = (idx + o).clamp(0, Dc - 1)[None]
-            away.scatter_(0, near, torch.full_like(near, torch.inf, dtype=away.dtype))
-        second = away.min(dim=0).values
-        unique = ok & (best < cfg.plan_unique * second)
-        ratio = best / second
-    u = refined_disparity(cost, best, idx, ok, cdep)
-    return torch.where(ok, 1.0 / u, torch.full_like(u, float("nan"))), unique, ratio
-
-
-def refined_disparity(cost, best, idx, ok, cdep) -> torch.Tensor:
-    """Disparity (h, w) float64 of the cost minimum idx (h, w) over the planes cdep (Dc,) (even in
-    disparity), refined by a parabola through it and its two neighbours where `ok` (h, w)."""
-    Dc = cdep.shape[0]
-    lo_i, hi_i = (idx - 1).clamp(min=0), (idx + 1).clamp(max=Dc - 1)
-    c_lo, c_hi = cost.gather(0, lo_i[None])[0], cost.gather(0, hi_i[None])[0]
-    curv = c_lo + c_hi - 2 * best
-    off = torch.where(ok & (curv > 1e-9) & torch.isfinite(c_lo + c_hi), 0.5 * (c_lo - c_hi) / curv.clamp(min=1e-9), torch.zeros_like(best))
-    disp = 1.0 / cdep  # (Dc,) even steps
-    return disp[idx] + off.clamp(-0.5, 0.5).double() * (disp[1] - disp[0])
+    var = np.maximum(cv2.blur(gray * gray, (k, k)) - mu * mu, 0)
+    checked, loose = np.empty((h, w)), np.empty((h, w))
+    f32 = np.float32
+    plan_kernels.depth_decisions(boxed, pad, var, (1.0 / cdep).numpy(), f32(0.5 * k * k), f32(cfg.plan_var),
+                                 f32(cfg.plan_ratio), f32(cfg.plan_unique), cfg.plan_unique < 1,
+                                 f32(cfg.prior_ambiguous), plan_kernels.sum_tail(h * w), checked, loose)
+    return torch.from_numpy(checked), torch.from_numpy(loose)
 
 
 def lift(z: torch.Tensor, cam, where: torch.Tensor | None = None) -> torch.Tensor | None:

@@ -20,6 +20,7 @@ import torch
 from fadiv_cli.models.classic.bounds import depth_prior
 from fadiv_cli.models.classic.config import ClassicConfig
 from fadiv_cli.models.classic.matching import scene_points
+from fadiv_cli.models.classic.threads import single_threaded_ops
 
 
 @dataclass(frozen=True, eq=False)
@@ -85,14 +86,10 @@ def _placed(cfg: ClassicConfig, images, sources, targets, depths) -> tuple[torch
     if not cfg.plan or D < 4 or len(sources) < 2:
         return depths, None
     near, far = float(depths[0]), float(depths[-1])
-    prev = torch.get_num_threads()
-    workers = max(1, cfg.threads or prev)
-    torch.set_num_threads(1)  # small tensors: threads within an op only contend
-    try:
+    workers = max(1, cfg.threads or torch.get_num_threads())
+    with single_threaded_ops(True):  # small arrays: threads within an op only contend
         sweep_near, sweep_far = sweep_range(cfg, images, sources, near, far)
         P, A, step_u = plan_scene_points(cfg, images, sources, sweep_near, sweep_far, workers)
-    finally:
-        torch.set_num_threads(prev)
     if P is None:
         return depths, None
     u = target_disparities(P, targets)
@@ -221,8 +218,10 @@ def _shrunk(cfg: ClassicConfig, images, sources) -> tuple[torch.Tensor, list]:
     _, _, H, W = images.shape
     s = min(1.0, cfg.plan_size / max(H, W))
     w, h = max(8, round(W * s)), max(8, round(H * s))
+    # each image as (H, W, 3) float32 (cv2.merge: far faster than a transposing copy) shrunk in one call
     small = torch.from_numpy(np.stack([
-        cv2.resize(np.ascontiguousarray(im.permute(1, 2, 0).float().cpu().numpy()), (w, h), interpolation=cv2.INTER_AREA)
+        cv2.resize(cv2.merge([np.ascontiguousarray(c) for c in im.float().cpu().numpy()]), (w, h),
+                   interpolation=cv2.INTER_AREA)
         for im in images
     ])).permute(0, 3, 1, 2).contiguous()  # (V, 3, h, w)
     return small, [c.scaled(w, h) for c in sources]
