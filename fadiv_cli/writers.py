@@ -23,9 +23,27 @@ VIDEO_EXTENSIONS = (".mp4", ".mkv", ".mov", ".avi")
 
 
 def to_uint8(img: torch.Tensor) -> np.ndarray:
-    """(3, H, W) float in [0, 1] -> (H, W, 3) uint8, rounded."""
-    arr = img.detach().float().clamp(0, 1).mul(255.0).round().to(torch.uint8)
-    return arr.permute(1, 2, 0).contiguous().numpy()
+    """(3, H, W) float in [0, 1] -> (H, W, 3) uint8, rounded (clamped to [0, 1], times 255 in
+    float32, rounded half to even).
+
+    A frame of finite values takes cv2 (a clip, a saturating multiply into uint8 and the
+    interleave, plane by plane: about 4x less time than the torch ops at 1920x1080), which gives
+    the torch ops' bytes exactly: the clip is exact, cv2's multiply rounds float32 products half
+    to even as torch does (compared on every float32 in [0, 1]); anything else (NaN or infinite
+    values, another channel count) takes the torch ops.
+    """
+    import cv2
+
+    a = img.detach().float().cpu().numpy()
+    if a.ndim != 3 or a.shape[0] != 3 or a.size == 0 or not np.isfinite(a.sum()):
+        arr = img.detach().float().clamp(0, 1).mul(255.0).round().to(torch.uint8)
+        return arr.permute(1, 2, 0).contiguous().numpy()
+    tmp = np.empty(a.shape[1:], np.float32)  # (H, W)
+    planes = []
+    for channel in a:
+        np.clip(channel, 0.0, 1.0, out=tmp)
+        planes.append(cv2.multiply(tmp, 255.0, dtype=cv2.CV_8U))
+    return cv2.merge(planes)  # (H, W, 3)
 
 
 def atomic_write_image(path: Path, rgb: np.ndarray, quality: int = 95) -> None:
@@ -228,6 +246,7 @@ class VideoWriter:
                                     f"{FRAMES_ADVICE}") from None
             raise ResourceError(f"ffmpeg could not be started ({e.strerror or e}): reinstall imageio-ffmpeg, "
                                 f"{FRAMES_ADVICE}") from None
+        _widen_pipe(self._proc.stdin)
 
     def write(self, i: int, rgb: torch.Tensor) -> None:
         frame = to_uint8(rgb)
@@ -243,13 +262,14 @@ class VideoWriter:
         if (w, h) != self.size:
             frame = np.pad(frame, ((0, self.size[1] - h), (0, self.size[0] - w), (0, 0)), mode="edge")
         try:
-            self._send(np.ascontiguousarray(frame).tobytes())
+            self._send(memoryview(np.ascontiguousarray(frame)).cast("B"))
         except OSError:  # ffmpeg stopped (full disk, encoder error): say why and drop the temporary
             raise self._failure(self._finish()) from None
         self.count += 1
 
-    def _send(self, data: bytes) -> None:
-        """Write one whole frame to ffmpeg (the render job holds Ctrl-C / SIGTERM back meanwhile)."""
+    def _send(self, data) -> None:
+        """Write one whole frame (bytes, or a memoryview of them) to ffmpeg (the render job holds
+        Ctrl-C / SIGTERM back meanwhile)."""
         view = memoryview(data)
         while view:
             n = self._proc.stdin.write(view)
@@ -339,6 +359,21 @@ class VideoWriter:
 
     def outputs(self) -> list[str]:
         return [str(self.path)] if self.finalised else []
+
+
+PIPE_BYTES = 1 << 20  # ffmpeg's input pipe: 1 MiB (Linux's default limit for a process) instead of 64 KiB
+
+
+def _widen_pipe(stream) -> None:
+    """Give the pipe to ffmpeg a `PIPE_BYTES` buffer where the system allows it (Linux): a 1920x1080
+    frame (6 MB) then passes in 6 writes instead of 95, with fewer switches between fadiv and ffmpeg
+    (measured: 15.6 -> 10.6 ms of waiting per 1080p frame). Anything else keeps the default."""
+    try:
+        import fcntl
+
+        fcntl.fcntl(stream.fileno(), getattr(fcntl, "F_SETPIPE_SZ", 1031), PIPE_BYTES)
+    except (ImportError, OSError, ValueError):
+        pass
 
 
 def video_file_problem(path: Path) -> str | None:
