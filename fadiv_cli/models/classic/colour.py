@@ -288,19 +288,34 @@ def window_blend(cfg: ClassicConfig, planes, u, lg, rows: slice, sample, view_w)
 def colour_at_sampled(sampler, inv_depth: torch.Tensor, index: torch.Tensor, where: torch.Tensor):
     """`colour_at` from a `fadiv_cli.psv.PixelPlaneSampler`: the views' mean colour at the
     fractional plane index (H, W), linear between the two nearest planes of inverse depths
-    inv_depth (D,), for the pixels `where` (H, W): (rgb (3, N), seen (N,))."""
-    H, W = index.shape
+    inv_depth (D,), for the pixels `where` (H, W): (rgb (3, N), seen (N,)). Only those pixels are
+    sampled (the sampler's terms at them, one cv2.remap of N samples per view and plane)."""
+    import cv2
+
     D = inv_depth.shape[0]
-    lo = index.floor().clamp(0, D - 1)
-    frac = (index - lo).clamp(0, 1)
+    ys, xs = where.nonzero(as_tuple=True)  # (N,), (N,)
+    N = ys.numel()
+    if N == 0:
+        return torch.zeros(3, 0), torch.zeros(0, dtype=torch.bool)
+    idx = index[ys, xs]
+    lo = idx.floor().clamp(0, D - 1)
+    frac = (idx - lo).clamp(0, 1)
     lo = lo.long()
     hi = (lo + 1).clamp(max=D - 1)
-    acc, cnt = torch.zeros(3, H, W), torch.zeros(H, W)
-    out = np.empty((3, H, W), np.float32)
+    acc, cnt = torch.zeros(3, N), torch.zeros(N)
+    tmp = np.empty((1, N, 4), np.float32)
     for v in range(sampler.rgba.shape[0]):
+        base = sampler.base[v][:, ys, xs]  # (3, N): as `sample` computes them, per pixel
         for ix, wt in ((lo, 1 - frac), (hi, frac)):
-            m = sampler.sample(v, inv_depth[ix], slice(0, H), out).mul_(wt)
-            acc.addcmul_(torch.from_numpy(out), m)
+            q = torch.addcmul(base, sampler.b[v][:, None], inv_depth[ix][None])
+            z = q[2]
+            front = z > 1e-9
+            z = torch.where(front, z, torch.ones_like(z))
+            x, y = q[0].div_(z).add_(1.0), q[1].div_(z).add_(1.0)
+            cv2.remap(sampler.rgba[v], x[None].contiguous().numpy(), y[None].contiguous().numpy(), cv2.INTER_LINEAR,
+                      dst=tmp, borderMode=cv2.BORDER_CONSTANT)
+            t = torch.from_numpy(tmp[0])  # (N, 4)
+            m = ((t[:, 3] >= 0.5) & front).float().mul_(wt)
+            acc.addcmul_(t[:, :3].T, m)
             cnt.add_(m)
-    rgb = acc / cnt.clamp(min=1e-8)
-    return rgb[:, where], cnt[where] > 1e-6
+    return acc / cnt.clamp(min=1e-8), cnt > 1e-6
