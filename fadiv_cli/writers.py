@@ -40,10 +40,17 @@ def to_uint8(img: torch.Tensor) -> np.ndarray:
         return arr.permute(1, 2, 0).contiguous().numpy()
     tmp = np.empty(a.shape[1:], np.float32)  # (H, W)
     planes = []
-    for channel in a:
-        np.clip(channel, 0.0, 1.0, out=tmp)
-        planes.append(cv2.multiply(tmp, 255.0, dtype=cv2.CV_8U))
-    return cv2.merge(planes)  # (H, W, 3)
+    # cv2 single-threaded here: a call split over cv2's own thread pool starts that pool, and a
+    # process forked after that (the DataLoader workers of `fadiv train`) hangs in its first cv2 call
+    prev = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        for channel in a:
+            np.clip(channel, 0.0, 1.0, out=tmp)
+            planes.append(cv2.multiply(tmp, 255.0, dtype=cv2.CV_8U))
+        return cv2.merge(planes)  # (H, W, 3)
+    finally:
+        cv2.setNumThreads(prev)
 
 
 def atomic_write_image(path: Path, rgb: np.ndarray, quality: int = 95) -> None:
