@@ -25,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -441,6 +442,31 @@ class StepBatches(torch.utils.data.IterableDataset):
             torch.set_num_threads(1)
         for step in range(self.start + k, self.stop, n):
             yield psv_batch(self.source.samples(step), self.num_planes, self.depth_range)
+
+
+def _cv2_pool_before_fork() -> None:
+    """Stop cv2's own thread pool before a fork (the DataLoader workers): a child forked while
+    the pool has threads hangs in its first `cv2.setNumThreads` (it waits for threads that were
+    not forked), and every PSV warp sets it (`psv._sweep_cv2`). The count comes back after."""
+    import sys
+
+    cv2 = sys.modules.get("cv2")
+    if cv2 is not None:
+        _cv2_threads.append(cv2.getNumThreads())
+        cv2.setNumThreads(1)
+
+
+def _cv2_pool_after_fork() -> None:
+    import sys
+
+    cv2 = sys.modules.get("cv2")
+    if cv2 is not None and _cv2_threads:
+        cv2.setNumThreads(_cv2_threads.pop())
+
+
+_cv2_threads: list[int] = []
+os.register_at_fork(before=_cv2_pool_before_fork, after_in_parent=_cv2_pool_after_fork,
+                    after_in_child=_cv2_pool_after_fork)
 
 
 VAL_SEED_OFFSET = 1_500_000_000

@@ -72,6 +72,31 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def forked_child_finishes(child, timeout: float = 20.0) -> bool:
+    """Fork; the child runs `child()` and exits 0. True if it did within `timeout` seconds (the
+    parent kills a child that hangs and returns False; a child that raised fails the test)."""
+    import time
+
+    pid = os.fork()
+    if pid == 0:  # pragma: no cover - the child
+        code = 1
+        try:
+            child()
+            code = 0
+        finally:
+            os._exit(code)
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        done, status = os.waitpid(pid, os.WNOHANG)
+        if done:
+            assert os.waitstatus_to_exitcode(status) == 0
+            return True
+        time.sleep(0.05)
+    os.kill(pid, 9)
+    os.waitpid(pid, 0)
+    return False
+
+
 def write_tiny_scene(folder: Path, width: int = 48, height: int = 32, views: int = 3, seed: int = 0,
                      depth_range=(2.0, 20.0), inputs=None) -> Path:
     """A scene.json with `views` cameras stepping along x in front of a textured plane at depth 4.

@@ -76,24 +76,14 @@ def test_every_float32_in_unit_interval():
 def test_a_process_forked_after_to_uint8_can_use_cv2():
     """to_uint8 keeps cv2's thread pool unstarted: a child forked after a frame was converted (as
     the DataLoader workers of `fadiv train` are) then runs its cv2 calls instead of hanging."""
-    import os
-    import time
-
     import cv2
 
+    from conftest import forked_child_finishes
+
     to_uint8(torch.rand(3, 1080, 1920))  # big enough for cv2 to split its calls over threads
-    pid = os.fork()
-    if pid == 0:  # pragma: no cover - the child
+
+    def child():
         cv2.setNumThreads(1)
         cv2.GaussianBlur(np.ones((512, 512), np.float32), (5, 5), 0)
-        os._exit(0)
-    deadline = time.monotonic() + 20
-    while time.monotonic() < deadline:
-        done, status = os.waitpid(pid, os.WNOHANG)
-        if done:
-            assert os.waitstatus_to_exitcode(status) == 0
-            return
-        time.sleep(0.05)
-    os.kill(pid, 9)
-    os.waitpid(pid, 0)
-    pytest.fail("the forked child hung in cv2 (its parent's cv2 thread pool was started)")
+
+    assert forked_child_finishes(child), "the forked child hung in cv2 (the parent's cv2 thread pool was started)"

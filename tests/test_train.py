@@ -12,7 +12,7 @@ import pytest
 import torch
 from click.testing import CliRunner
 
-from conftest import free_port
+from conftest import forked_child_finishes, free_port
 from fadiv_cli.errors import BadOptionError, CheckpointError
 from fadiv_cli.losses import VGG19Features, ViewSynthesisLoss, load_vgg19, ssim
 from fadiv_cli.models.registry import get_variant
@@ -245,3 +245,28 @@ def test_train_notes_a_former_variant_name_and_resumes_under_either(tmp_path):
     r = CliRunner().invoke(cli, ["train", "-o", str(tmp_path / "b"), "--variant", "plane-select-tiny",
                                  "--iterations", "1", *base])
     assert r.exit_code == 0 and "Note:" not in r.stderr
+
+
+def test_data_loader_workers_forked_after_cv2_used_its_threads_can_warp():
+    """A DataLoader worker forked while cv2's thread pool has threads (any earlier cv2 call
+    split over threads, e.g. a frame written) warps its PSV instead of hanging in
+    cv2.setNumThreads: fadiv_cli.train stops the pool around each fork."""
+    import cv2
+    import numpy as np
+
+    from fadiv_cli.psv import plane_sweep
+
+    prev = cv2.getNumThreads()
+    cv2.setNumThreads(2)
+    try:
+        cv2.GaussianBlur(np.random.rand(1080, 1920).astype(np.float32), (9, 9), 0)  # the pool has threads now
+        sample = make_sample(0, SynthConfig(width=32, height=24))
+
+        def child():
+            vol = plane_sweep(sample.images, sample.sources, [sample.target], torch.tensor([1.0, 2.0]))
+            assert vol.volume.shape[2] == 2
+
+        assert forked_child_finishes(child), "the forked worker hung in cv2"
+        assert cv2.getNumThreads() == 2  # the parent's count is back after the fork
+    finally:
+        cv2.setNumThreads(prev)
