@@ -31,7 +31,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-DATA = ROOT.parents[1] / "shared" / "data"
+DATA = Path(os.environ.get("FADIV_SHARED_DATA") or ROOT.parent / "shared" / "data")  # ../shared/data
 # (label, candidate functions "module:Owner.attr" or "module:attr", first found is timed)
 STAGES = [
     ("sweep range (features, when the range is loose)",
@@ -42,10 +42,11 @@ STAGES = [
     ("  depth map of an input",
      ["fadiv_cli.models.classic.matching:plan_depth_map", "fadiv_cli.models.classic:ClassicRenderer._plan_depth_map"]),
     ("    warps", ["fadiv_cli.models.classic.matching:coarse_warps", "fadiv_cli.psv:plane_sweep"]),
-    ("    matching errors", ["fadiv_cli.models.classic.plan_kernels:plane_errors"]),
+    ("    matching errors", ["fadiv_cli.models.classic.matching:plane_errors"]),
     ("    box filters", ["fadiv_cli.models.classic.matching:box_planes", "fadiv_cli.models.classic.matching:box",
                         "fadiv_cli.models.classic:_box"]),
-    ("    per-pixel decisions", ["fadiv_cli.models.classic.plan_kernels:depth_decisions"]),
+    ("    best view's costs", ["fadiv_cli.models.classic.matching:best_view_costs"]),
+    ("    per-pixel decisions", ["fadiv_cli.models.classic.matching:depth_decisions"]),
     ("  left-right check",
      ["fadiv_cli.models.classic.matching:consistent_points", "fadiv_cli.models.classic:_consistent_points"]),
     ("spread the planes",

@@ -7,7 +7,7 @@ indented stage is part of the one above it), and "outside model.render" is the r
 CPU time less the renderer's call. Also the process's CPU time (all its threads), the CPU time of
 ffmpeg (the child, counted when it is waited for at close) and the wall time. One torch thread
 (`torch.set_num_threads(1)`, so the classic renderer works on one thread too); each figure is the
-median of `--runs` runs (after one warm-up at the smallest size, which loads numba's cache and
+median of `--runs` runs (after one warm-up at the smallest size, which
 starts ffmpeg once). With `--against TREE` the same measurement runs in a fresh process per tree, the
 trees alternating, so both see the same machine load.
 
@@ -96,7 +96,7 @@ def measure(sizes: list[tuple[int, int]], frames: int, threads: int = 1) -> dict
         owner, name = _resolve(module, path, model)
         if owner is not None:
             _wrap(times, owner, name, label)
-    measure_end_to_end(model, 160, 90, 2)  # warm-up: numba's cache, ffmpeg's first start
+    measure_end_to_end(model, 160, 90, 2)  # warm-up: ffmpeg's first start
     out = {}
     for w, h in sizes:
         times.clear()

@@ -1,6 +1,7 @@
-"""The plan's fused kernels (`fadiv_cli.models.classic.plan_kernels`) against the straightforward torch
-code they replace: the same depth maps bit for bit, on small scenes of 2 and 3 views and several
-settings, and their parts (torch's summation order, first minimum, second minimum) on their own."""
+"""The plan's coarse depth maps (`matching.plan_depth_map`: warps into reused buffers, one box
+filter over every plane, the decisions in parts) against the straightforward torch code they
+replace (a PSV, whole-volume ops): the same depth maps bit for bit, on small scenes of 2 and 3
+views and several settings."""
 
 from __future__ import annotations
 
@@ -98,6 +99,7 @@ def assert_same(a: torch.Tensor, b: torch.Tensor) -> None:
     (2, {"plan_unique": 1.0}),
     (3, {"plan_coarse_planes": 21, "plan_ratio": 0.6, "brightness_floor": 0.1, "plan_var": 1e-4}),
     (2, {"plan_coarse_planes": 70}),
+    (2, {"brightness_floor": 0.0}),  # black pixels: 0 / 0 errors (NaN) go through as the torch code's
 ])
 def test_plan_depth_map_is_the_torch_code_bit_for_bit(V, settings):
     cfg = ClassicConfig(**settings)
@@ -112,34 +114,3 @@ def test_plan_depth_map_is_the_torch_code_bit_for_bit(V, settings):
         assert_same(loose, ref_loose)
         found += int(torch.isfinite(checked).sum())
     assert found > 0.02 * V * small.shape[-1] * small.shape[-2]  # the maps are not empty
-
-
-@pytest.mark.parametrize("Dc", [1, 3, 15, 16, 17, 48, 64, 100, 257, 1030])
-def test_seen_sums_add_in_torchs_order(Dc):
-    """Columns of a (Dc, n) map: the first `sum_tail(n)` added four vectors at a time, the rest in
-    torch's tail order (n = 75: both)."""
-    from fadiv_cli.models.classic.plan_kernels import seen_sums, sum_tail
-
-    n = 75
-    g = torch.Generator().manual_seed(Dc)
-    cost = (torch.rand(Dc, n, generator=g) * 10 ** torch.randint(-4, 4, (Dc, n), generator=g)).float()
-    cost[torch.rand(Dc, n, generator=g) < 0.2] = torch.inf
-    acc = np.empty((4, n), np.float32)
-    seen_sums(cost.numpy(), acc, sum_tail(n))
-    ref = cost.masked_fill(torch.isinf(cost), 0.0).sum(0)
-    assert torch.equal(torch.from_numpy(acc[0].copy()), ref)
-
-
-def test_row_minima_take_the_first_minimum_and_the_best_away_from_it():
-    from fadiv_cli.models.classic.plan_kernels import row_minima
-
-    g = torch.Generator().manual_seed(0)
-    cost = torch.randint(0, 4, (12, 200), generator=g).float()  # many ties
-    cost[:, :20] = torch.inf  # no plane seen
-    best, idx, second = np.empty(200, np.float32), np.empty(200, np.int32), np.empty(200, np.float32)
-    row_minima(cost.numpy(), best, idx, second)
-    ref_best, ref_idx = cost.min(dim=0)
-    j = torch.arange(12)[:, None]
-    ref_second = cost.masked_fill((j - ref_idx[None]).abs() <= 2, torch.inf).min(dim=0).values
-    assert torch.equal(torch.from_numpy(best), ref_best) and torch.equal(torch.from_numpy(idx).long(), ref_idx)
-    assert torch.equal(torch.from_numpy(second), ref_second)

@@ -125,28 +125,87 @@ def plan_depth_map(cfg: ClassicConfig, small, cams, i, cdep, k, scratch: PlanScr
     over the seen planes, and the window is textured (brightness variance over `plan_var`); the
     checked ones also pass the uniqueness test (the minimum below `plan_unique` of the best more
     than two planes away), the loose ones the `prior_ambiguous` one. The depth is refined by a
-    parabola through the minimum and its two neighbours (planes even in disparity). Fused kernels
-    (`plan_kernels`) in the order of the straightforward torch code (tests/test_classic_plan.py).
+    parabola through the minimum and its two neighbours (planes even in disparity).
     """
+    _, _, h, w = small.shape
+    Dc, pad, Vo = cdep.shape[0], k // 2, small.shape[0] - 1
+    vol, val, stack, boxed = (scratch or PlanScratch()).buffers(Vo, Dc, h, w, pad)
+    coarse_warps(small, cams, i, cdep, vol, val)
+    plane_errors(cfg, torch.from_numpy(vol), torch.from_numpy(val), small[i], torch.from_numpy(stack), pad)
+    box_planes(stack, k, boxed)
+    cost, n_seen = best_view_costs(torch.from_numpy(boxed)[..., pad:pad + h, :], 0.5 * k * k)
+    return depth_decisions(cfg, cost, n_seen, window_variance(small[i], k), cdep)
+
+
+def plane_errors(cfg: ClassicConfig, vol, val, ref, stack, pad: int) -> None:
+    """Matching error of each warped plane of vol (Vo, Dc, 3, h, w) against ref (3, h, w): 3 x the
+    mean absolute difference over the mean brightness plus 3 `brightness_floor`, where val
+    (Vo, Dc, 1, h, w) is 1 (0 elsewhere), into stack[:, 0] (Vo, 2, Dc, h + 2 pad, w) below its
+    `pad` zero rows, and the validity into stack[:, 1]."""
+    h = ref.shape[-2]
+    ref_sum = ref.sum(0)  # (h, w)
+    for j in range(vol.shape[0]):
+        e = (vol[j] - ref).abs_().sum(1)  # (Dc, h, w)
+        e.div_((vol[j].sum(1) + ref_sum).mul_(0.5).add_(3 * cfg.brightness_floor))
+        torch.mul(e, val[j, :, 0], out=stack[j, 0, :, pad:pad + h])
+        stack[j, 1, :, pad:pad + h].copy_(val[j, :, 0])
+
+
+def best_view_costs(boxed: torch.Tensor, half: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """From the box sums boxed (Vo, 2, Dc, h, w) of each view's error ([:, 0]) and validity
+    ([:, 1]): the best view's windowed cost per plane (Dc, h, w) (+inf where no view sees `half`
+    of the window) and the planes seen so per pixel (h, w) int64."""
+    cost = den = None
+    for j in range(boxed.shape[0]):
+        num_j, den_j = boxed[j, 0], boxed[j, 1]
+        c_j = num_j.div(den_j.clamp(min=1e-6)).masked_fill_(den_j < half, torch.inf)
+        cost, den = (c_j, den_j) if cost is None else (torch.minimum(cost, c_j), torch.maximum(den, den_j))
+    return cost, (den >= half).sum(0)
+
+
+def window_variance(img: torch.Tensor, k: int) -> torch.Tensor:
+    """Brightness variance (h, w) float32 of img (3, h, w) over each k x k window."""
     import cv2
 
-    from fadiv_cli.models.classic import plan_kernels
-
-    _, _, h, w = small.shape
-    Dc, pad = cdep.shape[0], k // 2
-    vol, val, stack, boxed = (scratch or PlanScratch()).buffers(small.shape[0] - 1, Dc, h, w, pad)
-    coarse_warps(small, cams, i, cdep, vol, val)
-    plan_kernels.plane_errors(vol, val, small[i].numpy(), np.float32(3 * cfg.brightness_floor), pad, stack)
-    box_planes(stack, k, boxed)
-    gray = small[i].mean(0).numpy()
+    gray = img.mean(0).numpy()
     mu = cv2.blur(gray, (k, k))
-    var = np.maximum(cv2.blur(gray * gray, (k, k)) - mu * mu, 0)
-    checked, loose = np.empty((h, w)), np.empty((h, w))
-    f32 = np.float32
-    plan_kernels.depth_decisions(boxed, pad, var, (1.0 / cdep).numpy(), f32(0.5 * k * k), f32(cfg.plan_var),
-                                 f32(cfg.plan_ratio), f32(cfg.plan_unique), cfg.plan_unique < 1,
-                                 f32(cfg.prior_ambiguous), plan_kernels.sum_tail(h * w), checked, loose)
-    return torch.from_numpy(checked), torch.from_numpy(loose)
+    return torch.from_numpy(np.maximum(cv2.blur(gray * gray, (k, k)) - mu * mu, 0))
+
+
+def depth_decisions(cfg: ClassicConfig, cost, n_seen, var, cdep) -> tuple[torch.Tensor, torch.Tensor]:
+    """(checked, loose) depth maps (h, w) float64 (NaN: no such match) from the best view's
+    windowed costs cost (Dc, h, w) over the planes cdep (Dc,) (+inf: unseen), the planes seen per
+    pixel n_seen (h, w) and the window's brightness variance var (h, w) (see `plan_depth_map`)."""
+    Dc = cdep.shape[0]
+    # unseen is exactly +inf (no view sees half the window), so the mean skips it as 0
+    mean = torch.nan_to_num(cost, nan=float("nan"), posinf=0.0).sum(0) / n_seen.clamp(min=1)
+    best, idx = cost.min(dim=0)  # (h, w)
+    ok = (n_seen > Dc // 4) & (best < cfg.plan_ratio * mean) & (idx > 0) & (idx < Dc - 1) & (var > cfg.plan_var)
+    unique, ratio = ok, torch.zeros_like(best)
+    if cfg.plan_unique < 1:  # uniqueness: no second minimum nearly as good away from the best
+        away = cost.clone()  # the cost with the planes within 2 of the best set to +inf
+        for o in range(-2, 3):
+            near = (idx + o).clamp(0, Dc - 1)[None]
+            away.scatter_(0, near, torch.full_like(near, torch.inf, dtype=away.dtype))
+        second = away.amin(0)
+        unique, ratio = ok & (best < cfg.plan_unique * second), best / second
+    u = refined_disparity(cost, best, idx, ok, cdep)
+    nan = torch.full_like(u, float("nan"))
+    z = torch.where(ok, 1.0 / u, nan)
+    return torch.where(unique, z, nan), torch.where(ratio < cfg.prior_ambiguous, z, nan)
+
+
+def refined_disparity(cost, best, idx, ok, cdep) -> torch.Tensor:
+    """Disparity (h, w) float64 of the cost minimum idx (h, w) over the planes cdep (Dc,) (even in
+    disparity), refined by a parabola through it and its two neighbours where `ok` (h, w)."""
+    Dc = cdep.shape[0]
+    lo_i, hi_i = (idx - 1).clamp(min=0), (idx + 1).clamp(max=Dc - 1)
+    c_lo, c_hi = cost.gather(0, lo_i[None])[0], cost.gather(0, hi_i[None])[0]
+    curv = c_lo + c_hi - 2 * best
+    off = torch.where(ok & (curv > 1e-9) & torch.isfinite(c_lo + c_hi), 0.5 * (c_lo - c_hi) / curv.clamp(min=1e-9),
+                      torch.zeros_like(best))
+    disp = 1.0 / cdep  # (Dc,) even steps
+    return disp[idx] + off.clamp(-0.5, 0.5).double() * (disp[1] - disp[0])
 
 
 def lift(z: torch.Tensor, cam, where: torch.Tensor | None = None) -> torch.Tensor | None:
