@@ -745,3 +745,47 @@ def test_psv_path_through_torch_gives_the_cpu_render(views, mode):
     # the same path is what `render` takes for images that need a gradient (torch backend then)
     grad = model.render(imgs.clone().requires_grad_(True), inputs, [tgt], placement.depths, placement)
     assert (grad["rgb"] - psv["rgb"]).abs().max() < 5e-6  # float rounding of the two sweeps' inputs
+
+
+def test_plane_groups_and_the_needed_planes():
+    from fadiv_cli.models.classic.threads import needed_planes, plane_groups
+
+    assert plane_groups(10, 2, 2) == [[(0, 2), (4, 6), (8, 10)], [(2, 4), (6, 8)]]
+    needed = torch.tensor([0, 1, 1, 0, 0, 0, 0, 0, 1, 0], dtype=torch.bool)
+    assert plane_groups(10, 2, 2, needed) == [[(0, 2), (8, 10)], [(2, 4)]]
+    assert plane_groups(10, 4, 3, torch.zeros(10, dtype=torch.bool)) == [[], [], []]
+    rng = torch.tensor([[[2, 7]], [[3, 7]]], dtype=torch.int16)  # (2, 1, 2): pixels [2, 3] and [7, 7]
+    assert needed_planes(rng, 12, 1).tolist() == [i in (0, 1, 2, 3, 4, 6, 7, 8) for i in range(12)]
+    empty = torch.tensor([[[5]], [[4]]], dtype=torch.int16)  # no allowed plane: only 0..reach (its best stays 0)
+    assert needed_planes(empty, 12, 2).tolist() == [i <= 2 for i in range(12)]
+
+
+def test_planes_no_pixel_may_weigh_get_no_cost_and_the_frame_is_the_same(monkeypatch):
+    """On the synthetic rig (a scene at one depth, bounds around it) most planes are outside every
+    pixel's bounds and colour window: they are skipped, and the frame is bit for bit the one of
+    costing every plane."""
+    from fadiv_cli.models.classic import renderer
+    from fadiv_cli.speed import rig, rig_images
+
+    cams, images = rig(160, 96, 2), rig_images(160, 96, 2)
+    target = cams[0].with_pose(cams[0].R, torch.tensor([-0.05, 0.0, 0.0], dtype=torch.float64))
+    model = ClassicRenderer(threads=2, chunk=2)
+    placement = model.place_planes(images, cams, [target], plane_depths(1.0, 100.0, 48))
+    folded = []
+    real_fold = renderer.fold_chunk
+
+    def counting(cfg, vol, out, d0, *rest):
+        folded.append(vol.shape[1])
+        return real_fold(cfg, vol, out, d0, *rest)
+
+    monkeypatch.setattr(renderer, "fold_chunk", counting)
+    skipped = model.render(images, cams, [target], placement.depths, placement)
+    costed = sum(folded)
+    assert 0 < costed <= 36
+    folded.clear()
+    monkeypatch.setattr(renderer, "needed_planes", lambda rng, D, reach: torch.ones(D, dtype=torch.bool))
+    every = model.render(images, cams, [target], placement.depths, placement)
+    assert sum(folded) == 48
+    assert torch.equal(skipped["rgb"], every["rgb"])
+    assert torch.equal(torch.isnan(skipped["plane_index"]), torch.isnan(every["plane_index"]))
+    assert torch.equal(skipped["plane_index"].nan_to_num(-1.0), every["plane_index"].nan_to_num(-1.0))

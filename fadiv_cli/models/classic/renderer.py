@@ -22,7 +22,7 @@ from fadiv_cli.models.classic.colour import (Sums, colour_at, colour_at_sampled,
 from fadiv_cli.models.classic.config import ClassicConfig
 from fadiv_cli.models.classic.cost import CostScratch, PlaneSums, fold_chunk, shrink_bounds, window_share
 from fadiv_cli.models.classic.planning import PlanePlacement
-from fadiv_cli.models.classic.threads import chunk_planes, plane_groups, run_groups, single_threaded_ops
+from fadiv_cli.models.classic.threads import chunk_planes, needed_planes, plane_groups, run_groups, single_threaded_ops
 from fadiv_cli.models.renderer import PlaneSweepRenderer
 
 
@@ -241,10 +241,14 @@ class ClassicRenderer(PlaneSweepRenderer):
         warper = plane_warper(images, sources, cam, depths, scale=cfg.cost_scale)
         h, w = warper.H, warper.W
         n = chunk_planes(cfg.chunk, h, w)
-        groups = plane_groups(D, n, cfg.threads)
-        logits = torch.empty(D, h, w)
-        view_w = _end_view_weights(cfg.view_power, warper, V, D)
         rng_s = None if rng is None else shrink_bounds(rng, h, w)
+        # only the planes some pixel may weigh or its colour window may read get costs (the same frame)
+        needed = None if rng_s is None else needed_planes(rng_s, D, cfg.colour_reach)
+        groups = plane_groups(D, n, cfg.threads, needed)
+        logits = torch.empty(D, h, w)
+        if needed is not None:
+            logits[~needed] = -1e4  # never read (as a plane with too little support)
+        view_w = _end_view_weights(cfg.view_power, warper, V, D)
 
         def cost(chunks):
             sc, sums, buf = CostScratch(n, h, w), PlaneSums(h, w), np.empty((V, n, 4, h, w), np.float32)

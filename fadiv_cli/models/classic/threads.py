@@ -20,13 +20,35 @@ def chunk_planes(chunk: int, h: int, w: int) -> int:
     return max(1, min(int(chunk), (1 << 19) // max(1, h * w)))
 
 
-def plane_groups(D: int, chunk: int, threads: int | None) -> list:
+def plane_groups(D: int, chunk: int, threads: int | None, needed: torch.Tensor | None = None) -> list:
     """Chunks of `chunk` planes of D, dealt round-robin to the worker threads (`threads`, default
-    torch's thread count): [[(d0, d1), ...], ...]."""
+    torch's thread count): [[(d0, d1), ...], ...]. With `needed` (D,) bool, the chunks with no
+    needed plane are left out of their worker's list (a worker may get none): each worker folds
+    the rest in the same order as without it, so the sums are the same bit for bit (a left-out
+    chunk would have added nothing)."""
     C = min(chunk, D)
     chunks = [(d0, min(D, d0 + C)) for d0 in range(0, D, C)]
     workers = max(1, min(threads or torch.get_num_threads(), len(chunks)))
+    if needed is not None:
+        keep = [bool(needed[d0:d1].any()) for d0, d1 in chunks]
+        return [[c for c, k in zip(chunks[i::workers], keep[i::workers]) if k] for i in range(workers)]
     return [chunks[i::workers] for i in range(workers)]
+
+
+def needed_planes(rng: torch.Tensor, D: int, reach: int) -> torch.Tensor:
+    """(D,) bool: the planes within `reach` of some pixel's bounds rng (2, h, w) (first and last
+    allowed plane), and planes 0..reach: no other plane is ever weighed, nor read by the colour
+    window around a pixel's best plane (`colour.window`, `cost.window_share`), so its cost need
+    not be made."""
+    lo = (rng[0].long() - reach).clamp_(0, D).flatten()
+    hi = (rng[1].long() + reach + 1).clamp_(0, D).flatten()
+    ok = (rng[0] <= rng[1]).flatten()  # a pixel with no allowed plane opens none
+    steps = torch.bincount(lo[ok], minlength=D + 1) - torch.bincount(hi[ok], minlength=D + 1)
+    needed = steps.cumsum(0)[:D] > 0
+    # a pixel with no plane it may weigh (or none with support) keeps best plane 0, and the
+    # bilinear enlargement of the window's logits reads its planes 0..reach for its neighbours
+    needed[: reach + 1] = True
+    return needed
 
 
 class single_threaded_ops:
