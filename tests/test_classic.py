@@ -748,7 +748,8 @@ def test_psv_path_through_torch_gives_the_cpu_render(views, mode):
 
 
 def test_plane_groups_and_the_needed_planes():
-    from fadiv_cli.models.classic.threads import needed_planes, plane_groups
+    from fadiv_cli.models.classic.bounds import needed_planes
+    from fadiv_cli.models.classic.threads import plane_groups
 
     assert plane_groups(10, 2, 2) == [[(0, 2), (4, 6), (8, 10)], [(2, 4), (6, 8)]]
     needed = torch.tensor([0, 1, 1, 0, 0, 0, 0, 0, 1, 0], dtype=torch.bool)

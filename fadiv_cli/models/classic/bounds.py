@@ -99,3 +99,19 @@ def spread(umin: torch.Tensor, umax: torch.Tensor, reach: int) -> tuple[torch.Te
     lo = torch.from_numpy(cv2.erode(umin.contiguous().numpy(), kern, borderType=cv2.BORDER_REPLICATE))
     hi = torch.from_numpy(cv2.dilate(umax.contiguous().numpy(), kern, borderType=cv2.BORDER_REPLICATE))
     return lo, hi
+
+
+def needed_planes(rng: torch.Tensor, D: int, reach: int) -> torch.Tensor:
+    """(D,) bool: the planes within `reach` of some pixel's bounds rng (2, h, w) (first and last
+    allowed plane), and planes 0..reach: no other plane is ever weighed, nor read by the colour
+    window around a pixel's best plane (`colour.window`, `cost.window_share`), so its cost need
+    not be made."""
+    lo = (rng[0].long() - reach).clamp_(0, D).flatten()
+    hi = (rng[1].long() + reach + 1).clamp_(0, D).flatten()
+    ok = (rng[0] <= rng[1]).flatten()  # a pixel with no allowed plane opens none
+    steps = torch.bincount(lo[ok], minlength=D + 1) - torch.bincount(hi[ok], minlength=D + 1)
+    needed = steps.cumsum(0)[:D] > 0
+    # a pixel with no plane it may weigh (or none with support) keeps best plane 0, and the
+    # bilinear enlargement of the window's logits reads its planes 0..reach for its neighbours
+    needed[: reach + 1] = True
+    return needed

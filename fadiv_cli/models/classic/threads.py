@@ -35,22 +35,6 @@ def plane_groups(D: int, chunk: int, threads: int | None, needed: torch.Tensor |
     return [chunks[i::workers] for i in range(workers)]
 
 
-def needed_planes(rng: torch.Tensor, D: int, reach: int) -> torch.Tensor:
-    """(D,) bool: the planes within `reach` of some pixel's bounds rng (2, h, w) (first and last
-    allowed plane), and planes 0..reach: no other plane is ever weighed, nor read by the colour
-    window around a pixel's best plane (`colour.window`, `cost.window_share`), so its cost need
-    not be made."""
-    lo = (rng[0].long() - reach).clamp_(0, D).flatten()
-    hi = (rng[1].long() + reach + 1).clamp_(0, D).flatten()
-    ok = (rng[0] <= rng[1]).flatten()  # a pixel with no allowed plane opens none
-    steps = torch.bincount(lo[ok], minlength=D + 1) - torch.bincount(hi[ok], minlength=D + 1)
-    needed = steps.cumsum(0)[:D] > 0
-    # a pixel with no plane it may weigh (or none with support) keeps best plane 0, and the
-    # bilinear enlargement of the window's logits reads its planes 0..reach for its neighbours
-    needed[: reach + 1] = True
-    return needed
-
-
 class single_threaded_ops:
     """Within: torch ops single-threaded (the worker threads over plane chunks use the cores), and
     cv2's own pool off when there are several workers (nested pools only contend)."""
