@@ -17,12 +17,12 @@ import numpy as np
 import torch
 
 from fadiv_cli.models.classic import planning
+from fadiv_cli.models.classic.bounds import needed_planes
 from fadiv_cli.models.classic.colour import (Sums, colour_at, colour_at_sampled, enlarge, finish, view_weights, window,
                                              window_blend)
 from fadiv_cli.models.classic.config import ClassicConfig
 from fadiv_cli.models.classic.cost import CostScratch, PlaneSums, fold_chunk, shrink_bounds, window_share
 from fadiv_cli.models.classic.planning import PlanePlacement
-from fadiv_cli.models.classic.bounds import needed_planes
 from fadiv_cli.models.classic.threads import chunk_planes, plane_groups, run_groups, single_threaded_ops
 from fadiv_cli.models.renderer import PlaneSweepRenderer
 
