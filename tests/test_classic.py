@@ -790,3 +790,16 @@ def test_planes_no_pixel_may_weigh_get_no_cost_and_the_frame_is_the_same(monkeyp
     assert torch.equal(skipped["rgb"], every["rgb"])
     assert torch.equal(torch.isnan(skipped["plane_index"]), torch.isnan(every["plane_index"]))
     assert torch.equal(skipped["plane_index"].nan_to_num(-1.0), every["plane_index"].nan_to_num(-1.0))
+
+
+def test_exp_cut_is_exp_with_the_weights_below_e_minus_40_cut():
+    from fadiv_cli.models.classic.cost import exp_cut
+
+    lo, hi = torch.tensor(-39.0).view(torch.int32).item(), torch.tensor(-41.0).view(torch.int32).item()
+    x = torch.arange(lo, hi + 1, dtype=torch.int32).view(torch.float32)  # every float32 in [-41, -39]
+    x = torch.cat([x, torch.tensor([float("nan"), 0.0, 3.0])])
+    want = x.exp().masked_fill_(x < -40, 0.0)
+    got = exp_cut(x.clone())
+    assert torch.equal(torch.isnan(got), torch.isnan(want))
+    assert torch.equal(got.nan_to_num(-1.0), want.nan_to_num(-1.0))
+    assert got[x == -40.0].item() > 0 and got[x < -40].abs().sum() == 0

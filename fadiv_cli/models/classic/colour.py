@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from fadiv_cli.models.classic.config import ClassicConfig
-from fadiv_cli.models.classic.cost import channel_sum
+from fadiv_cli.models.classic.cost import channel_sum, exp_cut
 
 
 def view_weights(power: float, vol: torch.Tensor, val: torch.Tensor) -> list[float]:
@@ -275,7 +275,7 @@ def window_blend(cfg: ClassicConfig, planes, u, lg, rows: slice, sample, view_w)
     if cfg.sharpen > 0 and V > 1:
         lg.sub_(pixel_errors(c, valid, cfg.brightness_floor), alpha=cfg.sharpen / cfg.temperature / 3.0)
     lg.sub_(lg.amax(dim=0).masked_fill_(~torch.isfinite(ref), 0.0)).clamp_(min=-41.0)
-    wgt = lg.exp().masked_fill_(lg < -40, 0.0)  # (K, r, W); below e^-40: nil (denormals are slow)
+    wgt = exp_cut(lg)  # (K, r, W); below e^-40: nil
     rgb, cnt = torch.zeros(c.shape[2:]), torch.zeros(ref.shape)
     for k in range(wgt.shape[0]):
         for v in range(V):

@@ -20,6 +20,7 @@ times:
 
 from __future__ import annotations
 
+import math
 from itertools import combinations
 
 import numpy as np
@@ -53,10 +54,15 @@ def max_filter(x: torch.Tensor, k: int) -> None:
         cv2.dilate(arr[d], kernel, dst=arr[d], borderType=cv2.BORDER_REPLICATE)
 
 
-def outside_bounds(logits: torch.Tensor, d0: int, rng: torch.Tensor) -> None:
-    """Set the logits (n, H, W) of planes d0..d0+n-1 to -inf outside each pixel's bounds rng (2, H, W)."""
-    j = torch.arange(d0, d0 + logits.shape[0], dtype=rng.dtype)[:, None, None]
-    logits.masked_fill_((j < rng[0]) | (j > rng[1]), -torch.inf)
+_CUT = math.exp(-40.0) * (1 - 1e-6)  # just under float32 exp(-40)
+_NEG_INF = torch.tensor(-math.inf)
+
+
+def exp_cut(x: torch.Tensor) -> torch.Tensor:
+    """exp(x) of x (...) >= -41, 0 where x < -40 (a weight below e^-40 of the best is nil, and
+    denormal floats are slow): the same floats as `x.exp().masked_fill_(x < -40, 0)` (checked on
+    every float32 in [-41, -39]; NaN stays NaN), in one pass less."""
+    return torch.nn.functional.threshold(x.exp(), _CUT, 0.0, inplace=True)
 
 
 def channel_sum(x: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
@@ -162,8 +168,7 @@ class PlaneSums:
     def rebase(self, best: torch.Tensor) -> None:
         """Raise the reference to max(ref, best) (h, w), rescaling the sums."""
         new = torch.maximum(self.ref, best)
-        f = (self.ref - new).clamp_(min=-41.0)  # weights below e^-40 of the best are cut (denormals are slow)
-        f = f.exp().masked_fill_(f < -40, 0.0)
+        f = exp_cut((self.ref - new).clamp_(min=-41.0))  # weights below e^-40 of the best are cut
         for t in (self.sum, self.cnt):
             t.mul_(f)
         self.rgb.mul_(f)
@@ -176,8 +181,7 @@ class PlaneSums:
         better = val > self.best
         self.best, self.arg = torch.where(better, val, self.best), torch.where(better, idx + d0, self.arg)
         self.rebase(val)
-        rel = (lg - self.ref).clamp_(min=-41.0)
-        w = rel.exp().masked_fill_(rel < -40, 0.0)  # (n, h, w)
+        w = exp_cut((lg - self.ref).clamp_(min=-41.0))  # (n, h, w)
         count = vol[0, :, 3] * view_w[0]  # (n, h, w)
         csum = vol[0, :, :3] * count[:, None]  # (n, 3, h, w)
         for v in range(1, vol.shape[0]):
@@ -207,10 +211,11 @@ def fold_chunk(cfg: ClassicConfig, vol: torch.Tensor, out: torch.Tensor, d0: int
     """`cost_logits` of the planes d0..d0+n-1 (vol (V, n, 4, h, w)) into out (n, h, w), then folded into
     `sums` within each pixel's bounds rng (2, h, w) at the cost's resolution (None: all planes)."""
     cost_logits(cfg, vol, out, sc)
-    lg = out.masked_fill(out <= -0.5e4, -torch.inf)
+    off = out <= -0.5e4  # too little support, and (with bounds) the planes outside each pixel's
     if rng is not None:
-        outside_bounds(lg, d0, rng)
-    sums.add(lg, d0, vol, view_w)
+        j = torch.arange(d0, d0 + out.shape[0], dtype=rng.dtype)[:, None, None]
+        off |= (j < rng[0]) | (j > rng[1])
+    sums.add(torch.where(off, _NEG_INF, out), d0, vol, view_w)
 
 
 def window_share(logits: torch.Tensor, sums: PlaneSums, rng, reach: int) -> torch.Tensor:
@@ -224,8 +229,7 @@ def window_share(logits: torch.Tensor, sums: PlaneSums, rng, reach: int) -> torc
         if rng is not None:
             ok &= (p >= rng[0]) & (p <= rng[1])
         lg = logits.gather(0, p.clamp(0, D - 1)[None])[0]
-        e = (lg - sums.ref).clamp_(min=-41.0)
-        inside_w.add_(e.exp().masked_fill_((e < -40) | ~ok | (lg <= -0.5e4), 0.0))
+        inside_w.add_(exp_cut((lg - sums.ref).clamp_(min=-41.0)).masked_fill_(~ok | (lg <= -0.5e4), 0.0))
     share = inside_w / sums.sum.clamp(min=1e-30)
     return torch.where(sums.sum > 0, share.clamp_(0.0, 1.0), torch.ones_like(share))
 
