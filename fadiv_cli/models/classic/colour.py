@@ -191,31 +191,48 @@ class Sums:
         self.sum, self.idx, self.cnt, self.rgb, self.ref = sum_, idx, cnt, rgb, ref
 
 
-def window(logits: torch.Tensor, arg: torch.Tensor, rng, reach: int, H: int, W: int, inv_depth: torch.Tensor):
+def window(logits: torch.Tensor, arg: torch.Tensor, rng, reach: int, H: int, W: int, inv_depth: torch.Tensor,
+           workers: int = 1):
     """The planes within `reach` of each pixel's best plane, at full resolution (H, W): (planes
     (K, H, W) float32 (plane numbers), inverse depths (K, H, W), logits (K, H, W): -inf for a
     plane outside the range, the bounds rng (2, h, w) (None: all planes) or with too little support
     (-0.5e4 or less)), K = 2 reach + 1, from the logits (D, h, w) and best planes arg (h, w) at the
     cost's resolution. A full-resolution pixel takes the best plane of its nearest small pixel;
     its logit at each of those planes is the enlargement (bilinear, `enlarge`) of the small pixels'
-    logits at their own planes."""
+    logits at their own planes. The K offsets are shared out to `workers` threads."""
+    from fadiv_cli.models.classic.threads import run_groups, single_threaded_ops
+
+    K = 2 * reach + 1
+    out = (torch.empty(K, H, W), torch.empty(K, H, W), torch.empty(K, H, W))
+
+    def fill(ks):
+        for k in ks:
+            _window_plane(logits, arg, rng, k - reach, inv_depth, *(t[k] for t in out))
+
+    groups = [list(range(K))[i::workers] for i in range(max(1, min(workers, K)))]
+    with single_threaded_ops(len(groups) > 1):
+        run_groups(fill, groups)
+    return out
+
+
+def _window_plane(logits, arg, rng, o: int, inv_depth, planes, u, lg) -> None:
+    """Offset o of `window`: into planes, u, lg (H, W) the plane arg + o, its inverse depth and its
+    enlarged logit (-inf outside the range or the bounds, or with too little support)."""
     import cv2
 
-    D, h, w = logits.shape
-    K = 2 * reach + 1
-    planes, u, lg = torch.empty(K, H, W), torch.empty(K, H, W), torch.empty(K, H, W)
-    for k, o in enumerate(range(-reach, reach + 1)):
-        p = arg + o
-        inside = (p >= 0) & (p < D)
-        if rng is not None:
-            inside &= (p >= rng[0]) & (p <= rng[1])
-        p = p.clamp_(0, D - 1)
-        lg[k] = enlarge(logits.gather(0, p[None]), H, W)[0]
-        small = torch.stack([p.float(), inv_depth[p], inside.float()]).numpy()
-        near = [cv2.resize(m, (W, H), interpolation=cv2.INTER_NEAREST) for m in small]  # as cost.nearest_taps places them
-        planes[k], u[k] = torch.from_numpy(near[0]), torch.from_numpy(near[1])
-        lg[k].masked_fill_((torch.from_numpy(near[2]) < 0.5) | (lg[k] <= -0.5e4), -torch.inf)
-    return planes, u, lg
+    D = logits.shape[0]
+    H, W = planes.shape
+    p = arg + o
+    inside = (p >= 0) & (p < D)
+    if rng is not None:
+        inside &= (p >= rng[0]) & (p <= rng[1])
+    p = p.clamp_(0, D - 1)
+    lg.copy_(enlarge(logits.gather(0, p[None]), H, W)[0])
+    small = torch.stack([p.float(), inv_depth[p], inside.float()]).numpy()
+    near = [cv2.resize(m, (W, H), interpolation=cv2.INTER_NEAREST) for m in small]  # as cost.nearest_taps places them
+    planes.copy_(torch.from_numpy(near[0]))
+    u.copy_(torch.from_numpy(near[1]))
+    lg.masked_fill_((torch.from_numpy(near[2]) < 0.5) | (lg <= -0.5e4), -torch.inf)
 
 
 def enlarge(x: torch.Tensor, H: int, W: int) -> torch.Tensor:

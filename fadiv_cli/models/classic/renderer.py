@@ -279,7 +279,7 @@ def _blend_and_finish(cfg, logits, sums, sample, view_w, rng, workers: int, H: i
     colours and validity there; `colour_at_` is `finish`'s; inv_depth (D,) the planes'."""
     D, h, w = logits.shape
     rng_s = None if rng is None else shrink_bounds(rng, h, w)
-    planes, u, lg = window(logits, sums.arg, rng_s, cfg.colour_reach, H, W, inv_depth)
+    planes, u, lg = window(logits, sums.arg, rng_s, cfg.colour_reach, H, W, inv_depth, workers)
     step = max(8, -(-H // (4 * workers)))
     bands = [slice(y, min(H, y + step)) for y in range(0, H, step)]
     groups = [bands[i::workers] for i in range(workers)]
