@@ -12,6 +12,7 @@ other device), its costs on the volume shrunk, its colours gathered from it.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 import torch
@@ -270,7 +271,8 @@ class ClassicRenderer(PlaneSweepRenderer):
 def _blend_and_finish(cfg, logits, sums, sample, view_w, rng, workers: int, H: int, W: int, inv_depth, colour_at_):
     """rgb (3, H, W) and plane index (H, W) from the cost's logits (D, h, w) and their sums over all
     planes `sums` (`cost.PlaneSums`): the soft-argmin over the planes around each pixel's best one
-    at full resolution (`colour.window_blend`, bands of image rows dealt to the workers), whose
+    at full resolution (`colour.window_blend`, bands of image rows dealt to the workers, the
+    all-plane part made beside them), whose
     coarse part is moved towards the soft-argmin over all planes at the cost's resolution by the
     share of the weight outside those planes (`cost.window_share`: a pixel whose planes agree keeps
     its sharp colour, one whose weight is spread over many takes the blend of all planes, with the
@@ -282,19 +284,22 @@ def _blend_and_finish(cfg, logits, sums, sample, view_w, rng, workers: int, H: i
     planes, u, lg = window(logits, sums.arg, rng_s, cfg.colour_reach, H, W, inv_depth, workers)
     step = max(8, -(-H // (4 * workers)))
     bands = [slice(y, min(H, y + step)) for y in range(0, H, step)]
-    groups = [bands[i::workers] for i in range(workers)]
 
-    def blend(group):
-        return [window_blend(cfg, planes, u, lg, rows, sample, view_w) for rows in group]
+    def coarse():  # the all-plane part, enlarged: beside the bands, on whichever worker is free
+        share = window_share(logits, sums, rng_s, cfg.colour_reach)
+        seen = sums.cnt > 1e-6 * sums.sum
+        all_rgb = torch.where(seen, 1.0, 0.0) * sums.rgb / sums.cnt.clamp(min=1e-12)
+        share = torch.where(seen, share, torch.ones_like(share))
+        return enlarge(share[None], H, W)[0], enlarge(all_rgb, H, W), max(1, round(H / h))
 
+    jobs = [coarse] + [functools.partial(window_blend, cfg, planes, u, lg, rows, sample, view_w) for rows in bands]
     with single_threaded_ops(workers > 1):
-        done = dict(zip((rows.start for g in groups for rows in g), (p for part in run_groups(blend, groups) for p in part)))
-    parts = [done[y] for y in sorted(done)]
+        done = run_groups(lambda group: [job() for job in group], [jobs[i::workers] for i in range(workers)])
+    results = [None] * len(jobs)
+    for i in range(workers):
+        results[i::workers] = done[i]
+    tail, parts = results[0], results[1:]
     acc = Sums(*(torch.cat([p[i] for p in parts], dim=-2) for i in range(5)))
-    share = window_share(logits, sums, rng_s, cfg.colour_reach)
-    all_rgb = torch.where(sums.cnt > 1e-6 * sums.sum, 1.0, 0.0) * sums.rgb / sums.cnt.clamp(min=1e-12)
-    share = torch.where(sums.cnt > 1e-6 * sums.sum, share, torch.ones_like(share))
-    tail = (enlarge(share[None], H, W)[0], enlarge(all_rgb, H, W), max(1, round(H / h)))
     return finish(cfg, colour_at_, D, acc.ref > -torch.inf, acc, tail)
 
 
