@@ -224,6 +224,12 @@ class PlaneWarper:
                 np.multiply(vol[v, i], val[v, i, 0], out=vol[v, i])
 
 
+    def rgba_layout(self) -> np.ndarray:
+        """(V, H_in + 2, W_in + 2, 4): the padded channels and a mask, for `warp_rgba` (made on first use)."""
+        if self._rgba is None:
+            self._rgba = padded_rgba(self.padded, padded=True)
+        return self._rgba
+
     def warp_rgba(self, d0: int, d1: int, out: np.ndarray, b: int = 0, soft: bool = False) -> None:
         """Planes d0..d1-1 of every view of target b into out (V, n, 4, H, W) float32, n >= d1 - d0:
         the colours (channels 0-2) and the validity (channel 3) from one cv2 call per (view, plane)
@@ -238,8 +244,7 @@ class PlaneWarper:
         """
         import cv2
 
-        if self._rgba is None:
-            self._rgba = padded_rgba(self.padded, padded=True)  # (V, H_in + 2, W_in + 2, 4)
+        self.rgba_layout()
         tmp = np.empty((self.H, self.W, 4), np.float32)
         for v in range(out.shape[0]):
             for i, d in enumerate(range(d0, d1)):

@@ -24,7 +24,7 @@ from fadiv_cli.models.classic.colour import (Sums, colour_at, colour_at_sampled,
 from fadiv_cli.models.classic.config import ClassicConfig
 from fadiv_cli.models.classic.cost import CostScratch, PlaneSums, fold_chunk, shrink_bounds, window_share
 from fadiv_cli.models.classic.planning import PlanePlacement
-from fadiv_cli.models.classic.threads import chunk_planes, plane_groups, run_groups, single_threaded_ops
+from fadiv_cli.models.classic.threads import chunk_planes, in_background, plane_groups, run_groups, single_threaded_ops
 from fadiv_cli.models.renderer import PlaneSweepRenderer
 
 
@@ -240,7 +240,9 @@ class ClassicRenderer(PlaneSweepRenderer):
 
         cfg = self.config
         V, D = len(sources), int(depths.shape[0])
+        sampler_job = in_background(PixelPlaneSampler, images, sources, cam)  # needed after the costs
         warper = plane_warper(images, sources, cam, depths, scale=cfg.cost_scale)
+        warper.rgba_layout()  # made once, before the worker threads warp
         h, w = warper.H, warper.W
         n = chunk_planes(cfg.chunk, h, w)
         rng_s = None if rng is None else shrink_bounds(rng, h, w)
@@ -250,7 +252,7 @@ class ClassicRenderer(PlaneSweepRenderer):
         logits = torch.empty(D, h, w)
         if needed is not None:
             logits[~needed] = -1e4  # never read (as a plane with too little support)
-        view_w = _end_view_weights(cfg.view_power, warper, V, D)
+        view_w = _end_view_weights(cfg.view_power, warper, V, D, len(groups))
 
         def cost(chunks):
             sc, sums, buf = CostScratch(n, h, w), PlaneSums(h, w), np.empty((V, n, 4, h, w), np.float32)
@@ -261,7 +263,7 @@ class ClassicRenderer(PlaneSweepRenderer):
 
         with single_threaded_ops(len(groups) > 1):
             sums = PlaneSums.total(run_groups(cost, groups))
-        sampler = PixelPlaneSampler(images, sources, cam)
+        sampler = sampler_job.result()
         inv_depth = (1.0 / depths).float()
         return _blend_and_finish(cfg, logits, sums, lambda v, planes, u, rows, out: sampler.sample(v, u, rows, out),
                                  view_w, rng, len(groups), cam.height, cam.width, inv_depth,
@@ -321,13 +323,20 @@ def _shrunk_rgba(vol: torch.Tensor, val: torch.Tensor, h: int, w: int) -> torch.
     return t
 
 
-def _end_view_weights(power: float, warper, V: int, D: int) -> list[float]:
-    """`colour.view_weights` from the nearest and farthest planes of `warper`, the only ones it reads."""
+def _end_view_weights(power: float, warper, V: int, D: int, workers: int = 1) -> list[float]:
+    """`colour.view_weights` from the nearest and farthest planes of `warper`, the only ones it
+    reads (the two warped on up to `workers` threads)."""
     if power == 0 or D < 2:
         return [1.0] * V
     buf = np.empty((V, 2, 4, warper.H, warper.W), np.float32)
-    for i, d in enumerate((0, D - 1)):
-        warper.warp_rgba(d, d + 1, buf[:, i:])
+
+    def warp(ends):
+        for i, d in ends:
+            warper.warp_rgba(d, d + 1, buf[:, i:])
+
+    ends = [(0, 0), (1, D - 1)]
+    with single_threaded_ops(workers > 1):
+        run_groups(warp, [ends] if workers == 1 else [[e] for e in ends])
     ends_v, ends_m = torch.from_numpy(buf[:, :, :3]), torch.from_numpy(buf[:, :, 3:])
     return view_weights(power, ends_v, ends_m)
 

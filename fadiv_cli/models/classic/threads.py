@@ -74,3 +74,21 @@ def run_groups(fn, groups: list) -> list:
 
     with ThreadPoolExecutor(len(groups)) as pool:
         return list(pool.map(in_mode, groups))
+
+
+def in_background(fn, *args):
+    """fn(*args) on a thread of its own (one torch thread, the caller's inference mode), for work
+    that can run beside the workers; the returned future's `result()` waits for it (and raises
+    what it raised)."""
+    inference = torch.is_inference_mode_enabled()
+
+    def run():
+        torch.set_num_threads(1)
+        with torch.inference_mode(inference):
+            return fn(*args)
+
+    pool = ThreadPoolExecutor(1)
+    try:
+        return pool.submit(run)
+    finally:
+        pool.shutdown(wait=False)
