@@ -14,9 +14,10 @@ import torch
 
 def chunk_planes(chunk: int, h: int, w: int) -> int:
     """Planes a worker takes at a time: `chunk`, fewer for large planes of (h, w), so that a chunk
-    spans at most about 2^19 pixels, so that its buffers (some 30 maps of that size per worker)
-    stay within a CPU's L3 cache (e.g. 1 plane for the 960x540 costs of a 1920x1080 frame, 8 for
-    the 252x189 ones of 504x378)."""
+    spans at most about 2^19 pixels (e.g. 1 plane for the 960x540 costs of a 1920x1080 frame, 8
+    for the 252x189 ones of 504x378): fewer, larger ops against buffers that grow with the chunk
+    (some 30 maps of 2^19 floats, 2 MiB each, per worker: more than a 16 MiB L3 cache holds; a
+    1080p plane's passes run about 40 % slower per pixel than fern's, docs/classic.md)."""
     return max(1, min(int(chunk), (1 << 19) // max(1, h * w)))
 
 
