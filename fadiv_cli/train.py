@@ -26,6 +26,7 @@ import dataclasses
 import json
 import math
 import os
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -447,12 +448,15 @@ class StepBatches(torch.utils.data.IterableDataset):
 def _cv2_pool_before_fork() -> None:
     """Stop cv2's own thread pool before a fork (the DataLoader workers): a child forked while
     the pool has threads hangs in its first `cv2.setNumThreads` (it waits for threads that were
-    not forked), and every PSV warp sets it (`psv._sweep_cv2`). The count comes back after."""
+    not forked), and every PSV warp sets it (`psv._sweep_cv2`). The count is changed twice (a
+    count already 1 can still have live threads, left by a change made during a threaded call),
+    and comes back after, per forking thread."""
     import sys
 
     cv2 = sys.modules.get("cv2")
     if cv2 is not None:
-        _cv2_threads.append(cv2.getNumThreads())
+        _cv2_saved.__dict__.setdefault("counts", []).append(cv2.getNumThreads())
+        cv2.setNumThreads(2)
         cv2.setNumThreads(1)
 
 
@@ -460,11 +464,12 @@ def _cv2_pool_after_fork() -> None:
     import sys
 
     cv2 = sys.modules.get("cv2")
-    if cv2 is not None and _cv2_threads:
-        cv2.setNumThreads(_cv2_threads.pop())
+    counts = _cv2_saved.__dict__.get("counts")
+    if cv2 is not None and counts:
+        cv2.setNumThreads(counts.pop())
 
 
-_cv2_threads: list[int] = []
+_cv2_saved = threading.local()  # the counts saved by this thread's forks (the after-hooks run in the forking thread)
 os.register_at_fork(before=_cv2_pool_before_fork, after_in_parent=_cv2_pool_after_fork,
                     after_in_child=_cv2_pool_after_fork)
 

@@ -59,9 +59,9 @@ _NEG_INF = torch.tensor(-math.inf)
 
 
 def exp_cut(x: torch.Tensor) -> torch.Tensor:
-    """exp(x) of x (...) >= -41, 0 where x < -40 (a weight below e^-40 of the best is nil, and
-    denormal floats are slow): the same floats as `x.exp().masked_fill_(x < -40, 0)` (checked on
-    every float32 in [-41, -39]; NaN stays NaN), in one pass less."""
+    """exp(x) of x (...) float32 >= -41, 0 where x < -40 (a weight below e^-40 of the best is nil,
+    and denormal floats are slow): the same floats as `x.exp().masked_fill_(x < -40, 0)` (checked
+    on every float32 in [-41, -39]; NaN stays NaN; not so in float64), in one pass less."""
     return torch.nn.functional.threshold(x.exp(), _CUT, 0.0, inplace=True)
 
 

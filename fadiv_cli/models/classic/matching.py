@@ -133,8 +133,8 @@ def plan_depth_map(cfg: ClassicConfig, small, cams, i, cdep, k, scratch: PlanScr
     coarse_warps(small, cams, i, cdep, vol, val)
     plane_errors(cfg, torch.from_numpy(vol), torch.from_numpy(val), small[i], torch.from_numpy(stack), pad)
     box_planes(stack, k, boxed)
-    cost, n_seen = best_view_costs(torch.from_numpy(boxed)[..., pad:pad + h, :], 0.5 * k * k)
-    return depth_decisions(cfg, cost, n_seen, window_variance(small[i], k), cdep)
+    cost, seen = best_view_costs(torch.from_numpy(boxed)[..., pad:pad + h, :], 0.5 * k * k)
+    return depth_decisions(cfg, cost, seen, window_variance(small[i], k), cdep)
 
 
 def plane_errors(cfg: ClassicConfig, vol, val, ref, stack, pad: int) -> None:
@@ -154,13 +154,13 @@ def plane_errors(cfg: ClassicConfig, vol, val, ref, stack, pad: int) -> None:
 def best_view_costs(boxed: torch.Tensor, half: float) -> tuple[torch.Tensor, torch.Tensor]:
     """From the box sums boxed (Vo, 2, Dc, h, w) of each view's error ([:, 0]) and validity
     ([:, 1]): the best view's windowed cost per plane (Dc, h, w) (+inf where no view sees `half`
-    of the window) and the planes seen so per pixel (h, w) int64."""
+    of the window) and where some view does (Dc, h, w) bool."""
     cost = den = None
     for j in range(boxed.shape[0]):
         num_j, den_j = boxed[j, 0], boxed[j, 1]
         c_j = num_j.div(den_j.clamp(min=1e-6)).masked_fill_(den_j < half, torch.inf)
         cost, den = (c_j, den_j) if cost is None else (torch.minimum(cost, c_j), torch.maximum(den, den_j))
-    return cost, (den >= half).sum(0)
+    return cost, den >= half
 
 
 def window_variance(img: torch.Tensor, k: int) -> torch.Tensor:
@@ -172,13 +172,15 @@ def window_variance(img: torch.Tensor, k: int) -> torch.Tensor:
     return torch.from_numpy(np.maximum(cv2.blur(gray * gray, (k, k)) - mu * mu, 0))
 
 
-def depth_decisions(cfg: ClassicConfig, cost, n_seen, var, cdep) -> tuple[torch.Tensor, torch.Tensor]:
+def depth_decisions(cfg: ClassicConfig, cost, seen, var, cdep) -> tuple[torch.Tensor, torch.Tensor]:
     """(checked, loose) depth maps (h, w) float64 (NaN: no such match) from the best view's
-    windowed costs cost (Dc, h, w) over the planes cdep (Dc,) (+inf: unseen), the planes seen per
-    pixel n_seen (h, w) and the window's brightness variance var (h, w) (see `plan_depth_map`)."""
+    windowed costs cost (Dc, h, w) over the planes cdep (Dc,) (+inf: unseen), where some view sees
+    the window seen (Dc, h, w) bool, and the window's brightness variance var (h, w) (see
+    `plan_depth_map`)."""
     Dc = cdep.shape[0]
-    # unseen is exactly +inf (no view sees half the window), so the mean skips it as 0
-    mean = torch.nan_to_num(cost, nan=float("nan"), posinf=0.0).sum(0) / n_seen.clamp(min=1)
+    n_seen = seen.sum(0)
+    mean = cost.masked_fill(~seen, 0.0).sum(0) / n_seen.clamp(min=1)
+    # (the unseen planes' cost is +inf already, so the minimum needs no mask)
     best, idx = cost.min(dim=0)  # (h, w)
     ok = (n_seen > Dc // 4) & (best < cfg.plan_ratio * mean) & (idx > 0) & (idx < Dc - 1) & (var > cfg.plan_var)
     unique, ratio = ok, torch.zeros_like(best)
