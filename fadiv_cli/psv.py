@@ -223,7 +223,6 @@ class PlaneWarper:
             for i, _ in planes:
                 np.multiply(vol[v, i], val[v, i, 0], out=vol[v, i])
 
-
     def rgba_layout(self) -> np.ndarray:
         """(V, H_in + 2, W_in + 2, 4): the padded channels and a mask, for `warp_rgba` (made on first use)."""
         if self._rgba is None:

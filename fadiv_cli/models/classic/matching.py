@@ -77,20 +77,20 @@ class PlanScratch:
         self.key = None
 
     def buffers(self, Vo: int, Dc: int, h: int, w: int, pad: int):
-        """(warped colours (Vo, Dc, 3, h, w), validity (Vo, Dc, 1, h, w), the stack of errors and
-        validities (Vo, 2, Dc, h + 2 pad, w), zero in its pad rows, and its box sums), float32."""
+        """(warped colours (Vo, Dc, 3, h, w), the stack of errors and validities
+        (Vo, 2, Dc, h + 2 pad, w), zero in its pad rows (the warps write the validity straight
+        into [:, 1]), and its box sums), float32."""
         if self.key != (Vo, Dc, h, w, pad):
             self.key = (Vo, Dc, h, w, pad)
             self.vol = np.empty((Vo, Dc, 3, h, w), np.float32)
-            self.val = np.empty((Vo, Dc, 1, h, w), np.float32)
             self.stack = np.zeros((Vo, 2, Dc, h + 2 * pad, w), np.float32)
             self.boxed = np.empty_like(self.stack)
-        return self.vol, self.val, self.stack, self.boxed
+        return self.vol, self.stack, self.boxed
 
 
 def coarse_warps(small: torch.Tensor, cams: list, i: int, cdep: torch.Tensor, vol: np.ndarray, val: np.ndarray) -> None:
     """The other views of small (V, 3, h, w) float32 warped into camera i on the planes cdep (Dc,):
-    colours into vol (V-1, Dc, 3, h, w) and validity into val (V-1, Dc, 1, h, w), float32: the cv2
+    colours into vol (V-1, Dc, 3, h, w) and validity into val (V-1, Dc, h, w), float32: the cv2
     warps of `fadiv_cli.psv.plane_sweep` (the colours not zeroed where invalid)."""
     from fadiv_cli.psv import PlaneWarper, plane_homographies
 
@@ -99,7 +99,7 @@ def coarse_warps(small: torch.Tensor, cams: list, i: int, cdep: torch.Tensor, vo
     warper = PlaneWarper(small[others], plane_homographies([cams[j] for j in others], [cams[i]], cdep), w, h)
     for v in range(V - 1):
         for d in range(cdep.shape[0]):
-            warper.warp_mask(0, v, d, val[v, d, 0])
+            warper.warp_mask(0, v, d, val[v, d])
             for c in range(3):
                 warper.warp_channel(0, v, d, c, vol[v, d, c])
 
@@ -129,26 +129,25 @@ def plan_depth_map(cfg: ClassicConfig, small, cams, i, cdep, k, scratch: PlanScr
     """
     _, _, h, w = small.shape
     Dc, pad, Vo = cdep.shape[0], k // 2, small.shape[0] - 1
-    vol, val, stack, boxed = (scratch or PlanScratch()).buffers(Vo, Dc, h, w, pad)
-    coarse_warps(small, cams, i, cdep, vol, val)
-    plane_errors(cfg, torch.from_numpy(vol), torch.from_numpy(val), small[i], torch.from_numpy(stack), pad)
+    vol, stack, boxed = (scratch or PlanScratch()).buffers(Vo, Dc, h, w, pad)
+    coarse_warps(small, cams, i, cdep, vol, stack[:, 1, :, pad:pad + h])
+    plane_errors(cfg, torch.from_numpy(vol), small[i], torch.from_numpy(stack), pad)
     box_planes(stack, k, boxed)
     cost, seen = best_view_costs(torch.from_numpy(boxed)[..., pad:pad + h, :], 0.5 * k * k)
     return depth_decisions(cfg, cost, seen, window_variance(small[i], k), cdep)
 
 
-def plane_errors(cfg: ClassicConfig, vol, val, ref, stack, pad: int) -> None:
+def plane_errors(cfg: ClassicConfig, vol, ref, stack, pad: int) -> None:
     """Matching error of each warped plane of vol (Vo, Dc, 3, h, w) against ref (3, h, w): 3 x the
-    mean absolute difference over the mean brightness plus 3 `brightness_floor`, where val
-    (Vo, Dc, 1, h, w) is 1 (0 elsewhere), into stack[:, 0] (Vo, 2, Dc, h + 2 pad, w) below its
-    `pad` zero rows, and the validity into stack[:, 1]."""
+    mean absolute difference over the mean brightness plus 3 `brightness_floor`, where the
+    validity in stack[:, 1] (Vo, 2, Dc, h + 2 pad, w) is 1 (0 elsewhere), into stack[:, 0],
+    below their `pad` zero rows."""
     h = ref.shape[-2]
     ref_sum = ref.sum(0)  # (h, w)
     for j in range(vol.shape[0]):
         e = (vol[j] - ref).abs_().sum(1)  # (Dc, h, w)
         e.div_((vol[j].sum(1) + ref_sum).mul_(0.5).add_(3 * cfg.brightness_floor))
-        torch.mul(e, val[j, :, 0], out=stack[j, 0, :, pad:pad + h])
-        stack[j, 1, :, pad:pad + h].copy_(val[j, :, 0])
+        torch.mul(e, stack[j, 1, :, pad:pad + h], out=stack[j, 0, :, pad:pad + h])
 
 
 def best_view_costs(boxed: torch.Tensor, half: float) -> tuple[torch.Tensor, torch.Tensor]:

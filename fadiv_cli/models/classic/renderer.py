@@ -336,7 +336,7 @@ def _end_view_weights(power: float, warper, V: int, D: int, workers: int = 1) ->
 
     ends = [(0, 0), (1, D - 1)]
     with single_threaded_ops(workers > 1):
-        run_groups(warp, [ends] if workers == 1 else [[e] for e in ends])
+        run_groups(warp, [ends[i::workers] for i in range(min(workers, 2))])
     ends_v, ends_m = torch.from_numpy(buf[:, :, :3]), torch.from_numpy(buf[:, :, 3:])
     return view_weights(power, ends_v, ends_m)
 
