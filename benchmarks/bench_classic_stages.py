@@ -1,11 +1,12 @@
-"""Where the time of a classic frame goes: CPU time per stage on one thread, a real 504x378 frame (llff_fern).
+"""Where the time of a classic frame goes: CPU time per stage on one thread, a real 504x378 frame (llff_fern),
+or with `--rig WxH` a frame of the synthetic rig of `fadiv bench speed` (`fadiv_cli.speed.rig`) at that size.
 
 Each stage is a function of `fadiv_cli.models.classic` (or `fadiv_cli.psv`) wrapped in a timer of
 the calling thread's CPU time (`time.thread_time`, so other processes on the machine count less);
 the renderer runs on one worker thread (`threads=1`), so the stages add up to the frame. Indented
 stages are parts of the one above. Medians of `--runs` frames after one warm-up.
 
-    PYTHONPATH=. .venv/bin/python benchmarks/bench_classic_stages.py [--runs 3]
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_classic_stages.py [--runs 3] [--rig 1920x1080]
 """
 
 from __future__ import annotations
@@ -57,27 +58,38 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--data", type=Path, default=DATA)
+    ap.add_argument("--rig", default=None, metavar="WxH", help="the synthetic rig at this size instead of fern")
     args = ap.parse_args()
     keep_freed_memory()
     torch.set_num_threads(1)
     for owner, name, label in STAGES:
         timed(owner, name, label)
-    scene = load_scene(args.data / "llff_fern")
-    a, t, b = scene.views[0], scene.views[1], scene.views[2]
     model = get_model("classic")
     model.threads = 1
-    images, cams = torch.stack([a.image(), b.image()]), [a.camera, b.camera]
+    if args.rig:  # the middle of the rig's two views, as `fadiv bench speed --e2e` renders it
+        from fadiv_cli import speed
+
+        width, height = (int(x) for x in args.rig.lower().split("x"))
+        cams = speed.rig(width, height, 2)
+        images, depth_range, what = speed.rig_images(width, height, 2), (1.0, 100.0), f"rig {width}x{height}"
+        c0 = cams[0]
+        target = c0.with_pose(c0.R, torch.tensor([-0.05, 0.0, 0.0], dtype=torch.float64))
+    else:
+        scene = load_scene(args.data / "llff_fern")
+        a, t, b = scene.views[0], scene.views[1], scene.views[2]
+        images, cams, target = torch.stack([a.image(), b.image()]), [a.camera, b.camera], t.camera
+        depth_range, what = scene.depth_range, "fern 504x378"
     rows = []
     for i in range(args.runs + 1):
         TIMES.clear()
         t0 = time.thread_time()
-        placement = model.place_planes(images, cams, [t.camera], plane_depths(*scene.depth_range, model.num_planes))
+        placement = model.place_planes(images, cams, [target], plane_depths(*depth_range, model.num_planes))
         t1 = time.thread_time()
-        model.render(images, cams, [t.camera], placement.depths, placement)
+        model.render(images, cams, [target], placement.depths, placement)
         t2 = time.thread_time()
         if i:
             rows.append(dict(TIMES, **{"frame (all of the above and the rest)": t2 - t1, "plane placement (once per render)": t1 - t0}))
-    print(f"classic, fern 504x378, {model.num_planes} planes, one thread, CPU ms, median of {args.runs}:")
+    print(f"classic, {what}, {model.num_planes} planes, one thread, CPU ms, median of {args.runs}:")
     for label in rows[0]:
         print(f"  {label:50s} {1e3 * statistics.median(r.get(label, 0.0) for r in rows):7.1f}")
 

@@ -26,6 +26,24 @@ def test_camera_motion_is_focal_times_step_over_depth():
     assert stability.camera_motion_px(cam_at(0.3), cam_at(0.3), depth=4.0) == pytest.approx(0.0, abs=1e-12)
 
 
+def test_shift_change_is_the_change_of_the_frame_moved_one_pixel_along_the_motion():
+    # a horizontal ramp of 8 grey levels per px: moved 1 px sideways it changes by 8 everywhere,
+    # whatever the step's size; vertical stripes do not change when moved vertically
+    w, h = 48, 32
+    ramp = (torch.arange(w, dtype=torch.float64) * 8 / 255).expand(3, h, w)
+    assert stability.shift_change(ramp, cam_at(0.0), cam_at(0.1), depth=4.0) == pytest.approx(8.0, rel=1e-5)
+    assert stability.shift_change(ramp, cam_at(0.0), cam_at(0.5), depth=4.0) == pytest.approx(8.0, rel=1e-5)
+    up = Camera(K=cam_at(0.0).K, R=torch.eye(3, dtype=torch.float64), t=torch.tensor([0.0, -0.1, 0.0], dtype=torch.float64),
+                width=w, height=h)
+    assert stability.shift_change(ramp, cam_at(0.0), up, depth=4.0) == pytest.approx(0.0, abs=1e-5)
+    assert stability.shift_change(ramp, cam_at(0.0), cam_at(0.0), depth=4.0) is None  # nothing moves
+    # a blurred frame changes less when moved: the figure that makes sharp and blurred renders comparable
+    noise = torch.rand(3, h, w, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    blurred = torch.nn.functional.avg_pool2d(noise[None], 5, stride=1, padding=2, count_include_pad=False)[0]
+    sharp_s = stability.shift_change(noise, cam_at(0.0), cam_at(0.1), 4.0)
+    assert stability.shift_change(blurred, cam_at(0.0), cam_at(0.1), 4.0) < 0.5 * sharp_s
+
+
 def frames_from(images: list[torch.Tensor], kinds: list[str]) -> list[stability.FrameFigures]:
     stats = stability._FrameStats()
     for i, img in enumerate(images):
@@ -66,12 +84,16 @@ def test_bench_stability_on_a_tiny_scene(tmp_path):
     assert set(kinds) == {"interpolation", "extrapolation"}  # the swing leaves the span of the inputs
     assert sum(s["last"] - s["first"] + 1 for s in out["segments"]) == 12
     assert all(f["change"] > 0 and f["motion_px"] > 0 for f in out["frames"][1:])
+    assert all(f["shift_change"] > 0 for f in out["frames"][1:]) and out["frames"][0]["shift_change"] is None
+    for kind, m in out["by_kind"].items():
+        assert m["relative"] == pytest.approx(m["change_per_px"] / m["shift_change"])
     # the middle plane of the scene's [2, 20] range in disparity; the camera steps of a swing
     assert out["middle_depth"] == pytest.approx(2 / (1 / 2 + 1 / 20))
     assert set(out["by_kind"]) == {"interpolation", "extrapolation"}
     table = run("bench", "stability", scene, "-t", "swing", "-n", "12")
     assert table.exit_code == 0, table.output
     assert "per segment" in table.stdout and "extrapolation" in table.stdout and "change / px" in table.stdout
+    assert "relative" in table.stdout
 
 
 def test_bench_stability_bad_options(tmp_path):

@@ -9,6 +9,11 @@ Per frame i >= 1 (frames as rendered, RGB on [0, 1], figures in grey levels of 0
 - `second_diff` (frames 1 .. n-2): mean |f_{i+1} - 2 f_i + f_{i-1}|: large where a frame jumps and
   comes back (flicker); near 0 for a steady change, but on a textured scene that moves a pixel or
   more per frame steady motion raises it too, so it is read against its neighbours.
+- `shift_change`: mean |g - f_{i-1}|, g the frame f_{i-1} itself moved 1 px along the camera
+  step's image motion (its direction at each pixel, on the middle plane; bilinear): what a 1-px
+  motion changes in a frame this sharp. A sharper render changes more per pixel of motion for the
+  same steadiness, so `relative` (change per px / shift change) compares renders of unlike
+  sharpness: 1 for a frame that moves as a rigid image would, more where it flickers.
 Each frame is an interpolation or an extrapolation frame (`cameras.classify` against the inputs);
 a segment is a run of frames of one kind. Where the render follows the camera, `change_per_px`
 (mean change / mean motion) is the same in every segment; flicker where the path leaves the span
@@ -38,6 +43,7 @@ class FrameFigures:
     change: float | None  # None for the first frame
     motion_px: float | None
     second_diff: float | None  # None for the first and last frame
+    shift_change: float | None = None  # None for the first frame, or where nothing moves
 
 
 @dataclass
@@ -52,6 +58,8 @@ class Segment:
     change_per_px: float | None  # None when the camera does not move
     second_diff: float | None
     max_second_diff: float | None
+    shift_change: float | None = None
+    relative: float | None = None  # change_per_px / shift_change
 
 
 @dataclass
@@ -73,32 +81,68 @@ class StabilityResult:
                 "frames": [asdict(f) for f in self.frames]}
 
 
+def displacements(a: Camera, b: Camera, depth: float, xs: torch.Tensor, ys: torch.Tensor) -> torch.Tensor:
+    """(ny, nx, 2) float64: the image displacement (px) of the pixels (xs (nx,), ys (ny,)) of camera
+    `a`, lifted to depth `depth` along a's optical axis and projected into camera `b`."""
+    yy, xx = torch.meshgrid(ys.double(), xs.double(), indexing="ij")
+    pix = torch.stack([xx.flatten(), yy.flatten(), torch.ones(xx.numel(), dtype=torch.float64)])  # (3, N)
+    rays = torch.linalg.solve(a.K.double(), pix)  # (3, N), z = 1
+    X_cam = rays * depth  # (3, N) in a's camera frame
+    X_world = a.R.double().T @ (X_cam - a.t.double()[:, None])  # (3, N)
+    uv = b.project(X_world.T)  # (N, 2)
+    return (uv - pix[:2].T).view(*xx.shape, 2)
+
+
 def camera_motion_px(a: Camera, b: Camera, depth: float, grid: int = 16) -> float:
     """Mean image displacement (px) of a grid x grid set of pixels of camera `a`, lifted to depth
     `depth` along a's optical axis and projected into camera `b` (same image size)."""
     xs = torch.linspace(0, a.width - 1, grid, dtype=torch.float64)
     ys = torch.linspace(0, a.height - 1, grid, dtype=torch.float64)
-    yy, xx = torch.meshgrid(ys, xs, indexing="ij")
-    pix = torch.stack([xx.flatten(), yy.flatten(), torch.ones(grid * grid, dtype=torch.float64)])  # (3, N)
-    rays = torch.linalg.solve(a.K.double(), pix)  # (3, N), z = 1
-    X_cam = rays * depth  # (3, N) in a's camera frame
-    X_world = a.R.double().T @ (X_cam - a.t.double()[:, None])  # (3, N)
-    uv = b.project(X_world.T)  # (N, 2)
-    return float((uv - pix[:2].T).norm(dim=1).mean())
+    return float(displacements(a, b, depth, xs, ys).norm(dim=-1).mean())
+
+
+def shift_change(frame: torch.Tensor, a: Camera, b: Camera, depth: float) -> float | None:
+    """Mean |g - f| in grey levels over the pixels and channels of f = frame (3, H, W) (RGB in
+    [0, 1], seen by camera `a`), g the frame moved 1 px along the image motion of the camera step
+    a -> b at each pixel (on the plane at `depth`): g(p) = f(p - u(p)), u the unit direction of the
+    motion, bilinear, over the pixels whose source is inside the frame. None where nothing moves."""
+    H, W = frame.shape[-2:]
+    xs, ys = torch.arange(W, dtype=torch.float64), torch.arange(H, dtype=torch.float64)
+    d = displacements(a, b, depth, xs, ys)  # (H, W, 2)
+    n = d.norm(dim=-1)
+    moving = n > 1e-9
+    if W < 2 or H < 2 or not bool(moving.any()):
+        return None
+    u = d / n.clamp(min=1e-12)[..., None]
+    sx, sy = xs[None, :] - u[..., 0], ys[:, None] - u[..., 1]
+    inside = moving & (sx >= 0) & (sx <= W - 1) & (sy >= 0) & (sy <= H - 1)
+    if not bool(inside.any()):
+        return None
+    grid = torch.stack([2 * sx / (W - 1) - 1, 2 * sy / (H - 1) - 1], dim=-1).float()[None]  # (1, H, W, 2)
+    f = frame.float()[None]
+    g = torch.nn.functional.grid_sample(f, grid, mode="bilinear", align_corners=True)
+    return float((g - f)[0].abs().mean(dim=0)[inside].double().mean() * GREY)
 
 
 class _FrameStats:
-    """Streaming frame figures: keeps only the last two frames."""
+    """Streaming frame figures: keeps only the last two frames. With the trajectory's `cameras`
+    and, once known, the middle plane's `depth`, also each step's `shift_change`."""
 
-    def __init__(self):
+    def __init__(self, cameras: list[Camera] | None = None):
         self.prev: list[torch.Tensor] = []
         self.change: dict[int, float] = {}
         self.second: dict[int, float] = {}
+        self.shift: dict[int, float] = {}
+        self.cameras, self.depth = cameras, None
 
     def add(self, i: int, rgb: torch.Tensor) -> None:
         f = rgb.double() * GREY  # (3, H, W)
         if self.prev:
             self.change[i] = float((f - self.prev[-1]).abs().mean())
+            if self.cameras is not None and self.depth is not None:
+                s = shift_change(self.prev[-1] / GREY, self.cameras[i - 1], self.cameras[i], self.depth)
+                if s is not None:
+                    self.shift[i] = s
         if len(self.prev) == 2:
             self.second[i - 1] = float((f - 2 * self.prev[-1] + self.prev[-2]).abs().mean())
         self.prev = (self.prev + [f])[-2:]
@@ -114,17 +158,27 @@ def measure_stability(views: list[View], cameras: list[Camera], model, *, depth_
     near, far = depth_range if depth_range is not None else (None, None)
     inputs = [v.camera for v in views]
     kinds = [classify(inputs, c) for c in cameras]
-    stats = _FrameStats()
+    stats = _FrameStats(cameras)
+
+    def planes(plan, depths) -> None:  # before the first frame: the middle plane of the shift figure
+        stats.depth = _middle(plan)
+
     info = render_views(views, cameras, model, near=near, far=far, scene_range=scene_range, units=units,
-                        batch_size=batch_size, on_frame=lambda i, rgb, masks: stats.add(i, rgb), device=device)
+                        batch_size=batch_size, on_frame=lambda i, rgb, masks: stats.add(i, rgb), device=device,
+                        on_planes=planes)
     d = info.depth
-    middle = 2.0 / (1.0 / d.scene_near + 1.0 / d.scene_far)
+    middle = _middle(d)
     frames = []
     for i, cam in enumerate(cameras):
         motion = camera_motion_px(cameras[i - 1], cam, middle) if i else None
-        frames.append(FrameFigures(i, kinds[i], stats.change.get(i), motion, stats.second.get(i)))
+        frames.append(FrameFigures(i, kinds[i], stats.change.get(i), motion, stats.second.get(i), stats.shift.get(i)))
     return StabilityResult(model=model.name, frames=frames,
                            segments=segments(frames), depth=d.describe(), middle_depth=middle)
+
+
+def _middle(plan) -> float:
+    """The middle plane in disparity of a depth plan's scene range (harmonic mean of near and far)."""
+    return 2.0 / (1.0 / plan.scene_near + 1.0 / plan.scene_far)
 
 
 def segments(frames: list[FrameFigures]) -> list[Segment]:
@@ -138,7 +192,8 @@ def segments(frames: list[FrameFigures]) -> list[Segment]:
             m = _means(run)
             second = [f.second_diff for f in run if f.second_diff is not None]
             out.append(Segment(run[0].kind, run[0].index, run[-1].index, m["change"], m["motion_px"],
-                               m["change_per_px"], m["second_diff"], max(second) if second else None))
+                               m["change_per_px"], m["second_diff"], max(second) if second else None,
+                               m["shift_change"], m["relative"]))
             start = i
     return out
 
@@ -151,8 +206,10 @@ def _means(frames: list[FrameFigures]) -> dict:
     change = mean(f.change for f in frames)
     motion = mean(f.motion_px for f in frames)
     ratio = change / motion if change is not None and motion else None
+    shift = mean(f.shift_change for f in frames)
+    relative = ratio / shift if ratio is not None and shift else None
     return {"frames": len(frames), "change": change, "motion_px": motion, "change_per_px": ratio,
-            "second_diff": mean(f.second_diff for f in frames)}
+            "second_diff": mean(f.second_diff for f in frames), "shift_change": shift, "relative": relative}
 
 
 @dataclass
