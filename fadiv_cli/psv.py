@@ -229,7 +229,8 @@ class PlaneWarper:
             self._rgba = padded_rgba(self.padded, padded=True)
         return self._rgba
 
-    def warp_rgba(self, d0: int, d1: int, out: np.ndarray, b: int = 0, soft: bool = False) -> None:
+    def warp_rgba(self, d0: int, d1: int, out: np.ndarray, b: int = 0, soft: bool = False,
+                  zero_invalid: bool = True) -> None:
         """Planes d0..d1-1 of every view of target b into out (V, n, 4, H, W) float32, n >= d1 - d0:
         the colours (channels 0-2) and the validity (channel 3) from one cv2 call per (view, plane)
         of all four channels at once, instead of four.
@@ -237,9 +238,11 @@ class PlaneWarper:
         The colours are `warp`'s; the validity is a bilinear warp of a mask that is 1 on the input
         and 0 on its one-pixel border: thresholded at 1/2 (the default) it is along the input's edges
         exactly `warp`'s [-0.5, W_in - 0.5] test (within half a pixel of its corners a little
-        stricter), and the colours are zero where it is 0. With `soft` it is left as it is, ramping
-        from 1 to 0 over the pixel beyond that interval, and the colours there are not zeroed
-        (finite: the border pixel blended with zero), for a caller that weighs them by it.
+        stricter), and the colours are zero where it is 0 (with `zero_invalid` False they are left
+        as warped there, finite: for a caller that multiplies them by the validity anyway). With
+        `soft` it is left as it is, ramping from 1 to 0 over the pixel beyond that interval, and the
+        colours there are not zeroed (finite: the border pixel blended with zero), for a caller
+        that weighs them by it.
         """
         import cv2
 
@@ -250,14 +253,15 @@ class PlaneWarper:
                 M = self.Ms[b, v, d]
                 cv2.warpPerspective(self._rgba[v], _PADDED_FROM_SRC @ M, (self.W, self.H), dst=tmp,
                                    flags=_LINEAR, borderMode=cv2.BORDER_CONSTANT)
-                cv2.mixChannels([tmp], list(out[v, i]), [0, 0, 1, 1, 2, 2, 3, 3])
+                alpha = out[v, i, 3]
+                cv2.mixChannels([tmp], [out[v, i, 0], out[v, i, 1], out[v, i, 2], alpha], [0, 0, 1, 1, 2, 2, 3, 3])
+                if not soft:  # alpha >= 1/2 -> 1, else 0 (cv2: > the float32 just below 1/2)
+                    cv2.threshold(alpha, _BELOW_HALF, 1.0, cv2.THRESH_BINARY, dst=alpha)
                 if self.behind[b, v, d]:
-                    out[v, i, 3] *= _front_mask(M, self.W, self.H)
-        if not soft:
+                    alpha *= _front_mask(M, self.W, self.H)
+        if not soft and zero_invalid:
             t = torch.from_numpy(out[:, : d1 - d0])
-            alpha = t[:, :, 3]
-            alpha.copy_(alpha >= 0.5)
-            t[:, :, :3].mul_(alpha[:, :, None])
+            t[:, :, :3].mul_(t[:, :, 3:])
 
 
 def plane_warper(images: torch.Tensor, sources: list[Camera], target: Camera, depths: torch.Tensor,
@@ -358,6 +362,7 @@ def padded_rgba(src: np.ndarray, padded: bool = False) -> np.ndarray:
     return rgba
 
 
+_BELOW_HALF = float(np.nextafter(np.float32(0.5), np.float32(0.0)))
 _PADDED_FROM_SRC = np.array([[1.0, 0.0, 1.0], [0.0, 1.0, 1.0], [0.0, 0.0, 1.0]])
 _LINEAR = 1 | 16  # cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
 _NEAREST = 0 | 16  # cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP

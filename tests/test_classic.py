@@ -536,6 +536,13 @@ def test_rgba_warps_and_per_pixel_planes_give_the_planes_of_the_sweep():
     same = rgba[:, :, 3:] == psv.valid[0, :, 3:7]
     assert same.float().mean() > 0.999
     assert (rgba[:, :, :3] - psv.volume[0, :, 3:7]).abs().amax(2, keepdim=True)[same].max() < 1e-5
+    # left unzeroed where invalid: the same validity, and the same colours wherever it is 1
+    raw = np.empty_like(out)
+    plane_warper(imgs, inputs, tgt, depths).warp_rgba(3, 7, raw, zero_invalid=False)
+    raw_t = torch.from_numpy(raw)
+    assert torch.equal(raw_t[:, :, 3], rgba[:, :, 3]) and set(raw_t[:, :, 3].unique().tolist()) == {0.0, 1.0}
+    assert torch.equal(raw_t[:, :, :3] * raw_t[:, :, 3:], rgba[:, :, :3])
+    assert bool(torch.isfinite(raw_t).all()) and bool((raw_t[:, :, :3] * (1 - raw_t[:, :, 3:])).abs().max() > 0)
     small_imgs, small_cams = shrink_views(imgs, inputs, 2)
     small_tgt = tgt.scaled(-(-tgt.width // 2), -(-tgt.height // 2))
     ref = plane_sweep(small_imgs, small_cams, [small_tgt], depths, backend="cv2")

@@ -257,7 +257,8 @@ class ClassicRenderer(PlaneSweepRenderer):
         def cost(chunks):
             sc, sums, buf = CostScratch(n, h, w), PlaneSums(h, w), np.empty((V, n, 4, h, w), np.float32)
             for d0, d1 in chunks:
-                warper.warp_rgba(d0, d1, buf)
+                # colours left unzeroed where invalid: the cost and the sums weigh them by the validity
+                warper.warp_rgba(d0, d1, buf, zero_invalid=False)
                 fold_chunk(cfg, torch.from_numpy(buf)[:, : d1 - d0], logits[d0:d1], d0, rng_s, view_w, sums, sc)
             return sums
 
@@ -332,7 +333,7 @@ def _end_view_weights(power: float, warper, V: int, D: int, workers: int = 1) ->
 
     def warp(ends):
         for i, d in ends:
-            warper.warp_rgba(d, d + 1, buf[:, i:])
+            warper.warp_rgba(d, d + 1, buf[:, i:], zero_invalid=False)  # view_weights masks by the validity
 
     ends = [(0, 0), (1, D - 1)]
     with single_threaded_ops(workers > 1):
