@@ -336,10 +336,11 @@ class PixelPlaneSampler:
         cv2.remap(self.rgba[v], x.numpy(), y.numpy(), cv2.INTER_LINEAR, dst=tmp, borderMode=cv2.BORDER_CONSTANT)
         alpha = np.empty(x.shape, np.float32)
         cv2.mixChannels([tmp], [out[0], out[1], out[2], alpha], [0, 0, 1, 1, 2, 2, 3, 3])
-        valid = torch.from_numpy(alpha) >= 0.5
+        cv2.threshold(alpha, _BELOW_HALF, 1.0, cv2.THRESH_BINARY, dst=alpha)  # >= 1/2: 1, else 0
+        valid = torch.from_numpy(alpha)
         if front is not None:
-            valid &= front
-        return valid.float()
+            valid.mul_(front)
+        return valid
 
 
 def padded_rgba(src: np.ndarray, padded: bool = False) -> np.ndarray:

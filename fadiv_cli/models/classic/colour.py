@@ -227,12 +227,16 @@ def _window_plane(logits, arg, rng, o: int, inv_depth, planes, u, lg) -> None:
     if rng is not None:
         inside &= (p >= rng[0]) & (p <= rng[1])
     p = p.clamp_(0, D - 1)
-    lg.copy_(enlarge(logits.gather(0, p[None]), H, W)[0])
-    small = torch.stack([p.float(), inv_depth[p], inside.float()]).numpy()
-    near = [cv2.resize(m, (W, H), interpolation=cv2.INTER_NEAREST) for m in small]  # as cost.nearest_taps places them
-    planes.copy_(torch.from_numpy(near[0]))
-    u.copy_(torch.from_numpy(near[1]))
-    lg.masked_fill_((torch.from_numpy(near[2]) < 0.5) | (lg <= -0.5e4), -torch.inf)
+    small_lg = logits.gather(0, p[None])[0].numpy()
+    if small_lg.shape == (H, W):
+        lg.copy_(torch.from_numpy(small_lg))
+    else:  # enlarged straight into lg (as `enlarge`)
+        cv2.resize(small_lg, (W, H), dst=lg.numpy(), interpolation=cv2.INTER_LINEAR)
+    # planes and inverse depths of the nearest small pixel (as cost.nearest_taps places them), in place
+    cv2.resize(p.float().numpy(), (W, H), dst=planes.numpy(), interpolation=cv2.INTER_NEAREST)
+    cv2.resize(inv_depth[p].numpy(), (W, H), dst=u.numpy(), interpolation=cv2.INTER_NEAREST)
+    near_inside = cv2.resize(inside.float().numpy(), (W, H), interpolation=cv2.INTER_NEAREST)
+    lg.masked_fill_((torch.from_numpy(near_inside) < 0.5) | (lg <= -0.5e4), -torch.inf)
 
 
 def enlarge(x: torch.Tensor, H: int, W: int) -> torch.Tensor:
