@@ -189,8 +189,8 @@ class PlaneSums:
             count.add_(m)
             csum.addcmul_(vol[v, :, :3], m[:, None])
         self.sum.add_(w.sum(0))
-        self.cnt.add_((w * count).sum(0))
-        self.rgb.add_((csum * w[:, None]).sum(0))
+        self.cnt.add_(count.mul_(w).sum(0))  # in place: no (n, 3, h, w) temporary
+        self.rgb.add_(csum.mul_(w[:, None]).sum(0))
 
     @staticmethod
     def total(parts: list) -> "PlaneSums":
