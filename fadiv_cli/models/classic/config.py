@@ -46,7 +46,7 @@ class ClassicConfig:
         fill: "nearest" fills pixels no view sees with the nearest rendered colour (smoothed);
             "telea" inpaints them with cv2 ("nearest").
 
-    Work split (memory and speed only, never the result):
+    Work split (memory and speed; the frames differ by float rounding only, under 1e-6):
         chunk: planes processed at a time, at most (8; fewer for large frames: `threads.chunk_planes`).
         threads: worker threads over plane chunks (None: torch.get_num_threads()).
 
