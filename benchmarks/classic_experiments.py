@@ -8,6 +8,7 @@ arguments), so that variants can be compared without editing code.
 
     .venv/bin/python benchmarks/classic_experiments.py [--views 2] [--scenes temple,fern]
         [--ranges tight,loose] [--loose 0.7,2.0] [--set window=21 --set texture=0.5] [--save DIR] [--json OUT]
+        [--ssim] [--digits 3]
 """
 
 from __future__ import annotations
@@ -52,6 +53,8 @@ def main() -> None:
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
     ap.add_argument("--save", type=Path, help="write every rendered target as PNG here")
     ap.add_argument("--json", type=Path, help="write the per-target figures here")
+    ap.add_argument("--ssim", action="store_true", help="also SSIM (scikit-image's, as `fadiv bench quality`), a table of its own")
+    ap.add_argument("--digits", type=int, default=2, help="decimals of the figures")
     args = ap.parse_args()
     kwargs = {k: parse_value(v) for k, v in (s.split("=", 1) for s in args.set)}
     model = ClassicRenderer(**kwargs)
@@ -83,8 +86,9 @@ def main() -> None:
                              on_frame=lambda i, rgb, masks: preds.__setitem__(i, rgb))
                 for i, t in enumerate(targets):
                     p = metrics.psnr(preds[i], t.image())[0]
+                    q = metrics.ssim(preds[i], t.image())[0] if args.ssim else None
                     results.append((len(inputs), key, task["kind"], rname, Path(t.name).stem,
-                                    "+".join(Path(v.name).stem for v in inputs), p))
+                                    "+".join(Path(v.name).stem for v in inputs), p, q))
                     if args.save:
                         import cv2
                         import numpy as np
@@ -99,6 +103,17 @@ def main() -> None:
         return math.fsum(xs) / len(xs) if xs else math.nan
 
     print(f"classic {model.extra_repr()}")
+    for col, label in [(6, "PSNR")] + ([(7, "SSIM")] if args.ssim else []):
+        print_table(results, col, label, views_keep, kinds, ranges, 3 if col == 7 else args.digits, mean)
+    print(f"{seconds:.0f} s")
+    if args.json:
+        args.json.write_text(json.dumps({"options": kwargs, "results": results}, indent=1))
+
+
+def print_table(results, col: int, label: str, views_keep, kinds, ranges, digits: int, mean) -> None:
+    """One figure (results' column `col`) per (views, scene, kind) group and the means over scenes."""
+    print(f"{label}:")
+    f = f"7.{digits}f"
     print(f"{'views':>5} {'scene':<24} {'kind':<14} {'n':>3} " + " ".join(f"{r:>7}" for r in ranges)
           + ("   loose-tight" if len(ranges) == 2 else ""))
     for views in sorted(views_keep):
@@ -108,28 +123,25 @@ def main() -> None:
             for kind in kinds + ["all"]:
                 cells = []
                 for rname in ranges:
-                    xs = [r[6] for r in results if r[0] == views and r[1] == key and r[3] == rname
+                    xs = [r[col] for r in results if r[0] == views and r[1] == key and r[3] == rname
                           and (kind == "all" or r[2] == kind)]
                     cells.append(mean(xs))
                     n = len(xs)
                 scene_means[(key, kind)] = cells
                 if kind != "all" and n:
-                    line = f"{views:>5} {key:<24} {kind:<14} {n:>3} " + " ".join(f"{c:7.2f}" for c in cells)
+                    line = f"{views:>5} {key:<24} {kind:<14} {n:>3} " + " ".join(f"{c:{f}}" for c in cells)
                     if len(cells) == 2:
-                        line += f"   {cells[1] - cells[0]:+6.2f}"
+                        line += f"   {cells[1] - cells[0]:+6.{digits}f}"
                     print(line)
         for kind in kinds + ["all"]:
             cells = []
             for j in range(len(ranges)):
                 vals = [scene_means[(k, kind)][j] for k in keys if not math.isnan(scene_means[(k, kind)][j])]
                 cells.append(mean(vals))
-            line = f"{views:>5} {'mean':<24} {kind:<14} {'':>3} " + " ".join(f"{c:7.2f}" for c in cells)
+            line = f"{views:>5} {'mean':<24} {kind:<14} {'':>3} " + " ".join(f"{c:{f}}" for c in cells)
             if len(cells) == 2:
-                line += f"   {cells[1] - cells[0]:+6.2f}"
+                line += f"   {cells[1] - cells[0]:+6.{digits}f}"
             print(line)
-    print(f"{seconds:.0f} s")
-    if args.json:
-        args.json.write_text(json.dumps({"options": kwargs, "results": results}, indent=1))
 
 
 if __name__ == "__main__":
