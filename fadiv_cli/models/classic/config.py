@@ -20,7 +20,7 @@ class ClassicConfig:
     Matching cost and soft-argmin (per target pixel and plane):
         num_planes: planes asked of the PSV (48).
         window: side of the box window of the matching cost, in pixels; made odd (31).
-        temperature: softness of the soft-argmin, in units of the normalised cost (0.01).
+        temperature: softness of the soft-argmin, in units of the normalised cost (0.015).
         normalised: divide the colour difference by the local brightness plus `brightness_floor` (True).
         brightness_floor: added to the brightness before dividing; larger is closer to plain SAD (0.3).
         min_support: fraction of the window both views must see for a plane to count (0.25).
@@ -86,7 +86,7 @@ class ClassicConfig:
 
     num_planes: int = 48
     window: int = 31
-    temperature: float = 0.01
+    temperature: float = 0.015
     normalised: bool = True
     brightness_floor: float = 0.3
     min_support: float = 0.25
