@@ -1,12 +1,13 @@
 """`fadiv bench stability` of this tree against another tree's renderer, with this tree's figures.
 
 Each tree renders the trajectory in a fresh process of its own (`fadiv bench stability SCENE -t
-TRAJECTORY --json`, its frames kept); this tree then measures both renders alike, so a tree from
-before a figure existed (the 1-px shift, `relative`) gets it too. Prints per kind of frame the
-change per px of motion, the 1-px shift change and their ratio (`fadiv_cli.evaluation.stability`).
+TRAJECTORY --json`, its frames kept); this tree then measures both renders alike from their frames
+(`fadiv_cli.evaluation.stability`: change, motion and the rigid change, on the middle plane and
+frame kinds of the tree's own run), so a tree from before a figure existed (`relative`) gets it
+too. Prints per kind of frame the change per px of motion, the rigid change and relative.
 
     PYTHONPATH=. .venv/bin/python benchmarks/bench_stability_ab.py --against /work/wt/base
-        [--scene skimage:motorcycle] [--trajectory trajectories/demo.yaml]
+        [--scene skimage:motorcycle] [--trajectory trajectories/demo.yaml]   (paths from the current folder)
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ scene, trajectory, stem = sys.argv[1:4]
 frames = []
 add = stability._FrameStats.add
 def keep(self, i, rgb):
-    frames.append(rgb.float().numpy().copy())
+    frames.append(rgb.float().numpy().copy())  # (3, H, W)
     add(self, i, rgb)
 stability._FrameStats.add = keep
 out = io.StringIO()
@@ -54,20 +55,32 @@ def render(tree: Path, scene: str, trajectory: str, stem: str) -> dict:
 
 
 def figures(out: dict, frames, cameras) -> dict:
-    """Per kind: change per px (the tree's own), the 1-px shift change and relative (this tree's)."""
+    """Per kind: (change per px, rigid change, relative) of the frames (N, 3, H, W), as this tree
+    measures them (`fadiv_cli.evaluation.stability`), on the middle plane and the kinds of `out`."""
     import torch
 
-    from fadiv_cli.evaluation.stability import shift_change
+    from fadiv_cli.evaluation import stability
 
     mid = out["middle_depth"]
+    kinds = [f["kind"] for f in out["frames"]]
+    stats = stability._FrameStats(cameras)
+    stats.depth = mid
+    for i, f in enumerate(frames):
+        stats.add(i, torch.from_numpy(f))
+    figs = [stability.FrameFigures(i, kinds[i], stats.change.get(i),
+                                   stability.camera_motion_px(cameras[i - 1], cameras[i], mid) if i else None,
+                                   stats.second.get(i), stats.rigid.get(i)) for i in range(len(frames))]
     rows = {}
-    for kind, m in out["by_kind"].items():
-        idx = [f["index"] for f in out["frames"] if f["kind"] == kind and f["index"] > 0]
-        shifts = [shift_change(torch.from_numpy(frames[i - 1]), cameras[i - 1], cameras[i], mid) for i in idx]
-        shifts = [s for s in shifts if s is not None]
-        s = sum(shifts) / len(shifts)
-        rows[kind] = (m["change_per_px"], s, m["change_per_px"] / s)
+    for kind in dict.fromkeys(kinds):
+        m = stability._means([f for f in figs if f.kind == kind])
+        rows[kind] = (m["change_per_px"], m["rigid_change"], m["relative"])
     return rows
+
+
+def _given(text: str) -> str:
+    """A scene or trajectory as the children get it: a path that exists here made absolute (they
+    run in their own trees), anything else (`skimage:...`, a built-in trajectory) as it is."""
+    return str(Path(text).resolve()) if not text.startswith("skimage:") and Path(text).exists() else text
 
 
 def main() -> None:
@@ -80,19 +93,23 @@ def main() -> None:
 
     from fadiv_cli.evaluation.stability import prepare_stability_job
 
-    job = prepare_stability_job(args.scene, args.trajectory)
+    scene, trajectory = _given(args.scene), _given(args.trajectory)
+    job = prepare_stability_job(scene, trajectory)
     here = HERE.parents[1]
     with tempfile.TemporaryDirectory() as d:
         for name, tree in (("this tree", here), (str(args.against), args.against.resolve())):
             stem = str(Path(d) / "frames")
-            out = render(tree, args.scene, str((here / args.trajectory) if not Path(args.trajectory).is_absolute()
-                                                else args.trajectory), stem)
+            out = render(tree, scene, trajectory, stem)
             frames = np.load(stem + ".npy")
             if len(frames) != len(job.cameras):
                 raise SystemExit(f"{name} rendered {len(frames)} frames, the trajectory has {len(job.cameras)}")
             print(f"{name}: {out['model']}, {len(frames)} frames")
-            for kind, (cpp, s, rel) in figures(out, frames, job.cameras).items():
-                print(f"  {kind:14s} change / px {cpp:6.3f}   1-px shift {s:6.3f}   relative {rel:6.3f}")
+            for kind, (cpp, rigid, rel) in figures(out, frames, job.cameras).items():
+                print(f"  {kind:14s} change / px {_fmt(cpp)}   rigid change {_fmt(rigid)}   relative {_fmt(rel)}")
+
+
+def _fmt(v) -> str:
+    return "   n/a" if v is None else f"{v:6.3f}"
 
 
 if __name__ == "__main__":

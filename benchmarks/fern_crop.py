@@ -30,7 +30,9 @@ def render(tree: Path, scene: Path, out: Path) -> dict:
     env = dict(os.environ, PYTHONPATH=str(tree))
     cmd = [sys.executable, "-c", "from fadiv_cli.cli import main; main()", "eval", str(scene),
            "--inputs", "image010.png,image012.png", "--targets", "image011.png", "--save", str(out), "--json"]
-    r = subprocess.run(cmd, cwd=tree, env=env, check=True, capture_output=True, text=True)
+    r = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True)
+    if r.returncode:
+        raise SystemExit(f"fadiv eval in {tree} failed ({r.returncode}):\n{r.stderr}")
     return json.loads(r.stdout)
 
 
@@ -54,12 +56,15 @@ def main() -> None:
             pngs = [out / "image011.png"]
             if not pngs[0].exists():
                 raise SystemExit(f"{name}: fadiv eval --save wrote no frame of image011 under {out}")
-            img = cv2.imread(str(pngs[0]))
+            saved = cv2.imread(str(pngs[0]))  # the frame, the photo and the error, side by side
+            width = saved.shape[1] // 3
+            img, photo = saved[:, :width], saved[:, width : 2 * width]
+            if x + w > width or y + h > img.shape[0]:
+                raise SystemExit(f"--box {args.box} is outside the {width}x{img.shape[0]} frame")
             t = res["targets"][0]
             print(f"{name}: PSNR {t['psnr']:.3f}, SSIM {t['ssim']:.4f}")
             crops.append(img[y:y + h, x:x + w])
-    photo = cv2.imread(str(next(scene.rglob("image011.png"))))
-    crops.append(photo[y:y + h, x:x + w])
+    crops.append(photo[y:y + h, x:x + w])  # the photo as fadiv eval compared with it
     gap = np.full((h, 4, 3), 255, np.uint8)
     row = np.concatenate([crops[0], gap, crops[1], gap, crops[2]], axis=1)
     row = cv2.resize(row, None, fx=args.zoom, fy=args.zoom, interpolation=cv2.INTER_NEAREST)

@@ -26,22 +26,56 @@ def test_camera_motion_is_focal_times_step_over_depth():
     assert stability.camera_motion_px(cam_at(0.3), cam_at(0.3), depth=4.0) == pytest.approx(0.0, abs=1e-12)
 
 
-def test_shift_change_is_the_change_of_the_frame_moved_one_pixel_along_the_motion():
-    # a horizontal ramp of 8 grey levels per px: moved 1 px sideways it changes by 8 everywhere,
-    # whatever the step's size; vertical stripes do not change when moved vertically
+def shifted(base: torch.Tensor, dx: int, w: int) -> torch.Tensor:
+    """base (3, h, w + 16) seen through a window of width w, its content moved dx px to the right
+    (|dx| <= 8): the frame of a scene that moves rigidly (whole pixels, so exact)."""
+    return base[:, :, 8 - dx : 8 - dx + w]
+
+
+def test_rigid_change_is_the_change_of_the_frame_moved_with_the_middle_plane():
+    # a horizontal ramp of 8 grey levels per px moved sideways by s px changes by 8 s; moved
+    # vertically it does not change; with no motion there is no figure
     w, h = 48, 32
     ramp = (torch.arange(w, dtype=torch.float64) * 8 / 255).expand(3, h, w)
-    assert stability.shift_change(ramp, cam_at(0.0), cam_at(0.1), depth=4.0) == pytest.approx(8.0, rel=1e-5)
-    assert stability.shift_change(ramp, cam_at(0.0), cam_at(0.5), depth=4.0) == pytest.approx(8.0, rel=1e-5)
+    assert stability.rigid_change(ramp, cam_at(0.0), cam_at(0.1), depth=4.0) == pytest.approx(8.0, rel=1e-5)  # 1 px
+    assert stability.rigid_change(ramp, cam_at(0.0), cam_at(0.2), depth=4.0) == pytest.approx(16.0, rel=1e-5)  # 2 px
     up = Camera(K=cam_at(0.0).K, R=torch.eye(3, dtype=torch.float64), t=torch.tensor([0.0, -0.1, 0.0], dtype=torch.float64),
                 width=w, height=h)
-    assert stability.shift_change(ramp, cam_at(0.0), up, depth=4.0) == pytest.approx(0.0, abs=1e-5)
-    assert stability.shift_change(ramp, cam_at(0.0), cam_at(0.0), depth=4.0) is None  # nothing moves
+    assert stability.rigid_change(ramp, cam_at(0.0), up, depth=4.0) == pytest.approx(0.0, abs=1e-5)
+    assert stability.rigid_change(ramp, cam_at(0.0), cam_at(0.0), depth=4.0) is None  # nothing moves
+    # the move is the camera's: a step to the right moves the scene 1 px to the left in the image
+    tex = torch.rand(3, h, w + 16, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
+    g, inside = stability.rigid_move(shifted(tex, 0, w), cam_at(0.0), cam_at(0.1), depth=4.0)
+    assert inside.float().mean() > 0.9
+    assert (g - shifted(tex, -1, w).float()).abs()[:, inside].max() < 1e-5
+    assert (g - shifted(tex, 1, w).float()).abs()[:, inside].mean() > 0.1
     # a blurred frame changes less when moved: the figure that makes sharp and blurred renders comparable
     noise = torch.rand(3, h, w, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
     blurred = torch.nn.functional.avg_pool2d(noise[None], 5, stride=1, padding=2, count_include_pad=False)[0]
-    sharp_s = stability.shift_change(noise, cam_at(0.0), cam_at(0.1), 4.0)
-    assert stability.shift_change(blurred, cam_at(0.0), cam_at(0.1), 4.0) < 0.5 * sharp_s
+    assert stability.rigid_change(blurred, cam_at(0.0), cam_at(0.1), 4.0) < 0.5 * stability.rigid_change(noise, cam_at(0.0), cam_at(0.1), 4.0)
+
+
+@pytest.mark.parametrize("step_px", [1, 2, 4])
+def test_relative_is_one_for_frames_that_move_rigidly_whatever_the_step_or_sharpness(step_px):
+    # frames of a rigidly moving texture, a camera step moving the middle plane (depth 4) by step_px:
+    # change and change per px differ with sharpness and step, relative stays near 1
+    w, h, f = 48, 32, 40.0
+    g = torch.Generator().manual_seed(1)
+    sharp = torch.rand(3, h, w + 16, generator=g, dtype=torch.float64)
+    soft = torch.nn.functional.avg_pool2d(sharp[None], 5, stride=1, padding=2, count_include_pad=False)[0]
+    rel = {}
+    for name, base in (("sharp", sharp), ("soft", soft)):
+        cams = [cam_at(k * step_px * 4.0 / f) for k in range(3)]  # f x / z = step_px
+        stats = stability._FrameStats(cams)
+        stats.depth = 4.0
+        for k in range(3):
+            stats.add(k, shifted(base, -k * step_px, w))  # the camera steps right: the scene moves left
+        frames = [stability.FrameFigures(k, "interpolation", stats.change.get(k), float(step_px) if k else None, None,
+                                         stats.rigid.get(k)) for k in range(3)]
+        rel[name] = stability._means(frames)
+    for m in rel.values():
+        assert m["relative"] == pytest.approx(1.0, abs=0.03)
+    assert rel["sharp"]["change"] > 1.3 * rel["soft"]["change"]  # what change per px alone would count against sharpness
 
 
 def frames_from(images: list[torch.Tensor], kinds: list[str]) -> list[stability.FrameFigures]:
@@ -84,16 +118,17 @@ def test_bench_stability_on_a_tiny_scene(tmp_path):
     assert set(kinds) == {"interpolation", "extrapolation"}  # the swing leaves the span of the inputs
     assert sum(s["last"] - s["first"] + 1 for s in out["segments"]) == 12
     assert all(f["change"] > 0 and f["motion_px"] > 0 for f in out["frames"][1:])
-    assert all(f["shift_change"] > 0 for f in out["frames"][1:]) and out["frames"][0]["shift_change"] is None
+    assert all(f["rigid_change"] > 0 for f in out["frames"][1:]) and out["frames"][0]["rigid_change"] is None
     for kind, m in out["by_kind"].items():
-        assert m["relative"] == pytest.approx(m["change_per_px"] / m["shift_change"])
+        assert 0.2 < m["relative"] < 5  # a render that follows the camera: its change is of the rigid move's order
     # the middle plane of the scene's [2, 20] range in disparity; the camera steps of a swing
     assert out["middle_depth"] == pytest.approx(2 / (1 / 2 + 1 / 20))
     assert set(out["by_kind"]) == {"interpolation", "extrapolation"}
     table = run("bench", "stability", scene, "-t", "swing", "-n", "12")
     assert table.exit_code == 0, table.output
     assert "per segment" in table.stdout and "extrapolation" in table.stdout and "change / px" in table.stdout
-    assert "relative" in table.stdout
+    header = next(line for line in table.stdout.splitlines() if "frames" in line and "kind" in line)
+    assert "rigid change" in header and "relative" in header
 
 
 def test_bench_stability_bad_options(tmp_path):

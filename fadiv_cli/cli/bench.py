@@ -261,7 +261,7 @@ def stability_cmd(scene, trajectory, views, num_frames, depth_range, batch_size,
     """Render SCENE along the trajectory and measure how steady the video is: per segment
     (interpolation between the input cameras, extrapolation beyond them) the mean change between
     consecutive frames (grey levels), the image motion the camera step alone predicts (px), their
-    ratio, that ratio over the change a 1-px move of the frame itself makes (a sharper render changes
+    ratio, the change over that of the frame itself moved as one image (a sharper render changes
     more per pixel of motion for the same steadiness), and the second difference over time (flicker)."""
     from fadiv_cli.evaluation.report import check_markdown_outputs, command_line, stability_markdown
     from fadiv_cli.evaluation.stability import prepare_stability_job, run_stability_job
@@ -295,16 +295,16 @@ def print_stability(res, scene: str, trajectory: str) -> None:
     out.print(f"scene {scene}, trajectory {trajectory}, model {res.model}, {len(res.frames)} frames; {res.depth}; "
               f"motion at depth {res.middle_depth:.4g}", markup=False, highlight=False)
     t = Table(title="per segment (change: mean |frame - previous| in grey levels; motion: px the camera step moves "
-                    "the scene's middle plane; 1-px shift: the change a 1-px move of the frame itself along the motion makes; "
-                    "relative: change / px over it)")
-    for c in ("frames", "kind", "change", "motion px", "change / px", "1-px shift", "relative", "2nd diff",
+                    "the scene's middle plane; rigid change: the change of the frame itself moved as one image with that "
+                    "plane; relative: change / rigid change)")
+    for c in ("frames", "kind", "change", "motion px", "change / px", "rigid change", "relative", "2nd diff",
               "max 2nd diff"):
         t.add_column(c, justify="right")
     for s in res.segments:
         t.add_row(f"{s.first}-{s.last}", s.kind, _f(s.change, 2), _f(s.motion_px, 2), _f(s.change_per_px, 2),
-                  _f(s.shift_change, 2), _f(s.relative, 3), _f(s.second_diff, 2), _f(s.max_second_diff, 2))
+                  _f(s.rigid_change, 2), _f(s.relative, 3), _f(s.second_diff, 2), _f(s.max_second_diff, 2))
     for kind, m in res.kind_summary().items():
         t.add_row(f"all {m['frames']}", kind, _f(m["change"], 2), _f(m["motion_px"], 2), _f(m["change_per_px"], 2),
-                  _f(m["shift_change"], 2), _f(m["relative"], 3), _f(m["second_diff"], 2), "", style="bold")
+                  _f(m["rigid_change"], 2), _f(m["relative"], 3), _f(m["second_diff"], 2), "", style="bold")
     out.print(t)
 

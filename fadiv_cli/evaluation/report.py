@@ -243,18 +243,19 @@ def stability_markdown(res: StabilityResult, command: str) -> str:
            f"(depth {res.middle_depth:.3g}), in pixels; 2nd diff: mean |next - 2 x frame + previous| (a frame that "
            "jumps and comes back raises it; on a textured scene steady motion of a pixel or more per frame does "
            "too). A render that follows the camera has the same change per pixel of motion in every segment. "
-           "1-px shift: the change that moving the frame itself 1 px along the motion makes (a sharper frame "
-           "changes more per pixel of motion, as steady as it may be); relative: change / px over it, 1 for a "
-           "frame that moves as a rigid image would, so it compares renders of unlike sharpness.", "",
-           "| frames | segment | change | motion (px) | change / px | 1-px shift | relative | 2nd diff | max 2nd diff |",
+           "Rigid change: what the step would change in the frame itself moved as one image with the middle plane "
+           "(a sharper frame changes more for the same motion, as steady as it may be); relative: change over "
+           "rigid change, near 1 for a frame that moves rigidly whatever the step, so it compares renders of "
+           "unlike sharpness (parallax off the middle plane moves it too).", "",
+           "| frames | segment | change | motion (px) | change / px | rigid change | relative | 2nd diff | max 2nd diff |",
            "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
     for s in res.segments:
         out.append(f"| {s.first}-{s.last} | {s.kind} | {_num(s.change)} | {_num(s.motion_px)} | "
-                   f"{_num(s.change_per_px)} | {_num(s.shift_change)} | {_num(s.relative, 3)} | "
+                   f"{_num(s.change_per_px)} | {_num(s.rigid_change)} | {_num(s.relative, 3)} | "
                    f"{_num(s.second_diff)} | {_num(s.max_second_diff)} |")
     for kind, m in res.kind_summary().items():
         out.append(f"| all {m['frames']} | **{kind}** | {_num(m['change'])} | {_num(m['motion_px'])} | "
-                   f"{_num(m['change_per_px'])} | {_num(m['shift_change'])} | {_num(m['relative'], 3)} | "
+                   f"{_num(m['change_per_px'])} | {_num(m['rigid_change'])} | {_num(m['relative'], 3)} | "
                    f"{_num(m['second_diff'])} | |")
     return "\n".join(out + [""])
 

@@ -9,11 +9,12 @@ Per frame i >= 1 (frames as rendered, RGB on [0, 1], figures in grey levels of 0
 - `second_diff` (frames 1 .. n-2): mean |f_{i+1} - 2 f_i + f_{i-1}|: large where a frame jumps and
   comes back (flicker); near 0 for a steady change, but on a textured scene that moves a pixel or
   more per frame steady motion raises it too, so it is read against its neighbours.
-- `shift_change`: mean |g - f_{i-1}|, g the frame f_{i-1} itself moved 1 px along the camera
-  step's image motion (its direction at each pixel, on the middle plane; bilinear): what a 1-px
-  motion changes in a frame this sharp. A sharper render changes more per pixel of motion for the
-  same steadiness, so `relative` (change per px / shift change) compares renders of unlike
-  sharpness: 1 for a frame that moves as a rigid image would, more where it flickers.
+- `rigid_change`: mean |g - f_{i-1}|, g the frame f_{i-1} itself moved as the camera step moves
+  the middle plane (each pixel by its displacement there; bilinear): what the step would change
+  in a frame this sharp that moved as one rigid image. A sharper render changes more per pixel of
+  motion for the same steadiness, so `relative` (change / rigid change) compares renders of
+  unlike sharpness: near 1 for a frame that moves rigidly, at any step size; more where it
+  flickers, and other than 1 where parallax moves parts of the scene off the middle plane's motion.
 Each frame is an interpolation or an extrapolation frame (`cameras.classify` against the inputs);
 a segment is a run of frames of one kind. Where the render follows the camera, `change_per_px`
 (mean change / mean motion) is the same in every segment; flicker where the path leaves the span
@@ -43,7 +44,7 @@ class FrameFigures:
     change: float | None  # None for the first frame
     motion_px: float | None
     second_diff: float | None  # None for the first and last frame
-    shift_change: float | None = None  # None for the first frame, or where nothing moves
+    rigid_change: float | None = None  # None for the first frame, where nothing moves, or without planes
 
 
 @dataclass
@@ -58,8 +59,8 @@ class Segment:
     change_per_px: float | None  # None when the camera does not move
     second_diff: float | None
     max_second_diff: float | None
-    shift_change: float | None = None
-    relative: float | None = None  # change_per_px / shift_change
+    rigid_change: float | None = None
+    relative: float | None = None  # change / rigid_change
 
 
 @dataclass
@@ -71,7 +72,8 @@ class StabilityResult:
     middle_depth: float
 
     def kind_summary(self) -> dict[str, dict]:
-        """Per kind, over all its frames: mean change, motion, change per px, second difference."""
+        """Per kind, over all its frames: mean change, motion, change per px, second difference,
+        rigid change and relative."""
         return {kind: _means([f for f in self.frames if f.kind == kind])
                 for kind in dict.fromkeys(f.kind for f in self.frames)}
 
@@ -101,38 +103,45 @@ def camera_motion_px(a: Camera, b: Camera, depth: float, grid: int = 16) -> floa
     return float(displacements(a, b, depth, xs, ys).norm(dim=-1).mean())
 
 
-def shift_change(frame: torch.Tensor, a: Camera, b: Camera, depth: float) -> float | None:
-    """Mean |g - f| in grey levels over the pixels and channels of f = frame (3, H, W) (RGB in
-    [0, 1], seen by camera `a`), g the frame moved 1 px along the image motion of the camera step
-    a -> b at each pixel (on the plane at `depth`): g(p) = f(p - u(p)), u the unit direction of the
-    motion, bilinear, over the pixels whose source is inside the frame. None where nothing moves."""
+def rigid_move(frame: torch.Tensor, a: Camera, b: Camera, depth: float) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """frame (3, H, W) (seen by camera `a`) moved as one image by the camera step a -> b: each pixel p
+    by the displacement d(p) of its point on the plane at `depth`, g(p + d(p)) = frame(p), taken as
+    g(p) = frame(p - d(p)) (bilinear): (g (3, H, W) float32, inside (H, W) bool: where the source
+    is inside the frame), or None where nothing moves or no source is inside."""
     H, W = frame.shape[-2:]
     xs, ys = torch.arange(W, dtype=torch.float64), torch.arange(H, dtype=torch.float64)
     d = displacements(a, b, depth, xs, ys)  # (H, W, 2)
-    n = d.norm(dim=-1)
-    moving = n > 1e-9
-    if W < 2 or H < 2 or not bool(moving.any()):
+    if W < 2 or H < 2 or not bool((d.norm(dim=-1) > 1e-9).any()):
         return None
-    u = d / n.clamp(min=1e-12)[..., None]
-    sx, sy = xs[None, :] - u[..., 0], ys[:, None] - u[..., 1]
-    inside = moving & (sx >= 0) & (sx <= W - 1) & (sy >= 0) & (sy <= H - 1)
+    sx, sy = xs[None, :] - d[..., 0], ys[:, None] - d[..., 1]
+    inside = (sx >= 0) & (sx <= W - 1) & (sy >= 0) & (sy <= H - 1)
     if not bool(inside.any()):
         return None
     grid = torch.stack([2 * sx / (W - 1) - 1, 2 * sy / (H - 1) - 1], dim=-1).float()[None]  # (1, H, W, 2)
-    f = frame.float()[None]
-    g = torch.nn.functional.grid_sample(f, grid, mode="bilinear", align_corners=True)
-    return float((g - f)[0].abs().mean(dim=0)[inside].double().mean() * GREY)
+    g = torch.nn.functional.grid_sample(frame.float()[None], grid, mode="bilinear", align_corners=True)[0]
+    return g, inside
+
+
+def rigid_change(frame: torch.Tensor, a: Camera, b: Camera, depth: float) -> float | None:
+    """Mean |g - frame| in grey levels over the pixels and channels where g, the frame (3, H, W), RGB
+    in [0, 1], moved as one image by the step a -> b (`rigid_move`), has a source; None where it has
+    none or nothing moves."""
+    moved = rigid_move(frame, a, b, depth)
+    if moved is None:
+        return None
+    g, inside = moved
+    return float((g - frame.float()).abs().mean(dim=0)[inside].double().mean() * GREY)
 
 
 class _FrameStats:
     """Streaming frame figures: keeps only the last two frames. With the trajectory's `cameras`
-    and, once known, the middle plane's `depth`, also each step's `shift_change`."""
+    and, once known, the middle plane's `depth`, also each step's `rigid_change`."""
 
     def __init__(self, cameras: list[Camera] | None = None):
         self.prev: list[torch.Tensor] = []
         self.change: dict[int, float] = {}
         self.second: dict[int, float] = {}
-        self.shift: dict[int, float] = {}
+        self.rigid: dict[int, float] = {}
         self.cameras, self.depth = cameras, None
 
     def add(self, i: int, rgb: torch.Tensor) -> None:
@@ -140,9 +149,9 @@ class _FrameStats:
         if self.prev:
             self.change[i] = float((f - self.prev[-1]).abs().mean())
             if self.cameras is not None and self.depth is not None:
-                s = shift_change(self.prev[-1] / GREY, self.cameras[i - 1], self.cameras[i], self.depth)
-                if s is not None:
-                    self.shift[i] = s
+                r = rigid_change(self.prev[-1] / GREY, self.cameras[i - 1], self.cameras[i], self.depth)
+                if r is not None:
+                    self.rigid[i] = r
         if len(self.prev) == 2:
             self.second[i - 1] = float((f - 2 * self.prev[-1] + self.prev[-2]).abs().mean())
         self.prev = (self.prev + [f])[-2:]
@@ -160,7 +169,7 @@ def measure_stability(views: list[View], cameras: list[Camera], model, *, depth_
     kinds = [classify(inputs, c) for c in cameras]
     stats = _FrameStats(cameras)
 
-    def planes(plan, depths) -> None:  # before the first frame: the middle plane of the shift figure
+    def planes(plan, depths) -> None:  # before the first frame: the middle plane of the rigid change
         stats.depth = _middle(plan)
 
     info = render_views(views, cameras, model, near=near, far=far, scene_range=scene_range, units=units,
@@ -171,7 +180,7 @@ def measure_stability(views: list[View], cameras: list[Camera], model, *, depth_
     frames = []
     for i, cam in enumerate(cameras):
         motion = camera_motion_px(cameras[i - 1], cam, middle) if i else None
-        frames.append(FrameFigures(i, kinds[i], stats.change.get(i), motion, stats.second.get(i), stats.shift.get(i)))
+        frames.append(FrameFigures(i, kinds[i], stats.change.get(i), motion, stats.second.get(i), stats.rigid.get(i)))
     return StabilityResult(model=model.name, frames=frames,
                            segments=segments(frames), depth=d.describe(), middle_depth=middle)
 
@@ -193,7 +202,7 @@ def segments(frames: list[FrameFigures]) -> list[Segment]:
             second = [f.second_diff for f in run if f.second_diff is not None]
             out.append(Segment(run[0].kind, run[0].index, run[-1].index, m["change"], m["motion_px"],
                                m["change_per_px"], m["second_diff"], max(second) if second else None,
-                               m["shift_change"], m["relative"]))
+                               m["rigid_change"], m["relative"]))
             start = i
     return out
 
@@ -206,10 +215,12 @@ def _means(frames: list[FrameFigures]) -> dict:
     change = mean(f.change for f in frames)
     motion = mean(f.motion_px for f in frames)
     ratio = change / motion if change is not None and motion else None
-    shift = mean(f.shift_change for f in frames)
-    relative = ratio / shift if ratio is not None and shift else None
+    # relative: over the frames that have a rigid change (all but the first, where anything moves)
+    paired = [f for f in frames if f.change is not None and f.rigid_change is not None]
+    rigid = mean(f.rigid_change for f in paired)
+    relative = mean(f.change for f in paired) / rigid if rigid else None
     return {"frames": len(frames), "change": change, "motion_px": motion, "change_per_px": ratio,
-            "second_diff": mean(f.second_diff for f in frames), "shift_change": shift, "relative": relative}
+            "second_diff": mean(f.second_diff for f in frames), "rigid_change": rigid, "relative": relative}
 
 
 @dataclass

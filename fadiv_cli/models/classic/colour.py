@@ -227,14 +227,15 @@ def _window_plane(logits, arg, rng, o: int, inv_depth, planes, u, lg) -> None:
     if rng is not None:
         inside &= (p >= rng[0]) & (p <= rng[1])
     p = p.clamp_(0, D - 1)
-    small_lg = logits.gather(0, p[None])[0].numpy()
+    # float32 like the buffers: cv2 writes no dst of another type (it would return a new array)
+    small_lg = logits.gather(0, p[None])[0].float().numpy()
     if small_lg.shape == (H, W):
         lg.copy_(torch.from_numpy(small_lg))
     else:  # enlarged straight into lg (as `enlarge`)
         cv2.resize(small_lg, (W, H), dst=lg.numpy(), interpolation=cv2.INTER_LINEAR)
     # planes and inverse depths of the nearest small pixel (as cost.nearest_taps places them), in place
     cv2.resize(p.float().numpy(), (W, H), dst=planes.numpy(), interpolation=cv2.INTER_NEAREST)
-    cv2.resize(inv_depth[p].numpy(), (W, H), dst=u.numpy(), interpolation=cv2.INTER_NEAREST)
+    cv2.resize(inv_depth[p].float().numpy(), (W, H), dst=u.numpy(), interpolation=cv2.INTER_NEAREST)
     near_inside = cv2.resize(inside.float().numpy(), (W, H), interpolation=cv2.INTER_NEAREST)
     lg.masked_fill_((torch.from_numpy(near_inside) < 0.5) | (lg <= -0.5e4), -torch.inf)
 

@@ -176,7 +176,8 @@ class PlaneSums:
 
     def add(self, lg: torch.Tensor, d0: int, vol: torch.Tensor, view_w: list) -> None:
         """Fold in the planes d0..d0+n-1: their logits lg (n, h, w) (-inf: not allowed), warped views
-        vol (V, n, 4, h, w) (colour and validity, the colour not zeroed where invalid)."""
+        vol (V, n, 4, h, w) (colour and validity; the colour is weighed by the validity, so it
+        need not be zeroed where invalid)."""
         val, idx = lg.max(dim=0)
         better = val > self.best
         self.best, self.arg = torch.where(better, val, self.best), torch.where(better, idx + d0, self.arg)
