@@ -20,7 +20,7 @@ class ClassicConfig:
     Matching cost and soft-argmin (per target pixel and plane):
         num_planes: planes asked of the PSV (48).
         window: side of the box window of the matching cost, in pixels; made odd (31).
-        temperature: softness of the soft-argmin, in units of the normalised cost (0.015).
+        temperature: softness of the soft-argmin, in units of the normalised cost (0.012).
         normalised: divide the colour difference by the local brightness plus `brightness_floor` (True).
         brightness_floor: added to the brightness before dividing; larger is closer to plain SAD (0.3).
         min_support: fraction of the window both views must see for a plane to count (0.25).
@@ -64,7 +64,8 @@ class ClassicConfig:
             with it to this many coarse plane steps in disparity (1.5; 0: no check).
         plan_unique: ... and where its cost is below this fraction of the best cost more than two
             coarse planes away (0.6; 1: no uniqueness test).
-        plan_passes: coarse sweeps; each after the first spans the range the previous found (2).
+        plan_passes: coarse sweeps at most; each after the first spans the range the previous found,
+            made only where that is narrower than the previous sweep (2).
         plan_refine_margin: that range is widened by this fraction of it on each side (1.0).
         plan_max_step: when the first coarse sweep's planes would step more than this many pixels
             (at its resolution, between the widest pair of inputs) over the given range, it spans
@@ -86,7 +87,7 @@ class ClassicConfig:
 
     num_planes: int = 48
     window: int = 31
-    temperature: float = 0.015
+    temperature: float = 0.012
     normalised: bool = True
     brightness_floor: float = 0.3
     min_support: float = 0.25

@@ -184,8 +184,10 @@ def plan_scene_points(cfg: ClassicConfig, images, sources, near: float, far: flo
     the last coarse sweep) for `plan_planes` (`matching.scene_points`, of the last sweep).
 
     The images (V, 3, H, W) are shrunk to `plan_size` px on their long side. The first sweep spans
-    [near, far]; each further one (`plan_passes`) the range the points of the previous one span
-    (its quantiles, widened), so that a loose range ends with the sweep a tight one would have made.
+    [near, far]; each further one (up to `plan_passes`) the range the points of the previous one
+    span (its quantiles, widened), so that a loose range ends with the sweep a tight one would have
+    made; where that range is not narrower in disparity than the previous sweep's (a tight range),
+    the previous sweep stands.
     """
     small, cams = _shrunk(cfg, images, sources)
     Dc = cfg.plan_coarse_planes
@@ -201,8 +203,8 @@ def plan_scene_points(cfg: ClassicConfig, images, sources, near: float, far: flo
         # matched and checked like the rest (the planes themselves stay within the range)
         pad = cfg.plan_refine_margin * (hi - lo) + step_u
         lo, hi = max(0.5 / far, lo - pad), min(2.0 / near, hi + pad)
-        if hi <= lo:
-            break
+        if hi <= lo or hi - lo >= 1.0 / near - 1.0 / far:
+            break  # not narrower than the sweep made: it would only be a coarser one (a tight range)
         P2, A2 = scene_points(cfg, small, cams, 1.0 / hi, 1.0 / lo, workers, ambiguous=True)
         if P2 is None or P2.shape[0] < 50:
             break
