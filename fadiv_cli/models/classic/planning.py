@@ -3,8 +3,9 @@
 A coarse sweep between the input views finds where the scene is (its checked matches:
 `matching.scene_points`), and the D planes are spread over the given range with a density that
 follows it, so that a loose range (a guess, LLFF bounds) does not leave the scene with a few coarse
-planes. A second coarse sweep over the range the first found refines it, so a loose range ends
-with the sweep a tight one makes; a range so loose that the coarse planes would step over the
+planes. Where the range the first sweep found is narrower than the sweep, a second coarse sweep
+over it refines it, so a loose range ends with the sweep a tight one makes (a tight range keeps its
+one sweep); a range so loose that the coarse planes would step over the
 scene is first narrowed to the inputs' triangulated feature matches (`sweep_range`). The checked
 points, kept with the planes, also bound every pixel's planes (`bounds.depth_prior`).
 """
