@@ -227,13 +227,10 @@ def _window_plane(logits, arg, rng, o: int, inv_depth, planes, u, lg) -> None:
     if rng is not None:
         inside &= (p >= rng[0]) & (p <= rng[1])
     p = p.clamp_(0, D - 1)
-    # float32 like the buffers: cv2 writes no dst of another type (it would return a new array)
-    small_lg = logits.gather(0, p[None])[0].float().numpy()
-    if small_lg.shape == (H, W):
-        lg.copy_(torch.from_numpy(small_lg))
-    else:  # enlarged straight into lg (as `enlarge`)
-        cv2.resize(small_lg, (W, H), dst=lg.numpy(), interpolation=cv2.INTER_LINEAR)
-    # planes and inverse depths of the nearest small pixel (as cost.nearest_taps places them), in place
+    # into the buffers (cv2 copies at equal sizes), from float32 sources: cv2 writes no dst of
+    # another type (it would return a new array). The logit enlarged bilinearly (as `enlarge`), the
+    # planes and inverse depths of the nearest small pixel (as cost.nearest_taps places them)
+    cv2.resize(logits.gather(0, p[None])[0].float().numpy(), (W, H), dst=lg.numpy(), interpolation=cv2.INTER_LINEAR)
     cv2.resize(p.float().numpy(), (W, H), dst=planes.numpy(), interpolation=cv2.INTER_NEAREST)
     cv2.resize(inv_depth[p].float().numpy(), (W, H), dst=u.numpy(), interpolation=cv2.INTER_NEAREST)
     near_inside = cv2.resize(inside.float().numpy(), (W, H), interpolation=cv2.INTER_NEAREST)

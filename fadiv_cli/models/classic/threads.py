@@ -60,36 +60,34 @@ class single_threaded_ops:
         return False
 
 
+def _as_worker(fn):
+    """fn wrapped to run on a worker thread as the calling thread would: inference mode is per
+    thread (workers must share the caller's, or in-place writes into tensors made under it fail),
+    and so is OpenMP's thread count (one: the workers use the cores)."""
+    inference = torch.is_inference_mode_enabled()
+
+    def run(*args):
+        torch.set_num_threads(1)
+        with torch.inference_mode(inference):
+            return fn(*args)
+
+    return run
+
+
 def run_groups(fn, groups: list) -> list:
     """fn(group) for every group of plane chunks, on worker threads when there are several."""
     if len(groups) == 1:
         return [fn(groups[0])]
-    inference = torch.is_inference_mode_enabled()
-
-    def in_mode(g):
-        # inference mode is per thread: workers must share the caller's, or in-place writes into
-        # tensors made under it fail; so is OpenMP's thread count (one: the workers use the cores)
-        torch.set_num_threads(1)
-        with torch.inference_mode(inference):
-            return fn(g)
-
     with ThreadPoolExecutor(len(groups)) as pool:
-        return list(pool.map(in_mode, groups))
+        return list(pool.map(_as_worker(fn), groups))
 
 
 def in_background(fn, *args):
     """fn(*args) on a thread of its own (one torch thread, the caller's inference mode), for work
     that can run beside the workers; the returned future's `result()` waits for it (and raises
     what it raised)."""
-    inference = torch.is_inference_mode_enabled()
-
-    def run():
-        torch.set_num_threads(1)
-        with torch.inference_mode(inference):
-            return fn(*args)
-
     pool = ThreadPoolExecutor(1)
     try:
-        return pool.submit(run)
+        return pool.submit(_as_worker(fn), *args)
     finally:
         pool.shutdown(wait=False)
