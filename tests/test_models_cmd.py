@@ -105,3 +105,42 @@ def test_advice_names_only_models_that_run():
 
     assert models_with("has_depth") == ["classic", "plane-select"]  # not plane-select-tiny: it needs weights
     assert models_with("has_masks") == ["plane-select"]
+
+
+def test_openmp_defaults_fill_only_what_is_unset():
+    from fadiv_cli.runtime import OPENMP_DEFAULTS, openmp_defaults
+
+    environ = {"PATH": "/bin"}
+    assert openmp_defaults(environ) == OPENMP_DEFAULTS == {"OMP_WAIT_POLICY": "PASSIVE"}
+    assert environ == {"PATH": "/bin", "OMP_WAIT_POLICY": "PASSIVE"}
+    mine = {"OMP_WAIT_POLICY": "ACTIVE"}
+    assert openmp_defaults(mine) == {} and mine == {"OMP_WAIT_POLICY": "ACTIVE"}
+
+
+@pytest.mark.parametrize("given,expected", [(None, "PASSIVE"), ("ACTIVE", "ACTIVE")])
+def test_command_sets_openmp_wait_policy_before_torch_loads(given, expected):
+    """A fresh `fadiv` process: the group sets the policy (unless the user chose one) before the
+    command imports torch, whose OpenMP reads it when it loads."""
+    import os
+    import subprocess
+    import sys
+
+    probe = ("import os, sys\n"
+             "from fadiv_cli.cli import cli\n"
+             "cmd = cli.commands['models']\n"
+             "seen = []\n"
+             "real = cmd.callback\n"
+             "def spy(*a, **k):\n"
+             "    seen.append((os.environ.get('OMP_WAIT_POLICY'), 'torch' in sys.modules))\n"
+             "    return real(*a, **k)\n"
+             "cmd.callback = spy\n"
+             "try:\n"
+             "    cli(['models', '--json'], standalone_mode=False)\n"
+             "finally:\n"
+             "    print('SEEN', seen)\n")
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    if given is not None:
+        env["OMP_WAIT_POLICY"] = given
+    r = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert f"SEEN [({expected!r}, False)]" in r.stdout
