@@ -324,6 +324,14 @@ def test_depth_prior_keeps_each_pixel_near_the_scene_points_around_it():
     # no points at all: every plane
     none = depth_prior(cfg, points[:10] + 1e3, cam, depths, H, W)
     assert int(none[0].max()) == 0 and int(none[1].min()) == 63
+    # on a smaller grid (the costs'): the full bounds shrunk, without the full map; odd sizes too
+    from fadiv_cli.models.classic.cost import shrink_bounds
+
+    for h, w in ((-(-H // 2), -(-W // 2)), (H // 3, W // 3 + 1), (7, 5)):
+        small = depth_prior(cfg, points, cam, depths, H, W, size=(h, w))
+        assert small.shape == (2, h, w) and torch.equal(small, shrink_bounds(rng, h, w))
+        assert torch.equal(depth_prior(cfg, points[:10] + 1e3, cam, depths, H, W, size=(h, w)),
+                           shrink_bounds(none, h, w))
 
 
 def test_ambiguous_matches_widen_the_bounds_only_near_them():
@@ -810,3 +818,30 @@ def test_exp_cut_is_exp_with_the_weights_below_e_minus_40_cut():
     assert torch.equal(torch.isnan(got), torch.isnan(want))
     assert torch.equal(got.nan_to_num(-1.0), want.nan_to_num(-1.0))
     assert got[x == -40.0].item() > 0 and got[x < -40].abs().sum() == 0
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_nearest_seen_pixel_matches_a_full_label_lookup(seed):
+    """fill_nearest's shortcut: cv2 labels the seen pixels 1, 2, ... in row-major order, so a hole's
+    label gives its nearest seen pixel without a lookup table over the image; the same pixels as
+    the table (the property checked on random masks, and the shortcut against the table)."""
+    import cv2
+
+    from fadiv_cli.models.classic.colour import _nearest_seen
+
+    rng = np.random.default_rng(seed)
+    hole = (rng.random((37, 53)) < [0.05, 0.4, 0.8, 0.97][seed]).astype(np.uint8)
+    _, labels = cv2.distanceTransformWithLabels(hole, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)
+    seen = np.flatnonzero(hole.reshape(-1) == 0)
+    assert np.array_equal(labels.reshape(-1)[seen], np.arange(1, seen.size + 1))
+    lut = np.zeros(labels.max() + 1, np.int64)
+    lut[labels.reshape(-1)[seen]] = seen
+    hy, hx = np.nonzero(hole)
+    want = labels[hy, hx]
+    assert np.array_equal(_nearest_seen(labels, hole, want), lut[want])
+    shuffled = labels.copy()  # labels in another order: the table is used, not the shortcut
+    shuffled.reshape(-1)[seen] = seen.size + 1 - labels.reshape(-1)[seen]
+    want_s = shuffled[hy, hx]
+    lut_s = np.zeros(shuffled.max() + 1, np.int64)
+    lut_s[shuffled.reshape(-1)[seen]] = seen
+    assert np.array_equal(_nearest_seen(shuffled, hole, want_s), lut_s[want_s])

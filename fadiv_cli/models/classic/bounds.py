@@ -16,9 +16,13 @@ import torch
 from fadiv_cli.models.classic.config import ClassicConfig
 
 
-def depth_prior(cfg: ClassicConfig, points: torch.Tensor, cam, depths: torch.Tensor, H: int, W: int) -> torch.Tensor:
+def depth_prior(cfg: ClassicConfig, points: torch.Tensor, cam, depths: torch.Tensor, H: int, W: int,
+                size: tuple[int, int] | None = None) -> torch.Tensor:
     """Allowed planes per pixel, (2, H, W) int64 [first, last], from scene points (N, 3) world,
-    or (N, 4): a fourth column 1 marks an ambiguous match (see below), 0 a checked one.
+    or (N, 4): a fourth column 1 marks an ambiguous match (see below), 0 a checked one. With
+    `size` (h, w): the bounds on that grid instead, (2, h, w), each of its pixels taking those of
+    its nearest pixel of the (H, W) image (`taps`: as shrinking the (2, H, W) bounds would, with
+    no map of the image's size made).
 
     The checked points are projected into `cam`; per cell of `prior_cell` px the nearest and
     farthest disparity among them, spread over `prior_reach` cells around, widened by
@@ -33,12 +37,12 @@ def depth_prior(cfg: ClassicConfig, points: torch.Tensor, cam, depths: torch.Ten
     if points.shape[1] == 4:
         flag = points[:, 3] > 0.5
         amb, points = points[flag, :3], points[~flag, :3]
-    full = torch.stack([torch.zeros(H, W, dtype=torch.long), torch.full((H, W), D - 1, dtype=torch.long)])
+    h, w = (H, W) if size is None else size
     c = cfg.prior_cell
     gh, gw = -(-H // c), -(-W // c)
     cell, u = cell_disparities(points, cam, c, gh, gw)
     if u.numel() < 50:
-        return full
+        return torch.stack([torch.zeros(h, w, dtype=torch.long), torch.full((h, w), D - 1, dtype=torch.long)])
     umin, umax = spread(*cell_bounds(cell, u, gh, gw, cfg.prior_min_points), cfg.prior_reach)
     if amb is not None and amb.shape[0] > 0:
         ca, ua = cell_disparities(amb, cam, c, gh, gw)
@@ -49,14 +53,21 @@ def depth_prior(cfg: ClassicConfig, points: torch.Tensor, cam, depths: torch.Ten
     lo_q, hi_q = torch.quantile(u, torch.tensor([cfg.plan_quantile, 1 - cfg.plan_quantile]))
     empty = ~torch.isfinite(umin)
     umin[empty], umax[empty] = lo_q, hi_q
-    return plane_span(cfg, umin, umax, depths, H, W)
+    span = plane_span(cfg, umin, umax, depths)  # (2, gh, gw)
+    if size is None:
+        return span.repeat_interleave(c, 1).repeat_interleave(c, 2)[:, :H, :W].contiguous()
+    return span[:, taps(H, h) // c][:, :, taps(W, w) // c].contiguous()
 
 
-def plane_span(cfg: ClassicConfig, umin: torch.Tensor, umax: torch.Tensor, depths: torch.Tensor,
-               H: int, W: int) -> torch.Tensor:
-    """(2, H, W) int64 [first, last] planes of `depths` (D,) within each cell's disparities
-    [umin, umax] (gh, gw), widened by `prior_pad` plane spacings; cells of `prior_cell` px."""
-    D, c = depths.shape[0], cfg.prior_cell
+def taps(n_big: int, n_small: int) -> torch.Tensor:
+    """Index (n_small,) long of the sample of n_big nearest to each of n_small (cv2's INTER_NEAREST)."""
+    return (torch.arange(n_small) * n_big // n_small).clamp(max=n_big - 1)
+
+
+def plane_span(cfg: ClassicConfig, umin: torch.Tensor, umax: torch.Tensor, depths: torch.Tensor) -> torch.Tensor:
+    """(2, gh, gw) int64 [first, last] planes of `depths` (D,) within each cell's disparities
+    [umin, umax] (gh, gw), widened by `prior_pad` plane spacings."""
+    D = depths.shape[0]
     disp = (1.0 / depths).float()  # (D,) decreasing
     du = float((disp[0] - disp[-1]) / max(D - 1, 1))
     pad = cfg.prior_pad * du
@@ -66,7 +77,7 @@ def plane_span(cfg: ClassicConfig, umin: torch.Tensor, umax: torch.Tensor, depth
     last = D - 1 - torch.searchsorted(inc, umin.sub_(pad).contiguous(), right=False)
     first = first.clamp(0, D - 1)
     last = torch.maximum(last.clamp(0, D - 1), first)
-    return torch.stack([first, last]).repeat_interleave(c, 1).repeat_interleave(c, 2)[:, :H, :W].contiguous()
+    return torch.stack([first, last])
 
 
 def cell_disparities(points: torch.Tensor, cam, c: int, gh: int, gw: int) -> tuple[torch.Tensor, torch.Tensor]:

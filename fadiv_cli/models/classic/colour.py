@@ -13,6 +13,8 @@ lightly smoothed, which stays steady from frame to frame (`fill_nearest`; inpain
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import torch
 
@@ -131,11 +133,9 @@ def fill_index(index: torch.Tensor, known: torch.Tensor, D: int) -> torch.Tensor
         return torch.full_like(index, float(D - 1))
     scale = 255.0 / max(D - 1, 1)
     img = (index.clamp(0, D - 1) * scale + 0.5).to(torch.uint8).numpy()
-    mask = (~known).numpy().astype(np.uint8)
-    filled = cv2.inpaint(img, mask, 5, cv2.INPAINT_TELEA).astype(np.float32) / scale
-    out = index.clone()
-    out[~known] = torch.from_numpy(filled)[~known]
-    return out
+    mask = (~known).numpy().view(np.uint8)  # bool as 0 / 1 bytes: no copy
+    filled = torch.from_numpy(cv2.inpaint(img, mask, 5, cv2.INPAINT_TELEA).astype(np.float32) / scale)
+    return torch.where(known, index, filled)
 
 
 def fill_nearest(rgb: torch.Tensor, holes: torch.Tensor) -> torch.Tensor:
@@ -150,22 +150,31 @@ def fill_nearest(rgb: torch.Tensor, holes: torch.Tensor) -> torch.Tensor:
 
     if bool(holes.all()):
         return torch.zeros_like(rgb)
-    mask = (~holes).numpy().astype(np.uint8)  # 1 = seen
-    _, labels = cv2.distanceTransformWithLabels(1 - mask, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)
-    ys, xs = np.nonzero(mask)
-    lut_y = np.zeros(labels.max() + 1, np.int64)
-    lut_x = np.zeros(labels.max() + 1, np.int64)
-    # labels of the seen pixels, in the order distanceTransformWithLabels numbers them (row-major)
-    lab_seen = labels[ys, xs]
-    lut_y[lab_seen], lut_x[lab_seen] = ys, xs
-    hy, hx = np.nonzero(~mask.astype(bool))
-    src = labels[hy, hx]
+    hole = holes.numpy().view(np.uint8)  # 1 = hole: the zero pixels of the transform are the seen ones
+    _, labels = cv2.distanceTransformWithLabels(hole, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)
+    hy, hx = np.nonzero(hole)
+    src = _nearest_seen(labels, hole, labels[hy, hx])  # flat index of each hole's nearest seen pixel
     out = rgb.clone()
     arr = out.numpy()
-    arr[:, hy, hx] = arr[:, lut_y[src], lut_x[src]]
+    W = arr.shape[-1]
+    arr[:, hy, hx] = arr[:, src // W, src % W]
     blurred = np.stack([cv2.blur(arr[c], (9, 9), borderType=cv2.BORDER_REPLICATE) for c in range(3)])
     arr[:, hy, hx] = blurred[:, hy, hx]
     return out
+
+
+def _nearest_seen(labels: np.ndarray, hole: np.ndarray, want: np.ndarray) -> np.ndarray:
+    """Flat indices of the seen pixels (hole == 0) labelled `want` by cv2.distanceTransformWithLabels
+    (DIST_LABEL_PIXEL), labels (H, W). cv2 numbers the seen pixels 1, 2, ... in row-major order:
+    the k-th is the k-th zero of `hole`; checked on the labels wanted, else looked up in full."""
+    seen = np.flatnonzero(hole.reshape(-1) == 0)
+    if want.size and want.min() >= 1 and want.max() <= seen.size:
+        src = seen[want - 1]
+        if np.array_equal(labels.reshape(-1)[src], want):
+            return src
+    lut = np.zeros(int(labels.max()) + 1, np.int64)
+    lut[labels.reshape(-1)[seen]] = seen
+    return lut[want]
 
 
 def inpaint(rgb: torch.Tensor, holes: torch.Tensor) -> torch.Tensor:
@@ -199,20 +208,24 @@ def window(logits: torch.Tensor, arg: torch.Tensor, rng, reach: int, H: int, W: 
     (-0.5e4 or less)), K = 2 reach + 1, from the logits (D, h, w) and best planes arg (h, w) at the
     cost's resolution. A full-resolution pixel takes the best plane of its nearest small pixel;
     its logit at each of those planes is the enlargement (bilinear, `enlarge`) of the small pixels'
-    logits at their own planes. The K offsets are shared out to `workers` threads."""
-    from fadiv_cli.models.classic.threads import run_groups, single_threaded_ops
+    logits at their own planes. The K offsets (`window_jobs`) run on up to `workers` threads."""
+    from fadiv_cli.models.classic.threads import run_jobs, single_threaded_ops
 
+    out, jobs = window_jobs(logits, arg, rng, reach, H, W, inv_depth)
+    with single_threaded_ops(workers > 1):
+        run_jobs(jobs, workers)
+    return out
+
+
+def window_jobs(logits: torch.Tensor, arg: torch.Tensor, rng, reach: int, H: int, W: int, inv_depth: torch.Tensor):
+    """`window`'s buffers (planes, inverse depths, logits (K, H, W)) and its K jobs, one per offset
+    from the best plane, each filling its slice of the buffers when called (in any order, on any
+    thread)."""
     K = 2 * reach + 1
     out = (torch.empty(K, H, W), torch.empty(K, H, W), torch.empty(K, H, W))
-
-    def fill(ks):
-        for k in ks:
-            _window_plane(logits, arg, rng, k - reach, inv_depth, *(t[k] for t in out))
-
-    groups = [list(range(K))[i::workers] for i in range(max(1, min(workers, K)))]
-    with single_threaded_ops(len(groups) > 1):
-        run_groups(fill, groups)
-    return out
+    jobs = [functools.partial(_window_plane, logits, arg, rng, k - reach, inv_depth, *(t[k] for t in out))
+            for k in range(K)]
+    return out, jobs
 
 
 def _window_plane(logits, arg, rng, o: int, inv_depth, planes, u, lg) -> None:
@@ -229,7 +242,7 @@ def _window_plane(logits, arg, rng, o: int, inv_depth, planes, u, lg) -> None:
     p = p.clamp_(0, D - 1)
     # into the buffers (cv2 copies at equal sizes), from float32 sources: cv2 writes no dst of
     # another type (it would return a new array). The logit enlarged bilinearly (as `enlarge`), the
-    # planes and inverse depths of the nearest small pixel (as cost.nearest_taps places them)
+    # planes and inverse depths of the nearest small pixel (as bounds.taps places them)
     cv2.resize(logits.gather(0, p[None])[0].float().numpy(), (W, H), dst=lg.numpy(), interpolation=cv2.INTER_LINEAR)
     cv2.resize(p.float().numpy(), (W, H), dst=planes.numpy(), interpolation=cv2.INTER_NEAREST)
     cv2.resize(inv_depth[p].float().numpy(), (W, H), dst=u.numpy(), interpolation=cv2.INTER_NEAREST)

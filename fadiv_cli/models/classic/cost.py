@@ -26,6 +26,7 @@ from itertools import combinations
 import numpy as np
 import torch
 
+from fadiv_cli.models.classic.bounds import taps
 from fadiv_cli.models.classic.config import ClassicConfig
 
 
@@ -138,17 +139,12 @@ def cost_logits(cfg: ClassicConfig, vol: torch.Tensor, out: torch.Tensor, sc: Co
         max_filter(out, shift)
 
 
-def nearest_taps(n_small: int, n_big: int) -> torch.Tensor:
-    """Index (n_big,) long of the sample of n_small nearest to each of n_big (cv2's INTER_NEAREST)."""
-    return (torch.arange(n_big) * n_small // n_big).clamp(max=n_small - 1)
-
-
 def shrink_bounds(rng: torch.Tensor, h: int, w: int) -> torch.Tensor:
     """Per-pixel plane bounds (2, H, W) at (h, w), each small pixel taking its nearest pixel's (the
     bounds are constant over cells of `prior_cell` pixels, so this is exact when the cell is a
     multiple of the shrink factor)."""
     H, W = rng.shape[-2:]
-    return rng[:, nearest_taps(H, h)][:, :, nearest_taps(W, w)].contiguous()
+    return rng[:, taps(H, h)][:, :, taps(W, w)].contiguous()
 
 
 class PlaneSums:

@@ -19,12 +19,13 @@ import torch
 
 from fadiv_cli.models.classic import planning
 from fadiv_cli.models.classic.bounds import needed_planes
-from fadiv_cli.models.classic.colour import (Sums, colour_at, colour_at_sampled, enlarge, finish, view_weights, window,
-                                             window_blend)
+from fadiv_cli.models.classic.colour import (Sums, colour_at, colour_at_sampled, enlarge, finish, view_weights,
+                                             window_blend, window_jobs)
 from fadiv_cli.models.classic.config import ClassicConfig
 from fadiv_cli.models.classic.cost import CostScratch, PlaneSums, fold_chunk, shrink_bounds, window_share
 from fadiv_cli.models.classic.planning import PlanePlacement
-from fadiv_cli.models.classic.threads import chunk_planes, in_background, plane_groups, run_groups, single_threaded_ops
+from fadiv_cli.models.classic.threads import (chunk_planes, in_background, plane_groups, run_groups, run_jobs,
+                                              single_threaded_ops)
 from fadiv_cli.models.renderer import PlaneSweepRenderer
 
 
@@ -133,7 +134,8 @@ class ClassicRenderer(PlaneSweepRenderer):
         """
         if images.device.type != "cpu" or images.requires_grad:
             return self.render_psv(images, sources, targets, depths, placement)
-        rng = self._bounds(targets, depths, placement)
+        s = self.config.cost_scale  # the bounds are read at the cost's resolution only
+        rng = self._bounds(targets, depths, placement, (-(-targets[0].height // s), -(-targets[0].width // s)))
         with torch.inference_mode():
             outs = [self._render_fused(images, sources, cam, depths.cpu(), None if rng is None else rng[b])
                     for b, cam in enumerate(targets)]
@@ -160,13 +162,14 @@ class ClassicRenderer(PlaneSweepRenderer):
         with torch.inference_mode():
             return self(psv.volume, psv.valid, plane_range=rng, cost_volume=cost)
 
-    def _bounds(self, targets, depths, placement: PlanePlacement | None) -> torch.Tensor | None:
+    def _bounds(self, targets, depths, placement: PlanePlacement | None, size=None) -> torch.Tensor | None:
         """The placement's per-pixel plane bounds (B, 2, H, W) of `targets` (int16 for fewer than
-        2^15 planes: cheaper per-plane tests), or None without a placement or points."""
+        2^15 planes: cheaper per-plane tests), or None without a placement or points; with `size`
+        (h, w), on that grid (`PlanePlacement.bounds`)."""
         if placement is None:
             return None
         placement.check(depths)
-        rng = placement.bounds(targets)
+        rng = placement.bounds(targets, size)
         if rng is None:
             return None
         return rng.to(torch.int16 if depths.shape[0] < 2 ** 15 else torch.int32)
@@ -230,12 +233,13 @@ class ClassicRenderer(PlaneSweepRenderer):
 
         with single_threaded_ops(len(groups) > 1):
             sums = PlaneSums.total(run_groups(cost, groups))
-        return _blend_and_finish(cfg, logits, sums, sample, view_w, rng, len(groups), H, W, torch.arange(1.0, D + 1),
+        return _blend_and_finish(cfg, logits, sums, sample, view_w, rng_s, len(groups), H, W, torch.arange(1.0, D + 1),
                                  lambda index, where: colour_at(vol, val, index, where))
 
-    def _render_fused(self, images, sources, cam, depths, rng=None) -> tuple[torch.Tensor, torch.Tensor]:
+    def _render_fused(self, images, sources, cam, depths, rng_s=None) -> tuple[torch.Tensor, torch.Tensor]:
         """rgb (3, H, W) and plane index (H, W) of target `cam` from `images` seen by `sources` on
-        the planes `depths` (D,), without the PSV (module docstring)."""
+        the planes `depths` (D,), without the PSV (module docstring); rng_s: None or the pixels'
+        plane bounds (2, h, w) at the cost's resolution."""
         from fadiv_cli.psv import PixelPlaneSampler, plane_warper
 
         cfg = self.config
@@ -244,8 +248,9 @@ class ClassicRenderer(PlaneSweepRenderer):
         warper = plane_warper(images, sources, cam, depths, scale=cfg.cost_scale)
         warper.rgba_layout()  # made once, before the worker threads warp
         h, w = warper.H, warper.W
+        if rng_s is not None and tuple(rng_s.shape[-2:]) != (h, w):
+            raise ValueError(f"plane bounds of {tuple(rng_s.shape[-2:])} for costs of {(h, w)}")
         n = chunk_planes(cfg.chunk, h, w)
-        rng_s = None if rng is None else shrink_bounds(rng, h, w)
         # only the planes some pixel may weigh or its colour window may read get costs (the same frame)
         needed = None if rng_s is None else needed_planes(rng_s, D, cfg.colour_reach)
         groups = plane_groups(D, n, cfg.threads, needed)
@@ -267,11 +272,11 @@ class ClassicRenderer(PlaneSweepRenderer):
         sampler = sampler_job.result()
         inv_depth = (1.0 / depths).float()
         return _blend_and_finish(cfg, logits, sums, lambda v, planes, u, rows, out: sampler.sample(v, u, rows, out),
-                                 view_w, rng, len(groups), cam.height, cam.width, inv_depth,
+                                 view_w, rng_s, len(groups), cam.height, cam.width, inv_depth,
                                  lambda index, where: colour_at_sampled(sampler, inv_depth, index, where))
 
 
-def _blend_and_finish(cfg, logits, sums, sample, view_w, rng, workers: int, H: int, W: int, inv_depth, colour_at_):
+def _blend_and_finish(cfg, logits, sums, sample, view_w, rng_s, workers: int, H: int, W: int, inv_depth, colour_at_):
     """rgb (3, H, W) and plane index (H, W) from the cost's logits (D, h, w) and their sums over all
     planes `sums` (`cost.PlaneSums`): the soft-argmin over the planes around each pixel's best one
     at full resolution (`colour.window_blend`, bands of image rows dealt to the workers, the
@@ -281,27 +286,24 @@ def _blend_and_finish(cfg, logits, sums, sample, view_w, rng, workers: int, H: i
     its sharp colour, one whose weight is spread over many takes the blend of all planes, with the
     window's detail), then `colour.finish`.
     `sample(v, plane numbers (r, W) float, inverse depths (r, W), rows, out (3, r, W))` gives view v's
-    colours and validity there; `colour_at_` is `finish`'s; inv_depth (D,) the planes'."""
+    colours and validity there; `colour_at_` is `finish`'s; inv_depth (D,) the planes'; rng_s None
+    or the pixels' plane bounds (2, h, w) at the cost's resolution."""
     D, h, w = logits.shape
-    rng_s = None if rng is None else shrink_bounds(rng, h, w)
-    planes, u, lg = window(logits, sums.arg, rng_s, cfg.colour_reach, H, W, inv_depth, workers)
+    (planes, u, lg), window_planes = window_jobs(logits, sums.arg, rng_s, cfg.colour_reach, H, W, inv_depth)
     step = max(8, -(-H // (4 * workers)))
     bands = [slice(y, min(H, y + step)) for y in range(0, H, step)]
 
-    def coarse():  # the all-plane part, enlarged: beside the bands, on whichever worker is free
+    def coarse():  # the all-plane part, enlarged: beside the window's planes
         share = window_share(logits, sums, rng_s, cfg.colour_reach)
         seen = sums.cnt > 1e-6 * sums.sum
         all_rgb = torch.where(seen, 1.0, 0.0) * sums.rgb / sums.cnt.clamp(min=1e-12)
         share = torch.where(seen, share, torch.ones_like(share))
         return enlarge(share[None], H, W)[0], enlarge(all_rgb, H, W), max(1, round(H / h))
 
-    jobs = [coarse] + [functools.partial(window_blend, cfg, planes, u, lg, rows, sample, view_w) for rows in bands]
-    with single_threaded_ops(workers > 1):
-        done = run_groups(lambda group: [job() for job in group], [jobs[i::workers] for i in range(workers)])
-    results = [None] * len(jobs)
-    for i in range(workers):
-        results[i::workers] = done[i]
-    tail, parts = results[0], results[1:]
+    with single_threaded_ops(workers > 1):  # each job on the next free worker, its result the same on any
+        tail = run_jobs([coarse] + window_planes, workers)[0]
+        parts = run_jobs([functools.partial(window_blend, cfg, planes, u, lg, rows, sample, view_w) for rows in bands],
+                         workers)
     acc = Sums(*(torch.cat([p[i] for p in parts], dim=-2) for i in range(5)))
     return finish(cfg, colour_at_, D, acc.ref > -torch.inf, acc, tail)
 

@@ -82,6 +82,16 @@ def run_groups(fn, groups: list) -> list:
         return list(pool.map(_as_worker(fn), groups))
 
 
+def run_jobs(jobs: list, workers: int) -> list:
+    """[job() for job in jobs] on up to `workers` worker threads, each taking the next job as it
+    gets free (work of uneven jobs evens out); the results in the jobs' order. For jobs whose
+    results do not depend on the thread that runs them (not for folds into a worker's sums)."""
+    if workers <= 1 or len(jobs) <= 1:
+        return [job() for job in jobs]
+    with ThreadPoolExecutor(min(workers, len(jobs))) as pool:
+        return list(pool.map(_as_worker(lambda job: job()), jobs))
+
+
 def in_background(fn, *args):
     """fn(*args) on a thread of its own (one torch thread, the caller's inference mode), for work
     that can run beside the workers; the returned future's `result()` waits for it (and raises
