@@ -135,10 +135,10 @@ class ClassicRenderer(PlaneSweepRenderer):
         if images.device.type != "cpu" or images.requires_grad:
             return self.render_psv(images, sources, targets, depths, placement)
         s = self.config.cost_scale  # the bounds are read at the cost's resolution only
-        rng = self._bounds(targets, depths, placement, (-(-targets[0].height // s), -(-targets[0].width // s)))
+        size = (-(-targets[0].height // s), -(-targets[0].width // s))
+        bounds = in_background(self._bounds, targets, depths, placement, size)  # beside the first warps' set-up
         with torch.inference_mode():
-            outs = [self._render_fused(images, sources, cam, depths.cpu(), None if rng is None else rng[b])
-                    for b, cam in enumerate(targets)]
+            outs = [self._render_fused(images, sources, cam, depths.cpu(), bounds, b) for b, cam in enumerate(targets)]
         return {"rgb": torch.stack([o[0] for o in outs]), "masks": None,
                 "plane_index": torch.stack([o[1] for o in outs])}
 
@@ -236,10 +236,11 @@ class ClassicRenderer(PlaneSweepRenderer):
         return _blend_and_finish(cfg, logits, sums, sample, view_w, rng_s, len(groups), H, W, torch.arange(1.0, D + 1),
                                  lambda index, where: colour_at(vol, val, index, where))
 
-    def _render_fused(self, images, sources, cam, depths, rng_s=None) -> tuple[torch.Tensor, torch.Tensor]:
+    def _render_fused(self, images, sources, cam, depths, bounds=None, b: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
         """rgb (3, H, W) and plane index (H, W) of target `cam` from `images` seen by `sources` on
-        the planes `depths` (D,), without the PSV (module docstring); rng_s: None or the pixels'
-        plane bounds (2, h, w) at the cost's resolution."""
+        the planes `depths` (D,), without the PSV (module docstring); bounds: None, or a future
+        (`threads.in_background`) of None or the targets' plane bounds (B, 2, h, w) at the cost's
+        resolution, this target's being [b]."""
         from fadiv_cli.psv import PixelPlaneSampler, plane_warper
 
         cfg = self.config
@@ -248,6 +249,8 @@ class ClassicRenderer(PlaneSweepRenderer):
         warper = plane_warper(images, sources, cam, depths, scale=cfg.cost_scale)
         warper.rgba_layout()  # made once, before the worker threads warp
         h, w = warper.H, warper.W
+        rng = None if bounds is None else bounds.result()
+        rng_s = None if rng is None else rng[b]
         if rng_s is not None and tuple(rng_s.shape[-2:]) != (h, w):
             raise ValueError(f"plane bounds of {tuple(rng_s.shape[-2:])} for costs of {(h, w)}")
         n = chunk_planes(cfg.chunk, h, w)
