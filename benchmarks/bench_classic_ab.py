@@ -5,9 +5,6 @@ Each round runs, in a fresh process per tree and in alternating order, one figur
 placement, and the end-to-end render of `--frames` frames to MP4 at each `--sizes`
 (`fadiv_cli.speed.measure_end_to_end`, the synthetic rig of `fadiv bench speed`) with the peak
 resident memory of that process. Prints the median over the rounds of each figure, per tree.
-Each tree's process runs with the OpenMP settings its own command line applies
-(`fadiv_cli.runtime.openmp_defaults`, none in trees before it); a setting in the environment, e.g.
-OMP_WAIT_POLICY=PASSIVE, applies to both.
 
     PYTHONPATH=. .venv/bin/python benchmarks/bench_classic_ab.py --against ../base [--rounds 3]
         [--runs 5] [--frames 6] [--sizes 512x288,960x540,1920x1080]
@@ -33,10 +30,6 @@ def measure(args) -> dict:
     import resource
     import time
 
-    from fadiv_cli import runtime
-
-    if hasattr(runtime, "openmp_defaults"):  # as this tree's command line does, before torch loads OpenMP
-        runtime.openmp_defaults(os.environ)
     import torch
 
     from fadiv_cli.models import get_model

@@ -9,16 +9,6 @@ Turning off mmap for allocations (M_MMAP_MAX = 0) and never trimming the heap (M
 keeps freed blocks in the process for the next frame. The cost: memory freed by the process is
 not returned to the system until it exits (its peak stays resident), which suits a render or
 training job. No-op (returns False) where the C library is not glibc.
-
-`openmp_defaults(environ)`: torch's OpenMP threads spin, by default, for a while after each
-parallel region, waiting for the next. The classic renderer does its parallel work on its own
-worker threads (each running one-thread ops), between which the calling thread runs two-thread
-ops: the OpenMP thread woken by those then spins on a core the workers need. Measured on a 2-core
-AMD EPYC (fern 504x378, 2 worker threads, medians of 6 fresh processes, interleaved): 172 -> 148 ms
-per frame with OMP_WAIT_POLICY=PASSIVE, the CPU time per frame 303 -> 252 ms (one thread: 253), the
-networks unchanged within the noise (`docs/classic.md`, "Speed, fourth round"). The setting is read
-when OpenMP is loaded (on importing torch), so the command line applies it before any torch import,
-where the user has not set it.
 """
 
 from __future__ import annotations
@@ -29,9 +19,6 @@ import functools
 # glibc mallopt parameters (malloc.h)
 _M_TRIM_THRESHOLD = -1
 _M_MMAP_MAX = -4
-
-# OpenMP settings the command line applies where the environment has none (`openmp_defaults`)
-OPENMP_DEFAULTS = {"OMP_WAIT_POLICY": "PASSIVE"}
 
 
 @functools.cache
@@ -48,15 +35,6 @@ def keep_freed_memory() -> bool:
     ok = mallopt(_M_MMAP_MAX, 0) == 1
     ok = mallopt(_M_TRIM_THRESHOLD, 2**31 - 1) == 1 and ok  # int: the largest threshold mallopt takes
     return ok
-
-
-def openmp_defaults(environ) -> dict:
-    """Set in environ (a mutable mapping, e.g. os.environ) each `OPENMP_DEFAULTS` entry it lacks;
-    returns those set. They take effect only in a process that has not loaded OpenMP yet (torch not
-    imported), and in the processes it starts."""
-    added = {k: v for k, v in OPENMP_DEFAULTS.items() if k not in environ}
-    environ.update(added)
-    return added
 
 
 def check_device(value: str, option: str = "--device") -> str:

@@ -57,7 +57,6 @@ class FadivGroup(click.Group):
 @click.version_option(__version__, prog_name="fadiv")
 def cli():
     """fadiv: fly-through videos from two or three posed photos (FaDIV-Syn view synthesis)."""
-    env.quiet_openmp()  # before the command imports torch (which loads OpenMP)
     if not env.keep_allocator():
         from fadiv_cli.runtime import keep_freed_memory
 

@@ -4,8 +4,6 @@
     FADIV_FFMPEG         the ffmpeg binary that writes videos (also IMAGEIO_FFMPEG_EXE); default imageio-ffmpeg's
     FADIV_DEBUG=1        a real bug's traceback with locals
     FADIV_MALLOC=system  leave the C library's allocator as it is (`fadiv_cli.runtime.keep_freed_memory`)
-    OMP_WAIT_POLICY      OpenMP's; set to PASSIVE for the command and what it starts where unset
-                         (`fadiv_cli.runtime.openmp_defaults`), a value of the user's is kept
     RANK, WORLD_SIZE, LOCAL_RANK   set by torchrun: this training process's place in the run
 
 The library below takes what these say as arguments (`fadiv_cli.writers.use_ffmpeg` for the
@@ -32,14 +30,6 @@ def keep_allocator() -> bool:
         raise BadOptionError(f"FADIV_MALLOC={shorten(value, 40)} is not a setting: use FADIV_MALLOC=system (the C "
                              "library's own malloc) or keep (the default), or unset it")
     return value == "system"
-
-
-def quiet_openmp() -> dict:
-    """OpenMP threads that sleep rather than spin between parallel regions, unless the user chose
-    (`fadiv_cli.runtime.openmp_defaults` on this process's environment, before torch is imported)."""
-    from fadiv_cli.runtime import openmp_defaults
-
-    return openmp_defaults(os.environ)
 
 
 def ffmpeg() -> str | None:
