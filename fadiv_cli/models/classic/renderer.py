@@ -137,8 +137,12 @@ class ClassicRenderer(PlaneSweepRenderer):
         s = self.config.cost_scale  # the bounds are read at the cost's resolution only
         size = (-(-targets[0].height // s), -(-targets[0].width // s))
         bounds = in_background(self._bounds, targets, depths, placement, size)  # beside the first warps' set-up
-        with torch.inference_mode():
-            outs = [self._render_fused(images, sources, cam, depths.cpu(), bounds, b) for b, cam in enumerate(targets)]
+        workers = max(1, self.config.threads or torch.get_num_threads())
+        # the workers are the parallelism: this thread's own ops stay on one thread, or the OpenMP
+        # threads they wake spin after each (libgomp's default wait) on the cores the workers need
+        with torch.inference_mode(), single_threaded_ops(workers > 1):
+            outs = [self._render_fused(images, sources, cam, depths.cpu(), workers, bounds, b)
+                    for b, cam in enumerate(targets)]
         return {"rgb": torch.stack([o[0] for o in outs]), "masks": None,
                 "plane_index": torch.stack([o[1] for o in outs])}
 
@@ -236,9 +240,11 @@ class ClassicRenderer(PlaneSweepRenderer):
         return _blend_and_finish(cfg, logits, sums, sample, view_w, rng_s, len(groups), H, W, torch.arange(1.0, D + 1),
                                  lambda index, where: colour_at(vol, val, index, where))
 
-    def _render_fused(self, images, sources, cam, depths, bounds=None, b: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    def _render_fused(self, images, sources, cam, depths, workers: int, bounds=None,
+                      b: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
         """rgb (3, H, W) and plane index (H, W) of target `cam` from `images` seen by `sources` on
-        the planes `depths` (D,), without the PSV (module docstring); bounds: None, or a future
+        the planes `depths` (D,), without the PSV (module docstring), on up to `workers` worker
+        threads; bounds: None, or a future
         (`threads.in_background`) of None or the targets' plane bounds (B, 2, h, w) at the cost's
         resolution, this target's being [b]."""
         from fadiv_cli.psv import PixelPlaneSampler, plane_warper
@@ -256,7 +262,7 @@ class ClassicRenderer(PlaneSweepRenderer):
         n = chunk_planes(cfg.chunk, h, w)
         # only the planes some pixel may weigh or its colour window may read get costs (the same frame)
         needed = None if rng_s is None else needed_planes(rng_s, D, cfg.colour_reach)
-        groups = plane_groups(D, n, cfg.threads, needed)
+        groups = plane_groups(D, n, workers, needed)
         logits = torch.empty(D, h, w)
         if needed is not None:
             logits[~needed] = -1e4  # never read (as a plane with too little support)
