@@ -136,7 +136,8 @@ class ClassicRenderer(PlaneSweepRenderer):
             return self.render_psv(images, sources, targets, depths, placement)
         s = self.config.cost_scale  # the bounds are read at the cost's resolution only
         size = (-(-targets[0].height // s), -(-targets[0].width // s))
-        bounds = in_background(self._bounds, targets, depths, placement, size)  # beside the first warps' set-up
+        # the bounds made beside the first warps' set-up
+        bounds = None if placement is None else in_background(self._bounds, targets, depths, placement, size)
         workers = max(1, self.config.threads or torch.get_num_threads())
         # the workers are the parallelism: this thread's own ops stay on one thread, or the OpenMP
         # threads they wake spin after each (libgomp's default wait) on the cores the workers need
