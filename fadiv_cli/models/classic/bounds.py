@@ -115,7 +115,7 @@ def spread(umin: torch.Tensor, umax: torch.Tensor, reach: int) -> tuple[torch.Te
 def needed_planes(rng: torch.Tensor, D: int, reach: int) -> torch.Tensor:
     """(D,) bool: the planes within `reach` of some pixel's bounds rng (2, h, w) (first and last
     allowed plane), and planes 0..reach: no other plane is ever weighed, nor read by the colour
-    window around a pixel's best plane (`colour.window`, `cost.window_share`), so its cost need
+    window around a pixel's best plane (`colour.window_jobs`, `cost.window_share`), so its cost need
     not be made."""
     lo = (rng[0].long() - reach).clamp_(0, D).flatten()
     hi = (rng[1].long() + reach + 1).clamp_(0, D).flatten()

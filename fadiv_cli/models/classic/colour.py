@@ -200,27 +200,16 @@ class Sums:
         self.sum, self.idx, self.cnt, self.rgb, self.ref = sum_, idx, cnt, rgb, ref
 
 
-def window(logits: torch.Tensor, arg: torch.Tensor, rng, reach: int, H: int, W: int, inv_depth: torch.Tensor,
-           workers: int = 1):
-    """The planes within `reach` of each pixel's best plane, at full resolution (H, W): (planes
-    (K, H, W) float32 (plane numbers), inverse depths (K, H, W), logits (K, H, W): -inf for a
-    plane outside the range, the bounds rng (2, h, w) (None: all planes) or with too little support
-    (-0.5e4 or less)), K = 2 reach + 1, from the logits (D, h, w) and best planes arg (h, w) at the
-    cost's resolution. A full-resolution pixel takes the best plane of its nearest small pixel;
-    its logit at each of those planes is the enlargement (bilinear, `enlarge`) of the small pixels'
-    logits at their own planes. The K offsets (`window_jobs`) run on up to `workers` threads."""
-    from fadiv_cli.models.classic.threads import run_jobs, single_threaded_ops
-
-    out, jobs = window_jobs(logits, arg, rng, reach, H, W, inv_depth)
-    with single_threaded_ops(workers > 1):
-        run_jobs(jobs, workers)
-    return out
-
-
 def window_jobs(logits: torch.Tensor, arg: torch.Tensor, rng, reach: int, H: int, W: int, inv_depth: torch.Tensor):
-    """`window`'s buffers (planes, inverse depths, logits (K, H, W)) and its K jobs, one per offset
-    from the best plane, each filling its slice of the buffers when called (in any order, on any
-    thread)."""
+    """The planes within `reach` of each pixel's best plane, at full resolution (H, W): the buffers
+    (planes (K, H, W) float32 (plane numbers), inverse depths (K, H, W), logits (K, H, W): -inf for
+    a plane outside the range, the bounds rng (2, h, w) (None: all planes) or with too little
+    support (-0.5e4 or less)), K = 2 reach + 1, and K jobs, one per offset from the best plane, each
+    filling its slice of the buffers when called (in any order, on any thread:
+    `threads.run_jobs`), from the logits (D, h, w) and best planes arg (h, w) at the cost's
+    resolution. A full-resolution pixel takes the best plane of its nearest small pixel; its logit
+    at each of those planes is the enlargement (bilinear, `enlarge`) of the small pixels' logits at
+    their own planes."""
     K = 2 * reach + 1
     out = (torch.empty(K, H, W), torch.empty(K, H, W), torch.empty(K, H, W))
     jobs = [functools.partial(_window_plane, logits, arg, rng, k - reach, inv_depth, *(t[k] for t in out))
@@ -229,7 +218,7 @@ def window_jobs(logits: torch.Tensor, arg: torch.Tensor, rng, reach: int, H: int
 
 
 def _window_plane(logits, arg, rng, o: int, inv_depth, planes, u, lg) -> None:
-    """Offset o of `window`: into planes, u, lg (H, W) the plane arg + o, its inverse depth and its
+    """Offset o of `window_jobs`: into planes, u, lg (H, W) the plane arg + o, its inverse depth and its
     enlarged logit (-inf outside the range or the bounds, or with too little support)."""
     import cv2
 
@@ -261,7 +250,7 @@ def enlarge(x: torch.Tensor, H: int, W: int) -> torch.Tensor:
 
 
 def window_colours(planes, u, lg, rows: slice, sample, V: int):
-    """The views' colours (K, V, 3, r, W) and validity (K, V, r, W) at the `window` planes (inverse
+    """The views' colours (K, V, 3, r, W) and validity (K, V, r, W) at the `window_jobs` planes (inverse
     depths u (K, H, W)) of the image rows `rows`, where some pixel has a logit lg (K, H, W);
     `sample(v, plane numbers (r, W), inverse depths (r, W), rows, out (3, r, W))` gives view v's."""
     K, _, W = u.shape
@@ -295,7 +284,7 @@ def pixel_errors(c: torch.Tensor, valid: torch.Tensor, brightness_floor: float) 
 
 def window_blend(cfg: ClassicConfig, planes, u, lg, rows: slice, sample, view_w) -> list:
     """Soft-argmin sums [sum, idx, cnt (r, W), rgb (3, r, W), ref (r, W)] (`Sums`) of the image rows
-    `rows` over the `window` planes (planes, inverse depths u, logits lg (K, H, W)): weights
+    `rows` over the `window_jobs` planes (planes, inverse depths u, logits lg (K, H, W)): weights
     exp(logit - ref), ref the greatest logit of the pixel's planes, times
     exp(-sharpen / temperature * e / 3), e the views' error at the pixel itself (`pixel_errors`:
     of a window's best plane and its neighbours, the one where the views agree at the pixel weighs
