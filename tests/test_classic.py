@@ -774,6 +774,16 @@ def test_plane_groups_and_the_needed_planes():
     assert needed_planes(rng, 12, 1).tolist() == [i in (0, 1, 2, 3, 4, 6, 7, 8) for i in range(12)]
     empty = torch.tensor([[[5]], [[4]]], dtype=torch.int16)  # no allowed plane: only 0..reach (its best stays 0)
     assert needed_planes(empty, 12, 2).tolist() == [i <= 2 for i in range(12)]
+    gen = torch.Generator().manual_seed(0)
+    for D, reach in ((48, 2), (7, 0), (30, 3)):  # against the planes each pixel opens, one by one
+        rng = torch.randint(0, D, (2, 9, 11), generator=gen, dtype=torch.int16)
+        rng[1] = torch.where(torch.rand(9, 11, generator=gen) < 0.8, torch.maximum(rng[0], rng[1]), rng[1])
+        want = torch.zeros(D, dtype=torch.bool)
+        want[: reach + 1] = True
+        for a, b in zip(rng[0].flatten().tolist(), rng[1].flatten().tolist()):
+            if a <= b:
+                want[max(0, a - reach): b + reach + 1] = True
+        assert torch.equal(needed_planes(rng, D, reach), want)
 
 
 def test_planes_no_pixel_may_weigh_get_no_cost_and_the_frame_is_the_same(monkeypatch):

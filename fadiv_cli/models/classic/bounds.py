@@ -117,10 +117,14 @@ def needed_planes(rng: torch.Tensor, D: int, reach: int) -> torch.Tensor:
     allowed plane), and planes 0..reach: no other plane is ever weighed, nor read by the colour
     window around a pixel's best plane (`colour.window_jobs`, `cost.window_share`), so its cost need
     not be made."""
-    lo = (rng[0].long() - reach).clamp_(0, D).flatten()
-    hi = (rng[1].long() + reach + 1).clamp_(0, D).flatten()
-    ok = (rng[0] <= rng[1]).flatten()  # a pixel with no allowed plane opens none
-    steps = torch.bincount(lo[ok], minlength=D + 1) - torch.bincount(hi[ok], minlength=D + 1)
+    # the (first, last) pairs that occur (at most D^2 of them, one pass over the pixels), then the
+    # planes each opens; planes outside 0..D-1 count as the nearest end
+    first, last = rng[0].long().clamp(0, D - 1), rng[1].long().clamp(0, D - 1)
+    seen = torch.bincount((first * D + last).flatten(), minlength=D * D).view(D, D) > 0
+    pairs = (seen & (torch.arange(D)[:, None] <= torch.arange(D)[None, :])).nonzero()  # a pixel with
+    lo = (pairs[:, 0] - reach).clamp_(0, D)  # first > last opens no plane
+    hi = (pairs[:, 1] + reach + 1).clamp_(0, D)
+    steps = torch.bincount(lo, minlength=D + 1) - torch.bincount(hi, minlength=D + 1)
     needed = steps.cumsum(0)[:D] > 0
     # a pixel with no plane it may weigh (or none with support) keeps best plane 0, and the
     # bilinear enlargement of the window's logits reads its planes 0..reach for its neighbours

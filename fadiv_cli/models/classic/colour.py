@@ -42,20 +42,21 @@ def view_weights(power: float, vol: torch.Tensor, val: torch.Tensor) -> list[flo
     return [x * V / sum(w) for x in w]
 
 
-def finish(cfg: ClassicConfig, colour_at, D: int, supported, acc, tail=None) -> tuple[torch.Tensor, torch.Tensor]:
+def finish(cfg: ClassicConfig, colour_at, D: int, supported, acc, tail=None,
+           workers: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
     """Colour (3, H, W) and plane index (H, W) from the soft-argmin sums `acc` (`Sums`): unsupported
     pixels take their neighbours' plane, unseen ones the border fill. `colour_at(index (H, W),
     where (H, W) bool)` gives the views' colour at a fractional plane; `supported` (H, W) bool:
     some plane had enough support. `tail`: None or (share (H, W), colour (3, H, W), scale): the
     coarse part of the sums' colour is then moved towards that colour (enlarged from 1/scale
-    resolution) by 1 - share (`_with_tail`)."""
+    resolution) by 1 - share (`_with_tail`, on up to `workers` threads)."""
     H, W = supported.shape
     plane_index = acc.idx / acc.sum.clamp(min=1e-30)
     if cfg.mode == "soft":
         rgb = acc.rgb / acc.cnt.clamp(min=1e-12)
         filled = supported & (acc.cnt > 1e-6 * acc.sum.clamp(min=1e-30))
         if tail is not None:
-            rgb = _with_tail(rgb, *tail, filled)
+            rgb = _with_tail(rgb, *tail, filled, workers)
     else:  # colour at the soft-argmin plane
         rgb = torch.zeros(3, H, W)
         filled = torch.zeros(H, W, dtype=torch.bool)
@@ -73,19 +74,31 @@ def finish(cfg: ClassicConfig, colour_at, D: int, supported, acc, tail=None) -> 
     return rgb.clamp(0, 1), plane_index
 
 
-def _with_tail(rgb: torch.Tensor, share: torch.Tensor, coarse: torch.Tensor, scale: int, filled: torch.Tensor) -> torch.Tensor:
+def _with_tail(rgb: torch.Tensor, share: torch.Tensor, coarse: torch.Tensor, scale: int, filled: torch.Tensor,
+               workers: int = 1) -> torch.Tensor:
     """rgb (3, H, W) with its coarse part moved towards `coarse` (3, H, W) (a colour enlarged from
     1/scale resolution) by 1 - share (H, W): rgb + (1 - share) (coarse - low(rgb)), low(rgb) rgb
-    shrunk `scale` times and enlarged alike; only where `filled` (H, W)."""
+    shrunk `scale` times and enlarged alike; only where `filled` (H, W). The channels are jobs for
+    up to `workers` threads (`threads.run_jobs`)."""
     import cv2
+
+    from fadiv_cli.models.classic.threads import run_jobs
 
     H, W = share.shape
     h, w = -(-H // scale), -(-W // scale)
-    a = torch.where(filled, rgb, coarse).contiguous().numpy()
-    low = np.stack([cv2.resize(cv2.resize(c, (w, h), interpolation=cv2.INTER_AREA), (W, H), interpolation=cv2.INTER_LINEAR)
-                    for c in a])
-    out = torch.addcmul(rgb, 1 - share, coarse - torch.from_numpy(low))
-    return torch.where(filled, out, rgb)
+    every = bool(filled.all())  # (the usual case: the wheres below would copy)
+    a = (rgb if every else torch.where(filled, rgb, coarse)).contiguous()
+    weight = 1 - share
+    out = torch.empty_like(rgb)
+
+    def channel(c: int) -> None:
+        low = torch.empty(H, W)
+        small = cv2.resize(a[c].numpy(), (w, h), interpolation=cv2.INTER_AREA)
+        cv2.resize(small, (W, H), dst=low.numpy(), interpolation=cv2.INTER_LINEAR)
+        torch.addcmul(rgb[c], weight, torch.sub(coarse[c], low, out=low), out=out[c])
+
+    run_jobs([functools.partial(channel, c) for c in range(3)], workers)
+    return out if every else torch.where(filled, out, rgb)
 
 
 def colour_at(vol: torch.Tensor, val: torch.Tensor, index: torch.Tensor, where: torch.Tensor):

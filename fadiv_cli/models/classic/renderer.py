@@ -315,7 +315,7 @@ def _blend_and_finish(cfg, logits, sums, sample, view_w, rng_s, workers: int, H:
         parts = run_jobs([functools.partial(window_blend, cfg, planes, u, lg, rows, sample, view_w) for rows in bands],
                          workers)
     acc = Sums(*(torch.cat([p[i] for p in parts], dim=-2) for i in range(5)))
-    return finish(cfg, colour_at_, D, acc.ref > -torch.inf, acc, tail)
+    return finish(cfg, colour_at_, D, acc.ref > -torch.inf, acc, tail, workers)
 
 
 def _shrunk_rgba(vol: torch.Tensor, val: torch.Tensor, h: int, w: int) -> torch.Tensor:
