@@ -855,3 +855,40 @@ def test_nearest_seen_pixel_matches_a_full_label_lookup(seed):
     lut_s = np.zeros(shuffled.max() + 1, np.int64)
     lut_s[shuffled.reshape(-1)[seen]] = seen
     assert np.array_equal(_nearest_seen(shuffled, hole, want_s), lut_s[want_s])
+
+
+def test_plane_sums_total_by_row_bands_is_the_merge_of_whole_maps():
+    """Three workers' sums merged in bands of rows on several threads: the floats of merging the
+    whole maps one part after another (better plane, common reference, sums added)."""
+    import copy
+
+    from fadiv_cli.models.classic.cost import PlaneSums, exp_cut
+
+    gen = torch.Generator().manual_seed(1)
+    h, w = 37, 23
+
+    def part(seed):
+        p = PlaneSums(h, w)
+        p.best = torch.randn(h, w, generator=gen) * 3
+        p.best[seed::5] = p.best[0]  # ties, settled by the first plane
+        p.arg = torch.randint(0, 48, (h, w), generator=gen)
+        p.ref = p.best + torch.rand(h, w, generator=gen) * 50 * (seed - 1)  # some rescales below e^-40
+        p.sum, p.cnt = torch.rand(h, w, generator=gen), torch.rand(h, w, generator=gen)
+        p.rgb = torch.rand(3, h, w, generator=gen)
+        return p
+
+    parts = [part(s) for s in range(3)]
+    ref = copy.deepcopy(parts)
+    acc = ref[0]
+    for p in ref[1:]:
+        better = (p.best > acc.best) | ((p.best == acc.best) & (p.arg < acc.arg))
+        acc.best, acc.arg = torch.where(better, p.best, acc.best), torch.where(better, p.arg, acc.arg)
+        for a, b in ((acc, p.ref), (p, None)):
+            new = torch.maximum(a.ref, acc.ref if b is None else b)
+            f = exp_cut((a.ref - new).clamp_(min=-41.0))
+            a.sum, a.cnt, a.rgb, a.ref = a.sum * f, a.cnt * f, a.rgb * f, new
+        acc.sum, acc.cnt, acc.rgb = acc.sum + p.sum, acc.cnt + p.cnt, acc.rgb + p.rgb
+    for workers in (1, 3):
+        got = PlaneSums.total(copy.deepcopy(parts), workers)
+        for name in ("best", "arg", "ref", "sum", "cnt", "rgb"):
+            assert torch.equal(getattr(got, name), getattr(acc, name)), (workers, name)

@@ -20,6 +20,7 @@ times:
 
 from __future__ import annotations
 
+import functools
 import math
 from itertools import combinations
 
@@ -190,17 +191,40 @@ class PlaneSums:
         self.rgb.add_(csum.mul_(w[:, None]).sum(0))
 
     @staticmethod
-    def total(parts: list) -> "PlaneSums":
-        """The sums of several workers' parts, on a common reference (best planes merged)."""
+    def total(parts: list, workers: int = 1) -> "PlaneSums":
+        """The sums of several workers' parts, on a common reference (best planes merged), into the
+        first part; bands of rows are jobs for up to `workers` threads (`threads.run_jobs`)."""
+        from fadiv_cli.models.classic.threads import run_jobs
+
         acc = parts[0]
-        for p in parts[1:]:
-            better = (p.best > acc.best) | ((p.best == acc.best) & (p.arg < acc.arg))
-            acc.best, acc.arg = torch.where(better, p.best, acc.best), torch.where(better, p.arg, acc.arg)
-            acc.rebase(p.ref)
-            p.rebase(acc.ref)
-            for a in ("sum", "cnt", "rgb"):
-                getattr(acc, a).add_(getattr(p, a))
+        if len(parts) > 1:
+            h = acc.best.shape[0]
+            step = max(8, -(-h // (2 * workers)))
+            run_jobs([functools.partial(_merge_rows, parts, slice(y, min(h, y + step))) for y in range(0, h, step)],
+                     workers)
         return acc
+
+
+def _merge_rows(parts: list, rows: slice) -> None:
+    """`PlaneSums.total` of the image rows `rows`, in place in parts[0]: each later part's best
+    planes merged (the greater logit; the first plane of equal ones), both parts rescaled to the
+    greater reference, the sums added."""
+    acc = parts[0]
+    for p in parts[1:]:
+        ab, aa, pb, pa = acc.best[rows], acc.arg[rows], p.best[rows], p.arg[rows]
+        better = (pb > ab) | ((pb == ab) & (pa < aa))
+        ab.copy_(torch.where(better, pb, ab))
+        aa.copy_(torch.where(better, pa, aa))
+        new = torch.maximum(acc.ref[rows], p.ref[rows])
+        for part in (acc, p):
+            f = exp_cut((part.ref[rows] - new).clamp_(min=-41.0))  # weights below e^-40 of the best are cut
+            part.sum[rows].mul_(f)
+            part.cnt[rows].mul_(f)
+            part.rgb[:, rows].mul_(f)
+            part.ref[rows] = new
+        for a in ("sum", "cnt"):
+            getattr(acc, a)[rows].add_(getattr(p, a)[rows])
+        acc.rgb[:, rows].add_(p.rgb[:, rows])
 
 
 def fold_chunk(cfg: ClassicConfig, vol: torch.Tensor, out: torch.Tensor, d0: int, rng, view_w, sums: PlaneSums,

@@ -278,7 +278,7 @@ class ClassicRenderer(PlaneSweepRenderer):
             return sums
 
         with single_threaded_ops(len(groups) > 1):
-            sums = PlaneSums.total(run_groups(cost, groups))
+            sums = PlaneSums.total(run_groups(cost, groups), len(groups))
         sampler = sampler_job.result()
         inv_depth = (1.0 / depths).float()
         return _blend_and_finish(cfg, logits, sums, lambda v, planes, u, rows, out: sampler.sample(v, u, rows, out),
