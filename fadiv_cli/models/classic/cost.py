@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import functools
 import math
-from itertools import combinations
 
 import numpy as np
 import torch

@@ -245,9 +245,8 @@ class ClassicRenderer(PlaneSweepRenderer):
                       b: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
         """rgb (3, H, W) and plane index (H, W) of target `cam` from `images` seen by `sources` on
         the planes `depths` (D,), without the PSV (module docstring), on up to `workers` worker
-        threads; bounds: None, or a future
-        (`threads.in_background`) of None or the targets' plane bounds (B, 2, h, w) at the cost's
-        resolution, this target's being [b]."""
+        threads; bounds: None, or a future (`threads.in_background`) of None or the targets' plane
+        bounds (B, 2, h, w) at the cost's resolution, this target's being [b]."""
         from fadiv_cli.psv import PixelPlaneSampler, plane_warper
 
         cfg = self.config
@@ -289,8 +288,8 @@ class ClassicRenderer(PlaneSweepRenderer):
 def _blend_and_finish(cfg, logits, sums, sample, view_w, rng_s, workers: int, H: int, W: int, inv_depth, colour_at_):
     """rgb (3, H, W) and plane index (H, W) from the cost's logits (D, h, w) and their sums over all
     planes `sums` (`cost.PlaneSums`): the soft-argmin over the planes around each pixel's best one
-    at full resolution (`colour.window_blend`, bands of image rows dealt to the workers, the
-    all-plane part made beside them), whose
+    at full resolution (`colour.window_blend`, bands of image rows taken by whichever worker is
+    free, the all-plane part made beside the window's planes), whose
     coarse part is moved towards the soft-argmin over all planes at the cost's resolution by the
     share of the weight outside those planes (`cost.window_share`: a pixel whose planes agree keeps
     its sharp colour, one whose weight is spread over many takes the blend of all planes, with the
