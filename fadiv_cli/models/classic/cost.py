@@ -161,14 +161,15 @@ class PlaneSums:
         self.ref, self.sum, self.cnt = torch.full((h, w), self.NONE), torch.zeros(h, w), torch.zeros(h, w)
         self.rgb = torch.zeros(3, h, w)
 
-    def rebase(self, best: torch.Tensor) -> None:
-        """Raise the reference to max(ref, best) (h, w), rescaling the sums."""
-        new = torch.maximum(self.ref, best)
-        f = exp_cut((self.ref - new).clamp_(min=-41.0))  # weights below e^-40 of the best are cut
+    def rebase(self, best: torch.Tensor, rows: slice = slice(None)) -> None:
+        """Raise the reference of the image rows `rows` to max(ref, best) (best: those rows),
+        rescaling their sums."""
+        new = torch.maximum(self.ref[rows], best)
+        f = exp_cut((self.ref[rows] - new).clamp_(min=-41.0))  # weights below e^-40 of the best are cut
         for t in (self.sum, self.cnt):
-            t.mul_(f)
-        self.rgb.mul_(f)
-        self.ref = new
+            t[rows].mul_(f)
+        self.rgb[:, rows].mul_(f)
+        self.ref[rows] = new
 
     def add(self, lg: torch.Tensor, d0: int, vol: torch.Tensor, view_w: list) -> None:
         """Fold in the planes d0..d0+n-1: their logits lg (n, h, w) (-inf: not allowed), warped views
@@ -214,13 +215,8 @@ def _merge_rows(parts: list, rows: slice) -> None:
         better = (pb > ab) | ((pb == ab) & (pa < aa))
         ab.copy_(torch.where(better, pb, ab))
         aa.copy_(torch.where(better, pa, aa))
-        new = torch.maximum(acc.ref[rows], p.ref[rows])
-        for part in (acc, p):
-            f = exp_cut((part.ref[rows] - new).clamp_(min=-41.0))  # weights below e^-40 of the best are cut
-            part.sum[rows].mul_(f)
-            part.cnt[rows].mul_(f)
-            part.rgb[:, rows].mul_(f)
-            part.ref[rows] = new
+        acc.rebase(p.ref[rows], rows)
+        p.rebase(acc.ref[rows], rows)
         for a in ("sum", "cnt"):
             getattr(acc, a)[rows].add_(getattr(p, a)[rows])
         acc.rgb[:, rows].add_(p.rgb[:, rows])
