@@ -320,10 +320,12 @@ class PixelPlaneSampler:
         # edges; within half a pixel of the corners a little less), as in `PlaneWarper.warp_rgba`
         self.rgba = padded_rgba(images.detach().to(torch.float32).cpu().numpy())
 
-    def sample(self, v: int, inv_depth: torch.Tensor, rows: slice, out: np.ndarray) -> torch.Tensor:
+    def sample(self, v: int, inv_depth: torch.Tensor, rows: slice, out: np.ndarray,
+               valid: np.ndarray | None = None) -> torch.Tensor:
         """View v's colours at target rows `rows` on the planes of inverse depths inv_depth (h, W)
-        into out (3, h, W) float32, and their validity (h, W) float32 (0 or 1), returned. The
-        colours are not zeroed where they are invalid (finite there: a caller weighs them by it)."""
+        into out (3, h, W) float32, and their validity (h, W) float32 (0 or 1), returned (written
+        into `valid` (h, W) float32, contiguous, when given). The colours are not zeroed where they
+        are invalid (finite there: a caller weighs them by it)."""
         import cv2
 
         q = torch.addcmul(self.base[v, :, rows], self.b[v][:, None, None], inv_depth)  # (3, h, W)
@@ -334,7 +336,7 @@ class PixelPlaneSampler:
         x, y = q[0].div_(z).add_(1.0), q[1].div_(z).add_(1.0)  # in the padded image
         tmp = np.empty(x.shape + (4,), np.float32)  # per call: callers sample on several threads
         cv2.remap(self.rgba[v], x.numpy(), y.numpy(), cv2.INTER_LINEAR, dst=tmp, borderMode=cv2.BORDER_CONSTANT)
-        alpha = np.empty(x.shape, np.float32)
+        alpha = np.empty(x.shape, np.float32) if valid is None else valid
         cv2.mixChannels([tmp], [out[0], out[1], out[2], alpha], [0, 0, 1, 1, 2, 2, 3, 3])
         cv2.threshold(alpha, _BELOW_HALF, 1.0, cv2.THRESH_BINARY, dst=alpha)  # >= 1/2: 1, else 0
         valid = torch.from_numpy(alpha)

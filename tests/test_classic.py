@@ -514,6 +514,42 @@ def test_online_soft_argmin_matches_the_softmax_over_all_planes():
     assert acc.ref[0, 0] == PlaneSums.NONE and float(acc.sum[0, 0]) == 0.0
 
 
+def test_one_plane_chunks_fold_as_the_general_path():
+    """`PlaneSums.add` of one-plane chunks (the 1080p costs' path: no max or sums over the plane)
+    gives the same floats as a two-plane chunk whose second plane is closed (-inf)."""
+    from fadiv_cli.models.classic.cost import PlaneSums
+
+    g = torch.Generator().manual_seed(5)
+    D, H, W = 6, 5, 9
+    logits = -torch.rand(D, H, W, generator=g) * 80
+    logits[2, :2] = -torch.inf
+    vols = torch.rand(2, D, 4, H, W, generator=g)
+    vols[:, :, 3] = (vols[:, :, 3] > 0.3).float()
+    one, two = PlaneSums(H, W), PlaneSums(H, W)
+    for d in range(D):
+        one.add(logits[d:d + 1].clone(), d, vols[:, d:d + 1], [0.7, 1.3])
+        closed = torch.cat([logits[d:d + 1], torch.full((1, H, W), -torch.inf)])
+        two.add(closed, d, torch.cat([vols[:, d:d + 1], vols[:, d:d + 1]], dim=1), [0.7, 1.3])
+    for name in ("best", "arg", "ref", "sum", "cnt", "rgb"):
+        assert torch.equal(getattr(one, name), getattr(two, name)), name
+    assert bool((one.sum > 0).all())
+
+
+def test_two_view_pixel_errors_match_the_pairs_sum():
+    """`colour.pixel_errors` of two views (one pair, no pair count) gives the floats of the general
+    sum over pairs: the same two views beside a third that sees nothing."""
+    from fadiv_cli.models.classic.colour import pixel_errors
+
+    g = torch.Generator().manual_seed(9)
+    K, r, W = 3, 4, 6
+    c = torch.rand(K, 3, 3, r, W, generator=g)
+    valid = (torch.rand(K, 3, r, W, generator=g) > 0.3).float()
+    valid[:, 2] = 0.0
+    two = pixel_errors(c[:, :2].contiguous(), valid[:, :2].contiguous(), 0.3)
+    assert torch.equal(two, pixel_errors(c, valid, 0.3))
+    assert bool((two > 0).any()) and bool((two[valid[:, 0] * valid[:, 1] == 0] == 0).all())
+
+
 def test_plane_warper_gives_the_planes_of_the_sweep():
     from fadiv_cli.psv import plane_warper
 

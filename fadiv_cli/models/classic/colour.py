@@ -265,17 +265,20 @@ def enlarge(x: torch.Tensor, H: int, W: int) -> torch.Tensor:
 def window_colours(planes, u, lg, rows: slice, sample, V: int):
     """The views' colours (K, V, 3, r, W) and validity (K, V, r, W) at the `window_jobs` planes (inverse
     depths u (K, H, W)) of the image rows `rows`, where some pixel has a logit lg (K, H, W);
-    `sample(v, plane numbers (r, W), inverse depths (r, W), rows, out (3, r, W))` gives view v's."""
+    `sample(v, plane numbers (r, W), inverse depths (r, W), rows, out (3, r, W), valid (r, W))` writes
+    view v's (numpy float32 arrays)."""
     K, _, W = u.shape
     r = rows.stop - rows.start
-    cols = np.zeros((K, V, 3, r, W), np.float32)
-    valid = torch.zeros(K, V, r, W)
+    cols = np.empty((K, V, 3, r, W), np.float32)  # zeroed only where not sampled
+    valid = np.empty((K, V, r, W), np.float32)
     for k in range(K):
         if not bool(torch.isfinite(lg[k, rows]).any()):
+            cols[k] = 0.0
+            valid[k] = 0.0
             continue
         for v in range(V):
-            valid[k, v] = sample(v, planes[k, rows], u[k, rows], rows, cols[k, v])
-    return torch.from_numpy(cols), valid
+            sample(v, planes[k, rows], u[k, rows], rows, cols[k, v], valid[k, v])
+    return torch.from_numpy(cols), torch.from_numpy(valid)
 
 
 def pixel_errors(c: torch.Tensor, valid: torch.Tensor, brightness_floor: float) -> torch.Tensor:
@@ -283,8 +286,12 @@ def pixel_errors(c: torch.Tensor, valid: torch.Tensor, brightness_floor: float) 
     the pairs that see it, normalised as the cost's, 0 where none does) from their colours
     c (K, V, 3, r, W) and validity valid (K, V, r, W)."""
     K, V, r, W = valid.shape
-    err, npair = torch.zeros(K, r, W), torch.zeros(K, r, W)
     t, e, bright = torch.empty(K, 3, r, W), torch.empty(K, r, W), torch.empty(K, r, W)
+    if V == 2:  # one pair, its validity 0 or 1 (at most 1): the same floats without the pair count
+        channel_sum(torch.sub(c[:, 0], c[:, 1], out=t).abs_(), e)
+        channel_sum(torch.add(c[:, 0], c[:, 1], out=t), bright).mul_(1.0 / 6.0).add_(brightness_floor)
+        return e.div_(bright).mul_(valid[:, 0] * valid[:, 1])
+    err, npair = torch.zeros(K, r, W), torch.zeros(K, r, W)
     for i in range(V):
         for j in range(i + 1, V):
             m = valid[:, i] * valid[:, j]

@@ -175,9 +175,16 @@ class PlaneSums:
         """Fold in the planes d0..d0+n-1: their logits lg (n, h, w) (-inf: not allowed), warped views
         vol (V, n, 4, h, w) (colour and validity; the colour is weighed by the validity, so it
         need not be zeroed where invalid)."""
-        val, idx = lg.max(dim=0)
-        better = val > self.best
-        self.best, self.arg = torch.where(better, val, self.best), torch.where(better, idx + d0, self.arg)
+        one = lg.shape[0] == 1  # (the planes of a 1080p frame's costs come one at a time)
+        if one:  # the same sums without the max over one plane and the sums over it (copies)
+            val = lg[0]
+            better = val > self.best
+            self.best = torch.where(better, val, self.best)
+            self.arg.masked_fill_(better, d0)
+        else:
+            val, idx = lg.max(dim=0)
+            better = val > self.best
+            self.best, self.arg = torch.where(better, val, self.best), torch.where(better, idx + d0, self.arg)
         self.rebase(val)
         w = exp_cut((lg - self.ref).clamp_(min=-41.0))  # (n, h, w)
         count = vol[0, :, 3] * view_w[0]  # (n, h, w)
@@ -186,9 +193,14 @@ class PlaneSums:
             m = vol[v, :, 3] * view_w[v]
             count.add_(m)
             csum.addcmul_(vol[v, :, :3], m[:, None])
-        self.sum.add_(w.sum(0))
-        self.cnt.add_(count.mul_(w).sum(0))  # in place: no (n, 3, h, w) temporary
-        self.rgb.add_(csum.mul_(w[:, None]).sum(0))
+        if one:
+            self.sum.add_(w[0])
+            self.cnt.add_(count[0].mul_(w[0]))
+            self.rgb.add_(csum[0].mul_(w))
+        else:
+            self.sum.add_(w.sum(0))
+            self.cnt.add_(count.mul_(w).sum(0))  # in place: no (n, 3, h, w) temporary
+            self.rgb.add_(csum.mul_(w[:, None]).sum(0))
 
     @staticmethod
     def total(parts: list, workers: int = 1) -> "PlaneSums":

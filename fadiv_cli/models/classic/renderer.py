@@ -231,10 +231,10 @@ class ClassicRenderer(PlaneSweepRenderer):
                 fold_chunk(cfg, small, logits[d0:d1], d0, rng_s, view_w, sums, sc)
             return sums
 
-        def sample(v, planes, inv_depth, rows, out):
+        def sample(v, planes, inv_depth, rows, out, valid):
             p = planes.long()
             out[:] = vol[v, :, :, rows].gather(0, p[None, None].expand(1, 3, *p.shape))[0].numpy()
-            return val[v, :, 0, rows].gather(0, p[None])[0]
+            valid[:] = val[v, :, 0, rows].gather(0, p[None])[0].numpy()
 
         with single_threaded_ops(len(groups) > 1):
             sums = PlaneSums.total(run_groups(cost, groups))
@@ -280,8 +280,11 @@ class ClassicRenderer(PlaneSweepRenderer):
             sums = PlaneSums.total(run_groups(cost, groups), len(groups))
         sampler = sampler_job.result()
         inv_depth = (1.0 / depths).float()
-        return _blend_and_finish(cfg, logits, sums, lambda v, planes, u, rows, out: sampler.sample(v, u, rows, out),
-                                 view_w, rng_s, len(groups), cam.height, cam.width, inv_depth,
+
+        def sample(v, planes, u, rows, out, valid):
+            sampler.sample(v, u, rows, out, valid)
+
+        return _blend_and_finish(cfg, logits, sums, sample, view_w, rng_s, len(groups), cam.height, cam.width, inv_depth,
                                  lambda index, where: colour_at_sampled(sampler, inv_depth, index, where))
 
 
@@ -294,8 +297,8 @@ def _blend_and_finish(cfg, logits, sums, sample, view_w, rng_s, workers: int, H:
     share of the weight outside those planes (`cost.window_share`: a pixel whose planes agree keeps
     its sharp colour, one whose weight is spread over many takes the blend of all planes, with the
     window's detail), then `colour.finish`.
-    `sample(v, plane numbers (r, W) float, inverse depths (r, W), rows, out (3, r, W))` gives view v's
-    colours and validity there; `colour_at_` is `finish`'s; inv_depth (D,) the planes'; rng_s None
+    `sample(v, plane numbers (r, W) float, inverse depths (r, W), rows, out (3, r, W), valid (r, W))`
+    writes view v's colours and validity there (`colour.window_colours`); `colour_at_` is `finish`'s; inv_depth (D,) the planes'; rng_s None
     or the pixels' plane bounds (2, h, w) at the cost's resolution."""
     D, h, w = logits.shape
     (planes, u, lg), window_planes = window_jobs(logits, sums.arg, rng_s, cfg.colour_reach, H, W, inv_depth)
