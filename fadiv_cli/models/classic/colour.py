@@ -248,8 +248,10 @@ def _window_plane(logits, arg, rng, o: int, inv_depth, planes, u, lg) -> None:
     cv2.resize(logits.gather(0, p[None])[0].float().numpy(), (W, H), dst=lg.numpy(), interpolation=cv2.INTER_LINEAR)
     cv2.resize(p.float().numpy(), (W, H), dst=planes.numpy(), interpolation=cv2.INTER_NEAREST)
     cv2.resize(inv_depth[p].float().numpy(), (W, H), dst=u.numpy(), interpolation=cv2.INTER_NEAREST)
-    near_inside = cv2.resize(inside.float().numpy(), (W, H), interpolation=cv2.INTER_NEAREST)
-    lg.masked_fill_((torch.from_numpy(near_inside) < 0.5) | (lg <= -0.5e4), -torch.inf)
+    # the nearest small pixel's test, enlarged as bytes (a bool is a 0 / 1 byte): a quarter of a float map
+    outside = torch.from_numpy(cv2.resize(inside.numpy().view(np.uint8), (W, H), interpolation=cv2.INTER_NEAREST))
+    outside = outside.view(torch.bool).logical_not_()
+    lg.masked_fill_(outside.logical_or_(lg <= -0.5e4), -torch.inf)
 
 
 def enlarge(x: torch.Tensor, H: int, W: int) -> torch.Tensor:
