@@ -24,6 +24,7 @@ Backends:
 
 from __future__ import annotations
 
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -173,16 +174,16 @@ class PlaneWarper:
         homs: (B, V, D, 3, 3) `plane_homographies` of B targets of size (W, H).
     """
 
-    def __init__(self, images: torch.Tensor, homs: torch.Tensor, W: int, H: int):
+    def __init__(self, images: torch.Tensor, homs: torch.Tensor, W: int, H: int, layout: "SourceLayout | None" = None):
         self.homs, self.W, self.H = homs, W, H
-        src = images.detach().to(torch.float32).contiguous().numpy()  # (V, 3, H_in, W_in)
-        self.ones = np.ones(src.shape[-2:], np.float32)
+        self.ones = np.ones(images.shape[-2:], np.float32)
         # One border pixel repeated around each channel: inside the valid interval the samples then
         # match BORDER_REPLICATE exactly, while cv2 takes its fast path (BORDER_CONSTANT) for the
         # pixels that fall outside; BORDER_REPLICATE itself is several times slower there.
-        self.padded = np.pad(src, ((0, 0), (0, 0), (1, 1), (1, 1)), mode="edge")  # (V, 3, H_in + 2, W_in + 2)
+        layout = layout if layout is not None else SourceLayout(images)
+        self.padded = layout.padded  # (V, 3, H_in + 2, W_in + 2)
+        self._layout = layout  # its `rgba` (the padded channels and a mask) made on first use, for `warp_rgba`
         self.Ms = self.homs.numpy()
-        self._rgba = None  # (V, H_in + 2, W_in + 2, 4): the padded channels and a mask, for `warp_rgba`
         self.behind = _behind_planes(self.homs, self.W, self.H).numpy()
 
     def warp_mask(self, b: int, v: int, d: int, mask: np.ndarray) -> None:
@@ -225,9 +226,7 @@ class PlaneWarper:
 
     def rgba_layout(self) -> np.ndarray:
         """(V, H_in + 2, W_in + 2, 4): the padded channels and a mask, for `warp_rgba` (made on first use)."""
-        if self._rgba is None:
-            self._rgba = padded_rgba(self.padded, padded=True)
-        return self._rgba
+        return self._layout.rgba
 
     def warp_rgba(self, d0: int, d1: int, out: np.ndarray, b: int = 0, soft: bool = False,
                   zero_invalid: bool = True) -> None:
@@ -251,7 +250,7 @@ class PlaneWarper:
         for v in range(out.shape[0]):
             for i, d in enumerate(range(d0, d1)):
                 M = self.Ms[b, v, d]
-                cv2.warpPerspective(self._rgba[v], _PADDED_FROM_SRC @ M, (self.W, self.H), dst=tmp,
+                cv2.warpPerspective(self._layout.rgba[v], _PADDED_FROM_SRC @ M, (self.W, self.H), dst=tmp,
                                    flags=_LINEAR, borderMode=cv2.BORDER_CONSTANT)
                 alpha = out[v, i, 3]
                 cv2.mixChannels([tmp], [out[v, i, 0], out[v, i, 1], out[v, i, 2], alpha], [0, 0, 1, 1, 2, 2, 3, 3])
@@ -265,18 +264,83 @@ class PlaneWarper:
 
 
 def plane_warper(images: torch.Tensor, sources: list[Camera], target: Camera, depths: torch.Tensor,
-                 scale: int = 1) -> PlaneWarper:
+                 scale: int = 1, layouts: "SourceLayouts | None" = None) -> PlaneWarper:
     """The `PlaneWarper` of one target camera (arguments as `plane_sweep`'s, images on the CPU).
 
     With `scale` s > 1 the warps are those of the images and the target shrunk s times (area
     average; sizes rounded up, cameras `Camera.scaled`): the planes of a PSV at 1/s resolution for
-    s^2 times less work than shrinking the full-resolution warps.
+    s^2 times less work than shrinking the full-resolution warps. `layouts`: these images'
+    `SourceLayouts`, made once for all the targets of a render (else made here).
     """
     _check_inputs(images, sources, [target], depths)
+    layouts = layouts if layouts is not None else SourceLayouts(images, sources)
+    images, sources, layout = layouts.at(scale)
     if scale > 1:
-        images, sources = shrink_views(images, sources, scale)
         target = target.scaled(-(-target.width // scale), -(-target.height // scale))
-    return PlaneWarper(images, plane_homographies(sources, [target], depths), target.width, target.height)
+    return PlaneWarper(images, plane_homographies(sources, [target], depths), target.width, target.height, layout)
+
+
+class SourceLayout:
+    """The input images (V, 3, H, W) float32 on the CPU laid out for the cv2 warps, each made on
+    first use: `padded` (V, 3, H + 2, W + 2), the channels with their border pixel repeated once
+    around; `rgba` (V, H + 2, W + 2, 4), those channels interleaved with a mask that is 1 on the
+    image and 0 on that border (`padded_rgba`). The same for every target camera."""
+
+    def __init__(self, images: torch.Tensor):
+        self._src = images.detach().to(torch.float32).contiguous().cpu().numpy()
+        self._padded = self._rgba = None
+        self._lock = threading.Lock()
+
+    @property
+    def padded(self) -> np.ndarray:
+        with self._lock:
+            if self._padded is None:
+                self._padded = np.pad(self._src, ((0, 0), (0, 0), (1, 1), (1, 1)), mode="edge")
+            return self._padded
+
+    @property
+    def rgba(self) -> np.ndarray:
+        with self._lock:
+            if self._rgba is None:
+                self._rgba = padded_rgba(self._src)
+            return self._rgba
+
+
+class SourceLayouts:
+    """What the warps of any target need of the input images (V, 3, H, W) seen by `sources`, made
+    once per render instead of once per frame: at each scale s the images shrunk s times
+    (`shrink_views`), their cameras and their `SourceLayout` (`at(s)`), each made on first use.
+
+    `matches(images, sources)`: whether these are the layouts of `images` (the same tensor, not
+    written since) and `sources` (the same camera objects), the test a caller that keeps them
+    across calls makes before each use."""
+
+    def __init__(self, images: torch.Tensor, sources: list[Camera]):
+        self.images, self.sources, self.version = images, list(sources), _version(images)
+        self._at: dict[int, tuple] = {}
+        self._lock = threading.Lock()  # the frame's sampler takes its layout on a thread of its own
+
+    def matches(self, images: torch.Tensor, sources: list[Camera]) -> bool:
+        return (images is self.images and self.version is not None and _version(images) == self.version
+                and len(sources) == len(self.sources) and all(a is b for a, b in zip(sources, self.sources)))
+
+    def at(self, scale: int) -> tuple[torch.Tensor, list[Camera], SourceLayout]:
+        """(images (V, 3, h, w) shrunk `scale` times, their cameras, their `SourceLayout`)."""
+        with self._lock:
+            if scale not in self._at:
+                images, sources = ((self.images, self.sources) if scale <= 1
+                                   else shrink_views(self.images, self.sources, scale))
+                self._at[scale] = (images, sources, SourceLayout(images))
+            return self._at[scale]
+
+
+def _version(t: torch.Tensor) -> int | None:
+    """The tensor's version counter (it counts in-place writes), None for one that has none (an
+    inference tensor)."""
+    try:
+        return t._version
+    except RuntimeError:
+        return None
 
 
 def shrink_views(images: torch.Tensor, sources: list[Camera], scale: int) -> tuple[torch.Tensor, list[Camera]]:
@@ -299,10 +363,12 @@ class PixelPlaneSampler:
     the module docstring: the samples of `warp_plane` at that plane (to cv2's 1/32 px rounding).
 
     Args:
-        images: (V, 3, H_in, W_in) on the CPU; sources: their cameras; target: the target camera.
+        images: (V, 3, H_in, W_in) on the CPU; sources: their cameras; target: the target camera;
+        layouts: these images' `SourceLayouts` (made once per render), or None.
     """
 
-    def __init__(self, images: torch.Tensor, sources: list[Camera], target: Camera):
+    def __init__(self, images: torch.Tensor, sources: list[Camera], target: Camera,
+                 layouts: SourceLayouts | None = None):
         Ks, Rs, ts = stack_cameras(sources)
         Kt, Rt, tt = stack_cameras([target])
         Hm, b = plane_homography_terms(Ks, Rs, ts, Kt, Rt, tt)  # (V, 3, 3), (V, 3)
@@ -318,7 +384,7 @@ class PixelPlaneSampler:
         # the channels with one border pixel repeated, and a mask, 1 on the image and 0 on that
         # border: bilinear samples of it are 1/2 or more exactly in the valid interval (along the
         # edges; within half a pixel of the corners a little less), as in `PlaneWarper.warp_rgba`
-        self.rgba = padded_rgba(images.detach().to(torch.float32).cpu().numpy())
+        self.rgba = (layouts.at(1)[2] if layouts is not None else SourceLayout(images)).rgba
 
     def sample(self, v: int, inv_depth: torch.Tensor, rows: slice, out: np.ndarray,
                valid: np.ndarray | None = None) -> torch.Tensor:

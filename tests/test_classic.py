@@ -436,6 +436,31 @@ def test_plan_on_worker_threads_matches_one_thread():
     assert torch.equal(a.depths, b.depths) and torch.equal(a.points, b.points)
 
 
+def test_a_placement_keeps_the_inputs_layouts_for_its_frames():
+    """The inputs' warp layouts (`psv.SourceLayouts`) are made on a placement's first frame and
+    reused by its later ones: the same frames bit for bit as each frame rendered with a fresh
+    placement; made again for other images, or for the same tensor written in place."""
+    inputs = [two_plane_camera(0.0), two_plane_camera(0.4)]
+    imgs = torch.stack([render_two_planes(c) for c in inputs])
+    tgts = [two_plane_camera(0.1), two_plane_camera(0.3)]
+    model = ClassicRenderer(num_planes=24, window=11, threads=2)
+    given = plane_depths(2.5, 12.0, 24)
+    kept = model.place_planes(imgs, inputs, tgts, given)
+    for tgt in tgts:
+        a = model.render(imgs, inputs, [tgt], kept.depths, kept)
+        b = model.render(imgs, inputs, [tgt], kept.depths, model.place_planes(imgs, inputs, tgts, given))
+        assert torch.equal(a["rgb"], b["rgb"]) and torch.equal(a["plane_index"], b["plane_index"])
+    layouts = kept.source_layouts(imgs, inputs)
+    assert kept.source_layouts(imgs, inputs) is layouts
+    assert kept.source_layouts(imgs.clone(), inputs) is not layouts
+    darker = imgs.clone()
+    model.render(darker, inputs, tgts[:1], kept.depths, kept)  # its layouts made
+    darker.mul_(0.5)  # written in place: they are made again
+    a = model.render(darker, inputs, tgts[:1], kept.depths, kept)
+    b = model.render(darker, inputs, tgts[:1], kept.depths, model.place_planes(imgs, inputs, tgts, given))
+    assert torch.equal(a["rgb"], b["rgb"])
+
+
 def _three_view_scene():
     inputs = [two_plane_camera(0.0), two_plane_camera(0.25), two_plane_camera(0.5)]
     return inputs, torch.stack([render_two_planes(c) for c in inputs])

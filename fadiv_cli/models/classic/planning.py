@@ -12,7 +12,7 @@ points, kept with the planes, also bound every pixel's planes (`bounds.depth_pri
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from itertools import combinations
 
 import numpy as np
@@ -34,11 +34,25 @@ class PlanePlacement:
         points: (N, 4) float64 world points the planes were placed by, the fourth column 1 for
             an ambiguous match and 0 for a checked one (`bounds.depth_prior`); None: no plan.
         config: the settings the plan was made with; its `prior*` ones bound the pixels' planes.
+
+    It also keeps the inputs' layouts for the warps of its frames (`source_layouts`).
     """
 
     depths: torch.Tensor
     points: torch.Tensor | None
     config: ClassicConfig
+    _layouts: list = field(default_factory=list, repr=False)
+
+    def source_layouts(self, images: torch.Tensor, sources: list):
+        """The `fadiv_cli.psv.SourceLayouts` of `images` (V, 3, H, W) on the CPU seen by `sources`:
+        made on the first call of a render and kept with the placement for its later frames (the
+        same frames as made anew: the layouts depend on the inputs alone, and are made again for
+        other inputs or when the images were written since)."""
+        from fadiv_cli.psv import SourceLayouts
+
+        if not (self._layouts and self._layouts[0].matches(images, sources)):
+            self._layouts[:] = [SourceLayouts(images, sources)]
+        return self._layouts[0]
 
     def bounds(self, targets: list, size: tuple[int, int] | None = None) -> torch.Tensor | None:
         """Allowed planes per pixel (B, 2, H, W) int64 [first, last] of the B `targets` (all of one

@@ -134,15 +134,18 @@ class ClassicRenderer(PlaneSweepRenderer):
         """
         if images.device.type != "cpu" or images.requires_grad:
             return self.render_psv(images, sources, targets, depths, placement)
+        from fadiv_cli.psv import SourceLayouts
+
         s = self.config.cost_scale  # the bounds are read at the cost's resolution only
         size = (-(-targets[0].height // s), -(-targets[0].width // s))
         # the bounds made beside the first warps' set-up
         bounds = None if placement is None else in_background(self._bounds, targets, depths, placement, size)
         workers = max(1, self.config.threads or torch.get_num_threads())
+        layouts = SourceLayouts(images, sources) if placement is None else placement.source_layouts(images, sources)
         # the workers are the parallelism: this thread's own ops stay on one thread, or the OpenMP
         # threads they wake spin after each (libgomp's default wait) on the cores the workers need
         with torch.inference_mode(), single_threaded_ops(workers > 1):
-            outs = [self._render_fused(images, sources, cam, depths.cpu(), workers, bounds, b)
+            outs = [self._render_fused(images, sources, cam, depths.cpu(), workers, bounds, b, layouts)
                     for b, cam in enumerate(targets)]
         return {"rgb": torch.stack([o[0] for o in outs]), "masks": None,
                 "plane_index": torch.stack([o[1] for o in outs])}
@@ -242,17 +245,19 @@ class ClassicRenderer(PlaneSweepRenderer):
                                  lambda index, where: colour_at(vol, val, index, where))
 
     def _render_fused(self, images, sources, cam, depths, workers: int, bounds=None,
-                      b: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+                      b: int = 0, layouts=None) -> tuple[torch.Tensor, torch.Tensor]:
         """rgb (3, H, W) and plane index (H, W) of target `cam` from `images` seen by `sources` on
         the planes `depths` (D,), without the PSV (module docstring), on up to `workers` worker
         threads; bounds: None, or a future (`threads.in_background`) of None or the targets' plane
-        bounds (B, 2, h, w) at the cost's resolution, this target's being [b]."""
-        from fadiv_cli.psv import PixelPlaneSampler, plane_warper
+        bounds (B, 2, h, w) at the cost's resolution, this target's being [b]; layouts: the inputs'
+        `fadiv_cli.psv.SourceLayouts` (None: made here)."""
+        from fadiv_cli.psv import PixelPlaneSampler, SourceLayouts, plane_warper
 
         cfg = self.config
         V, D = len(sources), int(depths.shape[0])
-        sampler_job = in_background(PixelPlaneSampler, images, sources, cam)  # needed after the costs
-        warper = plane_warper(images, sources, cam, depths, scale=cfg.cost_scale)
+        layouts = layouts if layouts is not None else SourceLayouts(images, sources)
+        sampler_job = in_background(PixelPlaneSampler, images, sources, cam, layouts)  # needed after the costs
+        warper = plane_warper(images, sources, cam, depths, scale=cfg.cost_scale, layouts=layouts)
         warper.rgba_layout()  # made once, before the worker threads warp
         h, w = warper.H, warper.W
         rng = None if bounds is None else bounds.result()
