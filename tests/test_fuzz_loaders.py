@@ -25,7 +25,7 @@ from hypothesis import strategies as st
 from conftest import write_tiny_scene
 from scene_writers import (known_cameras, write_colmap, write_llff, write_middlebury, write_nerfstudio,
                            write_realestate)
-from fadiv_cli.errors import FadivError
+from fadiv_cli.errors import FadivError, SceneError
 from fadiv_cli.scenes import load_scene
 from fadiv_cli.trajectories import load_trajectory
 
@@ -293,6 +293,35 @@ def llff_arrays(draw, seed: bytes):
     buf = io.BytesIO()
     np.save(buf, arr)
     return buf.getvalue()
+
+
+LONG = "9" * 5000  # longer than a file name may be (ENAMETOOLONG): the slow fuzz found it in images.txt
+
+
+@pytest.mark.parametrize("name", ["scene.json", "nerfstudio", "colmap-images.txt", "realestate10k"])
+def test_an_image_name_too_long_for_the_file_system_is_a_one_line_error(formats, name):
+    """An image name (or frame timestamp) read from the pose file that the system cannot even look
+    up: a one-line SceneError naming it shortened, not an OSError traceback."""
+    path, seed, obj, dump, target = formats[name]
+    if name == "scene.json":
+        doc = dump({**obj, "views": [{**obj["views"][0], "image": LONG}] + obj["views"][1:]})
+    elif name == "nerfstudio":
+        doc = dump({**obj, "frames": [{**obj["frames"][0], "file_path": LONG}] + obj["frames"][1:]})
+    elif name == "colmap-images.txt":
+        assert b"img01.jpg" in seed
+        doc = seed.replace(b"img01.jpg", LONG.encode(), 1)
+    else:
+        assert b"\n1000 " in seed
+        doc = seed.replace(b"\n1000 ", f"\n{LONG} ".encode(), 1)
+    try:
+        path.write_bytes(doc)
+        with pytest.raises(SceneError) as e:
+            load_scene(target)
+        assert outcome(lambda: load_scene(target)) == "error"
+    finally:
+        path.write_bytes(seed)
+    assert "File name too long" in str(e.value) and "9999...9999" not in str(e.value)
+    assert len(str(e.value)) < 600, str(e.value)
 
 
 @pytest.mark.parametrize("name", LOADERS)

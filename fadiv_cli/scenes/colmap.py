@@ -45,8 +45,8 @@ from fadiv_cli.geometry import Camera
 from fadiv_cli.scenes.base import Scene, View, image_size
 from fadiv_cli.scenes.distortion import distortion_warning as lens_warning
 from fadiv_cli.scenes.middlebury import read_text
-from fadiv_cli.scenes.validate import check_camera, finish_scene, fit_to_image, unique_names
-from fadiv_cli.textio import shorten
+from fadiv_cli.scenes.validate import check_camera, finish_scene, fit_to_image, is_image_file, unique_names
+from fadiv_cli.textio import clip, shorten
 
 # model -> (number of parameters, index of fx, fy (None: = fx), cx, cy)
 MODELS = {
@@ -370,12 +370,13 @@ def load_colmap(model_dir: Path, images: Path | None = None, undistort: bool = T
     warnings: list[str] = []
     undistorted: dict[int, bool] = {}
     for (img_name, R, t, cid, where0), name in zip(entries, names):
-        where = f"{where0} (image {img_name!r})"
+        where = f"{where0} (image {shorten(img_name, 60)})"
         if cid not in cams:
             raise SceneError(f"{where}: camera {cid} is not in {cam_file}: fix CAMERA_ID")
-        img = next((d / img_name for d in folders if (d / img_name).is_file()), None)
+        img = next((d / img_name for d in folders
+                    if is_image_file(d / img_name, img_name, where, "fix the image's name in the model")), None)
         if img is None:
-            raise SceneError(f"{where}: image {img_name} was not found in {', '.join(str(d) for d in folders)}: "
+            raise SceneError(f"{where}: image {clip(img_name, 100)} was not found in {', '.join(str(d) for d in folders)}: "
                              "put the images there or pass the image folder (--frames)")
         c = cams[cid]
         cam = check_camera(Camera.from_lists(c.K, R, t, c.width, c.height), where)

@@ -22,7 +22,7 @@ import torch
 from fadiv_cli.errors import SceneError
 from fadiv_cli.geometry import Camera
 from fadiv_cli.scenes.base import Scene, View, image_size
-from fadiv_cli.scenes.validate import check_camera, finish_scene, fit_to_image
+from fadiv_cli.scenes.validate import check_camera, finish_scene, fit_to_image, is_image_file
 from fadiv_cli.textio import clip, shorten
 
 IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".ppm", ".pgm", ".tif", ".tiff", ".bmp", ".JPG", ".PNG", ".JPEG")
@@ -34,13 +34,9 @@ def find_image(folder: Path, name: str, where: str | None = None) -> Path:
     where = where or "the pose file"
     for base in bases:
         for p in [base / name] + [base / (name + ext) for ext in IMAGE_EXTS]:
-            try:
-                if p.is_file():
-                    return p
-            except OSError as e:  # a name longer than the file system allows, say
-                raise SceneError(f"{where}: image name {shorten(name, 60)} cannot be a file here "
-                                 f"({e.strerror or type(e).__name__}): fix the view's name") from None
-    raise SceneError(f"{where}: image {name!r} was not found in {folder} or its images/ folder: "
+            if is_image_file(p, name, where, "fix the view's name"):
+                return p
+    raise SceneError(f"{where}: image {shorten(name, 60)} was not found in {folder} or its images/ folder: "
                      "put the image there or remove its line")
 
 

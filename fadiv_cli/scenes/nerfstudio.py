@@ -43,7 +43,7 @@ from fadiv_cli.errors import SceneError
 from fadiv_cli.geometry import Camera
 from fadiv_cli.scenes.base import Scene, View, image_size
 from fadiv_cli.scenes.scene_json import read_json
-from fadiv_cli.scenes.validate import check_camera, finish_scene, fit_to_image, unique_names
+from fadiv_cli.scenes.validate import check_camera, finish_scene, fit_to_image, is_image_file, unique_names
 from fadiv_cli.textio import clip, shorten
 
 INTRINSIC_KEYS = ("fl_x", "fl_y", "cx", "cy", "w", "h", "camera_angle_x", "camera_angle_y", "camera_model")
@@ -103,13 +103,14 @@ def is_nerfstudio(data) -> bool:
     return isinstance(data, dict) and isinstance(data.get("frames"), list) and "views" not in data
 
 
-def find_frame_image(folder: Path, file_path: str) -> Path | None:
+def find_frame_image(folder: Path, file_path: str, where: str = "the pose file") -> Path | None:
     p = folder / file_path
-    if p.is_file():
+    fix = "fix the frame's file_path"
+    if is_image_file(p, file_path, where, fix):
         return p
     if not p.suffix:
         for suf in (".png", ".jpg", ".jpeg"):
-            if p.with_suffix(suf).is_file():
+            if is_image_file(p.with_suffix(suf), file_path, where, fix):
                 return p.with_suffix(suf)
     return None
 
@@ -170,9 +171,9 @@ def load_nerfstudio(path: Path, data=None, undistort: bool = True) -> Scene:
     warned = scaled = False
     for i, (fr, name) in enumerate(zip(frames, names)):
         where = f"pose file {path}, frame {i} ({clip(fr['file_path'], 100)})"
-        img = find_frame_image(path.parent, str(fr["file_path"]))
+        img = find_frame_image(path.parent, str(fr["file_path"]), where)
         if img is None:
-            raise SceneError(f"{where}: image {path.parent / fr['file_path']} does not exist: fix file_path "
+            raise SceneError(f"{where}: image {clip(str(path.parent / fr['file_path']), 200)} does not exist: fix file_path "
                              f"(relative to {path.name})")
         iw, ih = image_size(img)
         W, H, fx, fy, cx, cy, dist = _intrinsics({k: fr.get(k, data.get(k)) for k in INTRINSIC_KEYS + DISTORTION_KEYS},

@@ -34,7 +34,7 @@ from fadiv_cli.errors import SceneError
 from fadiv_cli.geometry import Camera
 from fadiv_cli.scenes.base import Scene, View, image_size
 from fadiv_cli.scenes.middlebury import read_text
-from fadiv_cli.scenes.validate import check_camera, finish_scene
+from fadiv_cli.scenes.validate import check_camera, finish_scene, is_image_file
 
 FRAME_SUFFIXES = (".png", ".jpg", ".jpeg", ".PNG", ".JPG", ".JPEG")
 
@@ -120,10 +120,10 @@ def read_realestate(path: Path, error=SceneError) -> tuple[str, list[RealEstateF
     return url, frames
 
 
-def find_frame(folder: Path, timestamp: str) -> Path | None:
+def find_frame(folder: Path, timestamp: str, where: str = "the camera file") -> Path | None:
     for suf in FRAME_SUFFIXES:
         p = folder / (timestamp + suf)
-        if p.is_file():
+        if is_image_file(p, timestamp, where, "fix the frame's timestamp"):
             return p
     return None
 
@@ -138,7 +138,7 @@ def load_realestate(path: Path, frames: Path | None = None) -> Scene:
                          f"as {folder}/<timestamp>.png (or .jpg), or give their folder with --frames")
     views, missing = [], []
     for e in entries:
-        img = find_frame(folder, e.timestamp)
+        img = find_frame(folder, e.timestamp, f"camera file {path}, line {e.lineno}")
         if img is None:
             missing.append(e.timestamp)
             continue

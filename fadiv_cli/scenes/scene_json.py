@@ -24,7 +24,7 @@ import torch
 from fadiv_cli.errors import SceneError
 from fadiv_cli.geometry import Camera
 from fadiv_cli.scenes.base import Scene, View, image_size
-from fadiv_cli.scenes.validate import check_camera, finish_scene, fit_to_image
+from fadiv_cli.scenes.validate import check_camera, finish_scene, fit_to_image, is_image_file
 from fadiv_cli.textio import shorten
 
 VIEW_KEYS = {"name", "image", "K", "R", "t", "width", "height"}
@@ -69,11 +69,12 @@ def _load_view(v, i: int, path: Path) -> View:
     name = v.get("name", Path(v["image"]).stem)
     if not isinstance(name, str) or not name:
         raise SceneError(f"{where}: 'name' must be a non-empty string")
-    where = f"pose file {path}, view {name!r}"
+    where = f"pose file {path}, view {shorten(name, 60)}"
     img = path.parent / v["image"]
-    if img.is_dir():
+    found = is_image_file(img, v["image"], where, "fix the 'image' path")
+    if not found and img.is_dir():
         raise SceneError(f"{where}: image {img} is a folder, not an image file: fix the 'image' path")
-    if not img.is_file():
+    if not found:
         from fadiv_cli.textio import special_kind
 
         kind = special_kind(img)

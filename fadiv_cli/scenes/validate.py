@@ -24,6 +24,17 @@ MIN_FOCAL, MAX_FOCAL = 0.005, 1e4
 MAX_SIZE = 1_000_000  # pixels, per side
 
 
+def is_image_file(p: Path, name: str, where: str, fix: str) -> bool:
+    """`p.is_file()` for the image a pose file names `name`; a path the system cannot even look up
+    (a name longer than the file system allows, say) is a one-line SceneError at `where` ending
+    in `fix`, not a traceback."""
+    try:
+        return p.is_file()
+    except OSError as e:
+        raise SceneError(f"{where}: image name {shorten(name, 60)} cannot be a file here "
+                         f"({e.strerror or type(e).__name__}): {fix}") from None
+
+
 def check_camera(cam: Camera, where: str, error=SceneError) -> Camera:
     """Validate a camera read from a file and return it with R made exactly orthonormal.
 
