@@ -172,6 +172,7 @@ class PlaneWarper:
     Args:
         images: (V, 3, H_in, W_in) RGB in [0, 1] on the CPU, one per source camera.
         homs: (B, V, D, 3, 3) `plane_homographies` of B targets of size (W, H).
+        layout: the images' `SourceLayout` (kept for every target of a render), or None: made here.
     """
 
     def __init__(self, images: torch.Tensor, homs: torch.Tensor, W: int, H: int, layout: "SourceLayout | None" = None):
@@ -245,12 +246,12 @@ class PlaneWarper:
         """
         import cv2
 
-        self.rgba_layout()
+        rgba = self.rgba_layout()
         tmp = np.empty((self.H, self.W, 4), np.float32)
         for v in range(out.shape[0]):
             for i, d in enumerate(range(d0, d1)):
                 M = self.Ms[b, v, d]
-                cv2.warpPerspective(self._layout.rgba[v], _PADDED_FROM_SRC @ M, (self.W, self.H), dst=tmp,
+                cv2.warpPerspective(rgba[v], _PADDED_FROM_SRC @ M, (self.W, self.H), dst=tmp,
                                    flags=_LINEAR, borderMode=cv2.BORDER_CONSTANT)
                 alpha = out[v, i, 3]
                 cv2.mixChannels([tmp], [out[v, i, 0], out[v, i, 1], out[v, i, 2], alpha], [0, 0, 1, 1, 2, 2, 3, 3])
@@ -273,7 +274,7 @@ def plane_warper(images: torch.Tensor, sources: list[Camera], target: Camera, de
     `SourceLayouts`, made once for all the targets of a render (else made here).
     """
     _check_inputs(images, sources, [target], depths)
-    layouts = layouts if layouts is not None else SourceLayouts(images, sources)
+    layouts = SourceLayouts(images, sources) if layouts is None else layouts.check(images, sources)
     images, sources, layout = layouts.at(scale)
     if scale > 1:
         target = target.scaled(-(-target.width // scale), -(-target.height // scale))
@@ -287,23 +288,28 @@ class SourceLayout:
     image and 0 on that border (`padded_rgba`). The same for every target camera."""
 
     def __init__(self, images: torch.Tensor):
-        self._src = images.detach().to(torch.float32).contiguous().cpu().numpy()
+        self._src = images.detach().to(torch.float32).contiguous().cpu().numpy()  # (may share the images' memory)
         self._padded = self._rgba = None
-        self._lock = threading.Lock()
+        self._locks = threading.Lock(), threading.Lock()  # one each: the sampler's thread takes rgba
 
     @property
     def padded(self) -> np.ndarray:
-        with self._lock:
+        with self._locks[0]:
             if self._padded is None:
-                self._padded = np.pad(self._src, ((0, 0), (0, 0), (1, 1), (1, 1)), mode="edge")
+                self._padded = _read_only(np.pad(self._src, ((0, 0), (0, 0), (1, 1), (1, 1)), mode="edge"))
             return self._padded
 
     @property
     def rgba(self) -> np.ndarray:
-        with self._lock:
+        with self._locks[1]:
             if self._rgba is None:
-                self._rgba = padded_rgba(self._src)
+                self._rgba = _read_only(padded_rgba(self._src))
             return self._rgba
+
+
+def _read_only(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)  # shared by every frame of a render: none may write into it
+    return a
 
 
 class SourceLayouts:
@@ -312,26 +318,45 @@ class SourceLayouts:
     (`shrink_views`), their cameras and their `SourceLayout` (`at(s)`), each made on first use.
 
     `matches(images, sources)`: whether these are the layouts of `images` (the same tensor, not
-    written since) and `sources` (the same camera objects), the test a caller that keeps them
-    across calls makes before each use."""
+    written in place since: its version counter; writes through a numpy view of it or `.data` are
+    not counted, and an inference tensor, which has no counter, never matches) and of cameras
+    equal to `sources` (their values as they were when these were made), the test a caller that
+    keeps them across calls makes before each use."""
 
     def __init__(self, images: torch.Tensor, sources: list[Camera]):
         self.images, self.sources, self.version = images, list(sources), _version(images)
+        self._poses = [_camera_values(c) for c in sources]
         self._at: dict[int, tuple] = {}
         self._lock = threading.Lock()  # the frame's sampler takes its layout on a thread of its own
 
     def matches(self, images: torch.Tensor, sources: list[Camera]) -> bool:
         return (images is self.images and self.version is not None and _version(images) == self.version
-                and len(sources) == len(self.sources) and all(a is b for a, b in zip(sources, self.sources)))
+                and len(sources) == len(self._poses)
+                and all(_same_camera(c, p) for c, p in zip(sources, self._poses)))
 
     def at(self, scale: int) -> tuple[torch.Tensor, list[Camera], SourceLayout]:
         """(images (V, 3, h, w) shrunk `scale` times, their cameras, their `SourceLayout`)."""
         with self._lock:
-            if scale not in self._at:
-                images, sources = ((self.images, self.sources) if scale <= 1
-                                   else shrink_views(self.images, self.sources, scale))
-                self._at[scale] = (images, sources, SourceLayout(images))
-            return self._at[scale]
+            if scale in self._at:
+                return self._at[scale]
+        made = ((self.images, self.sources) if scale <= 1 else shrink_views(self.images, self.sources, scale))
+        with self._lock:  # made outside the lock (the sampler's thread may want another scale meanwhile)
+            return self._at.setdefault(scale, (*made, SourceLayout(made[0])))
+
+    def check(self, images: torch.Tensor, sources: list[Camera]) -> "SourceLayouts":
+        """self, or ValueError unless these are the layouts of `images` and `sources` (`matches`)."""
+        if not self.matches(images, sources):
+            raise ValueError("these source layouts were made for other images or cameras: make them for these")
+        return self
+
+
+def _camera_values(c: Camera) -> tuple:
+    return c.K.clone(), c.R.clone(), c.t.clone(), c.width, c.height
+
+
+def _same_camera(c: Camera, values: tuple) -> bool:
+    K, R, t, w, h = values
+    return c.width == w and c.height == h and torch.equal(c.K, K) and torch.equal(c.R, R) and torch.equal(c.t, t)
 
 
 def _version(t: torch.Tensor) -> int | None:
@@ -384,7 +409,7 @@ class PixelPlaneSampler:
         # the channels with one border pixel repeated, and a mask, 1 on the image and 0 on that
         # border: bilinear samples of it are 1/2 or more exactly in the valid interval (along the
         # edges; within half a pixel of the corners a little less), as in `PlaneWarper.warp_rgba`
-        self.rgba = (layouts.at(1)[2] if layouts is not None else SourceLayout(images)).rgba
+        self.rgba = (SourceLayout(images) if layouts is None else layouts.check(images, sources).at(1)[2]).rgba
 
     def sample(self, v: int, inv_depth: torch.Tensor, rows: slice, out: np.ndarray,
                valid: np.ndarray | None = None) -> torch.Tensor:
@@ -411,22 +436,19 @@ class PixelPlaneSampler:
         return valid
 
 
-def padded_rgba(src: np.ndarray, padded: bool = False) -> np.ndarray:
+def padded_rgba(src: np.ndarray) -> np.ndarray:
     """(V, H + 2, W + 2, 4) float32: the channels of src (V, 3, H, W) float32 with their border
     pixel repeated once around, interleaved, and a mask that is 1 on the image and 0 on that
-    border (given (V, 3, H + 2, W + 2) channels padded so already: `padded` True). Through cv2
-    (copyMakeBorder, merge): 68 -> 41 ms at 1920x1080 against numpy's pad and strided copies."""
+    border. Through cv2 (copyMakeBorder, merge): 68 -> 41 ms at 1920x1080 against numpy's pad and
+    strided copies."""
     import cv2
 
     V, _, h, w = src.shape
-    if padded:
-        h, w = h - 2, w - 2
     rgba = np.empty((V, h + 2, w + 2, 4), np.float32)
     alpha = np.zeros((h + 2, w + 2), np.float32)
     alpha[1:-1, 1:-1] = 1.0
     for v in range(V):
-        planes = [np.ascontiguousarray(c) if padded else
-                  cv2.copyMakeBorder(np.ascontiguousarray(c), 1, 1, 1, 1, cv2.BORDER_REPLICATE) for c in src[v]]
+        planes = [cv2.copyMakeBorder(np.ascontiguousarray(c), 1, 1, 1, 1, cv2.BORDER_REPLICATE) for c in src[v]]
         rgba[v] = cv2.merge(planes + [alpha])
     return rgba
 

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import math
+import pickle
 from pathlib import Path
 
 import numpy as np
@@ -446,13 +449,22 @@ def test_a_placement_keeps_the_inputs_layouts_for_its_frames():
     model = ClassicRenderer(num_planes=24, window=11, threads=2)
     given = plane_depths(2.5, 12.0, 24)
     kept = model.place_planes(imgs, inputs, tgts, given)
+    made = []
     for tgt in tgts:
         a = model.render(imgs, inputs, [tgt], kept.depths, kept)
+        made.append(kept._kept.layouts)
         b = model.render(imgs, inputs, [tgt], kept.depths, model.place_planes(imgs, inputs, tgts, given))
         assert torch.equal(a["rgb"], b["rgb"]) and torch.equal(a["plane_index"], b["plane_index"])
+    assert made[0] is not None and made[1] is made[0]  # the second frame used the first one's
     layouts = kept.source_layouts(imgs, inputs)
-    assert kept.source_layouts(imgs, inputs) is layouts
+    assert layouts is made[0]
     assert kept.source_layouts(imgs.clone(), inputs) is not layouts
+    assert copy.deepcopy(kept)._kept.layouts is None and pickle.loads(pickle.dumps(kept))._kept.layouts is None
+    moved = [inputs[0], dataclasses.replace(inputs[1], t=inputs[1].t.clone())]
+    fresh = kept.source_layouts(imgs, moved)
+    assert kept.source_layouts(imgs, moved) is fresh
+    moved[1].t[0] += 0.01  # a camera written in place: made again
+    assert kept.source_layouts(imgs, moved) is not fresh
     darker = imgs.clone()
     model.render(darker, inputs, tgts[:1], kept.depths, kept)  # its layouts made
     darker.mul_(0.5)  # written in place: they are made again
@@ -921,8 +933,6 @@ def test_nearest_seen_pixel_matches_a_full_label_lookup(seed):
 def test_plane_sums_total_by_row_bands_is_the_merge_of_whole_maps():
     """Three workers' sums merged in bands of rows on several threads: the floats of merging the
     whole maps one part after another (better plane, common reference, sums added)."""
-    import copy
-
     from fadiv_cli.models.classic.cost import PlaneSums, exp_cut
 
     gen = torch.Generator().manual_seed(1)

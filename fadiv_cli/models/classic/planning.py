@@ -12,6 +12,7 @@ points, kept with the planes, also bound every pixel's planes (`bounds.depth_pri
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass, field
 from itertools import combinations
 
@@ -24,10 +25,25 @@ from fadiv_cli.models.classic.matching import scene_points
 from fadiv_cli.models.classic.threads import single_threaded_ops
 
 
+class _KeptLayouts:
+    """The inputs' layouts a placement keeps for its frames: not part of its value (a copy, a
+    pickle or `dataclasses.replace` of the placement starts without them)."""
+
+    def __init__(self):
+        self.layouts, self.lock = None, threading.Lock()
+
+    def __deepcopy__(self, memo):
+        return _KeptLayouts()
+
+    def __reduce__(self):
+        return (_KeptLayouts, ())
+
+
 @dataclass(frozen=True, eq=False)
 class PlanePlacement:
     """The planes of one render, placed where the scene is (`plan_planes`), and what bounds each
-    pixel's planes: a value, computed once per render and passed to every `render` call of it.
+    pixel's planes: computed once per render and passed to every `render` call of it (its value
+    is the fields below; what it keeps for its frames is no part of it).
 
     Attributes:
         depths: (D,) float64 plane depths, near first (the given ones when nothing was placed).
@@ -41,18 +57,20 @@ class PlanePlacement:
     depths: torch.Tensor
     points: torch.Tensor | None
     config: ClassicConfig
-    _layouts: list = field(default_factory=list, repr=False)
+    _kept: _KeptLayouts = field(default_factory=_KeptLayouts, init=False, repr=False, compare=False)
 
     def source_layouts(self, images: torch.Tensor, sources: list):
         """The `fadiv_cli.psv.SourceLayouts` of `images` (V, 3, H, W) on the CPU seen by `sources`:
         made on the first call of a render and kept with the placement for its later frames (the
         same frames as made anew: the layouts depend on the inputs alone, and are made again for
-        other inputs or when the images were written since)."""
+        other inputs or cameras, or when the images were written since: `SourceLayouts.matches`)."""
         from fadiv_cli.psv import SourceLayouts
 
-        if not (self._layouts and self._layouts[0].matches(images, sources)):
-            self._layouts[:] = [SourceLayouts(images, sources)]
-        return self._layouts[0]
+        kept = self._kept
+        with kept.lock:
+            if kept.layouts is None or not kept.layouts.matches(images, sources):
+                kept.layouts = SourceLayouts(images, sources)
+            return kept.layouts
 
     def bounds(self, targets: list, size: tuple[int, int] | None = None) -> torch.Tensor | None:
         """Allowed planes per pixel (B, 2, H, W) int64 [first, last] of the B `targets` (all of one
