@@ -182,10 +182,10 @@ def read_images(path: Path) -> list[tuple[str, np.ndarray, np.ndarray, int, str]
 def image_entry(name: str, q: np.ndarray, t: np.ndarray, cid: int, where: str):
     """Check one image pose and convert its quaternion: (name, R, t, camera id, where)."""
     if not (np.isfinite(q).all() and np.isfinite(t).all()):
-        raise SceneError(f"{where} (image {name!r}): the pose contains NaN or inf: fix the pose or remove the image")
+        raise SceneError(f"{where} (image {shorten(name, 60)}): the pose contains NaN or inf: fix the pose or remove the image")
     norm = float(np.linalg.norm(q))
     if abs(norm - 1.0) > 1e-3:
-        raise SceneError(f"{where} (image {name!r}): the quaternion has norm {norm:.4g}, not 1, so R is not "
+        raise SceneError(f"{where} (image {shorten(name, 60)}): the quaternion has norm {norm:.4g}, not 1, so R is not "
                          "a rotation: write a unit quaternion QW QX QY QZ")
     return name, quat_to_rotation(q / norm), t, cid, where
 

@@ -102,14 +102,14 @@ def check_baseline(views: list, where: str = "", error: type[FadivError] = Scene
     for v in views:
         far = float(v.camera.center.abs().max())
         if not far <= MAX_POSITION:
-            raise error(f"{where + ': ' if where else ''}view {v.name!r} is {far:.3g} scene units from the origin, "
+            raise error(f"{where + ': ' if where else ''}view {shorten(v.name, 60)} is {far:.3g} scene units from the origin, "
                         f"beyond any scene ({MAX_POSITION:g} at most): check the pose file's units and values")
     for i in range(len(views)):
         for j in range(i + 1, len(views)):
             ci, cj = views[i].camera.center, views[j].camera.center
             scale = max(1.0, float(ci.norm()), float(cj.norm()))
             if float(torch.linalg.norm(ci - cj)) <= 1e-9 * scale:
-                raise error(f"{where + ': ' if where else ''}views {views[i].name!r} and {views[j].name!r} are at the "
+                raise error(f"{where + ': ' if where else ''}views {shorten(views[i].name, 60)} and {shorten(views[j].name, 60)} are at the "
                             "same position (zero baseline), so depth cannot be seen: pick views taken from "
                             "different places")
     return list(views)
@@ -168,14 +168,14 @@ def finish_scene(views, depth_range, source: Path, fmt: str, inputs=None, warnin
     counts = Counter(v.name for v in views)
     dup = [n for n, c in counts.items() if c > 1]
     if dup:
-        raise SceneError(f"{where}: view name {dup[0]!r} appears {counts[dup[0]]} times: give every view a unique name")
+        raise SceneError(f"{where}: view name {shorten(dup[0], 60)} appears {counts[dup[0]]} times: give every view a unique name")
     if depth_range is not None:
         depth_range = check_depth_range(depth_range[0], depth_range[1], f"{where}, depth_range")
     if inputs is not None:
         names = [v.name for v in views]
         for n in inputs:
             if n not in names:
-                raise SceneError(f"{where}: input {n!r} is not one of its views ({short_list(names)}): "
+                raise SceneError(f"{where}: input {shorten(n, 60)} is not one of its views ({short_list(names)}): "
                                  "fix the 'inputs' list")
         if len(set(inputs)) != len(inputs):
             raise SceneError(f"{where}: 'inputs' names a view twice: list distinct views")
