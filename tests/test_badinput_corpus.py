@@ -342,3 +342,23 @@ def test_bad_input_corpus(tmp_path, request, case):
 def test_corpus_size():
     assert len(CASES) >= 40
 
+
+
+@pytest.mark.parametrize("which", ["scene", "trajectory", "output"])
+def test_a_path_longer_than_the_file_system_allows_is_a_one_line_error(tmp_path, which):
+    """A path argument the system cannot even look up (ENAMETOOLONG): exit 1 and one line naming it
+    shortened, no traceback, nothing written."""
+    sc, out = tmp_path / "scene", tmp_path / "out"
+    write_tiny_scene(sc)
+    out.mkdir()
+    long = "9" * 5000
+    argv = {"scene": ["render", str(sc / long), "-n", "2", "-o", str(out / "o.mp4")],
+            "trajectory": ["render", str(sc / "scene.json"), "-t", long, "-n", "2", "-o", str(out / "o.mp4")],
+            "output": ["render", str(sc / "scene.json"), "--views", "v0,v2", "-n", "2", "-o", str(out / (long + ".mp4"))]}
+    code, text = run_cli(argv[which], {})
+    assert "Traceback" not in text, text
+    lines = [ln for ln in text.splitlines() if ln.startswith("Error: ")]
+    assert len(lines) == 1 and code == 1, text
+    assert lines[0].endswith("is longer than the file system allows (File name too long): give a shorter path")
+    assert "99999" in lines[0] and "9..." in lines[0] and len(lines[0]) < 300
+    assert list(out.iterdir()) == []

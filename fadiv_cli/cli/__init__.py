@@ -9,6 +9,8 @@ options); a traceback appears only for real bugs, with locals when FADIV_DEBUG=1
 
 from __future__ import annotations
 
+import errno
+
 import click
 
 from fadiv_cli import __version__
@@ -44,6 +46,14 @@ class FadivGroup(click.Group):
             ctx.exit(code)
         except (click.exceptions.Exit, click.exceptions.Abort, click.ClickException):
             raise
+        except OSError as e:
+            if e.errno != errno.ENAMETOOLONG:  # the system cannot even look a given path up
+                raise
+            from fadiv_cli.textio import shorten
+
+            click.echo(f"Error: the path {shorten(str(e.filename), 120)} is longer than the file system allows "
+                       f"({e.strerror}): give a shorter path", err=True)
+            ctx.exit(1)
         except Exception:
             if env.debug():
                 from rich.console import Console
