@@ -324,6 +324,19 @@ def test_an_image_name_too_long_for_the_file_system_is_a_one_line_error(formats,
     assert len(str(e.value)) < 600, str(e.value)
 
 
+def test_a_ply_file_path_too_long_for_the_file_system_is_a_warning(formats):
+    """nerfstudio's ply_file_path the system cannot look up: the scene loads, without a depth range
+    from it, and says so in one shortened line."""
+    path, seed, obj, dump, target = formats["nerfstudio"]
+    try:
+        path.write_bytes(dump({**obj, "ply_file_path": LONG}))
+        scene = load_scene(target)
+    finally:
+        path.write_bytes(seed)
+    notes = [w for w in scene.warnings if "ply_file_path" in w]
+    assert len(notes) == 1 and "does not exist" in notes[0] and len(notes[0]) < 400, notes
+
+
 @pytest.mark.parametrize("name", LOADERS)
 @_fuzz_settings(FAST, slow=False)
 @given(data=st.data())

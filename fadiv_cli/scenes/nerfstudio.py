@@ -219,9 +219,13 @@ def _ply_depth_range(path: Path, data: dict, views: list[View], warnings: list[s
 
     name = data.get("ply_file_path")
     ply = path.parent / name if isinstance(name, str) and name else path.parent / "sparse_pc.ply"
-    if not ply.is_file():
+    try:
+        found = ply.is_file()
+    except OSError:  # a name the system cannot look up (longer than the file system allows): as missing
+        found = False
+    if not found:
         if isinstance(name, str) and name:
-            warnings.append(f"pose file {path}: ply_file_path {name} does not exist: so the scene gives no depth "
+            warnings.append(f"pose file {path}: ply_file_path {clip(name, 100)} does not exist: so the scene gives no depth "
                             "range")
         return None
     X = read_ply_points(ply)
