@@ -181,11 +181,16 @@ class PlaneWarper:
         # One border pixel repeated around each channel: inside the valid interval the samples then
         # match BORDER_REPLICATE exactly, while cv2 takes its fast path (BORDER_CONSTANT) for the
         # pixels that fall outside; BORDER_REPLICATE itself is several times slower there.
-        layout = layout if layout is not None else SourceLayout(images)
-        self.padded = layout.padded  # (V, 3, H_in + 2, W_in + 2)
-        self._layout = layout  # its `rgba` (the padded channels and a mask) made on first use, for `warp_rgba`
+        # the layouts made on first use: `padded` for `warp_channel`, `rgba` for `warp_rgba` (a
+        # caller of one never pays for the other)
+        self._layout = layout if layout is not None else SourceLayout(images)
         self.Ms = self.homs.numpy()
         self.behind = _behind_planes(self.homs, self.W, self.H).numpy()
+
+    @property
+    def padded(self) -> np.ndarray:
+        """(V, 3, H_in + 2, W_in + 2): the channels with their border pixel repeated once around."""
+        return self._layout.padded
 
     def warp_mask(self, b: int, v: int, d: int, mask: np.ndarray) -> None:
         """Validity (H, W) float32 of plane d of view v (of target b of `self.homs`) into `mask`."""

@@ -244,18 +244,17 @@ class ClassicRenderer(PlaneSweepRenderer):
         return _blend_and_finish(cfg, logits, sums, sample, view_w, rng_s, len(groups), H, W, torch.arange(1.0, D + 1),
                                  lambda index, where: colour_at(vol, val, index, where))
 
-    def _render_fused(self, images, sources, cam, depths, workers: int, bounds=None,
-                      b: int = 0, layouts=None) -> tuple[torch.Tensor, torch.Tensor]:
+    def _render_fused(self, images, sources, cam, depths, workers: int, bounds, b: int,
+                      layouts) -> tuple[torch.Tensor, torch.Tensor]:
         """rgb (3, H, W) and plane index (H, W) of target `cam` from `images` seen by `sources` on
         the planes `depths` (D,), without the PSV (module docstring), on up to `workers` worker
         threads; bounds: None, or a future (`threads.in_background`) of None or the targets' plane
         bounds (B, 2, h, w) at the cost's resolution, this target's being [b]; layouts: the inputs'
-        `fadiv_cli.psv.SourceLayouts` (None: made here)."""
-        from fadiv_cli.psv import PixelPlaneSampler, SourceLayouts, plane_warper
+        `fadiv_cli.psv.SourceLayouts`."""
+        from fadiv_cli.psv import PixelPlaneSampler, plane_warper
 
         cfg = self.config
         V, D = len(sources), int(depths.shape[0])
-        layouts = layouts if layouts is not None else SourceLayouts(images, sources)
         sampler_job = in_background(PixelPlaneSampler, images, sources, cam, layouts)  # needed after the costs
         warper = plane_warper(images, sources, cam, depths, scale=cfg.cost_scale, layouts=layouts)
         warper.rgba_layout()  # made once, before the worker threads warp
@@ -303,8 +302,9 @@ def _blend_and_finish(cfg, logits, sums, sample, view_w, rng_s, workers: int, H:
     its sharp colour, one whose weight is spread over many takes the blend of all planes, with the
     window's detail), then `colour.finish`.
     `sample(v, plane numbers (r, W) float, inverse depths (r, W), rows, out (3, r, W), valid (r, W))`
-    writes view v's colours and validity there (`colour.window_colours`); `colour_at_` is `finish`'s; inv_depth (D,) the planes'; rng_s None
-    or the pixels' plane bounds (2, h, w) at the cost's resolution."""
+    writes view v's colours and validity there (`colour.window_colours`); `colour_at_` is
+    `finish`'s; inv_depth (D,) the planes'; rng_s None or the pixels' plane bounds (2, h, w) at the
+    cost's resolution."""
     D, h, w = logits.shape
     (planes, u, lg), window_planes = window_jobs(logits, sums.arg, rng_s, cfg.colour_reach, H, W, inv_depth)
     step = max(8, -(-H // (4 * workers)))
