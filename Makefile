@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 
 .PHONY: demo test test-slow bench-quality bench-stability bench-speed bench-e2e-cpu clean
 
-$(BIN)/.fadiv-installed: pyproject.toml
+$(BIN)/.fadiv-installed: pyproject.toml setup.py fadiv_cli/models/classic/_fused.c
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q torch==2.13.0

@@ -21,7 +21,7 @@ import torch
 
 from fadiv_cli import psv
 from fadiv_cli.models import get_model
-from fadiv_cli.models.classic import colour, renderer
+from fadiv_cli.models.classic import colour, cost, renderer
 from fadiv_cli.psv import plane_depths
 from fadiv_cli.runtime import keep_freed_memory
 from fadiv_cli.scenes import load_scene
@@ -30,7 +30,10 @@ DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 STAGES = [  # (owner, function name, label)
     (psv.PlaneWarper, "warp_rgba", "warps of the shrunk inputs"),
     (renderer, "fold_chunk", "cost and all-plane soft-argmin (cost resolution)"),
-    (renderer, "window", "window planes and logits (full resolution)"),
+    (cost, "cost_logits", "  logits (matching error, windows, texture, shift)"),
+    (cost, "pair_errors", "    matching error of the pairs"),
+    (cost.PlaneSums, "add", "  folded into the sums (best plane, soft-argmin)"),
+    (colour, "_window_plane", "window planes and logits (full resolution)"),
     (renderer, "window_blend", "window soft-argmin and colours"),
     (psv.PixelPlaneSampler, "sample", "  sampling the inputs"),
     (colour, "pixel_errors", "  per-pixel agreement (sharpen)"),

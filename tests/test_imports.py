@@ -28,6 +28,7 @@ LAYERS = [
                 "fadiv_cli.models.classic.planning", "fadiv_cli.models.classic.matching",
                 "fadiv_cli.models.classic.bounds", "fadiv_cli.models.classic.cost",
                 "fadiv_cli.models.classic.colour", "fadiv_cli.models.classic.threads",
+                "fadiv_cli.models.classic.kernels",
                 "fadiv_cli.models.classic.renderer"]),
     ("pipeline", ["fadiv_cli.render", "fadiv_cli.render_job", "fadiv_cli.batch", "fadiv_cli.data",
                   "fadiv_cli.train", "fadiv_cli.preview", "fadiv_cli.evaluation", "fadiv_cli.speed",

@@ -49,6 +49,8 @@ class ClassicConfig:
     Work split (memory and speed; the frames differ by float rounding only, under 1e-6):
         chunk: planes processed at a time, at most (8; fewer for large frames: `threads.chunk_planes`).
         threads: worker threads over plane chunks (None: torch.get_num_threads()).
+        compiled: the cost phase in the compiled kernels on the CPU when they were built
+            (`kernels`; frames within float rounding of the torch path's); False: the torch path (True).
 
     Plane placement (`planning.plan_planes`, once per render):
         plan: place the planes where the scene is; False keeps the given ones (True).
@@ -96,6 +98,7 @@ class ClassicConfig:
     view_power: float = 2.0
     shift: int = 9
     threads: int | None = None
+    compiled: bool = True
     texture: float = 0.2
     texture_scale: float = 1e-3
     plan: bool = True

@@ -16,6 +16,11 @@ times:
    stored as softmax logits -cost / temperature (`cost_logits`);
 3. each pixel's best plane within its bounds (`best_planes`), around which `colour.window_blend`
    takes the soft-argmin at full resolution.
+
+On the CPU steps 1, 2 (after its box filters) and the fold into the running sums (`fold_chunk`)
+run in the compiled kernels when they were built (`kernels`: one pass over a chunk each); the
+torch code here is the reference they follow, and the path of other devices and of
+`ClassicConfig.compiled` False.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ import math
 import numpy as np
 import torch
 
+from fadiv_cli.models.classic import kernels
 from fadiv_cli.models.classic.bounds import taps
 from fadiv_cli.models.classic.config import ClassicConfig
 
@@ -85,6 +91,8 @@ def pair_errors(cfg: ClassicConfig, vol: torch.Tensor, sc: CostScratch) -> None:
     difference, normalised), their validity, the pairs' mean brightness and its square
     (validity-weighted), of the planes vol (V, n, 4, h, w) (colour and validity)."""
     V, n = vol.shape[:2]
+    if cfg.compiled and kernels.usable(vol):
+        return kernels.pair_stats(vol, sc.stats[:, :n], cfg.brightness_floor, cfg.normalised)
     diff, e, bright, m = sc.diff[:n], sc.e[:n], sc.bright[:n], sc.m[:n]
     err, pairs, g, g2 = sc.stats[:, :n]
     if V > 2:
@@ -124,6 +132,12 @@ def cost_logits(cfg: ClassicConfig, vol: torch.Tensor, out: torch.Tensor, sc: Co
     for c in range(4 if cfg.texture > 0 else 2):
         for d in range(n):
             cv2.boxFilter(sa[c, d], -1, (k, k), dst=sb[c, d], normalize=False, borderType=cv2.BORDER_CONSTANT)
+    if cfg.compiled and kernels.usable(vol):
+        kernels.logits(sc.boxed[:, :n], out, -inv_t / 3.0, cfg.texture, cfg.texture_scale, inv_t,
+                       cfg.min_support * k * k)
+        if shift > 1:
+            max_filter(out, shift)
+        return
     num, den, bg, bg2 = sc.boxed[:, :n]
     den.clamp_(min=1e-6)
     torch.div(num, den, out=out).mul_(-inv_t / 3.0)
@@ -239,6 +253,8 @@ def fold_chunk(cfg: ClassicConfig, vol: torch.Tensor, out: torch.Tensor, d0: int
     """`cost_logits` of the planes d0..d0+n-1 (vol (V, n, 4, h, w)) into out (n, h, w), then folded into
     `sums` within each pixel's bounds rng (2, h, w) at the cost's resolution (None: all planes)."""
     cost_logits(cfg, vol, out, sc)
+    if cfg.compiled and kernels.usable(vol) and out.shape[0] <= 64:
+        return kernels.fold(out, d0, rng, vol, view_w, sums)
     off = out <= -0.5e4  # too little support, and (with bounds) the planes outside each pixel's
     if rng is not None:
         j = torch.arange(d0, d0 + out.shape[0], dtype=rng.dtype)[:, None, None]

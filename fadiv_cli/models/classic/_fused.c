@@ -1,0 +1,469 @@
+/* Fused kernels of the classical renderer's cost phase (fadiv_cli.models.classic.cost).
+ *
+ * Each function does in one pass over a chunk of planes what the torch path does in several:
+ * the pairs' matching statistics (`pair_errors`), the logits from the box sums (`cost_logits`
+ * after its box filters), and the fold of a chunk's logits into the running sums
+ * (`fold_chunk`'s mask and `PlaneSums.add`). The torch functions are the reference: these follow
+ * their float operations in the same order, and differ only in exp (a polynomial here, within
+ * 2 ulp of the true value) and in where a compiler may keep a value in a wider register (none on
+ * x86-64). Every function releases the GIL, so the renderer's worker threads run them at once.
+ *
+ * Arguments are addresses (tensor.data_ptr()) and strides in floats; the Python side
+ * (`fadiv_cli.models.classic.kernels`) checks dtypes, shapes and contiguity before calling.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+#include <stdint.h>
+#include <string.h>
+
+#define BLOCK 256 /* pixels of one block of the fold: its per-plane values stay in L1 */
+#define MAX_CHUNK 64
+#define MAX_VIEWS 8
+
+#if defined(__GNUC__) && defined(__x86_64__) && !defined(__clang__)
+#define VECTOR_CLONES __attribute__((target_clones("avx2", "default")))
+#else
+#define VECTOR_CLONES
+#endif
+
+static const float CUT = (float)(4.248354255291589e-18 * (1.0 - 1e-6)); /* just under float32 exp(-40) */
+
+/* exp(x) for x in [-87, 88], within 2 ulp (Cody-Waite reduction, degree-6 polynomial); written
+ * without branches so that loops over pixels vectorise. */
+static inline float fexp(float x) {
+    x = x < -87.0f ? -87.0f : (x > 88.0f ? 88.0f : x);
+    const float magic = 12582912.0f; /* 1.5 * 2^23: rounds to the nearest integer */
+    float n = (x * 1.44269504088896341f + magic) - magic;
+    float r = x - n * 0.693359375f;
+    r = r - n * -2.12194440e-4f;
+    float p = 1.9875691500e-4f;
+    p = p * r + 1.3981999507e-3f;
+    p = p * r + 8.3334519073e-3f;
+    p = p * r + 4.1665795894e-2f;
+    p = p * r + 1.6666665459e-1f;
+    p = p * r + 5.0000001201e-1f;
+    p = p * r * r + r + 1.0f;
+    union { int32_t i; float f; } s;
+    s.i = ((int32_t)n + 127) << 23;
+    return p * s.f;
+}
+
+/* exp_cut: exp of x clamped to >= -41, 0 at or below just under e^-40 (cost.exp_cut). */
+static inline float exp_cut(float x) {
+    float e = fexp(x < -41.0f ? -41.0f : x);
+    return e > CUT ? e : 0.0f;
+}
+
+/* --- pair statistics -------------------------------------------------------------------------- */
+
+/* The colour channels c0-c2 and validity of one view's plane: x + c * sc. */
+#define CH(x, c) ((x) + (c) * sc)
+
+VECTOR_CLONES
+static void pair_stats_2(const float *restrict a, const float *restrict b, Py_ssize_t sc, Py_ssize_t hw, float floor_,
+                         int normalised, float *restrict err, float *restrict pairs, float *restrict g,
+                         float *restrict g2) {
+    const float sixth = (float)(1.0 / 6.0);
+    const float *restrict a0 = CH(a, 0), *restrict a1 = CH(a, 1), *restrict a2 = CH(a, 2), *restrict a3 = CH(a, 3);
+    const float *restrict b0 = CH(b, 0), *restrict b1 = CH(b, 1), *restrict b2 = CH(b, 2), *restrict b3 = CH(b, 3);
+    for (Py_ssize_t i = 0; i < hw; i++) {
+        float pr = a3[i] * b3[i];
+        float e = (fabsf(a0[i] - b0[i]) + fabsf(a1[i] - b1[i])) + fabsf(a2[i] - b2[i]);
+        float br = (((a0[i] + b0[i]) + (a1[i] + b1[i])) + (a2[i] + b2[i])) * sixth;
+        e = normalised ? e / (br + floor_) : e;
+        err[i] = e * pr;
+        pairs[i] = pr;
+        float gi = br * pr;
+        g[i] = gi;
+        g2[i] = gi * br;
+    }
+}
+
+VECTOR_CLONES
+static void pair_stats_add(const float *restrict a, const float *restrict b, Py_ssize_t sc, Py_ssize_t hw,
+                           float floor_, int normalised, float *restrict err, float *restrict pairs,
+                           float *restrict g, float *restrict g2) {
+    const float sixth = (float)(1.0 / 6.0);
+    const float *restrict a0 = CH(a, 0), *restrict a1 = CH(a, 1), *restrict a2 = CH(a, 2), *restrict a3 = CH(a, 3);
+    const float *restrict b0 = CH(b, 0), *restrict b1 = CH(b, 1), *restrict b2 = CH(b, 2), *restrict b3 = CH(b, 3);
+    for (Py_ssize_t i = 0; i < hw; i++) {
+        float m = a3[i] * b3[i];
+        float e = (fabsf(a0[i] - b0[i]) + fabsf(a1[i] - b1[i])) + fabsf(a2[i] - b2[i]);
+        float br = (((a0[i] + b0[i]) + (a1[i] + b1[i])) + (a2[i] + b2[i])) * sixth;
+        e = normalised ? e / (br + floor_) : e;
+        pairs[i] += m;
+        err[i] += e * m;
+        g[i] += br * m;
+        g2[i] += (br * br) * m;
+    }
+}
+
+/* pair_stats(vol, V, n, hw, sv, sp, sc, floor, normalised, stats, ss): for each plane j < n the
+ * sums over the pairs of views into stats (4 maps: error, pair validity, brightness, its square,
+ * each ss floats apart; plane j at j * hw), of vol: view v, plane j, channel c at
+ * v * sv + j * sp + c * sc (colour 0-2, validity 3), hw contiguous pixels. */
+static PyObject *pair_stats(PyObject *self, PyObject *args) {
+    unsigned long long vp, sp_;
+    Py_ssize_t V, n, hw, sv, sp, sc, ss;
+    float floor_;
+    int normalised;
+    if (!PyArg_ParseTuple(args, "KnnnnnnfpKn", &vp, &V, &n, &hw, &sv, &sp, &sc, &floor_, &normalised, &sp_, &ss))
+        return NULL;
+    const float *vol = (const float *)(uintptr_t)vp;
+    float *st = (float *)(uintptr_t)sp_;
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t j = 0; j < n; j++) {
+        float *err = st + j * hw, *pairs = err + ss, *g = err + 2 * ss, *g2 = err + 3 * ss;
+        if (V == 2) {
+            pair_stats_2(vol + j * sp, vol + sv + j * sp, sc, hw, floor_, normalised, err, pairs, g, g2);
+        } else {
+            for (int c = 0; c < 4; c++) memset(err + c * ss, 0, hw * sizeof(float));
+            for (Py_ssize_t a = 0; a < V; a++)
+                for (Py_ssize_t b = a + 1; b < V; b++)
+                    pair_stats_add(vol + a * sv + j * sp, vol + b * sv + j * sp, sc, hw, floor_, normalised, err,
+                                   pairs, g, g2);
+        }
+    }
+    Py_END_ALLOW_THREADS
+    Py_RETURN_NONE;
+}
+
+/* --- logits from the box sums ----------------------------------------------------------------- */
+
+VECTOR_CLONES
+static void logits_plane(const float *restrict num, const float *restrict den_, const float *restrict bg,
+                         const float *restrict bg2, Py_ssize_t hw, float scale, int texture, float tex_scale,
+                         float tex_weight, float thr, float *restrict out) {
+    for (Py_ssize_t i = 0; i < hw; i++) {
+        float den = den_[i] < 1e-6f ? 1e-6f : den_[i];
+        float o = (num[i] / den) * scale;
+        if (texture) {
+            float mg = bg[i] / den;
+            float var = bg2[i] / den + -(mg * mg);
+            float t = var * tex_scale;
+            t = t < -80.0f ? -80.0f : t;
+            o = o + tex_weight * fexp(t);
+        }
+        out[i] = den < thr ? -1e4f : o;
+    }
+}
+
+/* logits(boxed, ss, n, hw, scale, texture, tex_scale, tex_weight, thr, out): for each plane j < n
+ * (boxed: the box sums of error, validity, brightness and its square, ss floats apart, plane j at
+ * j * hw) out[j * hw + i] = num / den * scale (+ tex_weight * exp(max(var * tex_scale, -80)) with
+ * texture, var the window's brightness variance), den clamped to >= 1e-6; -1e4 where den < thr. */
+static PyObject *logits(PyObject *self, PyObject *args) {
+    unsigned long long bp, op;
+    Py_ssize_t ss, n, hw;
+    float scale, tex_scale, tex_weight, thr;
+    int texture;
+    if (!PyArg_ParseTuple(args, "KnnnfpfffK", &bp, &ss, &n, &hw, &scale, &texture, &tex_scale, &tex_weight, &thr, &op))
+        return NULL;
+    const float *bx = (const float *)(uintptr_t)bp;
+    float *out = (float *)(uintptr_t)op;
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t j = 0; j < n; j++) {
+        const float *num = bx + j * hw;
+        logits_plane(num, num + ss, num + 2 * ss, num + 3 * ss, hw, scale, texture, tex_scale, tex_weight, thr,
+                     out + j * hw);
+    }
+    Py_END_ALLOW_THREADS
+    Py_RETURN_NONE;
+}
+
+/* The view weights, a sequence of V floats, into w; -1 with an exception set. */
+static int read_weights(PyObject *vw, Py_ssize_t V, float *w) {
+    PyObject *seq = PySequence_Fast(vw, "view weights must be a sequence");
+    if (!seq) return -1;
+    if (PySequence_Fast_GET_SIZE(seq) != V) {
+        Py_DECREF(seq);
+        PyErr_SetString(PyExc_ValueError, "one view weight per view");
+        return -1;
+    }
+    for (Py_ssize_t v = 0; v < V; v++) w[v] = (float)PyFloat_AsDouble(PySequence_Fast_GET_ITEM(seq, v));
+    Py_DECREF(seq);
+    return PyErr_Occurred() ? -1 : 0;
+}
+
+/* --- the fold into the running sums ----------------------------------------------------------- */
+
+typedef struct {
+    const float *lg, *vol;
+    const int16_t *lo, *hi; /* per-pixel plane bounds, or NULL */
+    Py_ssize_t n, hw, d0, V, sv, sp, sc;
+    float vw[MAX_VIEWS];
+    float *best, *ref, *sum, *cnt, *rgb; /* rgb: 3 maps, hw apart */
+    int64_t *arg;
+} Fold;
+
+VECTOR_CLONES
+static void fold_block(const Fold *f, Py_ssize_t i0, Py_ssize_t m) {
+    float l[MAX_CHUNK][BLOCK], val[BLOCK], fac[BLOCK], s[BLOCK], cn[BLOCK], r0[BLOCK], r1[BLOCK], r2[BLOCK];
+    float count[BLOCK], c0[BLOCK], c1[BLOCK], c2[BLOCK];
+    int32_t idx[BLOCK];
+    const Py_ssize_t n = f->n, hw = f->hw, sc = f->sc;
+    for (Py_ssize_t j = 0; j < n; j++) { /* the logits, -inf where off (too little support, out of bounds) */
+        const float *restrict src = f->lg + j * hw + i0;
+        float *restrict lj = l[j];
+        const int dj = (int)(f->d0 + j);
+        if (f->lo) {
+            const int16_t *restrict lo = f->lo + i0, *restrict hi = f->hi + i0;
+            for (Py_ssize_t i = 0; i < m; i++)
+                lj[i] = (src[i] <= -0.5e4f) | (dj < lo[i]) | (dj > hi[i]) ? -INFINITY : src[i];
+        } else {
+            for (Py_ssize_t i = 0; i < m; i++) lj[i] = src[i] <= -0.5e4f ? -INFINITY : src[i];
+        }
+    }
+    for (Py_ssize_t i = 0; i < m; i++) { val[i] = l[0][i]; idx[i] = 0; }
+    for (Py_ssize_t j = 1; j < n; j++) {
+        const float *restrict lj = l[j];
+        for (Py_ssize_t i = 0; i < m; i++) {
+            int gt = lj[i] > val[i];
+            val[i] = gt ? lj[i] : val[i];
+            idx[i] = gt ? (int32_t)j : idx[i];
+        }
+    }
+    float *restrict best = f->best + i0, *restrict ref = f->ref + i0;
+    int64_t *restrict arg = f->arg + i0;
+    for (Py_ssize_t i = 0; i < m; i++) { /* best planes */
+        if (val[i] > best[i]) {
+            best[i] = val[i];
+            arg[i] = (int64_t)idx[i] + f->d0;
+        }
+    }
+    for (Py_ssize_t i = 0; i < m; i++) { /* the sums' new reference and their factor */
+        float nw = val[i] > ref[i] ? val[i] : ref[i];
+        fac[i] = exp_cut(ref[i] - nw);
+        ref[i] = nw;
+    }
+    for (Py_ssize_t i = 0; i < m; i++) s[i] = cn[i] = r0[i] = r1[i] = r2[i] = 0.0f;
+    for (Py_ssize_t j = 0; j < n; j++) {
+        const float *restrict p = f->vol + j * f->sp + i0;
+        const float *restrict p0 = CH(p, 0), *restrict p1 = CH(p, 1), *restrict p2 = CH(p, 2), *restrict p3 = CH(p, 3);
+        const float w0 = f->vw[0];
+        for (Py_ssize_t i = 0; i < m; i++) { /* the views' weighted colours (as PlaneSums.add: view 0, then the rest) */
+            float ct = p3[i] * w0;
+            count[i] = ct;
+            c0[i] = p0[i] * ct;
+            c1[i] = p1[i] * ct;
+            c2[i] = p2[i] * ct;
+        }
+        for (Py_ssize_t v = 1; v < f->V; v++) {
+            const float *restrict q = p + v * f->sv;
+            const float *restrict q0 = CH(q, 0), *restrict q1 = CH(q, 1), *restrict q2 = CH(q, 2), *restrict q3 = CH(q, 3);
+            const float wv = f->vw[v];
+            for (Py_ssize_t i = 0; i < m; i++) {
+                float mv = q3[i] * wv;
+                count[i] += mv;
+                c0[i] += q0[i] * mv;
+                c1[i] += q1[i] * mv;
+                c2[i] += q2[i] * mv;
+            }
+        }
+        const float *restrict lj = l[j];
+        for (Py_ssize_t i = 0; i < m; i++) {
+            float w = exp_cut(lj[i] - ref[i]);
+            s[i] += w;
+            cn[i] += count[i] * w;
+            r0[i] += c0[i] * w;
+            r1[i] += c1[i] * w;
+            r2[i] += c2[i] * w;
+        }
+    }
+    float *restrict sum = f->sum + i0, *restrict cnt = f->cnt + i0;
+    float *restrict g0 = f->rgb + i0, *restrict g1 = g0 + hw, *restrict g2 = g1 + hw;
+    for (Py_ssize_t i = 0; i < m; i++) {
+        sum[i] = sum[i] * fac[i] + s[i];
+        cnt[i] = cnt[i] * fac[i] + cn[i];
+        g0[i] = g0[i] * fac[i] + r0[i];
+        g1[i] = g1[i] * fac[i] + r1[i];
+        g2[i] = g2[i] * fac[i] + r2[i];
+    }
+}
+
+/* fold(lg, n, hw, d0, lo, hi, vol, V, sv, sp, sc, view_w, best, arg, ref, sum, cnt, rgb): the planes
+ * d0..d0+n-1 (logits lg, plane j at j * hw; warped views vol laid out as in pair_stats) folded into
+ * the running sums (cost.PlaneSums; lo, hi: the per-pixel bounds, int16, or 0 for none). */
+static PyObject *fold(PyObject *self, PyObject *args) {
+    unsigned long long lgp, lop, hip, vp, bp, ap, rp, sp_, cp, gp;
+    Fold f;
+    PyObject *vw;
+    if (!PyArg_ParseTuple(args, "KnnnKKKnnnnOKKKKKK", &lgp, &f.n, &f.hw, &f.d0, &lop, &hip, &vp, &f.V, &f.sv, &f.sp,
+                          &f.sc, &vw, &bp, &ap, &rp, &sp_, &cp, &gp))
+        return NULL;
+    if (f.n < 1 || f.n > MAX_CHUNK || f.V < 1 || f.V > MAX_VIEWS) {
+        PyErr_SetString(PyExc_ValueError, "fold: 1-64 planes and 1-8 views");
+        return NULL;
+    }
+    if (read_weights(vw, f.V, f.vw) < 0) return NULL;
+    f.lg = (const float *)(uintptr_t)lgp;
+    f.lo = (const int16_t *)(uintptr_t)lop;
+    f.hi = (const int16_t *)(uintptr_t)hip;
+    f.vol = (const float *)(uintptr_t)vp;
+    f.best = (float *)(uintptr_t)bp;
+    f.arg = (int64_t *)(uintptr_t)ap;
+    f.ref = (float *)(uintptr_t)rp;
+    f.sum = (float *)(uintptr_t)sp_;
+    f.cnt = (float *)(uintptr_t)cp;
+    f.rgb = (float *)(uintptr_t)gp;
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t i0 = 0; i0 < f.hw; i0 += BLOCK)
+        fold_block(&f, i0, f.hw - i0 < BLOCK ? f.hw - i0 : BLOCK);
+    Py_END_ALLOW_THREADS
+    Py_RETURN_NONE;
+}
+
+/* --- the colour window's soft-argmin ---------------------------------------------------------- */
+
+#define MAX_WINDOW 16
+
+typedef struct {
+    const float *c, *valid, *lg, *planes; /* c (K, V, 3, m), valid (K, V, m), lg and planes k * sk apart */
+    Py_ssize_t K, V, m, sk;
+    float vw[MAX_VIEWS], sharpen, floor_;
+    float *sum, *idx, *cnt, *rgb, *ref; /* rgb: 3 maps, m apart */
+} Window;
+
+VECTOR_CLONES
+static void window_block(const Window *f, Py_ssize_t i0, Py_ssize_t b) {
+    float l[MAX_WINDOW][BLOCK], mx[BLOCK], rf[BLOCK], e[BLOCK], np_[BLOCK];
+    float s[BLOCK], ix[BLOCK], cn[BLOCK], r0[BLOCK], r1[BLOCK], r2[BLOCK];
+    const Py_ssize_t K = f->K, V = f->V, m = f->m;
+    const float sixth = (float)(1.0 / 6.0);
+    for (Py_ssize_t k = 0; k < K; k++) {
+        const float *restrict src = f->lg + k * f->sk + i0;
+        float *restrict lk = l[k];
+        for (Py_ssize_t i = 0; i < b; i++) lk[i] = src[i];
+    }
+    for (Py_ssize_t i = 0; i < b; i++) rf[i] = l[0][i];
+    for (Py_ssize_t k = 1; k < K; k++)
+        for (Py_ssize_t i = 0; i < b; i++) rf[i] = l[k][i] > rf[i] ? l[k][i] : rf[i];
+    if (f->sharpen > 0 && V > 1) { /* colour.pixel_errors, subtracted times sharpen / temperature / 3 */
+        for (Py_ssize_t k = 0; k < K; k++) {
+            for (Py_ssize_t i = 0; i < b; i++) e[i] = np_[i] = 0.0f;
+            for (Py_ssize_t x = 0; x < V; x++)
+                for (Py_ssize_t y = x + 1; y < V; y++) {
+                    const float *restrict a = f->c + ((k * V + x) * 3) * m + i0;
+                    const float *restrict c = f->c + ((k * V + y) * 3) * m + i0;
+                    const float *restrict va = f->valid + (k * V + x) * m + i0;
+                    const float *restrict vb = f->valid + (k * V + y) * m + i0;
+                    for (Py_ssize_t i = 0; i < b; i++) {
+                        float d = (fabsf(a[i] - c[i]) + fabsf(a[m + i] - c[m + i])) + fabsf(a[2 * m + i] - c[2 * m + i]);
+                        float br = (((a[i] + c[i]) + (a[m + i] + c[m + i])) + (a[2 * m + i] + c[2 * m + i])) * sixth
+                                   + f->floor_;
+                        float pm = va[i] * vb[i];
+                        if (V == 2) {
+                            e[i] = (d / br) * pm;
+                        } else {
+                            e[i] += (d / br) * pm;
+                            np_[i] += pm;
+                        }
+                    }
+                }
+            float *restrict lk = l[k];
+            if (V == 2) {
+                for (Py_ssize_t i = 0; i < b; i++) lk[i] = lk[i] - f->sharpen * e[i];
+            } else {
+                for (Py_ssize_t i = 0; i < b; i++) {
+                    float q = np_[i] < 1.0f ? 1.0f : np_[i];
+                    lk[i] = lk[i] - f->sharpen * (e[i] / q);
+                }
+            }
+        }
+    }
+    for (Py_ssize_t i = 0; i < b; i++) mx[i] = l[0][i];
+    for (Py_ssize_t k = 1; k < K; k++)
+        for (Py_ssize_t i = 0; i < b; i++) mx[i] = l[k][i] > mx[i] ? l[k][i] : mx[i];
+    for (Py_ssize_t i = 0; i < b; i++) {
+        mx[i] = isfinite(rf[i]) ? mx[i] : 0.0f;
+        s[i] = ix[i] = cn[i] = r0[i] = r1[i] = r2[i] = 0.0f;
+    }
+    for (Py_ssize_t k = 0; k < K; k++) {
+        float *restrict lk = l[k];
+        const float *restrict pk = f->planes + k * f->sk + i0;
+        for (Py_ssize_t i = 0; i < b; i++) {
+            float w = exp_cut(lk[i] - mx[i]);
+            lk[i] = w;
+            s[i] += w;
+            ix[i] += w * pk[i];
+        }
+        for (Py_ssize_t v = 0; v < V; v++) {
+            const float *restrict q = f->c + ((k * V + v) * 3) * m + i0;
+            const float *restrict va = f->valid + (k * V + v) * m + i0;
+            const float wv = f->vw[v];
+            for (Py_ssize_t i = 0; i < b; i++) {
+                float mv = (va[i] * lk[i]) * wv;
+                cn[i] += mv;
+                r0[i] += q[i] * mv;
+                r1[i] += q[m + i] * mv;
+                r2[i] += q[2 * m + i] * mv;
+            }
+        }
+    }
+    for (Py_ssize_t i = 0; i < b; i++) {
+        f->sum[i0 + i] = s[i];
+        f->idx[i0 + i] = ix[i];
+        f->cnt[i0 + i] = cn[i];
+        f->rgb[i0 + i] = r0[i];
+        f->rgb[m + i0 + i] = r1[i];
+        f->rgb[2 * m + i0 + i] = r2[i];
+        f->ref[i0 + i] = rf[i];
+    }
+}
+
+/* window(c, valid, lg, planes, sk, K, V, m, view_w, sharpen, floor, sum, idx, cnt, rgb, ref): the
+ * soft-argmin sums of m pixels over their K window planes (colour.window_blend): colours c
+ * (K, V, 3, m) and validity (K, V, m) contiguous, logits and plane numbers lg, planes (plane k at
+ * k * sk); sharpen: sharpen / temperature / 3 (0: off). */
+static PyObject *window(PyObject *self, PyObject *args) {
+    unsigned long long cp, vp, lp, pp, sp_, ip, np, rp, fp;
+    Window f;
+    PyObject *vw;
+    if (!PyArg_ParseTuple(args, "KKKKnnnnOffKKKKK", &cp, &vp, &lp, &pp, &f.sk, &f.K, &f.V, &f.m, &vw, &f.sharpen,
+                          &f.floor_, &sp_, &ip, &np, &rp, &fp))
+        return NULL;
+    if (f.K < 1 || f.K > MAX_WINDOW || f.V < 1 || f.V > MAX_VIEWS) {
+        PyErr_SetString(PyExc_ValueError, "window: 1-16 planes and 1-8 views");
+        return NULL;
+    }
+    if (read_weights(vw, f.V, f.vw) < 0) return NULL;
+    f.c = (const float *)(uintptr_t)cp;
+    f.valid = (const float *)(uintptr_t)vp;
+    f.lg = (const float *)(uintptr_t)lp;
+    f.planes = (const float *)(uintptr_t)pp;
+    f.sum = (float *)(uintptr_t)sp_;
+    f.idx = (float *)(uintptr_t)ip;
+    f.cnt = (float *)(uintptr_t)np;
+    f.rgb = (float *)(uintptr_t)rp;
+    f.ref = (float *)(uintptr_t)fp;
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t i0 = 0; i0 < f.m; i0 += BLOCK)
+        window_block(&f, i0, f.m - i0 < BLOCK ? f.m - i0 : BLOCK);
+    Py_END_ALLOW_THREADS
+    Py_RETURN_NONE;
+}
+
+static PyObject *exp_floats(PyObject *self, PyObject *args) {
+    unsigned long long xp, op;
+    Py_ssize_t n;
+    if (!PyArg_ParseTuple(args, "KnK", &xp, &n, &op)) return NULL;
+    const float *x = (const float *)(uintptr_t)xp;
+    float *o = (float *)(uintptr_t)op;
+    for (Py_ssize_t i = 0; i < n; i++) o[i] = fexp(x[i]);
+    Py_RETURN_NONE;
+}
+
+static PyMethodDef methods[] = {
+    {"pair_stats", pair_stats, METH_VARARGS, "The pairs' matching statistics of a chunk of planes."},
+    {"logits", logits, METH_VARARGS, "Logits of a chunk of planes from its box sums."},
+    {"fold", fold, METH_VARARGS, "A chunk's logits folded into the running sums."},
+    {"window", window, METH_VARARGS, "The colour window's soft-argmin sums of a band of pixels."},
+    {"exp_floats", exp_floats, METH_VARARGS, "exp of n floats, as the kernels compute it (for tests)."},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_fused", "Fused kernels of the classical renderer.", -1,
+                                    methods};
+
+PyMODINIT_FUNC PyInit__fused(void) { return PyModule_Create(&module); }

@@ -1,0 +1,122 @@
+"""The cost phase's fused kernels (`_fused.c`, built with the package where a C compiler is found):
+the pairs' matching statistics, the logits from the box sums and the fold into the running sums,
+each one pass over a chunk of planes instead of the torch path's ten to twenty.
+
+The torch functions of `cost` are the reference: the kernels follow their float operations in
+order and differ in exp alone (a polynomial within 2 ulp), so frames match within float rounding
+(tests/test_classic_kernels.py). Without the built module (`available()` False: no compiler at
+install time) `cost` runs its torch path; `ClassicConfig.compiled` False asks for it.
+
+Every function takes CPU float32 tensors in the layouts `cost` uses and checks them before
+handing their addresses to C.
+"""
+
+from __future__ import annotations
+
+import torch
+
+try:
+    import fadiv_cli.models.classic._fused as _fused
+except ImportError:  # not built (no C compiler when the package was installed)
+    _fused = None
+
+
+def available() -> bool:
+    """True when the compiled kernels were built with the package."""
+    return _fused is not None
+
+
+def usable(*tensors: torch.Tensor) -> bool:
+    """True when the kernels are built and can take these tensors (CPU, float32 or int64)."""
+    return _fused is not None and all(t.device.type == "cpu" for t in tensors)
+
+
+def _check(t: torch.Tensor, name: str, dtype=torch.float32) -> None:
+    if t.dtype != dtype or t.device.type != "cpu":
+        raise ValueError(f"{name}: a CPU {dtype} tensor, not {t.dtype} on {t.device}")
+
+
+def _planes(t: torch.Tensor, name: str) -> tuple[int, int]:
+    """(h * w, stride of dim -3) of t (..., n, h, w) whose (h, w) maps are contiguous."""
+    h, w = t.shape[-2:]
+    if t.stride(-1) != 1 or t.stride(-2) != w:
+        raise ValueError(f"{name}: its (h, w) maps must be contiguous")
+    return h * w, t.stride(-3)
+
+
+def pair_stats(vol: torch.Tensor, stats: torch.Tensor, brightness_floor: float, normalised: bool) -> None:
+    """`cost.pair_errors` of vol (V, n, 4, h, w) into stats (4, n, h, w) (error, pair validity,
+    brightness and its square; plane maps contiguous, each statistic's planes one map apart)."""
+    _check(vol, "vol")
+    _check(stats, "stats")
+    V, n = vol.shape[:2]
+    hw, sc = _planes(vol, "vol")
+    if tuple(stats.shape) != (4, n, *vol.shape[-2:]) or stats.stride(1) != hw or vol.shape[2] != 4:
+        raise ValueError(f"pair_stats: vol {tuple(vol.shape)} and stats {tuple(stats.shape)} do not match")
+    _fused.pair_stats(vol.data_ptr(), V, n, hw, vol.stride(0), vol.stride(1), sc, float(brightness_floor),
+                      bool(normalised), stats.data_ptr(), stats.stride(0))
+
+
+def logits(boxed: torch.Tensor, out: torch.Tensor, scale: float, texture: float, texture_scale: float,
+           inv_t: float, threshold: float) -> None:
+    """`cost.cost_logits` after its box sums boxed (4, n, h, w) (error, validity, brightness and its
+    square): out (n, h, w) contiguous = error / validity * scale, plus -texture * inv_t *
+    exp(-variance / texture_scale) (clamped at -80) when texture > 0, -1e4 where the validity sum is
+    below `threshold`."""
+    _check(boxed, "boxed")
+    _check(out, "out")
+    n = out.shape[0]
+    hw, _ = _planes(boxed, "boxed")
+    if not out.is_contiguous() or boxed.shape[1] != n or boxed.stride(1) != hw or tuple(boxed.shape[-2:]) != tuple(out.shape[-2:]):
+        raise ValueError(f"logits: boxed {tuple(boxed.shape)} and out {tuple(out.shape)} do not match")
+    _fused.logits(boxed.data_ptr(), boxed.stride(0), n, hw, float(scale), texture > 0, -1.0 / texture_scale,
+                  -texture * inv_t, float(threshold), out.data_ptr())
+
+
+def fold(lg: torch.Tensor, d0: int, rng, vol: torch.Tensor, view_w: list, sums) -> None:
+    """`cost.fold_chunk`'s mask and `cost.PlaneSums.add`: the logits lg (n, h, w) of the planes
+    d0..d0+n-1, -inf where at most -0.5e4 or outside the bounds rng (2, h, w) integers (None: all
+    planes), with the warped views vol (V, n, 4, h, w), folded into `sums` in place."""
+    _check(lg, "logits")
+    _check(vol, "vol")
+    n = lg.shape[0]
+    hw, sc = _planes(vol, "vol")
+    if not lg.is_contiguous() or tuple(vol.shape[1:]) != (n, 4, *lg.shape[-2:]) or len(view_w) != vol.shape[0]:
+        raise ValueError(f"fold: logits {tuple(lg.shape)}, vol {tuple(vol.shape)}, {len(view_w)} view weights")
+    state = [sums.best, sums.ref, sums.sum, sums.cnt, sums.rgb]
+    for t in state:
+        _check(t, "sums")
+    _check(sums.arg, "sums.arg", torch.int64)
+    if not all(t.is_contiguous() for t in state + [sums.arg]) or sums.best.numel() != hw:
+        raise ValueError("fold: the sums must be contiguous maps of the logits' size")
+    lo = hi = 0
+    if rng is not None:
+        rng = rng if rng.dtype == torch.int16 else rng.to(torch.int16)  # (planes: fewer than 2^15)
+        if not rng.is_contiguous() or rng[0].numel() != hw:
+            raise ValueError(f"fold: bounds {tuple(rng.shape)} for logits {tuple(lg.shape)}")
+        lo, hi = rng[0].data_ptr(), rng[1].data_ptr()
+    _fused.fold(lg.data_ptr(), n, hw, int(d0), lo, hi, vol.data_ptr(), vol.shape[0], vol.stride(0), vol.stride(1), sc,
+                [float(x) for x in view_w], sums.best.data_ptr(), sums.arg.data_ptr(), sums.ref.data_ptr(),
+                sums.sum.data_ptr(), sums.cnt.data_ptr(), sums.rgb.data_ptr())
+
+
+def window(c: torch.Tensor, valid: torch.Tensor, lg: torch.Tensor, planes: torch.Tensor, view_w: list,
+           sharpen: float, brightness_floor: float) -> list:
+    """`colour.window_blend`'s sums [sum, idx, cnt (r, W), rgb (3, r, W), ref (r, W)] of a band of
+    r rows over its K window planes: colours c (K, V, 3, r, W) and validity (K, V, r, W)
+    contiguous, logits lg and plane numbers planes (K, r, W), each plane's (r, W) contiguous (a
+    band of rows of (K, H, W) maps); sharpen: `sharpen / temperature / 3` (0: off)."""
+    for t, name in ((c, "colours"), (valid, "validity"), (lg, "logits"), (planes, "planes")):
+        _check(t, name)
+    K, V = valid.shape[:2]
+    r, W = lg.shape[-2:]
+    if (not (c.is_contiguous() and valid.is_contiguous()) or tuple(c.shape) != (K, V, 3, r, W)
+            or tuple(valid.shape) != (K, V, r, W) or tuple(planes.shape) != (K, r, W) or tuple(lg.shape) != (K, r, W)
+            or lg.stride() != planes.stride() or len(view_w) != V):
+        raise ValueError(f"window: colours {tuple(c.shape)}, validity {tuple(valid.shape)}, logits "
+                         f"{tuple(lg.shape)}, planes {tuple(planes.shape)}, {len(view_w)} view weights")
+    _planes(lg, "logits")
+    out = [torch.empty(r, W), torch.empty(r, W), torch.empty(r, W), torch.empty(3, r, W), torch.empty(r, W)]
+    _fused.window(c.data_ptr(), valid.data_ptr(), lg.data_ptr(), planes.data_ptr(), lg.stride(0), K, V, r * W,
+                  [float(x) for x in view_w], float(sharpen), float(brightness_floor), *(t.data_ptr() for t in out))
+    return out

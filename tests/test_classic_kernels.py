@@ -1,0 +1,210 @@
+"""The classic renderer's compiled cost kernels (`fadiv_cli.models.classic.kernels`, `_fused.c`)
+against the torch path they replace (`cost`'s functions with `compiled=False`)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import shutil
+import sysconfig
+
+import numpy as np
+import pytest
+import torch
+
+from fadiv_cli.models.classic import ClassicConfig, ClassicRenderer, kernels
+from fadiv_cli.models.classic.cost import CostScratch, PlaneSums, cost_logits, fold_chunk, pair_errors
+from fadiv_cli.psv import plane_depths
+
+from test_classic import _three_view_scene, two_plane_camera
+
+needs_kernels = pytest.mark.skipif(not kernels.available(), reason="the compiled kernels were not built")
+
+
+def test_the_kernels_are_built_where_a_compiler_is():
+    """The package's install compiles `_fused.c` wherever it finds a C compiler (as here and in
+    CI): a build that silently fell back to the torch path would pass every other test slower."""
+    cc = (sysconfig.get_config_var("CC") or "cc").split()[0]
+    if shutil.which(cc) is None and shutil.which("cc") is None:
+        pytest.skip("no C compiler on this machine")
+    assert kernels.available()
+
+
+def _vol(V: int, n: int, h: int, w: int, seed: int, n_max: int | None = None) -> torch.Tensor:
+    """Warped views (V, n, 4, h, w) as `warp_rgba` gives them (validity 0 / 1), a slice of a buffer
+    of n_max planes (not contiguous when n < n_max, as a worker's last chunk)."""
+    g = torch.Generator().manual_seed(seed)
+    buf = torch.rand(V, n_max or n, 4, h, w, generator=g)
+    buf[:, :, 3] = (buf[:, :, 3] > 0.2).float()
+    buf[:, :, :3, :2] = 0.0  # black rows: the brightness floor matters
+    return buf[:, :n]
+
+
+CFG = ClassicConfig(window=9, shift=5, cost_scale=1)
+
+
+@needs_kernels
+@pytest.mark.parametrize("V,normalised", [(2, True), (3, True), (2, False)])
+def test_pair_statistics_match_the_torch_path(V, normalised):
+    cfg = dataclasses.replace(CFG, normalised=normalised)
+    vol = _vol(V, 3, 11, 13, seed=V, n_max=5)
+    ref, got = CostScratch(5, 11, 13), CostScratch(5, 11, 13)
+    pair_errors(dataclasses.replace(cfg, compiled=False), vol, ref)
+    pair_errors(cfg, vol, got)
+    assert torch.allclose(got.stats[:, :3], ref.stats[:, :3], rtol=1e-6, atol=1e-7)
+    assert bool((ref.stats[1, :3] == 0).any()) and bool((ref.stats[0, :3] > 0).any())
+
+
+@needs_kernels
+@pytest.mark.parametrize("texture,shift", [(0.2, 5), (0.0, 1)])
+def test_logits_match_the_torch_path(texture, shift):
+    cfg = dataclasses.replace(CFG, texture=texture, shift=shift, min_support=0.6)
+    vol = _vol(2, 4, 17, 19, seed=7)
+    ref, got = torch.empty(4, 17, 19), torch.empty(4, 17, 19)
+    cost_logits(dataclasses.replace(cfg, compiled=False), vol, ref, CostScratch(4, 17, 19))
+    cost_logits(cfg, vol, got, CostScratch(4, 17, 19))
+    low = ref <= -0.5e4
+    assert bool(low.any()) and bool((~low).any())  # the support test is in play
+    assert torch.equal(low, got <= -0.5e4)
+    assert torch.allclose(got, ref, rtol=2e-6, atol=2e-5)
+
+
+@needs_kernels
+@pytest.mark.parametrize("V,bounds,chunk", [(2, True, 3), (3, False, 2), (2, True, 1)])
+def test_folds_match_the_torch_path(V, bounds, chunk):
+    """Chunks of logits (with -1e4 for too little support) folded into the running sums, with and
+    without per-pixel bounds (int16, as the renderer's), one-plane chunks too: the same best planes
+    and, within float rounding, the same sums."""
+    D, h, w = 7, 9, 10
+    g = torch.Generator().manual_seed(11)
+    logits = -torch.rand(D, h, w, generator=g) * 60
+    logits[2, :3] = -1e4
+    logits[:, 0, 0] = -1e4  # never supported
+    vol = _vol(V, D, h, w, seed=12)
+    rng = None
+    if bounds:
+        lo = torch.randint(0, 4, (h, w), generator=g)
+        rng = torch.stack([lo, lo + torch.randint(0, 4, (h, w), generator=g)]).to(torch.int16)
+    view_w = [0.7, 1.3, 0.5][:V]
+    cfg = dataclasses.replace(CFG, compiled=False)
+    ref, got = PlaneSums(h, w), PlaneSums(h, w)
+    for d0 in range(0, D, chunk):
+        d1 = min(D, d0 + chunk)
+        for sums, fused in ((ref, False), (got, True)):
+            lg = logits[d0:d1].clone()
+            if fused:
+                kernels.fold(lg, d0, rng, vol[:, d0:d1], view_w, sums)
+            else:  # fold_chunk's mask and PlaneSums.add, as the torch path runs them
+                off = lg <= -0.5e4
+                if rng is not None:
+                    j = torch.arange(d0, d1, dtype=rng.dtype)[:, None, None]
+                    off |= (j < rng[0]) | (j > rng[1])
+                sums.add(torch.where(off, -torch.inf, lg), d0, vol[:, d0:d1], view_w)
+    assert torch.equal(got.best, ref.best) and torch.equal(got.arg, ref.arg)
+    assert torch.equal(got.ref, ref.ref)
+    for name in ("sum", "cnt", "rgb"):
+        assert torch.allclose(getattr(got, name), getattr(ref, name), rtol=1e-5, atol=1e-30), name
+    assert float(ref.sum[0, 0]) == 0.0 and ref.ref[0, 0] == PlaneSums.NONE  # nothing folded there
+    assert bool((ref.sum > 0).sum() > h * w // 2)
+
+
+@needs_kernels
+def test_fold_chunk_uses_the_kernels_and_matches():
+    """`fold_chunk` through the kernels (the default) against `compiled=False`, whole."""
+    D, h, w = 5, 12, 14
+    vol = _vol(2, D, h, w, seed=4)
+    out = {}
+    for compiled in (True, False):
+        cfg = dataclasses.replace(CFG, compiled=compiled)
+        sums, logits = PlaneSums(h, w), torch.empty(D, h, w)
+        sc = CostScratch(3, h, w)
+        for d0 in range(0, D, 3):
+            fold_chunk(cfg, vol[:, d0:d0 + 3], logits[d0:d0 + 3], d0, None, [1.0, 1.0], sums, sc)
+        out[compiled] = sums, logits
+    (a, la), (b, lb) = out[True], out[False]
+    assert torch.allclose(la, lb, rtol=2e-6, atol=2e-5)
+    assert torch.equal(a.arg, b.arg)
+    assert torch.allclose(a.rgb, b.rgb, rtol=1e-5) and torch.allclose(a.sum, b.sum, rtol=1e-5)
+
+
+@needs_kernels
+def test_the_kernels_exp_is_within_two_ulp():
+    x = torch.cat([torch.linspace(-87.0, 0.0, 200_001), torch.linspace(0.0, 1.0, 10_001)])
+    got = torch.empty_like(x)
+    kernels._fused.exp_floats(x.data_ptr(), x.numel(), got.data_ptr())
+    true = np.exp(x.double().numpy())
+    ulp = np.spacing(true.astype(np.float32)).astype(np.float64)
+    assert float(np.max(np.abs(got.double().numpy() - true) / ulp)) <= 2.0
+    assert math.isclose(float(got[-1]), math.e, rel_tol=3e-7)
+
+
+@needs_kernels
+@pytest.mark.parametrize("views,threads", [(2, 2), (3, 1)])
+def test_frames_with_and_without_the_kernels_agree(views, threads):
+    """Whole frames (plane placement, bounds, two worker threads) with the kernels and with the
+    torch path: the same picture to float rounding; a pixel's best plane may flip where two planes
+    tie to rounding."""
+    inputs, imgs = _three_view_scene()
+    inputs, imgs = inputs[:views], imgs[:views]
+    tgt = two_plane_camera(0.1 if views == 2 else 0.35)
+    frames = {}
+    for compiled in (True, False):
+        model = ClassicRenderer(num_planes=24, window=11, threads=threads, compiled=compiled)
+        placement = model.place_planes(imgs, inputs, [tgt], plane_depths(2.5, 12.0, model.num_planes))
+        frames[compiled] = model.render(imgs, inputs, [tgt], placement.depths, placement)
+    a, b = frames[True], frames[False]
+    diff = (a["rgb"] - b["rgb"]).abs()
+    assert float(diff.mean()) < 1e-5 and float(diff.max()) < 0.05
+    pa, pb = a["plane_index"], b["plane_index"]
+    assert torch.equal(pa.isnan(), pb.isnan())
+    assert float(((pa - pb).nan_to_num().abs() > 1e-3).float().mean()) < 1e-3
+
+
+@needs_kernels
+def test_the_kernels_refuse_tensors_they_cannot_take():
+    vol = _vol(2, 3, 5, 6, seed=1)
+    sums = PlaneSums(5, 6)
+    with pytest.raises(ValueError, match="logits"):
+        kernels.fold(torch.zeros(3, 5, 6, dtype=torch.float64), 0, None, vol, [1.0, 1.0], sums)
+    with pytest.raises(ValueError, match="view weights"):
+        kernels.fold(torch.zeros(3, 5, 6), 0, None, vol, [1.0], sums)
+    with pytest.raises(ValueError, match="do not match"):
+        kernels.pair_stats(vol, torch.zeros(4, 2, 5, 6), 0.3, True)
+    with pytest.raises(ValueError, match="contiguous"):
+        kernels.pair_stats(vol.transpose(-1, -2), torch.zeros(4, 3, 6, 5), 0.3, True)
+
+
+@needs_kernels
+@pytest.mark.parametrize("V,sharpen", [(2, 0.15), (3, 0.15), (2, 0.0)])
+def test_window_sums_match_the_torch_path(V, sharpen):
+    """`colour.window_blend` of a band of rows through the kernel and through torch: a pixel's
+    planes with -inf logits (outside its bounds), one whole plane skipped (no pixel has it), views
+    that do not see a pixel."""
+    from fadiv_cli.models.classic.colour import window_blend
+
+    K, H, W = 5, 12, 9
+    g = torch.Generator().manual_seed(21 + V)
+    lg = -torch.rand(K, H, W, generator=g) * 3
+    lg[1, :4] = -torch.inf
+    lg[4] = -torch.inf  # skipped: its colours are zeroed, not sampled
+    lg[:, 5, 5] = -torch.inf  # a pixel with no plane
+    planes = torch.arange(K, dtype=torch.float32)[:, None, None].expand(K, H, W).contiguous() + 3
+    u = 1.0 / planes
+    colours = torch.rand(V, K, 3, H, W, generator=g).numpy()
+    seen = (torch.rand(V, K, H, W, generator=g) > 0.2).float().numpy()
+
+    def sample(v, p, inv, rows, out, valid):
+        k = int(p[0, 0]) - 3
+        out[:] = colours[v, k][:, rows]
+        valid[:] = seen[v, k][rows]
+
+    rows = slice(3, 11)
+    view_w = [0.6, 1.4, 0.9][:V]
+    cfg = dataclasses.replace(CFG, sharpen=sharpen)
+    got = window_blend(cfg, planes, u, lg, rows, sample, view_w)
+    ref = window_blend(dataclasses.replace(cfg, compiled=False), planes, u, lg, rows, sample, view_w)
+    for name, a, b in zip(("sum", "idx", "cnt", "rgb", "ref"), got, ref):
+        assert a.shape == b.shape, name
+        assert torch.allclose(a, b, rtol=2e-6, atol=1e-7, equal_nan=True), name
+    assert float(ref[0][2, 5]) == 0.0 and ref[4][2, 5] == -torch.inf  # the pixel with no plane
+    assert bool((ref[0] > 0).sum() > 60)
