@@ -6,7 +6,7 @@ the calling thread's CPU time (`time.thread_time`, so other processes on the mac
 the renderer runs on one worker thread (`threads=1`), so the stages add up to the frame. Indented
 stages are parts of the one above. Medians of `--runs` frames after one warm-up.
 
-    PYTHONPATH=. .venv/bin/python benchmarks/bench_classic_stages.py [--runs 3] [--rig 1920x1080]
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_classic_stages.py [--runs 3] [--rig 1920x1080] [--torch]
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import torch
 
 from fadiv_cli import psv
 from fadiv_cli.models import get_model
-from fadiv_cli.models.classic import colour, cost, renderer
+from fadiv_cli.models.classic import colour, cost, kernels, renderer
 from fadiv_cli.psv import plane_depths
 from fadiv_cli.runtime import keep_freed_memory
 from fadiv_cli.scenes import load_scene
@@ -62,6 +62,7 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--data", type=Path, default=DATA)
     ap.add_argument("--rig", default=None, metavar="WxH", help="the synthetic rig at this size instead of fern")
+    ap.add_argument("--torch", action="store_true", help="the torch path, not the compiled kernels (ClassicConfig.compiled)")
     args = ap.parse_args()
     keep_freed_memory()
     torch.set_num_threads(1)
@@ -69,6 +70,7 @@ def main() -> None:
         timed(owner, name, label)
     model = get_model("classic")
     model.threads = 1
+    model.compiled = not args.torch
     if args.rig:  # the middle of the rig's two views, as `fadiv bench speed --e2e` renders it
         from fadiv_cli import speed
 
@@ -92,7 +94,8 @@ def main() -> None:
         t2 = time.thread_time()
         if i:
             rows.append(dict(TIMES, **{"frame (all of the above and the rest)": t2 - t1, "plane placement (once per render)": t1 - t0}))
-    print(f"classic, {what}, {model.num_planes} planes, one thread, CPU ms, median of {args.runs}:")
+    path = "torch path" if args.torch else ("compiled kernels" if kernels.available() else "torch path (kernels not built)")
+    print(f"classic, {what}, {model.num_planes} planes, one thread, {path}, CPU ms, median of {args.runs}:")
     for label in rows[0]:
         print(f"  {label:50s} {1e3 * statistics.median(r.get(label, 0.0) for r in rows):7.1f}")
 

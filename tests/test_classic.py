@@ -963,3 +963,46 @@ def test_plane_sums_total_by_row_bands_is_the_merge_of_whole_maps():
         got = PlaneSums.total(copy.deepcopy(parts), workers)
         for name in ("best", "arg", "ref", "sum", "cnt", "rgb"):
             assert torch.equal(getattr(got, name), getattr(acc, name)), (workers, name)
+
+
+def test_worker_threads_are_kept_and_safe_to_nest_and_fork():
+    """The renderer's worker threads are started once for the process (not per step of a frame),
+    a job that asks for workers itself gets threads of its own (no wait on jobs queued behind it),
+    and a forked child starts its own pool."""
+    import os
+    import signal
+    import threading
+    import time
+
+    from fadiv_cli.models.classic.threads import in_background, run_jobs
+
+    from fadiv_cli.models.classic.threads import _POOLS
+
+    lock, running, most = threading.Lock(), [0], [0]
+
+    def ident():
+        with lock:
+            running[0] += 1
+            most[0] = max(most[0], running[0])
+        time.sleep(0.01)  # the threads take a job each
+        with lock:
+            running[0] -= 1
+        return threading.get_ident()
+
+    seen = set()
+    for _ in range(3):
+        seen |= set(run_jobs([ident] * 6, 2))
+    assert most[0] == 2  # two at a time, as asked
+    assert threading.get_ident() not in seen and 2 <= len(seen) <= _POOLS.main._max_workers  # the same threads
+    nested = run_jobs([lambda: sum(run_jobs([lambda: 1] * 3, 2)) for _ in range(3)], 2)
+    assert nested == [3, 3, 3]
+    assert in_background(lambda x: x + 1, 41).result(timeout=10) == 42
+    pid = os.fork()
+    if pid == 0:  # the child: the parent's threads do not exist here
+        signal.alarm(20)  # a child that waits on threads that are not there dies, and fails the test
+        try:
+            ok = run_jobs([lambda: 5] * 3, 2) == [5, 5, 5] and in_background(lambda: 7).result(timeout=10) == 7
+        finally:
+            os._exit(0 if ok else 1)
+    _, status = os.waitpid(pid, 0)
+    assert os.WIFEXITED(status) and os.WEXITSTATUS(status) == 0

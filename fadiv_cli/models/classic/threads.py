@@ -2,11 +2,15 @@
 single-threaded torch and cv2 ops on its own buffers.
 
 Coarse tasks instead of many small ops each split across threads: the latter measured up to 5x
-slower on a busy 2-core machine.
+slower on a busy 2-core machine. The threads are kept for the process (`_Pools`), not started
+anew for each step of each frame (14 starts a frame cost about 10 ms of a 100 ms fern frame);
+they hold no renderer state: each job is given all it works on.
 """
 
 from __future__ import annotations
 
+import os
+import threading
 from concurrent.futures import ThreadPoolExecutor
 
 import torch
@@ -74,12 +78,81 @@ def _as_worker(fn):
     return run
 
 
+class _Pools:
+    """The process's worker threads, started on first use: `workers(n)` a pool of at least n
+    threads for the plane chunks and bands, `background()` two threads for work beside them (the
+    plane bounds, the sampler's set-up). A forked child starts its own (the parent's threads do
+    not exist there). A job that itself asks for workers gets a pool of its own, as before: a
+    job waiting on jobs queued behind it in the same pool would wait for ever."""
+
+    def __init__(self):
+        self.lock, self.pid = threading.Lock(), None
+        self.main: ThreadPoolExecutor | None = None
+        self.side: ThreadPoolExecutor | None = None
+        self.inside = threading.local()
+
+    def _fresh(self) -> None:
+        if self.pid != os.getpid():
+            self.pid, self.main, self.side = os.getpid(), None, None
+
+    def workers(self, n: int) -> ThreadPoolExecutor | None:
+        """The shared pool of at least n threads; None on one of its own threads."""
+        if getattr(self.inside, "job", False):
+            return None
+        with self.lock:
+            self._fresh()
+            if self.main is None or self.main._max_workers < n:
+                old, self.main = self.main, ThreadPoolExecutor(n, thread_name_prefix="fadiv-classic")
+                if old is not None:
+                    old.shutdown(wait=False)
+            return self.main
+
+    def background(self) -> ThreadPoolExecutor:
+        with self.lock:
+            self._fresh()
+            if self.side is None:
+                self.side = ThreadPoolExecutor(2, thread_name_prefix="fadiv-classic-side")
+            return self.side
+
+
+_POOLS = _Pools()
+
+
+def _pooled(fn):
+    """fn marked, while it runs, as a job of the shared pool (`_Pools.workers`)."""
+
+    def run(*args):
+        _POOLS.inside.job = True
+        try:
+            return fn(*args)
+        finally:
+            _POOLS.inside.job = False
+
+    return run
+
+
+def _map(fn, items: list, n: int) -> list:
+    """[fn(x) for x in items] on n worker threads (`_as_worker`), the results in order."""
+    pool = _POOLS.workers(n)
+    if pool is None:  # called from a job: threads of its own
+        with ThreadPoolExecutor(n) as own:
+            return list(own.map(_as_worker(fn), items))
+    if n < pool._max_workers:  # exactly n at once, as a pool of n would
+        sem = threading.Semaphore(n)
+
+        def one(x, _fn=fn):
+            with sem:
+                return _fn(x)
+
+        return list(pool.map(_pooled(_as_worker(one)), items))
+    return list(pool.map(_pooled(_as_worker(fn)), items))
+
+
 def run_groups(fn, groups: list) -> list:
     """fn(group) for every group of plane chunks, on worker threads when there are several."""
     if len(groups) == 1:
         return [fn(groups[0])]
-    with ThreadPoolExecutor(len(groups)) as pool:
-        return list(pool.map(_as_worker(fn), groups))
+    return _map(fn, groups, len(groups))
 
 
 def run_jobs(jobs: list, workers: int) -> list:
@@ -88,16 +161,11 @@ def run_jobs(jobs: list, workers: int) -> list:
     results do not depend on the thread that runs them (not for folds into a worker's sums)."""
     if workers <= 1 or len(jobs) <= 1:
         return [job() for job in jobs]
-    with ThreadPoolExecutor(min(workers, len(jobs))) as pool:
-        return list(pool.map(_as_worker(lambda job: job()), jobs))
+    return _map(lambda job: job(), jobs, min(workers, len(jobs)))
 
 
 def in_background(fn, *args):
-    """fn(*args) on a thread of its own (one torch thread, the caller's inference mode), for work
-    that can run beside the workers; the returned future's `result()` waits for it (and raises
+    """fn(*args) on a thread beside the workers (one torch thread, the caller's inference mode),
+    for work that can run beside them; the returned future's `result()` waits for it (and raises
     what it raised)."""
-    pool = ThreadPoolExecutor(1)
-    try:
-        return pool.submit(_as_worker(fn), *args)
-    finally:
-        pool.shutdown(wait=False)
+    return _POOLS.background().submit(_as_worker(fn), *args)
