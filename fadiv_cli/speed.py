@@ -149,7 +149,10 @@ def run_speed(resolutions: list[tuple[int, int]], variants: list[str], planes: l
               repeats: int, frames: int, e2e: list[str], precision: str, device: str, log: Callable[[str], None],
               matmul_size: int = 2048) -> dict:
     """Every speed figure as plain data. Batch 1 is always timed."""
+    from fadiv_cli.models.classic import kernels
+
     out = {"torch": torch.__version__, "threads": torch.get_num_threads(), "cpu": cpu_name(), "repeats": repeats,
+           "classic_kernels": kernels.STATUS,
            "matmul_size": matmul_size, "peak_gflops": {}, "psv": [], "forward": [], "mixed_scale": [], "video": [],
            "end_to_end": []}
     batches = sorted(set(batches) | {1})

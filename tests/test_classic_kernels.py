@@ -208,3 +208,30 @@ def test_window_sums_match_the_torch_path(V, sharpen):
         assert torch.allclose(a, b, rtol=2e-6, atol=1e-7, equal_nan=True), name
     assert float(ref[0][2, 5]) == 0.0 and ref[4][2, 5] == -torch.inf  # the pixel with no plane
     assert bool((ref[0] > 0).sum() > 60)
+
+
+@needs_kernels
+def test_a_kernels_module_of_another_version_is_left_unused():
+    """An install built from an older `_fused.c` (no or another VERSION: its functions may take
+    other arguments) is not called: the torch path renders, and the status says how to rebuild."""
+    import importlib
+    import sys
+    import types
+
+    import fadiv_cli.models.classic as package
+
+    name = "fadiv_cli.models.classic._fused"
+    real = sys.modules[name]
+    try:
+        older = types.ModuleType(name)  # as built before the version existed
+        sys.modules[name], package._fused = older, older
+        importlib.reload(kernels)
+        assert not kernels.available() and "out of date" in kernels.STATUS and "pip install" in kernels.STATUS
+        inputs, imgs = _three_view_scene()
+        model = ClassicRenderer(num_planes=12, window=11, threads=1)
+        out = model.render(imgs[:2], inputs[:2], [two_plane_camera(0.1)], plane_depths(2.5, 12.0, 12))
+        assert bool(torch.isfinite(out["rgb"]).all())
+    finally:
+        sys.modules[name], package._fused = real, real
+        importlib.reload(kernels)
+    assert kernels.available() and kernels.STATUS == "compiled kernels"

@@ -230,7 +230,8 @@ def speed_cmd(resolutions, variants_spec, planes_spec, batches_spec, repeats, fr
         click.echo(json.dumps(out, indent=2))
         return
     stdout = Console(width=max(110, Console().width))
-    stdout.print(f"{out['cpu']}, {out['threads']} threads, torch {out['torch']}, median of {out['repeats']} runs",
+    stdout.print(f"{out['cpu']}, {out['threads']} threads, torch {out['torch']}, median of {out['repeats']} runs"
+                 f"; classic: {out['classic_kernels']}",
                  markup=False, highlight=False)
     for t in speed_tables(out):
         stdout.print(t)

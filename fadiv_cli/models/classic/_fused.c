@@ -466,4 +466,15 @@ static PyMethodDef methods[] = {
 static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_fused", "Fused kernels of the classical renderer.", -1,
                                     methods};
 
-PyMODINIT_FUNC PyInit__fused(void) { return PyModule_Create(&module); }
+/* The kernels' interface version: kernels.py uses a built module only if it has the version it
+ * was written for (an install built from an older _fused.c is left unused, not called wrongly). */
+#define KERNELS_VERSION 1
+
+PyMODINIT_FUNC PyInit__fused(void) {
+    PyObject *m = PyModule_Create(&module);
+    if (m && PyModule_AddIntConstant(m, "VERSION", KERNELS_VERSION) < 0) {
+        Py_DECREF(m);
+        return NULL;
+    }
+    return m;
+}

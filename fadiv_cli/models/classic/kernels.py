@@ -15,14 +15,23 @@ from __future__ import annotations
 
 import torch
 
+VERSION = 1  # of the C module's interface (`_fused.c`: KERNELS_VERSION)
+
 try:
     import fadiv_cli.models.classic._fused as _fused
 except ImportError:  # not built (no C compiler when the package was installed)
     _fused = None
+    STATUS = "not built (no C compiler when the package was installed): the torch path"
+else:
+    if getattr(_fused, "VERSION", None) != VERSION:  # built from another _fused.c: reinstall to rebuild
+        _fused = None
+        STATUS = "out of date (built from an older _fused.c; `pip install -e .` rebuilds it): the torch path"
+    else:
+        STATUS = "compiled kernels"
 
 
 def available() -> bool:
-    """True when the compiled kernels were built with the package."""
+    """True when the compiled kernels were built with the package (and are of this version)."""
     return _fused is not None
 
 
