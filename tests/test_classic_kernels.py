@@ -235,3 +235,41 @@ def test_a_kernels_module_of_another_version_is_left_unused():
         sys.modules[name], package._fused = real, real
         importlib.reload(kernels)
     assert kernels.available() and kernels.STATUS == "compiled kernels"
+
+
+@needs_kernels
+def test_the_placements_matching_kernels_match_the_torch_path():
+    """`matching.plane_errors` and `best_view_costs` against the kernels, on a stack with pad rows
+    and two other views: the same floats, and so the same plane placement bit for bit."""
+    from fadiv_cli.models.classic.matching import best_view_costs, box_planes, plane_errors
+
+    g = torch.Generator().manual_seed(31)
+    Vo, Dc, h, w, pad = 2, 6, 10, 13, 2
+    vol = torch.rand(Vo, Dc, 3, h, w, generator=g)
+    ref = torch.rand(3, h, w, generator=g)
+    stacks = []
+    for _ in range(2):
+        stack = torch.zeros(Vo, 2, Dc, h + 2 * pad, w)
+        stack[:, 1, :, pad:pad + h] = (torch.rand(Vo, Dc, h, w, generator=torch.Generator().manual_seed(32)) > 0.3).float()
+        stacks.append(stack)
+    plane_errors(CFG, vol, ref, stacks[0], pad)
+    kernels.plan_errors(vol, ref, stacks[1], CFG.brightness_floor)
+    assert torch.equal(stacks[0], stacks[1])
+    boxed = torch.from_numpy(box_planes(stacks[0].numpy(), 5, np.empty_like(stacks[0].numpy())))
+    cost, seen = best_view_costs(boxed[..., pad:pad + h, :], 12.5)
+    kcost, kseen = kernels.plan_best_view(boxed, h, 12.5)
+    assert torch.equal(seen, kseen) and torch.equal(cost, kcost)
+    assert bool(torch.isinf(cost).any()) and bool(torch.isfinite(cost).any())
+
+
+@needs_kernels
+def test_plane_placements_with_and_without_the_kernels_are_the_same():
+    inputs, imgs = _three_view_scene()
+    tgts = [two_plane_camera(0.1), two_plane_camera(0.35)]
+    out = []
+    for compiled in (True, False):
+        model = ClassicRenderer(num_planes=24, window=11, compiled=compiled)
+        out.append(model.place_planes(imgs, inputs, tgts, plane_depths(2.0, 20.0, 24)))
+    a, b = out
+    assert a.points is not None and torch.equal(a.points, b.points) and torch.equal(a.depths, b.depths)
+    assert torch.equal(a.bounds(tgts), b.bounds(tgts))

@@ -15,6 +15,7 @@
 #include <Python.h>
 #include <math.h>
 #include <stdint.h>
+#include <stdlib.h>
 #include <string.h>
 
 #define BLOCK 256 /* pixels of one block of the fold: its per-plane values stay in L1 */
@@ -444,6 +445,87 @@ static PyObject *window(PyObject *self, PyObject *args) {
     Py_RETURN_NONE;
 }
 
+/* --- the plane placement's coarse matching (matching.plane_errors, matching.best_view_costs) ----- */
+
+VECTOR_CLONES
+static void plan_errors_plane(const float *restrict v0, const float *restrict v1, const float *restrict v2,
+                              const float *restrict r0, const float *restrict r1, const float *restrict r2,
+                              const float *restrict rs, const float *restrict valid, Py_ssize_t n, float floor3,
+                              float *restrict out) {
+    for (Py_ssize_t i = 0; i < n; i++) {
+        float e = (fabsf(v0[i] - r0[i]) + fabsf(v1[i] - r1[i])) + fabsf(v2[i] - r2[i]);
+        float den = ((((v0[i] + v1[i]) + v2[i]) + rs[i]) * 0.5f) + floor3;
+        out[i] = (e / den) * valid[i];
+    }
+}
+
+/* plan_errors(vol, Vo, Dc, hw, ref, floor3, stack, ss, off): for view j, plane d, the matching
+ * error against ref (3 maps of hw floats) of vol (Vo, Dc, 3, hw), normalised by the mean brightness
+ * plus floor3, times the validity, into stack: view j's errors at j * 2 * ss + d * sd + off, its
+ * validity ss later (sd = ss / Dc: the stack (Vo, 2, Dc, h + 2 pad, w), off = pad * w). */
+static PyObject *plan_errors(PyObject *self, PyObject *args) {
+    unsigned long long vp, rp, sp_;
+    Py_ssize_t Vo, Dc, hw, ss, off;
+    float floor3;
+    if (!PyArg_ParseTuple(args, "KnnnKfKnn", &vp, &Vo, &Dc, &hw, &rp, &floor3, &sp_, &ss, &off)) return NULL;
+    const float *vol = (const float *)(uintptr_t)vp, *ref = (const float *)(uintptr_t)rp;
+    float *stack = (float *)(uintptr_t)sp_;
+    const Py_ssize_t sd = ss / Dc;
+    float *rs = NULL;
+    Py_BEGIN_ALLOW_THREADS
+    rs = (float *)malloc(hw * sizeof(float));
+    if (rs) {
+        for (Py_ssize_t i = 0; i < hw; i++) rs[i] = (ref[i] + ref[hw + i]) + ref[2 * hw + i];
+        for (Py_ssize_t j = 0; j < Vo; j++)
+            for (Py_ssize_t d = 0; d < Dc; d++) {
+                const float *v = vol + (j * Dc + d) * 3 * hw;
+                float *e = stack + j * 2 * ss + d * sd + off;
+                plan_errors_plane(v, v + hw, v + 2 * hw, ref, ref + hw, ref + 2 * hw, rs, e + ss, hw, floor3, e);
+            }
+    }
+    Py_END_ALLOW_THREADS
+    if (!rs) return PyErr_NoMemory();
+    free(rs);
+    Py_RETURN_NONE;
+}
+
+VECTOR_CLONES
+static void best_view_plane(const float *restrict num, const float *restrict den, Py_ssize_t n, float half, int first,
+                            float *restrict cost, float *restrict dmax) {
+    for (Py_ssize_t i = 0; i < n; i++) {
+        float dc = den[i] < 1e-6f ? 1e-6f : den[i];
+        float c = den[i] < half ? INFINITY : num[i] / dc;
+        if (first) {
+            cost[i] = c;
+            dmax[i] = den[i];
+        } else {
+            cost[i] = c < cost[i] ? c : cost[i];
+            dmax[i] = den[i] > dmax[i] ? den[i] : dmax[i];
+        }
+    }
+}
+
+/* plan_best_view(boxed, Vo, Dc, hw, ss, off, half, cost, dmax): over the views j, the least windowed
+ * cost (num / den, +inf where den < half) and the greatest den of each plane d's hw pixels, from
+ * the box sums boxed laid out as plan_errors' stack, into cost and dmax (Dc, hw). */
+static PyObject *plan_best_view(PyObject *self, PyObject *args) {
+    unsigned long long bp, cp, dp;
+    Py_ssize_t Vo, Dc, hw, ss, off;
+    float half;
+    if (!PyArg_ParseTuple(args, "KnnnnnfKK", &bp, &Vo, &Dc, &hw, &ss, &off, &half, &cp, &dp)) return NULL;
+    const float *boxed = (const float *)(uintptr_t)bp;
+    float *cost = (float *)(uintptr_t)cp, *dmax = (float *)(uintptr_t)dp;
+    const Py_ssize_t sd = ss / Dc;
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t d = 0; d < Dc; d++)
+        for (Py_ssize_t j = 0; j < Vo; j++) {
+            const float *num = boxed + j * 2 * ss + d * sd + off;
+            best_view_plane(num, num + ss, hw, half, j == 0, cost + d * hw, dmax + d * hw);
+        }
+    Py_END_ALLOW_THREADS
+    Py_RETURN_NONE;
+}
+
 static PyObject *exp_floats(PyObject *self, PyObject *args) {
     unsigned long long xp, op;
     Py_ssize_t n;
@@ -459,6 +541,8 @@ static PyMethodDef methods[] = {
     {"logits", logits, METH_VARARGS, "Logits of a chunk of planes from its box sums."},
     {"fold", fold, METH_VARARGS, "A chunk's logits folded into the running sums."},
     {"window", window, METH_VARARGS, "The colour window's soft-argmin sums of a band of pixels."},
+    {"plan_errors", plan_errors, METH_VARARGS, "The plane placement's matching errors of one camera's sweep."},
+    {"plan_best_view", plan_best_view, METH_VARARGS, "The best view's windowed cost of one camera's sweep."},
     {"exp_floats", exp_floats, METH_VARARGS, "exp of n floats, as the kernels compute it (for tests)."},
     {NULL, NULL, 0, NULL},
 };
@@ -468,7 +552,7 @@ static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_fused", "Fused kern
 
 /* The kernels' interface version: kernels.py uses a built module only if it has the version it
  * was written for (an install built from an older _fused.c is left unused, not called wrongly). */
-#define KERNELS_VERSION 1
+#define KERNELS_VERSION 2
 
 PyMODINIT_FUNC PyInit__fused(void) {
     PyObject *m = PyModule_Create(&module);

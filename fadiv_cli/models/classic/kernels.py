@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import torch
 
-VERSION = 1  # of the C module's interface (`_fused.c`: KERNELS_VERSION)
+VERSION = 2  # of the C module's interface (`_fused.c`: KERNELS_VERSION)
 
 try:
     import fadiv_cli.models.classic._fused as _fused
@@ -129,3 +129,37 @@ def window(c: torch.Tensor, valid: torch.Tensor, lg: torch.Tensor, planes: torch
     _fused.window(c.data_ptr(), valid.data_ptr(), lg.data_ptr(), planes.data_ptr(), lg.stride(0), K, V, r * W,
                   [float(x) for x in view_w], float(sharpen), float(brightness_floor), *(t.data_ptr() for t in out))
     return out
+
+
+def _plan_stack(stack: torch.Tensor, Vo: int, Dc: int, h: int, w: int, name: str) -> tuple[int, int]:
+    """(the stride of stack (Vo, 2, Dc, h + 2 pad, w)'s dim 1, the offset of its first unpadded row)."""
+    _check(stack, name)
+    pad2 = stack.shape[-2] - h
+    if (not stack.is_contiguous() or tuple(stack.shape[:3]) != (Vo, 2, Dc) or stack.shape[-1] != w or pad2 < 0
+            or pad2 % 2):
+        raise ValueError(f"{name} {tuple(stack.shape)} for {Vo} views, {Dc} planes of {(h, w)}")
+    return stack.stride(1), pad2 // 2 * w
+
+
+def plan_errors(vol: torch.Tensor, ref: torch.Tensor, stack: torch.Tensor, brightness_floor: float) -> None:
+    """`matching.plane_errors`: the errors of vol (Vo, Dc, 3, h, w) against ref (3, h, w) times the
+    validity stack[:, 1], into stack[:, 0] (Vo, 2, Dc, h + 2 pad, w) below its pad rows."""
+    _check(vol, "vol")
+    _check(ref, "ref")
+    Vo, Dc, _, h, w = vol.shape
+    if not (vol.is_contiguous() and ref.is_contiguous()) or vol.shape[2] != 3 or tuple(ref.shape) != (3, h, w):
+        raise ValueError(f"plan_errors: vol {tuple(vol.shape)} and ref {tuple(ref.shape)} do not match")
+    ss, off = _plan_stack(stack, Vo, Dc, h, w, "stack")
+    _fused.plan_errors(vol.data_ptr(), Vo, Dc, h * w, ref.data_ptr(), 3 * brightness_floor, stack.data_ptr(), ss, off)
+
+
+def plan_best_view(boxed: torch.Tensor, h: int, half: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """`matching.best_view_costs` of the box sums boxed (Vo, 2, Dc, h + 2 pad, w): the best view's
+    windowed cost (Dc, h, w) (+inf where no view sees `half` of the window) and where some view
+    does (Dc, h, w) bool."""
+    Vo, _, Dc = boxed.shape[:3]
+    w = boxed.shape[-1]
+    ss, off = _plan_stack(boxed, Vo, Dc, h, w, "boxed")
+    cost, dmax = torch.empty(Dc, h, w), torch.empty(Dc, h, w)
+    _fused.plan_best_view(boxed.data_ptr(), Vo, Dc, h * w, ss, off, float(half), cost.data_ptr(), dmax.data_ptr())
+    return cost, dmax >= half

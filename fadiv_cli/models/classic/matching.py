@@ -12,6 +12,7 @@ import numpy as np
 import torch
 
 from fadiv_cli.models.classic.config import ClassicConfig
+from fadiv_cli.models.classic import kernels
 from fadiv_cli.models.classic.threads import run_groups
 
 
@@ -131,9 +132,16 @@ def plan_depth_map(cfg: ClassicConfig, small, cams, i, cdep, k, scratch: PlanScr
     Dc, pad, Vo = cdep.shape[0], k // 2, small.shape[0] - 1
     vol, stack, boxed = (scratch or PlanScratch()).buffers(Vo, Dc, h, w, pad)
     coarse_warps(small, cams, i, cdep, vol, stack[:, 1, :, pad:pad + h])
-    plane_errors(cfg, torch.from_numpy(vol), small[i], torch.from_numpy(stack), pad)
+    fused = cfg.compiled and kernels.usable(small)
+    if fused:
+        kernels.plan_errors(torch.from_numpy(vol), small[i].contiguous(), torch.from_numpy(stack), cfg.brightness_floor)
+    else:
+        plane_errors(cfg, torch.from_numpy(vol), small[i], torch.from_numpy(stack), pad)
     box_planes(stack, k, boxed)
-    cost, seen = best_view_costs(torch.from_numpy(boxed)[..., pad:pad + h, :], 0.5 * k * k)
+    if fused:
+        cost, seen = kernels.plan_best_view(torch.from_numpy(boxed), h, 0.5 * k * k)
+    else:
+        cost, seen = best_view_costs(torch.from_numpy(boxed)[..., pad:pad + h, :], 0.5 * k * k)
     return depth_decisions(cfg, cost, seen, window_variance(small[i], k), cdep)
 
 
