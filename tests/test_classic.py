@@ -1006,3 +1006,42 @@ def test_worker_threads_are_kept_and_safe_to_nest_and_fork():
             os._exit(0 if ok else 1)
     _, status = os.waitpid(pid, 0)
     assert os.WIFEXITED(status) and os.WEXITSTATUS(status) == 0
+
+
+def test_worker_threads_nest_deeply_and_finish_their_jobs_before_an_error():
+    """Work asked for from any worker thread (three levels deep, or from the background thread)
+    gets threads of its own instead of waiting on its own pool; when one job raises, the jobs
+    already running finish before the error reaches the caller."""
+    import threading
+    import time
+
+    from fadiv_cli.models.classic.threads import _POOLS, in_background, run_jobs
+
+    result = {}
+
+    def nested():
+        deep = run_jobs([lambda: sum(run_jobs([lambda: sum(run_jobs([lambda: 1] * 2, 2))] * 2, 2))] * 2, 2)
+        side = run_jobs([lambda: in_background(lambda: run_jobs([lambda: 2] * 3, 2)).result()] * 2, 2)
+        result["v"] = (deep, side)
+
+    t = threading.Thread(target=nested, daemon=True)
+    t.start()
+    t.join(30)
+    assert not t.is_alive(), "nested worker threads waited for ever"
+    assert result["v"] == ([4, 4], [[2, 2, 2], [2, 2, 2]])
+
+    done = []
+
+    def slow():
+        time.sleep(0.2)
+        done.append(1)
+
+    def fail():
+        raise RuntimeError("job failed")
+
+    with pytest.raises(RuntimeError, match="job failed"):
+        run_jobs([slow, fail], 2)
+    assert done == [1]  # the running job finished first
+    held = _POOLS.workers(2)
+    _POOLS.workers(held._max_workers + 1)  # grown: the pool a caller holds still takes jobs
+    assert held.submit(lambda: 3).result(timeout=10) == 3

@@ -273,3 +273,36 @@ def test_plane_placements_with_and_without_the_kernels_are_the_same():
     a, b = out
     assert a.points is not None and torch.equal(a.points, b.points) and torch.equal(a.depths, b.depths)
     assert torch.equal(a.bounds(tgts), b.bounds(tgts))
+
+
+@needs_kernels
+def test_folds_the_kernels_cannot_take_go_the_torch_way():
+    """Nine views (the kernels take eight), bounds beyond int16 and fractional bounds: fold_chunk
+    gives the torch path's sums (no error, no wrapped bounds)."""
+    D, h, w = 4, 6, 7
+    g = torch.Generator().manual_seed(41)
+    cases = [(_vol(9, D, h, w, seed=42), None)]
+    lo = torch.randint(0, 2, (h, w), generator=g)
+    cases.append((_vol(2, D, h, w, seed=43), torch.stack([lo, torch.full((h, w), 40000)])))  # int64, past int16
+    cases.append((_vol(2, D, h, w, seed=44), torch.stack([lo + 0.5, torch.full((h, w), 2.5)])))  # fractional
+    for vol, rng in cases:
+        V = vol.shape[0]
+        sums = {}
+        for compiled in (True, False):
+            cfg = dataclasses.replace(CFG, compiled=compiled)
+            s, logits = PlaneSums(h, w), torch.empty(D, h, w)
+            fold_chunk(cfg, vol, logits, 0, rng, [1.0] * V, s, CostScratch(D, h, w))
+            sums[compiled] = s
+        a, b = sums[True], sums[False]
+        assert torch.equal(a.arg, b.arg) and torch.equal(a.best, b.best), (V, None if rng is None else rng.dtype)
+        assert torch.allclose(a.rgb, b.rgb, rtol=1e-5) and bool((b.sum > 0).any())
+
+
+@needs_kernels
+def test_logits_without_the_texture_term_ignore_its_scale():
+    cfg = dataclasses.replace(CFG, texture=0.0, texture_scale=0.0)
+    vol = _vol(2, 2, 9, 9, seed=5)
+    got, ref = torch.empty(2, 9, 9), torch.empty(2, 9, 9)
+    cost_logits(cfg, vol, got, CostScratch(2, 9, 9))
+    cost_logits(dataclasses.replace(cfg, compiled=False), vol, ref, CostScratch(2, 9, 9))
+    assert torch.allclose(got, ref, rtol=2e-6, atol=2e-5)

@@ -6,7 +6,9 @@
  * (`fold_chunk`'s mask and `PlaneSums.add`). The torch functions are the reference: these follow
  * their float operations in the same order, and differ only in exp (a polynomial here, within
  * 2 ulp of the true value) and in where a compiler may keep a value in a wider register (none on
- * x86-64). Every function releases the GIL, so the renderer's worker threads run them at once.
+ * x86-64). Maxima skip a NaN logit where torch's propagate it (NaN arises only from NaN inputs, or
+ * from brightness_floor 0 on black pixels, where both paths' frames are undefined). Every function
+ * releases the GIL, so the renderer's worker threads run them at once.
  *
  * Arguments are addresses (tensor.data_ptr()) and strides in floats; the Python side
  * (`fadiv_cli.models.classic.kernels`) checks dtypes, shapes and contiguity before calling.
@@ -19,13 +21,16 @@
 #include <string.h>
 
 #define BLOCK 256 /* pixels of one block of the fold: its per-plane values stay in L1 */
-#define MAX_CHUNK 64
+#define MAX_CHUNK 16 /* planes of a fold (its stack frame: about 30 KiB) */
 #define MAX_VIEWS 8
 
-#if defined(__GNUC__) && defined(__x86_64__) && !defined(__clang__)
-#define VECTOR_CLONES __attribute__((target_clones("avx2", "default")))
+#if defined(__GNUC__) && defined(__x86_64__) && !defined(__clang__) && defined(__GLIBC__)
+#define VECTOR_CLONES __attribute__((target_clones("avx2", "default"))) /* (needs ifunc: glibc) */
 #else
 #define VECTOR_CLONES
+#endif
+#ifdef _MSC_VER
+#define restrict __restrict
 #endif
 
 static const float CUT = (float)(4.248354255291589e-18 * (1.0 - 1e-6)); /* just under float32 exp(-40) */
@@ -33,9 +38,14 @@ static const float CUT = (float)(4.248354255291589e-18 * (1.0 - 1e-6)); /* just 
 /* exp(x) for x in [-87, 88], within 2 ulp (Cody-Waite reduction, degree-6 polynomial); written
  * without branches so that loops over pixels vectorise. */
 static inline float fexp(float x) {
-    x = x < -87.0f ? -87.0f : (x > 88.0f ? 88.0f : x);
+    x = x >= -87.0f ? x : -87.0f; /* (NaN too: no undefined conversion below; exp_cut keeps NaN) */
+    x = x <= 88.0f ? x : 88.0f;
+#if defined(__FLT_EVAL_METHOD__) && __FLT_EVAL_METHOD__ != 0
+    float n = rintf(x * 1.44269504088896341f); /* x87: the rounding trick needs float arithmetic */
+#else
     const float magic = 12582912.0f; /* 1.5 * 2^23: rounds to the nearest integer */
     float n = (x * 1.44269504088896341f + magic) - magic;
+#endif
     float r = x - n * 0.693359375f;
     r = r - n * -2.12194440e-4f;
     float p = 1.9875691500e-4f;
@@ -53,7 +63,7 @@ static inline float fexp(float x) {
 /* exp_cut: exp of x clamped to >= -41, 0 at or below just under e^-40 (cost.exp_cut). */
 static inline float exp_cut(float x) {
     float e = fexp(x < -41.0f ? -41.0f : x);
-    return e > CUT ? e : 0.0f;
+    return e > CUT ? e : (x != x ? x : 0.0f); /* NaN stays NaN, as torch's threshold keeps it */
 }
 
 /* --- pair statistics -------------------------------------------------------------------------- */
@@ -294,7 +304,7 @@ static PyObject *fold(PyObject *self, PyObject *args) {
                           &f.sc, &vw, &bp, &ap, &rp, &sp_, &cp, &gp))
         return NULL;
     if (f.n < 1 || f.n > MAX_CHUNK || f.V < 1 || f.V > MAX_VIEWS) {
-        PyErr_SetString(PyExc_ValueError, "fold: 1-64 planes and 1-8 views");
+        PyErr_SetString(PyExc_ValueError, "fold: 1-16 planes and 1-8 views");
         return NULL;
     }
     if (read_weights(vw, f.V, f.vw) < 0) return NULL;
@@ -468,6 +478,10 @@ static PyObject *plan_errors(PyObject *self, PyObject *args) {
     Py_ssize_t Vo, Dc, hw, ss, off;
     float floor3;
     if (!PyArg_ParseTuple(args, "KnnnKfKnn", &vp, &Vo, &Dc, &hw, &rp, &floor3, &sp_, &ss, &off)) return NULL;
+    if (Vo < 1 || Dc < 1 || hw < 1) {
+        PyErr_SetString(PyExc_ValueError, "plan_errors: no view, plane or pixel");
+        return NULL;
+    }
     const float *vol = (const float *)(uintptr_t)vp, *ref = (const float *)(uintptr_t)rp;
     float *stack = (float *)(uintptr_t)sp_;
     const Py_ssize_t sd = ss / Dc;
@@ -513,6 +527,10 @@ static PyObject *plan_best_view(PyObject *self, PyObject *args) {
     Py_ssize_t Vo, Dc, hw, ss, off;
     float half;
     if (!PyArg_ParseTuple(args, "KnnnnnfKK", &bp, &Vo, &Dc, &hw, &ss, &off, &half, &cp, &dp)) return NULL;
+    if (Vo < 1 || Dc < 1 || hw < 1) {
+        PyErr_SetString(PyExc_ValueError, "plan_best_view: no view, plane or pixel");
+        return NULL;
+    }
     const float *boxed = (const float *)(uintptr_t)bp;
     float *cost = (float *)(uintptr_t)cp, *dmax = (float *)(uintptr_t)dp;
     const Py_ssize_t sd = ss / Dc;

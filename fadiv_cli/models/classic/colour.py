@@ -314,7 +314,7 @@ def window_blend(cfg: ClassicConfig, planes, u, lg, rows: slice, sample, view_w)
     most); a plane's colour is the views' view_w-weighted sum (`window_colours`)."""
     V = len(view_w)
     c, valid = window_colours(planes, u, lg, rows, sample, V)
-    if cfg.compiled and kernels.usable(lg) and lg.shape[0] <= 16 and V <= 8:
+    if cfg.compiled and kernels.usable(lg, planes) and lg.shape[0] <= kernels.MAX_WINDOW and V <= kernels.MAX_VIEWS:
         sharpen = cfg.sharpen / cfg.temperature / 3.0 if cfg.sharpen > 0 and V > 1 else 0.0
         return kernels.window(c, valid, lg[:, rows], planes[:, rows], view_w, sharpen, cfg.brightness_floor)
     lg = lg[:, rows].clone()

@@ -91,7 +91,7 @@ def pair_errors(cfg: ClassicConfig, vol: torch.Tensor, sc: CostScratch) -> None:
     difference, normalised), their validity, the pairs' mean brightness and its square
     (validity-weighted), of the planes vol (V, n, 4, h, w) (colour and validity)."""
     V, n = vol.shape[:2]
-    if cfg.compiled and kernels.usable(vol):
+    if cfg.compiled and kernels.usable(vol) and V > 1:
         return kernels.pair_stats(vol, sc.stats[:, :n], cfg.brightness_floor, cfg.normalised)
     diff, e, bright, m = sc.diff[:n], sc.e[:n], sc.bright[:n], sc.m[:n]
     err, pairs, g, g2 = sc.stats[:, :n]
@@ -132,7 +132,7 @@ def cost_logits(cfg: ClassicConfig, vol: torch.Tensor, out: torch.Tensor, sc: Co
     for c in range(4 if cfg.texture > 0 else 2):
         for d in range(n):
             cv2.boxFilter(sa[c, d], -1, (k, k), dst=sb[c, d], normalize=False, borderType=cv2.BORDER_CONSTANT)
-    if cfg.compiled and kernels.usable(vol):
+    if cfg.compiled and kernels.usable(vol, out):
         kernels.logits(sc.boxed[:, :n], out, -inv_t / 3.0, cfg.texture, cfg.texture_scale, inv_t,
                        cfg.min_support * k * k)
         if shift > 1:
@@ -253,7 +253,8 @@ def fold_chunk(cfg: ClassicConfig, vol: torch.Tensor, out: torch.Tensor, d0: int
     """`cost_logits` of the planes d0..d0+n-1 (vol (V, n, 4, h, w)) into out (n, h, w), then folded into
     `sums` within each pixel's bounds rng (2, h, w) at the cost's resolution (None: all planes)."""
     cost_logits(cfg, vol, out, sc)
-    if cfg.compiled and kernels.usable(vol) and out.shape[0] <= 64:
+    if (cfg.compiled and kernels.usable(vol, out) and kernels.integer_bounds(rng)
+            and out.shape[0] <= kernels.MAX_CHUNK and vol.shape[0] <= kernels.MAX_VIEWS):
         return kernels.fold(out, d0, rng, vol, view_w, sums)
     off = out <= -0.5e4  # too little support, and (with bounds) the planes outside each pixel's
     if rng is not None:

@@ -35,14 +35,26 @@ def available() -> bool:
     return _fused is not None
 
 
+MAX_CHUNK, MAX_WINDOW, MAX_VIEWS = 16, 16, 8  # as _fused.c's
+
+
 def usable(*tensors: torch.Tensor) -> bool:
-    """True when the kernels are built and can take these tensors (CPU, float32 or int64)."""
-    return _fused is not None and all(t.device.type == "cpu" for t in tensors)
+    """True when the kernels are built and can take these tensors: float32 on the CPU. Callers
+    take the torch path otherwise."""
+    return _fused is not None and all(t.device.type == "cpu" and t.dtype == torch.float32 for t in tensors)
 
 
-def _check(t: torch.Tensor, name: str, dtype=torch.float32) -> None:
+def integer_bounds(rng: torch.Tensor | None) -> bool:
+    """True for plane bounds the fold takes: None, or integers on the CPU (fractional bounds take
+    the torch path, whose comparisons with the plane numbers they need)."""
+    return rng is None or (rng.device.type == "cpu" and not rng.is_floating_point())
+
+
+def _check(t: torch.Tensor, name: str, dtype=torch.float32, ndim: int | None = None) -> None:
     if t.dtype != dtype or t.device.type != "cpu":
         raise ValueError(f"{name}: a CPU {dtype} tensor, not {t.dtype} on {t.device}")
+    if ndim is not None and t.dim() != ndim:
+        raise ValueError(f"{name}: {ndim} dimensions, not {t.dim()}")
 
 
 def _planes(t: torch.Tensor, name: str) -> tuple[int, int]:
@@ -56,11 +68,13 @@ def _planes(t: torch.Tensor, name: str) -> tuple[int, int]:
 def pair_stats(vol: torch.Tensor, stats: torch.Tensor, brightness_floor: float, normalised: bool) -> None:
     """`cost.pair_errors` of vol (V, n, 4, h, w) into stats (4, n, h, w) (error, pair validity,
     brightness and its square; plane maps contiguous, each statistic's planes one map apart)."""
-    _check(vol, "vol")
-    _check(stats, "stats")
+    _check(vol, "vol", ndim=5)
+    _check(stats, "stats", ndim=4)
     V, n = vol.shape[:2]
     hw, sc = _planes(vol, "vol")
-    if tuple(stats.shape) != (4, n, *vol.shape[-2:]) or stats.stride(1) != hw or vol.shape[2] != 4:
+    _planes(stats, "stats")
+    if (tuple(stats.shape) != (4, n, *vol.shape[-2:]) or stats.stride(1) != hw or stats.stride(0) < n * hw
+            or vol.shape[2] != 4 or sc != hw or V < 2):
         raise ValueError(f"pair_stats: vol {tuple(vol.shape)} and stats {tuple(stats.shape)} do not match")
     _fused.pair_stats(vol.data_ptr(), V, n, hw, vol.stride(0), vol.stride(1), sc, float(brightness_floor),
                       bool(normalised), stats.data_ptr(), stats.stride(0))
@@ -72,13 +86,15 @@ def logits(boxed: torch.Tensor, out: torch.Tensor, scale: float, texture: float,
     square): out (n, h, w) contiguous = error / validity * scale, plus -texture * inv_t *
     exp(-variance / texture_scale) (clamped at -80) when texture > 0, -1e4 where the validity sum is
     below `threshold`."""
-    _check(boxed, "boxed")
-    _check(out, "out")
+    _check(boxed, "boxed", ndim=4)
+    _check(out, "out", ndim=3)
     n = out.shape[0]
     hw, _ = _planes(boxed, "boxed")
-    if not out.is_contiguous() or boxed.shape[1] != n or boxed.stride(1) != hw or tuple(boxed.shape[-2:]) != tuple(out.shape[-2:]):
+    if (not out.is_contiguous() or tuple(boxed.shape) != (4, n, *out.shape[-2:]) or boxed.stride(1) != hw
+            or boxed.stride(0) < n * hw):
         raise ValueError(f"logits: boxed {tuple(boxed.shape)} and out {tuple(out.shape)} do not match")
-    _fused.logits(boxed.data_ptr(), boxed.stride(0), n, hw, float(scale), texture > 0, -1.0 / texture_scale,
+    tex_scale = -1.0 / texture_scale if texture > 0 else 0.0
+    _fused.logits(boxed.data_ptr(), boxed.stride(0), n, hw, float(scale), texture > 0, tex_scale,
                   -texture * inv_t, float(threshold), out.data_ptr())
 
 
@@ -86,23 +102,29 @@ def fold(lg: torch.Tensor, d0: int, rng, vol: torch.Tensor, view_w: list, sums) 
     """`cost.fold_chunk`'s mask and `cost.PlaneSums.add`: the logits lg (n, h, w) of the planes
     d0..d0+n-1, -inf where at most -0.5e4 or outside the bounds rng (2, h, w) integers (None: all
     planes), with the warped views vol (V, n, 4, h, w), folded into `sums` in place."""
-    _check(lg, "logits")
-    _check(vol, "vol")
+    _check(lg, "logits", ndim=3)
+    _check(vol, "vol", ndim=5)
     n = lg.shape[0]
     hw, sc = _planes(vol, "vol")
-    if not lg.is_contiguous() or tuple(vol.shape[1:]) != (n, 4, *lg.shape[-2:]) or len(view_w) != vol.shape[0]:
+    if (not lg.is_contiguous() or tuple(vol.shape[1:]) != (n, 4, *lg.shape[-2:]) or len(view_w) != vol.shape[0]
+            or sc != hw):
         raise ValueError(f"fold: logits {tuple(lg.shape)}, vol {tuple(vol.shape)}, {len(view_w)} view weights")
-    state = [sums.best, sums.ref, sums.sum, sums.cnt, sums.rgb]
-    for t in state:
+    h, w = lg.shape[-2:]
+    for t, shape in ((sums.best, (h, w)), (sums.ref, (h, w)), (sums.sum, (h, w)), (sums.cnt, (h, w)),
+                     (sums.rgb, (3, h, w))):
         _check(t, "sums")
+        if tuple(t.shape) != shape or not t.is_contiguous():
+            raise ValueError(f"fold: sums of {tuple(t.shape)} for logits {tuple(lg.shape)}")
     _check(sums.arg, "sums.arg", torch.int64)
-    if not all(t.is_contiguous() for t in state + [sums.arg]) or sums.best.numel() != hw:
-        raise ValueError("fold: the sums must be contiguous maps of the logits' size")
+    if tuple(sums.arg.shape) != (h, w) or not sums.arg.is_contiguous():
+        raise ValueError(f"fold: best planes of {tuple(sums.arg.shape)} for logits {tuple(lg.shape)}")
     lo = hi = 0
     if rng is not None:
-        rng = rng if rng.dtype == torch.int16 else rng.to(torch.int16)  # (planes: fewer than 2^15)
-        if not rng.is_contiguous() or rng[0].numel() != hw:
-            raise ValueError(f"fold: bounds {tuple(rng.shape)} for logits {tuple(lg.shape)}")
+        if rng.is_floating_point() or rng.device.type != "cpu" or tuple(rng.shape) != (2, h, w):
+            raise ValueError(f"fold: integer CPU bounds (2, {h}, {w}), not {tuple(rng.shape)} {rng.dtype} on {rng.device}")
+        if rng.dtype != torch.int16:  # a plane number is in [0, n + d0): clamping changes no test
+            rng = rng.clamp(-1, 32767).to(torch.int16)
+        rng = rng.contiguous()
         lo, hi = rng[0].data_ptr(), rng[1].data_ptr()
     _fused.fold(lg.data_ptr(), n, hw, int(d0), lo, hi, vol.data_ptr(), vol.shape[0], vol.stride(0), vol.stride(1), sc,
                 [float(x) for x in view_w], sums.best.data_ptr(), sums.arg.data_ptr(), sums.ref.data_ptr(),
@@ -115,8 +137,8 @@ def window(c: torch.Tensor, valid: torch.Tensor, lg: torch.Tensor, planes: torch
     r rows over its K window planes: colours c (K, V, 3, r, W) and validity (K, V, r, W)
     contiguous, logits lg and plane numbers planes (K, r, W), each plane's (r, W) contiguous (a
     band of rows of (K, H, W) maps); sharpen: `sharpen / temperature / 3` (0: off)."""
-    for t, name in ((c, "colours"), (valid, "validity"), (lg, "logits"), (planes, "planes")):
-        _check(t, name)
+    for t, name, nd in ((c, "colours", 5), (valid, "validity", 4), (lg, "logits", 3), (planes, "planes", 3)):
+        _check(t, name, ndim=nd)
     K, V = valid.shape[:2]
     r, W = lg.shape[-2:]
     if (not (c.is_contiguous() and valid.is_contiguous()) or tuple(c.shape) != (K, V, 3, r, W)
@@ -125,7 +147,8 @@ def window(c: torch.Tensor, valid: torch.Tensor, lg: torch.Tensor, planes: torch
         raise ValueError(f"window: colours {tuple(c.shape)}, validity {tuple(valid.shape)}, logits "
                          f"{tuple(lg.shape)}, planes {tuple(planes.shape)}, {len(view_w)} view weights")
     _planes(lg, "logits")
-    out = [torch.empty(r, W), torch.empty(r, W), torch.empty(r, W), torch.empty(3, r, W), torch.empty(r, W)]
+    out = [torch.empty(r, W, dtype=torch.float32) for _ in range(3)]
+    out += [torch.empty(3, r, W, dtype=torch.float32), torch.empty(r, W, dtype=torch.float32)]
     _fused.window(c.data_ptr(), valid.data_ptr(), lg.data_ptr(), planes.data_ptr(), lg.stride(0), K, V, r * W,
                   [float(x) for x in view_w], float(sharpen), float(brightness_floor), *(t.data_ptr() for t in out))
     return out
@@ -133,7 +156,7 @@ def window(c: torch.Tensor, valid: torch.Tensor, lg: torch.Tensor, planes: torch
 
 def _plan_stack(stack: torch.Tensor, Vo: int, Dc: int, h: int, w: int, name: str) -> tuple[int, int]:
     """(the stride of stack (Vo, 2, Dc, h + 2 pad, w)'s dim 1, the offset of its first unpadded row)."""
-    _check(stack, name)
+    _check(stack, name, ndim=5)
     pad2 = stack.shape[-2] - h
     if (not stack.is_contiguous() or tuple(stack.shape[:3]) != (Vo, 2, Dc) or stack.shape[-1] != w or pad2 < 0
             or pad2 % 2):
@@ -146,8 +169,11 @@ def plan_errors(vol: torch.Tensor, ref: torch.Tensor, stack: torch.Tensor, brigh
     validity stack[:, 1], into stack[:, 0] (Vo, 2, Dc, h + 2 pad, w) below its pad rows."""
     _check(vol, "vol")
     _check(ref, "ref")
+    if vol.dim() != 5:
+        raise ValueError(f"plan_errors: vol (Vo, Dc, 3, h, w), not {tuple(vol.shape)}")
     Vo, Dc, _, h, w = vol.shape
-    if not (vol.is_contiguous() and ref.is_contiguous()) or vol.shape[2] != 3 or tuple(ref.shape) != (3, h, w):
+    if (not (vol.is_contiguous() and ref.is_contiguous()) or vol.shape[2] != 3 or tuple(ref.shape) != (3, h, w)
+            or min(Vo, Dc, h * w) < 1):
         raise ValueError(f"plan_errors: vol {tuple(vol.shape)} and ref {tuple(ref.shape)} do not match")
     ss, off = _plan_stack(stack, Vo, Dc, h, w, "stack")
     _fused.plan_errors(vol.data_ptr(), Vo, Dc, h * w, ref.data_ptr(), 3 * brightness_floor, stack.data_ptr(), ss, off)
@@ -160,6 +186,8 @@ def plan_best_view(boxed: torch.Tensor, h: int, half: float) -> tuple[torch.Tens
     Vo, _, Dc = boxed.shape[:3]
     w = boxed.shape[-1]
     ss, off = _plan_stack(boxed, Vo, Dc, h, w, "boxed")
-    cost, dmax = torch.empty(Dc, h, w), torch.empty(Dc, h, w)
+    if Vo < 1 or Dc < 1 or h * w < 1:
+        raise ValueError(f"plan_best_view: box sums {tuple(boxed.shape)}")
+    cost, dmax = torch.empty(Dc, h, w, dtype=torch.float32), torch.empty(Dc, h, w, dtype=torch.float32)
     _fused.plan_best_view(boxed.data_ptr(), Vo, Dc, h * w, ss, off, float(half), cost.data_ptr(), dmax.data_ptr())
     return cost, dmax >= half

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import os
 import threading
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, wait
 
 import torch
 
@@ -64,88 +64,91 @@ class single_threaded_ops:
         return False
 
 
-def _as_worker(fn):
-    """fn wrapped to run on a worker thread as the calling thread would: inference mode is per
-    thread (workers must share the caller's, or in-place writes into tensors made under it fail),
-    and so is OpenMP's thread count (one: the workers use the cores)."""
-    inference = torch.is_inference_mode_enabled()
-
-    def run(*args):
-        torch.set_num_threads(1)
-        with torch.inference_mode(inference):
-            return fn(*args)
-
-    return run
-
-
 class _Pools:
     """The process's worker threads, started on first use: `workers(n)` a pool of at least n
     threads for the plane chunks and bands, `background()` two threads for work beside them (the
     plane bounds, the sampler's set-up). A forked child starts its own (the parent's threads do
-    not exist there). A job that itself asks for workers gets a pool of its own, as before: a
-    job waiting on jobs queued behind it in the same pool would wait for ever."""
+    not exist there). Work asked for on a worker thread (of these pools or of any other) gets
+    threads of its own, as before: a job waiting on jobs queued behind it in the same pool would
+    wait for ever."""
 
     def __init__(self):
-        self.lock, self.pid = threading.Lock(), None
+        self.lock = threading.Lock()
         self.main: ThreadPoolExecutor | None = None
         self.side: ThreadPoolExecutor | None = None
         self.inside = threading.local()
 
-    def _fresh(self) -> None:
-        if self.pid != os.getpid():
-            self.pid, self.main, self.side = os.getpid(), None, None
+    def after_fork(self) -> None:
+        """In a forked child: a new lock (the parent's may have been held) and no pools."""
+        self.lock, self.main, self.side = threading.Lock(), None, None
 
     def workers(self, n: int) -> ThreadPoolExecutor | None:
-        """The shared pool of at least n threads; None on one of its own threads."""
+        """The shared pool of at least n threads; None on a worker thread. A smaller pool is
+        replaced, not shut down: a caller that holds it still submits to it, and its threads end
+        when it is dropped."""
         if getattr(self.inside, "job", False):
             return None
         with self.lock:
-            self._fresh()
             if self.main is None or self.main._max_workers < n:
-                old, self.main = self.main, ThreadPoolExecutor(n, thread_name_prefix="fadiv-classic")
-                if old is not None:
-                    old.shutdown(wait=False)
+                self.main = ThreadPoolExecutor(n, thread_name_prefix="fadiv-classic")
             return self.main
 
     def background(self) -> ThreadPoolExecutor:
         with self.lock:
-            self._fresh()
             if self.side is None:
                 self.side = ThreadPoolExecutor(2, thread_name_prefix="fadiv-classic-side")
             return self.side
 
 
 _POOLS = _Pools()
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_POOLS.after_fork)
 
 
-def _pooled(fn):
-    """fn marked, while it runs, as a job of the shared pool (`_Pools.workers`)."""
+def _as_worker(fn):
+    """fn wrapped to run on a worker thread as the calling thread would: inference mode is per
+    thread (workers must share the caller's, or in-place writes into tensors made under it fail),
+    and so is OpenMP's thread count (one: the workers use the cores); marked as a worker's job
+    while it runs (work it asks for gets threads of its own: `_Pools`)."""
+    inference = torch.is_inference_mode_enabled()
 
     def run(*args):
+        torch.set_num_threads(1)
+        inside = getattr(_POOLS.inside, "job", False)
         _POOLS.inside.job = True
         try:
-            return fn(*args)
+            with torch.inference_mode(inference):
+                return fn(*args)
         finally:
-            _POOLS.inside.job = False
+            _POOLS.inside.job = inside
 
     return run
 
 
 def _map(fn, items: list, n: int) -> list:
-    """[fn(x) for x in items] on n worker threads (`_as_worker`), the results in order."""
+    """[fn(x) for x in items] on n worker threads (`_as_worker`), the results in order. If one
+    raises (or the caller is interrupted), the jobs not started are cancelled and the started
+    ones finished before the exception goes on, as when each call had threads of its own."""
     pool = _POOLS.workers(n)
-    if pool is None:  # called from a job: threads of its own
+    if pool is None:  # on a worker thread: threads of its own
         with ThreadPoolExecutor(n) as own:
             return list(own.map(_as_worker(fn), items))
+    run = _as_worker(fn)
     if n < pool._max_workers:  # exactly n at once, as a pool of n would
-        sem = threading.Semaphore(n)
+        sem, inner = threading.Semaphore(n), run
 
-        def one(x, _fn=fn):
+        def run(x):
             with sem:
-                return _fn(x)
+                return inner(x)
 
-        return list(pool.map(_pooled(_as_worker(one)), items))
-    return list(pool.map(_pooled(_as_worker(fn)), items))
+    futures = [pool.submit(run, x) for x in items]
+    try:
+        return [f.result() for f in futures]
+    except BaseException:
+        for f in futures:
+            f.cancel()
+        wait(futures)
+        raise
 
 
 def run_groups(fn, groups: list) -> list:
