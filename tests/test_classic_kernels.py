@@ -250,7 +250,8 @@ def test_the_placements_matching_kernels_match_the_torch_path():
     stacks = []
     for _ in range(2):
         stack = torch.zeros(Vo, 2, Dc, h + 2 * pad, w)
-        stack[:, 1, :, pad:pad + h] = (torch.rand(Vo, Dc, h, w, generator=torch.Generator().manual_seed(32)) > 0.3).float()
+        seen = torch.rand(Vo, Dc, h, w, generator=torch.Generator().manual_seed(32)) > 0.3
+        stack[:, 1, :, pad:pad + h] = seen.float()
         stacks.append(stack)
     plane_errors(CFG, vol, ref, stacks[0], pad)
     kernels.plan_errors(vol, ref, stacks[1], CFG.brightness_floor)

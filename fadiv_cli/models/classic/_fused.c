@@ -262,7 +262,8 @@ static void fold_block(const Fold *f, Py_ssize_t i0, Py_ssize_t m) {
         }
         for (Py_ssize_t v = 1; v < f->V; v++) {
             const float *restrict q = p + v * f->sv;
-            const float *restrict q0 = CH(q, 0), *restrict q1 = CH(q, 1), *restrict q2 = CH(q, 2), *restrict q3 = CH(q, 3);
+            const float *restrict q0 = CH(q, 0), *restrict q1 = CH(q, 1), *restrict q2 = CH(q, 2);
+            const float *restrict q3 = CH(q, 3);
             const float wv = f->vw[v];
             for (Py_ssize_t i = 0; i < m; i++) {
                 float mv = q3[i] * wv;
@@ -360,7 +361,8 @@ static void window_block(const Window *f, Py_ssize_t i0, Py_ssize_t b) {
                     const float *restrict va = f->valid + (k * V + x) * m + i0;
                     const float *restrict vb = f->valid + (k * V + y) * m + i0;
                     for (Py_ssize_t i = 0; i < b; i++) {
-                        float d = (fabsf(a[i] - c[i]) + fabsf(a[m + i] - c[m + i])) + fabsf(a[2 * m + i] - c[2 * m + i]);
+                        float d = (fabsf(a[i] - c[i]) + fabsf(a[m + i] - c[m + i]))
+                                  + fabsf(a[2 * m + i] - c[2 * m + i]);
                         float br = (((a[i] + c[i]) + (a[m + i] + c[m + i])) + (a[2 * m + i] + c[2 * m + i])) * sixth
                                    + f->floor_;
                         float pm = va[i] * vb[i];

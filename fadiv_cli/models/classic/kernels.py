@@ -121,7 +121,8 @@ def fold(lg: torch.Tensor, d0: int, rng, vol: torch.Tensor, view_w: list, sums) 
     lo = hi = 0
     if rng is not None:
         if rng.is_floating_point() or rng.device.type != "cpu" or tuple(rng.shape) != (2, h, w):
-            raise ValueError(f"fold: integer CPU bounds (2, {h}, {w}), not {tuple(rng.shape)} {rng.dtype} on {rng.device}")
+            raise ValueError(f"fold: integer CPU bounds (2, {h}, {w}), not {tuple(rng.shape)} {rng.dtype} "
+                             f"on {rng.device}")
         if rng.dtype != torch.int16:  # a plane number is in [0, n + d0): clamping changes no test
             rng = rng.clamp(-1, 32767).to(torch.int16)
         rng = rng.contiguous()
