@@ -21,7 +21,8 @@ try:
     import fadiv_cli.models.classic._fused as _fused
 except ImportError:  # not built (no C compiler when the package was installed)
     _fused = None
-    STATUS = "not built (no C compiler when the package was installed): the torch path"
+    STATUS = ("not built (no C compiler at install, or a source tree never installed: `pip install -e .` "
+              "builds it): the torch path")
 else:
     if getattr(_fused, "VERSION", None) != VERSION:  # built from another _fused.c: reinstall to rebuild
         _fused = None
