@@ -22,6 +22,7 @@ from skimage.data import astronaut
 from fadiv_cli import timing
 from fadiv_cli.geometry import Camera
 from fadiv_cli.models import get_model
+from fadiv_cli.models.classic import kernels
 from fadiv_cli.models.registry import get_renderer_spec, get_variant
 from fadiv_cli.psv import plane_depths, plane_sweep
 from fadiv_cli.render import render_views
@@ -149,8 +150,6 @@ def run_speed(resolutions: list[tuple[int, int]], variants: list[str], planes: l
               repeats: int, frames: int, e2e: list[str], precision: str, device: str, log: Callable[[str], None],
               matmul_size: int = 2048) -> dict:
     """Every speed figure as plain data. Batch 1 is always timed."""
-    from fadiv_cli.models.classic import kernels
-
     out = {"torch": torch.__version__, "threads": torch.get_num_threads(), "cpu": cpu_name(), "repeats": repeats,
            "classic_kernels": kernels.STATUS,
            "matmul_size": matmul_size, "peak_gflops": {}, "psv": [], "forward": [], "mixed_scale": [], "video": [],

@@ -135,10 +135,17 @@ def cost_logits(cfg: ClassicConfig, vol: torch.Tensor, out: torch.Tensor, sc: Co
     if cfg.compiled and kernels.usable(vol, out):
         kernels.logits(sc.boxed[:, :n], out, -inv_t / 3.0, cfg.texture, cfg.texture_scale, inv_t,
                        cfg.min_support * k * k)
-        if shift > 1:
-            max_filter(out, shift)
-        return
-    num, den, bg, bg2 = sc.boxed[:, :n]
+    else:
+        _box_logits(cfg, sc.boxed[:, :n], out, inv_t, cfg.min_support * k * k)
+    if shift > 1:  # shiftable windows: the best window that contains the pixel
+        max_filter(out, shift)
+
+
+def _box_logits(cfg: ClassicConfig, boxed: torch.Tensor, out: torch.Tensor, inv_t: float, threshold: float) -> None:
+    """The logits (n, h, w) into out from the box sums boxed (4, n, h, w) of `pair_errors`' four maps
+    (written over), -1e4 where the validity sum is below `threshold` (the torch path of
+    `kernels.logits`)."""
+    num, den, bg, bg2 = boxed
     den.clamp_(min=1e-6)
     torch.div(num, den, out=out).mul_(-inv_t / 3.0)
     if cfg.texture > 0:
@@ -148,9 +155,7 @@ def cost_logits(cfg: ClassicConfig, vol: torch.Tensor, out: torch.Tensor, sc: Co
         mg = bg.div_(den)
         var = bg2.div_(den).addcmul_(mg, mg, value=-1.0)
         out.add_(var.mul_(-1.0 / cfg.texture_scale).clamp_(min=-80.0).exp_(), alpha=-cfg.texture * inv_t)
-    out.masked_fill_(den < cfg.min_support * k * k, -1e4)
-    if shift > 1:  # shiftable windows: the best window that contains the pixel
-        max_filter(out, shift)
+    out.masked_fill_(den < threshold, -1e4)
 
 
 def shrink_bounds(rng: torch.Tensor, h: int, w: int) -> torch.Tensor:

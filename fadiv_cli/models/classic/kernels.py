@@ -1,13 +1,15 @@
-"""The cost phase's fused kernels (`_fused.c`, built with the package where a C compiler is found):
-the pairs' matching statistics, the logits from the box sums and the fold into the running sums,
-each one pass over a chunk of planes instead of the torch path's ten to twenty.
+"""The classic renderer's fused kernels (`_fused.c`, built with the package where a C compiler is
+found), each one pass over a chunk of planes instead of the torch path's ten to twenty: the pairs'
+matching statistics, the logits from the box sums and the fold into the running sums (`cost`), the
+colour window's sums (`colour.window_blend`) and the plane placement's coarse matching errors and
+best view's costs (`matching`).
 
-The torch functions of `cost` are the reference: the kernels follow their float operations in
-order and differ in exp alone (a polynomial within 2 ulp), so frames match within float rounding
-(tests/test_classic_kernels.py). Without the built module (`available()` False: no compiler at
-install time) `cost` runs its torch path; `ClassicConfig.compiled` False asks for it.
+The torch functions there are the reference: the kernels follow their float operations in order
+and differ in exp alone (a polynomial within 2 ulp), so frames match within float rounding and
+placements bit for bit (tests/test_classic_kernels.py). Without the built module (`available()`
+False) the callers run their torch path; `ClassicConfig.compiled` False asks for it.
 
-Every function takes CPU float32 tensors in the layouts `cost` uses and checks them before
+Every function takes CPU float32 tensors in the layouts its caller uses and checks them before
 handing their addresses to C.
 """
 

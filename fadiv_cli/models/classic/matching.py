@@ -11,8 +11,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from fadiv_cli.models.classic.config import ClassicConfig
 from fadiv_cli.models.classic import kernels
+from fadiv_cli.models.classic.config import ClassicConfig
 from fadiv_cli.models.classic.threads import run_groups
 
 
