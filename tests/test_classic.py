@@ -230,8 +230,8 @@ def render_columns(cam: Camera, z: float = 3.0, period: float = 0.5, width: floa
 
 def test_black_background_is_not_painted_over_textured_bars_with_a_loose_range():
     """Black seen through the gaps matches black on planes in front of the bars; a flat match counts
-    little, so the bars stay. Measured: tight range [2.5, 12] 24.7 dB; loose [1, 12] 21.2 dB with the
-    texture term and 14.1 dB without it."""
+    little, so the bars stay. Measured: tight range [2.5, 12] 26.2 dB; loose [1, 12] 24.4 dB with the
+    texture term and 14.0 dB without it (with a box window, `window_passes` 1: 22.1, 21.5, 13.4)."""
     inputs = [two_plane_camera(0.0), two_plane_camera(0.4)]
     imgs = torch.stack([render_columns(c) for c in inputs])
     tgt = two_plane_camera(0.2)
@@ -271,7 +271,8 @@ def test_planes_go_where_the_scene_is_with_a_loose_range():
 def test_unseen_border_fill_is_steady_along_a_path():
     """Targets stepping beyond input 0 see a border strip that no input sees. The default fill (the
     nearest seen colour, lightly smoothed) changes less from frame to frame there than cv2
-    inpainting: measured second difference over the strip 0.0003 against 0.0011, same PSNR."""
+    inpainting: measured second difference over the strip 0.0018 against 0.0029 (with a box
+    window, `window_passes` 1: 0.0010 against 0.0022; over the seen pixels 0.0078 against 0.0080)."""
     inputs = [two_plane_camera(0.0), two_plane_camera(0.4)]
     imgs = torch.stack([render_two_planes(c) for c in inputs])
     depths = plane_depths(2.5, 12.0, 32)
@@ -286,7 +287,7 @@ def test_unseen_border_fill_is_steady_along_a_path():
 
     steady = second_difference(ClassicRenderer(num_planes=32, window=11))
     inpainted = second_difference(ClassicRenderer(num_planes=32, window=11, fill="telea"))
-    assert steady < 0.6 * inpainted, (steady, inpainted)
+    assert steady < 0.7 * inpainted, (steady, inpainted)
 
 
 def test_left_right_check_and_uniqueness_drop_false_coarse_matches():
@@ -752,6 +753,45 @@ def test_config_and_keywords_build_the_same_renderer():
         ClassicConfig(fill="blur")
     with pytest.raises(TypeError):
         ClassicRenderer(48)
+    with pytest.raises(ValueError, match="window_passes"):
+        ClassicConfig(window_passes=0)
+
+
+@pytest.mark.parametrize("k,passes", [(15, 3), (9, 3), (31, 3), (15, 2), (15, 1)])
+def test_the_matching_window_is_box_filters_in_a_row_as_wide_as_one_box(k, passes):
+    """`cost.window_sums` of a single bright pixel is the window's weights: the outer product of
+    `passes` m-tap boxes convolved (a near-Gaussian for three), total m^2 (as one box's sum, so the
+    support test's threshold keeps its meaning), spread as far as one k x k box (its variance
+    (k^2 - 1) / 12 per axis, to the rounding of m to an odd side); one pass is the box itself."""
+    import cv2
+
+    from fadiv_cli.models.classic.cost import window_side, window_sums
+
+    m = window_side(k, passes)
+    assert m % 2 == 1 and (m == k) == (passes == 1)
+    n = 3 * (m - 1) + 11
+    src = np.zeros((n, n), np.float32)
+    src[n // 2, n // 2] = 1.0
+    dst = np.empty_like(src)
+    window_sums(src.copy(), dst, m, passes)
+    taps = np.ones(1)
+    for _ in range(passes):
+        taps = np.convolve(taps, np.ones(m))
+    taps /= m ** (passes - 1)  # per axis: the first pass a sum, the others means
+    lo = n // 2 - len(taps) // 2
+    t = np.pad(taps, (lo, n - lo - len(taps)))
+    want = np.outer(t, t)
+    assert np.allclose(dst, want, rtol=1e-5, atol=1e-7)
+    assert math.isclose(float(dst.sum()), m * m, rel_tol=1e-5)
+    x = np.arange(n) - n // 2
+    var = float((dst.sum(0) * x * x).sum() / dst.sum())
+    assert abs(var - (k * k - 1) / 12) <= 0.2 * (k * k - 1) / 12 + 1.0
+    if passes == 1:
+        img = np.random.default_rng(0).random((20, 23)).astype(np.float32)
+        box = cv2.boxFilter(img, -1, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT)
+        out = np.empty_like(img)
+        window_sums(img.copy(), out, m, 1)
+        assert np.array_equal(out, box)
 
 
 def test_no_function_of_the_classic_package_is_over_60_lines():

@@ -122,9 +122,9 @@ def test_fold_chunk_uses_the_kernels_and_matches():
             fold_chunk(cfg, vol[:, d0:d0 + 3], logits[d0:d0 + 3], d0, None, [1.0, 1.0], sums, sc)
         out[compiled] = sums, logits
     (a, la), (b, lb) = out[True], out[False]
-    assert torch.allclose(la, lb, rtol=2e-6, atol=2e-5)
+    assert torch.allclose(la, lb, rtol=2e-6, atol=2e-5)  # (the window sums' order of additions)
     assert torch.equal(a.arg, b.arg)
-    assert torch.allclose(a.rgb, b.rgb, rtol=1e-5) and torch.allclose(a.sum, b.sum, rtol=1e-5)
+    assert torch.allclose(a.rgb, b.rgb, rtol=1e-4) and torch.allclose(a.sum, b.sum, rtol=1e-4)
 
 
 @needs_kernels
@@ -143,7 +143,8 @@ def test_the_kernels_exp_is_within_two_ulp():
 def test_frames_with_and_without_the_kernels_agree(views, threads):
     """Whole frames (plane placement, bounds, two worker threads) with the kernels and with the
     torch path: the same picture to float rounding; a pixel's best plane may flip where two planes
-    tie to rounding."""
+    tie to rounding, and the soft-argmin's plane moves a little where the planes nearly tie (the
+    window sums' additions come in another order: logits to 2e-5)."""
     inputs, imgs = _three_view_scene()
     inputs, imgs = inputs[:views], imgs[:views]
     tgt = two_plane_camera(0.1 if views == 2 else 0.35)
@@ -157,7 +158,48 @@ def test_frames_with_and_without_the_kernels_agree(views, threads):
     assert float(diff.mean()) < 1e-5 and float(diff.max()) < 0.05
     pa, pb = a["plane_index"], b["plane_index"]
     assert torch.equal(pa.isnan(), pb.isnan())
-    assert float(((pa - pb).nan_to_num().abs() > 1e-3).float().mean()) < 1e-3
+    moved = (pa - pb).nan_to_num().abs()
+    assert float(moved.mean()) < 2e-3 and float((moved > 1e-2).float().mean()) < 5e-3
+
+
+@needs_kernels
+@pytest.mark.parametrize("shape,m,passes", [((4, 3, 37, 53), 9, 3), ((2, 2, 5, 7), 9, 3), ((1, 1, 1, 1), 1, 1),
+                                            ((3, 2, 64, 61), 19, 4), ((2, 1, 40, 33), 63, 2),
+                                            ((4, 2, 189, 252), 9, 3)])
+def test_matching_window_sums_match_the_torch_path(shape, m, passes):
+    """The kernel's window sums (direct sums along the rows, running sums down the columns) against
+    cv2's box filters in a row, on maps of a chunk inside a larger buffer (a worker's last chunk),
+    maps smaller than the window among them; the kernel leaves its source as it was."""
+    from fadiv_cli.models.classic.cost import window_sums
+
+    C, n, h, w = shape
+    g = torch.Generator().manual_seed(m + passes)
+    src_buf = torch.rand(4, n + 2, h, w, generator=g)
+    src_buf[:, :, : h // 3] = 0.0  # a band of nil (no support): the running sums cross it
+    src = src_buf[:C, :n]
+    ref = torch.empty(C, n, h, w)
+    scratch = src.clone()
+    for c in range(C):
+        for d in range(n):
+            window_sums(scratch[c, d].numpy(), ref[c, d].numpy(), m, passes)
+    got_buf = torch.full((4, n + 2, h, w), -7.0)
+    before = src_buf.clone()
+    kernels.window_sums(src, got_buf[:C, :n], m, passes)
+    assert torch.equal(src_buf, before)
+    assert torch.allclose(got_buf[:C, :n], ref, rtol=2e-5, atol=2e-5 * float(ref.abs().max()))
+    assert bool((got_buf[C:] == -7.0).all()) and bool((got_buf[:, n:] == -7.0).all())  # nothing else written
+
+
+@needs_kernels
+def test_the_window_sums_kernel_refuses_what_it_cannot_take():
+    src = torch.rand(2, 3, 8, 9)
+    for bad, m, passes, match in ((torch.empty(2, 3, 8, 8), 5, 3, "window_sums"), (torch.empty_like(src), 4, 3, "side"),
+                                  (torch.empty_like(src), 65, 3, "side"), (torch.empty_like(src), 5, 5, "passes"),
+                                  (torch.empty(2, 3, 8, 9, dtype=torch.float64), 5, 3, "float32")):
+        with pytest.raises(ValueError, match=match):
+            kernels.window_sums(src, bad, m, passes)
+    with pytest.raises(ValueError, match="contiguous"):
+        kernels.window_sums(src.transpose(-1, -2), torch.empty(2, 3, 9, 8), 5, 3)
 
 
 @needs_kernels
@@ -295,8 +337,9 @@ def test_folds_the_kernels_cannot_take_go_the_torch_way():
             fold_chunk(cfg, vol, logits, 0, rng, [1.0] * V, s, CostScratch(D, h, w))
             sums[compiled] = s
         a, b = sums[True], sums[False]
-        assert torch.equal(a.arg, b.arg) and torch.equal(a.best, b.best), (V, None if rng is None else rng.dtype)
-        assert torch.allclose(a.rgb, b.rgb, rtol=1e-5) and bool((b.sum > 0).any())
+        assert torch.equal(a.arg, b.arg), (V, None if rng is None else rng.dtype)
+        assert torch.allclose(a.best, b.best, rtol=2e-6, atol=2e-5)  # the logits: the window sums' rounding
+        assert torch.allclose(a.rgb, b.rgb, rtol=1e-4) and bool((b.sum > 0).any())
 
 
 @needs_kernels

@@ -158,7 +158,7 @@ def test_ssim_of_identical_images_is_one_and_drops_with_noise():
 def test_untrained_default_net_reproduces_the_classic_renderer():
     """The learned layers start at zero: the output is the classical renderer's (holes aside), with
     its colours mixed over every plane (as the net's classical part mixes them: `colour_reach`
-    covering all planes, no per-pixel sharpening)."""
+    covering all planes, no per-pixel sharpening) and with its box windows."""
     from fadiv_cli.models.classic import ClassicRenderer
     from fadiv_cli.models.plane_select import PlaneSelectConfig, PlaneSelectNet
 
@@ -166,7 +166,8 @@ def test_untrained_default_net_reproduces_the_classic_renderer():
     net = PlaneSelectNet(cfg).eval()
     classic = ClassicRenderer(num_planes=24, window=7, cost_scale=1, temperature=cfg.init_temperature,
                               brightness_floor=cfg.brightness_floor, min_support=cfg.min_support,
-                              shift=cfg.shift, view_power=cfg.view_power, texture=0.0, colour_reach=24, sharpen=0.0)
+                              shift=cfg.shift, view_power=cfg.view_power, texture=0.0, colour_reach=24, sharpen=0.0,
+                              window_passes=1)
     samples = [make_sample(s, SynthConfig(width=64, height=48), task="interpolation") for s in (1, 2)]
     batch = psv_batch(samples, 24, None)
     with torch.no_grad():

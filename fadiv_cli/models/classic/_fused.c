@@ -1,8 +1,9 @@
 /* Fused kernels of the classical renderer's cost phase (fadiv_cli.models.classic.cost).
  *
  * Each function does in one pass over a chunk of planes what the torch path does in several:
- * the pairs' matching statistics (`pair_errors`), the logits from the box sums (`cost_logits`
- * after its box filters), and the fold of a chunk's logits into the running sums
+ * the pairs' matching statistics (`pair_errors`), the matching window's sums (`window_sums`: the
+ * one exception to the order below, its sums added in another order than cv2's), the logits from
+ * them (`cost_logits`), and the fold of a chunk's logits into the running sums
  * (`fold_chunk`'s mask and `PlaneSums.add`). The torch functions are the reference: these follow
  * their float operations in the same order, and differ only in exp (a polynomial here, within
  * 2 ulp of the true value) and in where a compiler may keep a value in a wider register (none on
@@ -546,6 +547,137 @@ static PyObject *plan_best_view(PyObject *self, PyObject *args) {
     Py_RETURN_NONE;
 }
 
+/* --- the matching window's sums (cost.window_sums) ------------------------------------------- */
+
+#define MAX_PASSES 4
+
+/* Eight floats: a row's sums of m terms each, kept in registers over the terms. */
+typedef float f8 __attribute__((vector_size(32)));
+#define LOAD8(v, p) memcpy(&(v), (p), sizeof(f8))
+
+/* acc[x] = sum of in[x .. x + m - 1] for x < w (in padded: w + m - 1 floats) */
+VECTOR_CLONES
+static void sum_shifted(const float *restrict in, Py_ssize_t w, Py_ssize_t m, float *restrict acc) {
+    Py_ssize_t x = 0;
+    for (; x + 32 <= w; x += 32) { /* four sums at once: their additions do not wait on each other */
+        f8 s0, s1, s2, s3, t0, t1, t2, t3;
+        LOAD8(s0, in + x);
+        LOAD8(s1, in + x + 8);
+        LOAD8(s2, in + x + 16);
+        LOAD8(s3, in + x + 24);
+        for (Py_ssize_t j = 1; j < m; j++) {
+            LOAD8(t0, in + x + j);
+            LOAD8(t1, in + x + 8 + j);
+            LOAD8(t2, in + x + 16 + j);
+            LOAD8(t3, in + x + 24 + j);
+            s0 += t0;
+            s1 += t1;
+            s2 += t2;
+            s3 += t3;
+        }
+        memcpy(acc + x, &s0, sizeof s0);
+        memcpy(acc + x + 8, &s1, sizeof s1);
+        memcpy(acc + x + 16, &s2, sizeof s2);
+        memcpy(acc + x + 24, &s3, sizeof s3);
+    }
+    for (; x + 8 <= w; x += 8) {
+        f8 s, t;
+        LOAD8(s, in + x);
+        for (Py_ssize_t j = 1; j < m; j++) {
+            LOAD8(t, in + x + j);
+            s += t;
+        }
+        memcpy(acc + x, &s, sizeof s);
+    }
+    for (; x < w; x++) {
+        float s = in[x];
+        for (Py_ssize_t j = 1; j < m; j++) s += in[x + j];
+        acc[x] = s;
+    }
+}
+
+/* The running column sums, in double (no drift down a column): acc = acc + add - sub, then
+ * out = acc * scale rounded to float. */
+VECTOR_CLONES
+static void slide_rows(double *restrict acc, const float *restrict add, const float *restrict sub, Py_ssize_t w,
+                       double scale, float *restrict out) {
+    for (Py_ssize_t x = 0; x < w; x++) {
+        double a = (acc[x] + (double)add[x]) - (double)sub[x];
+        acc[x] = a;
+        out[x] = (float)(a * scale);
+    }
+}
+
+/* One (h, w) map: `passes` m x m box filters in a row, zero outside the map after each, the whole
+ * scaled by 1 / m^(2 (passes - 1)) (the first a sum, the others means). Separable and linear, so
+ * the passes along rows come first (each row in L1: direct sums of m terms), then those along the
+ * columns, streamed, as running sums in double (add the row entering the window, subtract the one
+ * leaving; each stage's rows rounded to float, as cv2's are): stage k keeps the last m + 1 rows of
+ * stage k - 1 in a ring. fbuf: passes (m + 1) w + 3 w + 2 m floats; dbuf: passes w doubles. */
+static void window_map(const float *src, float *dst, Py_ssize_t h, Py_ssize_t w, Py_ssize_t m, int passes,
+                       float *fbuf, double *dbuf) {
+    const Py_ssize_t r = m / 2, pw = w + m - 1, ring_n = m + 1, ring_sz = ring_n * w;
+    float *ring = fbuf, *zero = fbuf + (Py_ssize_t)passes * ring_sz, *pa = zero + w, *pb = pa + pw;
+    const double scale = pow(1.0 / (double)(m * m), (double)(passes - 1));
+    memset(zero, 0, (w + 2 * pw) * sizeof(float));
+    memset(dbuf, 0, (Py_ssize_t)passes * w * sizeof(double));
+    for (Py_ssize_t t = 0; t < h + (Py_ssize_t)passes * r; t++) {
+        for (int k = 0; k < passes + 1; k++) {
+            Py_ssize_t y = t - k * r; /* the row stage k makes at this step */
+            if (y < 0 || y >= h) continue;
+            if (k == 0) { /* the passes along the row, into stage 0's ring */
+                memcpy(pa + r, src + y * w, w * sizeof(float));
+                float *a = pa, *b = pb;
+                for (int p = 0; p < passes; p++) {
+                    float *out = p == passes - 1 ? ring + (y % ring_n) * w : b + r;
+                    sum_shifted(a, w, m, out);
+                    float *tmp = a; a = b; b = tmp;
+                }
+                continue;
+            }
+            const float *prev = ring + (Py_ssize_t)(k - 1) * ring_sz;
+            double *acc = dbuf + (Py_ssize_t)(k - 1) * w;
+            float *out = k == passes ? dst + y * w : ring + (Py_ssize_t)k * ring_sz + (y % ring_n) * w;
+            double sc = k == passes ? scale : 1.0;
+            if (y == 0) /* the window's first rows 0 .. r - 1 into the (nil) sums; row r below */
+                for (Py_ssize_t q = 0; q < r && q < h; q++) slide_rows(acc, prev + (q % ring_n) * w, zero, w, 1.0, out);
+            slide_rows(acc, y + r < h ? prev + ((y + r) % ring_n) * w : zero,
+                       y - r - 1 >= 0 ? prev + ((y - r - 1) % ring_n) * w : zero, w, sc, out);
+        }
+    }
+}
+
+/* window_sums(src, ss, sd, dst, ts, td, C, n, h, w, m, passes): for c < C, d < n the map at
+ * src + c * ss + d * sd (h * w floats) through `window_map` into dst + c * ts + d * td. */
+static PyObject *window_sums(PyObject *self, PyObject *args) {
+    unsigned long long sp_, dp;
+    Py_ssize_t ss, sd, ts, td, C, n, h, w, m;
+    int passes;
+    if (!PyArg_ParseTuple(args, "KnnKnnnnnnni", &sp_, &ss, &sd, &dp, &ts, &td, &C, &n, &h, &w, &m, &passes))
+        return NULL;
+    if (h < 1 || w < 1 || m < 1 || m > 63 || !(m & 1) || passes < 1 || passes > MAX_PASSES) {
+        PyErr_SetString(PyExc_ValueError, "window_sums: an odd side of 1 to 63 and 1 to 4 passes");
+        return NULL;
+    }
+    const float *src = (const float *)(uintptr_t)sp_;
+    float *dst = (float *)(uintptr_t)dp;
+    float *fbuf = NULL;
+    double *dbuf = NULL;
+    Py_BEGIN_ALLOW_THREADS
+    fbuf = (float *)malloc(((Py_ssize_t)passes * (m + 1) * w + 3 * w + 2 * m) * sizeof(float));
+    dbuf = (double *)malloc((Py_ssize_t)passes * w * sizeof(double));
+    if (fbuf && dbuf)
+        for (Py_ssize_t c = 0; c < C; c++)
+            for (Py_ssize_t d = 0; d < n; d++)
+                window_map(src + c * ss + d * sd, dst + c * ts + d * td, h, w, m, passes, fbuf, dbuf);
+    Py_END_ALLOW_THREADS
+    int ok = fbuf && dbuf;
+    free(fbuf);
+    free(dbuf);
+    if (!ok) return PyErr_NoMemory();
+    Py_RETURN_NONE;
+}
+
 static PyObject *exp_floats(PyObject *self, PyObject *args) {
     unsigned long long xp, op;
     Py_ssize_t n;
@@ -563,6 +695,7 @@ static PyMethodDef methods[] = {
     {"window", window, METH_VARARGS, "The colour window's soft-argmin sums of a band of pixels."},
     {"plan_errors", plan_errors, METH_VARARGS, "The plane placement's matching errors of one camera's sweep."},
     {"plan_best_view", plan_best_view, METH_VARARGS, "The best view's windowed cost of one camera's sweep."},
+    {"window_sums", window_sums, METH_VARARGS, "The matching window's sums of a chunk's maps."},
     {"exp_floats", exp_floats, METH_VARARGS, "exp of n floats, as the kernels compute it (for tests)."},
     {NULL, NULL, 0, NULL},
 };
@@ -572,7 +705,7 @@ static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_fused", "Fused kern
 
 /* The kernels' interface version: kernels.py uses a built module only if it has the version it
  * was written for (an install built from an older _fused.c is left unused, not called wrongly). */
-#define KERNELS_VERSION 2
+#define KERNELS_VERSION 3
 
 PyMODINIT_FUNC PyInit__fused(void) {
     PyObject *m = PyModule_Create(&module);

@@ -19,7 +19,10 @@ class ClassicConfig:
 
     Matching cost and soft-argmin (per target pixel and plane):
         num_planes: planes asked of the PSV (48).
-        window: side of the box window of the matching cost, in pixels; made odd (31).
+        window: side of the matching cost's window, in pixels; made odd (31).
+        window_passes: the window's weights are this many box filters in a row, as wide in all as
+            one `window` box (the same variance); 3 is near a Gaussian, whose smooth fall-off keeps
+            depth edges from following the square outline of a box (3; 1: the box itself).
         temperature: softness of the soft-argmin, in units of the normalised cost (0.012).
         normalised: divide the colour difference by the local brightness plus `brightness_floor` (True).
         brightness_floor: added to the brightness before dividing; larger is closer to plain SAD (0.3).
@@ -89,6 +92,7 @@ class ClassicConfig:
 
     num_planes: int = 48
     window: int = 31
+    window_passes: int = 3
     temperature: float = 0.012
     normalised: bool = True
     brightness_floor: float = 0.3
@@ -129,6 +133,8 @@ class ClassicConfig:
     def __post_init__(self) -> None:
         if self.mode not in _MODES:
             raise ValueError(f"mode must be 'soft' or 'hard', got {self.mode!r}")
+        if int(self.window_passes) < 1:
+            raise ValueError(f"window_passes must be a positive integer, got {self.window_passes!r}")
         if int(self.cost_scale) < 1:
             raise ValueError(f"cost_scale must be a positive integer, got {self.cost_scale!r}")
         if self.fill not in _FILLS:

@@ -7,9 +7,11 @@ times:
 1. matching error: the mean absolute colour difference of every pair of views that both see the
    pixel, divided by the pair's mean brightness plus a floor (a normalised cost: black matches
    black perfectly in absolute terms, and dark regions would be matched for free);
-2. windowed cost: a k x k box filter (running sums: cost independent of k) of the error and of the
-   pair-validity mask, their ratio (a normalised convolution, so partially seen windows and image
-   borders are handled), plus a texture term (a window of flat colour agrees on many planes, so
+2. windowed cost: a window's weighted sums of the error and of the pair-validity mask (three
+   box filters in a row, `window_sums`: near-Gaussian weights as wide as a k x k box, so that a
+   depth edge does not follow the square outline of a box; running sums, cost independent of k),
+   their ratio (a normalised convolution, so partially seen windows and image borders are
+   handled), plus a texture term (a window of flat colour agrees on many planes, so
    its agreement counts little: black background seen through a gap agrees with itself on every
    plane in front of the scene), then the best of the windows that contain the pixel (a max filter
    of the logits: shiftable windows, which keep wide windows from fattening foreground edges);
@@ -127,18 +129,47 @@ def cost_logits(cfg: ClassicConfig, vol: torch.Tensor, out: torch.Tensor, sc: Co
     k = cfg.window if s == 1 else max(3, (cfg.window // s) | 1)
     shift = cfg.shift if s == 1 or cfg.shift <= 1 else (cfg.shift // s) | 1
     inv_t = 1.0 / cfg.temperature
+    m = window_side(k, cfg.window_passes)
     pair_errors(cfg, vol, sc)
-    sa, sb = sc.stats.numpy(), sc.boxed.numpy()
-    for c in range(4 if cfg.texture > 0 else 2):
-        for d in range(n):
-            cv2.boxFilter(sa[c, d], -1, (k, k), dst=sb[c, d], normalize=False, borderType=cv2.BORDER_CONSTANT)
-    if cfg.compiled and kernels.usable(vol, out):
-        kernels.logits(sc.boxed[:, :n], out, -inv_t / 3.0, cfg.texture, cfg.texture_scale, inv_t,
-                       cfg.min_support * k * k)
+    channels = 4 if cfg.texture > 0 else 2
+    fused = cfg.compiled and kernels.usable(vol, out) and m <= 63 and cfg.window_passes <= 4
+    if fused:
+        kernels.window_sums(sc.stats[:channels, :n], sc.boxed[:channels, :n], m, cfg.window_passes)
     else:
-        _box_logits(cfg, sc.boxed[:, :n], out, inv_t, cfg.min_support * k * k)
+        sa, sb = sc.stats.numpy(), sc.boxed.numpy()
+        for c in range(channels):
+            for d in range(n):
+                window_sums(sa[c, d], sb[c, d], m, cfg.window_passes)
+    if fused:
+        kernels.logits(sc.boxed[:, :n], out, -inv_t / 3.0, cfg.texture, cfg.texture_scale, inv_t,
+                       cfg.min_support * m * m)
+    else:
+        _box_logits(cfg, sc.boxed[:, :n], out, inv_t, cfg.min_support * m * m)
     if shift > 1:  # shiftable windows: the best window that contains the pixel
         max_filter(out, shift)
+
+
+def window_side(k: int, passes: int) -> int:
+    """Side (odd) of each of `passes` box filters in a row that spread as far as one k x k box: the
+    same variance, (k^2 - 1) / 12 per axis (each pass adds (m^2 - 1) / 12); k itself for one pass."""
+    if passes <= 1:
+        return k
+    return max(1, round(math.sqrt((k * k - 1) / passes + 1))) | 1
+
+
+def window_sums(src: np.ndarray, dst: np.ndarray, m: int, passes: int) -> None:
+    """The matching window's weighted sums of src (h, w) float32 into dst (h, w): an m x m box sum
+    (zero outside), then `passes` - 1 m x m box means of it; the weights, a near-Gaussian for three
+    passes, total m^2 like the one box's. src is written over when passes > 1."""
+    import cv2
+
+    cv2.boxFilter(src, -1, (m, m), dst=dst, normalize=False, borderType=cv2.BORDER_CONSTANT)
+    a, b = dst, src
+    for _ in range(passes - 1):
+        cv2.boxFilter(a, -1, (m, m), dst=b, normalize=True, borderType=cv2.BORDER_CONSTANT)
+        a, b = b, a
+    if a is not dst:
+        np.copyto(dst, a)
 
 
 def _box_logits(cfg: ClassicConfig, boxed: torch.Tensor, out: torch.Tensor, inv_t: float, threshold: float) -> None:

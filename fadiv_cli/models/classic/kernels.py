@@ -1,13 +1,14 @@
 """The classic renderer's fused kernels (`_fused.c`, built with the package where a C compiler is
 found), each one pass over a chunk of planes instead of the torch path's ten to twenty: the pairs'
-matching statistics, the logits from the box sums and the fold into the running sums (`cost`), the
-colour window's sums (`colour.window_blend`) and the plane placement's coarse matching errors and
-best view's costs (`matching`).
+matching statistics, the matching window's sums, the logits from them and the fold into the
+running sums (`cost`), the colour window's sums (`colour.window_blend`) and the plane placement's
+coarse matching errors and best view's costs (`matching`).
 
 The torch functions there are the reference: the kernels follow their float operations in order
-and differ in exp alone (a polynomial within 2 ulp), so frames match within float rounding and
-placements bit for bit (tests/test_classic_kernels.py). Without the built module (`available()`
-False) the callers run their torch path; `ClassicConfig.compiled` False asks for it.
+and differ in exp alone (a polynomial within 2 ulp), except the window sums, which add in another
+order than cv2's box filters (to about 1e-5 of the sums); so frames match within float rounding
+and placements bit for bit (tests/test_classic_kernels.py). Without the built module
+(`available()` False) the callers run their torch path; `ClassicConfig.compiled` False asks for it.
 
 Every function takes CPU float32 tensors in the layouts its caller uses and checks them before
 handing their addresses to C.
@@ -17,7 +18,7 @@ from __future__ import annotations
 
 import torch
 
-VERSION = 2  # of the C module's interface (`_fused.c`: KERNELS_VERSION)
+VERSION = 3  # of the C module's interface (`_fused.c`: KERNELS_VERSION)
 
 try:
     import fadiv_cli.models.classic._fused as _fused
@@ -99,6 +100,22 @@ def logits(boxed: torch.Tensor, out: torch.Tensor, scale: float, texture: float,
     tex_scale = -1.0 / texture_scale if texture > 0 else 0.0
     _fused.logits(boxed.data_ptr(), boxed.stride(0), n, hw, float(scale), texture > 0, tex_scale,
                   -texture * inv_t, float(threshold), out.data_ptr())
+
+
+def window_sums(src: torch.Tensor, dst: torch.Tensor, m: int, passes: int) -> None:
+    """`cost.window_sums` of every map of src (C, n, h, w) into dst (C, n, h, w): `passes` m x m
+    box filters in a row, the first a sum and the others means, zero outside the map after each
+    (the same sums as cv2's, in another order: equal within float rounding). src is left as it
+    was; (h, w) maps contiguous in both."""
+    _check(src, "src", ndim=4)
+    _check(dst, "dst", ndim=4)
+    C, n, h, w = src.shape
+    _planes(src, "src")
+    _planes(dst, "dst")
+    if tuple(dst.shape) != (C, n, h, w) or m < 1 or m > 63 or m % 2 == 0 or not 1 <= passes <= 4:
+        raise ValueError(f"window_sums: src {tuple(src.shape)}, dst {tuple(dst.shape)}, side {m}, {passes} passes")
+    _fused.window_sums(src.data_ptr(), src.stride(0), src.stride(1), dst.data_ptr(), dst.stride(0), dst.stride(1),
+                       C, n, h, w, int(m), int(passes))
 
 
 def fold(lg: torch.Tensor, d0: int, rng, vol: torch.Tensor, view_w: list, sums) -> None:
