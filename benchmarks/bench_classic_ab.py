@@ -1,12 +1,15 @@
-"""The classic renderer of this tree against another tree's (e.g. a worktree of an older commit), side by side.
+"""The classic renderer of this tree against other trees' (e.g. worktrees of older commits), side by side.
 
-Each round runs, in a fresh process per tree and in alternating order, one figure set: a real
+Each round runs, in a fresh process per tree and in alternating order (`--against` may be given
+more than once), one figure set: a real
 504x378 frame (llff_fern, `model.render` after `plan_planes`, the median of `--runs`), the plane
 placement, and the end-to-end render of `--frames` frames to MP4 at each `--sizes`
 (`fadiv_cli.speed.measure_end_to_end`, the synthetic rig of `fadiv bench speed`) with the peak
-resident memory of that process. Prints the median over the rounds of each figure, per tree.
+resident memory of that process. Prints the median over the rounds of each figure, per tree, and
+of each round's ratio of the other tree's figure to this tree's (on a machine whose speed drifts
+from round to round, the ratio within a round is the steadier figure).
 
-    PYTHONPATH=. .venv/bin/python benchmarks/bench_classic_ab.py --against ../base [--rounds 3]
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_classic_ab.py --against ../base [--against ../other] [--rounds 3]
         [--runs 5] [--frames 6] [--sizes 512x288,960x540,1920x1080]
 """
 
@@ -71,7 +74,8 @@ def measure(args) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--against", type=Path, help="the other tree (its fadiv_cli is imported)")
+    ap.add_argument("--against", type=Path, action="append", default=[],
+                    help="another tree (its fadiv_cli is imported); repeatable")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--runs", type=int, default=5, help="fern frames per round (0: none)")
     ap.add_argument("--frames", type=int, default=6, help="frames of each end-to-end render")
@@ -83,11 +87,14 @@ def main() -> None:
         print(json.dumps(measure(args)))
         return
     trees = {"this": HERE.parents[1]}
-    if args.against is not None:
-        trees["against"] = args.against.resolve()
+    for i, tree in enumerate(args.against):
+        trees["against" if len(args.against) == 1 else f"against {i + 1}"] = tree.resolve()
     rows = {k: [] for k in trees}
+    names = list(trees)
     for r in range(args.rounds):
-        for name in (list(trees) if r % 2 == 0 else list(trees)[::-1]):
+        k = r % len(names)
+        order = names[k:] + names[:k]
+        for name in (order if r % 2 == 0 else order[::-1]):
             cmd = [sys.executable, str(HERE), "--child", "--runs", str(args.runs), "--frames", str(args.frames),
                    "--sizes", args.sizes, "--data", str(args.data)]
             env = dict(os.environ, PYTHONPATH=str(trees[name]))
@@ -98,6 +105,11 @@ def main() -> None:
     for name, tree in trees.items():
         keys = rows[name][0].keys()
         print(f"  {name} ({tree}): " + ", ".join(f"{k} {statistics.median(x[k] for x in rows[name]):.1f}" for k in keys))
+    for name in names[1:]:
+        keys = [k for k in rows[name][0] if k.endswith("_ms")]
+        ratios = {k: [o[k] / t[k] for o, t in zip(rows[name], rows["this"])] for k in keys}
+        print(f"  {name} / this, median of the rounds' ratios: " + ", ".join(
+            f"{k} {statistics.median(v):.2f}x ({min(v):.2f}-{max(v):.2f})" for k, v in ratios.items()))
 
 
 if __name__ == "__main__":

@@ -857,8 +857,9 @@ def test_psv_path_through_torch_gives_the_cpu_render(views, mode):
     """Images on a GPU go through whole PSVs built by torch (`render_psv`: one of the views shrunk
     for the costs, one for the colours) and `forward`; built by torch on the CPU they give the
     frames of the CPU path (the shrunk views warped plane by plane with cv2, the colours sampled
-    from the inputs), with the placement's bounds. Measured: rgb within 2e-6 (soft) / 8e-6 (hard), plane index within
-    3e-4 planes; on a fern frame (504x378, 48 planes) 2.3e-5 and 0.004."""
+    from the inputs), with the placement's bounds. Measured: rgb within 1.3e-5, plane index within
+    4e-4 planes (with the box window, before `window_passes`: 2e-6 / 8e-6 and 3e-4; on a fern
+    frame, 504x378, 48 planes, 2.3e-5 and 0.004)."""
     inputs, imgs = _three_view_scene()
     inputs, imgs = inputs[:views], imgs[:views]
     tgt = two_plane_camera(0.1 if views == 2 else 0.35)
@@ -872,7 +873,7 @@ def test_psv_path_through_torch_gives_the_cpu_render(views, mode):
     assert torch.equal(a.isnan(), b.isnan()) and (a - b).nan_to_num().abs().max() < 2e-3
     # the same path is what `render` takes for images that need a gradient (torch backend then)
     grad = model.render(imgs.clone().requires_grad_(True), inputs, [tgt], placement.depths, placement)
-    assert (grad["rgb"] - psv["rgb"]).abs().max() < 5e-6  # float rounding of the two sweeps' inputs
+    assert (grad["rgb"] - psv["rgb"]).abs().max() < 3e-5  # float rounding of the two sweeps' inputs (measured 1.4e-5)
 
 
 def test_plane_groups_and_the_needed_planes():

@@ -596,31 +596,76 @@ static void sum_shifted(const float *restrict in, Py_ssize_t w, Py_ssize_t m, fl
     }
 }
 
-/* The running column sums, in double (no drift down a column): acc = acc + add - sub, then
- * out = acc * scale rounded to float. */
+/* The running column sums: acc = (acc + add) - sub, then out = acc * scale. */
 VECTOR_CLONES
-static void slide_rows(double *restrict acc, const float *restrict add, const float *restrict sub, Py_ssize_t w,
-                       double scale, float *restrict out) {
+static void slide_rows(float *restrict acc, const float *restrict add, const float *restrict sub, Py_ssize_t w,
+                       float scale, float *restrict out) {
     for (Py_ssize_t x = 0; x < w; x++) {
-        double a = (acc[x] + (double)add[x]) - (double)sub[x];
+        float a = (acc[x] + add[x]) - sub[x];
         acc[x] = a;
-        out[x] = (float)(a * scale);
+        out[x] = a * scale;
     }
 }
+
+/* The column sums afresh: acc = the sum over rows[0 .. n - 1] (n >= 1), out = acc * scale. */
+VECTOR_CLONES
+static void sum_rows(const float *const *rows, Py_ssize_t n, Py_ssize_t w, float scale, float *restrict acc,
+                     float *restrict out) {
+    Py_ssize_t x = 0;
+    for (; x + 32 <= w; x += 32) { /* four sums at once, as in sum_shifted */
+        f8 s0, s1, s2, s3, t0, t1, t2, t3;
+        LOAD8(s0, rows[0] + x);
+        LOAD8(s1, rows[0] + x + 8);
+        LOAD8(s2, rows[0] + x + 16);
+        LOAD8(s3, rows[0] + x + 24);
+        for (Py_ssize_t i = 1; i < n; i++) {
+            const float *r = rows[i] + x;
+            LOAD8(t0, r);
+            LOAD8(t1, r + 8);
+            LOAD8(t2, r + 16);
+            LOAD8(t3, r + 24);
+            s0 += t0;
+            s1 += t1;
+            s2 += t2;
+            s3 += t3;
+        }
+        memcpy(acc + x, &s0, sizeof s0);
+        memcpy(acc + x + 8, &s1, sizeof s1);
+        memcpy(acc + x + 16, &s2, sizeof s2);
+        memcpy(acc + x + 24, &s3, sizeof s3);
+        s0 *= scale;
+        s1 *= scale;
+        s2 *= scale;
+        s3 *= scale;
+        memcpy(out + x, &s0, sizeof s0);
+        memcpy(out + x + 8, &s1, sizeof s1);
+        memcpy(out + x + 16, &s2, sizeof s2);
+        memcpy(out + x + 24, &s3, sizeof s3);
+    }
+    for (; x < w; x++) {
+        float s = rows[0][x];
+        for (Py_ssize_t i = 1; i < n; i++) s += rows[i][x];
+        acc[x] = s;
+        out[x] = s * scale;
+    }
+}
+
+#define ANCHOR 8 /* column sums made afresh every ANCHOR rows: a running sum's rounding drifts */
 
 /* One (h, w) map: `passes` m x m box filters in a row, zero outside the map after each, the whole
  * scaled by 1 / m^(2 (passes - 1)) (the first a sum, the others means). Separable and linear, so
  * the passes along rows come first (each row in L1: direct sums of m terms), then those along the
- * columns, streamed, as running sums in double (add the row entering the window, subtract the one
- * leaving; each stage's rows rounded to float, as cv2's are): stage k keeps the last m + 1 rows of
- * stage k - 1 in a ring. fbuf: passes (m + 1) w + 3 w + 2 m floats; dbuf: passes w doubles. */
+ * columns, streamed, as running sums (add the row entering the window, subtract the one leaving)
+ * made afresh every ANCHOR rows: stage k keeps the last m + 1 rows of stage k - 1 in a ring.
+ * buf: passes (m + 2) w + 2 (w + m) floats. */
 static void window_map(const float *src, float *dst, Py_ssize_t h, Py_ssize_t w, Py_ssize_t m, int passes,
-                       float *fbuf, double *dbuf) {
+                       float *buf) {
     const Py_ssize_t r = m / 2, pw = w + m - 1, ring_n = m + 1, ring_sz = ring_n * w;
-    float *ring = fbuf, *zero = fbuf + (Py_ssize_t)passes * ring_sz, *pa = zero + w, *pb = pa + pw;
-    const double scale = pow(1.0 / (double)(m * m), (double)(passes - 1));
-    memset(zero, 0, (w + 2 * pw) * sizeof(float));
-    memset(dbuf, 0, (Py_ssize_t)passes * w * sizeof(double));
+    float *ring = buf, *accs = buf + (Py_ssize_t)passes * ring_sz, *pa = accs + (Py_ssize_t)passes * w,
+          *pb = pa + pw;
+    const float scale = (float)pow(1.0 / (double)(m * m), (double)(passes - 1));
+    const float *rows[64];
+    memset(pa, 0, 2 * pw * sizeof(float));
     for (Py_ssize_t t = 0; t < h + (Py_ssize_t)passes * r; t++) {
         for (int k = 0; k < passes + 1; k++) {
             Py_ssize_t y = t - k * r; /* the row stage k makes at this step */
@@ -636,13 +681,24 @@ static void window_map(const float *src, float *dst, Py_ssize_t h, Py_ssize_t w,
                 continue;
             }
             const float *prev = ring + (Py_ssize_t)(k - 1) * ring_sz;
-            double *acc = dbuf + (Py_ssize_t)(k - 1) * w;
+            float *acc = accs + (Py_ssize_t)(k - 1) * w;
             float *out = k == passes ? dst + y * w : ring + (Py_ssize_t)k * ring_sz + (y % ring_n) * w;
-            double sc = k == passes ? scale : 1.0;
-            if (y == 0) /* the window's first rows 0 .. r - 1 into the (nil) sums; row r below */
-                for (Py_ssize_t q = 0; q < r && q < h; q++) slide_rows(acc, prev + (q % ring_n) * w, zero, w, 1.0, out);
-            slide_rows(acc, y + r < h ? prev + ((y + r) % ring_n) * w : zero,
-                       y - r - 1 >= 0 ? prev + ((y - r - 1) % ring_n) * w : zero, w, sc, out);
+            float sc = k == passes ? scale : 1.0f;
+            Py_ssize_t y0 = y - r < 0 ? 0 : y - r, y1 = y + r >= h ? h - 1 : y + r;
+            int enters = y + r < h, leaves = y - r - 1 >= 0;
+            if (y % ANCHOR == 0 || !(enters || leaves)) { /* rows y - r .. y + r within the map */
+                Py_ssize_t n = 0;
+                for (Py_ssize_t q = y0; q <= y1; q++) rows[n++] = prev + (q % ring_n) * w;
+                sum_rows(rows, n, w, sc, acc, out);
+            } else if (enters && leaves) {
+                slide_rows(acc, prev + ((y + r) % ring_n) * w, prev + ((y - r - 1) % ring_n) * w, w, sc, out);
+            } else { /* at the map's top or bottom: a row enters or leaves, not both */
+                const float *one = enters ? prev + ((y + r) % ring_n) * w : prev + ((y - r - 1) % ring_n) * w;
+                if (enters)
+                    for (Py_ssize_t x = 0; x < w; x++) out[x] = (acc[x] += one[x]) * sc;
+                else
+                    for (Py_ssize_t x = 0; x < w; x++) out[x] = (acc[x] -= one[x]) * sc;
+            }
         }
     }
 }
@@ -661,20 +717,16 @@ static PyObject *window_sums(PyObject *self, PyObject *args) {
     }
     const float *src = (const float *)(uintptr_t)sp_;
     float *dst = (float *)(uintptr_t)dp;
-    float *fbuf = NULL;
-    double *dbuf = NULL;
+    float *buf = NULL;
     Py_BEGIN_ALLOW_THREADS
-    fbuf = (float *)malloc(((Py_ssize_t)passes * (m + 1) * w + 3 * w + 2 * m) * sizeof(float));
-    dbuf = (double *)malloc((Py_ssize_t)passes * w * sizeof(double));
-    if (fbuf && dbuf)
+    buf = (float *)malloc(((Py_ssize_t)passes * (m + 2) * w + 2 * (w + m)) * sizeof(float));
+    if (buf)
         for (Py_ssize_t c = 0; c < C; c++)
             for (Py_ssize_t d = 0; d < n; d++)
-                window_map(src + c * ss + d * sd, dst + c * ts + d * td, h, w, m, passes, fbuf, dbuf);
+                window_map(src + c * ss + d * sd, dst + c * ts + d * td, h, w, m, passes, buf);
     Py_END_ALLOW_THREADS
-    int ok = fbuf && dbuf;
-    free(fbuf);
-    free(dbuf);
-    if (!ok) return PyErr_NoMemory();
+    if (!buf) return PyErr_NoMemory();
+    free(buf);
     Py_RETURN_NONE;
 }
 
