@@ -44,7 +44,12 @@ def main() -> None:
     if args.set:
         from fadiv_cli.models.classic import ClassicRenderer
 
-        kwargs = {k: (int(v) if v.lstrip("-").isdigit() else float(v)) for k, v in (a.split("=", 1) for a in args.set)}
+        def value(v: str):
+            if v in ("True", "False"):
+                return v == "True"
+            return int(v) if v.lstrip("-").isdigit() else float(v)
+
+        kwargs = {k: value(v) for k, v in (a.split("=", 1) for a in args.set)}
         model = ClassicRenderer(**kwargs).eval()
     depths = plane_depths(*scene.depth_range, model.num_planes)
     images = torch.stack([a.image(), b.image()])
