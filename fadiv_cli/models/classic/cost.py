@@ -19,10 +19,10 @@ times:
 3. each pixel's best plane within its bounds (`best_planes`), around which `colour.window_blend`
    takes the soft-argmin at full resolution.
 
-On the CPU steps 1, 2 (after its box filters) and the fold into the running sums (`fold_chunk`)
-run in the compiled kernels when they were built (`kernels`: one pass over a chunk each); the
-torch code here is the reference they follow, and the path of other devices and of
-`ClassicConfig.compiled` False.
+On the CPU steps 1, 2 (its window sums too; only the shift's max filter stays cv2's) and the fold
+into the running sums (`fold_chunk`) run in the compiled kernels when they were built (`kernels`:
+one pass over a chunk each); the torch and cv2 code here is the reference they follow, and the
+path of other devices and of `ClassicConfig.compiled` False.
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ coarse matching errors and best view's costs (`matching`).
 
 The torch functions there are the reference: the kernels follow their float operations in order
 and differ in exp alone (a polynomial within 2 ulp), except the window sums, which add in another
-order than cv2's box filters (to about 1e-5 of the sums); so frames match within float rounding
+order than cv2's box filters (to 1e-6 of the sums); so frames match within float rounding
 and placements bit for bit (tests/test_classic_kernels.py). Without the built module
 (`available()` False) the callers run their torch path; `ClassicConfig.compiled` False asks for it.
 
