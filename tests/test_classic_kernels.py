@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from fadiv_cli.models.classic import ClassicConfig, ClassicRenderer, kernels
-from fadiv_cli.models.classic.cost import CostScratch, PlaneSums, cost_logits, fold_chunk, pair_errors
+from fadiv_cli.models.classic.cost import CostScratch, PlaneSums, cost_logits, fold_chunk, pair_errors, window_side
 from fadiv_cli.psv import plane_depths
 
 from test_classic import _three_view_scene, two_plane_camera
@@ -190,6 +190,26 @@ def test_matching_window_sums_match_the_torch_path(shape, m, passes):
     assert bool((got_buf[C:] == -7.0).all()) and bool((got_buf[:, n:] == -7.0).all())  # nothing else written
 
 
+@pytest.mark.parametrize("compiled", [True, False])
+@pytest.mark.parametrize("window,passes", [(29, 3), (11, 2), (9, 1)])
+def test_a_window_seen_whole_passes_the_strictest_support_test(compiled, window, passes):
+    """`min_support` 1: a pixel whose whole window both views see counts, on both paths, though
+    the passes' means make the validity sum m^2 only to float rounding (it came out 120.99999 for
+    m = 11, two passes, without the threshold's tolerance)."""
+    if compiled and not kernels.available():
+        pytest.skip("the compiled kernels were not built")
+    cfg = dataclasses.replace(CFG, window=window, window_passes=passes, cost_scale=1, min_support=1.0, shift=1,
+                              compiled=compiled)
+    vol = _vol(2, 2, 64, 65, seed=9)
+    vol[:, :, 3] = 1.0  # every pixel seen by both views
+    out = torch.empty(2, 64, 65)
+    cost_logits(cfg, vol, out, CostScratch(2, 64, 65))
+    r = passes * (window_side(window, passes) // 2)  # the window's reach: each pass adds its half side
+    inner = out[:, r:-r, r:-r]
+    assert inner.numel() > 0 and bool((inner > -0.5e4).all())
+    assert bool((out[:, 0] <= -0.5e4).all())  # a window the map's edge cuts is not seen whole
+
+
 @needs_kernels
 def test_the_window_sums_kernel_refuses_what_it_cannot_take():
     src = torch.rand(2, 3, 8, 9)
@@ -200,6 +220,16 @@ def test_the_window_sums_kernel_refuses_what_it_cannot_take():
             kernels.window_sums(src, bad, m, passes)
     with pytest.raises(ValueError, match="contiguous"):
         kernels.window_sums(src.transpose(-1, -2), torch.empty(2, 3, 9, 8), 5, 3)
+    with pytest.raises(ValueError, match="side"):
+        kernels.window_sums(src, torch.empty_like(src), 5.5, 3)
+    buf = torch.rand(2, 4, 8, 9)
+    with pytest.raises(ValueError, match="overlaps"):  # dst one plane on from src: a wrong result
+        kernels.window_sums(buf[:, :3], buf[:, 1:], 5, 3)
+    same = buf.clone()
+    kernels.window_sums(same, same, 5, 3)  # in place: src itself as dst
+    want = torch.empty_like(buf)
+    kernels.window_sums(buf, want, 5, 3)
+    assert torch.equal(same, want)
 
 
 @needs_kernels

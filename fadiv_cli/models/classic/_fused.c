@@ -686,7 +686,8 @@ static void window_map(const float *src, float *dst, Py_ssize_t h, Py_ssize_t w,
             float sc = k == passes ? scale : 1.0f;
             Py_ssize_t y0 = y - r < 0 ? 0 : y - r, y1 = y + r >= h ? h - 1 : y + r;
             int enters = y + r < h, leaves = y - r - 1 >= 0;
-            if (y % ANCHOR == 0 || !(enters || leaves)) { /* rows y - r .. y + r within the map */
+            /* afresh: the sum of rows y - r .. y + r in the map (for m <= 3 no dearer than sliding) */
+            if (y % ANCHOR == 0 || m <= 3 || !(enters || leaves)) {
                 Py_ssize_t n = 0;
                 for (Py_ssize_t q = y0; q <= y1; q++) rows[n++] = prev + (q % ring_n) * w;
                 sum_rows(rows, n, w, sc, acc, out);

@@ -132,26 +132,29 @@ def cost_logits(cfg: ClassicConfig, vol: torch.Tensor, out: torch.Tensor, sc: Co
     m = window_side(k, cfg.window_passes)
     pair_errors(cfg, vol, sc)
     channels = 4 if cfg.texture > 0 else 2
-    fused = cfg.compiled and kernels.usable(vol, out) and m <= 63 and cfg.window_passes <= 4
-    if fused:
+    fused = cfg.compiled and kernels.usable(vol, out)
+    if fused and m <= kernels.MAX_SIDE and cfg.window_passes <= kernels.MAX_PASSES:
         kernels.window_sums(sc.stats[:channels, :n], sc.boxed[:channels, :n], m, cfg.window_passes)
     else:
         sa, sb = sc.stats.numpy(), sc.boxed.numpy()
         for c in range(channels):
             for d in range(n):
                 window_sums(sa[c, d], sb[c, d], m, cfg.window_passes)
+    # the support test: the weights total m^2 (a window seen whole sums to it, to the rounding of
+    # the passes' means: hence the tolerance, which keeps `min_support` 1 meaning "seen whole")
+    threshold = cfg.min_support * m * m * (1 - 1e-5)
     if fused:
-        kernels.logits(sc.boxed[:, :n], out, -inv_t / 3.0, cfg.texture, cfg.texture_scale, inv_t,
-                       cfg.min_support * m * m)
+        kernels.logits(sc.boxed[:, :n], out, -inv_t / 3.0, cfg.texture, cfg.texture_scale, inv_t, threshold)
     else:
-        _box_logits(cfg, sc.boxed[:, :n], out, inv_t, cfg.min_support * m * m)
+        _box_logits(cfg, sc.boxed[:, :n], out, inv_t, threshold)
     if shift > 1:  # shiftable windows: the best window that contains the pixel
         max_filter(out, shift)
 
 
 def window_side(k: int, passes: int) -> int:
     """Side (odd) of each of `passes` box filters in a row that spread as far as one k x k box: the
-    same variance, (k^2 - 1) / 12 per axis (each pass adds (m^2 - 1) / 12); k itself for one pass."""
+    same variance, (k^2 - 1) / 12 per axis (each pass adds (m^2 - 1) / 12), rounded and an even
+    side made odd upwards (never the 1 x 1 "box" of no window for k >= 3); k itself for one pass."""
     if passes <= 1:
         return k
     return max(1, round(math.sqrt((k * k - 1) / passes + 1))) | 1

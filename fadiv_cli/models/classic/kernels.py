@@ -6,7 +6,7 @@ coarse matching errors and best view's costs (`matching`).
 
 The torch functions there are the reference: the kernels follow their float operations in order
 and differ in exp alone (a polynomial within 2 ulp), except the window sums, which add in another
-order than cv2's box filters (to 1e-6 of the sums); so frames match within float rounding
+order than cv2's box filters (to about 2e-6 of the largest sum); so frames match within float rounding
 and placements bit for bit (tests/test_classic_kernels.py). Without the built module
 (`available()` False) the callers run their torch path; `ClassicConfig.compiled` False asks for it.
 
@@ -40,6 +40,7 @@ def available() -> bool:
 
 
 MAX_CHUNK, MAX_WINDOW, MAX_VIEWS = 16, 16, 8  # as _fused.c's
+MAX_SIDE, MAX_PASSES = 63, 4  # of the window sums' boxes, as _fused.c's
 
 
 def usable(*tensors: torch.Tensor) -> bool:
@@ -105,17 +106,31 @@ def logits(boxed: torch.Tensor, out: torch.Tensor, scale: float, texture: float,
 def window_sums(src: torch.Tensor, dst: torch.Tensor, m: int, passes: int) -> None:
     """`cost.window_sums` of every map of src (C, n, h, w) into dst (C, n, h, w): `passes` m x m
     box filters in a row, the first a sum and the others means, zero outside the map after each
-    (the same sums as cv2's, in another order: equal within float rounding). src is left as it
-    was; (h, w) maps contiguous in both."""
+    (the same sums as cv2's, in another order: to about 2e-6 of a map's largest). src is left as
+    it was; (h, w) maps contiguous in both, and dst either src itself or apart from it."""
     _check(src, "src", ndim=4)
     _check(dst, "dst", ndim=4)
     C, n, h, w = src.shape
     _planes(src, "src")
     _planes(dst, "dst")
-    if tuple(dst.shape) != (C, n, h, w) or m < 1 or m > 63 or m % 2 == 0 or not 1 <= passes <= 4:
-        raise ValueError(f"window_sums: src {tuple(src.shape)}, dst {tuple(dst.shape)}, side {m}, {passes} passes")
+    if (tuple(dst.shape) != (C, n, h, w) or min(C, n, h, w) < 1 or type(m) is not int or type(passes) is not int
+            or not 1 <= m <= MAX_SIDE or m % 2 == 0 or not 1 <= passes <= MAX_PASSES):
+        raise ValueError(f"window_sums: src {tuple(src.shape)}, dst {tuple(dst.shape)}, side {m!r} (odd, 1 to "
+                         f"{MAX_SIDE}), {passes!r} passes (1 to {MAX_PASSES})")
+    if _overlap(src, dst) and (src.data_ptr() != dst.data_ptr() or src.stride() != dst.stride()):
+        raise ValueError("window_sums: dst overlaps src (in place is src itself as dst)")
     _fused.window_sums(src.data_ptr(), src.stride(0), src.stride(1), dst.data_ptr(), dst.stride(0), dst.stride(1),
                        C, n, h, w, int(m), int(passes))
+
+
+def _overlap(a: torch.Tensor, b: torch.Tensor) -> bool:
+    """True when the memory spans of a and b (from their first to their last element) meet."""
+    def span(t):
+        last = sum((size - 1) * stride for size, stride in zip(t.shape, t.stride()))
+        return t.data_ptr(), t.data_ptr() + (last + 1) * t.element_size()
+
+    (a0, a1), (b0, b1) = span(a), span(b)
+    return a0 < b1 and b0 < a1
 
 
 def fold(lg: torch.Tensor, d0: int, rng, vol: torch.Tensor, view_w: list, sums) -> None:
