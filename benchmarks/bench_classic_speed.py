@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import sys
 import time
 from pathlib import Path
 
@@ -44,12 +45,10 @@ def main() -> None:
     if args.set:
         from fadiv_cli.models.classic import ClassicRenderer
 
-        def value(v: str):
-            if v in ("True", "False"):
-                return v == "True"
-            return int(v) if v.lstrip("-").isdigit() else float(v)
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from classic_experiments import parse_value  # (this folder's; benchmarks are scripts)
 
-        kwargs = {k: value(v) for k, v in (a.split("=", 1) for a in args.set)}
+        kwargs = {k: parse_value(v) for k, v in (a.split("=", 1) for a in args.set)}
         model = ClassicRenderer(**kwargs).eval()
     depths = plane_depths(*scene.depth_range, model.num_planes)
     images = torch.stack([a.image(), b.image()])

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 from pathlib import Path
 
 import yaml
@@ -25,23 +26,14 @@ TASKS = [((10, 12), 11), ((1, 2), 3), ((15, 17), 16), ((4, 6), 5), ((5, 6), 7), 
          ((13, 15), 14)]
 
 
-def parse_value(text: str):
-    """A --set value: int, float, True / False, or the string itself."""
-    if text in ("True", "False"):
-        return text == "True"
-    for cast in (int, float):
-        try:
-            return cast(text)
-        except ValueError:
-            pass
-    return text
-
-
 def main() -> None:
     from fadiv_cli import metrics
     from fadiv_cli.models.classic import ClassicRenderer
     from fadiv_cli.render import render_views
     from fadiv_cli.scenes import load_scene
+
+    sys.path.insert(0, str(HERE.parent))
+    from classic_experiments import parse_value  # (this folder's; benchmarks are scripts, not a package)
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=Path(os.environ.get("FADIV_SHARED_DATA", DATA)))

@@ -550,6 +550,7 @@ static PyObject *plan_best_view(PyObject *self, PyObject *args) {
 /* --- the matching window's sums (cost.window_sums) ------------------------------------------- */
 
 #define MAX_PASSES 4
+#define MAX_SIDE 63 /* of the window's boxes (odd) */
 
 /* Eight floats: a row's sums of m terms each, kept in registers over the terms. */
 typedef float f8 __attribute__((vector_size(32)));
@@ -656,15 +657,15 @@ static void sum_rows(const float *const *rows, Py_ssize_t n, Py_ssize_t w, float
  * scaled by 1 / m^(2 (passes - 1)) (the first a sum, the others means). Separable and linear, so
  * the passes along rows come first (each row in L1: direct sums of m terms), then those along the
  * columns, streamed, as running sums (add the row entering the window, subtract the one leaving)
- * made afresh every ANCHOR rows: stage k keeps the last m + 1 rows of stage k - 1 in a ring.
- * buf: passes (m + 2) w + 2 (w + m) floats. */
+ * made afresh every ANCHOR rows and near the map's top and bottom: stage k keeps the last m + 1
+ * rows of stage k - 1 in a ring. buf: passes (m + 2) w + 2 (w + m) floats. */
 static void window_map(const float *src, float *dst, Py_ssize_t h, Py_ssize_t w, Py_ssize_t m, int passes,
                        float *buf) {
     const Py_ssize_t r = m / 2, pw = w + m - 1, ring_n = m + 1, ring_sz = ring_n * w;
     float *ring = buf, *accs = buf + (Py_ssize_t)passes * ring_sz, *pa = accs + (Py_ssize_t)passes * w,
           *pb = pa + pw;
     const float scale = (float)pow(1.0 / (double)(m * m), (double)(passes - 1));
-    const float *rows[64];
+    const float *rows[MAX_SIDE];
     memset(pa, 0, 2 * pw * sizeof(float));
     for (Py_ssize_t t = 0; t < h + (Py_ssize_t)passes * r; t++) {
         for (int k = 0; k < passes + 1; k++) {
@@ -684,21 +685,12 @@ static void window_map(const float *src, float *dst, Py_ssize_t h, Py_ssize_t w,
             float *acc = accs + (Py_ssize_t)(k - 1) * w;
             float *out = k == passes ? dst + y * w : ring + (Py_ssize_t)k * ring_sz + (y % ring_n) * w;
             float sc = k == passes ? scale : 1.0f;
-            Py_ssize_t y0 = y - r < 0 ? 0 : y - r, y1 = y + r >= h ? h - 1 : y + r;
-            int enters = y + r < h, leaves = y - r - 1 >= 0;
-            /* afresh: the sum of rows y - r .. y + r in the map (for m <= 3 no dearer than sliding) */
-            if (y % ANCHOR == 0 || m <= 3 || !(enters || leaves)) {
-                Py_ssize_t n = 0;
+            if (y % ANCHOR && m > 3 && y - r - 1 >= 0 && y + r < h) { /* a row enters, one leaves */
+                slide_rows(acc, prev + ((y + r) % ring_n) * w, prev + ((y - r - 1) % ring_n) * w, w, sc, out);
+            } else { /* afresh (and within r of the top or bottom, and for m <= 3: no dearer) */
+                Py_ssize_t y0 = y - r < 0 ? 0 : y - r, y1 = y + r >= h ? h - 1 : y + r, n = 0;
                 for (Py_ssize_t q = y0; q <= y1; q++) rows[n++] = prev + (q % ring_n) * w;
                 sum_rows(rows, n, w, sc, acc, out);
-            } else if (enters && leaves) {
-                slide_rows(acc, prev + ((y + r) % ring_n) * w, prev + ((y - r - 1) % ring_n) * w, w, sc, out);
-            } else { /* at the map's top or bottom: a row enters or leaves, not both */
-                const float *one = enters ? prev + ((y + r) % ring_n) * w : prev + ((y - r - 1) % ring_n) * w;
-                if (enters)
-                    for (Py_ssize_t x = 0; x < w; x++) out[x] = (acc[x] += one[x]) * sc;
-                else
-                    for (Py_ssize_t x = 0; x < w; x++) out[x] = (acc[x] -= one[x]) * sc;
             }
         }
     }
@@ -712,7 +704,7 @@ static PyObject *window_sums(PyObject *self, PyObject *args) {
     int passes;
     if (!PyArg_ParseTuple(args, "KnnKnnnnnnni", &sp_, &ss, &sd, &dp, &ts, &td, &C, &n, &h, &w, &m, &passes))
         return NULL;
-    if (h < 1 || w < 1 || m < 1 || m > 63 || !(m & 1) || passes < 1 || passes > MAX_PASSES) {
+    if (h < 1 || w < 1 || m < 1 || m > MAX_SIDE || !(m & 1) || passes < 1 || passes > MAX_PASSES) {
         PyErr_SetString(PyExc_ValueError, "window_sums: an odd side of 1 to 63 and 1 to 4 passes");
         return NULL;
     }
