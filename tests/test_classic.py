@@ -366,6 +366,71 @@ def test_ambiguous_matches_widen_the_bounds_only_near_them():
         assert torch.equal(wide[:, y, x], plain[:, y, x]) and wide[1, y, x] < j6, (y, x, wide[:, y, x])
 
 
+def test_points_outside_the_planes_open_the_bounds_but_not_their_core():
+    """Checked points on z = 3 over the whole view, planes over [2.5, 12], and a few checked
+    points at z = 2 in a patch (nearer than the nearest plane: false matches, as in front of
+    templeR0026's beam): the bounds (rows 0-1) of the cells near the patch open to plane 0, the
+    core (rows 2-3: the planes free of `prior_soft`'s cost) keeps them at the planes around
+    z = 3; the core lies within the bounds everywhere, and is them where no point is outside."""
+    cam = two_plane_camera(0.0)
+    W, H = cam.width, cam.height
+
+    def plane_points(z, x0, x1, y0, y1, step=2.0):
+        ys, xs = torch.meshgrid(torch.arange(y0, y1, step, dtype=f64), torch.arange(x0, x1, step, dtype=f64),
+                                indexing="ij")
+        pix = torch.stack([xs.flatten(), ys.flatten(), torch.ones(xs.numel(), dtype=f64)])
+        return (torch.linalg.solve(cam.K, pix) * z).T  # (N, 3), camera = world
+
+    checked = plane_points(3.0, 0, W, 0, H)
+    near = plane_points(2.0, 96, 104, 40, 48, step=4.0)  # 4 points in cell (5, 12)
+    depths = plane_depths(2.5, 12.0, 32)
+    cfg = ClassicConfig(num_planes=32, prior_cell=8, prior_reach=1, prior_pad=2.0)
+    j3 = int((depths - 3.0).abs().argmin())
+    both = depth_prior(cfg, torch.cat([checked, near]), cam, depths, H, W, core=True)
+    assert both.shape == (4, H, W)
+    y, x = 44, 100
+    assert both[0, y, x] == 0 and both[2, y, x] > 0 and both[2, y, x] <= j3 <= both[3, y, x], both[:, y, x]
+    assert bool((both[2] >= both[0]).all() and (both[3] <= both[1]).all() and (both[2] <= both[3]).all())
+    assert torch.equal(both[:2], depth_prior(cfg, torch.cat([checked, near]), cam, depths, H, W))
+    far_off = both[:, 10, 10]  # far from the patch: nothing outside the planes near it
+    assert far_off[0] == far_off[2] and far_off[1] == far_off[3], far_off
+    plain = depth_prior(cfg, checked, cam, depths, H, W, core=True)
+    assert torch.equal(plain[:2], plain[2:])
+    small = depth_prior(cfg, torch.cat([checked, near]), cam, depths, H, W, size=(H // 2, W // 2), core=True)
+    from fadiv_cli.models.classic.cost import shrink_bounds
+
+    assert torch.equal(small, shrink_bounds(both, H // 2, W // 2))
+
+
+def test_the_soft_prior_costs_planes_past_the_core_per_plane():
+    """`fold_chunk` with bounds of four rows (torch path and kernels): the logits of planes past a
+    pixel's core lose prior_soft per plane past it, in place; those within it, those with too
+    little support and (as before) those outside the bounds are left as they were; prior_soft 0
+    is the two-row fold."""
+    from fadiv_cli.models.classic.cost import CostScratch, PlaneSums, fold_chunk
+
+    D, h, w = 6, 5, 7
+    g = torch.Generator().manual_seed(3)
+    vol = torch.rand(2, D, 4, h, w, generator=g)
+    vol[:, :, 3] = 1.0
+    rng = torch.tensor([0, 5, 2, 3], dtype=torch.int16)[:, None, None].expand(4, h, w).contiguous()
+    for compiled in (False, True):
+        got = {}
+        for soft in (0.0, 1.5):
+            cfg = ClassicConfig(num_planes=D, window=3, shift=0, texture=0.0, compiled=compiled, prior_soft=soft)
+            logits, sums = torch.empty(D, h, w), PlaneSums(h, w)
+            fold_chunk(cfg, vol, logits, 0, rng, [1.0, 1.0], sums, CostScratch(D, h, w))
+            got[soft] = logits, sums
+        (plain, ps), (soft, ss) = got[0.0], got[1.5]
+        past = torch.tensor([2.0, 1.0, 0.0, 0.0, 1.0, 2.0])[:, None, None]
+        supported = plain > -0.5e4
+        assert bool(supported.any())
+        assert torch.equal(torch.where(supported, plain - 1.5 * past, plain), soft), compiled
+        ref = PlaneSums(h, w)
+        ref.add(torch.where(supported, soft, -torch.inf), 0, vol, [1.0, 1.0])
+        assert torch.equal(ss.arg, ref.arg) and torch.allclose(ss.sum, ref.sum, rtol=1e-5)
+
+
 def test_scene_points_keep_ambiguous_matches_apart():
     """Repeated bars: matches that fail the uniqueness test but pass the looser one come back as a
     separate set (the checked points are unchanged); with the looser test off there is none, and
@@ -486,7 +551,8 @@ def test_render_without_the_psv_gives_forward_on_the_psv(views, mode, threads):
     `forward` gives on the whole PSV (colours gathered from it), with the plan's per-pixel plane
     bounds too, to cv2's rounding of sample positions (1/32 px). With the costs on views shrunk 2x
     (the default) the costs differ a little (warps of shrunk views, not shrunk warps): the
-    renders still agree closely."""
+    renders still agree closely. A fifth of the points is moved nearer than the nearest plane, so
+    that the soft prior's cost (`prior_soft`, the bounds' core) is in play too."""
     inputs, imgs = _three_view_scene()
     inputs, imgs = inputs[:views], imgs[:views]
     tgt = two_plane_camera(0.1 if views == 2 else 0.35)
@@ -495,9 +561,13 @@ def test_render_without_the_psv_gives_forward_on_the_psv(views, mode, threads):
         placement = model.place_planes(imgs, inputs, [tgt], plane_depths(2.5, 12.0, model.num_planes))
         depths = placement.depths
         assert placement.points is not None  # the bounds are in play
+        pts = placement.points.clone()
+        pts[::5, :3] *= 0.6 * float(depths[0]) / pts[::5, 2:3]  # nearer than the nearest plane
+        placement = dataclasses.replace(placement, points=pts)
         fused = model.render(imgs, inputs, [tgt], depths, placement)
         psv = plane_sweep(imgs, inputs, [tgt], depths)
-        rng = depth_prior(model.config, placement.points, tgt, depths, tgt.height, tgt.width)[None]
+        rng = depth_prior(model.config, placement.points, tgt, depths, tgt.height, tgt.width, core=True)[None]
+        assert bool((rng[:, 2] > rng[:, 0]).any())  # the core is narrower than the bounds somewhere
         ref = model(psv.volume, psv.valid, plane_range=rng)
         diff = (fused["rgb"] - ref["rgb"]).abs()
         a, b = fused["plane_index"], ref["plane_index"]

@@ -70,11 +70,12 @@ def test_logits_match_the_torch_path(texture, shift):
 
 
 @needs_kernels
-@pytest.mark.parametrize("V,bounds,chunk", [(2, True, 3), (3, False, 2), (2, True, 1)])
+@pytest.mark.parametrize("V,bounds,chunk", [(2, 2, 3), (3, 0, 2), (2, 2, 1), (2, 4, 3), (3, 4, 1)])
 def test_folds_match_the_torch_path(V, bounds, chunk):
     """Chunks of logits (with -1e4 for too little support) folded into the running sums, with and
-    without per-pixel bounds (int16, as the renderer's), one-plane chunks too: the same best planes
-    and, within float rounding, the same sums."""
+    without per-pixel bounds (int16, as the renderer's; four rows: with the soft prior's core,
+    the logits lowered in place as `cost.fold_chunk` does), one-plane chunks too: the same best
+    planes and logits and, within float rounding, the same sums."""
     D, h, w = 7, 9, 10
     g = torch.Generator().manual_seed(11)
     logits = -torch.rand(D, h, w, generator=g) * 60
@@ -84,22 +85,35 @@ def test_folds_match_the_torch_path(V, bounds, chunk):
     rng = None
     if bounds:
         lo = torch.randint(0, 4, (h, w), generator=g)
-        rng = torch.stack([lo, lo + torch.randint(0, 4, (h, w), generator=g)]).to(torch.int16)
+        hi = lo + torch.randint(0, 4, (h, w), generator=g)
+        rows = [lo, hi]
+        if bounds == 4:
+            clo = torch.minimum(lo + torch.randint(0, 3, (h, w), generator=g), hi)
+            rows += [clo, torch.minimum(clo + torch.randint(0, 2, (h, w), generator=g), hi)]
+        rng = torch.stack(rows).to(torch.int16)
+    soft = 0.7
     view_w = [0.7, 1.3, 0.5][:V]
     cfg = dataclasses.replace(CFG, compiled=False)
     ref, got = PlaneSums(h, w), PlaneSums(h, w)
     for d0 in range(0, D, chunk):
         d1 = min(D, d0 + chunk)
+        lowered = []
         for sums, fused in ((ref, False), (got, True)):
             lg = logits[d0:d1].clone()
             if fused:
-                kernels.fold(lg, d0, rng, vol[:, d0:d1], view_w, sums)
+                kernels.fold(lg, d0, rng, vol[:, d0:d1], view_w, sums, soft)
             else:  # fold_chunk's mask and PlaneSums.add, as the torch path runs them
                 off = lg <= -0.5e4
                 if rng is not None:
                     j = torch.arange(d0, d1, dtype=rng.dtype)[:, None, None]
+                    if bounds == 4:
+                        past = (rng[2] - j).clamp_(min=0) + (j - rng[3]).clamp_(min=0)
+                        lg.sub_(torch.where(off, 0.0, past * soft))
                     off |= (j < rng[0]) | (j > rng[1])
                 sums.add(torch.where(off, -torch.inf, lg), d0, vol[:, d0:d1], view_w)
+            lowered.append(lg)
+        assert torch.equal(lowered[0], lowered[1])
+        assert torch.equal(lowered[0], logits[d0:d1]) == (bounds != 4)
     assert torch.equal(got.best, ref.best) and torch.equal(got.arg, ref.arg)
     assert torch.equal(got.ref, ref.ref)
     for name in ("sum", "cnt", "rgb"):

@@ -201,8 +201,11 @@ static int read_weights(PyObject *vw, Py_ssize_t V, float *w) {
 /* --- the fold into the running sums ----------------------------------------------------------- */
 
 typedef struct {
-    const float *lg, *vol;
-    const int16_t *lo, *hi; /* per-pixel plane bounds, or NULL */
+    float *lg; /* the logits; with clo, chi: less the soft prior's cost, in place */
+    const float *vol;
+    const int16_t *lo, *hi;   /* per-pixel plane bounds, or NULL */
+    const int16_t *clo, *chi; /* the planes free of the soft cost within them, or NULL */
+    float soft;               /* the cost per plane past clo, chi */
     Py_ssize_t n, hw, d0, V, sv, sp, sc;
     float vw[MAX_VIEWS];
     float *best, *ref, *sum, *cnt, *rgb; /* rgb: 3 maps, hw apart */
@@ -216,9 +219,18 @@ static void fold_block(const Fold *f, Py_ssize_t i0, Py_ssize_t m) {
     int32_t idx[BLOCK];
     const Py_ssize_t n = f->n, hw = f->hw, sc = f->sc;
     for (Py_ssize_t j = 0; j < n; j++) { /* the logits, -inf where off (too little support, out of bounds) */
-        const float *restrict src = f->lg + j * hw + i0;
+        float *restrict src = f->lg + j * hw + i0;
         float *restrict lj = l[j];
         const int dj = (int)(f->d0 + j);
+        if (f->clo) { /* as cost.fold_chunk: less soft * (planes past the core), where supported */
+            const int16_t *restrict clo = f->clo + i0, *restrict chi = f->chi + i0;
+            const float soft = f->soft;
+            for (Py_ssize_t i = 0; i < m; i++) {
+                int below = clo[i] - dj, above = dj - chi[i];
+                float past = (float)((below > 0 ? below : 0) + (above > 0 ? above : 0));
+                src[i] = src[i] <= -0.5e4f ? src[i] : src[i] - past * soft;
+            }
+        }
         if (f->lo) {
             const int16_t *restrict lo = f->lo + i0, *restrict hi = f->hi + i0;
             for (Py_ssize_t i = 0; i < m; i++)
@@ -295,24 +307,32 @@ static void fold_block(const Fold *f, Py_ssize_t i0, Py_ssize_t m) {
     }
 }
 
-/* fold(lg, n, hw, d0, lo, hi, vol, V, sv, sp, sc, view_w, best, arg, ref, sum, cnt, rgb): the planes
- * d0..d0+n-1 (logits lg, plane j at j * hw; warped views vol laid out as in pair_stats) folded into
- * the running sums (cost.PlaneSums; lo, hi: the per-pixel bounds, int16, or 0 for none). */
+/* fold(lg, n, hw, d0, lo, hi, clo, chi, soft, vol, V, sv, sp, sc, view_w, best, arg, ref, sum, cnt, rgb):
+ * the planes d0..d0+n-1 (logits lg, plane j at j * hw; warped views vol laid out as in pair_stats)
+ * folded into the running sums (cost.PlaneSums; lo, hi: the per-pixel bounds, int16, or 0 for none;
+ * clo, chi: the planes free of the soft cost, int16, or 0 for none: lg less soft per plane past
+ * them, in place). */
 static PyObject *fold(PyObject *self, PyObject *args) {
-    unsigned long long lgp, lop, hip, vp, bp, ap, rp, sp_, cp, gp;
+    unsigned long long lgp, lop, hip, clop, chip, vp, bp, ap, rp, sp_, cp, gp;
     Fold f;
     PyObject *vw;
-    if (!PyArg_ParseTuple(args, "KnnnKKKnnnnOKKKKKK", &lgp, &f.n, &f.hw, &f.d0, &lop, &hip, &vp, &f.V, &f.sv, &f.sp,
-                          &f.sc, &vw, &bp, &ap, &rp, &sp_, &cp, &gp))
+    if (!PyArg_ParseTuple(args, "KnnnKKKKfKnnnnOKKKKKK", &lgp, &f.n, &f.hw, &f.d0, &lop, &hip, &clop, &chip, &f.soft,
+                          &vp, &f.V, &f.sv, &f.sp, &f.sc, &vw, &bp, &ap, &rp, &sp_, &cp, &gp))
         return NULL;
+    if ((clop != 0) != (chip != 0) || (clop && !lop)) {
+        PyErr_SetString(PyExc_ValueError, "fold: both soft bounds, and only with the bounds");
+        return NULL;
+    }
     if (f.n < 1 || f.n > MAX_CHUNK || f.V < 1 || f.V > MAX_VIEWS) {
         PyErr_SetString(PyExc_ValueError, "fold: 1-16 planes and 1-8 views");
         return NULL;
     }
     if (read_weights(vw, f.V, f.vw) < 0) return NULL;
-    f.lg = (const float *)(uintptr_t)lgp;
+    f.lg = (float *)(uintptr_t)lgp;
     f.lo = (const int16_t *)(uintptr_t)lop;
     f.hi = (const int16_t *)(uintptr_t)hip;
+    f.clo = (const int16_t *)(uintptr_t)clop;
+    f.chi = (const int16_t *)(uintptr_t)chip;
     f.vol = (const float *)(uintptr_t)vp;
     f.best = (float *)(uintptr_t)bp;
     f.arg = (int64_t *)(uintptr_t)ap;
@@ -750,7 +770,7 @@ static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_fused", "Fused kern
 
 /* The kernels' interface version: kernels.py uses a built module only if it has the version it
  * was written for (an install built from an older _fused.c is left unused, not called wrongly). */
-#define KERNELS_VERSION 3
+#define KERNELS_VERSION 4
 
 PyMODINIT_FUNC PyInit__fused(void) {
     PyObject *m = PyModule_Create(&module);

@@ -17,12 +17,14 @@ from fadiv_cli.models.classic.config import ClassicConfig
 
 
 def depth_prior(cfg: ClassicConfig, points: torch.Tensor, cam, depths: torch.Tensor, H: int, W: int,
-                size: tuple[int, int] | None = None) -> torch.Tensor:
+                size: tuple[int, int] | None = None, core: bool = False) -> torch.Tensor:
     """Allowed planes per pixel, (2, H, W) int64 [first, last], from scene points (N, 3) world,
     or (N, 4): a fourth column 1 marks an ambiguous match (see below), 0 a checked one. With
     `size` (h, w): the bounds on that grid instead, (2, h, w), each of its pixels taking those of
     its nearest pixel of the (H, W) image (`taps`: as shrinking the (2, H, W) bounds would, with
-    no map of the image's size made).
+    no map of the image's size made). With `core`: (4, H, W) (or (4, h, w)), rows 2 and 3 the
+    [first, last] planes of the bounds of the points within the planes alone (`core_prior`),
+    within rows 0 and 1: the planes free of the `prior_soft` cost.
 
     The checked points are projected into `cam`; per cell of `prior_cell` px the nearest and
     farthest disparity among them, spread over `prior_reach` cells around, widened by
@@ -30,33 +32,58 @@ def depth_prior(cfg: ClassicConfig, points: torch.Tensor, cam, depths: torch.Ten
     disparities (`plan_quantile` quantiles). The ambiguous matches (textured, confirmed by another
     view, but with a second cost minimum nearly as good: `prior_ambiguous`) widen the bounds of
     the cells within `prior_ambiguous_reach` of them to their depths. Too few points (under 50
-    in view): every plane.
+    checked ones in view): every plane.
     """
-    D = depths.shape[0]
-    amb = None
-    if points.shape[1] == 4:
-        flag = points[:, 3] > 0.5
-        amb, points = points[flag, :3], points[~flag, :3]
-    h, w = (H, W) if size is None else size
     c = cfg.prior_cell
     gh, gw = -(-H // c), -(-W // c)
-    cell, u = cell_disparities(points, cam, c, gh, gw)
-    if u.numel() < 50:
-        return torch.stack([torch.zeros(h, w, dtype=torch.long), torch.full((h, w), D - 1, dtype=torch.long)])
-    umin, umax = spread(*cell_bounds(cell, u, gh, gw, cfg.prior_min_points), cfg.prior_reach)
-    if amb is not None and amb.shape[0] > 0:
-        ca, ua = cell_disparities(amb, cam, c, gh, gw)
-        amin, amax = spread(*cell_bounds(ca, ua, gh, gw, cfg.prior_min_points), cfg.prior_ambiguous_reach)
-        has = torch.isfinite(umin)  # cells with no checked point near take the whole range anyway
-        umin = torch.where(has, torch.minimum(umin, amin), umin)
-        umax = torch.where(has, torch.maximum(umax, amax), umax)
-    lo_q, hi_q = torch.quantile(u, torch.tensor([cfg.plan_quantile, 1 - cfg.plan_quantile]))
-    empty = ~torch.isfinite(umin)
-    umin[empty], umax[empty] = lo_q, hi_q
-    span = plane_span(cfg, umin, umax, depths)  # (2, gh, gw)
+    amb = points[:, 3] > 0.5 if points.shape[1] == 4 else torch.zeros(points.shape[0], dtype=torch.bool)
+    cell, u, amb = cell_disparities(points[:, :3], cam, c, gh, gw, amb)
+    span = cell_span(cfg, cell, u, amb, depths, gh, gw)
+    if core:
+        span = torch.cat([span, core_prior(cfg, cell, u, amb, depths, gh, gw, span)])
+    h, w = (H, W) if size is None else size
     if size is None:
         return span.repeat_interleave(c, 1).repeat_interleave(c, 2)[:, :H, :W].contiguous()
     return span[:, taps(H, h) // c][:, :, taps(W, w) // c].contiguous()
+
+
+def core_prior(cfg: ClassicConfig, cell: torch.Tensor, u: torch.Tensor, amb: torch.Tensor, depths: torch.Tensor,
+               gh: int, gw: int, span: torch.Tensor) -> torch.Tensor:
+    """(2, gh, gw) int64 [first, last] per cell, within `span` (2, gh, gw) (`cell_span` of all the
+    points): the bounds of the points (cell, disparity u, ambiguous flag amb: (M,) each) within
+    the planes `depths` (D,) (widened by `prior_pad` spacings) alone. A point outside them
+    (a match nearer than the nearest plane or beyond the farthest: a false match, or a surface
+    past the placed range, seen through a gap) opens the planes towards it (`span`), but planes
+    no point within the planes bounds cost `prior_soft` logits per plane beyond those bounds
+    (`cost.fold_chunk`), so that a few such points do not hand those planes to every pixel near
+    them that the views merely agree on there (black background)."""
+    disp = (1.0 / depths.double()).float()
+    pad = cfg.prior_pad * float((disp[0] - disp[-1]) / max(depths.shape[0] - 1, 1))
+    inside = (u <= disp[0] + pad) & (u >= disp[-1] - pad)
+    inner = cell_span(cfg, cell[inside], u[inside], amb[inside], depths, gh, gw)
+    first = torch.maximum(inner[0], span[0])
+    return torch.stack([first, torch.maximum(torch.minimum(inner[1], span[1]), first)])
+
+
+def cell_span(cfg: ClassicConfig, cell: torch.Tensor, u: torch.Tensor, amb: torch.Tensor, depths: torch.Tensor,
+              gh: int, gw: int) -> torch.Tensor:
+    """(2, gh, gw) int64 [first, last] planes of `depths` (D,) per cell of the (gh, gw) grid, from
+    the points (cell, disparity u, ambiguous flag amb: (M,) each) in it (`depth_prior`)."""
+    D = depths.shape[0]
+    checked = ~amb
+    if int(checked.sum()) < 50:
+        return torch.stack([torch.zeros(gh, gw, dtype=torch.long), torch.full((gh, gw), D - 1, dtype=torch.long)])
+    uc = u[checked]
+    umin, umax = spread(*cell_bounds(cell[checked], uc, gh, gw, cfg.prior_min_points), cfg.prior_reach)
+    if bool(amb.any()):
+        amin, amax = spread(*cell_bounds(cell[amb], u[amb], gh, gw, cfg.prior_min_points), cfg.prior_ambiguous_reach)
+        has = torch.isfinite(umin)  # cells with no checked point near take the whole range anyway
+        umin = torch.where(has, torch.minimum(umin, amin), umin)
+        umax = torch.where(has, torch.maximum(umax, amax), umax)
+    lo_q, hi_q = torch.quantile(uc, torch.tensor([cfg.plan_quantile, 1 - cfg.plan_quantile]))
+    empty = ~torch.isfinite(umin)
+    umin[empty], umax[empty] = lo_q, hi_q
+    return plane_span(cfg, umin, umax, depths)
 
 
 def taps(n_big: int, n_small: int) -> torch.Tensor:
@@ -80,15 +107,16 @@ def plane_span(cfg: ClassicConfig, umin: torch.Tensor, umax: torch.Tensor, depth
     return torch.stack([first, last])
 
 
-def cell_disparities(points: torch.Tensor, cam, c: int, gh: int, gw: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """(flat cell index (M,) int64, disparity (M,) float32) of the points (N, 3) world in front of
-    `cam` that fall in its grid of (gh, gw) cells of c px."""
+def cell_disparities(points: torch.Tensor, cam, c: int, gh: int, gw: int, *per_point: torch.Tensor) -> tuple:
+    """(flat cell index (M,) int64, disparity (M,) float32, then each of `per_point` (N,)
+    tensors at those points) of the points (N, 3) world in front of `cam` that fall in its grid
+    of (gh, gw) cells of c px."""
     Xc = cam.R @ points.T + cam.t[:, None]
     z = Xc[2]
     uv = (cam.K @ Xc) / z.clamp(min=1e-12)
     x, y = (uv[0] / c).floor().long(), (uv[1] / c).floor().long()
     ok = (z > 1e-9) & (x >= 0) & (x < gw) & (y >= 0) & (y < gh)
-    return y[ok] * gw + x[ok], (1.0 / z[ok]).float()
+    return (y[ok] * gw + x[ok], (1.0 / z[ok]).float(), *(t[ok] for t in per_point))
 
 
 def cell_bounds(cell: torch.Tensor, u: torch.Tensor, gh: int, gw: int, min_points: int) -> tuple[torch.Tensor, torch.Tensor]:

@@ -88,6 +88,11 @@ class ClassicConfig:
             the cells they fall in, and of those `prior_ambiguous_reach` around, to their depths
             (0.9; `plan_unique` or less: off).
         prior_ambiguous_reach: see prior_ambiguous (3).
+        prior_soft: points outside the placed planes (by more than `prior_pad` spacings: a false
+            match nearer than the nearest plane, a surface past the farthest seen through a gap)
+            open the bounds towards them, but the planes past the bounds of the points within
+            the planes cost this many logits each, per plane past them (`bounds.core_prior`;
+            1.0; 0: those points bound the planes as the others do).
     """
 
     num_planes: int = 48
@@ -129,6 +134,7 @@ class ClassicConfig:
     prior_ambiguous_reach: int = 3
     colour_reach: int = 2
     sharpen: float = 0.15
+    prior_soft: float = 1.0
 
     def __post_init__(self) -> None:
         if self.mode not in _MODES:
@@ -139,6 +145,8 @@ class ClassicConfig:
             raise ValueError(f"cost_scale must be a positive integer, got {self.cost_scale!r}")
         if self.fill not in _FILLS:
             raise ValueError(f"fill must be 'telea' or 'nearest', got {self.fill!r}")
+        if not float(self.prior_soft) >= 0:
+            raise ValueError(f"prior_soft must be 0 or more, got {self.prior_soft!r}")
         cast = {"int": int, "float": float, "bool": bool}
         for f in dataclasses.fields(self):
             if f.type in cast:  # numbers given as strings or numpy scalars become plain Python ones

@@ -290,14 +290,19 @@ def _merge_rows(parts: list, rows: slice) -> None:
 def fold_chunk(cfg: ClassicConfig, vol: torch.Tensor, out: torch.Tensor, d0: int, rng, view_w, sums: PlaneSums,
                sc: CostScratch) -> None:
     """`cost_logits` of the planes d0..d0+n-1 (vol (V, n, 4, h, w)) into out (n, h, w), then folded into
-    `sums` within each pixel's bounds rng (2, h, w) at the cost's resolution (None: all planes)."""
+    `sums` within each pixel's bounds rng (2, h, w) at the cost's resolution (None: all planes).
+    With rng (4, h, w) (`PlanePlacement.bounds` with `core`), a plane beyond a pixel's rows 2-3
+    first costs `prior_soft` logits per plane past them, in out too (the colour reads them)."""
     cost_logits(cfg, vol, out, sc)
     if (cfg.compiled and kernels.usable(vol, out) and kernels.integer_bounds(rng)
             and out.shape[0] <= kernels.MAX_CHUNK and vol.shape[0] <= kernels.MAX_VIEWS):
-        return kernels.fold(out, d0, rng, vol, view_w, sums)
+        return kernels.fold(out, d0, rng, vol, view_w, sums, cfg.prior_soft)
     off = out <= -0.5e4  # too little support, and (with bounds) the planes outside each pixel's
     if rng is not None:
         j = torch.arange(d0, d0 + out.shape[0], dtype=rng.dtype)[:, None, None]
+        if rng.shape[0] == 4:
+            past = (rng[2] - j).clamp_(min=0) + (j - rng[3]).clamp_(min=0)
+            out.sub_(torch.where(off, 0.0, past * cfg.prior_soft))
         off |= (j < rng[0]) | (j > rng[1])
     sums.add(torch.where(off, _NEG_INF, out), d0, vol, view_w)
 

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import torch
 
-VERSION = 3  # of the C module's interface (`_fused.c`: KERNELS_VERSION)
+VERSION = 4  # of the C module's interface (`_fused.c`: KERNELS_VERSION)
 
 try:
     import fadiv_cli.models.classic._fused as _fused
@@ -133,10 +133,11 @@ def _overlap(a: torch.Tensor, b: torch.Tensor) -> bool:
     return a0 < b1 and b0 < a1
 
 
-def fold(lg: torch.Tensor, d0: int, rng, vol: torch.Tensor, view_w: list, sums) -> None:
+def fold(lg: torch.Tensor, d0: int, rng, vol: torch.Tensor, view_w: list, sums, soft: float = 0.0) -> None:
     """`cost.fold_chunk`'s mask and `cost.PlaneSums.add`: the logits lg (n, h, w) of the planes
     d0..d0+n-1, -inf where at most -0.5e4 or outside the bounds rng (2, h, w) integers (None: all
-    planes), with the warped views vol (V, n, 4, h, w), folded into `sums` in place."""
+    planes), with the warped views vol (V, n, 4, h, w), folded into `sums` in place. With rng
+    (4, h, w): lg less `soft` per plane past rows 2-3 first, in place (`cost.fold_chunk`)."""
     _check(lg, "logits", ndim=3)
     _check(vol, "vol", ndim=5)
     n = lg.shape[0]
@@ -153,16 +154,18 @@ def fold(lg: torch.Tensor, d0: int, rng, vol: torch.Tensor, view_w: list, sums) 
     _check(sums.arg, "sums.arg", torch.int64)
     if tuple(sums.arg.shape) != (h, w) or not sums.arg.is_contiguous():
         raise ValueError(f"fold: best planes of {tuple(sums.arg.shape)} for logits {tuple(lg.shape)}")
-    lo = hi = 0
+    lo = hi = clo = chi = 0
     if rng is not None:
-        if rng.is_floating_point() or rng.device.type != "cpu" or tuple(rng.shape) != (2, h, w):
-            raise ValueError(f"fold: integer CPU bounds (2, {h}, {w}), not {tuple(rng.shape)} {rng.dtype} "
+        if rng.is_floating_point() or rng.device.type != "cpu" or tuple(rng.shape) not in ((2, h, w), (4, h, w)):
+            raise ValueError(f"fold: integer CPU bounds (2 or 4, {h}, {w}), not {tuple(rng.shape)} {rng.dtype} "
                              f"on {rng.device}")
         if rng.dtype != torch.int16:  # a plane number is in [0, n + d0): clamping changes no test
             rng = rng.clamp(-1, 32767).to(torch.int16)
         rng = rng.contiguous()
         lo, hi = rng[0].data_ptr(), rng[1].data_ptr()
-    _fused.fold(lg.data_ptr(), n, hw, int(d0), lo, hi, vol.data_ptr(), vol.shape[0], vol.stride(0), vol.stride(1), sc,
+        if rng.shape[0] == 4:
+            clo, chi = rng[2].data_ptr(), rng[3].data_ptr()
+    _fused.fold(lg.data_ptr(), n, hw, int(d0), lo, hi, clo, chi, float(soft), vol.data_ptr(), vol.shape[0], vol.stride(0), vol.stride(1), sc,
                 [float(x) for x in view_w], sums.best.data_ptr(), sums.arg.data_ptr(), sums.ref.data_ptr(),
                 sums.sum.data_ptr(), sums.cnt.data_ptr(), sums.rgb.data_ptr())
 

@@ -72,17 +72,18 @@ class PlanePlacement:
                 kept.layouts = SourceLayouts(images, sources)
             return kept.layouts
 
-    def bounds(self, targets: list, size: tuple[int, int] | None = None) -> torch.Tensor | None:
+    def bounds(self, targets: list, size: tuple[int, int] | None = None, core: bool = False) -> torch.Tensor | None:
         """Allowed planes per pixel (B, 2, H, W) int64 [first, last] of the B `targets` (all of one
         size), from the points around each pixel (`bounds.depth_prior`); None: no points, or
         `prior` off (every plane). With `size` (h, w): on that grid, (B, 2, h, w), each of its
         pixels with the bounds of its nearest target pixel (as `cost.shrink_bounds` of the
-        full bounds, for the costs at a lower resolution)."""
+        full bounds, for the costs at a lower resolution). With `core`: (B, 4, ...), rows 2 and 3
+        the planes free of the `prior_soft` cost (`bounds.core_prior`)."""
         if self.points is None or not self.config.prior:
             return None
         d = self.depths.double().cpu()
         W, H = targets[0].width, targets[0].height
-        return torch.stack([depth_prior(self.config, self.points, cam, d, H, W, size) for cam in targets])
+        return torch.stack([depth_prior(self.config, self.points, cam, d, H, W, size, core) for cam in targets])
 
     def check(self, depths: torch.Tensor) -> None:
         """ValueError unless `depths` (D,) are this placement's planes (a render's depths must be)."""

@@ -173,11 +173,12 @@ class ClassicRenderer(PlaneSweepRenderer):
     def _bounds(self, targets, depths, placement: PlanePlacement | None, size=None) -> torch.Tensor | None:
         """The placement's per-pixel plane bounds (B, 2, H, W) of `targets` (int16 for fewer than
         2^15 planes: cheaper per-plane tests), or None without a placement or points; with `size`
-        (h, w), on that grid (`PlanePlacement.bounds`)."""
+        (h, w), on that grid; with `prior_soft`, (B, 4, ...): also the planes free of its cost
+        (`PlanePlacement.bounds`)."""
         if placement is None:
             return None
         placement.check(depths)
-        rng = placement.bounds(targets, size)
+        rng = placement.bounds(targets, size, core=self.config.prior_soft > 0)
         if rng is None:
             return None
         return rng.to(torch.int16 if depths.shape[0] < 2 ** 15 else torch.int32)
@@ -190,7 +191,9 @@ class ClassicRenderer(PlaneSweepRenderer):
         Args:
             volume: (B, V, D, 3, H, W) warped inputs in [0, 1], zero where invalid.
             valid: (B, V, D, 1, H, W) validity masks.
-            plane_range: None or (B, 2, H, W) the allowed [first, last] planes of each pixel.
+            plane_range: None or (B, 2, H, W) the allowed [first, last] planes of each pixel, or
+                (B, 4, H, W): rows 2 and 3 the [first, last] planes free of the `prior_soft`
+                cost (`PlanePlacement.bounds`).
             cost_volume: None, or the PSV at the cost's resolution (volume (B, V, D, 3, h, w), valid
                 (B, V, D, 1, h, w)) to compute the costs on (e.g. of the views shrunk); None: the
                 volume shrunk by `cost_scale`.
