@@ -474,6 +474,32 @@ def test_ambiguous_matches_restore_the_three_view_temple(shared_data):
     assert widened > narrow + 1.5 and widened > 27.5, (widened, narrow)
 
 
+@pytest.mark.slow
+def test_false_matches_nearer_than_the_planes_do_not_paint_the_background_over_a_beam(shared_data):
+    """Temple ring, templeR0026 from templeR0025 + 0027, the benchmark's range loosened as
+    `classic_experiments.py` does (near x0.7, far x2): a few checked matches nearer than the
+    nearest placed plane, in the gap above the lower beam, open the bounds there to plane 0,
+    where both views see the black background, and the beam's band went black. With the soft
+    prior those planes cost a logit per plane past the other points' bounds. Measured: 27.19 dB
+    with it, 25.93 without (prior_soft 0); the tight range 28.28."""
+    from fadiv_cli import metrics
+    from fadiv_cli.render import render_views
+    from fadiv_cli.scenes import load_scene
+
+    scene = load_scene(shared_data / "middlebury_temple_ring" / "cameras.txt")
+    by = {Path(v.name).stem: v for v in scene.views}
+    inputs, target = [by["templeR0025"], by["templeR0027"]], by["templeR0026"]
+
+    def score(**kw):
+        out = {}
+        render_views(inputs, [target.camera], ClassicRenderer(**kw), near=0.48 * 0.7, far=0.67 * 2.0,
+                     on_frame=lambda i, rgb, masks: out.__setitem__(i, rgb))
+        return float(metrics.psnr(out[0], target.image())[0])
+
+    soft, hard = score(), score(prior_soft=0.0)
+    assert soft > hard + 0.8 and soft > 26.5, (soft, hard)
+
+
 def test_loose_range_bars_render_as_with_a_tight_one():
     """Bars before black, the range loosened to [0.5, 100]: the plan's checked scene points limit
     each pixel's planes, so the flat black seen through the gaps no longer wins on planes in front of

@@ -6,6 +6,13 @@ every plane in front of the scene; shifted copies of a repeated structure agree 
 there is nothing. The matches the uniqueness test drops but a looser one keeps widen the bounds
 near them, so that a surface with no checked point (texture along the baseline, a slanted face)
 is not excluded by the checked points of another one beside it.
+
+A few points outside the placed planes decide a cell's bounds as much as many inside: a false
+match nearer than the nearest plane opens the planes in front of the scene, where the views
+see the background alike. Those points still open the bounds (a surface past the placed range,
+seen through a gap, is one of them), but the planes past the bounds of the points within the
+planes (the core, `core_prior`) cost `prior_soft` logits each per plane past them: a soft prior,
+not a cut.
 """
 
 from __future__ import annotations
