@@ -67,6 +67,8 @@ def core_prior(cfg: ClassicConfig, cell: torch.Tensor, u: torch.Tensor, amb: tor
     disp = (1.0 / depths.double()).float()
     pad = cfg.prior_pad * float((disp[0] - disp[-1]) / max(depths.shape[0] - 1, 1))
     inside = (u <= disp[0] + pad) & (u >= disp[-1] - pad)
+    if bool(inside.all()):
+        return span.clone()
     inner = cell_span(cfg, cell[inside], u[inside], amb[inside], depths, gh, gw)
     first = torch.maximum(inner[0], span[0])
     return torch.stack([first, torch.maximum(torch.minimum(inner[1], span[1]), first)])
