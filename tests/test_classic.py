@@ -400,6 +400,12 @@ def test_points_outside_the_planes_open_the_bounds_but_not_their_core():
     from fadiv_cli.models.classic.cost import shrink_bounds
 
     assert torch.equal(small, shrink_bounds(both, H // 2, W // 2))
+    # cells whose points near are all outside the planes, far from the others: the core (there the
+    # inner points' overall range, beyond the cells' bounds) is clamped into the bounds
+    split = depth_prior(cfg, torch.cat([plane_points(3.0, 0, 48, 0, H), plane_points(2.0, 80, W, 0, H)]), cam,
+                        depths, H, W, core=True)
+    assert int(split[1, 40, 120]) < j3 - 2  # the bounds there: planes near z = 2 only
+    assert bool((split[2] >= split[0]).all() and (split[3] <= split[1]).all() and (split[2] <= split[3]).all())
 
 
 def test_the_soft_prior_costs_planes_past_the_core_per_plane():

@@ -70,12 +70,14 @@ def test_logits_match_the_torch_path(texture, shift):
 
 
 @needs_kernels
-@pytest.mark.parametrize("V,bounds,chunk", [(2, 2, 3), (3, 0, 2), (2, 2, 1), (2, 4, 3), (3, 4, 1)])
-def test_folds_match_the_torch_path(V, bounds, chunk):
+@pytest.mark.parametrize("V,bounds,chunk,soft", [(2, 2, 3, 0.7), (3, 0, 2, 0.7), (2, 2, 1, 0.7), (2, 4, 3, 0.7),
+                                                (3, 4, 1, 0.7), (2, 4, 3, 3000.0)])
+def test_folds_match_the_torch_path(V, bounds, chunk, soft):
     """Chunks of logits (with -1e4 for too little support) folded into the running sums, with and
     without per-pixel bounds (int16, as the renderer's; four rows: with the soft prior's core,
     the logits lowered in place as `cost.fold_chunk` does), one-plane chunks too: the same best
-    planes and logits and, within float rounding, the same sums."""
+    planes and logits and, within float rounding, the same sums; a soft cost that takes a
+    supported logit below -0.5e4 too (the support test is on the logit as it came)."""
     D, h, w = 7, 9, 10
     g = torch.Generator().manual_seed(11)
     logits = -torch.rand(D, h, w, generator=g) * 60
@@ -91,7 +93,6 @@ def test_folds_match_the_torch_path(V, bounds, chunk):
             clo = torch.minimum(lo + torch.randint(0, 3, (h, w), generator=g), hi)
             rows += [clo, torch.minimum(clo + torch.randint(0, 2, (h, w), generator=g), hi)]
         rng = torch.stack(rows).to(torch.int16)
-    soft = 0.7
     view_w = [0.7, 1.3, 0.5][:V]
     cfg = dataclasses.replace(CFG, compiled=False)
     ref, got = PlaneSums(h, w), PlaneSums(h, w)
@@ -114,6 +115,8 @@ def test_folds_match_the_torch_path(V, bounds, chunk):
             lowered.append(lg)
         assert torch.equal(lowered[0], lowered[1])
         assert torch.equal(lowered[0], logits[d0:d1]) == (bounds != 4)
+        if soft > 1e3:  # lowered past the support test's threshold, and still folded
+            assert bool(((lowered[0] <= -0.5e4) & (logits[d0:d1] > -0.5e4)).any())
     assert torch.equal(got.best, ref.best) and torch.equal(got.arg, ref.arg)
     assert torch.equal(got.ref, ref.ref)
     for name in ("sum", "cnt", "rgb"):

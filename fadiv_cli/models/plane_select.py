@@ -252,7 +252,8 @@ class PlaneSelectNet(PlaneSweepRenderer):
 
     def forward(self, volume: torch.Tensor, valid: torch.Tensor, plane_range: torch.Tensor | None = None) -> dict:
         """See the class docstring; plane_range (B, 2, H, W) [first, last] allowed plane per pixel
-        (None: all): planes outside it get no weight."""
+        (None: all; (B, 4, H, W), `PlanePlacement.bounds` with `core`: rows 0-1): planes outside it
+        get no weight."""
         B, V, D, _, H, W = volume.shape
         if D != self.num_planes or V != self.num_views:
             from fadiv_cli.errors import ModelError
@@ -270,7 +271,7 @@ class PlaneSelectNet(PlaneSweepRenderer):
         outside = None
         if plane_range is not None:
             j = torch.arange(D, device=volume.device)[None, :, None, None]
-            outside = (j < plane_range[:, :1]) | (j > plane_range[:, 1:])  # (B, D, H, W)
+            outside = (j < plane_range[:, 0:1]) | (j > plane_range[:, 1:2])  # (B, D, H, W); rows 0-1 of 2 or 4
             base_logits = base_logits.masked_fill(outside, -1e4)
         with torch.no_grad():
             feats, classic_views = self._features(volume, valid, costs, support, base_logits)

@@ -222,16 +222,20 @@ static void fold_block(const Fold *f, Py_ssize_t i0, Py_ssize_t m) {
         float *restrict src = f->lg + j * hw + i0;
         float *restrict lj = l[j];
         const int dj = (int)(f->d0 + j);
-        if (f->clo) { /* as cost.fold_chunk: less soft * (planes past the core), where supported */
+        if (f->clo) { /* as cost.fold_chunk: less soft * (planes past the core) where supported, in place */
+            const int16_t *restrict lo = f->lo + i0, *restrict hi = f->hi + i0;
             const int16_t *restrict clo = f->clo + i0, *restrict chi = f->chi + i0;
             const float soft = f->soft;
             for (Py_ssize_t i = 0; i < m; i++) {
+                float v = src[i];
+                int off = v <= -0.5e4f; /* the support test on the logit as it came */
                 int below = clo[i] - dj, above = dj - chi[i];
                 float past = (float)((below > 0 ? below : 0) + (above > 0 ? above : 0));
-                src[i] = src[i] <= -0.5e4f ? src[i] : src[i] - past * soft;
+                v = off ? v : v - past * soft;
+                src[i] = v;
+                lj[i] = off | (dj < lo[i]) | (dj > hi[i]) ? -INFINITY : v;
             }
-        }
-        if (f->lo) {
+        } else if (f->lo) {
             const int16_t *restrict lo = f->lo + i0, *restrict hi = f->hi + i0;
             for (Py_ssize_t i = 0; i < m; i++)
                 lj[i] = (src[i] <= -0.5e4f) | (dj < lo[i]) | (dj > hi[i]) ? -INFINITY : src[i];

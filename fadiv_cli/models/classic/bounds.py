@@ -70,8 +70,10 @@ def core_prior(cfg: ClassicConfig, cell: torch.Tensor, u: torch.Tensor, amb: tor
     if bool(inside.all()):
         return span.clone()
     inner = cell_span(cfg, cell[inside], u[inside], amb[inside], depths, gh, gw)
-    first = torch.maximum(inner[0], span[0])
-    return torch.stack([first, torch.maximum(torch.minimum(inner[1], span[1]), first)])
+    # within the span (a cell whose points near are all outside takes the inner points' overall
+    # range, which may lie beyond its span): first and last clamped to it, last not before first
+    first = torch.minimum(torch.maximum(inner[0], span[0]), span[1])
+    return torch.stack([first, torch.minimum(torch.maximum(inner[1], first), span[1])])
 
 
 def cell_span(cfg: ClassicConfig, cell: torch.Tensor, u: torch.Tensor, amb: torch.Tensor, depths: torch.Tensor,
@@ -150,10 +152,10 @@ def spread(umin: torch.Tensor, umax: torch.Tensor, reach: int) -> tuple[torch.Te
 
 
 def needed_planes(rng: torch.Tensor, D: int, reach: int) -> torch.Tensor:
-    """(D,) bool: the planes within `reach` of some pixel's bounds rng (2, h, w) (first and last
-    allowed plane), and planes 0..reach: no other plane is ever weighed, nor read by the colour
-    window around a pixel's best plane (`colour.window_jobs`, `cost.window_share`), so its cost need
-    not be made."""
+    """(D,) bool: the planes within `reach` of some pixel's bounds rng (2 or 4, h, w) (rows 0-1:
+    first and last allowed plane), and planes 0..reach: no other plane is ever weighed, nor read
+    by the colour window around a pixel's best plane (`colour.window_jobs`, `cost.window_share`),
+    so its cost need not be made."""
     # the (first, last) pairs that occur (at most D^2 of them, one pass over the pixels), then the
     # planes each opens; planes outside 0..D-1 count as the nearest end
     first, last = rng[0].long().clamp(0, D - 1), rng[1].long().clamp(0, D - 1)

@@ -217,7 +217,7 @@ class Sums:
 def window_jobs(logits: torch.Tensor, arg: torch.Tensor, rng, reach: int, H: int, W: int, inv_depth: torch.Tensor):
     """The planes within `reach` of each pixel's best plane, at full resolution (H, W): the buffers
     (planes (K, H, W) float32 (plane numbers), inverse depths (K, H, W), logits (K, H, W): -inf for
-    a plane outside the range, the bounds rng (2, h, w) (None: all planes) or with too little
+    a plane outside the range, the bounds rng (2 or 4, h, w): rows 0-1 (None: all planes), or with too little
     support (-0.5e4 or less)), K = 2 reach + 1, and K jobs, one per offset from the best plane, each
     filling its slice of the buffers when called (in any order, on any thread:
     `threads.run_jobs`), from the logits (D, h, w) and best planes arg (h, w) at the cost's

@@ -92,7 +92,7 @@ class ClassicConfig:
             match nearer than the nearest plane, a surface past the farthest seen through a gap)
             open the bounds towards them, but the planes past the bounds of the points within
             the planes cost this many logits each, per plane past them (`bounds.core_prior`;
-            1.0; 0: those points bound the planes as the others do).
+            1.0; 0: those points bound the planes as the others do; at most 50).
     """
 
     num_planes: int = 48
@@ -145,8 +145,8 @@ class ClassicConfig:
             raise ValueError(f"cost_scale must be a positive integer, got {self.cost_scale!r}")
         if self.fill not in _FILLS:
             raise ValueError(f"fill must be 'telea' or 'nearest', got {self.fill!r}")
-        if not float(self.prior_soft) >= 0:
-            raise ValueError(f"prior_soft must be 0 or more, got {self.prior_soft!r}")
+        if not 0 <= float(self.prior_soft) <= 50:  # (NaN and inf too) a supported logit stays over -0.5e4
+            raise ValueError(f"prior_soft must be from 0 to 50 (logits per plane), got {self.prior_soft!r}")
         cast = {"int": int, "float": float, "bool": bool}
         for f in dataclasses.fields(self):
             if f.type in cast:  # numbers given as strings or numpy scalars become plain Python ones

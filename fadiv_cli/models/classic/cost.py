@@ -193,7 +193,7 @@ def _box_logits(cfg: ClassicConfig, boxed: torch.Tensor, out: torch.Tensor, inv_
 
 
 def shrink_bounds(rng: torch.Tensor, h: int, w: int) -> torch.Tensor:
-    """Per-pixel plane bounds (2, H, W) at (h, w), each small pixel taking its nearest pixel's (the
+    """Per-pixel plane bounds (2 or 4, H, W) at (h, w), each small pixel taking its nearest pixel's (the
     bounds are constant over cells of `prior_cell` pixels, so this is exact when the cell is a
     multiple of the shrink factor)."""
     H, W = rng.shape[-2:]
@@ -291,11 +291,13 @@ def fold_chunk(cfg: ClassicConfig, vol: torch.Tensor, out: torch.Tensor, d0: int
                sc: CostScratch) -> None:
     """`cost_logits` of the planes d0..d0+n-1 (vol (V, n, 4, h, w)) into out (n, h, w), then folded into
     `sums` within each pixel's bounds rng (2, h, w) at the cost's resolution (None: all planes).
-    With rng (4, h, w) (`PlanePlacement.bounds` with `core`), a plane beyond a pixel's rows 2-3
-    first costs `prior_soft` logits per plane past them, in out too (the colour reads them)."""
+    With rng (4, h, w) (`PlanePlacement.bounds` with `core`), a supported plane beyond a pixel's
+    rows 2-3 first costs `prior_soft` logits per plane past them, in out too (the colour reads
+    them; `prior_soft` is at most 50, so such a logit stays over -0.5e4, supported)."""
     cost_logits(cfg, vol, out, sc)
     if (cfg.compiled and kernels.usable(vol, out) and kernels.integer_bounds(rng)
-            and out.shape[0] <= kernels.MAX_CHUNK and vol.shape[0] <= kernels.MAX_VIEWS):
+            and out.shape[0] <= kernels.MAX_CHUNK and vol.shape[0] <= kernels.MAX_VIEWS
+            and (rng is None or d0 + out.shape[0] <= 32767)):
         return kernels.fold(out, d0, rng, vol, view_w, sums, cfg.prior_soft)
     off = out <= -0.5e4  # too little support, and (with bounds) the planes outside each pixel's
     if rng is not None:

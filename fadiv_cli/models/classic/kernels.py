@@ -137,7 +137,8 @@ def fold(lg: torch.Tensor, d0: int, rng, vol: torch.Tensor, view_w: list, sums, 
     """`cost.fold_chunk`'s mask and `cost.PlaneSums.add`: the logits lg (n, h, w) of the planes
     d0..d0+n-1, -inf where at most -0.5e4 or outside the bounds rng (2, h, w) integers (None: all
     planes), with the warped views vol (V, n, 4, h, w), folded into `sums` in place. With rng
-    (4, h, w): lg less `soft` per plane past rows 2-3 first, in place (`cost.fold_chunk`)."""
+    (4, h, w): first lg less `soft` per plane past rows 2-3, in place, where it is supported (over
+    -0.5e4 as it came: `cost.fold_chunk`)."""
     _check(lg, "logits", ndim=3)
     _check(vol, "vol", ndim=5)
     n = lg.shape[0]
@@ -159,7 +160,9 @@ def fold(lg: torch.Tensor, d0: int, rng, vol: torch.Tensor, view_w: list, sums, 
         if rng.is_floating_point() or rng.device.type != "cpu" or tuple(rng.shape) not in ((2, h, w), (4, h, w)):
             raise ValueError(f"fold: integer CPU bounds (2 or 4, {h}, {w}), not {tuple(rng.shape)} {rng.dtype} "
                              f"on {rng.device}")
-        if rng.dtype != torch.int16:  # a plane number is in [0, n + d0): clamping changes no test
+        if d0 + n > 32767:
+            raise ValueError(f"fold: planes up to {d0 + n - 1}: the bounds' kernel takes plane numbers under 32767")
+        if rng.dtype != torch.int16:  # a plane number is in [0, n + d0) <= 32767: clamping changes no test
             rng = rng.clamp(-1, 32767).to(torch.int16)
         rng = rng.contiguous()
         lo, hi = rng[0].data_ptr(), rng[1].data_ptr()

@@ -205,6 +205,11 @@ class ClassicRenderer(PlaneSweepRenderer):
             raise ValueError(f"volume must be (B, V, D, 3, H, W), got {tuple(volume.shape)}")
         if valid.shape[:3] != volume.shape[:3] or valid.shape[3] != 1 or valid.shape[4:] != volume.shape[4:]:
             raise ValueError(f"valid must be (B, V, D, 1, H, W) matching {tuple(volume.shape)}, got {tuple(valid.shape)}")
+        if plane_range is not None and (plane_range.ndim != 4 or plane_range.shape[1] not in (2, 4)
+                                        or plane_range.shape[0] != volume.shape[0]
+                                        or plane_range.shape[2:] != volume.shape[4:]):
+            raise ValueError(f"plane_range must be (B, 2 or 4, H, W) for a volume of {tuple(volume.shape)}, got "
+                             f"{tuple(plane_range.shape)}")
         device = volume.device
         outs = [self._render_one(volume[b].float().cpu(), valid[b].float().cpu(),
                                  None if plane_range is None else plane_range[b].cpu(),
@@ -215,8 +220,8 @@ class ClassicRenderer(PlaneSweepRenderer):
         return {"rgb": rgb.to(device), "masks": None, "plane_index": index.to(device)}
 
     def _render_one(self, vol: torch.Tensor, val: torch.Tensor, rng=None, cost_psv=None) -> tuple[torch.Tensor, torch.Tensor]:
-        """vol (V, D, 3, H, W), val (V, D, 1, H, W), rng None or (2, H, W) allowed planes per pixel
-        -> rgb (3, H, W), plane index (H, W): `_render_fused` on a PSV given whole, its costs on the
+        """vol (V, D, 3, H, W), val (V, D, 1, H, W), rng None or (2 or 4, H, W) allowed planes per
+        pixel -> rgb (3, H, W), plane index (H, W): `_render_fused` on a PSV given whole, its costs on the
         volume shrunk by `cost_scale` (area averages), its colours gathered from the volume."""
         cfg = self.config
         V, D, _, H, W = vol.shape
@@ -252,7 +257,7 @@ class ClassicRenderer(PlaneSweepRenderer):
         """rgb (3, H, W) and plane index (H, W) of target `cam` from `images` seen by `sources` on
         the planes `depths` (D,), without the PSV (module docstring), on up to `workers` worker
         threads; bounds: None, or a future (`threads.in_background`) of None or the targets' plane
-        bounds (B, 2, h, w) at the cost's resolution, this target's being [b]; layouts: the inputs'
+        bounds (B, 2 or 4, h, w) at the cost's resolution, this target's being [b]; layouts: the inputs'
         `fadiv_cli.psv.SourceLayouts`."""
         from fadiv_cli.psv import PixelPlaneSampler, plane_warper
 
@@ -306,7 +311,7 @@ def _blend_and_finish(cfg, logits, sums, sample, view_w, rng_s, workers: int, H:
     window's detail), then `colour.finish`.
     `sample(v, plane numbers (r, W) float, inverse depths (r, W), rows, out (3, r, W), valid (r, W))`
     writes view v's colours and validity there (`colour.window_colours`); `colour_at_` is
-    `finish`'s; inv_depth (D,) the planes'; rng_s None or the pixels' plane bounds (2, h, w) at the
+    `finish`'s; inv_depth (D,) the planes'; rng_s None or the pixels' plane bounds (2 or 4, h, w) at the
     cost's resolution."""
     D, h, w = logits.shape
     (planes, u, lg), window_planes = window_jobs(logits, sums.arg, rng_s, cfg.colour_reach, H, W, inv_depth)
