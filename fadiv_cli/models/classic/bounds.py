@@ -48,9 +48,9 @@ def depth_prior(cfg: ClassicConfig, points: torch.Tensor, cam, depths: torch.Ten
     span = cell_span(cfg, cell, u, amb, depths, gh, gw)
     if core:
         span = torch.cat([span, core_prior(cfg, cell, u, amb, depths, gh, gw, span)])
-    h, w = (H, W) if size is None else size
     if size is None:
         return span.repeat_interleave(c, 1).repeat_interleave(c, 2)[:, :H, :W].contiguous()
+    h, w = size
     return span[:, taps(H, h) // c][:, :, taps(W, w) // c].contiguous()
 
 

@@ -297,7 +297,7 @@ def fold_chunk(cfg: ClassicConfig, vol: torch.Tensor, out: torch.Tensor, d0: int
     cost_logits(cfg, vol, out, sc)
     if (cfg.compiled and kernels.usable(vol, out) and kernels.integer_bounds(rng)
             and out.shape[0] <= kernels.MAX_CHUNK and vol.shape[0] <= kernels.MAX_VIEWS
-            and (rng is None or d0 + out.shape[0] <= 32767)):
+            and (rng is None or d0 + out.shape[0] <= kernels.MAX_PLANES)):
         return kernels.fold(out, d0, rng, vol, view_w, sums, cfg.prior_soft)
     off = out <= -0.5e4  # too little support, and (with bounds) the planes outside each pixel's
     if rng is not None:

@@ -41,6 +41,7 @@ def available() -> bool:
 
 MAX_CHUNK, MAX_WINDOW, MAX_VIEWS = 16, 16, 8  # as _fused.c's
 MAX_SIDE, MAX_PASSES = 63, 4  # of the window sums' boxes, as _fused.c's
+MAX_PLANES = 2**15 - 1  # planes the fold's int16 bounds can number (0 .. MAX_PLANES - 1)
 
 
 def usable(*tensors: torch.Tensor) -> bool:
@@ -160,17 +161,18 @@ def fold(lg: torch.Tensor, d0: int, rng, vol: torch.Tensor, view_w: list, sums, 
         if rng.is_floating_point() or rng.device.type != "cpu" or tuple(rng.shape) not in ((2, h, w), (4, h, w)):
             raise ValueError(f"fold: integer CPU bounds (2 or 4, {h}, {w}), not {tuple(rng.shape)} {rng.dtype} "
                              f"on {rng.device}")
-        if d0 + n > 32767:
-            raise ValueError(f"fold: planes up to {d0 + n - 1}: the bounds' kernel takes plane numbers under 32767")
-        if rng.dtype != torch.int16:  # a plane number is in [0, n + d0) <= 32767: clamping changes no test
-            rng = rng.clamp(-1, 32767).to(torch.int16)
+        if d0 + n > MAX_PLANES:
+            raise ValueError(f"fold: planes up to {d0 + n - 1}: the bounds' kernel takes plane numbers under "
+                             f"{MAX_PLANES}")
+        if rng.dtype != torch.int16:  # a plane number is in [0, n + d0) <= MAX_PLANES: clamping changes no test
+            rng = rng.clamp(-1, MAX_PLANES).to(torch.int16)
         rng = rng.contiguous()
         lo, hi = rng[0].data_ptr(), rng[1].data_ptr()
         if rng.shape[0] == 4:
             clo, chi = rng[2].data_ptr(), rng[3].data_ptr()
-    _fused.fold(lg.data_ptr(), n, hw, int(d0), lo, hi, clo, chi, float(soft), vol.data_ptr(), vol.shape[0], vol.stride(0), vol.stride(1), sc,
-                [float(x) for x in view_w], sums.best.data_ptr(), sums.arg.data_ptr(), sums.ref.data_ptr(),
-                sums.sum.data_ptr(), sums.cnt.data_ptr(), sums.rgb.data_ptr())
+    _fused.fold(lg.data_ptr(), n, hw, int(d0), lo, hi, clo, chi, float(soft), vol.data_ptr(), vol.shape[0],
+                vol.stride(0), vol.stride(1), sc, [float(x) for x in view_w], sums.best.data_ptr(), sums.arg.data_ptr(),
+                sums.ref.data_ptr(), sums.sum.data_ptr(), sums.cnt.data_ptr(), sums.rgb.data_ptr())
 
 
 def window(c: torch.Tensor, valid: torch.Tensor, lg: torch.Tensor, planes: torch.Tensor, view_w: list,

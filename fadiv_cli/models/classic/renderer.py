@@ -17,7 +17,7 @@ import functools
 import numpy as np
 import torch
 
-from fadiv_cli.models.classic import planning
+from fadiv_cli.models.classic import kernels, planning
 from fadiv_cli.models.classic.bounds import needed_planes
 from fadiv_cli.models.classic.colour import (Sums, colour_at, colour_at_sampled, enlarge, finish, view_weights,
                                              window_blend, window_jobs)
@@ -171,17 +171,17 @@ class ClassicRenderer(PlaneSweepRenderer):
             return self(psv.volume, psv.valid, plane_range=rng, cost_volume=cost)
 
     def _bounds(self, targets, depths, placement: PlanePlacement | None, size=None) -> torch.Tensor | None:
-        """The placement's per-pixel plane bounds (B, 2, H, W) of `targets` (int16 for fewer than
-        2^15 planes: cheaper per-plane tests), or None without a placement or points; with `size`
-        (h, w), on that grid; with `prior_soft`, (B, 4, ...): also the planes free of its cost
-        (`PlanePlacement.bounds`)."""
+        """The placement's per-pixel plane bounds (B, 2, H, W) of `targets` (int16 for at most
+        `kernels.MAX_PLANES` planes: cheaper per-plane tests, and what the fold's kernel takes), or
+        None without a placement or points; with `size` (h, w), on that grid; with `prior_soft`,
+        (B, 4, ...): also the planes free of its cost (`PlanePlacement.bounds`)."""
         if placement is None:
             return None
         placement.check(depths)
         rng = placement.bounds(targets, size, core=self.config.prior_soft > 0)
         if rng is None:
             return None
-        return rng.to(torch.int16 if depths.shape[0] < 2 ** 15 else torch.int32)
+        return rng.to(torch.int16 if depths.shape[0] <= kernels.MAX_PLANES else torch.int32)
 
     @torch.no_grad()
     def forward(self, volume: torch.Tensor, valid: torch.Tensor, plane_range: torch.Tensor | None = None,
