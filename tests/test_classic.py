@@ -1188,3 +1188,22 @@ def test_worker_threads_nest_deeply_and_finish_their_jobs_before_an_error():
     held = _POOLS.workers(2)
     _POOLS.workers(held._max_workers + 1)  # grown: the pool a caller holds still takes jobs
     assert held.submit(lambda: 3).result(timeout=10) == 3
+
+
+@pytest.mark.parametrize("share", [0.004, 0.05, 0.5])
+def test_the_border_fill_takes_the_same_box_means_at_few_holes_as_over_the_frame(share):
+    """fill_nearest's box means at the holes alone (few holes) and from a box filter of the whole
+    frame: the same colours to float rounding, the seen pixels untouched, holes at the image's
+    borders (the box's replicated border) and inside; with None, the path chosen by the count."""
+    from fadiv_cli.models.classic.colour import fill_nearest
+
+    g = torch.Generator().manual_seed(int(share * 1000))
+    rgb = torch.rand(3, 41, 57, generator=g)
+    holes = torch.rand(41, 57, generator=g) < share
+    holes[:, :2] = True
+    holes[-1, 10:30] = True
+    at_holes, whole = fill_nearest(rgb, holes, True), fill_nearest(rgb, holes, False)
+    assert torch.allclose(at_holes, whole, atol=1e-6, rtol=0)
+    assert torch.equal(at_holes[:, ~holes], rgb[:, ~holes])
+    assert not torch.allclose(whole[:, holes], rgb[:, holes])  # the holes were filled
+    assert torch.allclose(fill_nearest(rgb, holes), whole, atol=1e-6, rtol=0)

@@ -299,6 +299,66 @@ def test_window_sums_match_the_torch_path(V, sharpen):
     assert bool((ref[0] > 0).sum() > 60)
 
 
+def _window_inputs(D: int, h: int, w: int, seed: int, bounds: int):
+    """Logits (D, h, w) with unsupported ones, best planes (h, w) int64 near both ends (so that some
+    window planes fall outside 0..D-1) and bounds (bounds rows, h, w) int16 or None."""
+    g = torch.Generator().manual_seed(seed)
+    logits = -torch.rand(D, h, w, generator=g) * 6
+    logits[torch.rand(D, h, w, generator=g) < 0.1] = -1e4
+    arg = torch.randint(0, D, (h, w), generator=g)
+    arg[0], arg[-1] = 0, D - 1
+    rng = None
+    if bounds:
+        first = torch.randint(0, D, (h, w), generator=g)
+        last = (first + torch.randint(0, 6, (h, w), generator=g)).clamp(max=D - 1)
+        rows = [first, last] + ([first + 1, last - 1] if bounds == 4 else [])
+        rng = torch.stack(rows).to(torch.int16)
+    return logits, arg, rng
+
+
+@needs_kernels
+@pytest.mark.parametrize("h,w,H,W,bounds", [(19, 26, 37, 51, 2), (9, 12, 18, 24, 0), (10, 13, 19, 25, 4),
+                                            (7, 7, 7, 7, 2)])
+def test_window_planes_match_the_cv2_path_bit_for_bit(h, w, H, W, bounds):
+    """`colour.window_jobs` with the compiled kernel and without: the same planes, inverse depths
+    and logits to the bit, at sizes that are no multiple of the costs' (cv2's nearest pixel), with
+    and without bounds, planes outside the range at both ends."""
+    from fadiv_cli.models.classic.colour import window_jobs
+
+    D, reach = 9, 2
+    logits, arg, rng = _window_inputs(D, h, w, seed=h + bounds, bounds=bounds)
+    inv = 1.0 / torch.linspace(1.0, 5.0, D)
+    outs = []
+    for compiled in (True, False):
+        out, jobs = window_jobs(logits, arg, rng, reach, H, W, inv, compiled)
+        for job in jobs:
+            job()
+        outs.append(out)
+    for name, a, b in zip(("planes", "inverse depths", "logits"), *outs):
+        assert torch.equal(a, b), name
+    lg = outs[1][2]
+    assert bool(torch.isinf(lg).any()) and bool(torch.isfinite(lg).any())  # both kinds occur
+
+
+@needs_kernels
+@pytest.mark.parametrize("bounds", [0, 2, 4])
+def test_the_window_share_matches_the_torch_path(bounds):
+    from fadiv_cli.models.classic.cost import window_share
+
+    D, h, w = 11, 23, 17
+    logits, arg, rng = _window_inputs(D, h, w, seed=5 + bounds, bounds=bounds)
+    sums = PlaneSums(h, w)
+    sums.arg, sums.ref = arg, logits.amax(0)
+    sums.sum = torch.exp(logits - sums.ref).sum(0)
+    sums.sum[0, :3] = 0.0  # no weight: share 1
+    got = window_share(logits, sums, rng, 2, compiled=True)
+    ref = window_share(logits, sums, rng, 2, compiled=False)
+    assert torch.allclose(got, ref, rtol=1e-6, atol=1e-7)
+    assert bool((ref[0, :3] == 1).all()) and 0.05 < float(ref.mean()) < 0.999
+    with pytest.raises(ValueError, match="bounds"):
+        kernels.window_share(logits, arg, torch.zeros(2, h, w + 1, dtype=torch.int16), 2, sums.ref, sums.sum)
+
+
 @needs_kernels
 def test_a_kernels_module_of_another_version_is_left_unused():
     """An install built from an older `_fused.c` (no or another VERSION: its functions may take

@@ -351,6 +351,91 @@ static PyObject *fold(PyObject *self, PyObject *args) {
     Py_RETURN_NONE;
 }
 
+/* --- the colour window's planes at full resolution --------------------------------------------- */
+
+/* window_plane(arg, h, w, lo, hi, o, D, inv, H, W, planes, u, lg): offset o of colour._window_plane.
+ * Each pixel of the (H, W) maps takes the small pixel of the (h, w) ones that cv2's INTER_NEAREST
+ * enlargement takes (resizeNN: floor(x / (W / w)) in double, at most w - 1; rows alike); there
+ * p = arg + o (arg: int64 best planes); planes = p clamped to 0..D-1 (as float), u = inv[that]
+ * (float32, D), and lg (the enlarged logits, float32, H * W) set to -inf where p is outside
+ * 0..D-1 or the bounds lo..hi (int16 maps of (h, w), or 0 for none), or where lg <= -0.5e4. */
+static PyObject *window_plane(PyObject *self, PyObject *args) {
+    unsigned long long ap, lop, hip, ip, pp, up, lp;
+    Py_ssize_t h, w, o, D, H, W;
+    if (!PyArg_ParseTuple(args, "KnnKKnnKnnKKK", &ap, &h, &w, &lop, &hip, &o, &D, &ip, &H, &W, &pp, &up, &lp))
+        return NULL;
+    if (h < 1 || w < 1 || H < 1 || W < 1 || D < 1 || (lop != 0) != (hip != 0)) {
+        PyErr_SetString(PyExc_ValueError, "window_plane: sizes of at least 1, both bounds or none");
+        return NULL;
+    }
+    Py_ssize_t *xs = malloc((size_t)W * sizeof(Py_ssize_t));
+    if (!xs) return PyErr_NoMemory();
+    const int64_t *arg = (const int64_t *)(uintptr_t)ap;
+    const int16_t *lo = (const int16_t *)(uintptr_t)lop, *hi = (const int16_t *)(uintptr_t)hip;
+    const float *inv = (const float *)(uintptr_t)ip;
+    float *planes = (float *)(uintptr_t)pp, *u = (float *)(uintptr_t)up, *lg = (float *)(uintptr_t)lp;
+    Py_BEGIN_ALLOW_THREADS
+    double ifx = 1. / ((double)W / (double)w), ify = 1. / ((double)H / (double)h);
+    for (Py_ssize_t x = 0; x < W; x++) {
+        Py_ssize_t sx = (Py_ssize_t)floor((double)x * ifx);
+        xs[x] = sx < w - 1 ? sx : w - 1;
+    }
+    for (Py_ssize_t y = 0; y < H; y++) {
+        Py_ssize_t sy = (Py_ssize_t)floor((double)y * ify);
+        Py_ssize_t row = (sy < h - 1 ? sy : h - 1) * w;
+        float *pl = planes + y * W, *ur = u + y * W, *lr = lg + y * W;
+        for (Py_ssize_t x = 0; x < W; x++) {
+            Py_ssize_t i = row + xs[x];
+            int64_t p = arg[i] + o;
+            int inside = p >= 0 && p < D && (!lo || (p >= lo[i] && p <= hi[i]));
+            int64_t pc = p < 0 ? 0 : (p > D - 1 ? D - 1 : p);
+            pl[x] = (float)pc;
+            ur[x] = inv[pc];
+            if (!inside || lr[x] <= -0.5e4f) lr[x] = -INFINITY;
+        }
+    }
+    Py_END_ALLOW_THREADS
+    free(xs);
+    Py_RETURN_NONE;
+}
+
+/* window_share(lg, D, hw, arg, lo, hi, reach, ref, sum, out): cost.window_share: per pixel, the
+ * share of its soft-argmin weight sum on the planes within reach of its best one arg (int64): the
+ * weights exp_cut(lg - ref) (lg: D maps of hw, plane d at d * hw) of the planes p = arg - reach ..
+ * arg + reach within 0..D-1 and the bounds lo..hi (int16, or 0 for none) with lg over -0.5e4,
+ * added in that order, over sum, clamped to [0, 1]; 1 where sum is not positive. */
+static PyObject *window_share(PyObject *self, PyObject *args) {
+    unsigned long long lp, ap, lop, hip, rp, sp_, op;
+    Py_ssize_t D, hw, reach;
+    if (!PyArg_ParseTuple(args, "KnnKKKnKKK", &lp, &D, &hw, &ap, &lop, &hip, &reach, &rp, &sp_, &op)) return NULL;
+    if (D < 1 || hw < 1 || reach < 0 || (lop != 0) != (hip != 0)) {
+        PyErr_SetString(PyExc_ValueError, "window_share: planes and pixels, reach >= 0, both bounds or none");
+        return NULL;
+    }
+    const float *lg = (const float *)(uintptr_t)lp, *ref = (const float *)(uintptr_t)rp;
+    const float *sum = (const float *)(uintptr_t)sp_;
+    const int64_t *arg = (const int64_t *)(uintptr_t)ap;
+    const int16_t *lo = (const int16_t *)(uintptr_t)lop, *hi = (const int16_t *)(uintptr_t)hip;
+    float *out = (float *)(uintptr_t)op;
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t i = 0; i < hw; i++) {
+        float acc = 0.0f;
+        for (Py_ssize_t o = -reach; o <= reach; o++) {
+            int64_t p = arg[i] + o;
+            if (p < 0 || p >= D || (lo && (p < lo[i] || p > hi[i]))) continue;
+            float l = lg[p * hw + i];
+            if (l <= -0.5e4f) continue;
+            float x = l - ref[i];
+            acc += exp_cut(x < -41.0f ? -41.0f : x);
+        }
+        float s = sum[i];
+        float q = acc / (s > 1e-30f ? s : 1e-30f);
+        out[i] = s > 0.0f ? (q < 0.0f ? 0.0f : (q > 1.0f ? 1.0f : q)) : 1.0f;
+    }
+    Py_END_ALLOW_THREADS
+    Py_RETURN_NONE;
+}
+
 /* --- the colour window's soft-argmin ---------------------------------------------------------- */
 
 #define MAX_WINDOW 16
@@ -762,6 +847,8 @@ static PyMethodDef methods[] = {
     {"logits", logits, METH_VARARGS, "Logits of a chunk of planes from its box sums."},
     {"fold", fold, METH_VARARGS, "A chunk's logits folded into the running sums."},
     {"window", window, METH_VARARGS, "The colour window's soft-argmin sums of a band of pixels."},
+    {"window_plane", window_plane, METH_VARARGS, "One of the colour window's planes at full resolution."},
+    {"window_share", window_share, METH_VARARGS, "The share of each pixel's weight on its colour window's planes."},
     {"plan_errors", plan_errors, METH_VARARGS, "The plane placement's matching errors of one camera's sweep."},
     {"plan_best_view", plan_best_view, METH_VARARGS, "The best view's windowed cost of one camera's sweep."},
     {"window_sums", window_sums, METH_VARARGS, "The matching window's sums of a chunk's maps."},
@@ -774,7 +861,7 @@ static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_fused", "Fused kern
 
 /* The kernels' interface version: kernels.py uses a built module only if it has the version it
  * was written for (an install built from an older _fused.c is left unused, not called wrongly). */
-#define KERNELS_VERSION 4
+#define KERNELS_VERSION 5
 
 PyMODINIT_FUNC PyInit__fused(void) {
     PyObject *m = PyModule_Create(&module);

@@ -50,40 +50,48 @@ def finish(cfg: ClassicConfig, colour_at, D: int, supported, acc, tail=None,
     where (H, W) bool)` gives the views' colour at a fractional plane; `supported` (H, W) bool:
     some plane had enough support. `tail`: None or (share (H, W), colour (3, H, W), scale): the
     coarse part of the sums' colour is then moved towards that colour (enlarged from 1/scale
-    resolution) by 1 - share (`_with_tail`, on up to `workers` threads)."""
+    resolution) by 1 - share (`_tail_jobs`). The unsupported pixels' colour and the tail's
+    channels are jobs for up to `workers` threads (`threads.run_jobs`): the tail moves only pixels
+    some plane supports, the others take their neighbours' plane, so the two are independent."""
+    from fadiv_cli.models.classic.threads import run_jobs
+
     H, W = supported.shape
     plane_index = acc.idx / acc.sum.clamp(min=1e-30)
+    jobs, tailed = [], None
     if cfg.mode == "soft":
         rgb = acc.rgb / acc.cnt.clamp(min=1e-12)
         filled = supported & (acc.cnt > 1e-6 * acc.sum.clamp(min=1e-30))
         if tail is not None:
-            rgb = _with_tail(rgb, *tail, filled, workers)
+            jobs, tailed = _tail_jobs(rgb, *tail, filled)
     else:  # colour at the soft-argmin plane
         rgb = torch.zeros(3, H, W)
         filled = torch.zeros(H, W, dtype=torch.bool)
         rgb[:, supported], filled[supported] = colour_at(plane_index, supported)
-    if not bool(supported.all()):
-        # no plane had enough support (views barely overlap here): the plane of the neighbours
-        use = ~supported
+    use = None if bool(supported.all()) else ~supported
+
+    def neighbours():  # no plane had enough support (views barely overlap here): the plane of the neighbours
         index = fill_index(plane_index, supported, D)
-        rgb[:, use], filled[use] = colour_at(index, use)
+        return (index,) + tuple(colour_at(index, use))
+
+    done = run_jobs(([neighbours] if use is not None else []) + jobs, workers)  # the longest first
+    if tailed is not None:
+        rgb = tailed()
+    if use is not None:
+        index, rgb[:, use], filled[use] = done[0]
         plane_index = torch.where(use, index, plane_index)
     holes = ~filled
     plane_index = plane_index.masked_fill(holes, float("nan"))
     if bool(holes.any()):
         rgb = inpaint(rgb, holes) if cfg.fill == "telea" else fill_nearest(rgb, holes)
-    return rgb.clamp(0, 1), plane_index
+    return rgb.clamp_(0, 1), plane_index
 
 
-def _with_tail(rgb: torch.Tensor, share: torch.Tensor, coarse: torch.Tensor, scale: int, filled: torch.Tensor,
-               workers: int = 1) -> torch.Tensor:
+def _tail_jobs(rgb: torch.Tensor, share: torch.Tensor, coarse: torch.Tensor, scale: int, filled: torch.Tensor):
     """rgb (3, H, W) with its coarse part moved towards `coarse` (3, H, W) (a colour enlarged from
     1/scale resolution) by 1 - share (H, W): rgb + (1 - share) (coarse - low(rgb)), low(rgb) rgb
-    shrunk `scale` times and enlarged alike; only where `filled` (H, W). The channels are jobs for
-    up to `workers` threads (`threads.run_jobs`)."""
+    shrunk `scale` times and enlarged alike; only where `filled` (H, W). As (jobs, result): a job
+    per channel (in any order, on any thread), then `result()` the moved colour (3, H, W)."""
     import cv2
-
-    from fadiv_cli.models.classic.threads import run_jobs
 
     H, W = share.shape
     h, w = -(-H // scale), -(-W // scale)
@@ -98,8 +106,8 @@ def _with_tail(rgb: torch.Tensor, share: torch.Tensor, coarse: torch.Tensor, sca
         cv2.resize(small, (W, H), dst=low.numpy(), interpolation=cv2.INTER_LINEAR)
         torch.addcmul(rgb[c], weight, torch.sub(coarse[c], low, out=low), out=out[c])
 
-    run_jobs([functools.partial(channel, c) for c in range(3)], workers)
-    return out if every else torch.where(filled, out, rgb)
+    return ([functools.partial(channel, c) for c in range(3)],
+            lambda: out if every else torch.where(filled, out, rgb))
 
 
 def colour_at(vol: torch.Tensor, val: torch.Tensor, index: torch.Tensor, where: torch.Tensor):
@@ -152,13 +160,17 @@ def fill_index(index: torch.Tensor, known: torch.Tensor, D: int) -> torch.Tensor
     return torch.where(known, index, filled)
 
 
-def fill_nearest(rgb: torch.Tensor, holes: torch.Tensor) -> torch.Tensor:
+def fill_nearest(rgb: torch.Tensor, holes: torch.Tensor, box_at_holes: bool | None = None) -> torch.Tensor:
     """Fill hole pixels (H, W) of rgb (3, H, W) with the colour of the nearest seen pixel, then
     smooth the filled area a little (a 9 x 9 box over the filled pixels and their neighbours only).
 
     Beyond the inputs' field of view this extends the rendered edge outwards, as a replicated input
     border would appear at the plane chosen there: a frame-to-frame steadier fill than inpainting,
     whose result depends on the exact shape of each frame's hole.
+
+    The box means are taken at the holes alone where they are few (`box_at_holes` None: when
+    that reads fewer pixels than one box filter of the frame), else by a box filter of the whole
+    frame (cv2.blur): the same means, up to the order of the float sums.
     """
     import cv2
 
@@ -166,14 +178,36 @@ def fill_nearest(rgb: torch.Tensor, holes: torch.Tensor) -> torch.Tensor:
         return torch.zeros_like(rgb)
     hole = holes.numpy().view(np.uint8)  # 1 = hole: the zero pixels of the transform are the seen ones
     _, labels = cv2.distanceTransformWithLabels(hole, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)
-    hy, hx = np.nonzero(hole)
+    pts = cv2.findNonZero(hole).reshape(-1, 2)  # (N, 2) x, y in row-major order, as np.nonzero gives them
+    hx, hy = pts[:, 0].astype(np.int64), pts[:, 1].astype(np.int64)
     src = _nearest_seen(labels, hole, labels[hy, hx])  # flat index of each hole's nearest seen pixel
     out = rgb.clone()
     arr = out.numpy()
-    W = arr.shape[-1]
+    H, W = arr.shape[-2:]
     arr[:, hy, hx] = arr[:, src // W, src % W]
-    blurred = np.stack([cv2.blur(arr[c], (9, 9), borderType=cv2.BORDER_REPLICATE) for c in range(3)])
-    arr[:, hy, hx] = blurred[:, hy, hx]
+    if box_at_holes is None:
+        box_at_holes = hy.size * _BOX * _BOX <= H * W
+    if box_at_holes:
+        arr[:, hy, hx] = _box_means(arr, hy, hx)
+    else:
+        blurred = np.stack([cv2.blur(arr[c], (_BOX, _BOX), borderType=cv2.BORDER_REPLICATE) for c in range(3)])
+        arr[:, hy, hx] = blurred[:, hy, hx]
+    return out
+
+
+_BOX = 9  # the side of fill_nearest's box
+
+
+def _box_means(arr: np.ndarray, ys: np.ndarray, xs: np.ndarray, chunk: int = 4096) -> np.ndarray:
+    """(C, N): the means of the _BOX x _BOX boxes of arr (C, H, W) centred on the pixels (ys, xs)
+    (N,), the image's border replicated (cv2.blur's BORDER_REPLICATE), `chunk` pixels at a time."""
+    C, H, W = arr.shape
+    r = np.arange(_BOX) - _BOX // 2
+    out = np.empty((C, ys.size), np.float32)
+    for i in range(0, ys.size, chunk):
+        by = np.clip(ys[i:i + chunk, None] + r, 0, H - 1)  # (n, _BOX)
+        bx = np.clip(xs[i:i + chunk, None] + r, 0, W - 1)
+        out[:, i:i + chunk] = arr[:, by[:, :, None], bx[:, None, :]].mean(axis=(2, 3), dtype=np.float32)
     return out
 
 
@@ -214,7 +248,8 @@ class Sums:
         self.sum, self.idx, self.cnt, self.rgb, self.ref = sum_, idx, cnt, rgb, ref
 
 
-def window_jobs(logits: torch.Tensor, arg: torch.Tensor, rng, reach: int, H: int, W: int, inv_depth: torch.Tensor):
+def window_jobs(logits: torch.Tensor, arg: torch.Tensor, rng, reach: int, H: int, W: int, inv_depth: torch.Tensor,
+                compiled: bool = False):
     """The planes within `reach` of each pixel's best plane, at full resolution (H, W): the buffers
     (planes (K, H, W) float32 (plane numbers), inverse depths (K, H, W), logits (K, H, W): -inf for
     a plane outside the range, the bounds rng (2 or 4, h, w): rows 0-1 (None: all planes), or with too little
@@ -223,30 +258,39 @@ def window_jobs(logits: torch.Tensor, arg: torch.Tensor, rng, reach: int, H: int
     `threads.run_jobs`), from the logits (D, h, w) and best planes arg (h, w) at the cost's
     resolution. A full-resolution pixel takes the best plane of its nearest small pixel; its logit
     at each of those planes is the enlargement (bilinear, `enlarge`) of the small pixels' logits at
-    their own planes."""
+    their own planes. `compiled`: the planes, inverse depths and tests in one pass of the compiled
+    kernel where it can take them (`kernels.window_plane`: the same floats)."""
     K = 2 * reach + 1
     out = (torch.empty(K, H, W), torch.empty(K, H, W), torch.empty(K, H, W))
-    jobs = [functools.partial(_window_plane, logits, arg, rng, k - reach, inv_depth, *(t[k] for t in out))
+    fused = (compiled and kernels.usable(logits, inv_depth) and arg.dtype == torch.int64
+             and (rng is None or rng.dtype == torch.int16))
+    jobs = [functools.partial(_window_plane, logits, arg, rng, k - reach, inv_depth, *(t[k] for t in out), fused=fused)
             for k in range(K)]
     return out, jobs
 
 
-def _window_plane(logits, arg, rng, o: int, inv_depth, planes, u, lg) -> None:
+def _window_plane(logits, arg, rng, o: int, inv_depth, planes, u, lg, fused: bool = False) -> None:
     """Offset o of `window_jobs`: into planes, u, lg (H, W) the plane arg + o, its inverse depth and its
-    enlarged logit (-inf outside the range or the bounds, or with too little support)."""
+    enlarged logit (-inf outside the range or the bounds, or with too little support); `fused`:
+    all but the logit's enlargement in the compiled kernel."""
     import cv2
 
     D = logits.shape[0]
     H, W = planes.shape
+    p = (arg + o).clamp_(0, D - 1)
+    # into the buffers (cv2 copies at equal sizes), from float32 sources: cv2 writes no dst of
+    # another type (it would return a new array). The logit enlarged bilinearly (as `enlarge`), the
+    # planes and inverse depths of the nearest small pixel (as bounds.taps places them)
+    cv2.resize(logits.gather(0, p[None])[0].float().numpy(), (W, H), dst=lg.numpy(), interpolation=cv2.INTER_LINEAR)
+    if fused:
+        kernels.window_plane(arg.contiguous(), None if rng is None else rng.contiguous(), o, inv_depth.contiguous(),
+                             planes, u, lg)
+        return
     p = arg + o
     inside = (p >= 0) & (p < D)
     if rng is not None:
         inside &= (p >= rng[0]) & (p <= rng[1])
     p = p.clamp_(0, D - 1)
-    # into the buffers (cv2 copies at equal sizes), from float32 sources: cv2 writes no dst of
-    # another type (it would return a new array). The logit enlarged bilinearly (as `enlarge`), the
-    # planes and inverse depths of the nearest small pixel (as bounds.taps places them)
-    cv2.resize(logits.gather(0, p[None])[0].float().numpy(), (W, H), dst=lg.numpy(), interpolation=cv2.INTER_LINEAR)
     cv2.resize(p.float().numpy(), (W, H), dst=planes.numpy(), interpolation=cv2.INTER_NEAREST)
     cv2.resize(inv_depth[p].float().numpy(), (W, H), dst=u.numpy(), interpolation=cv2.INTER_NEAREST)
     # the nearest small pixel's test, enlarged as bytes (a bool is a 0 / 1 byte): a quarter of a float map

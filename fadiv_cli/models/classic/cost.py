@@ -309,18 +309,21 @@ def fold_chunk(cfg: ClassicConfig, vol: torch.Tensor, out: torch.Tensor, d0: int
     sums.add(torch.where(off, _NEG_INF, out), d0, vol, view_w)
 
 
-def window_share(logits: torch.Tensor, sums: PlaneSums, rng, reach: int) -> torch.Tensor:
+def window_share(logits: torch.Tensor, sums: PlaneSums, rng, reach: int, compiled: bool = False) -> torch.Tensor:
     """Share (h, w) of each pixel's soft-argmin weight (`sums`, at the cost's resolution) on the
-    planes within `reach` of its best one; 1 where it has none."""
+    planes within `reach` of its best one; 1 where it has none. `compiled`: in the compiled kernel
+    where it can take them (`kernels.window_share`: the same but for exp, within float rounding)."""
+    if (compiled and kernels.usable(logits, sums.ref, sums.sum) and sums.arg.dtype == torch.int64
+            and (rng is None or rng.dtype == torch.int16)):
+        return kernels.window_share(logits.contiguous(), sums.arg.contiguous(), None if rng is None else rng.contiguous(),
+                                    reach, sums.ref.contiguous(), sums.sum.contiguous())
     D = logits.shape[0]
-    inside_w = torch.zeros_like(sums.sum)
-    for o in range(-reach, reach + 1):
-        p = sums.arg + o
-        ok = (p >= 0) & (p < D)
-        if rng is not None:
-            ok &= (p >= rng[0]) & (p <= rng[1])
-        lg = logits.gather(0, p.clamp(0, D - 1)[None])[0]
-        inside_w.add_(exp_cut((lg - sums.ref).clamp_(min=-41.0)).masked_fill_(~ok | (lg <= -0.5e4), 0.0))
+    p = sums.arg[None] + torch.arange(-reach, reach + 1).view(-1, 1, 1)  # (2 reach + 1, h, w): all at once
+    ok = (p >= 0) & (p < D)
+    if rng is not None:
+        ok &= (p >= rng[0]) & (p <= rng[1])
+    lg = logits.gather(0, p.clamp_(0, D - 1))
+    inside_w = exp_cut((lg - sums.ref).clamp_(min=-41.0)).masked_fill_(~ok | (lg <= -0.5e4), 0.0).sum(0)
     share = inside_w / sums.sum.clamp(min=1e-30)
     return torch.where(sums.sum > 0, share.clamp_(0.0, 1.0), torch.ones_like(share))
 

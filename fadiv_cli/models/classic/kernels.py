@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import torch
 
-VERSION = 4  # of the C module's interface (`_fused.c`: KERNELS_VERSION)
+VERSION = 5  # of the C module's interface (`_fused.c`: KERNELS_VERSION)
 
 try:
     import fadiv_cli.models.classic._fused as _fused
@@ -196,6 +196,59 @@ def window(c: torch.Tensor, valid: torch.Tensor, lg: torch.Tensor, planes: torch
     _fused.window(c.data_ptr(), valid.data_ptr(), lg.data_ptr(), planes.data_ptr(), lg.stride(0), K, V, r * W,
                   [float(x) for x in view_w], float(sharpen), float(brightness_floor), *(t.data_ptr() for t in out))
     return out
+
+
+def window_share(logits: torch.Tensor, arg: torch.Tensor, rng, reach: int, ref: torch.Tensor,
+                 sums: torch.Tensor) -> torch.Tensor:
+    """`cost.window_share`: (h, w) the share of each pixel's soft-argmin weight `sums` (h, w), relative
+    to `ref` (h, w), on the planes of logits (D, h, w) within `reach` of its best plane arg (h, w)
+    int64 and within the bounds rng (2 or 4, h, w) int16: rows 0-1 (None: all planes); 1 where it
+    has none."""
+    _check(logits, "logits", ndim=3)
+    _check(arg, "arg", torch.int64, ndim=2)
+    D, h, w = logits.shape
+    for t, name in ((ref, "ref"), (sums, "sums")):
+        _check(t, name, ndim=2)
+    if (not all(t.is_contiguous() for t in (logits, arg, ref, sums)) or D < 1 or h * w < 1
+            or not tuple(arg.shape) == tuple(ref.shape) == tuple(sums.shape) == (h, w) or int(reach) < 0):
+        raise ValueError(f"window_share: logits {tuple(logits.shape)}, arg {tuple(arg.shape)}, ref "
+                         f"{tuple(ref.shape)}, sums {tuple(sums.shape)}, reach {reach}")
+    lo = hi = 0
+    if rng is not None:
+        _check(rng, "bounds", torch.int16, ndim=3)
+        if rng.shape[0] not in (2, 4) or tuple(rng.shape[1:]) != (h, w) or not rng.is_contiguous():
+            raise ValueError(f"window_share: bounds (2 or 4, {h}, {w}) int16, contiguous, not {tuple(rng.shape)}")
+        lo, hi = rng[0].data_ptr(), rng[1].data_ptr()
+    out = torch.empty(h, w, dtype=torch.float32)
+    _fused.window_share(logits.data_ptr(), D, h * w, arg.data_ptr(), lo, hi, int(reach), ref.data_ptr(),
+                        sums.data_ptr(), out.data_ptr())
+    return out
+
+
+def window_plane(arg: torch.Tensor, rng, o: int, inv_depth: torch.Tensor, planes: torch.Tensor, u: torch.Tensor,
+                 lg: torch.Tensor) -> None:
+    """`colour._window_plane` after its logit's enlargement: into planes and u (H, W) the plane
+    arg + o (arg (h, w) int64, its nearest small pixel's, as cv2's INTER_NEAREST takes it) and its
+    inverse depth inv_depth (D,); lg (H, W), the enlarged logits, -inf in place where that plane
+    is outside the planes, the bounds rng (2 or 4, h, w) int16: rows 0-1 (None: all planes), or
+    where lg <= -0.5e4."""
+    for t, name in ((planes, "planes"), (u, "u"), (lg, "logits"), (inv_depth, "inv_depth")):
+        _check(t, name)
+    _check(arg, "arg", torch.int64, ndim=2)
+    h, w = arg.shape
+    H, W = lg.shape[-2:] if lg.dim() == 2 else (0, 0)
+    if (not all(t.is_contiguous() for t in (arg, planes, u, lg, inv_depth)) or inv_depth.dim() != 1
+            or tuple(planes.shape) != (H, W) or tuple(u.shape) != (H, W) or min(h, w, H, W) < 1):
+        raise ValueError(f"window_plane: arg {tuple(arg.shape)}, planes {tuple(planes.shape)}, u {tuple(u.shape)}, "
+                         f"logits {tuple(lg.shape)}, inv_depth {tuple(inv_depth.shape)}")
+    lo = hi = 0
+    if rng is not None:
+        _check(rng, "bounds", torch.int16, ndim=3)
+        if rng.shape[0] not in (2, 4) or tuple(rng.shape[1:]) != (h, w) or not rng.is_contiguous():
+            raise ValueError(f"window_plane: bounds (2 or 4, {h}, {w}) int16, contiguous, not {tuple(rng.shape)}")
+        lo, hi = rng[0].data_ptr(), rng[1].data_ptr()
+    _fused.window_plane(arg.data_ptr(), h, w, lo, hi, int(o), inv_depth.shape[0], inv_depth.data_ptr(), H, W,
+                        planes.data_ptr(), u.data_ptr(), lg.data_ptr())
 
 
 def _plan_stack(stack: torch.Tensor, Vo: int, Dc: int, h: int, w: int, name: str) -> tuple[int, int]:

@@ -267,6 +267,8 @@ class ClassicRenderer(PlaneSweepRenderer):
         warper = plane_warper(images, sources, cam, depths, scale=cfg.cost_scale, layouts=layouts)
         warper.rgba_layout()  # made once, before the worker threads warp
         h, w = warper.H, warper.W
+        # the view weights made while the bounds are (on this thread alone then: the cores are busy)
+        view_w = _end_view_weights(cfg.view_power, warper, V, D, 1 if bounds is not None else workers)
         rng = None if bounds is None else bounds.result()
         rng_s = None if rng is None else rng[b]
         if rng_s is not None and tuple(rng_s.shape[-2:]) != (h, w):
@@ -276,9 +278,8 @@ class ClassicRenderer(PlaneSweepRenderer):
         needed = None if rng_s is None else needed_planes(rng_s, D, cfg.colour_reach)
         groups = plane_groups(D, n, workers, needed)
         logits = torch.empty(D, h, w)
-        if needed is not None:
+        if needed is not None and not bool(needed.all()):
             logits[~needed] = -1e4  # never read (as a plane with too little support)
-        view_w = _end_view_weights(cfg.view_power, warper, V, D, len(groups))
 
         def cost(chunks):
             sc, sums, buf = CostScratch(n, h, w), PlaneSums(h, w), np.empty((V, n, 4, h, w), np.float32)
@@ -314,12 +315,13 @@ def _blend_and_finish(cfg, logits, sums, sample, view_w, rng_s, workers: int, H:
     `finish`'s; inv_depth (D,) the planes'; rng_s None or the pixels' plane bounds (2 or 4, h, w) at the
     cost's resolution."""
     D, h, w = logits.shape
-    (planes, u, lg), window_planes = window_jobs(logits, sums.arg, rng_s, cfg.colour_reach, H, W, inv_depth)
+    (planes, u, lg), window_planes = window_jobs(logits, sums.arg, rng_s, cfg.colour_reach, H, W,
+                                                 inv_depth, cfg.compiled)
     step = max(8, -(-H // (4 * workers)))
     bands = [slice(y, min(H, y + step)) for y in range(0, H, step)]
 
     def coarse():  # the all-plane part, enlarged: beside the window's planes
-        share = window_share(logits, sums, rng_s, cfg.colour_reach)
+        share = window_share(logits, sums, rng_s, cfg.colour_reach, cfg.compiled)
         seen = sums.cnt > 1e-6 * sums.sum
         all_rgb = torch.where(seen, 1.0, 0.0) * sums.rgb / sums.cnt.clamp(min=1e-12)
         share = torch.where(seen, share, torch.ones_like(share))
