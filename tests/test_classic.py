@@ -1207,3 +1207,63 @@ def test_the_border_fill_takes_the_same_box_means_at_few_holes_as_over_the_frame
     assert torch.equal(at_holes[:, ~holes], rgb[:, ~holes])
     assert not torch.allclose(whole[:, holes], rgb[:, holes])  # the holes were filled
     assert torch.allclose(fill_nearest(rgb, holes), whole, atol=1e-6, rtol=0)
+
+
+def _holes(seed: int, H: int = 150, W: int = 200) -> np.ndarray:
+    """A mask (H, W) uint8: a band at the left border, a blob near the right one, and a few blobs
+    and scattered pixels between (apart or near one another, by the seed)."""
+    rng = np.random.default_rng(seed)
+    mask = np.zeros((H, W), np.uint8)
+    mask[:, : int(rng.integers(1, 6))] = 1
+    y = int(rng.integers(0, H - 10))
+    mask[y:y + 8, W - 12:W - 3] = 1
+    for _ in range(int(rng.integers(1, 6))):
+        y, x = int(rng.integers(0, H)), int(rng.integers(40, W - 40))
+        mask[y:y + int(rng.integers(1, 12)), x:x + int(rng.integers(1, 12))] = 1
+    mask[rng.random((H, W)) < 0.0002] = 1
+    return mask
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_inpaintings_in_crops_give_the_whole_images_values(seed):
+    """fill_index and the telea fill inpaint crops around the unknown pixels: the same values, to
+    the bit, as cv2.inpaint over the whole image; every unknown pixel is in one of the boxes."""
+    import cv2
+
+    from fadiv_cli.models.classic.colour import INPAINT_RADIUS, fill_index, inpaint, mask_boxes
+
+    mask = _holes(seed)
+    H, W = mask.shape
+    g = torch.Generator().manual_seed(seed)
+    index = torch.nn.functional.avg_pool2d(torch.rand(1, H, W, generator=g) * 40, 9, 1, 4)[0]
+    known = torch.from_numpy(mask == 0)
+    img = (index.clamp(0, 47) * (255.0 / 47) + 0.5).to(torch.uint8).numpy()
+    whole = cv2.inpaint(img, mask, INPAINT_RADIUS, cv2.INPAINT_TELEA).astype(np.float32) / (255.0 / 47)
+    want = torch.where(known, index, torch.from_numpy(whole))
+    assert torch.equal(fill_index(index, known, 48), want)
+
+    rgb = torch.nn.functional.avg_pool2d(torch.rand(3, H, W, generator=g), 5, 1, 2)
+    img = (rgb.permute(1, 2, 0).numpy() * 255.0 + 0.5).astype(np.uint8)
+    whole = torch.from_numpy(cv2.inpaint(img, mask, INPAINT_RADIUS, cv2.INPAINT_TELEA).astype(np.float32) / 255.0)
+    want = torch.where(known, rgb, whole.permute(2, 0, 1))
+    assert torch.equal(inpaint(rgb, ~known), want)
+
+    boxes = mask_boxes(mask, 26)
+    covered = np.zeros_like(mask)
+    for y0, y1, x0, x1 in boxes:
+        covered[y0:y1, x0:x1] = 1
+    assert not bool((mask & (1 - covered)).any()) and len(boxes) >= 2
+    assert covered.sum() < 0.8 * mask.size  # crops, not the whole image
+
+
+def test_the_mask_boxes_split_at_wide_gaps_only():
+    from fadiv_cli.models.classic.colour import mask_boxes
+
+    mask = np.zeros((50, 80), np.uint8)
+    mask[5:8, 2:4] = 1
+    mask[5:8, 60:70] = 1  # 56 empty columns away: a box of its own
+    mask[40:42, 2:4] = 1  # 32 empty rows below the first: a box of its own at gap 26
+    mask[10, 7] = 1  # 3 columns and 2 rows from the first: in its box
+    assert sorted(mask_boxes(mask, 26)) == sorted([(5, 11, 2, 8), (5, 8, 60, 70), (40, 42, 2, 4)])
+    assert sorted(mask_boxes(mask, 40)) == sorted([(5, 42, 2, 8), (5, 8, 60, 70)])
+    assert mask_boxes(np.zeros((4, 4), np.uint8), 3) == []

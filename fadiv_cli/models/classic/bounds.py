@@ -51,7 +51,7 @@ def depth_prior(cfg: ClassicConfig, points: torch.Tensor, cam, depths: torch.Ten
     if size is None:
         return span.repeat_interleave(c, 1).repeat_interleave(c, 2)[:, :H, :W].contiguous()
     h, w = size
-    return span[:, taps(H, h) // c][:, :, taps(W, w) // c].contiguous()
+    return span.index_select(1, taps(H, h) // c).index_select(2, taps(W, w) // c)
 
 
 def core_prior(cfg: ClassicConfig, cell: torch.Tensor, u: torch.Tensor, amb: torch.Tensor, depths: torch.Tensor,

@@ -23,6 +23,25 @@ from fadiv_cli.models.classic.config import ClassicConfig
 from fadiv_cli.models.classic.cost import channel_sum, exp_cut
 
 
+def pixels(mask: torch.Tensor) -> torch.Tensor:
+    """Flat indices (N,) int64 of the True pixels of mask (H, W) bool, in row-major order (as
+    `mask.view(-1).nonzero()`; through cv2.findNonZero, a tenth of its time on a frame)."""
+    import cv2
+
+    pts = cv2.findNonZero(mask.contiguous().numpy().view(np.uint8))
+    if pts is None:
+        return torch.zeros(0, dtype=torch.long)
+    pts = torch.from_numpy(pts.reshape(-1, 2).astype(np.int64))  # (N, 2): x, y
+    return pts[:, 1] * mask.shape[1] + pts[:, 0]
+
+
+def count(mask: torch.Tensor) -> int:
+    """The number of True pixels of mask (H, W) bool (cv2.countNonZero)."""
+    import cv2
+
+    return int(cv2.countNonZero(mask.contiguous().numpy().view(np.uint8)))
+
+
 def view_weights(power: float, vol: torch.Tensor, val: torch.Tensor) -> list[float]:
     """Blend weight per view from vol (V, D, 3, H, W), val (V, D, 1, H, W): views nearer the target
     pose weigh more.
@@ -43,71 +62,77 @@ def view_weights(power: float, vol: torch.Tensor, val: torch.Tensor) -> list[flo
     return [x * V / sum(w) for x in w]
 
 
-def finish(cfg: ClassicConfig, colour_at, D: int, supported, acc, tail=None,
+def finish(cfg: ClassicConfig, colour_at, D: int, blend: Blend, tail=None,
            workers: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
-    """Colour (3, H, W) and plane index (H, W) from the soft-argmin sums `acc` (`Sums`): unsupported
-    pixels take their neighbours' plane, unseen ones the border fill. `colour_at(index (H, W),
-    where (H, W) bool)` gives the views' colour at a fractional plane; `supported` (H, W) bool:
-    some plane had enough support. `tail`: None or (share (H, W), colour (3, H, W), scale): the
-    coarse part of the sums' colour is then moved towards that colour (enlarged from 1/scale
-    resolution) by 1 - share (`_tail_jobs`). The unsupported pixels' colour and the tail's
-    channels are jobs for up to `workers` threads (`threads.run_jobs`): the tail moves only pixels
-    some plane supports, the others take their neighbours' plane, so the two are independent."""
+    """Colour (3, H, W) and plane index (H, W) from the window's soft-argmin `blend` (`Blend`, its
+    maps taken over): unsupported pixels take their neighbours' plane, unseen ones the border fill.
+    `colour_at(index (H, W), where (H, W) bool)` gives the views' colour at a fractional plane.
+    `tail`: None or (weight (H, W), colour (3, H, W), scale): the coarse part of the blend's colour
+    is then moved towards that colour (enlarged from 1/scale resolution) by `weight`, 1 - the
+    window's share (`_tail_jobs`). The unsupported pixels' colour and the tail's channels are jobs
+    for up to `workers` threads (`threads.run_jobs`): the tail moves only pixels some plane
+    supports, the others take their neighbours' plane, so the two are independent."""
     from fadiv_cli.models.classic.threads import run_jobs
 
+    plane_index, supported, filled = blend.plane_index, blend.supported, blend.filled
     H, W = supported.shape
-    plane_index = acc.idx / acc.sum.clamp(min=1e-30)
-    jobs, tailed = [], None
+    jobs = []
     if cfg.mode == "soft":
-        rgb = acc.rgb / acc.cnt.clamp(min=1e-12)
-        filled = supported & (acc.cnt > 1e-6 * acc.sum.clamp(min=1e-30))
+        rgb = blend.rgb
         if tail is not None:
-            jobs, tailed = _tail_jobs(rgb, *tail, filled)
+            unfilled = pixels(~filled)
+            jobs, tailed = _tail_jobs(rgb, *tail, unfilled)
     else:  # colour at the soft-argmin plane
         rgb = torch.zeros(3, H, W)
         filled = torch.zeros(H, W, dtype=torch.bool)
         rgb[:, supported], filled[supported] = colour_at(plane_index, supported)
-    use = None if bool(supported.all()) else ~supported
+    use = None if count(supported) == H * W else ~supported
 
     def neighbours():  # no plane had enough support (views barely overlap here): the plane of the neighbours
         index = fill_index(plane_index, supported, D)
-        return (index,) + tuple(colour_at(index, use))
+        at = pixels(use)  # (N,): those pixels, in row-major order (as colour_at's)
+        return (at, index.view(-1)[at]) + tuple(colour_at(index, use))
 
     done = run_jobs(([neighbours] if use is not None else []) + jobs, workers)  # the longest first
-    if tailed is not None:
+    if jobs:
         rgb = tailed()
-    if use is not None:
-        index, rgb[:, use], filled[use] = done[0]
-        plane_index = torch.where(use, index, plane_index)
+    if use is not None:  # written at those pixels alone
+        at, index, colours, seen = done[0]
+        rgb.view(3, -1)[:, at] = colours
+        filled.view(-1)[at] = seen
+        plane_index.view(-1)[at] = index
     holes = ~filled
-    plane_index = plane_index.masked_fill(holes, float("nan"))
-    if bool(holes.any()):
+    plane_index.masked_fill_(holes, float("nan"))
+    if count(holes):
         rgb = inpaint(rgb, holes) if cfg.fill == "telea" else fill_nearest(rgb, holes)
     return rgb.clamp_(0, 1), plane_index
 
 
-def _tail_jobs(rgb: torch.Tensor, share: torch.Tensor, coarse: torch.Tensor, scale: int, filled: torch.Tensor):
+def _tail_jobs(rgb: torch.Tensor, weight: torch.Tensor, coarse: torch.Tensor, scale: int, unfilled: torch.Tensor):
     """rgb (3, H, W) with its coarse part moved towards `coarse` (3, H, W) (a colour enlarged from
-    1/scale resolution) by 1 - share (H, W): rgb + (1 - share) (coarse - low(rgb)), low(rgb) rgb
-    shrunk `scale` times and enlarged alike; only where `filled` (H, W). As (jobs, result): a job
-    per channel (in any order, on any thread), then `result()` the moved colour (3, H, W)."""
+    1/scale resolution) by weight (H, W): rgb + weight (coarse - low(rgb)), low(rgb) rgb (`coarse`
+    at the pixels `unfilled`, flat indices (N,)) shrunk `scale` times and enlarged alike; the
+    pixels `unfilled` keep rgb. As (jobs, result): a job per channel (in any order, on any
+    thread), then `result()` the moved colour (3, H, W)."""
     import cv2
 
-    H, W = share.shape
+    H, W = weight.shape
     h, w = -(-H // scale), -(-W // scale)
-    every = bool(filled.all())  # (the usual case: the wheres below would copy)
-    a = (rgb if every else torch.where(filled, rgb, coarse)).contiguous()
-    weight = 1 - share
     out = torch.empty_like(rgb)
 
     def channel(c: int) -> None:
         low = torch.empty(H, W)
-        small = cv2.resize(a[c].numpy(), (w, h), interpolation=cv2.INTER_AREA)
+        a = rgb[c]
+        if unfilled.numel():
+            a = a.clone()
+            a.view(-1)[unfilled] = coarse[c].reshape(-1)[unfilled]
+        small = cv2.resize(a.contiguous().numpy(), (w, h), interpolation=cv2.INTER_AREA)
         cv2.resize(small, (W, H), dst=low.numpy(), interpolation=cv2.INTER_LINEAR)
         torch.addcmul(rgb[c], weight, torch.sub(coarse[c], low, out=low), out=out[c])
+        if unfilled.numel():
+            out[c].view(-1)[unfilled] = rgb[c].reshape(-1)[unfilled]
 
-    return ([functools.partial(channel, c) for c in range(3)],
-            lambda: out if every else torch.where(filled, out, rgb))
+    return [functools.partial(channel, c) for c in range(3)], lambda: out
 
 
 def colour_at(vol: torch.Tensor, val: torch.Tensor, index: torch.Tensor, where: torch.Tensor):
@@ -129,8 +154,9 @@ def blend_planes(sample, V: int, D: int, index: torch.Tensor, where: torch.Tenso
     """The views' mean colour at a fractional plane index (H, W) for the pixels `where` (H, W),
     linear between the two nearest planes: (rgb (3, N), seen (N,)). `sample(v, plane (N,) long,
     ys (N,), xs (N,))` gives view v's colours (3, N) and validity (N,) there."""
-    ys, xs = where.nonzero(as_tuple=True)  # (N,), (N,)
-    idx = index[ys, xs]
+    at = pixels(where)  # (N,) in row-major order
+    ys, xs = at // where.shape[1], at % where.shape[1]
+    idx = index.reshape(-1)[at]
     lo = idx.floor().clamp(0, D - 1)
     frac = (idx - lo).clamp(0, 1)
     lo = lo.long()
@@ -148,16 +174,69 @@ def blend_planes(sample, V: int, D: int, index: torch.Tensor, where: torch.Tenso
 
 def fill_index(index: torch.Tensor, known: torch.Tensor, D: int) -> torch.Tensor:
     """Plane index map (H, W) with the unknown pixels filled from the known ones (cv2 Telea
-    inpainting on the index scaled to 8 bits; the far plane if nothing is known)."""
-    import cv2
-
-    if not bool(known.any()):
+    inpainting on the index scaled to 8 bits, in crops around the unknown pixels: `inpaint_crops`;
+    the far plane if nothing is known)."""
+    if not count(known):
         return torch.full_like(index, float(D - 1))
     scale = 255.0 / max(D - 1, 1)
-    img = (index.clamp(0, D - 1) * scale + 0.5).to(torch.uint8).numpy()
+    out = index.clone()
     mask = (~known).numpy().view(np.uint8)  # bool as 0 / 1 bytes: no copy
-    filled = torch.from_numpy(cv2.inpaint(img, mask, 5, cv2.INPAINT_TELEA).astype(np.float32) / scale)
-    return torch.where(known, index, filled)
+
+    def crop(ys: slice, xs: slice) -> np.ndarray:
+        return (index[ys, xs].clamp(0, D - 1) * scale + 0.5).to(torch.uint8).numpy()
+
+    for (ys, xs), m, filled in inpaint_crops(crop, mask):
+        out.numpy()[ys, xs][m] = filled[m].astype(np.float32) / scale
+    return out
+
+
+INPAINT_RADIUS = 5  # of the Telea inpaintings (cv2.inpaint's inpaintRadius)
+_INPAINT_MARGIN = 13  # known pixels kept around a crop's unknown ones: over twice the radius
+
+
+def inpaint_crops(image, mask: np.ndarray):
+    """cv2's Telea inpainting of the pixels `mask` (H, W) uint8 (1: unknown) in crops around them:
+    yields ((rows, cols) slices, the crop's mask (h, w) bool, the crop inpainted) per crop,
+    `image(rows, cols)` giving that crop of the 8-bit image. cv2 works over the whole image
+    it is given whatever the mask (2-3 ms at 504x378 for a few hundred pixels); the unknown
+    pixels' values depend only on the pixels within a few radii of them, so crops of the mask's
+    clusters (`mask_boxes`) with a margin of `_INPAINT_MARGIN` give the same values (checked bit
+    for bit against the whole image on random masks)."""
+    import cv2
+
+    H, W = mask.shape
+    M = _INPAINT_MARGIN
+    for y0, y1, x0, x1 in mask_boxes(mask, 2 * M):
+        ys, xs = slice(max(0, y0 - M), min(H, y1 + M)), slice(max(0, x0 - M), min(W, x1 + M))
+        m = mask[ys, xs]
+        yield (ys, xs), m.view(bool), cv2.inpaint(image(ys, xs), m, INPAINT_RADIUS, cv2.INPAINT_TELEA)
+
+
+def mask_boxes(mask: np.ndarray, gap: int) -> list:
+    """Boxes (y0, y1, x0, x1), ends exclusive, that cover the nonzero pixels of `mask` (H, W): its
+    bounding box split where more than `gap` whole rows or columns of it are zero, then each part
+    alike, until none splits."""
+    boxes, todo = [], [(0, mask.shape[0], 0, mask.shape[1])]
+    while todo:
+        y0, y1, x0, x1 = todo.pop()
+        sub = mask[y0:y1, x0:x1]
+        rows, cols = np.flatnonzero(sub.any(axis=1)), np.flatnonzero(sub.any(axis=0))
+        if rows.size == 0:
+            continue
+        y0, y1, x0, x1 = y0 + rows[0], y0 + rows[-1] + 1, x0 + cols[0], x0 + cols[-1] + 1
+        parts = []
+        for at, lo, axis in ((cols, x0, 1), (rows, y0, 0)):
+            cut = np.flatnonzero(np.diff(at) > gap + 1)  # over `gap` zero lines between two nonzero ones
+            if cut.size:
+                starts = np.r_[at[0], at[cut + 1]] - at[0] + lo
+                ends = np.r_[at[cut], at[-1]] - at[0] + lo + 1
+                parts = [(y0, y1, int(a), int(b)) if axis else (int(a), int(b), x0, x1) for a, b in zip(starts, ends)]
+                break
+        if parts:
+            todo.extend(parts)
+        else:
+            boxes.append((int(y0), int(y1), int(x0), int(x1)))
+    return boxes
 
 
 def fill_nearest(rgb: torch.Tensor, holes: torch.Tensor, box_at_holes: bool | None = None) -> torch.Tensor:
@@ -226,26 +305,41 @@ def _nearest_seen(labels: np.ndarray, hole: np.ndarray, want: np.ndarray) -> np.
 
 
 def inpaint(rgb: torch.Tensor, holes: torch.Tensor) -> torch.Tensor:
-    """Fill hole pixels (H, W) of rgb (3, H, W) with cv2's Telea inpainting."""
-    import cv2
-
+    """Fill hole pixels (H, W) of rgb (3, H, W) with cv2's Telea inpainting (in crops around
+    them: `inpaint_crops`)."""
     if bool(holes.all()):
         return torch.zeros_like(rgb)
-    img = (rgb.clamp(0, 1).permute(1, 2, 0).numpy() * 255.0 + 0.5).astype(np.uint8)
-    mask = holes.numpy().astype(np.uint8)
-    filled = cv2.inpaint(img, mask, 5, cv2.INPAINT_TELEA).astype(np.float32) / 255.0
     out = rgb.clone()
-    out[:, holes] = torch.from_numpy(filled).permute(2, 0, 1)[:, holes]
+
+    def crop(ys: slice, xs: slice) -> np.ndarray:
+        return (rgb[:, ys, xs].clamp(0, 1).permute(1, 2, 0).numpy() * 255.0 + 0.5).astype(np.uint8)
+
+    for (ys, xs), m, filled in inpaint_crops(crop, holes.numpy().view(np.uint8)):
+        out[:, ys, xs][:, torch.from_numpy(m)] = torch.from_numpy(filled[m].astype(np.float32) / 255.0).T
     return out
 
 
-class Sums:
-    """Soft-argmin sums over a pixel's planes (H, W): sum w, sum w * plane, sum w * view count and
-    sum w * colour (3, H, W), the weights relative to `ref` (H, W), the pixel's best logit (-inf: no
-    plane has enough support), as `window_blend` gives them."""
+class Blend:
+    """The window's soft-argmin of a frame (H, W), from its sums (as `window_blend` gives them for a
+    band of rows: sum w, sum w * plane, sum w * view count, sum w * colour, the best logit `ref`):
+    plane_index (H, W) float32 (sum w * plane / sum w), rgb (3, H, W) (sum w * colour / sum w *
+    view count), supported (H, W) bool (some plane had enough support: ref > -inf), filled (H, W)
+    bool (supported, and some view saw the pixel). Bands of rows are put in by `put`, each on
+    any thread (elementwise: the same floats as over the whole frame at once)."""
 
-    def __init__(self, sum_, idx, cnt, rgb, ref):
-        self.sum, self.idx, self.cnt, self.rgb, self.ref = sum_, idx, cnt, rgb, ref
+    def __init__(self, H: int, W: int):
+        self.plane_index, self.rgb = torch.empty(H, W), torch.empty(3, H, W)
+        self.supported = torch.empty(H, W, dtype=torch.bool)
+        self.filled = torch.empty(H, W, dtype=torch.bool)
+
+    def put(self, rows: slice, sums: list) -> None:
+        """The image rows `rows` from their sums [sum, idx, cnt (r, W), rgb (3, r, W), ref (r, W)]."""
+        sum_, idx, cnt, rgb, ref = sums
+        total = sum_.clamp(min=1e-30)
+        torch.div(idx, total, out=self.plane_index[rows])
+        torch.div(rgb, cnt.clamp(min=1e-12), out=self.rgb[:, rows])
+        supported = torch.gt(ref, -torch.inf, out=self.supported[rows])
+        torch.logical_and(supported, cnt > total.mul_(1e-6), out=self.filled[rows])
 
 
 def window_jobs(logits: torch.Tensor, arg: torch.Tensor, rng, reach: int, H: int, W: int, inv_depth: torch.Tensor,
@@ -384,11 +478,12 @@ def colour_at_sampled(sampler, inv_depth: torch.Tensor, index: torch.Tensor, whe
     import cv2
 
     D = inv_depth.shape[0]
-    ys, xs = where.nonzero(as_tuple=True)  # (N,), (N,)
-    N = ys.numel()
+    at = pixels(where)  # (N,) in row-major order
+    N = at.numel()
     if N == 0:
         return torch.zeros(3, 0), torch.zeros(0, dtype=torch.bool)
-    idx = index[ys, xs]
+    ys, xs = at // where.shape[1], at % where.shape[1]
+    idx = index.reshape(-1)[at]
     lo = idx.floor().clamp(0, D - 1)
     frac = (idx - lo).clamp(0, 1)
     lo = lo.long()

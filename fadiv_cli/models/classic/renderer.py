@@ -19,7 +19,7 @@ import torch
 
 from fadiv_cli.models.classic import kernels, planning
 from fadiv_cli.models.classic.bounds import needed_planes
-from fadiv_cli.models.classic.colour import (Sums, colour_at, colour_at_sampled, enlarge, finish, view_weights,
+from fadiv_cli.models.classic.colour import (Blend, colour_at, colour_at_sampled, enlarge, finish, view_weights,
                                              window_blend, window_jobs)
 from fadiv_cli.models.classic.config import ClassicConfig
 from fadiv_cli.models.classic.cost import CostScratch, PlaneSums, fold_chunk, shrink_bounds, window_share
@@ -325,14 +325,18 @@ def _blend_and_finish(cfg, logits, sums, sample, view_w, rng_s, workers: int, H:
         seen = sums.cnt > 1e-6 * sums.sum
         all_rgb = torch.where(seen, 1.0, 0.0) * sums.rgb / sums.cnt.clamp(min=1e-12)
         share = torch.where(seen, share, torch.ones_like(share))
-        return enlarge(share[None], H, W)[0], enlarge(all_rgb, H, W), max(1, round(H / h))
+        weight = enlarge(share[None], H, W)[0].neg_().add_(1.0)  # 1 - share, as the tail weighs the coarse part
+        return weight, enlarge(all_rgb, H, W), max(1, round(H / h))
+
+    blend = Blend(H, W)
+
+    def band(rows):
+        blend.put(rows, window_blend(cfg, planes, u, lg, rows, sample, view_w))
 
     with single_threaded_ops(workers > 1):  # each job on the next free worker, its result the same on any
         tail = run_jobs([coarse] + window_planes, workers)[0]
-        parts = run_jobs([functools.partial(window_blend, cfg, planes, u, lg, rows, sample, view_w) for rows in bands],
-                         workers)
-    acc = Sums(*(torch.cat([p[i] for p in parts], dim=-2) for i in range(5)))
-    return finish(cfg, colour_at_, D, acc.ref > -torch.inf, acc, tail, workers)
+        run_jobs([functools.partial(band, rows) for rows in bands], workers)
+    return finish(cfg, colour_at_, D, blend, tail, workers)
 
 
 def _shrunk_rgba(vol: torch.Tensor, val: torch.Tensor, h: int, w: int) -> torch.Tensor:
