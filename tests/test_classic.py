@@ -1206,7 +1206,25 @@ def test_the_border_fill_takes_the_same_box_means_at_few_holes_as_over_the_frame
     assert torch.allclose(at_holes, whole, atol=1e-6, rtol=0)
     assert torch.equal(at_holes[:, ~holes], rgb[:, ~holes])
     assert not torch.allclose(whole[:, holes], rgb[:, holes])  # the holes were filled
-    assert torch.allclose(fill_nearest(rgb, holes), whole, atol=1e-6, rtol=0)
+    assert torch.equal(fill_nearest(rgb, torch.zeros_like(holes)), rgb)  # no hole: as it was
+
+
+def test_the_border_fill_takes_the_box_means_at_the_holes_where_they_are_few():
+    """fill_nearest without `box_at_holes` takes the means at the holes alone where the holes x 81
+    are at most the frame's pixels, else the box filter of the whole frame (the same floats as
+    the path it picks)."""
+    from fadiv_cli.models.classic.colour import fill_nearest
+
+    g = torch.Generator().manual_seed(3)
+    rgb = torch.rand(3, 41, 57, generator=g)
+    few = torch.zeros(41, 57, dtype=torch.bool)
+    few[0, :20] = True  # 20 x 81 <= 41 x 57
+    few[30, 40] = True
+    many = few.clone()
+    many[:, :3] = True  # 142 holes: 142 x 81 > 41 x 57
+    assert torch.equal(fill_nearest(rgb, few), fill_nearest(rgb, few, True))
+    assert not torch.equal(fill_nearest(rgb, few), fill_nearest(rgb, few, False))  # the two paths' float orders differ
+    assert torch.equal(fill_nearest(rgb, many), fill_nearest(rgb, many, False))
 
 
 def _holes(seed: int, H: int = 150, W: int = 200) -> np.ndarray:

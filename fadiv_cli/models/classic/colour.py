@@ -257,7 +257,10 @@ def fill_nearest(rgb: torch.Tensor, holes: torch.Tensor, box_at_holes: bool | No
         return torch.zeros_like(rgb)
     hole = holes.numpy().view(np.uint8)  # 1 = hole: the zero pixels of the transform are the seen ones
     _, labels = cv2.distanceTransformWithLabels(hole, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)
-    pts = cv2.findNonZero(hole).reshape(-1, 2)  # (N, 2) x, y in row-major order, as np.nonzero gives them
+    pts = cv2.findNonZero(hole)  # (N, 2) x, y in row-major order, as np.nonzero gives them; None: no hole
+    if pts is None:
+        return rgb.clone()
+    pts = pts.reshape(-1, 2)
     hx, hy = pts[:, 0].astype(np.int64), pts[:, 1].astype(np.int64)
     src = _nearest_seen(labels, hole, labels[hy, hx])  # flat index of each hole's nearest seen pixel
     out = rgb.clone()
