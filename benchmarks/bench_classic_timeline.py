@@ -1,4 +1,5 @@
-"""Where a classic frame waits: a timeline of one 504x378 fern frame (llff_fern) on the worker
+"""Where a classic frame waits: a timeline of one 504x378 fern frame (llff_fern), or with `--rig
+WxH` a frame of the synthetic rig of `fadiv bench speed` (`fadiv_cli.speed.rig`), on the worker
 threads, each step's start and end (ms from the frame's start, wall clock), the thread it ran on
 and its CPU time there (`time.thread_time`). A step whose CPU time is far below its wall time
 waited (for the GIL, the cores, or another thread); the calling thread's steps (T0) between the
@@ -7,7 +8,7 @@ workers' phases are the frame's serial part.
 Each step is a function of `fadiv_cli.models.classic` wrapped in a timer. The frame is the last
 of `--frames` (the first ones warm the caches and the threads up).
 
-    PYTHONPATH=. .venv/bin/python benchmarks/bench_classic_timeline.py [--threads 2] [--frames 5]
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_classic_timeline.py [--threads 2] [--frames 5] [--rig 1920x1080]
 """
 
 from __future__ import annotations
@@ -63,22 +64,32 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--frames", type=int, default=5)
     ap.add_argument("--data", type=Path, default=DATA)
+    ap.add_argument("--rig", default=None, metavar="WxH", help="the synthetic rig at this size instead of fern")
     args = ap.parse_args()
     keep_freed_memory()
     for owner, name, label in STEPS:
         timed(owner, name, label)
-    scene = load_scene(args.data / "llff_fern")
-    a, t, b = scene.views[0], scene.views[1], scene.views[2]
+    if args.rig:  # the middle of the rig's two views, as `fadiv bench speed --e2e` renders it
+        from fadiv_cli import speed
+
+        width, height = (int(x) for x in args.rig.lower().split("x"))
+        cams = speed.rig(width, height, 2)
+        images, depth_range, what = speed.rig_images(width, height, 2), (1.0, 100.0), f"rig {width}x{height}"
+        target = cams[0].with_pose(cams[0].R, torch.tensor([-0.05, 0.0, 0.0], dtype=torch.float64))
+    else:
+        scene = load_scene(args.data / "llff_fern")
+        a, t, b = scene.views[0], scene.views[1], scene.views[2]
+        images, cams, target = torch.stack([a.image(), b.image()]), [a.camera, b.camera], t.camera
+        depth_range, what = scene.depth_range, "fern 504x378"
     model = ClassicRenderer(threads=args.threads)
-    images, cams = torch.stack([a.image(), b.image()]), [a.camera, b.camera]
-    placement = model.place_planes(images, cams, [t.camera], plane_depths(*scene.depth_range, model.num_planes))
+    placement = model.place_planes(images, cams, [target], plane_depths(*depth_range, model.num_planes))
     for _ in range(max(1, args.frames)):
         EVENTS.clear()
         t0 = time.perf_counter()
-        model.render(images, cams, [t.camera], placement.depths, placement)
+        model.render(images, cams, [target], placement.depths, placement)
         total = time.perf_counter() - t0
     caller, ids = threading.get_ident(), {}
-    print(f"classic, fern 504x378, {model.num_planes} planes, {args.threads} worker threads: one frame "
+    print(f"classic, {what}, {model.num_planes} planes, {args.threads} worker threads: one frame "
           f"(T0 the calling thread), ms")
     for label, tid, start, end, cpu in sorted(EVENTS, key=lambda e: e[2]):
         ids.setdefault(tid, 0 if tid == caller else len(ids) + (caller not in ids))

@@ -416,7 +416,7 @@ def window_colours(planes, u, lg, rows: slice, sample, V: int):
     cols = np.empty((K, V, 3, r, W), np.float32)  # zeroed only where not sampled
     valid = np.empty((K, V, r, W), np.float32)
     for k in range(K):
-        if not bool(torch.isfinite(lg[k, rows]).any()):
+        if not bool(lg[k, rows].amax() > -torch.inf):  # no pixel has it (logits -inf or finite: no temporary)
             cols[k] = 0.0
             valid[k] = 0.0
             continue

@@ -91,14 +91,15 @@ class ClassicRenderer(PlaneSweepRenderer):
         """Rough peak memory of one frame of `render` on the CPU, which builds no PSV and warps no
         plane at full resolution: the logits of every plane and each worker's warps of `chunk`
         planes at the cost's resolution, and at full resolution the window's planes, inverse depths
-        and logits, the views' sampling terms, the bands' colours, the bounds and the outputs
-        (float32 maps of the frame's size)."""
+        and logits, the views' sampling terms, the bands' colours and validity (K x V x 4 floats a
+        pixel, for the bands in work at once: half the frame's rows, `_blend_and_finish`), the
+        bounds and the outputs (float32 maps of the frame's size)."""
         cfg = self.config
         workers = max(1, cfg.threads or torch.get_num_threads())
         K, V, s2 = 2 * cfg.colour_reach + 1, num_views, cfg.cost_scale ** 2
         h, w = -(-height // cfg.cost_scale), -(-width // cfg.cost_scale)
         small = (cfg.num_planes + workers * (chunk_planes(cfg.chunk, h, w) * (4 * V + 12) + 12)) / s2
-        full = 3 * K + 4 * V + K * V + 30
+        full = 3 * K + 4 * V + 2 * K * V + 30
         return int(width * height * 4 * (small + full))
 
     def extra_repr(self) -> str:
@@ -317,7 +318,10 @@ def _blend_and_finish(cfg, logits, sums, sample, view_w, rng_s, workers: int, H:
     D, h, w = logits.shape
     (planes, u, lg), window_planes = window_jobs(logits, sums.arg, rng_s, cfg.colour_reach, H, W,
                                                  inv_depth, cfg.compiled)
-    step = max(8, -(-H // (4 * workers)))
+    # two bands a worker: each band's fixed work (its K x V samplings' set-up, the kernel's call)
+    # weighs less than with more (four a worker: fern 20 -> 16 ms, 1080p 190 -> 175), and one a
+    # worker gives the 1080p bands' colours more than the caches hold (300 ms)
+    step = max(8, -(-H // (2 * workers)))
     bands = [slice(y, min(H, y + step)) for y in range(0, H, step)]
 
     def coarse():  # the all-plane part, enlarged: beside the window's planes
