@@ -92,14 +92,14 @@ class ClassicRenderer(PlaneSweepRenderer):
         plane at full resolution: the logits of every plane and each worker's warps of `chunk`
         planes at the cost's resolution, and at full resolution the window's planes, inverse depths
         and logits, the views' sampling terms, the bands' colours and validity (K x V x 4 floats a
-        pixel, for the bands in work at once: half the frame's rows, `_blend_and_finish`), the
-        bounds and the outputs (float32 maps of the frame's size)."""
+        pixel of the bands in work at once, one a worker: `band_rows`), the bounds and the outputs
+        (float32 maps of the frame's size)."""
         cfg = self.config
         workers = max(1, cfg.threads or torch.get_num_threads())
         K, V, s2 = 2 * cfg.colour_reach + 1, num_views, cfg.cost_scale ** 2
         h, w = -(-height // cfg.cost_scale), -(-width // cfg.cost_scale)
         small = (cfg.num_planes + workers * (chunk_planes(cfg.chunk, h, w) * (4 * V + 12) + 12)) / s2
-        full = 3 * K + 4 * V + 2 * K * V + 30
+        full = 3 * K + 4 * V + 4 * K * V * min(1.0, workers * band_rows(height, width, workers) / height) + 30
         return int(width * height * 4 * (small + full))
 
     def extra_repr(self) -> str:
@@ -302,6 +302,18 @@ class ClassicRenderer(PlaneSweepRenderer):
                                  lambda index, where: colour_at_sampled(sampler, inv_depth, index, where))
 
 
+BAND_PIXELS = 1 << 17  # pixels of a colour band at most: its colours and validity 20 MB (K 5, V 2)
+
+
+def band_rows(H: int, W: int, workers: int) -> int:
+    """Rows of each band of the window's colours (`_blend_and_finish`): two bands a worker, of at
+    most `BAND_PIXELS` pixels, at least 8 rows. Each band's fixed work (its K x V samplings'
+    set-up, the kernel's call) weighs less in fewer bands (fern: 4 bands a worker 20 ms, 2 a
+    worker 16), but a band's colours beyond the caches cost more than that (1080p: 2 bands a
+    worker 136-199 ms, 16 bands of 69 rows 116-146; 1 a worker 300)."""
+    return max(8, min(-(-H // (2 * workers)), -(-BAND_PIXELS // W)))
+
+
 def _blend_and_finish(cfg, logits, sums, sample, view_w, rng_s, workers: int, H: int, W: int, inv_depth, colour_at_):
     """rgb (3, H, W) and plane index (H, W) from the cost's logits (D, h, w) and their sums over all
     planes `sums` (`cost.PlaneSums`): the soft-argmin over the planes around each pixel's best one
@@ -318,10 +330,7 @@ def _blend_and_finish(cfg, logits, sums, sample, view_w, rng_s, workers: int, H:
     D, h, w = logits.shape
     (planes, u, lg), window_planes = window_jobs(logits, sums.arg, rng_s, cfg.colour_reach, H, W,
                                                  inv_depth, cfg.compiled)
-    # two bands a worker: each band's fixed work (its K x V samplings' set-up, the kernel's call)
-    # weighs less than with more (four a worker: fern 20 -> 16 ms, 1080p 190 -> 175), and one a
-    # worker gives the 1080p bands' colours more than the caches hold (300 ms)
-    step = max(8, -(-H // (2 * workers)))
+    step = band_rows(H, W, workers)
     bands = [slice(y, min(H, y + step)) for y in range(0, H, step)]
 
     def coarse():  # the all-plane part, enlarged: beside the window's planes
