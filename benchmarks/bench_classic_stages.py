@@ -57,6 +57,23 @@ def timed(owner, name: str, label: str) -> None:
     setattr(owner, name, g)
 
 
+def frame_inputs(rig: str | None, data: Path) -> tuple:
+    """(images (2, 3, H, W), their cameras, the target camera, the depth range, a label) of the
+    benchmarked frame: with `rig` "WxH" the middle of the synthetic rig's two views (as `fadiv bench
+    speed --e2e` renders it), else fern's image001 from image000 + image002 (under `data`)."""
+    if rig:
+        from fadiv_cli import speed
+
+        width, height = (int(x) for x in rig.lower().split("x"))
+        cams = speed.rig(width, height, 2)
+        c0 = cams[0]
+        target = c0.with_pose(c0.R, torch.tensor([-0.05, 0.0, 0.0], dtype=torch.float64))
+        return speed.rig_images(width, height, 2), cams, target, (1.0, 100.0), f"rig {width}x{height}"
+    scene = load_scene(data / "llff_fern")
+    a, t, b = scene.views[0], scene.views[1], scene.views[2]
+    return torch.stack([a.image(), b.image()]), [a.camera, b.camera], t.camera, scene.depth_range, "fern 504x378"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=3)
@@ -71,19 +88,7 @@ def main() -> None:
     model = get_model("classic")
     model.threads = 1
     model.compiled = not args.torch
-    if args.rig:  # the middle of the rig's two views, as `fadiv bench speed --e2e` renders it
-        from fadiv_cli import speed
-
-        width, height = (int(x) for x in args.rig.lower().split("x"))
-        cams = speed.rig(width, height, 2)
-        images, depth_range, what = speed.rig_images(width, height, 2), (1.0, 100.0), f"rig {width}x{height}"
-        c0 = cams[0]
-        target = c0.with_pose(c0.R, torch.tensor([-0.05, 0.0, 0.0], dtype=torch.float64))
-    else:
-        scene = load_scene(args.data / "llff_fern")
-        a, t, b = scene.views[0], scene.views[1], scene.views[2]
-        images, cams, target = torch.stack([a.image(), b.image()]), [a.camera, b.camera], t.camera
-        depth_range, what = scene.depth_range, "fern 504x378"
+    images, cams, target, depth_range, what = frame_inputs(args.rig, args.data)
     rows = []
     for i in range(args.runs + 1):
         TIMES.clear()

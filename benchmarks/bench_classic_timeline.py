@@ -23,9 +23,9 @@ import torch
 from fadiv_cli.models.classic import ClassicRenderer, colour, cost, renderer
 from fadiv_cli.psv import PixelPlaneSampler, PlaneWarper, plane_depths
 from fadiv_cli.runtime import keep_freed_memory
-from fadiv_cli.scenes import load_scene
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+from bench_classic_stages import DATA, frame_inputs  # (this script's folder is on the path)
+
 STEPS = [  # (owner, function name, label)
     (renderer.ClassicRenderer, "_bounds", "bounds"),
     (PixelPlaneSampler, "__init__", "sampler set-up"),
@@ -69,18 +69,7 @@ def main() -> None:
     keep_freed_memory()
     for owner, name, label in STEPS:
         timed(owner, name, label)
-    if args.rig:  # the middle of the rig's two views, as `fadiv bench speed --e2e` renders it
-        from fadiv_cli import speed
-
-        width, height = (int(x) for x in args.rig.lower().split("x"))
-        cams = speed.rig(width, height, 2)
-        images, depth_range, what = speed.rig_images(width, height, 2), (1.0, 100.0), f"rig {width}x{height}"
-        target = cams[0].with_pose(cams[0].R, torch.tensor([-0.05, 0.0, 0.0], dtype=torch.float64))
-    else:
-        scene = load_scene(args.data / "llff_fern")
-        a, t, b = scene.views[0], scene.views[1], scene.views[2]
-        images, cams, target = torch.stack([a.image(), b.image()]), [a.camera, b.camera], t.camera
-        depth_range, what = scene.depth_range, "fern 504x378"
+    images, cams, target, depth_range, what = frame_inputs(args.rig, args.data)
     model = ClassicRenderer(threads=args.threads)
     placement = model.place_planes(images, cams, [target], plane_depths(*depth_range, model.num_planes))
     for _ in range(max(1, args.frames)):

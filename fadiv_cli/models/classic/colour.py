@@ -257,15 +257,14 @@ def fill_nearest(rgb: torch.Tensor, holes: torch.Tensor, box_at_holes: bool | No
         return torch.zeros_like(rgb)
     hole = holes.numpy().view(np.uint8)  # 1 = hole: the zero pixels of the transform are the seen ones
     _, labels = cv2.distanceTransformWithLabels(hole, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL)
-    pts = cv2.findNonZero(hole)  # (N, 2) x, y in row-major order, as np.nonzero gives them; None: no hole
-    if pts is None:
+    at = pixels(holes).numpy()  # the holes, in row-major order (as np.nonzero gives them)
+    if at.size == 0:
         return rgb.clone()
-    pts = pts.reshape(-1, 2)
-    hx, hy = pts[:, 0].astype(np.int64), pts[:, 1].astype(np.int64)
+    H, W = hole.shape
+    hy, hx = at // W, at % W
     src = _nearest_seen(labels, hole, labels[hy, hx])  # flat index of each hole's nearest seen pixel
     out = rgb.clone()
     arr = out.numpy()
-    H, W = arr.shape[-2:]
     arr[:, hy, hx] = arr[:, src // W, src % W]
     if box_at_holes is None:
         box_at_holes = hy.size * _BOX * _BOX <= H * W

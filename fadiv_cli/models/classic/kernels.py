@@ -198,6 +198,17 @@ def window(c: torch.Tensor, valid: torch.Tensor, lg: torch.Tensor, planes: torch
     return out
 
 
+def _bound_rows(rng, h: int, w: int, name: str) -> tuple[int, int]:
+    """The addresses of rows 0 and 1 (first and last plane) of the bounds rng (2 or 4, h, w) int16,
+    contiguous; (0, 0) for None (all planes)."""
+    if rng is None:
+        return 0, 0
+    _check(rng, "bounds", torch.int16, ndim=3)
+    if rng.shape[0] not in (2, 4) or tuple(rng.shape[1:]) != (h, w) or not rng.is_contiguous():
+        raise ValueError(f"{name}: bounds (2 or 4, {h}, {w}) int16, contiguous, not {tuple(rng.shape)}")
+    return rng[0].data_ptr(), rng[1].data_ptr()
+
+
 def window_share(logits: torch.Tensor, arg: torch.Tensor, rng, reach: int, ref: torch.Tensor,
                  sums: torch.Tensor) -> torch.Tensor:
     """`cost.window_share`: (h, w) the share of each pixel's soft-argmin weight `sums` (h, w), relative
@@ -213,12 +224,7 @@ def window_share(logits: torch.Tensor, arg: torch.Tensor, rng, reach: int, ref: 
             or not tuple(arg.shape) == tuple(ref.shape) == tuple(sums.shape) == (h, w) or int(reach) < 0):
         raise ValueError(f"window_share: logits {tuple(logits.shape)}, arg {tuple(arg.shape)}, ref "
                          f"{tuple(ref.shape)}, sums {tuple(sums.shape)}, reach {reach}")
-    lo = hi = 0
-    if rng is not None:
-        _check(rng, "bounds", torch.int16, ndim=3)
-        if rng.shape[0] not in (2, 4) or tuple(rng.shape[1:]) != (h, w) or not rng.is_contiguous():
-            raise ValueError(f"window_share: bounds (2 or 4, {h}, {w}) int16, contiguous, not {tuple(rng.shape)}")
-        lo, hi = rng[0].data_ptr(), rng[1].data_ptr()
+    lo, hi = _bound_rows(rng, h, w, "window_share")
     out = torch.empty(h, w, dtype=torch.float32)
     _fused.window_share(logits.data_ptr(), D, h * w, arg.data_ptr(), lo, hi, int(reach), ref.data_ptr(),
                         sums.data_ptr(), out.data_ptr())
@@ -241,12 +247,7 @@ def window_plane(arg: torch.Tensor, rng, o: int, inv_depth: torch.Tensor, planes
             or tuple(planes.shape) != (H, W) or tuple(u.shape) != (H, W) or min(h, w, H, W) < 1):
         raise ValueError(f"window_plane: arg {tuple(arg.shape)}, planes {tuple(planes.shape)}, u {tuple(u.shape)}, "
                          f"logits {tuple(lg.shape)}, inv_depth {tuple(inv_depth.shape)}")
-    lo = hi = 0
-    if rng is not None:
-        _check(rng, "bounds", torch.int16, ndim=3)
-        if rng.shape[0] not in (2, 4) or tuple(rng.shape[1:]) != (h, w) or not rng.is_contiguous():
-            raise ValueError(f"window_plane: bounds (2 or 4, {h}, {w}) int16, contiguous, not {tuple(rng.shape)}")
-        lo, hi = rng[0].data_ptr(), rng[1].data_ptr()
+    lo, hi = _bound_rows(rng, h, w, "window_plane")
     _fused.window_plane(arg.data_ptr(), h, w, lo, hi, int(o), inv_depth.shape[0], inv_depth.data_ptr(), H, W,
                         planes.data_ptr(), u.data_ptr(), lg.data_ptr())
 
